@@ -1,0 +1,315 @@
+"""The nonlinear model: the numeric source of truth (pure numpy, float64).
+
+One pure function per term of the seed document (equation numbers cite it), then
+:func:`dynamics` for the full 12-state right-hand side. Conventions (DESIGN.md §1): body frame
+x_B along arm 1, y_B along arm 2, z_B up; inertial z up, gravity ``-g e_z``; Z-Y-X Euler angles,
+``R = Rz(ψ) Ry(θ) Rx(φ)`` maps body to inertial; rotor i sits at ``l [cos γi, sin γi, 0]`` with
+``γi = (i-1) π/2`` and tilts along its arm, so its thrust axis is
+``n_i = [cos γi sin αi, sin γi sin αi, cos αi]``; rotor speeds are signed (positive = counter-
+clockwise about ``n_i``).
+
+Where the seed's printed equations are not physically consistent (eqs. 6, 12–14, 16, 18, and
+the typesetting of 5), these functions implement the derivation from vectors; ``docs/model.md``
+records each difference and the test that shows it.
+
+Every function broadcasts over leading batch axes. Rotor sums are written out term by term and
+vector algebra component by component, so a batched call is bitwise equal to a loop of scalar
+calls (no reduction whose order depends on the batch size).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .params import VehicleParams
+
+__all__ = [
+    "rotor_positions", "rotor_axes", "thrust_force", "drag_force", "gravity_force",
+    "thrust_moment", "rotor_angular_momentum", "gyroscopic_moment", "rotor_drag_moment",
+    "euler_rate_matrix", "euler_rates", "rotation_matrix", "body_wrench", "dynamics",
+]
+
+# cos γi and sin γi for γi = 0, π/2, π, 3π/2, exactly (cos(π/2) in floating point is 6e-17).
+COS_GAMMA = (1.0, 0.0, -1.0, 0.0)
+SIN_GAMMA = (0.0, 1.0, 0.0, -1.0)
+
+
+def _f64(a) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64)
+
+
+def _sum4(a: np.ndarray) -> np.ndarray:
+    """Sum over the last axis of length 4, in a fixed order (rotor 1 + 2 + 3 + 4)."""
+    return ((a[..., 0] + a[..., 1]) + a[..., 2]) + a[..., 3]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for (..., 3) arrays, written out component by component."""
+    return np.stack(
+        [a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+         a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+         a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]],
+        axis=-1,
+    )
+
+
+def rotor_positions(params: VehicleParams) -> np.ndarray:
+    """Rotor hub positions in the body frame, m, shape (4, 3): ``l [cos γi, sin γi, 0]``."""
+    return params.l * np.array([[c, s, 0.0] for c, s in zip(COS_GAMMA, SIN_GAMMA)])
+
+
+def rotor_axes(alpha) -> np.ndarray:
+    """Unit thrust axes ``n_i`` in the body frame, shape (..., 4, 3), from tilts ``alpha`` (..., 4), rad.
+
+    Tilting rotor i by ``αi`` turns its axis from z_B towards its own arm (outwards for αi > 0).
+    """
+    alpha = _f64(alpha)
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    return np.stack([np.asarray(COS_GAMMA) * sa, np.asarray(SIN_GAMMA) * sa, ca], axis=-1)
+
+
+def thrust_force(Omega, alpha, params: VehicleParams) -> np.ndarray:
+    """Total rotor thrust in the body frame, N, shape (..., 3) — eq. 3.
+
+    ``F_T = Σ kp Ωi² n_i``; thrust does not depend on the spin sign.
+
+    Parameters
+    ----------
+    Omega : array (..., 4)
+        Signed rotor speeds, rad/s.
+    alpha : array (..., 4)
+        Tilt angles, rad.
+    """
+    Omega, alpha = _f64(Omega), _f64(alpha)
+    T = params.kp * Omega * Omega
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    return np.stack(
+        [T[..., 0] * sa[..., 0] - T[..., 2] * sa[..., 2],
+         T[..., 1] * sa[..., 1] - T[..., 3] * sa[..., 3],
+         _sum4(T * ca)],
+        axis=-1,
+    )
+
+
+def drag_force(v_rel, params: VehicleParams) -> np.ndarray:
+    """Linear aerodynamic drag in the body frame, N, shape (..., 3) — eq. 4.
+
+    ``F_D = -[kdx u_r, kdy v_r, kdz w_r]`` for the body-frame air-relative velocity ``v_rel``
+    (..., 3), m/s (equal to ``[u, v, w]`` in still air, as printed).
+    """
+    v_rel = _f64(v_rel)
+    return np.stack(
+        [-params.kdx * v_rel[..., 0], -params.kdy * v_rel[..., 1], -params.kdz * v_rel[..., 2]],
+        axis=-1,
+    )
+
+
+def gravity_force(phi, theta, params: VehicleParams) -> np.ndarray:
+    """Weight in the body frame, N, shape (..., 3) — eq. 5.
+
+    ``F_G = Rᵀ [0, 0, -m g] = m g [sin θ, -sin φ cos θ, -cos φ cos θ]`` (the seed's eq. 5 with its
+    bracket closed; it follows from the Z-Y-X rotation, not from the seed's printed eq. 18).
+    """
+    phi, theta = _f64(phi), _f64(theta)
+    mg = params.m * params.g
+    ct = np.cos(theta)
+    return np.stack([mg * np.sin(theta), -mg * np.sin(phi) * ct, -mg * np.cos(phi) * ct], axis=-1)
+
+
+def thrust_moment(Omega, alpha, params: VehicleParams) -> np.ndarray:
+    """Moment of the thrusts about the CG in the body frame, N m, shape (..., 3) — eq. 7.
+
+    ``M_T = Σ r_i × kp Ωi² n_i = l kp Σ Ωi² [sin γi cos αi, -cos γi cos αi, 0]``: the tilt is
+    along the arm, so the tilted component passes through the CG and adds no moment.
+    """
+    Omega, alpha = _f64(Omega), _f64(alpha)
+    Tc = params.kp * Omega * Omega * np.cos(alpha)
+    lk = params.l
+    return np.stack(
+        [lk * (Tc[..., 1] - Tc[..., 3]), lk * (Tc[..., 2] - Tc[..., 0]), np.zeros_like(Tc[..., 0])],
+        axis=-1,
+    )
+
+
+def rotor_angular_momentum(Omega, alpha, params: VehicleParams) -> np.ndarray:
+    """Sum of the rotors' spin angular momenta relative to the body, kg m²/s, shape (..., 3).
+
+    ``h = Σ JM Ωi n_i`` (body frame).
+    """
+    Omega, alpha = _f64(Omega), _f64(alpha)
+    Om = params.JM * Omega
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    return np.stack(
+        [Om[..., 0] * sa[..., 0] - Om[..., 2] * sa[..., 2],
+         Om[..., 1] * sa[..., 1] - Om[..., 3] * sa[..., 3],
+         _sum4(Om * ca)],
+        axis=-1,
+    )
+
+
+def gyroscopic_moment(omega, Omega, alpha, params: VehicleParams) -> np.ndarray:
+    """Gyroscopic moment of the spinning rotors on the body, N m, shape (..., 3) — eqs. 8–14.
+
+    With constant Ωi and αi (the seed's assumption, so eqs. 9–11 vanish) the rotors' momentum
+    ``h`` is fixed in the body, and the angular-momentum balance of body plus rotors,
+    ``d/dt (J ω + h) + ω × (J ω + h) = M_ext``, leaves on the body the moment ``-ω × h``:
+
+    ``M_G = Σ JM Ωi [-q cos αi + r sin γi sin αi,  p cos αi - r cos γi sin αi,
+    -p sin γi sin αi + q cos γi sin αi]``.
+
+    ``omega`` is the body rate ``[p, q, r]`` (..., 3), rad/s.
+    """
+    omega = _f64(omega)
+    return -_cross(omega, rotor_angular_momentum(Omega, alpha, params))
+
+
+def rotor_drag_moment(Omega, alpha, params: VehicleParams) -> np.ndarray:
+    """Reaction of the rotors' aerodynamic drag torque on the body, N m, shape (..., 3) — eq. 15.
+
+    ``M_F = -Σ b Ωi |Ωi| n_i``, valid for either spin sign; with the seed's spins (Ω1, Ω3 ≥ 0,
+    Ω2, Ω4 ≤ 0) it is eq. 15 as printed.
+    """
+    Omega, alpha = _f64(Omega), _f64(alpha)
+    Q = params.b * Omega * np.abs(Omega)
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    return np.stack(
+        [Q[..., 2] * sa[..., 2] - Q[..., 0] * sa[..., 0],
+         Q[..., 3] * sa[..., 3] - Q[..., 1] * sa[..., 1],
+         -_sum4(Q * ca)],
+        axis=-1,
+    )
+
+
+def euler_rate_matrix(phi, theta) -> np.ndarray:
+    """Matrix ``W`` with ``[p, q, r] = W [φ̇, θ̇, ψ̇]``, shape (..., 3, 3) — eq. 16.
+
+    ``W = [[1, 0, -sin θ], [0, cos φ, sin φ cos θ], [0, -sin φ, cos φ cos θ]]``; ``det W = cos θ``.
+    """
+    phi, theta = _f64(phi), _f64(theta)
+    sp, cp, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+    one, zero = np.ones_like(sp * st), np.zeros_like(sp * st)
+    return np.stack(
+        [np.stack([one, zero, -st + zero], -1),
+         np.stack([zero, cp + zero, sp * ct], -1),
+         np.stack([zero, -sp + zero, cp * ct], -1)],
+        axis=-2,
+    )
+
+
+def euler_rates(euler, omega) -> np.ndarray:
+    """Euler-angle rates ``[φ̇, θ̇, ψ̇]`` (..., 3), rad/s, from ``euler = [φ, θ, ψ]`` (..., 3) and
+    body rates ``omega = [p, q, r]`` (..., 3) — eq. 16 solved for the rates (singular at cos θ = 0):
+
+    ``φ̇ = p + (q sin φ + r cos φ) tan θ``, ``θ̇ = q cos φ - r sin φ``,
+    ``ψ̇ = (q sin φ + r cos φ) / cos θ``.
+    """
+    euler, omega = _f64(euler), _f64(omega)
+    phi, theta = euler[..., 0], euler[..., 1]
+    p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
+    sp, cp = np.sin(phi), np.cos(phi)
+    a = q * sp + r * cp
+    ct = np.cos(theta)
+    return np.stack([p + a * np.sin(theta) / ct, q * cp - r * sp, a / ct], axis=-1)
+
+
+def rotation_matrix(euler) -> np.ndarray:
+    """Body-to-inertial rotation ``R = Rz(ψ) Ry(θ) Rx(φ)``, shape (..., 3, 3) — eq. 18.
+
+    ``euler = [φ, θ, ψ]`` (..., 3), rad. A body vector ``v_B`` is ``R v_B`` in the inertial frame.
+    (The seed prints the factors in the order Rx Ry Rz; see docs/model.md.)
+    """
+    euler = _f64(euler)
+    sp, cp = np.sin(euler[..., 0]), np.cos(euler[..., 0])
+    st, ct = np.sin(euler[..., 1]), np.cos(euler[..., 1])
+    ss, cs = np.sin(euler[..., 2]), np.cos(euler[..., 2])
+    return np.stack(
+        [np.stack([cs * ct, cs * st * sp - ss * cp, cs * st * cp + ss * sp], -1),
+         np.stack([ss * ct, ss * st * sp + cs * cp, ss * st * cp - cs * sp], -1),
+         np.stack([-st, ct * sp, ct * cp], -1)],
+        axis=-2,
+    )
+
+
+def _matvec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.stack([R[..., i, 0] * v[..., 0] + R[..., i, 1] * v[..., 1] + R[..., i, 2] * v[..., 2]
+                     for i in range(3)], axis=-1)
+
+
+def _matTvec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.stack([R[..., 0, i] * v[..., 0] + R[..., 1, i] * v[..., 1] + R[..., 2, i] * v[..., 2]
+                     for i in range(3)], axis=-1)
+
+
+def _broadcast(x, u, wind):
+    """Validate trailing sizes and broadcast the leading (batch) axes of x, u and wind."""
+    x, u = _f64(x), _f64(u)
+    if x.shape[-1:] != (12,):
+        raise ValueError(f"x must have shape (..., 12), got {x.shape}")
+    if u.shape[-1:] != (8,):
+        raise ValueError(f"u must have shape (..., 8), got {u.shape}")
+    shapes = [x.shape[:-1], u.shape[:-1]]
+    if wind is not None:
+        wind = _f64(wind)
+        if wind.shape[-1:] != (3,):
+            raise ValueError(f"wind must have shape (..., 3), got {wind.shape}")
+        shapes.append(wind.shape[:-1])
+    shape = np.broadcast_shapes(*shapes)
+    x = np.broadcast_to(x, shape + (12,))
+    u = np.broadcast_to(u, shape + (8,))
+    if wind is not None:
+        wind = np.broadcast_to(wind, shape + (3,))
+    return x, u, wind
+
+
+def body_wrench(x, u, params: VehicleParams, *, wind=None) -> tuple[np.ndarray, np.ndarray]:
+    """Total force (N) and moment about the CG (N m) on the body, body frame, each (..., 3).
+
+    ``F = F_T + F_D + F_G`` (eqs. 2–5) and ``M = M_T + M_G + M_F`` (eqs. 6–15), for the full
+    state ``x`` (..., 12) and input ``u`` (..., 8); ``wind`` is the inertial air velocity (..., 3),
+    m/s (default still air), on which the drag of eq. 4 acts.
+    """
+    x, u, wind = _broadcast(x, u, wind)
+    omega, euler, vel = x[..., 0:3], x[..., 3:6], x[..., 6:9]
+    Omega, alpha = u[..., 0:4], u[..., 4:8]
+    if wind is None:
+        v_rel = vel
+    else:
+        v_rel = vel - _matTvec(rotation_matrix(euler), wind)
+    F = thrust_force(Omega, alpha, params) + drag_force(v_rel, params) + gravity_force(euler[..., 0], euler[..., 1], params)
+    M = (thrust_moment(Omega, alpha, params) + gyroscopic_moment(omega, Omega, alpha, params)
+         + rotor_drag_moment(Omega, alpha, params))
+    return F, M
+
+
+def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
+    """Right-hand side ``ẋ = f(x, u)`` of the full 12-state model, shape (..., 12), float64.
+
+    Parameters
+    ----------
+    x : array (..., 12)
+        ``p q r φ θ ψ u v w xE yE zE`` (rad/s, rad, m/s, m).
+    u : array (..., 8)
+        ``Ω1..Ω4`` signed rotor speeds (rad/s), ``α1..α4`` tilts (rad). Not clipped here.
+    params : VehicleParams
+    wind : array (..., 3), optional
+        Inertial air velocity, m/s; the drag acts on the air-relative velocity.
+
+    Notes
+    -----
+    Translation (eqs. 1–2): ``m (v̇ + ω × v) = F``. Rotation (eq. 6, Euler's equations):
+    ``J ω̇ + ω × (J ω) = M``. Kinematics: eq. 16 for the Euler rates, eq. 17 ``ṗ_E = R v``.
+    Leading axes of ``x``, ``u`` and ``wind`` broadcast against each other.
+    """
+    x, u, wind = _broadcast(x, u, wind)
+    F, M = body_wrench(x, u, params, wind=wind)
+    omega, euler, vel = x[..., 0:3], x[..., 3:6], x[..., 6:9]
+    p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
+    Jx, Jy, Jz = params.Jxx, params.Jyy, params.Jzz
+    # Euler's equations, J diagonal: J ω̇ = M - ω × (J ω).
+    pdot = (M[..., 0] - q * r * (Jz - Jy)) / Jx
+    qdot = (M[..., 1] - p * r * (Jx - Jz)) / Jy
+    rdot = (M[..., 2] - p * q * (Jy - Jx)) / Jz
+    vdot = F / params.m - _cross(omega, vel)
+    eta_dot = euler_rates(euler, omega)
+    pos_dot = _matvec(rotation_matrix(euler), vel)
+    return np.concatenate([np.stack([pdot, qdot, rdot], -1), eta_dot, vdot, pos_dot], axis=-1)

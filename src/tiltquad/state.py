@@ -1,0 +1,58 @@
+"""State and input layouts (DESIGN.md §1): names, units, index slices, seed <-> full maps.
+
+Full state (12): ``p q r φ θ ψ u v w xE yE zE`` — body rates (rad/s), Z-Y-X Euler angles (rad),
+body-frame velocity (m/s), inertial position (m, z up).
+
+Seed state (10, eq. 19): ``p q φ θ u v w xE yE zE`` — the full state without ``r`` and ``ψ``.
+
+Input (8, eq. 20): ``Ω1 Ω2 Ω3 Ω4 α1 α2 α3 α4`` — signed rotor speeds (rad/s) and tilts (rad).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "STATE_NAMES", "SEED_STATE_NAMES", "INPUT_NAMES", "STATE_UNITS", "INPUT_UNITS",
+    "SEED_INDEX", "SPIN_SIGNS", "seed_to_full", "full_to_seed",
+]
+
+#: Full 12-state names, in order (ASCII, for files and programs).
+STATE_NAMES: tuple[str, ...] = ("p", "q", "r", "phi", "theta", "psi", "u", "v", "w", "xE", "yE", "zE")
+#: Seed 10-state names of eq. 19, in order.
+SEED_STATE_NAMES: tuple[str, ...] = ("p", "q", "phi", "theta", "u", "v", "w", "xE", "yE", "zE")
+#: Input names of eq. 20, in order.
+INPUT_NAMES: tuple[str, ...] = ("Omega1", "Omega2", "Omega3", "Omega4", "alpha1", "alpha2", "alpha3", "alpha4")
+
+STATE_UNITS: tuple[str, ...] = ("rad/s",) * 3 + ("rad",) * 3 + ("m/s",) * 3 + ("m",) * 3
+INPUT_UNITS: tuple[str, ...] = ("rad/s",) * 4 + ("rad",) * 4
+
+#: Indices of the seed states inside the full state vector.
+SEED_INDEX: tuple[int, ...] = tuple(STATE_NAMES.index(n) for n in SEED_STATE_NAMES)
+
+#: Spin direction of each rotor: +1 counter-clockwise about its axis (rotors 1, 3), -1 clockwise.
+SPIN_SIGNS: tuple[float, ...] = (1.0, -1.0, 1.0, -1.0)
+
+# Slices of the full state.
+RATES = slice(0, 3)
+EULER = slice(3, 6)
+VELOCITY = slice(6, 9)
+POSITION = slice(9, 12)
+SPEEDS = slice(0, 4)
+TILTS = slice(4, 8)
+
+
+def full_to_seed(x: np.ndarray) -> np.ndarray:
+    """Seed state (..., 10) from a full state (..., 12)."""
+    x = np.asarray(x, dtype=np.float64)
+    return x[..., list(SEED_INDEX)]
+
+
+def seed_to_full(x_seed: np.ndarray, r: float | np.ndarray = 0.0, psi: float | np.ndarray = 0.0) -> np.ndarray:
+    """Full state (..., 12) from a seed state (..., 10), with the given yaw rate and yaw."""
+    x_seed = np.asarray(x_seed, dtype=np.float64)
+    out = np.empty(x_seed.shape[:-1] + (12,))
+    out[..., list(SEED_INDEX)] = x_seed
+    out[..., 2] = r
+    out[..., 5] = psi
+    return out
