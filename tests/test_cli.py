@@ -1,0 +1,58 @@
+"""The command line: outputs, and one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+import tiltquad as tq
+from tiltquad.cli import main
+
+P = tq.VehicleParams.default()
+
+
+def run(capsys, *args):
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_params_json_and_toml_round_trip(capsys, tmp_path):
+    code, out, _ = run(capsys, "params", "--format", "json")
+    assert code == 0 and json.loads(out) == P.to_dict()
+    code, out, _ = run(capsys, "params", "--format", "toml")
+    (tmp_path / "p.toml").write_text(out)
+    assert tq.load_params(tmp_path / "p.toml") == P
+    code, out, _ = run(capsys, "params", str(tmp_path / "p.toml"))
+    assert code == 0 and "omega_max" in out and "441.684" in out
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["params", "MISSING.toml"], "MISSING.toml: cannot read"),
+    (["params", "--format", "yaml"], "'yaml' is not one of"),
+    (["nosuchcommand"], "No such command"),
+    (["equations", "--format", "pdf"], "'pdf' is not one of"),
+])
+def test_errors_are_one_line_exit_2(capsys, args, fragment):
+    code, out, err = run(capsys, *args)
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("tiltquad: error:") and fragment in err
+    assert "Traceback" not in err
+
+
+def test_bad_value_in_file(capsys, tmp_path):
+    data = P.to_dict()
+    data["m"] = -1.0
+    path = tmp_path / "neg.toml"
+    path.write_text("\n".join(f"{k} = {v!r}" for k, v in data.items()))
+    code, _, err = run(capsys, "params", str(path))
+    assert code == 2 and "neg.toml" in err and "key 'm' = -1.0" in err and err.count("\n") == 1
+
+
+def test_python_dash_m_entry_point(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tiltquad", "params", str(tmp_path / "x.toml")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
