@@ -175,6 +175,10 @@ def test_eq16_printed_kinematics_contradict_rotation():
     assert worst > 0.5
     assert abs(np.linalg.det(printed_eq16_W(-np.pi / 4, 0.0))) < 1e-15
     assert abs(np.linalg.det(model.euler_rate_matrix(-np.pi / 4, 0.0))) == 1.0
+    # Even at the level attitude the printed W is not the identity: it gives θ̇ = q - r, a spurious
+    # -1 in the full 12-state hover A (d θ̇ / d r); tiltquad's gives θ̇ = q.
+    np.testing.assert_allclose(np.linalg.inv(printed_eq16_W(0.0, 0.0)) @ [0, 1, 1], [0, 0, 1], atol=1e-15)
+    np.testing.assert_array_equal(model.euler_rates([0.0, 0.0, 0.0], [0.0, 1.0, 1.0]), [0.0, 1.0, 1.0])
 
 
 def test_eq18_printed_order_contradicts_eq5_and_eq16():
