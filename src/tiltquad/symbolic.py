@@ -1,0 +1,487 @@
+"""SymPy twin of :mod:`tiltquad.model`: derivation from vectors, exact Jacobians, LaTeX.
+
+The model is derived here independently of ``model.py``'s code, from the conventions of
+DESIGN.md §1: body frame x_B along arm 1, y_B along arm 2, z_B up; inertial z up, gravity
+``-g e_z``; ``R = Rz(ψ) Ry(θ) Rx(φ)`` maps body to inertial; rotor i sits at
+``r_i = l [cos γi, sin γi, 0]`` (``γi = (i-1) π/2``, exact cosines and sines) with thrust axis
+``n_i = [cos γi sin αi, sin γi sin αi, cos αi]`` and signed speed ``Ωi``.
+
+* :func:`symbols`, :func:`terms` and :func:`rhs` give the implemented equations, keyed by the
+  seed's equation numbers; :func:`seed_printed` transcribes the seed's equations exactly as
+  printed, so tests can show where the two agree and where they differ (docs/model.md).
+* :func:`dynamics_function` and :func:`jacobian_function` compile the symbolic right-hand side
+  and its exact Jacobians to numeric functions (proven equal to :func:`tiltquad.model.dynamics`
+  and to its finite differences by ``tests/test_symbolic.py``).
+* :func:`hover_linear_model` is the level-hover linearization in closed form.
+* :func:`equations` and :func:`hover_linear_model_text` render them as LaTeX or text.
+
+Importing this module imports SymPy (about 0.5 s); every derivation runs on first use and is
+cached, so nothing heavy happens at import.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import operator
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from .params import VehicleParams
+from .state import SEED_INDEX, SPIN_SIGNS
+
+__all__ = [
+    "MODEL_PARAM_NAMES", "Format", "Symbols", "HoverLinearModel",
+    "symbols", "terms", "seed_printed", "rhs", "jacobians", "dynamics_function",
+    "jacobian_function", "hover_linear_model", "equations", "hover_linear_model_text",
+]
+
+#: The :class:`~tiltquad.params.VehicleParams` fields that enter the model, in symbol order.
+MODEL_PARAM_NAMES: tuple[str, ...] = ("m", "g", "l", "kp", "b", "Jxx", "Jyy", "Jzz", "JM", "kdx", "kdy", "kdz")
+
+# cos γi and sin γi for γi = 0, π/2, π, 3π/2, exactly.
+_COS_GAMMA = (1, 0, -1, 0)
+_SIN_GAMMA = (0, 1, 0, -1)
+
+_get_params = operator.attrgetter(*MODEL_PARAM_NAMES)
+
+
+class Format(str, enum.Enum):
+    """Rendering of equations: ``"latex"`` (:func:`sympy.latex`) or ``"text"`` (Unicode pretty print)."""
+
+    LATEX = "latex"
+    TEXT = "text"
+
+
+@dataclass(frozen=True)
+class Symbols:
+    """The SymPy symbols of the model (all real; parameters positive or nonnegative as in
+    :class:`~tiltquad.params.VehicleParams`).
+
+    Attributes
+    ----------
+    state : tuple of 12 Symbol
+        ``p q r φ θ ψ u v w x_E y_E z_E`` (order of :data:`tiltquad.state.STATE_NAMES`).
+    state_dot : tuple of 12 Symbol
+        Their time derivatives ``ṗ … ż_E`` (left sides of eqs. 1, 6, 16, 17).
+    inputs : tuple of 8 Symbol
+        ``Ω1..Ω4 α1..α4`` (order of :data:`tiltquad.state.INPUT_NAMES`).
+    params : tuple of 12 Symbol
+        ``m g l k_p b J_xx J_yy J_zz J_M k_dx k_dy k_dz`` (order of :data:`MODEL_PARAM_NAMES`).
+    wind : tuple of 3 Symbol
+        Inertial air velocity ``v_wx v_wy v_wz``, m/s.
+    rotation : ImmutableMatrix (3, 3)
+        Generic entries ``R_11 … R_33`` standing for ``R_B^I`` where eq. 17 is printed with it.
+    """
+
+    state: tuple[sp.Symbol, ...]
+    state_dot: tuple[sp.Symbol, ...]
+    inputs: tuple[sp.Symbol, ...]
+    params: tuple[sp.Symbol, ...]
+    wind: tuple[sp.Symbol, ...]
+    rotation: sp.ImmutableMatrix
+
+    def param_values(self, params: VehicleParams) -> dict[sp.Symbol, float]:
+        """``{parameter symbol: value}`` for substituting a vehicle into an expression."""
+        return dict(zip(self.params, _get_params(params)))
+
+
+@functools.lru_cache(maxsize=None)
+def symbols() -> Symbols:
+    """The model's symbols (one shared instance); see :class:`Symbols`."""
+    state = sp.symbols("p q r phi theta psi u v w x_E y_E z_E", real=True)
+    state_dot = sp.symbols("pdot qdot rdot phidot thetadot psidot udot vdot wdot xdot_E ydot_E zdot_E", real=True)
+    inputs = sp.symbols("Omega_1:5", real=True) + sp.symbols("alpha_1:5", real=True)
+    m, l, kp, Jxx, Jyy, Jzz = sp.symbols("m l k_p J_xx J_yy J_zz", positive=True)
+    g, b, JM, kdx, kdy, kdz = sp.symbols("g b J_M k_dx k_dy k_dz", nonnegative=True)
+    wind = sp.symbols("v_wx v_wy v_wz", real=True)
+    rotation = sp.ImmutableMatrix(3, 3, sp.symbols("R_11:14 R_21:24 R_31:34", real=True))
+    return Symbols(state=state, state_dot=state_dot, inputs=inputs,
+                   params=(m, g, l, kp, b, Jxx, Jyy, Jzz, JM, kdx, kdy, kdz), wind=wind, rotation=rotation)
+
+
+# ---------------------------------------------------------------------------- building blocks
+def _rot_x(a):
+    return sp.Matrix([[1, 0, 0], [0, sp.cos(a), -sp.sin(a)], [0, sp.sin(a), sp.cos(a)]])
+
+
+def _rot_y(a):
+    return sp.Matrix([[sp.cos(a), 0, sp.sin(a)], [0, 1, 0], [-sp.sin(a), 0, sp.cos(a)]])
+
+
+def _rot_z(a):
+    return sp.Matrix([[sp.cos(a), -sp.sin(a), 0], [sp.sin(a), sp.cos(a), 0], [0, 0, 1]])
+
+
+@functools.lru_cache(maxsize=None)
+def terms() -> dict[str, sp.Expr | sp.ImmutableMatrix]:
+    """Every seed equation as implemented, derived from vectors, keyed by equation number.
+
+    Returns
+    -------
+    dict
+        * ``"1"``: ``m (v̇ + ω × v)`` (3, 1), N — the right side of eq. 1 (``v̇ = [u̇ v̇ ẇ]``).
+        * ``"2"``: the resultant body force ``F_T + F_D + F_G`` (3, 1), N.
+        * ``"3"``: thrust ``F_T = Σ kp Ωi² n_i`` (3, 1), N.
+        * ``"4"``: drag ``F_D = -diag(kdx, kdy, kdz) (v - Rᵀ v_w)`` (3, 1), N, for the inertial
+          wind ``v_w`` (eq. 4 as printed in still air).
+        * ``"5"``: gravity ``F_G = Rᵀ [0, 0, -m g]`` (3, 1), N.
+        * ``"6"``: left side of Euler's equations ``J ω̇ + ω × (J ω)`` (3, 1), N m.
+        * ``"7"``: thrust moment ``M_T = Σ r_i × kp Ωi² n_i`` (3, 1), N m.
+        * ``"8"``: gyroscopic moment ``M_G = H + τ = -ω × h``, ``h = Σ JM Ωi n_i`` (3, 1), N m.
+        * ``"9-11"``: ``H = [Hx, Hy, Hz] = 0`` (3, 1) for constant ``Ωi`` and ``αi``.
+        * ``"12"``, ``"13"``, ``"14"``: the components ``τx``, ``τy``, ``τz`` of ``-ω × h``, N m.
+        * ``"15"``: rotor drag moment ``M_F = -b Σ Ωi |Ωi| n_i`` (3, 1), N m.
+        * ``"16"``: ``W`` with ``[p, q, r] = W [φ̇, θ̇, ψ̇]`` (3, 3).
+        * ``"17"``: inertial velocity ``R v`` (3, 1), m/s.
+        * ``"18"``: ``R = Rz(ψ) Ry(θ) Rx(φ)`` (3, 3).
+
+    Left-hand sides of eqs. 1 and 6 use :attr:`Symbols.state_dot`.
+    """
+    S = symbols()
+    p, q, r, phi, theta, psi, u, v, w = S.state[:9]
+    Omega, alpha = S.inputs[:4], S.inputs[4:]
+    m, g, l, kp, b, Jxx, Jyy, Jzz, JM, kdx, kdy, kdz = S.params
+    omega, vel = sp.Matrix([p, q, r]), sp.Matrix([u, v, w])
+    vel_dot, omega_dot = sp.Matrix(S.state_dot[6:9]), sp.Matrix(S.state_dot[0:3])
+    J = sp.diag(Jxx, Jyy, Jzz)
+
+    R = _rot_z(psi) * _rot_y(theta) * _rot_x(phi)
+    axes = [sp.Matrix([c * sp.sin(a), s * sp.sin(a), sp.cos(a)]) for c, s, a in zip(_COS_GAMMA, _SIN_GAMMA, alpha)]
+    arms = [l * sp.Matrix([c, s, 0]) for c, s in zip(_COS_GAMMA, _SIN_GAMMA)]
+
+    F_T = sum((kp * Om**2 * ni for Om, ni in zip(Omega, axes)), sp.zeros(3, 1))
+    F_D = -sp.diag(kdx, kdy, kdz) * (vel - R.T * sp.Matrix(S.wind))
+    F_G = R.T * sp.Matrix([0, 0, -m * g])
+    M_T = sum((ri.cross(kp * Om**2 * ni) for ri, Om, ni in zip(arms, Omega, axes)), sp.zeros(3, 1))
+    h = sum((JM * Om * ni for Om, ni in zip(Omega, axes)), sp.zeros(3, 1))
+    tau = -omega.cross(h)
+    H = sp.zeros(3, 1)
+    M_F = sum((-b * Om * sp.Abs(Om) * ni for Om, ni in zip(Omega, axes)), sp.zeros(3, 1))
+    W = sp.Matrix([[1, 0, -sp.sin(theta)],
+                   [0, sp.cos(phi), sp.sin(phi) * sp.cos(theta)],
+                   [0, -sp.sin(phi), sp.cos(phi) * sp.cos(theta)]])
+    out = {
+        "1": m * (vel_dot + omega.cross(vel)),
+        "2": F_T + F_D + F_G,
+        "3": F_T, "4": F_D, "5": F_G,
+        "6": J * omega_dot + omega.cross(J * omega),
+        "7": M_T, "8": H + tau, "9-11": H,
+        "12": tau[0], "13": tau[1], "14": tau[2],
+        "15": M_F, "16": W, "17": R * vel, "18": R,
+    }
+    return {k: sp.ImmutableMatrix(e) if isinstance(e, sp.MatrixBase) else e for k, e in out.items()}
+
+
+@functools.lru_cache(maxsize=None)
+def seed_printed() -> dict[str, sp.Expr | sp.ImmutableMatrix]:
+    """The seed's equations exactly as printed, in the same form as :func:`terms`.
+
+    Transcriptions, typos included, so that tests can show each agreement and each
+    difference: ``"1"`` (right side), ``"2"`` (= ``"3" + "4" + "5"``), ``"3"``, ``"4"`` (still
+    air, as printed), ``"5"`` (its unbalanced ``cos(φ cos(θ)`` read as ``cos φ cos θ``), ``"6"``
+    (left side, with the printed signs ``Jxx ṗ - q r (Jzz - Jyy)`` …), ``"7"``, ``"12"``–``"14"``
+    (with the printed ``[r - sin αi]`` factors, ``J_Mi = J_M``), ``"15"`` (``Ωi²`` in the x and y
+    rows, ``sign(Ωi) Ωi²`` in the z row), ``"16"`` (row 2 printed ``[0, cos φ, cos φ cos θ]``),
+    ``"17"`` (``R_B^I v`` with the generic :attr:`Symbols.rotation`, since the printed ``R_B^I`` is
+    eq. 18) and ``"18"`` (printed as ``Rx(φ) Ry(θ) Rz(ψ)``). Eqs. 8–11 carry no formula to compare.
+    """
+    S = symbols()
+    p, q, r, phi, theta, psi, u, v, w = S.state[:9]
+    pd, qd, rd = S.state_dot[0:3]
+    ud, vd, wd = S.state_dot[6:9]
+    O1, O2, O3, O4 = Omega = S.inputs[:4]
+    a1, a2, a3, a4 = alpha = S.inputs[4:]
+    m, g, l, kp, b, Jxx, Jyy, Jzz, JM, kdx, kdy, kdz = S.params
+    sin, cos = sp.sin, sp.cos
+    gamma = [i * sp.pi / 2 for i in range(4)]
+
+    F_T = sp.Matrix([kp * (sin(a1) * O1**2 - sin(a3) * O3**2),
+                     kp * (sin(a2) * O2**2 - sin(a4) * O4**2),
+                     kp * sum(cos(ai) * Oi**2 for ai, Oi in zip(alpha, Omega))])
+    F_D = sp.Matrix([-kdx * u, -kdy * v, -kdz * w])
+    F_G = m * g * sp.Matrix([sin(theta), -sin(phi) * cos(theta), -cos(phi) * cos(theta)])
+    tau_x = sum((q * cos(ai) - (r - sin(ai)) * sin(gi) * sin(ai)) * JM * Oi for ai, gi, Oi in zip(alpha, gamma, Omega))
+    tau_y = sum((p * cos(ai) + (r - sin(ai)) * cos(gi) * sin(ai)) * JM * Oi for ai, gi, Oi in zip(alpha, gamma, Omega))
+    tau_z = sum((p * sin(gi) * sin(ai) - q * cos(gi) * sin(ai)) * JM * Oi for ai, gi, Oi in zip(alpha, gamma, Omega))
+    out = {
+        "1": m * sp.Matrix([ud - r * v + q * w, vd - p * w + r * u, wd - q * u + p * v]),
+        "2": F_T + F_D + F_G,
+        "3": F_T, "4": F_D, "5": F_G,
+        "6": sp.Matrix([Jxx * pd - q * r * (Jzz - Jyy),
+                        Jyy * qd - p * r * (Jxx - Jzz),
+                        Jzz * rd - p * q * (Jyy - Jxx)]),
+        "7": sp.Matrix([l * kp * (cos(a2) * O2**2 - cos(a4) * O4**2),
+                        l * kp * (-cos(a1) * O1**2 + cos(a3) * O3**2),
+                        0]),
+        "12": tau_x, "13": tau_y, "14": tau_z,
+        "15": sp.Matrix([b * (-O1**2 * sin(a1) + O3**2 * sin(a3)),
+                         b * (O2**2 * sin(a2) - O4**2 * sin(a4)),
+                         b * sum(-sp.sign(Oi) * cos(ai) * Oi**2 for ai, Oi in zip(alpha, Omega))]),
+        "16": sp.Matrix([[1, 0, -sin(theta)],
+                         [0, cos(phi), cos(phi) * cos(theta)],
+                         [0, -sin(phi), cos(theta) * cos(phi)]]),
+        "17": S.rotation * sp.Matrix([u, v, w]),
+        "18": _rot_x(phi) * _rot_y(theta) * _rot_z(psi),
+    }
+    return {k: sp.ImmutableMatrix(e) if isinstance(e, sp.MatrixBase) else e for k, e in out.items()}
+
+
+def _solve_linear(residual, unknowns) -> sp.Matrix:
+    """Solve ``residual = 0``, linear in ``unknowns``, for them."""
+    A, rhs_ = sp.linear_eq_to_matrix(list(residual), list(unknowns))
+    return A.LUsolve(rhs_)
+
+
+@functools.lru_cache(maxsize=None)
+def rhs() -> sp.ImmutableMatrix:
+    """The right-hand side ``ẋ = f(x, u, params, wind)`` of the full model, shape (12, 1).
+
+    Eqs. 1–2, ``m (v̇ + ω × v) = F_T + F_D + F_G``, solved for ``v̇``; eq. 6 with
+    ``M_B = M_T + M_G + M_F`` (eqs. 7, 8, 15) solved for ``ω̇``; eq. 16 solved for the Euler rates (``W`` inverted, singular at cos θ = 0); eq. 17.
+    Rows in the order of :data:`tiltquad.state.STATE_NAMES`.
+    """
+    S = symbols()
+    T = terms()
+    omega_dot = _solve_linear(T["6"] - (T["7"] + T["8"] + T["15"]), S.state_dot[0:3])
+    euler_dot = T["16"].inv().applyfunc(sp.simplify) * sp.Matrix(S.state[0:3])
+    vel_dot = _solve_linear(T["1"] - T["2"], S.state_dot[6:9])
+    return sp.ImmutableMatrix(sp.Matrix.vstack(omega_dot, euler_dot, vel_dot, T["17"]))
+
+
+@functools.lru_cache(maxsize=None)
+def jacobians() -> tuple[sp.ImmutableMatrix, sp.ImmutableMatrix]:
+    """Exact Jacobians ``A = ∂f/∂x`` (12, 12) and ``B = ∂f/∂u`` (12, 8) of :func:`rhs`.
+
+    ``∂(Ω |Ω|)/∂Ω`` is written ``2 |Ω|`` (SymPy's ``|Ω| + Ω sign Ω``, equal for real Ω), so the
+    Jacobians hold no ``sign`` and are continuous through ``Ω = 0``.
+    """
+    S = symbols()
+    f = rhs()
+    no_sign = {sp.sign(Om): sp.Abs(Om) / Om for Om in S.inputs[:4]}  # Ω · |Ω|/Ω cancels to |Ω|
+    return (sp.ImmutableMatrix(f.jacobian(S.state)),
+            sp.ImmutableMatrix(f.jacobian(S.inputs).xreplace(no_sign)))
+
+
+def _as_last(a, n: int, name: str) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.shape[-1:] != (n,):
+        raise ValueError(f"{name} must have shape (..., {n}), got {a.shape}")
+    return a
+
+
+@functools.lru_cache(maxsize=None)
+def dynamics_function():
+    """Compile :func:`rhs` to numpy (``sympy.lambdify``, ``cse=True``).
+
+    Returns
+    -------
+    callable
+        ``f(x, u, params, wind=None) -> xdot``: ``x`` (..., 12), ``u`` (..., 8), ``params`` a
+        :class:`~tiltquad.params.VehicleParams`, ``wind`` (..., 3) inertial air velocity in m/s
+        (default still air); leading axes broadcast; returns (..., 12) float64. Equal to
+        :func:`tiltquad.model.dynamics` to rounding.
+    """
+    S = symbols()
+    f = sp.lambdify((S.state, S.inputs, S.params, S.wind), list(rhs()), modules="numpy", cse=True)
+
+    def dynamics(x, u, params: VehicleParams, wind=None) -> np.ndarray:
+        x, u = _as_last(x, 12, "x"), _as_last(u, 8, "u")
+        wind = np.zeros(3) if wind is None else _as_last(wind, 3, "wind")
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], wind.shape[:-1])
+        rows = f(np.moveaxis(x, -1, 0), np.moveaxis(u, -1, 0), _get_params(params), np.moveaxis(wind, -1, 0))
+        out = np.empty(shape + (12,))
+        for i, row in enumerate(rows):
+            out[..., i] = row
+        return out
+
+    return dynamics
+
+
+@functools.lru_cache(maxsize=None)
+def jacobian_function():
+    """Compile :func:`jacobians` to a fast evaluator for one point (plain Python ``math``).
+
+    The non-zero entries of ``A`` and ``B`` go through ``sympy.lambdify(modules="math",
+    cse=True)``, which unpacks the point into Python floats once and returns the entries as a
+    flat tuple: no per-entry numpy overhead (about 10 µs a call).
+
+    Returns
+    -------
+    callable
+        ``jac(x, u, params, wind=None) -> (A, B)`` with ``x`` (12,), ``u`` (8,), ``wind`` (3,)
+        or None; ``A`` (12, 12) and ``B`` (12, 8) float64, the exact ``∂f/∂x`` and ``∂f/∂u``
+        of :func:`tiltquad.model.dynamics` at that point.
+    """
+    S = symbols()
+    A, B = jacobians()
+    entries = list(A) + list(B)  # row-major A, then row-major B
+    index = np.array([k for k, e in enumerate(entries) if e != 0])
+    f = sp.lambdify((S.state, S.inputs, S.params, S.wind), [entries[k] for k in index],
+                    modules="math", cse=True)
+    still_air = (0.0, 0.0, 0.0)
+
+    def jac(x, u, params: VehicleParams, wind=None) -> tuple[np.ndarray, np.ndarray]:
+        x, u = np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64)
+        if x.shape != (12,) or u.shape != (8,):
+            raise ValueError(f"x must have shape (12,) and u shape (8,), got {x.shape} and {u.shape}")
+        if wind is None:
+            w = still_air
+        else:
+            w = np.asarray(wind, dtype=np.float64)
+            if w.shape != (3,):
+                raise ValueError(f"wind must have shape (3,), got {w.shape}")
+            w = w.tolist()
+        out = np.zeros(240)
+        out[index] = f(x.tolist(), u.tolist(), _get_params(params), w)
+        return out[:144].reshape(12, 12), out[144:].reshape(12, 8)
+
+    return jac
+
+
+@dataclass(frozen=True)
+class HoverLinearModel:
+    """Closed-form linearization of the level hover, in terms of the parameter symbols.
+
+    The operating point: at rest (``x0 = 0``), still air, no tilt, rotor speeds
+    ``Ωi = ±Ω_h`` with the spins of :data:`tiltquad.state.SPIN_SIGNS` (+, −, +, −),
+    ``Ω_h = sqrt(m g / (4 kp))``.
+
+    Attributes
+    ----------
+    Omega_hover : Expr
+        ``Ω_h``, rad/s.
+    x0 : ImmutableMatrix (12, 1)
+        Full state at the operating point.
+    u0 : ImmutableMatrix (8, 1)
+        Input at the operating point.
+    A, B : ImmutableMatrix (12, 12), (12, 8)
+        ``∂f/∂x`` and ``∂f/∂u`` there, full state order (:data:`tiltquad.state.STATE_NAMES`).
+    A_seed, B_seed : ImmutableMatrix (10, 10), (10, 8)
+        The same for the seed's state of eq. 19 (:data:`tiltquad.state.SEED_STATE_NAMES`): the
+        rows and columns of ``r`` and ``ψ`` removed.
+    """
+
+    Omega_hover: sp.Expr
+    x0: sp.ImmutableMatrix
+    u0: sp.ImmutableMatrix
+    A: sp.ImmutableMatrix
+    B: sp.ImmutableMatrix
+    A_seed: sp.ImmutableMatrix
+    B_seed: sp.ImmutableMatrix
+
+
+@functools.lru_cache(maxsize=None)
+def hover_linear_model() -> HoverLinearModel:
+    """The level-hover linearization, simplified (see :class:`HoverLinearModel`)."""
+    S = symbols()
+    m, g, kp = S.params[0], S.params[1], S.params[3]
+    Om_h = sp.sqrt(m * g / (4 * kp))
+    x0 = sp.zeros(12, 1)
+    u0 = sp.Matrix([int(s) * Om_h for s in SPIN_SIGNS] + [0] * 4)
+    point = dict(zip(S.state + S.inputs + S.wind, list(x0) + list(u0) + [0] * 3))
+    A, B = (J.xreplace(point).applyfunc(sp.simplify) for J in jacobians())
+    seed = list(SEED_INDEX)
+    return HoverLinearModel(Omega_hover=Om_h, x0=sp.ImmutableMatrix(x0), u0=sp.ImmutableMatrix(u0),
+                            A=sp.ImmutableMatrix(A), B=sp.ImmutableMatrix(B),
+                            A_seed=sp.ImmutableMatrix(A[seed, seed]), B_seed=sp.ImmutableMatrix(B[seed, :]))
+
+
+# ---------------------------------------------------------------------------- rendering
+@functools.lru_cache(maxsize=None)
+def _display_symbols() -> dict[str, sp.Symbol]:
+    """Names of the vectors and scalars that appear only on the left of displayed equations."""
+    names = "F_B F_T_B F_D_B F_G_B M_T_B M_G_B M_F_B H_x H_y H_z tau_x tau_y tau_z u_r v_r w_r"
+    return {s.name: s for s in sp.symbols(names)} | {"R": sp.MatrixSymbol("R", 3, 3)}
+
+
+def _latex_names() -> dict[sp.Symbol, str]:
+    """LaTeX spellings that SymPy's subscript rules would not produce."""
+    S = symbols()
+    D = _display_symbols()
+    kd = dict(zip(S.params[9:], (r"k_{d_x}", r"k_{d_y}", r"k_{d_z}")))
+    wind = dict(zip(S.wind, (r"v_{w,x}", r"v_{w,y}", r"v_{w,z}")))
+    forces = {D[n]: n[0] + "_{" + n[2:] + "}" for n in ("F_T_B", "F_D_B", "F_G_B", "M_T_B", "M_G_B", "M_F_B")}
+    return kd | wind | forces | {D["R"]: r"{R^{I}_{B}}"}
+
+
+def _render(chains, fmt: Format) -> str:
+    if fmt is Format.LATEX:
+        names = _latex_names()
+        return r",\qquad ".join(sp.latex(e, symbol_names=names) for e in chains)
+    return "\n\n".join(sp.pretty(e, use_unicode=True, wrap_line=False) for e in chains)
+
+
+@functools.lru_cache(maxsize=None)
+def _equation_objects() -> tuple[tuple[str, str, tuple[sp.Basic, ...]], ...]:
+    S = symbols()
+    T = terms()
+    D = _display_symbols()
+    f = rhs()
+    m, g = S.params[:2]
+    kdx, kdy, kdz = S.params[9:]
+    Eq, Mat = functools.partial(sp.Eq, evaluate=False), sp.ImmutableMatrix
+    RBI = D["R"]
+    p, q, r, phi, theta, psi = S.state[0:6]
+    omega, vel, v_rel = Mat(S.state[0:3]), Mat(S.state[6:9]), Mat([D["u_r"], D["v_r"], D["w_r"]])
+    F_sum = D["F_T_B"] + D["F_D_B"] + D["F_G_B"]
+    M_sum = D["M_T_B"] + D["M_G_B"] + D["M_F_B"]
+    tau = Mat([D["tau_x"], D["tau_y"], D["tau_z"]])
+    H = Mat([D["H_x"], D["H_y"], D["H_z"]])
+    return (
+        ("1", "Newton's second law in the body frame", (Eq(D["F_B"], T["1"]),)),
+        ("2", "Resultant force: thrust, drag and weight", (Eq(T["1"], F_sum),)),
+        ("3", "Thrust, sum of kp Omega_i^2 n_i", (Eq(D["F_T_B"], T["3"]),)),
+        ("4", "Linear drag on the air-relative velocity",
+         (Eq(D["F_D_B"], Mat([-kdx * v_rel[0], -kdy * v_rel[1], -kdz * v_rel[2]])),
+          Eq(v_rel, sp.MatAdd(vel, -sp.MatMul(RBI.T, Mat(S.wind))), evaluate=False))),
+        ("5", "Weight in the body frame",
+         (Eq(D["F_G_B"], sp.MatMul(RBI.T, Mat([0, 0, -m * g]))), Eq(D["F_G_B"], T["5"]))),
+        ("6", "Euler's equations of rotation",
+         (Eq(T["6"].applyfunc(lambda e: sp.collect(e, [q * r, p * r, p * q])), M_sum),)),
+        ("7", "Moment of the thrusts, sum of r_i x kp Omega_i^2 n_i", (Eq(D["M_T_B"], T["7"]),)),
+        ("8", "Gyroscopic moment", (Eq(D["M_G_B"], sp.MatAdd(H, tau, evaluate=False)),)),
+        ("9-11", "Moment of changing rotor momentum (constant Omega_i, alpha_i)",
+         tuple(Eq(Hi, 0) for Hi in H)),
+        ("12", "Gyroscopic moment about x_B (-omega x h)", (Eq(D["tau_x"], sp.factor_terms(T["12"])),)),
+        ("13", "Gyroscopic moment about y_B (-omega x h)", (Eq(D["tau_y"], sp.factor_terms(T["13"])),)),
+        ("14", "Gyroscopic moment about z_B (-omega x h)", (Eq(D["tau_z"], sp.factor_terms(T["14"])),)),
+        ("15", "Rotor drag moment, -b sum of Omega_i |Omega_i| n_i", (Eq(D["M_F_B"], T["15"]),)),
+        ("16", "Euler-angle kinematics",
+         (Eq(omega, sp.MatMul(T["16"], Mat(S.state_dot[3:6]), evaluate=False)), Eq(Mat(S.state_dot[3:6]), f[3:6, :]))),
+        ("17", "Inertial position kinematics", (Eq(Mat(S.state_dot[9:12]), sp.MatMul(RBI, vel)),)),
+        ("18", "Body-to-inertial rotation, Z-Y-X Euler angles",
+         (Eq(RBI, sp.MatMul(_rot_z(psi), _rot_y(theta), _rot_x(phi), evaluate=False)), Eq(RBI, T["18"]))),
+    )
+
+
+def equations(fmt: Format | str = Format.LATEX) -> list[tuple[str, str, str]]:
+    """The seed's equations 1–18 as implemented, rendered for display.
+
+    Parameters
+    ----------
+    fmt : {"latex", "text"}
+        LaTeX (``sympy.latex``) or Unicode text (``sympy.pretty``).
+
+    Returns
+    -------
+    list of (label, title, rendered)
+        One entry per seed equation, labelled like the seed: ``"1"`` … ``"8"``, ``"9-11"``,
+        ``"12"`` … ``"18"``. An entry with several relations (e.g. eq. 16 and its solution for the
+        Euler rates) joins them with ``,\\qquad`` (LaTeX) or blank lines (text).
+    """
+    fmt = Format(fmt)
+    return [(label, title, _render(chains, fmt)) for label, title, chains in _equation_objects()]
+
+
+def hover_linear_model_text(fmt: Format | str = Format.LATEX) -> str:
+    """:func:`hover_linear_model` rendered: ``Ω_h``, then ``A``, ``B`` (full state) and
+    ``A_seed``, ``B_seed`` (seed state of eq. 19), as LaTeX or Unicode text (see :func:`equations`)."""
+    fmt = Format(fmt)
+    H = hover_linear_model()
+    names = sp.symbols("A B A_seed B_seed")
+    chains = [sp.Eq(sp.Symbol("Omega_h"), H.Omega_hover)]
+    chains += [sp.Eq(n, M, evaluate=False) for n, M in zip(names, (H.A, H.B, H.A_seed, H.B_seed))]
+    return _render(chains, fmt)
