@@ -56,3 +56,44 @@ def test_python_dash_m_entry_point(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "tiltquad", "params", str(tmp_path / "x.toml")],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+
+
+def test_trim_json(capsys):
+    code, out, _ = run(capsys, "trim", "--attitude-deg", "0,10,0", "--format", "json")
+    d = json.loads(out)
+    assert code == 0 and d["residual"] <= 1e-9 and abs(d["x"]["theta"] - 0.17453292519943295) < 1e-15
+    assert d["u"]["Omega1"] > 0 > d["u"]["Omega2"]
+
+
+def test_linearize_formats(capsys, tmp_path):
+    code, out, _ = run(capsys, "linearize", "--states", "seed", "--format", "table")
+    assert code == 0 and "A =" in out and "alpha4" in out and "zE" in out
+    code, out, _ = run(capsys, "linearize", "--format", "json")
+    d = json.loads(out)
+    assert d["state_names"] == list(tq.SEED_STATE_NAMES) and len(d["B"][0]) == 8
+    code, _, err = run(capsys, "linearize", "--states", "full", "--attitude-deg", "0,10,0",
+                       "--format", "mat", "-o", str(tmp_path / "a.mat"))
+    assert code == 0 and (tmp_path / "a.mat").stat().st_size > 0
+    code, out, _ = run(capsys, "linearize", "--symbolic", "--format", "text")
+    assert code == 0 and "k_p" in out or "kₚ" in out
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["trim", "--attitude-deg", "0,100"], "--attitude-deg '0,100': expected three finite numbers"),
+    (["trim", "--attitude-deg", "0,89.9,0"], "alpha_max"),
+    (["trim", "--objective", "fastest"], "'fastest' is not one of"),
+    (["linearize", "--attitude-deg", "0,10,0"], "use states='full'"),
+    (["linearize", "--format", "mat"], "give -o FILE"),
+    (["analyze", "--outputs", "xE,nope"], "'nope' is not a state"),
+])
+def test_point_errors_one_line(capsys, args, fragment):
+    code, _, err = run(capsys, *args)
+    assert code == 2 and err.count("\n") == 1 and fragment in err, err
+
+
+def test_analyze_table_and_json(capsys):
+    code, out, _ = run(capsys, "analyze")
+    assert code == 0 and "tilts" in out and "w, zE" in out
+    code, out, _ = run(capsys, "analyze", "--format", "json", "--states", "full")
+    d = json.loads(out)
+    assert d["controllability"]["tilts"]["rank"] == 8

@@ -1,17 +1,23 @@
 """tiltquad: model, trim, exact linearization, control design and simulation of a quadcopter
 whose four rotors tilt along their arms (8 inputs: 4 signed rotor speeds, 4 tilt angles).
 
-Nothing runs at import beyond defining names. Typical use::
+Nothing runs at import beyond defining names; SymPy loads only when ``tiltquad.symbolic`` (or
+``linearize``) is first used. Typical use::
 
     import tiltquad as tq
     P = tq.VehicleParams.default()
-    xdot = tq.dynamics(x, u, P)
+    op = tq.trim(P, attitude=(0.0, 0.17, 0.0))
+    lin = tq.linearize(P, op, states="full")
+    print(tq.analyze(lin).controllability["tilts"])
 """
 
-from .errors import LinearizationError, ParamsError, TiltquadError, TrimError
+from .analysis import Analysis, analyze
+from .errors import InputError, LinearizationError, ParamsError, TiltquadError, TrimError, TrimInputError
+from .linearize import Layout, LinearModel, linearize
 from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
 from .state import INPUT_NAMES, SEED_STATE_NAMES, STATE_NAMES
+from .trim import Objective, OperatingPoint, TrimStatus, hover, trim
 
 __version__ = "0.1.0"
 
@@ -19,5 +25,17 @@ __all__ = [
     "VehicleParams", "load_params",
     "STATE_NAMES", "SEED_STATE_NAMES", "INPUT_NAMES",
     "dynamics", "body_wrench", "rotation_matrix",
-    "TiltquadError", "ParamsError", "TrimError", "LinearizationError",
+    "trim", "hover", "OperatingPoint", "Objective", "TrimStatus",
+    "linearize", "LinearModel", "Layout",
+    "analyze", "Analysis",
+    "TiltquadError", "InputError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
 ]
+
+
+def __getattr__(name: str):
+    # `tq.symbolic` without importing SymPy at `import tiltquad`.
+    if name == "symbolic":
+        import importlib
+
+        return importlib.import_module(".symbolic", __name__)
+    raise AttributeError(f"module 'tiltquad' has no attribute {name!r}")

@@ -33,6 +33,15 @@ def matrix(M: np.ndarray, row_names: Sequence[str], col_names: Sequence[str], *,
     return "\n".join(lines)
 
 
+def complex_str(z, digits: int = 4) -> str:
+    """A real or complex number, compactly ('-0.3676', '0', '1.2±3.4j' style without the pair)."""
+    z = complex(z)
+    re = 0.0 if abs(z.real) < 1e-14 else z.real
+    if abs(z.imag) < 1e-14:
+        return f"{re:.{digits}g}"
+    return f"{re:.{digits}g}{z.imag:+.{digits}g}j"
+
+
 def to_json(data: object) -> str:
     """JSON with numpy arrays as (nested) lists and numpy scalars as Python numbers."""
     return json.dumps(data, indent=2, default=_default, allow_nan=False)

@@ -5,11 +5,13 @@ Every error the user can cause ends in one line on stderr and exit code 2, witho
 
 from __future__ import annotations
 
+import math
 import sys
 
 import click
 
 from . import _format
+from ._io import atomic_write_bytes, atomic_write_text
 from .errors import TiltquadError
 from .params import PARAM_DESCRIPTIONS, PARAM_UNITS, VehicleParams, load_params
 
@@ -24,6 +26,51 @@ def _params(path: str | None) -> VehicleParams:
 
 params_option = click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
                              help="Vehicle TOML file (default: the hummingbird-tilt preset).")
+
+
+def _triple(text: str, flag: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise _Fail(f"{flag} {text!r}: expected three finite numbers separated by commas")
+    return values  # type: ignore[return-value]
+
+
+def point_options(f):
+    """--params, --attitude-deg, --velocity and --objective: an operating point."""
+    from .trim import Objective
+
+    f = click.option("--objective", type=click.Choice([o.value for o in Objective]), default=Objective.MIN_THRUST.value,
+                     show_default=True, help="How to choose among the redundant trim solutions.")(f)
+    f = click.option("--velocity", default="0,0,0", show_default=True, metavar="VX,VY,VZ",
+                     help="Inertial velocity, m/s.")(f)
+    f = click.option("--attitude-deg", default="0,0,0", show_default=True, metavar="PHI,THETA,PSI",
+                     help="Roll, pitch, yaw in degrees.")(f)
+    return params_option(f)
+
+
+def _operating_point(params_file, attitude_deg, velocity, objective):
+    from .trim import trim
+
+    P = _params(params_file)
+    att = tuple(math.radians(a) for a in _triple(attitude_deg, "--attitude-deg"))
+    vel = _triple(velocity, "--velocity")
+    return P, trim(P, attitude=att, velocity=vel, objective=objective)
+
+
+def _emit(text: str | bytes, output: str | None) -> None:
+    """Print, or write to OUTPUT atomically and say where."""
+    if output is None:
+        click.echo(text)
+        return
+    if isinstance(text, str):
+        atomic_write_text(output, text + "\n")
+    else:
+        atomic_write_bytes(output, text)
+    click.echo(f"wrote {output}", err=True)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -71,15 +118,126 @@ def render_equations(fmt: str) -> str:
 @cli.command("demo")
 @params_option
 def demo_cmd(params_file: str | None) -> None:
-    """The main job on the default vehicle: parameters, hover point, equations."""
+    """The main job on the default vehicle: parameters, equations, trim, linear model, analysis."""
+    from .analysis import analyze
+    from .linearize import linearize
+    from .trim import hover
+
     P = _params(params_file)
     click.echo("== Vehicle parameters (SI) ==")
     click.echo(render_params(P, "table"))
-    click.echo("\n== Hover operating point (closed form) ==")
-    w = P.hover_speed
-    click.echo(f"Omega = [{w:.6g}, {-w:.6g}, {w:.6g}, {-w:.6g}] rad/s, alpha = 0, at rest, level")
     click.echo("\n== Model equations as implemented (docs/model.md has the errata) ==")
     click.echo(render_equations("text"))
+    op = hover(P)
+    click.echo("\n== Level hover operating point (closed form) ==")
+    click.echo(render_op(op, "table"))
+    lin = linearize(P, op, states="seed")
+    click.echo("\n== Linear model at hover, seed states (eq. 19) and inputs (eq. 20) ==")
+    click.echo(render_linear(lin, "table"))
+    click.echo("\n== Controllability and observability ==")
+    click.echo(render_analysis(analyze(lin), "table"))
+
+
+@cli.command("trim")
+@point_options
+@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
+def trim_cmd(params_file, attitude_deg, velocity, objective, fmt) -> None:
+    """Find the operating point for an attitude and an inertial velocity."""
+    _, op = _operating_point(params_file, attitude_deg, velocity, objective)
+    click.echo(render_op(op, fmt))
+
+
+def render_op(op, fmt: str) -> str:
+    from .state import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
+
+    if fmt == "json":
+        return _format.to_json(op.to_dict())
+    rows = [(n, v, unit) for n, v, unit in zip(STATE_NAMES, op.x, STATE_UNITS)]
+    rows += [(n, v, unit) for n, v, unit in zip(INPUT_NAMES, op.u, INPUT_UNITS)]
+    deg = [(f"{n} [deg]", math.degrees(v), "deg") for n, v in zip(("phi", "theta", "psi"), op.x[3:6])]
+    deg += [(f"{n} [deg]", math.degrees(v), "deg") for n, v in zip(INPUT_NAMES[4:], op.u[4:])]
+    head = (f"status: {op.status}  ({op.message})\nobjective: {op.objective} = {op.objective_value:.6g}"
+            f"\nlargest residual |f(x,u) - xdot_required|: {op.residual:.3g}")
+    return head + "\n" + _format.table(rows + deg, header=("name", "value", "unit"))
+
+
+@cli.command("linearize")
+@point_options
+@click.option("--states", type=click.Choice(["seed", "full"]), default="seed", show_default=True)
+@click.option("--format", "fmt", type=click.Choice(["table", "json", "latex", "mat", "text"]), default="table",
+              show_default=True, help="'mat' needs -o; 'text' only with --symbolic.")
+@click.option("--symbolic", is_flag=True, help="Print the level-hover A and B in terms of the parameters.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, help="Write to this file.")
+def linearize_cmd(params_file, attitude_deg, velocity, objective, states, fmt, symbolic, output) -> None:
+    """Exact linear model (A, B) at an operating point."""
+    if symbolic:
+        from . import symbolic as sym
+
+        if fmt not in ("latex", "text"):
+            raise _Fail(f"--format {fmt!r} with --symbolic: expected 'latex' or 'text'")
+        _emit(sym.hover_linear_model_text(fmt), output)
+        return
+    from .linearize import linearize
+
+    P, op = _operating_point(params_file, attitude_deg, velocity, objective)
+    lin = linearize(P, op, states=states)
+    if fmt == "mat":
+        if output is None:
+            raise _Fail("--format mat writes a binary file: give -o FILE")
+        lin.save_mat(output)
+        click.echo(f"wrote {output}", err=True)
+        return
+    _emit(render_linear(lin, fmt), output)
+
+
+def render_linear(lin, fmt: str) -> str:
+    if fmt == "json":
+        return lin.to_json()
+    if fmt == "latex":
+        return lin.to_latex()
+    if fmt == "text":
+        raise _Fail("--format text is only for --symbolic; use table")
+    x0 = ", ".join(f"{n}={v:.6g}" for n, v in zip(lin.state_names, lin.x0))
+    u0 = ", ".join(f"{n}={v:.6g}" for n, v in zip(lin.input_names, lin.u0))
+    return (f"linear model ({lin.states.value} states) about\n  x0: {x0}\n  u0: {u0}\n\nA =\n"
+            + _format.matrix(lin.A, lin.state_names, lin.state_names)
+            + "\n\nB =\n" + _format.matrix(lin.B, lin.state_names, lin.input_names))
+
+
+@cli.command("analyze")
+@point_options
+@click.option("--states", type=click.Choice(["seed", "full"]), default="seed", show_default=True)
+@click.option("--outputs", default=None, metavar="NAMES",
+              help="Comma-separated measured states for observability (default: position and attitude).")
+@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
+def analyze_cmd(params_file, attitude_deg, velocity, objective, states, outputs, fmt) -> None:
+    """Eigenvalues, controllability per input group, observability."""
+    from .analysis import analyze
+    from .linearize import linearize
+
+    P, op = _operating_point(params_file, attitude_deg, velocity, objective)
+    lin = linearize(P, op, states=states)
+    outs = None if outputs is None else tuple(o.strip() for o in outputs.split(","))
+    click.echo(render_analysis(analyze(lin, outputs=outs), fmt))
+
+
+def render_analysis(an, fmt: str) -> str:
+    if fmt == "json":
+        return _format.to_json(an.to_dict())
+    eig = ", ".join(_format.complex_str(z) for z in an.eigenvalues)
+    rows = []
+    for c in an.controllability.values():
+        modes = ", ".join(_format.complex_str(z) for z in c.uncontrollable_modes) or "-"
+        states = ", ".join(c.uncontrollable_states) or "-"
+        rows.append((c.group, f"{c.rank}/{c.n}", "yes" if c.controllable else "no", f"{c.condition_number:.3g}",
+                     modes, states))
+    o = an.observability
+    obs = (f"observability from ({', '.join(o.outputs)}): rank {o.rank}/{o.n}, "
+           f"{'observable' if o.observable else 'unobservable: ' + ', '.join(o.unobservable_states)}")
+    return (f"eigenvalues of A: {eig}\n\n"
+            + _format.table(rows, header=("inputs", "rank", "controllable", "cond", "uncontrollable modes (PBH)",
+                                          "uncontrollable states"))
+            + f"\n(rank tolerance: max(shape) * eps * sigma_max of the Kalman matrix)\n{obs}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,5 +19,13 @@ class TrimError(TiltquadError):
     """No operating point satisfies the request within the vehicle's actuator limits."""
 
 
+class InputError(TiltquadError, ValueError):
+    """An argument is malformed or out of range (a name, a shape, an option)."""
+
+
+class TrimInputError(InputError):
+    """A trim request is malformed: bad attitude, velocity or objective."""
+
+
 class LinearizationError(TiltquadError):
     """The requested linear model cannot be formed at this operating point."""

@@ -300,13 +300,47 @@ def dynamics_function():
     return dynamics
 
 
+def compile_jacobians(f, x, u, args=()):
+    """Differentiate ``f(x, u, *args)`` exactly and compile the Jacobians for one point.
+
+    The non-zero entries of ``∂f/∂x`` and ``∂f/∂u`` go through ``sympy.lambdify(modules="math",
+    cse=True)``, which unpacks the point into Python floats once and returns the entries as a
+    flat tuple: no per-entry numpy overhead. :func:`jacobian_function` is this applied to
+    :func:`jacobians`; any other system (a test's hand-built linear one) goes the same way.
+
+    Parameters
+    ----------
+    f : sympy Matrix (n, 1), or a pair ``(A, B)`` of already differentiated matrices
+    x, u : sequences of n and m symbols
+    args : sequence of symbol groups passed after ``x`` and ``u``
+
+    Returns
+    -------
+    callable
+        ``jac(x, u, *args) -> (A (n, n), B (n, m))``, float64, each argument a flat sequence.
+    """
+    if isinstance(f, tuple):
+        A, B = f
+    else:
+        f = sp.Matrix(f)
+        A, B = f.jacobian(list(x)), f.jacobian(list(u))
+    n, m = len(x), len(u)
+    entries = list(A) + list(B)  # row-major A, then row-major B
+    index = np.array([k for k, e in enumerate(entries) if e != 0], dtype=np.intp)
+    g = sp.lambdify((list(x), list(u), *args), [entries[k] for k in index], modules="math", cse=True)
+
+    def jac(xv, uv, *argv) -> tuple[np.ndarray, np.ndarray]:
+        out = np.zeros(n * n + n * m)
+        if index.size:
+            out[index] = g(xv, uv, *argv)
+        return out[: n * n].reshape(n, n), out[n * n:].reshape(n, m)
+
+    return jac
+
+
 @functools.lru_cache(maxsize=None)
 def jacobian_function():
-    """Compile :func:`jacobians` to a fast evaluator for one point (plain Python ``math``).
-
-    The non-zero entries of ``A`` and ``B`` go through ``sympy.lambdify(modules="math",
-    cse=True)``, which unpacks the point into Python floats once and returns the entries as a
-    flat tuple: no per-entry numpy overhead (about 10 µs a call).
+    """Compile :func:`jacobians` to a fast evaluator for one point (see :func:`compile_jacobians`).
 
     Returns
     -------
@@ -316,11 +350,7 @@ def jacobian_function():
         of :func:`tiltquad.model.dynamics` at that point.
     """
     S = symbols()
-    A, B = jacobians()
-    entries = list(A) + list(B)  # row-major A, then row-major B
-    index = np.array([k for k, e in enumerate(entries) if e != 0])
-    f = sp.lambdify((S.state, S.inputs, S.params, S.wind), [entries[k] for k in index],
-                    modules="math", cse=True)
+    core = compile_jacobians(jacobians(), S.state, S.inputs, (S.params, S.wind))
     still_air = (0.0, 0.0, 0.0)
 
     def jac(x, u, params: VehicleParams, wind=None) -> tuple[np.ndarray, np.ndarray]:
@@ -334,9 +364,7 @@ def jacobian_function():
             if w.shape != (3,):
                 raise ValueError(f"wind must have shape (3,), got {w.shape}")
             w = w.tolist()
-        out = np.zeros(240)
-        out[index] = f(x.tolist(), u.tolist(), _get_params(params), w)
-        return out[:144].reshape(12, 12), out[144:].reshape(12, 8)
+        return core(x.tolist(), u.tolist(), _get_params(params), w)
 
     return jac
 

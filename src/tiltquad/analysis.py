@@ -1,0 +1,195 @@
+"""Structural analysis of a :class:`~tiltquad.linearize.LinearModel`: eigenvalues, controllability
+per input group, observability for chosen outputs.
+
+Numerical rank: a matrix ``M`` has rank ``#{σ_i > tol}`` with ``tol = max(M.shape) · ε · σ_max``
+(ε the float64 machine epsilon), numpy's default, stated in every result. Two tests are given:
+
+* the Kalman rank of ``[B, AB, …, A^{n-1}B]`` (and its condition number ``σ_1/σ_n``, infinite when
+  rank-deficient; it depends on the units of the states, here SI);
+* the PBH test per distinct eigenvalue λ: the mode is uncontrollable iff
+  ``rank [λI - A, B] < n``; here the tolerance is ``√ε · max(1, σ_max)``, because a defective
+  eigenvalue (a Jordan chain, e.g. the double integrators at hover) is computed only to about
+  ``√ε``, and so is the smallest singular value at it.
+
+The uncontrollable *states* are named from the orthogonal complement of the controllable subspace:
+each state's weight is the squared norm of its unit vector projected onto that complement (1 for a
+state entirely out of reach, 0 for one fully reachable). Observability is the dual (``Aᵀ, Cᵀ``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .linearize import LinearModel
+
+__all__ = ["INPUT_GROUPS", "Controllability", "Observability", "Analysis", "analyze"]
+
+#: Input groups analysed by default: all 8 inputs, the rotor speeds only, the tilts only.
+INPUT_GROUPS: dict[str, tuple[str, ...]] = {
+    "all": ("Omega1", "Omega2", "Omega3", "Omega4", "alpha1", "alpha2", "alpha3", "alpha4"),
+    "speeds": ("Omega1", "Omega2", "Omega3", "Omega4"),
+    "tilts": ("alpha1", "alpha2", "alpha3", "alpha4"),
+}
+
+_WEIGHT_NAMED = 1e-2  # a state is named as (un)reachable when its weight exceeds this
+
+
+@dataclass(frozen=True, kw_only=True)
+class Controllability:
+    """Controllability of ``(A, B[:, inputs])``.
+
+    ``rank`` of the Kalman matrix (of ``n``) at tolerance ``tolerance``; ``condition_number``
+    ``σ_1/σ_n`` of it; ``uncontrollable_modes``: eigenvalues failing the PBH test;
+    ``uncontrollable_states``: ``{state: weight}`` for weights > 0.01 (see module docstring).
+    """
+
+    group: str
+    inputs: tuple[str, ...]
+    n: int
+    rank: int
+    tolerance: float
+    condition_number: float
+    uncontrollable_modes: tuple[complex, ...]
+    uncontrollable_states: dict[str, float]
+
+    @property
+    def controllable(self) -> bool:
+        return self.rank == self.n
+
+    def to_dict(self) -> dict:
+        return {"group": self.group, "inputs": list(self.inputs), "n": self.n, "rank": self.rank,
+                "controllable": self.controllable, "tolerance": self.tolerance,
+                "condition_number": _json_float(self.condition_number),
+                "uncontrollable_modes": [_complex(z) for z in self.uncontrollable_modes],
+                "uncontrollable_states": self.uncontrollable_states}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Observability:
+    """Observability of ``(A, C_outputs)``; fields as in :class:`Controllability`."""
+
+    outputs: tuple[str, ...]
+    n: int
+    rank: int
+    tolerance: float
+    condition_number: float
+    unobservable_modes: tuple[complex, ...]
+    unobservable_states: dict[str, float]
+
+    @property
+    def observable(self) -> bool:
+        return self.rank == self.n
+
+    def to_dict(self) -> dict:
+        return {"outputs": list(self.outputs), "n": self.n, "rank": self.rank,
+                "observable": self.observable, "tolerance": self.tolerance,
+                "condition_number": _json_float(self.condition_number),
+                "unobservable_modes": [_complex(z) for z in self.unobservable_modes],
+                "unobservable_states": self.unobservable_states}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Analysis:
+    """Eigenvalues of ``A``, controllability per input group, observability of the outputs."""
+
+    state_names: tuple[str, ...]
+    eigenvalues: np.ndarray
+    controllability: dict[str, Controllability]
+    observability: Observability
+
+    def to_dict(self) -> dict:
+        return {"state_names": list(self.state_names),
+                "eigenvalues": [_complex(z) for z in self.eigenvalues],
+                "controllability": {k: v.to_dict() for k, v in self.controllability.items()},
+                "observability": self.observability.to_dict()}
+
+
+def analyze(lin: LinearModel, *, groups: dict[str, tuple[str, ...]] | None = None,
+            outputs: tuple[str, ...] | None = None) -> Analysis:
+    """Analyse a linear model.
+
+    Parameters
+    ----------
+    lin : LinearModel
+    groups : dict of name -> input names, optional
+        Input groups to test (default :data:`INPUT_GROUPS`).
+    outputs : tuple of state names, optional
+        Measured states for the observability test (default: position and attitude, i.e.
+        ``xE yE zE φ θ`` and ``ψ`` when the model has it).
+    """
+    groups = INPUT_GROUPS if groups is None else groups
+    names = lin.state_names
+    if outputs is None:
+        outputs = tuple(n for n in ("phi", "theta", "psi", "xE", "yE", "zE") if n in names)
+    for o in outputs:
+        if o not in names:
+            raise InputError(f"output {o!r} is not a state of this model ({', '.join(names)})")
+    eig = np.linalg.eigvals(lin.A)
+    ctrb = {}
+    for group, inputs in groups.items():
+        unknown = [i for i in inputs if i not in lin.input_names]
+        if unknown:
+            raise InputError(f"input group {group!r}: unknown input {unknown[0]!r}")
+        B = lin.B[:, [lin.input_names.index(i) for i in inputs]]
+        rank, tol, cond, weights = _reach(lin.A, B)
+        ctrb[group] = Controllability(
+            group=group, inputs=tuple(inputs), n=len(names), rank=rank, tolerance=tol,
+            condition_number=cond, uncontrollable_modes=_pbh(lin.A, B, eig),
+            uncontrollable_states=_named(names, weights))
+    C = np.eye(len(names))[[names.index(o) for o in outputs]]
+    rank, tol, cond, weights = _reach(lin.A.T, C.T)
+    obs = Observability(outputs=tuple(outputs), n=len(names), rank=rank, tolerance=tol, condition_number=cond,
+                        unobservable_modes=_pbh(lin.A.T, C.T, eig), unobservable_states=_named(names, weights))
+    return Analysis(state_names=names, eigenvalues=eig, controllability=ctrb, observability=obs)
+
+
+def _reach(A: np.ndarray, B: np.ndarray) -> tuple[int, float, float, np.ndarray]:
+    """Kalman rank, tolerance, condition number, and per-state weight outside the reachable space."""
+    n = A.shape[0]
+    blocks = [B]
+    for _ in range(n - 1):
+        blocks.append(A @ blocks[-1])
+    K = np.hstack(blocks)
+    U, s, _ = np.linalg.svd(K)
+    tol = max(K.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
+    rank = int(np.sum(s > tol))
+    cond = float(s[0] / s[n - 1]) if rank == n else float("inf")
+    complement = U[:, rank:]
+    return rank, float(tol), cond, np.sum(complement**2, axis=1)
+
+
+def _pbh(A: np.ndarray, B: np.ndarray, eig: np.ndarray) -> tuple[complex, ...]:
+    """Distinct eigenvalues λ of A with rank [λI - A, B] < n."""
+    n = A.shape[0]
+    failing: list[complex] = []
+    for lam in _distinct(eig):
+        M = np.hstack([lam * np.eye(n) - A, B])
+        s = np.linalg.svd(M, compute_uv=False)
+        tol = np.sqrt(np.finfo(float).eps) * max(s[0], 1.0)
+        if np.sum(s > tol) < n:
+            failing.append(complex(lam))
+    return tuple(failing)
+
+
+def _distinct(eig: np.ndarray, rtol: float = 1e-6) -> list[complex]:
+    out: list[complex] = []
+    for z in sorted(eig, key=lambda z: (z.real, z.imag)):
+        if not any(abs(z - w) <= rtol * max(1.0, abs(w)) for w in out):
+            out.append(complex(z))
+    return out
+
+
+def _named(names, weights) -> dict[str, float]:
+    return {n: round(float(w), 6) for n, w in zip(names, weights) if w > _WEIGHT_NAMED}
+
+
+def _complex(z) -> list[float] | float:
+    z = complex(z)
+    return z.real if z.imag == 0 else [z.real, z.imag]
+
+
+def _json_float(v: float):
+    return v if np.isfinite(v) else None

@@ -1,0 +1,204 @@
+"""Exact linearization at an operating point: :func:`linearize` and :class:`LinearModel`.
+
+Why symbolic Jacobians: the model is small and smooth, so SymPy differentiates the vector
+derivation of :mod:`tiltquad.symbolic` once, common subexpressions are eliminated, and the
+result is compiled to plain Python arithmetic on floats (a few thousand operations). That is exact
+to rounding — no step size, unlike python-control's finite-difference ``linearize`` — needs no
+extra dependency (automatic differentiation would add JAX or similar), and the same expressions
+print as the symbolic hover model. The derivation is cached, so only the first call in a process
+pays for it (see ``bench/``).
+
+The linear model is ``δẋ = A δx + B δu``, ``y = C δx + D δu`` about ``(x0, u0)``, with ``C = I``
+(every state is an output) and ``D = 0``. States, inputs and outputs are named (SI units).
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._io import atomic_write_bytes, atomic_write_text
+from .errors import LinearizationError
+from .params import VehicleParams
+from .state import INPUT_NAMES, SEED_INDEX, SEED_STATE_NAMES, STATE_NAMES
+from .trim import OperatingPoint
+
+__all__ = ["Layout", "LinearModel", "linearize"]
+
+# |entry| above which a dropped (r, ψ) column counts as coupling into the seed states.
+_COUPLING_TOL = 1e-12
+
+
+class Layout(str, enum.Enum):
+    """State layout of a linear model."""
+
+    SEED = "seed"  #: the 10 states of eq. 19, ``p q φ θ u v w xE yE zE``
+    FULL = "full"  #: all 12 states, ``p q r φ θ ψ u v w xE yE zE``
+
+
+def _frozen(a) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinearModel:
+    """A named continuous-time linear state-space model ``δẋ = A δx + B δu``, ``y = C δx + D δu``.
+
+    Attributes
+    ----------
+    A : (n, n) array, B : (n, 8) array, C : (p, n) array, D : (p, 8) array
+        SI units: derivatives of the state rates with respect to states and inputs.
+    state_names, input_names, output_names : tuple of str
+    x0 : (n,) array, u0 : (8,) array
+        The operating point in this model's layout (``x0`` in the seed or full order).
+    states : Layout
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    x0: np.ndarray
+    u0: np.ndarray
+    states: Layout = Layout.FULL
+    metadata: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("A", "B", "C", "D", "x0", "u0"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        object.__setattr__(self, "states", Layout(self.states))
+        n, m, p = len(self.state_names), len(self.input_names), len(self.output_names)
+        want = {"A": (n, n), "B": (n, m), "C": (p, n), "D": (p, m), "x0": (n,), "u0": (m,)}
+        for name, shape in want.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"LinearModel.{name} has shape {getattr(self, name).shape}, expected {shape}")
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"LinearModel.{name} has non-finite entries")
+
+    # ------------------------------------------------------------------ exports
+    def to_statespace(self):
+        """A python-control ``StateSpace`` with the state, input and output names."""
+        import control
+
+        return control.ss(self.A, self.B, self.C, self.D, states=list(self.state_names),
+                          inputs=list(self.input_names), outputs=list(self.output_names))
+
+    def to_dict(self) -> dict:
+        """JSON-ready dictionary (row-major nested lists, SI units)."""
+        return {
+            "states": self.states.value,
+            "state_names": list(self.state_names), "input_names": list(self.input_names),
+            "output_names": list(self.output_names),
+            "x0": self.x0.tolist(), "u0": self.u0.tolist(),
+            "A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(), "D": self.D.tolist(),
+            "metadata": self.metadata,
+        }
+
+    def to_json(self) -> str:
+        """JSON text; :meth:`from_json` reads it back to an equal model (floats round-trip)."""
+        return json.dumps(self.to_dict(), indent=2, allow_nan=False)
+
+    @classmethod
+    def from_json(cls, text: str) -> "LinearModel":
+        d = json.loads(text)
+        return cls(A=d["A"], B=d["B"], C=d["C"], D=d["D"], state_names=tuple(d["state_names"]),
+                   input_names=tuple(d["input_names"]), output_names=tuple(d["output_names"]),
+                   x0=d["x0"], u0=d["u0"], states=d["states"], metadata=d.get("metadata", {}))
+
+    def save_mat(self, path: str | os.PathLike) -> Path:
+        """Write A, B, C, D, x0, u0 and the names to a MATLAB ``.mat`` file (v5), atomically."""
+        import io
+
+        import scipy.io
+
+        buf = io.BytesIO()
+        scipy.io.savemat(buf, {
+            "A": self.A, "B": self.B, "C": self.C, "D": self.D,
+            "x0": self.x0.reshape(-1, 1), "u0": self.u0.reshape(-1, 1),
+            "state_names": np.array(self.state_names, dtype=object),
+            "input_names": np.array(self.input_names, dtype=object),
+            "output_names": np.array(self.output_names, dtype=object),
+            "states": self.states.value,
+        }, do_compression=False, oned_as="column")
+        return atomic_write_bytes(path, buf.getvalue())
+
+    def save_json(self, path: str | os.PathLike) -> Path:
+        return atomic_write_text(path, self.to_json())
+
+    def to_latex(self, digits: int = 4) -> str:
+        """``A`` and ``B`` as LaTeX ``bmatrix`` environments with the state/input order stated."""
+        def bm(M):
+            rows = [" & ".join("0" if v == 0 else f"{v:.{digits}g}" for v in r) for r in M]
+            return "\\begin{bmatrix}\n" + " \\\\\n".join(rows) + "\n\\end{bmatrix}"
+        xs = ", ".join(_latex_name(n) for n in self.state_names)
+        us = ", ".join(_latex_name(n) for n in self.input_names)
+        return (f"% x = [{xs}]^T, u = [{us}]^T\n"
+                f"A = {bm(self.A)}\n\nB = {bm(self.B)}")
+
+
+_LATEX = {"phi": r"\phi", "theta": r"\theta", "psi": r"\psi", "xE": "x_E", "yE": "y_E", "zE": "z_E"}
+
+
+def _latex_name(name: str) -> str:
+    if name.startswith("Omega") or name.startswith("alpha"):
+        return "\\" + name[:-1] + "_{" + name[-1] + "}"
+    return _LATEX.get(name, name)
+
+
+def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str = Layout.SEED) -> LinearModel:
+    """Exact Jacobians of :func:`tiltquad.dynamics` at an operating point.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    op : OperatingPoint
+        From :func:`tiltquad.trim` (``x`` (12,), ``u`` (8,)).
+    states : {"seed", "full"}
+        ``"seed"``: the 10 states of eq. 19 in that order, valid only where the dropped (r, ψ)
+        subsystem does not feed the other ten states at ``op``; ``"full"``: all 12 states.
+
+    Returns
+    -------
+    LinearModel
+        ``C = I``, ``D = 0``; ``A`` and ``B`` exact to rounding.
+
+    Raises
+    ------
+    LinearizationError
+        For ``states="seed"`` when r or ψ feed the seed states (the message lists the entries).
+    """
+    try:
+        layout = Layout(states)
+    except ValueError:
+        raise LinearizationError(f"states={states!r}: expected one of 'seed', 'full'") from None
+    from . import symbolic  # SymPy loads on first use, not at `import tiltquad`
+
+    A, B = symbolic.jacobian_function()(op.x, op.u, params)
+    meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}
+    if layout is Layout.FULL:
+        return LinearModel(A=A, B=B, C=np.eye(12), D=np.zeros((12, 8)), state_names=STATE_NAMES,
+                           input_names=INPUT_NAMES, output_names=STATE_NAMES, x0=op.x, u0=op.u,
+                           states=layout, metadata=meta)
+    idx = list(SEED_INDEX)
+    coupling = []
+    for j in (2, 5):
+        for i in idx:
+            if abs(A[i, j]) > _COUPLING_TOL * max(1.0, np.abs(A[i]).max()):
+                coupling.append(f"d({STATE_NAMES[i]}_dot)/d({STATE_NAMES[j]}) = {A[i, j]:.4g}")
+    if coupling:
+        raise LinearizationError(
+            "the seed's 10-state model does not hold here: r and psi feed the other states ("
+            + ", ".join(coupling) + "); use states='full'")
+    return LinearModel(A=A[np.ix_(idx, idx)], B=B[idx], C=np.eye(10), D=np.zeros((10, 8)),
+                       state_names=SEED_STATE_NAMES, input_names=INPUT_NAMES,
+                       output_names=SEED_STATE_NAMES, x0=op.x[idx], u0=op.u, states=layout, metadata=meta)

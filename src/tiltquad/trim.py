@@ -1,0 +1,514 @@
+"""Operating points (trim) of the tilt-rotor quadcopter: hover, tilted hover, steady flight.
+
+A trim point holds the body at a constant attitude ``(φ, θ, ψ)`` while it moves at a constant
+inertial velocity ``v_I`` in still air: body rates ``p = q = r = 0``, body velocity
+``[u, v, w] = Rᵀ v_I``, and every derivative of :func:`tiltquad.model.dynamics` is zero except
+the position rates, which equal ``v_I``. The residual of that condition is evaluated on the
+nonlinear model and must be at most :data:`RESIDUAL_TOL` = 1e-9.
+
+Method
+------
+With zero rates the gyroscopic moment vanishes. In the *virtual inputs*
+``X_i = kp Ω_i² sin α_i`` and ``Z_i = kp Ω_i² cos α_i`` (N) the thrust force, thrust moment and
+rotor drag moment ``-b Ω_i|Ω_i| n_i = -(b/kp) s_i (X_i e_radial,i + Z_i e_z)`` (spin signs
+``s = (+1, -1, +1, -1)``) are exactly linear: with ``c = b/kp`` (m),
+
+    F_x = X1 - X3            M_x = l (Z2 - Z4) - c (X1 - X3)
+    F_y = X2 - X4            M_y = l (Z3 - Z1) + c (X2 - X4)
+    F_z = Z1 + Z2 + Z3 + Z4  M_z = -c (Z1 - Z2 + Z3 - Z4)
+
+The required wrench is ``F = -(F_drag + F_gravity)``, ``M = 0``. The 6×8 map has rank 6 for
+``b > 0`` and its structure gives the pseudo-inverse in closed form: the four ``Z_i`` are
+*fixed* by the wrench (a tilt along the arm adds no moment about the CG), and so are the
+differences ``X1 - X3 = F_x`` and ``X2 - X4 = F_y``. The 2-D nullspace is the pair of
+"squeeze" modes ``X1 + X3`` and ``X2 + X4`` (opposite rotors tilting against each other).
+Everything then separates into two independent one-dimensional problems, one per opposite pair
+(1, 3) and (2, 4), in the free variable ``x = X_i`` with ``X_j = x - f``:
+
+* limits per rotor: ``T_i = hypot(X_i, Z_i) <= kp omega_max²`` and
+  ``|α_i| = |atan2(X_i, Z_i)| <= alpha_max``; for fixed ``Z_i`` each is a union of at most two
+  intervals of ``X_i``, so the feasible ``x`` is a union of intervals, computed exactly;
+* ``min-thrust`` minimises ``Σ T_i² = Σ (X_i² + Z_i²)`` (a power proxy): ``x = f/2`` (the
+  least-norm solution), else the nearest feasible point;
+* ``min-tilt`` minimises the largest tilt ``max |α_i|``, pair by pair, ties broken by least
+  thrust: ``X_i ∝ Z_i`` (equal tilts ``atan(|f| / (Z_i + Z_j))``) when both ``Z`` are positive,
+  else a bisection on the tilt bound. Minimax rather than ``Σ α_i²``, which is not convex in
+  ``x``: beyond 37.4° of equal pair tilt (``u atan u > 1/2``, ``u = tan α``) the equal split is
+  a local *maximum* of ``Σ α_i²``, which then tilts one rotor more than its partner, with two
+  mirror optima for a pure pitch. ``Σ X_i²`` would be ``min-thrust`` again (the ``Z_i`` are
+  fixed).
+
+Finally ``Ω_i = s_i sqrt(T_i / kp)``, ``α_i = atan2(X_i, Z_i)``; the map is exact, so the
+residual is rounding only. Should it exceed the tolerance, Newton steps in ``(X, Z)`` with the
+same closed-form pseudo-inverse polish the point, else :class:`~tiltquad.errors.TrimError`.
+Level hover has the closed form ``|Ω_i| = sqrt(m g / (4 kp))``, ``α_i = 0`` (:func:`hover`).
+
+Degenerate cases
+----------------
+* Because the ``Z_i`` are fixed, and ``Z1 - Z3 = c F_y / l``, ``Z2 - Z4 = c F_x / l``, a pair
+  that tilts has ``Z_i = Z_j`` unless the other force component is non-zero too: the two
+  objectives give the same point unless ``F_x ≠ 0`` and ``F_y ≠ 0`` (e.g. roll and pitch).
+* The drag torque of the rotors along their tilted axes is cancelled by that thrust difference
+  of the *other* pair. At large attitudes one
+  ``Z`` becomes negative: that rotor would have to tilt beyond 90°. With ``alpha_max = 90°``
+  this bounds a pure pitch or roll hover at ``tan θ = l / (2c)`` (79.3° for the default
+  vehicle); thrust is not the limit there.
+* ``b = 0``: the yaw equation is void and the nullspace is 3-D; the solver keeps
+  ``Z1 + Z3 = Z2 + Z4`` (the least-norm choice and the limit ``b → 0⁺``).
+* A rotor with zero thrust gets ``Ω = 0`` and ``α = 0``.
+* ``|θ| >= 90°`` is rejected: the Z-Y-X Euler angles are singular there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from .errors import TrimError, TrimInputError
+from .model import dynamics
+from .params import VehicleParams
+from .state import INPUT_NAMES, SPIN_SIGNS, STATE_NAMES
+
+__all__ = ["Objective", "TrimStatus", "OperatingPoint", "TrimInputError", "RESIDUAL_TOL", "trim", "hover"]
+
+#: Largest accepted trim residual, max |ẋ - ẋ_required| over the 12 derivatives (SI units).
+RESIDUAL_TOL = 1e-9
+
+_HALF_PI = 0.5 * math.pi
+# Opposite rotor pairs (0-based): rotors 1 and 3 tilt along x_B, rotors 2 and 4 along y_B.
+_PAIRS = ((0, 2), (1, 3))
+
+
+class Objective(StrEnum):
+    """What :func:`trim` minimises over the 2-D family of inputs that hold the trim point."""
+
+    #: ``Σ T_i² = Σ (kp Ω_i²)²``, N²: a power proxy; the least-norm solution when no limit binds.
+    MIN_THRUST = "min-thrust"
+    #: ``max |α_i|``, rad, per opposite pair; ties broken by least ``Σ T_i²``.
+    MIN_TILT = "min-tilt"
+
+    @classmethod
+    def _missing_(cls, value: object) -> "Objective":
+        choices = ", ".join(repr(m.value) for m in cls)
+        raise TrimInputError(f"unknown trim objective {value!r}; choices: {choices}")
+
+
+class TrimStatus(StrEnum):
+    """How a trim point was reached (failure raises :class:`~tiltquad.errors.TrimError`)."""
+
+    #: The objective's unconstrained optimum, inside every actuator limit.
+    CONVERGED = "converged"
+    #: Optimal under the actuator limits, with at least one limit active.
+    AT_LIMIT = "converged at an actuator limit"
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class OperatingPoint:
+    """A trim point of the full 12-state model, validated at construction.
+
+    Attributes
+    ----------
+    x : ndarray (12,)
+        State ``p q r φ θ ψ u v w xE yE zE`` (rad/s, rad, m/s, m); read-only copy.
+    u : ndarray (8,)
+        Input ``Ω1..Ω4`` (signed, rad/s), ``α1..α4`` (rad); read-only copy.
+    residual : float
+        ``max |dynamics(x, u) - ẋ_required|`` on the nonlinear model (mixed SI units).
+    objective : Objective
+    objective_value : float
+        ``Σ T_i²`` in N² for ``min-thrust``, ``max |α_i|`` in rad for ``min-tilt``.
+    status : TrimStatus
+    message : str
+        One human-readable line: method and active limits.
+    attitude : tuple of 3 float
+        Requested ``(φ, θ, ψ)``, rad.
+    velocity : tuple of 3 float
+        Requested inertial velocity, m/s (equal to the position rates at the point).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    residual: float
+    objective: Objective
+    objective_value: float
+    status: TrimStatus
+    message: str
+    attitude: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        for name, size in (("x", 12), ("u", 8)):
+            a = np.array(getattr(self, name), dtype=np.float64)  # always a copy
+            if a.shape != (size,):
+                raise ValueError(f"OperatingPoint.{name} must have shape ({size},), got {a.shape}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"OperatingPoint.{name} must be finite, got {a.tolist()}")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        for name in ("residual", "objective_value"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                raise ValueError(f"OperatingPoint.{name} must be finite, got {v!r}")
+            object.__setattr__(self, name, v)
+        if self.residual < 0.0:
+            raise ValueError(f"OperatingPoint.residual must be >= 0, got {self.residual!r}")
+        object.__setattr__(self, "objective", Objective(self.objective))
+        object.__setattr__(self, "status", TrimStatus(self.status))
+        object.__setattr__(self, "message", str(self.message))
+        object.__setattr__(self, "attitude", _vec3(self.attitude, "attitude"))
+        object.__setattr__(self, "velocity", _vec3(self.velocity, "velocity"))
+
+    @property
+    def Omega(self) -> np.ndarray:
+        """Signed rotor speeds ``Ω1..Ω4``, rad/s, shape (4,) (read-only view)."""
+        return self.u[0:4]
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """Tilts ``α1..α4``, rad, shape (4,) (read-only view)."""
+        return self.u[4:8]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain, JSON-ready data in SI units, every vector with its names."""
+        return {
+            "x": dict(zip(STATE_NAMES, self.x.tolist())),
+            "u": dict(zip(INPUT_NAMES, self.u.tolist())),
+            "residual": self.residual,
+            "objective": self.objective.value,
+            "objective_value": self.objective_value,
+            "status": self.status.value,
+            "message": self.message,
+            "attitude": dict(zip(("phi", "theta", "psi"), self.attitude)),
+            "velocity": dict(zip(("vx", "vy", "vz"), self.velocity)),
+        }
+
+
+# ---------------------------------------------------------------------------------- public API
+def hover(params: VehicleParams) -> OperatingPoint:
+    """Level hover in closed form: ``Ω = sqrt(m g / (4 kp)) (+1, -1, +1, -1)`` rad/s, ``α = 0``.
+
+    Parameters
+    ----------
+    params : VehicleParams
+
+    Returns
+    -------
+    OperatingPoint
+        At ``x = 0`` with objective ``min-thrust`` (value ``(m g)² / 4``, N²).
+
+    Raises
+    ------
+    TrimError
+        If ``sqrt(m g / (4 kp)) > omega_max``.
+    """
+    return _hover(params, Objective.MIN_THRUST)
+
+
+def trim(
+    params: VehicleParams,
+    *,
+    attitude: Sequence[float] = (0.0, 0.0, 0.0),
+    velocity: Sequence[float] = (0.0, 0.0, 0.0),
+    objective: Objective | str = Objective.MIN_THRUST,
+) -> OperatingPoint:
+    """Operating point holding a constant attitude and inertial velocity (still air).
+
+    Parameters
+    ----------
+    params : VehicleParams
+    attitude : 3 floats
+        Z-Y-X Euler angles ``(φ, θ, ψ)``, rad, with ``|θ| < π/2``.
+    velocity : 3 floats
+        Inertial velocity ``v_I``, m/s (z up).
+    objective : Objective or str
+        ``"min-thrust"`` (default) or ``"min-tilt"``; see :class:`Objective`.
+
+    Returns
+    -------
+    OperatingPoint
+        ``x = [0, 0, 0, φ, θ, ψ, Rᵀ v_I, 0, 0, 0]`` and the optimal ``u``; every derivative of
+        the 12-state model is zero except the position rates, which equal ``v_I``, to
+        :data:`RESIDUAL_TOL`.
+
+    Raises
+    ------
+    TrimInputError
+        Malformed attitude or velocity, ``|θ| >= 90°``, or an unknown objective.
+    TrimError
+        No input within ``alpha_max`` and ``omega_max`` holds the point; the one-line message
+        names the binding limit, the required value and the limit. Also if the residual cannot
+        be brought below :data:`RESIDUAL_TOL`.
+    """
+    objective = Objective(objective)
+    att = _vec3(attitude, "attitude", error=TrimInputError)
+    vel = _vec3(velocity, "velocity", error=TrimInputError)
+    phi, theta, psi = att
+    if not abs(theta) < _HALF_PI:
+        raise TrimInputError(
+            f"attitude theta = {math.degrees(theta):.4g} deg: |theta| must be < 90 deg "
+            "(the Z-Y-X Euler angles are singular there)"
+        )
+    if phi == 0.0 and theta == 0.0 and vel == (0.0, 0.0, 0.0):
+        return _hover(params, objective, psi=psi)
+    return _trim_general(params, att, vel, objective)
+
+
+# ---------------------------------------------------------------------------------- internals
+def _trim_general(P: VehicleParams, att, vel, objective: Objective) -> OperatingPoint:
+    """:func:`trim` for validated inputs, without the level-hover shortcut."""
+    phi, theta, psi = att
+    sp, cp = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    ss, cs = math.sin(psi), math.cos(psi)
+    # Body velocity Rᵀ v_I with R = Rz(ψ) Ry(θ) Rx(φ), the rows written as in model.rotation_matrix.
+    R = ((cs * ct, cs * st * sp - ss * cp, cs * st * cp + ss * sp),
+         (ss * ct, ss * st * sp + cs * cp, ss * st * cp - cs * sp),
+         (-st, ct * sp, ct * cp))
+    vb = tuple(R[0][k] * vel[0] + R[1][k] * vel[1] + R[2][k] * vel[2] for k in range(3))
+    # Required thrust force = -(drag + weight), body frame, N (model.drag_force, gravity_force).
+    mg = P.m * P.g
+    f = (P.kdx * vb[0] - mg * st, P.kdy * vb[1] + mg * sp * ct, P.kdz * vb[2] + mg * cp * ct)
+    c = P.b / P.kp
+    X, Z = _least_norm(f, (0.0, 0.0, 0.0), c, P.l)
+
+    Tmax = P.kp * P.omega_max**2
+    feasible = [_pair_set(f[i], Z[i], Z[j], P.alpha_max, Tmax) for i, j in _PAIRS]
+    if not (feasible[0] and feasible[1]):
+        failures = [_pair_failure(i, j, f[i], Z[i], Z[j], P, Tmax)
+                    for (i, j), feas in zip(_PAIRS, feasible) if not feas]
+        raise TrimError(f"{_describe(att, vel)}: " + "; ".join(failures))
+
+    X = list(X)
+    for (i, j), feas in zip(_PAIRS, feasible):
+        xi = _solve_pair(feas, f[i], Z[i], Z[j], P.alpha_max, Tmax, objective)
+        X[i], X[j] = xi, xi - f[i]
+    u = _inputs(X, Z, P)
+
+    x = np.array([0.0, 0.0, 0.0, phi, theta, psi, vb[0], vb[1], vb[2], 0.0, 0.0, 0.0])
+    target = np.zeros(12)
+    target[9:12] = vel
+    u, residual, steps = _polish(x, u, target, P)
+    return _result(x, u, residual, objective, steps, att, vel, P)
+
+
+def _vec3(value, name: str, *, error: type[Exception] = ValueError) -> tuple[float, float, float]:
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise error(f"{name} = {value!r}: must be 3 real numbers") from None
+    if len(out) != 3 or not all(map(math.isfinite, out)):
+        raise error(f"{name} = {value!r}: must be 3 finite real numbers")
+    return out  # type: ignore[return-value]
+
+
+def _describe(att, vel) -> str:
+    a = " ".join(f"{n}={math.degrees(v):.1f}" for n, v in zip(("phi", "theta", "psi"), att))
+    s = f"trim at attitude {a} deg"
+    if any(vel):
+        s += f", velocity [{vel[0]:g}, {vel[1]:g}, {vel[2]:g}] m/s"
+    return s
+
+
+def _hover(params: VehicleParams, objective: Objective, psi: float = 0.0) -> OperatingPoint:
+    P = params
+    w = P.hover_speed
+    if w > P.omega_max:
+        raise TrimError(
+            f"level hover needs |Omega| = {w:.1f} rad/s on every rotor but omega_max = "
+            f"{P.omega_max:.1f} rad/s (m g = {P.m * P.g:.4g} N, thrust-to-weight "
+            f"{P.thrust_to_weight:.3g})"
+        )
+    u = np.array([w, -w, w, -w, 0.0, 0.0, 0.0, 0.0])
+    x = np.zeros(12)
+    x[5] = psi
+    residual = float(np.max(np.abs(dynamics(x, u, P))))
+    if residual > RESIDUAL_TOL:  # only for absurd parameter magnitudes
+        raise TrimError(f"level hover residual {residual:.3g} exceeds {RESIDUAL_TOL:g}")
+    T = P.kp * w * w
+    value = 4.0 * T * T if objective is Objective.MIN_THRUST else 0.0
+    return OperatingPoint(
+        x=x, u=u, residual=residual, objective=objective, objective_value=value,
+        status=TrimStatus.CONVERGED, message="level hover, closed form sqrt(m g / (4 kp))",
+        attitude=(0.0, 0.0, psi), velocity=(0.0, 0.0, 0.0),
+    )
+
+
+def _least_norm(F, M, c: float, l: float):
+    """Least-norm ``(X, Z)`` (4-tuples, N) producing body thrust force ``F`` and moment ``M``.
+
+    The closed-form pseudo-inverse of the 6×8 map of the module docstring (``X1 + X3 = 0``,
+    ``X2 + X4 = 0``; for ``c = 0`` also ``Z1 + Z3 = Z2 + Z4``).
+    """
+    fx, fy, fz = F
+    d24 = (M[0] + c * fx) / l          # Z2 - Z4
+    d31 = (M[1] - c * fy) / l          # Z3 - Z1
+    e = -M[2] / c if c > 0.0 else 0.0  # (Z1 + Z3) - (Z2 + Z4)
+    s13, s24 = 0.5 * (fz + e), 0.5 * (fz - e)
+    X = (0.5 * fx, 0.5 * fy, -0.5 * fx, -0.5 * fy)
+    Z = (0.5 * (s13 - d31), 0.5 * (s24 + d24), 0.5 * (s13 + d31), 0.5 * (s24 - d24))
+    return X, Z
+
+
+def _rotor_set(Z: float, A: float, Tm: float) -> list[tuple[float, float]]:
+    """Values of ``X`` with ``hypot(X, Z) <= Tm`` and ``|atan2(X, Z)| <= A``: closed intervals."""
+    if Tm == math.inf:
+        Xt = math.inf
+    else:
+        r = Tm * Tm - Z * Z
+        if r < 0.0:
+            return []
+        Xt = math.sqrt(r)
+    if Z > 0.0:
+        L = Xt if A >= _HALF_PI else min(Z * math.tan(A), Xt)
+        return [(-L, L)]
+    if Z == 0.0:  # |α| = 90° unless X = 0 (then T = 0 and α = 0)
+        return [(-Xt, Xt)] if A >= _HALF_PI else [(0.0, 0.0)]
+    if A <= _HALF_PI:  # Z < 0: the thrust must point below the rotor plane
+        return []
+    L = -Z * math.tan(math.pi - A)  # |α| = π - atan(|X| / |Z|) <= A  <=>  |X| >= L
+    if L > Xt:
+        return []
+    return [(-Xt, Xt)] if L == 0.0 else [(-Xt, -L), (L, Xt)]
+
+
+def _pair_set(f: float, Zi: float, Zj: float, A: float, Tm: float) -> list[tuple[float, float]]:
+    """Feasible ``x = X_i`` of an opposite pair with ``X_i - X_j = f``."""
+    Sj = [(lo + f, hi + f) for lo, hi in _rotor_set(Zj, A, Tm)]
+    out = []
+    for a0, a1 in _rotor_set(Zi, A, Tm):
+        for b0, b1 in Sj:
+            lo, hi = max(a0, b0), min(a1, b1)
+            if lo <= hi:
+                out.append((lo, hi))
+    return out
+
+
+def _nearest(intervals, t: float) -> float:
+    """Point of a non-empty union of intervals nearest to ``t`` (the first one on a tie)."""
+    best = None
+    for lo, hi in intervals:
+        p = min(max(t, lo), hi)
+        if best is None or abs(p - t) < abs(best - t):
+            best = p
+    return best
+
+
+def _contains(intervals, x: float) -> bool:
+    return any(lo <= x <= hi for lo, hi in intervals)
+
+
+def _bisect(feasible: Callable[[float], bool], lo: float, hi: float) -> float:
+    """Smallest value in ``[lo, hi]`` with ``feasible`` true, to rounding; ``feasible(hi)`` holds.
+
+    ``feasible`` is monotone (the limits' sets are nested), so bisection finds the bound.
+    """
+    if feasible(lo):
+        return lo
+    while True:
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            return hi
+        if feasible(mid):
+            hi = mid
+        else:
+            lo = mid
+
+
+def _solve_pair(feas, f, Zi, Zj, A, Tm, objective) -> float:
+    """Optimal ``x = X_i`` (``X_j = x - f``) of a pair whose feasible set ``feas`` is not empty."""
+    if objective is Objective.MIN_THRUST:
+        x = 0.5 * f  # least norm; else the nearest feasible point (the cost is |x - f/2|-monotone)
+        return x if _contains(feas, x) else _nearest(feas, x)
+    if Zi > 0.0 and Zj > 0.0:  # equal tilts atan(|f| / (Zi + Zj)) minimise the larger one
+        x = Zi * f / (Zi + Zj)
+        if _contains(feas, x):
+            return x
+    # Smallest tilt bound that still admits a solution, then the least thrust at that bound.
+    a = _bisect(lambda a: bool(_pair_set(f, Zi, Zj, a, Tm)), 0.0, A)
+    return _nearest(_pair_set(f, Zi, Zj, a, Tm), 0.5 * f)
+
+
+def _pair_failure(i, j, f, Zi, Zj, P: VehicleParams, Tmax: float) -> str:
+    """One clause saying which limit stops the pair (i, j) and by how much."""
+    rotors = f"rotors {i + 1} and {j + 1}"
+    amax = math.degrees(P.alpha_max)
+    below = [k + 1 for k, z in ((i, Zi), (j, Zj)) if z < 0.0]
+    if below and P.alpha_max <= _HALF_PI:
+        k = below[0]
+        z = Zi if k == i + 1 else Zj
+        return (f"rotor {k} must tilt more than 90 deg (the force and moment balance fixes its "
+                f"thrust component along z_B at {z:.3g} N) but alpha_max = {amax:.1f} deg")
+    a_free = _bisect(lambda a: bool(_pair_set(f, Zi, Zj, a, math.inf)), 0.0, math.pi)
+    if a_free > P.alpha_max:
+        return f"{rotors} need a tilt of {math.degrees(a_free):.1f} deg but alpha_max = {amax:.1f} deg"
+    t_hi = max(math.hypot(0.5 * f, Zi), math.hypot(0.5 * f, Zj))
+    t_free = _bisect(lambda t: bool(_pair_set(f, Zi, Zj, math.pi, t)), 0.0, t_hi)
+    if t_free > Tmax:
+        return (f"{rotors} need |Omega| = {math.sqrt(t_free / P.kp):.1f} rad/s but "
+                f"omega_max = {P.omega_max:.1f} rad/s")
+    a_lim = _bisect(lambda a: bool(_pair_set(f, Zi, Zj, a, Tmax)), 0.0, math.pi)
+    return (f"{rotors} need a tilt of {math.degrees(a_lim):.1f} deg to stay within omega_max = "
+            f"{P.omega_max:.1f} rad/s but alpha_max = {amax:.1f} deg")
+
+
+def _inputs(X, Z, P: VehicleParams) -> np.ndarray:
+    """``u = [Ω, α]`` from virtual inputs; rounding at an active limit is clamped to it (ulps)."""
+    u = [0.0] * 8
+    for k in range(4):
+        T = math.hypot(X[k], Z[k])
+        u[k] = SPIN_SIGNS[k] * min(math.sqrt(T / P.kp), P.omega_max)
+        a = math.atan2(X[k], Z[k]) if T > 0.0 else 0.0
+        u[4 + k] = max(-P.alpha_max, min(a, P.alpha_max))
+    return np.array(u)
+
+
+def _polish(x: np.ndarray, u: np.ndarray, target: np.ndarray, P: VehicleParams, steps: int = 3):
+    """Newton steps in ``(X, Z)`` on the nonlinear model until the residual is within tolerance.
+
+    With zero rates ``v̇ = F / m`` and ``J ω̇ = M``, so the residual gives the wrench error, and
+    the wrench is linear in ``(X, Z)``: one step of the closed-form pseudo-inverse removes it.
+    """
+    c = P.b / P.kp
+    for n in range(steps + 1):
+        r = dynamics(x, u, P) - target
+        residual = float(np.max(np.abs(r)))
+        if residual <= RESIDUAL_TOL:
+            return u, residual, n
+        if n == steps:
+            break
+        T = P.kp * u[0:4] ** 2
+        X = T * np.sin(u[4:8])
+        Z = T * np.cos(u[4:8])
+        dF = -P.m * r[6:9]
+        dM = (-P.Jxx * r[0], -P.Jyy * r[1], -P.Jzz * r[2])
+        dX, dZ = _least_norm(dF, dM, c, P.l)
+        u = _inputs(X + dX, Z + dZ, P)
+    raise TrimError(f"trim residual {residual:.3g} exceeds {RESIDUAL_TOL:g} after {steps} Newton steps")
+
+
+def _result(x, u, residual, objective, steps, att, vel, P) -> OperatingPoint:
+    ul = u.tolist()
+    Omega, alpha = ul[0:4], ul[4:8]
+    if objective is Objective.MIN_THRUST:
+        value = sum((P.kp * w * w) ** 2 for w in Omega)
+    else:
+        value = max(map(abs, alpha))
+    active = [f"alpha{k + 1}" for k in range(4) if abs(alpha[k]) >= P.alpha_max * (1.0 - 1e-9)]
+    active += [f"Omega{k + 1}" for k in range(4) if abs(Omega[k]) >= P.omega_max * (1.0 - 1e-9)]
+    if active:
+        status = TrimStatus.AT_LIMIT
+        message = f"{objective.value} optimum with active limits: {', '.join(active)}"
+    else:
+        status = TrimStatus.CONVERGED
+        message = f"{objective.value} optimum in closed form, no limit active"
+    if steps:
+        message += f"; polished with {steps} Newton step{'s' if steps > 1 else ''}"
+    return OperatingPoint(
+        x=x, u=u, residual=residual, objective=objective, objective_value=value,
+        status=status, message=message, attitude=att, velocity=vel,
+    )

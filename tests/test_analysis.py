@@ -1,0 +1,76 @@
+"""Controllability and observability at the level hover, against a derivation."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+
+import tiltquad as tq
+
+P = tq.VehicleParams.default()
+
+
+def hover_model(params=P, states="seed"):
+    return tq.linearize(params, tq.hover(params), states=states)
+
+
+def test_hover_controllability_by_input_group():
+    """Derivation at the level hover (Ω_i = ±Ω_h, α = 0, at rest).
+
+    * Tilts: ∂cos α_i/∂α_i = 0, so a tilt changes neither the vertical thrust (w, zE) nor the yaw
+      drag torque -b Σ s_i Ω_i² cos α_i (r, ψ); the gyroscopic moment vanishes at rest. The tilts
+      act only through δ13 = α1 - α3, on u̇ (kp Ω_h²/m) and ṗ (-b Ω_h²/Jxx, the tilted rotor drag
+      torque), and δ24 = α2 - α4 on v̇ and q̇. The chains δ13 → p → φ → v → yE, δ13 → u → xE,
+      δ24 → q → θ → u, δ24 → v → yE reach p q φ θ u v xE yE: rank 8 of 10 (seed), w and zE out
+      of reach (modes 0 and -kdz/m); in the full model r and ψ too (rank 8 of 12).
+    * Speeds alone: the ordinary quadrotor, every state reachable (thrust, roll, pitch, yaw torque).
+    * All inputs: rank 10 (12 in full).
+    """
+    an = tq.analyze(hover_model())
+    c = an.controllability
+    assert (c["all"].rank, c["speeds"].rank, c["tilts"].rank) == (10, 10, 8)
+    assert c["all"].controllable and c["speeds"].controllable and not c["tilts"].controllable
+    assert c["tilts"].uncontrollable_states == {"w": 1.0, "zE": 1.0}
+    modes = sorted(z.real for z in c["tilts"].uncontrollable_modes)
+    np.testing.assert_allclose(modes, [-P.kdz / P.m, 0.0], atol=1e-12)
+    assert c["all"].uncontrollable_modes == () and c["speeds"].uncontrollable_modes == ()
+    assert np.isfinite(c["all"].condition_number) and c["tilts"].condition_number == np.inf
+
+    full = tq.analyze(hover_model(states="full")).controllability
+    assert (full["all"].rank, full["speeds"].rank, full["tilts"].rank) == (12, 12, 8)
+    assert set(full["tilts"].uncontrollable_states) == {"r", "psi", "w", "zE"}
+
+
+def test_without_rotor_drag_torque_tilts_cannot_reach_attitude():
+    """With b = 0 the tilts lose their only moment at hover: δ13 → u → xE and δ24 → v → yE remain
+    (rank 4); p, q, φ, θ join w, zE out of reach."""
+    c = tq.analyze(hover_model(P.replace(b=0.0))).controllability["tilts"]
+    assert c.rank == 4
+    assert set(c.uncontrollable_states) == {"p", "q", "phi", "theta", "w", "zE"}
+
+
+def test_rank_agrees_with_python_control():
+    for params in (P, P.replace(b=0.0)):
+        lin = hover_model(params)
+        for group, inputs in tq.analysis.INPUT_GROUPS.items():
+            B = lin.B[:, [lin.input_names.index(i) for i in inputs]]
+            assert np.linalg.matrix_rank(control.ctrb(lin.A, B)) == tq.analyze(lin).controllability[group].rank
+
+
+def test_observability():
+    lin = hover_model()
+    o = tq.analyze(lin).observability
+    assert o.outputs == ("phi", "theta", "xE", "yE", "zE") and o.observable
+    # Altitude alone sees only the vertical channel (w, zE).
+    o = tq.analyze(lin, outputs=("zE",)).observability
+    assert o.rank == 2 and set(o.unobservable_states) == {"p", "q", "phi", "theta", "u", "v", "xE", "yE"}
+    with pytest.raises(ValueError, match="'r' is not a state"):
+        tq.analyze(lin, outputs=("r",))
+
+
+def test_tilted_hover_is_fully_controllable_by_all_inputs():
+    lin = tq.linearize(P, tq.trim(P, attitude=(0.0, 0.17, 0.0)), states="full")
+    an = tq.analyze(lin)
+    assert an.controllability["all"].controllable
+    assert an.to_dict()["controllability"]["all"]["rank"] == 12

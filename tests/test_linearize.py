@@ -1,0 +1,139 @@
+"""Exact linearization: Jacobians vs finite differences, layouts, exports."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.io
+import sympy as sp
+
+import tiltquad as tq
+from tiltquad import symbolic
+
+P = tq.VehicleParams.default()
+DEG = math.pi / 180
+
+POINTS = {
+    "level hover": dict(),
+    "10 deg pitched hover": dict(attitude=(0.0, 10 * DEG, 0.0)),
+    "20 deg rolled hover": dict(attitude=(20 * DEG, 0.0, 0.0)),
+    "3 m/s forward": dict(velocity=(3.0, 0.0, 0.0)),
+}
+
+
+def central_jacobian(f, z, h):
+    return np.array([(f(z + h[j] * e) - f(z - h[j] * e)) / (2 * h[j]) for j, e in enumerate(np.eye(len(z)))]).T
+
+
+def assert_jacobian_matches_fd(J, f, z):
+    """Every column agrees with a central difference for some step of the sweep (truncation error
+    falls as h², rounding grows as 1/h), to rtol 1e-6 of the column's scale."""
+    for j in range(len(z)):
+        scale = max(1.0, np.abs(J[:, j]).max())
+        best = np.inf
+        for h in 10.0 ** -np.arange(2, 8):
+            step = np.zeros(len(z))
+            step[j] = h * (1 + abs(z[j]))
+            col = (f(z + step) - f(z - step)) / (2 * step[j])
+            best = min(best, np.abs(col - J[:, j]).max() / scale)
+        assert best < 1e-6, (j, best)
+
+
+@pytest.mark.parametrize("name", list(POINTS))
+def test_exact_jacobians_match_finite_differences(name):
+    op = tq.trim(P, **POINTS[name])
+    lin = tq.linearize(P, op, states="full")
+    assert_jacobian_matches_fd(lin.A, lambda x: tq.dynamics(x, op.u, P), op.x.copy())
+    assert_jacobian_matches_fd(lin.B, lambda u: tq.dynamics(op.x, u, P), op.u.copy())
+    assert lin.state_names == tq.STATE_NAMES and lin.input_names == tq.INPUT_NAMES
+    np.testing.assert_array_equal(lin.x0, op.x)
+
+
+def test_seed_is_the_subblock_at_level_hover():
+    op = tq.hover(P)
+    full, seed = tq.linearize(P, op, states="full"), tq.linearize(P, op, states="seed")
+    idx = [tq.STATE_NAMES.index(n) for n in tq.SEED_STATE_NAMES]
+    assert seed.state_names == tq.SEED_STATE_NAMES == ("p", "q", "phi", "theta", "u", "v", "w", "xE", "yE", "zE")
+    np.testing.assert_array_equal(seed.A, full.A[np.ix_(idx, idx)])
+    np.testing.assert_array_equal(seed.B, full.B[idx])
+    np.testing.assert_array_equal(seed.x0, op.x[idx])
+    # the dropped rows/columns are a decoupled block: r, psi feed nothing else
+    assert np.all(full.A[np.ix_(idx, [2, 5])] == 0.0)
+
+
+@pytest.mark.parametrize("name, fragment", [
+    ("10 deg pitched hover", "d(phi_dot)/d(r)"),
+    ("20 deg rolled hover", "d(theta_dot)/d(r)"),
+    ("3 m/s forward", "d(yE_dot)/d(psi)"),
+])
+def test_seed_layout_refused_where_r_psi_couple(name, fragment):
+    op = tq.trim(P, **POINTS[name])
+    with pytest.raises(tq.LinearizationError, match="states='full'") as err:
+        tq.linearize(P, op, states="seed")
+    assert fragment in str(err.value)
+
+
+def test_symbolic_hover_model_evaluates_to_numeric():
+    hv = symbolic.hover_linear_model()
+    S = symbolic.symbols()
+    vals = S.param_values(P)
+    seed = tq.linearize(P, tq.hover(P), states="seed")
+    np.testing.assert_allclose(np.array(hv.A_seed.subs(vals), dtype=float), seed.A, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(np.array(hv.B_seed.subs(vals), dtype=float), seed.B, rtol=1e-12, atol=0)
+
+
+def test_linear_system_returns_its_own_matrices():
+    """The differentiate-and-compile machinery on a hand-built linear system ẋ = A x + B u + c."""
+    rng = np.random.default_rng(20)
+    A0, B0, c0 = rng.normal(size=(3, 3)), rng.normal(size=(3, 2)), rng.normal(size=3)
+    x, u = sp.symbols("x0:3"), sp.symbols("u0:2")
+    f = sp.Matrix(A0.tolist()) * sp.Matrix(x) + sp.Matrix(B0.tolist()) * sp.Matrix(u) + sp.Matrix(c0.tolist())
+    jac = symbolic.compile_jacobians(f, x, u)
+    for _ in range(3):
+        A, B = jac(rng.normal(size=3).tolist(), rng.normal(size=2).tolist())
+        np.testing.assert_allclose(A, A0, rtol=1e-14)
+        np.testing.assert_allclose(B, B0, rtol=1e-14)
+
+
+def test_exports_round_trip(tmp_path):
+    lin = tq.linearize(P, tq.trim(P, attitude=(0.1, -0.05, 0.3)), states="full")
+    # python-control
+    ss = lin.to_statespace()
+    np.testing.assert_array_equal(ss.A, lin.A)
+    np.testing.assert_array_equal(ss.B, lin.B)
+    assert ss.state_labels == list(tq.STATE_NAMES) and ss.input_labels == list(tq.INPUT_NAMES)
+    assert ss.output_labels == list(tq.STATE_NAMES)
+    # MATLAB / scipy
+    path = lin.save_mat(tmp_path / "lin.mat")
+    m = scipy.io.loadmat(path)
+    for k in ("A", "B", "C", "D"):
+        np.testing.assert_array_equal(m[k], getattr(lin, k))
+    np.testing.assert_array_equal(m["x0"].ravel(), lin.x0)
+    np.testing.assert_array_equal(m["u0"].ravel(), lin.u0)
+    assert [str(s[0]) for s in m["state_names"].ravel()] == list(tq.STATE_NAMES)
+    assert [str(s[0]) for s in m["input_names"].ravel()] == list(tq.INPUT_NAMES)
+    # JSON
+    back = tq.LinearModel.from_json(lin.to_json())
+    for k in ("A", "B", "C", "D", "x0", "u0"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(lin, k))
+    assert back.state_names == lin.state_names and back.states is tq.Layout.FULL
+    d = json.loads(lin.to_json())
+    assert len(d["A"]) == 12 and len(d["A"][0]) == 12 and d["state_names"][5] == "psi"
+    # LaTeX
+    tex = lin.to_latex()
+    assert tex.count("\\begin{bmatrix}") == 2 and "\\Omega_{1}" in tex
+
+
+def test_frozen_and_validated():
+    lin = tq.linearize(P, tq.hover(P))
+    with pytest.raises(ValueError):
+        lin.A[0, 0] = 1.0
+    with pytest.raises(ValueError, match="shape"):
+        tq.LinearModel(A=np.zeros((2, 2)), B=np.zeros((2, 1)), C=np.eye(2), D=np.zeros((2, 1)),
+                       state_names=("a", "b", "c"), input_names=("u",), output_names=("a", "b"),
+                       x0=np.zeros(2), u0=np.zeros(1))
+    with pytest.raises(tq.LinearizationError, match="'half'"):
+        tq.linearize(P, tq.hover(P), states="half")
