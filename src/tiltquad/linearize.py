@@ -190,11 +190,10 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
                            input_names=INPUT_NAMES, output_names=STATE_NAMES, x0=op.x, u0=op.u,
                            states=layout, metadata=meta)
     idx = list(SEED_INDEX)
-    coupling = []
-    for j in (2, 5):
-        for i in idx:
-            if abs(A[i, j]) > _COUPLING_TOL * max(1.0, np.abs(A[i]).max()):
-                coupling.append(f"d({STATE_NAMES[i]}_dot)/d({STATE_NAMES[j]}) = {A[i, j]:.4g}")
+    feed = A[np.ix_(idx, [2, 5])]  # how r and psi enter the seed states' rates
+    row_scale = np.maximum(1.0, np.abs(A[idx]).max(axis=1, keepdims=True))
+    coupling = [f"d({SEED_STATE_NAMES[i]}_dot)/d({('r', 'psi')[j]}) = {feed[i, j]:.4g}"
+                for i, j in zip(*np.nonzero(np.abs(feed) > _COUPLING_TOL * row_scale))]
     if coupling:
         raise LinearizationError(
             "the seed's 10-state model does not hold here: r and psi feed the other states ("
