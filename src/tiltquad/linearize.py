@@ -41,12 +41,6 @@ class Layout(str, enum.Enum):
     FULL = "full"  #: all 12 states, ``p q r φ θ ψ u v w xE yE zE``
 
 
-def _frozen(a) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
-    a.setflags(write=False)
-    return a
-
-
 @dataclass(frozen=True, kw_only=True)
 class LinearModel:
     """A named continuous-time linear state-space model ``δẋ = A δx + B δu``, ``y = C δx + D δu``.
@@ -74,16 +68,16 @@ class LinearModel:
     metadata: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("A", "B", "C", "D", "x0", "u0"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
-        object.__setattr__(self, "states", Layout(self.states))
         n, m, p = len(self.state_names), len(self.input_names), len(self.output_names)
-        want = {"A": (n, n), "B": (n, m), "C": (p, n), "D": (p, m), "x0": (n,), "u0": (m,)}
-        for name, shape in want.items():
-            if getattr(self, name).shape != shape:
-                raise ValueError(f"LinearModel.{name} has shape {getattr(self, name).shape}, expected {shape}")
-            if not np.all(np.isfinite(getattr(self, name))):
+        for name, shape in (("A", (n, n)), ("B", (n, m)), ("C", (p, n)), ("D", (p, m)), ("x0", (n,)), ("u0", (m,))):
+            a = np.array(getattr(self, name), dtype=np.float64)  # a private copy
+            if a.shape != shape:
+                raise ValueError(f"LinearModel.{name} has shape {a.shape}, expected {shape}")
+            if not np.isfinite(a).all():
                 raise ValueError(f"LinearModel.{name} has non-finite entries")
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "states", Layout(self.states))
 
     # ------------------------------------------------------------------ exports
     def to_statespace(self):
