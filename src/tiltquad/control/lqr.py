@@ -1,0 +1,692 @@
+"""The LQR family: continuous and discrete LQR, LQI (integral action), and a controller.
+
+Design
+------
+:func:`lqr` solves the infinite-horizon regulator for a :class:`~tiltquad.linearize.LinearModel`
+``δẋ = A δx + B δu``: it minimises ``∫ (δxᵀ Q δx + δuᵀ R δu) dt`` (continuous) or
+``Σ_k (δx_kᵀ Q δx_k + δu_kᵀ R δu_k)`` on the zero-order-hold discretization (``dt`` given),
+with scipy's Riccati solvers. **Sign convention**: the gain ``K`` (m, n + n_int) acts as
+
+    u = u0 - K (x - x0)          (LQR)
+    u = u0 - K [x - x_ref; z]    (LQI, ``z`` the integrators)
+
+so the closed loop is ``A - B K`` (continuous, eigenvalues in the left half-plane) or
+``Ad - Bd K`` (discrete, inside the unit circle).
+
+Weights (Bryson's rule)
+-----------------------
+Unless ``Q`` / ``R`` are given, ``Q = diag(1 / x_max²)`` and ``R = diag(1 / u_max²)``, with the
+maximum acceptable deviation of every state, integrator and input from
+:data:`DEFAULT_MAX_DEVIATION` and :func:`default_input_deviation` (``max_deviation`` overrides
+them by name). The defaults, and why:
+
+=============  ===========  ============================================================
+name           x_max        reason
+=============  ===========  ============================================================
+p, q, r        0.5 rad/s    ~29°/s: brisk, and slow enough that the fastest closed-loop
+                            poles (~22 rad/s) stay below the motors' bandwidth
+                            (``1/tau_down`` = 40 rad/s) and the tilt-servo rate limit
+phi, theta     1.5°         thrust vectoring: translate with the body level (a 2 m
+                            repositioning step tilts the body < 1°), lateral force comes
+                            from the rotor tilts
+psi            10°          heading matters less than roll/pitch, and yaw is weakly
+                            actuated (drag torque only): a tighter weight makes yaw steps
+                            swing the rotor speeds by hundreds of rad/s
+u, v, w        1 m/s        a brisk walk, inside the linear drag regime
+xE, yE, zE     0.75 m       a typical repositioning error; a 1 m error settles to 1 cm in
+                            ~4 s (slowest pole ~1.0 rad/s)
+int_<name>     x_max · 1 s  integrators: a bias of x_max held for T_I = 1 s
+                            (:data:`DEFAULT_INTEGRAL_TIME`); removes a 2 m/s wind's
+                            offset in ~5 s with every mode ζ ≥ 0.7
+Omega_i        ⅛ headroom   ``(1/8) min(omega_max - |Ω0_i|, |Ω0_i|)`` (~50 rad/s at hover):
+                            keeps the thrust linearization ``kp Ω²`` within ~6 % and leaves
+                            room for thrust, roll, pitch and yaw demands to share a rotor
+alpha_i        20°          ``min(20°, alpha_max - |α0_i|)``: ``sin`` and ``cos`` of the
+                            tilt stay within 2 % and 6 % of their linearization
+=============  ===========  ============================================================
+
+With these the default level-hover seed design (default vehicle) is well damped (every mode
+ζ ≥ 0.85), its fastest pole is at ~22 rad/s and its slowest at ``-1.03 ± 0.63j`` rad/s (the
+vertical channel). LQI adds integrator modes near ``-0.86 ± 0.80j``. Note that LQI necessarily
+overshoots a *step* of the reference: the integrator state must return to its trim value, so
+the error's integral over the manoeuvre is zero; use it to hold a point against disturbances,
+or move the reference smoothly.
+
+Integral action (LQI)
+---------------------
+``integral`` names states whose error is integrated, ``ż_i = x_i - x_ref,i`` (names ``int_xE``
+...). Continuous: the design model is ``[[A, 0], [C_I, 0]]``, ``[[B], [0]]``. Discrete: the
+controller updates ``z_{k+1} = z_k + dt (x_{i,k} - x_ref,i)`` (forward Euler, the error
+sampled with the state), and the design model is exactly that,
+``[[Ad, 0], [dt C_I, I]]``, ``[[Bd], [0]]``, so the sampled closed loop *is* the design.
+
+Yaw in seed designs
+-------------------
+The seed's 10-state model has no ``r`` and ``ψ``. :class:`LQRController` regulates them with a
+separate loop on the decoupled ``(r, ψ)`` subsystem of the full model at the same operating
+point, acting along the *yaw direction* ``d`` (:func:`yaw_direction`): the input direction that
+changes ``ṙ`` by 1 rad/s² and none of the ten seed states' derivatives,
+``B_seed d = 0``, ``B_r d = 1`` (the least-norm such ``d`` after scaling each input by its
+maximum deviation). At level hover it is ``d = -(Jzz / (8 b Ω_h)) (1, 1, 1, 1, 0, 0, 0, 0)``
+(≈ -24.8 rad/s per rad/s² for the default vehicle): equal changes of the *signed* speeds raise
+``|Ω|`` on the counter-clockwise rotors 1, 3 and lower it on 2, 4, so the yaw drag torque
+changes while the total thrust (``δT = 2 kp Ω_h Σ s_i δΩ_i = 0``), roll and pitch moments do
+not, to first order; the tilt "squeeze" modes, which do not move ``ṙ`` either, get no share.
+To second order the thrust grows by ``4 kp δΩ²``, which the seed loop sees as a ``zE`` error
+(a 30° yaw step moves the default vehicle ~6 cm vertically). Its gains come from a 2-state LQR on
+``(ṙ, ψ̇) = A_yaw (r, ψ) + B_yaw v`` (Bryson with ``r``, ``ψ`` from the table and
+``v_max = min_j u_max,j / |d_j|``), discrete when the design is.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+import scipy.linalg as sla
+
+from ..errors import InputError
+from ..linearize import Layout, LinearModel, linearize
+from ..params import VehicleParams
+from ..state import INPUT_NAMES, SEED_INDEX, STATE_NAMES, seed_to_full
+from .base import Setpoint, angle_error
+
+__all__ = [
+    "DEFAULT_MAX_DEVIATION", "DEFAULT_INTEGRAL_TIME", "DEFAULT_TILT_DEVIATION", "SPEED_HEADROOM_FRACTION",
+    "LQRDesign", "LQRController", "lqr", "design_default", "default_input_deviation", "yaw_direction",
+]
+
+_DEG = math.pi / 180.0
+
+#: Bryson maximum deviations of the full state, SI units (rad/s, rad, m/s, m); see the module doc.
+DEFAULT_MAX_DEVIATION: Mapping[str, float] = MappingProxyType({
+    "p": 0.5, "q": 0.5, "r": 0.5,
+    "phi": 1.5 * _DEG, "theta": 1.5 * _DEG, "psi": 10.0 * _DEG,
+    "u": 1.0, "v": 1.0, "w": 1.0,
+    "xE": 0.75, "yE": 0.75, "zE": 0.75,
+})
+#: Integrator time T_I, s: the default maximum deviation of ``int_<name>`` is ``x_max · T_I``.
+DEFAULT_INTEGRAL_TIME: float = 1.0
+#: Fraction of the rotor-speed headroom ``min(omega_max - |Ω0|, |Ω0|)`` used as ``Ω`` deviation.
+SPEED_HEADROOM_FRACTION: float = 0.125
+#: Largest default tilt deviation, rad (20°), further capped by ``alpha_max - |α0|``.
+DEFAULT_TILT_DEVIATION: float = 20.0 * _DEG
+
+_IR, _IPSI = STATE_NAMES.index("r"), STATE_NAMES.index("psi")
+_SYM_RTOL = 1e-10   # |M - Mᵀ| / max(1, |M|) accepted as symmetric
+_PSD_RTOL = 1e-10   # smallest eigenvalue >= -tol·max(1, |M|) accepted as semidefinite
+
+
+def _frozen(a) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+# ------------------------------------------------------------------------------ the design result
+@dataclass(frozen=True, kw_only=True, eq=False)
+class LQRDesign:
+    """A solved LQR / LQI design; every array is a read-only copy.
+
+    Attributes
+    ----------
+    K : (m, n_d) array
+        State-feedback gain, ``u = u0 - K (x_d - x_d0)`` with ``x_d = [x; z]``
+        (``n_d = n + n_int``); SI units (rad/s or rad of input per unit of state).
+    S : (n_d, n_d) array
+        Stabilizing solution of the continuous (``dt is None``) or discrete algebraic Riccati
+        equation; ``δx_dᵀ S δx_d`` is the optimal cost-to-go.
+    poles : (n_d,) complex array
+        Closed-loop eigenvalues, ``eig(A_d - B_d K)``, sorted by decreasing real part
+        (continuous, rad/s) or decreasing modulus (discrete, per step); the first is the slowest.
+    A, B : (n_d, n_d) and (n_d, m) arrays
+        The design model the Riccati equation was solved for: augmented with the integrators and,
+        for ``dt``, the zero-order-hold discretization.
+    Q : (n_d, n_d) array, R : (m, m) array
+        The weights used.
+    state_names : tuple of str
+        ``x_d``'s names: the model's states, then ``int_<name>`` per integrator.
+    input_names : tuple of str
+    x0 : (n,) array, u0 : (m,) array
+        The operating point, in the model's layout.
+    states : Layout
+        ``seed`` (10 states) or ``full`` (12).
+    integral : tuple of str
+        The integrated state names (``()`` for plain LQR).
+    dt : float or None
+        Sample time of the discrete design, s; ``None`` for a continuous design.
+    max_deviation : Mapping[str, float]
+        The Bryson maximum deviations in effect for every full-state, integrator and input
+        name (the default table with the overrides applied); weights given explicitly as ``Q``
+        or ``R`` take precedence over them. The seed designs' yaw loop reads ``r`` and ``psi``.
+    linear_model : LinearModel
+    """
+
+    K: np.ndarray
+    S: np.ndarray
+    poles: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    x0: np.ndarray
+    u0: np.ndarray
+    states: Layout
+    integral: tuple[str, ...]
+    dt: float | None
+    max_deviation: Mapping[str, float] = field(repr=False)
+    linear_model: LinearModel = field(repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("K", "S", "A", "B", "Q", "R", "x0", "u0"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        poles = np.array(self.poles, dtype=np.complex128)
+        poles.setflags(write=False)
+        object.__setattr__(self, "poles", poles)
+        object.__setattr__(self, "states", Layout(self.states))
+        object.__setattr__(self, "state_names", tuple(self.state_names))
+        object.__setattr__(self, "input_names", tuple(self.input_names))
+        object.__setattr__(self, "integral", tuple(self.integral))
+        object.__setattr__(self, "max_deviation", MappingProxyType(dict(self.max_deviation)))
+        n_d, m = len(self.state_names), len(self.input_names)
+        want = {"K": (m, n_d), "S": (n_d, n_d), "A": (n_d, n_d), "B": (n_d, m), "Q": (n_d, n_d),
+                "R": (m, m), "poles": (n_d,)}
+        for name, shape in want.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"LQRDesign.{name} has shape {getattr(self, name).shape}, expected {shape}")
+
+    def __repr__(self) -> str:
+        p = self.slowest_pole
+        kind = "continuous" if self.dt is None else f"discrete, dt={self.dt!r} s"
+        return (f"LQRDesign({self.states.value}, {len(self.state_names)} states, integral={self.integral!r}, "
+                f"{kind}, slowest pole {p.real:.4g}{p.imag:+.4g}j)")
+
+    @property
+    def discrete(self) -> bool:
+        """True for a discrete-time design (``dt`` set)."""
+        return self.dt is not None
+
+    @property
+    def slowest_pole(self) -> complex:
+        """The least damped-in-time closed-loop pole (largest real part / modulus)."""
+        return complex(self.poles[0])
+
+    def continuous_poles(self) -> np.ndarray:
+        """Closed-loop poles in rad/s: ``poles`` or, for a discrete design, ``log(z) / dt``."""
+        if self.dt is None:
+            return self.poles.copy()
+        return np.log(self.poles.astype(np.complex128)) / self.dt
+
+    def to_dict(self) -> dict:
+        """JSON-ready data: names, SI units, row-major nested lists, poles as ``[re, im]``."""
+        return {
+            "states": self.states.value, "state_names": list(self.state_names),
+            "input_names": list(self.input_names), "integral": list(self.integral), "dt": self.dt,
+            "convention": "u = u0 - K (x - x0)" + (" with x = [x; z]" if self.integral else ""),
+            "K": self.K.tolist(), "S": self.S.tolist(), "Q": self.Q.tolist(), "R": self.R.tolist(),
+            "poles": [[float(z.real), float(z.imag)] for z in self.poles],
+            "x0": self.x0.tolist(), "u0": self.u0.tolist(),
+            "max_deviation": dict(self.max_deviation),
+        }
+
+
+# ------------------------------------------------------------------------------ weights
+def default_input_deviation(u0, *, omega_max: float, alpha_max: float) -> np.ndarray:
+    """Bryson maximum input deviations at an operating input.
+
+    Parameters
+    ----------
+    u0 : (8,) array
+        Operating input ``Ω1..Ω4`` (signed, rad/s), ``α1..α4`` (rad).
+    omega_max, alpha_max : float
+        Actuator limits, rad/s and rad.
+
+    Returns
+    -------
+    (8,) array
+        ``SPEED_HEADROOM_FRACTION · min(omega_max - |Ω0_i|, |Ω0_i|)`` rad/s for the speeds and
+        ``min(DEFAULT_TILT_DEVIATION, alpha_max - |α0_i|)`` rad for the tilts.
+
+    Raises
+    ------
+    InputError
+        If a rotor is stopped or at its speed limit, or a tilt at its limit, at ``u0`` (no
+        headroom to base a default on: give ``R`` or ``max_deviation`` explicitly).
+    """
+    u0 = np.asarray(u0, dtype=np.float64)
+    speed = np.abs(u0[:4])
+    head = np.minimum(omega_max - speed, speed)
+    tilt = np.minimum(DEFAULT_TILT_DEVIATION, alpha_max - np.abs(u0[4:]))
+    dev = np.concatenate([SPEED_HEADROOM_FRACTION * head, tilt])
+    bad = [i for i in range(8) if not dev[i] > 0.0]
+    if bad:
+        i = bad[0]
+        raise InputError(f"no actuator headroom for a default weight on {INPUT_NAMES[i]} = {u0[i]!r} "
+                         f"(omega_max={omega_max!r}, alpha_max={alpha_max!r}); give R or max_deviation")
+    return dev
+
+
+def _deviation_table(lin: LinearModel, integral: tuple[str, ...], params: VehicleParams | None,
+                     overrides: Mapping[str, float] | None, *, Q_given: bool,
+                     R: np.ndarray | None) -> dict[str, float]:
+    """Bryson maximum deviations by name: full states, the model's states, integrators, inputs.
+
+    With ``R`` given the input entries are ``1/sqrt(diag R)`` (what the yaw loop then uses).
+    Names without a default (a hand-made model's) are simply absent.
+    """
+    overrides = {} if overrides is None else overrides
+    if not isinstance(overrides, Mapping):
+        raise InputError(f"max_deviation={overrides!r}: expected a mapping of name -> maximum deviation")
+    int_names = ["int_" + n for n in integral]
+    known = list(dict.fromkeys([*DEFAULT_MAX_DEVIATION, *lin.state_names, *int_names, *lin.input_names]))
+    for name, value in overrides.items():
+        if name not in known:
+            raise InputError(f"max_deviation: unknown name {name!r}; known: {', '.join(known)}")
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or not value > 0:
+            raise InputError(f"max_deviation[{name!r}] = {value!r}: must be a finite number > 0")
+        if Q_given and (name in lin.state_names or name in int_names):
+            raise InputError(f"max_deviation[{name!r}] has no effect: Q is given explicitly")
+        if R is not None and name in lin.input_names:
+            raise InputError(f"max_deviation[{name!r}] has no effect: R is given explicitly")
+    table: dict[str, float] = dict(DEFAULT_MAX_DEVIATION)
+    table.update({k: float(v) for k, v in overrides.items() if k not in lin.input_names and k not in int_names})
+    for name, key in zip(integral, int_names):
+        if key in overrides:
+            table[key] = float(overrides[key])
+        elif name in table:  # follows the state's (possibly overridden) deviation
+            table[key] = table[name] * DEFAULT_INTEGRAL_TIME
+    if R is not None:
+        table.update(zip(lin.input_names, (1.0 / np.sqrt(np.diag(R))).tolist()))
+        return table
+    if tuple(lin.input_names) == INPUT_NAMES and not all(n in overrides for n in INPUT_NAMES):
+        limits = params if params is not None else VehicleParams.default()
+        table.update(zip(INPUT_NAMES, default_input_deviation(
+            lin.u0, omega_max=limits.omega_max, alpha_max=limits.alpha_max).tolist()))
+    table.update({k: float(v) for k, v in overrides.items() if k in lin.input_names})
+    return table
+
+
+def _bryson(table: Mapping[str, float], names: Sequence[str], weight: str) -> np.ndarray:
+    missing = [s for s in names if s not in table]
+    if missing:
+        raise InputError(f"no default maximum deviation for {missing[0]!r}; give {weight} or max_deviation")
+    return np.diag([1.0 / table[s] ** 2 for s in names])
+
+
+def _check_weight(M, n: int, name: str, *, definite: bool) -> np.ndarray:
+    try:
+        M = np.array(M, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a real ({n}, {n}) matrix, got {M!r}") from None
+    if M.shape != (n, n):
+        raise InputError(f"{name} has shape {M.shape}, expected ({n}, {n})")
+    if not np.all(np.isfinite(M)):
+        raise InputError(f"{name} has non-finite entries")
+    scale = max(1.0, float(np.abs(M).max()))
+    asym = float(np.abs(M - M.T).max())
+    if asym > _SYM_RTOL * scale:
+        raise InputError(f"{name} is not symmetric (max |{name} - {name}ᵀ| = {asym:.3g})")
+    M = 0.5 * (M + M.T)
+    lam = float(np.linalg.eigvalsh(M).min())
+    if definite:
+        if not lam > _PSD_RTOL * scale:
+            raise InputError(f"{name} is not positive definite (smallest eigenvalue {lam:.3g})")
+    elif lam < -_PSD_RTOL * scale:
+        raise InputError(f"{name} is not positive semidefinite (smallest eigenvalue {lam:.3g})")
+    return M
+
+
+def _check_dt(dt) -> float | None:
+    if dt is None:
+        return None
+    if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not math.isfinite(dt) or not dt > 0:
+        raise InputError(f"dt={dt!r}: the sample time must be a finite number of seconds > 0")
+    return float(dt)
+
+
+def _check_integral(integral, state_names: tuple[str, ...]) -> tuple[str, ...]:
+    if integral is None:
+        return ()
+    if isinstance(integral, str):
+        integral = (integral,)
+    try:
+        names = tuple(integral)
+    except TypeError:
+        raise InputError(f"integral={integral!r}: expected a sequence of state names") from None
+    for name in names:
+        if not isinstance(name, str) or name not in state_names:
+            raise InputError(f"integral: {name!r} is not a state of this model ({', '.join(state_names)})")
+    dup = [n for i, n in enumerate(names) if n in names[:i]]
+    if dup:
+        raise InputError(f"integral: {dup[0]!r} is named twice")
+    return names
+
+
+# ------------------------------------------------------------------------------ Riccati
+def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization: ``expm([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]``."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = sla.expm(M * dt)
+    return E[:n, :n], E[:n, n:]
+
+
+def _solve(A, B, Q, R, discrete: bool, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K, S, poles) of the regulator, or InputError if there is no stabilizing solution."""
+    hint = (f"no stabilizing Riccati solution for {what}: (A, B) must be stabilizable and (Q, A) "
+            "have no unobservable mode on the stability boundary")
+    try:
+        with np.errstate(all="ignore"):
+            if discrete:
+                S = sla.solve_discrete_are(A, B, Q, R)
+                K = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
+            else:
+                S = sla.solve_continuous_are(A, B, Q, R)
+                K = np.linalg.solve(R, B.T @ S)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise InputError(f"{hint} ({exc})") from None
+    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(K))):
+        raise InputError(hint)
+    S = 0.5 * (S + S.T)
+    poles = np.linalg.eigvals(A - B @ K)
+    if discrete:
+        stable = bool(np.all(np.abs(poles) < 1.0))
+        poles = poles[np.lexsort((-poles.imag, -np.abs(poles)))]
+    else:
+        stable = bool(np.all(poles.real < 0.0))
+        poles = poles[np.lexsort((-poles.imag, -poles.real))]
+    if not stable:
+        worst = poles[0]
+        raise InputError(f"{hint} (closed-loop pole {worst.real:.4g}{worst.imag:+.4g}j is not stable)")
+    return K, S, poles
+
+
+# ------------------------------------------------------------------------------ public design API
+def lqr(
+    linear_model: LinearModel,
+    *,
+    Q=None,
+    R=None,
+    integral: Sequence[str] | None = None,
+    dt: float | None = None,
+    max_deviation: Mapping[str, float] | None = None,
+    params: VehicleParams | None = None,
+) -> LQRDesign:
+    """Linear-quadratic regulator (optionally with integral action, optionally discrete).
+
+    Parameters
+    ----------
+    linear_model : LinearModel
+        From :func:`tiltquad.linearize`; ``n`` = 10 (seed) or 12 (full) states, ``m`` = 8 inputs.
+    Q : (n_d, n_d) array_like, optional
+        State weight for ``[x; z]`` (``n_d = n + len(integral)``), symmetric positive
+        semidefinite. Default: Bryson, ``diag(1 / x_max²)``.
+    R : (m, m) array_like, optional
+        Input weight, symmetric positive definite. Default: Bryson, ``diag(1 / u_max²)``.
+    integral : sequence of str, optional
+        State names whose error is integrated (LQI), e.g. ``("xE", "yE", "zE")``; the design
+        gains the integrator states ``int_<name>`` (units: the state's times s).
+    dt : float, optional
+        Sample time, s (> 0): design the discrete regulator on the zero-order-hold
+        discretization for a digital controller at ``1/dt`` Hz. Default: continuous.
+    max_deviation : mapping of str to float, optional
+        Bryson maximum deviations overriding :data:`DEFAULT_MAX_DEVIATION` and the input
+        defaults, by state (any of the 12 full names), integrator (``int_<name>``) or input
+        name, SI units. An overridden state also scales its integrator's default. Naming a
+        state or integrator of the model when ``Q`` is given, or an input when ``R`` is given,
+        raises (it would have no effect); ``r`` and ``psi`` of a seed model set its yaw loop.
+        With ``R`` given, the recorded input deviations are ``1/sqrt(diag R)``.
+    params : VehicleParams, optional
+        Supplies ``omega_max`` and ``alpha_max`` for the default input deviations; default: the
+        default vehicle (:meth:`VehicleParams.default`). Pass the vehicle the model came from.
+
+    Returns
+    -------
+    LQRDesign
+        ``u = u0 - K [x - x0; z]``; closed loop ``A - B K`` or ``Ad - Bd K`` stable.
+
+    Raises
+    ------
+    InputError
+        Malformed, asymmetric or indefinite ``Q``/``R``; ``dt`` not a positive finite number;
+        an ``integral`` name that is not a state of the model; an unknown ``max_deviation`` name;
+        no stabilizing Riccati solution (``(A, B)`` not stabilizable). One line, naming the value.
+    """
+    if not isinstance(linear_model, LinearModel):
+        raise InputError(f"linear_model must be a tiltquad LinearModel, got {type(linear_model).__name__}")
+    lin = linear_model
+    dt = _check_dt(dt)
+    integral = _check_integral(integral, lin.state_names)
+    n, m = len(lin.state_names), len(lin.input_names)
+    n_int = len(integral)
+    n_d = n + n_int
+    names = lin.state_names + tuple("int_" + s for s in integral)
+    Q_given, R_given = Q is not None, R is not None
+    if Q_given:
+        Q = _check_weight(Q, n_d, "Q", definite=False)
+    if R_given:
+        R = _check_weight(R, m, "R", definite=True)
+    table = _deviation_table(lin, integral, params, max_deviation, Q_given=Q_given, R=R)
+    if not Q_given:
+        Q = _bryson(table, names, "Q")
+    if not R_given:
+        R = _bryson(table, lin.input_names, "R")
+
+    C_int = np.zeros((n_int, n))
+    for k, s in enumerate(integral):
+        C_int[k, lin.state_names.index(s)] = 1.0
+    if dt is None:
+        A = np.block([[lin.A, np.zeros((n, n_int))], [C_int, np.zeros((n_int, n_int))]])
+        B = np.vstack([lin.B, np.zeros((n_int, m))])
+    else:
+        Ad, Bd = _zoh(lin.A, lin.B, dt)
+        # Exactly the controller's update z_{k+1} = z_k + dt (x_k - x_ref).
+        A = np.block([[Ad, np.zeros((n, n_int))], [dt * C_int, np.eye(n_int)]])
+        B = np.vstack([Bd, np.zeros((n_int, m))])
+    what = f"the {lin.states.value} model" + (f" with integrators on {', '.join(integral)}" if integral else "")
+    K, S, poles = _solve(A, B, Q, R, dt is not None, what)
+    return LQRDesign(K=K, S=S, poles=poles, A=A, B=B, Q=Q, R=R, state_names=names,
+                     input_names=lin.input_names, x0=lin.x0, u0=lin.u0, states=lin.states,
+                     integral=integral, dt=dt, max_deviation=table, linear_model=lin)
+
+
+def design_default(
+    params: VehicleParams,
+    op,
+    *,
+    states: Layout | str = Layout.SEED,
+    integral: Sequence[str] | None = None,
+    dt: float | None = None,
+    max_deviation: Mapping[str, float] | None = None,
+) -> LQRDesign:
+    """Linearize at ``op`` (:func:`tiltquad.linearize`) and design with the Bryson defaults.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    op : OperatingPoint
+        From :func:`tiltquad.trim` or :func:`tiltquad.hover`.
+    states : {"seed", "full"}
+    integral, dt, max_deviation
+        As in :func:`lqr`.
+    """
+    return lqr(linearize(params, op, states=states), integral=integral, dt=dt,
+               max_deviation=max_deviation, params=params)
+
+
+def yaw_direction(B_full, *, input_scale=None) -> np.ndarray:
+    """The input direction that drives yaw alone: ``B_seed d = 0`` and ``B_r d = 1``.
+
+    Parameters
+    ----------
+    B_full : (12, 8) array
+        Input matrix of the full linear model (rows :data:`tiltquad.STATE_NAMES`).
+    input_scale : (8,) array, optional
+        Positive per-input scales (e.g. the Bryson maximum deviations); ``d`` minimises
+        ``‖d / input_scale‖`` among the solutions. Default: ones (plain least norm).
+
+    Returns
+    -------
+    (8,) array
+        ``d``, in input units per rad/s² of yaw acceleration ``ṙ``.
+
+    Raises
+    ------
+    InputError
+        If no input direction changes ``ṙ`` without changing a seed state's derivative (the
+        seed rows of ``B`` span the ``r`` row), e.g. with ``b = 0`` at hover.
+    """
+    B_full = np.asarray(B_full, dtype=np.float64)
+    if B_full.shape != (12, 8):
+        raise InputError(f"B_full has shape {B_full.shape}, expected (12, 8)")
+    w = np.ones(8) if input_scale is None else np.asarray(input_scale, dtype=np.float64)
+    if w.shape != (8,) or not np.all(np.isfinite(w)) or not np.all(w > 0):
+        raise InputError(f"input_scale must be 8 finite numbers > 0, got {input_scale!r}")
+    M = np.vstack([B_full[list(SEED_INDEX)], B_full[_IR]])
+    e = np.zeros(11)
+    e[-1] = 1.0
+    d = w * (np.linalg.pinv(M * w) @ e)
+    # Fails when the r row lies in the span of the seed rows: then pinv returns a compromise.
+    if not np.all(np.isfinite(d)) or abs(B_full[_IR] @ d - 1.0) > 1e-9 or \
+            np.abs(M[:-1] @ d).max() > 1e-9 * max(1.0, np.abs(M[:-1] * w).max() * np.abs(d / w).max()):
+        raise InputError("no input direction changes the yaw acceleration without disturbing the "
+                         "seed states here; use a full (12-state) design")
+    return d
+
+
+# ------------------------------------------------------------------------------ the controller
+class LQRController:
+    """State feedback ``u = u_ref - K [x - x_ref; z]`` implementing :class:`~tiltquad.control.base.Controller`.
+
+    Parameters
+    ----------
+    design : LQRDesign
+    params : VehicleParams
+        The vehicle; used for the yaw loop of seed designs (full linear model at the operating
+        point ``x0`` with ``r = ψ = 0``; the body dynamics do not depend on ``ψ``).
+    yaw_gains : (2,) array_like, optional
+        Seed designs only: ``(k_r, k_ψ)`` of the yaw loop ``v = -(k_r (r - r_ref) + k_ψ (ψ - ψ_ref))``
+        (``v`` the yaw acceleration, rad/s², commanded along :func:`yaw_direction`). Default: LQR on
+        the ``(r, ψ)`` subsystem, Bryson weights (see the module docstring), discrete for a
+        discrete design.
+
+    Attributes
+    ----------
+    design : LQRDesign
+    state_names : tuple of str
+        The integrators' names (``int_<name>``), ``()`` without integral action.
+    yaw_direction : (8,) array or None
+        ``d`` for seed designs, ``None`` for full designs.
+    yaw_gains : (2,) array or None
+        ``(k_r, k_ψ)``, ``None`` for full designs.
+
+    Notes
+    -----
+    Euler-angle errors are wrapped to (-π, π] (:func:`~tiltquad.control.base.angle_error`), also
+    inside the integrators. The integrators advance by forward Euler with the controller period,
+    ``z_next = z + dt (x_I - x_ref,I)``; a discrete design must be run at its own ``dt``.
+    ``x`` and ``z`` may carry leading batch axes.
+    """
+
+    def __init__(self, design: LQRDesign, params: VehicleParams, *, yaw_gains=None) -> None:
+        if not isinstance(design, LQRDesign):
+            raise InputError(f"design must be an LQRDesign, got {type(design).__name__}")
+        if not isinstance(params, VehicleParams):
+            raise InputError(f"params must be VehicleParams, got {type(params).__name__}")
+        if not set(design.linear_model.state_names) <= set(STATE_NAMES) or design.input_names != INPUT_NAMES:
+            raise InputError("LQRController needs a design on the vehicle's named states and inputs "
+                             f"(got states {design.linear_model.state_names}, inputs {design.input_names})")
+        self.design = design
+        self.params = params
+        self.state_names: tuple[str, ...] = tuple("int_" + s for s in design.integral)
+        layout = design.linear_model.state_names
+        self._idx = np.array([STATE_NAMES.index(s) for s in layout])
+        self._int_idx = np.array([STATE_NAMES.index(s) for s in design.integral], dtype=int)
+        n = len(layout)
+        self._Kx = design.K[:, :n]
+        self._Kz = design.K[:, n:]
+        self.yaw_direction: np.ndarray | None = None
+        self.yaw_gains: np.ndarray | None = None
+        if design.states is Layout.SEED:
+            self.yaw_direction, gains = self._yaw_loop(design, params)
+            if yaw_gains is not None:
+                gains = np.array(yaw_gains, dtype=np.float64)
+                if gains.shape != (2,) or not np.all(np.isfinite(gains)):
+                    raise InputError(f"yaw_gains must be two finite numbers (k_r, k_psi), got {yaw_gains!r}")
+            self.yaw_direction.setflags(write=False)
+            gains.setflags(write=False)
+            self.yaw_gains = gains
+        elif yaw_gains is not None:
+            raise InputError("yaw_gains apply to seed (10-state) designs only; a full design regulates yaw itself")
+
+    @staticmethod
+    def _yaw_loop(design: LQRDesign, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+        from .. import symbolic  # SymPy loads on first use
+
+        x_full = seed_to_full(design.x0)
+        A, B = symbolic.jacobian_function()(x_full, design.u0, params)
+        u_dev = np.array([design.max_deviation[s] for s in design.input_names])
+        d = yaw_direction(B, input_scale=u_dev)
+        sub = [_IR, _IPSI]
+        A_y = A[np.ix_(sub, sub)]
+        B_y = (B[sub] @ d).reshape(2, 1)
+        nz = np.abs(d) > 1e-12 * np.abs(d).max()
+        v_max = float(np.min(u_dev[nz] / np.abs(d[nz])))
+        Q_y = np.diag([1.0 / design.max_deviation["r"] ** 2, 1.0 / design.max_deviation["psi"] ** 2])
+        R_y = np.array([[1.0 / v_max**2]])
+        if design.dt is not None:
+            A_y, B_y = _zoh(A_y, B_y, design.dt)
+        K_y, _, _ = _solve(A_y, B_y, Q_y, R_y, design.dt is not None, "the yaw (r, psi) subsystem")
+        return d, K_y[0].copy()
+
+    def initial_state(self) -> np.ndarray:
+        """Integrators at t = 0: zeros, shape ``(len(state_names),)``."""
+        return np.zeros(len(self.state_names))
+
+    def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Command for the next controller period.
+
+        Parameters
+        ----------
+        t : float, s (unused: the law is time-invariant)
+        x : (..., 12) array, measured full state
+        z : (..., n_int) array, integrators
+        ref : Setpoint
+            ``ref.x`` (12,) desired full state, ``ref.u`` (8,) feedforward input.
+        dt : float, s
+            Controller period; must equal ``design.dt`` for a discrete design.
+
+        Returns
+        -------
+        u_cmd : (..., 8) array
+            ``ref.u - K [e; z]`` (+ the yaw loop along ``d`` for seed designs), unsaturated.
+        z_next : (..., n_int) array
+            ``z + dt e_I``.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        z = np.asarray(z, dtype=np.float64)
+        if x.shape[-1:] != (12,):
+            raise InputError(f"x must be a full state of 12 numbers, got shape {x.shape}")
+        if z.shape[-1:] != (len(self.state_names),):
+            raise InputError(f"z must have {len(self.state_names)} entries ({', '.join(self.state_names) or 'none'}), "
+                             f"got shape {z.shape}")
+        dt_design = self.design.dt
+        if dt_design is not None and not math.isclose(dt, dt_design, rel_tol=1e-9, abs_tol=0.0):
+            raise InputError(f"controller period dt={dt!r} differs from the discrete design's dt={dt_design!r}")
+        e = x - ref.x
+        e[..., 3:6] = angle_error(x[..., 3:6], ref.x[3:6])
+        u = ref.u - e[..., self._idx] @ self._Kx.T
+        if self.state_names:
+            u = u - z @ self._Kz.T
+        if self.yaw_direction is not None:
+            v = -(self.yaw_gains[0] * e[..., _IR] + self.yaw_gains[1] * e[..., _IPSI])
+            u = u + v[..., None] * self.yaw_direction
+        z_next = z + dt * e[..., self._int_idx]
+        return u, z_next
