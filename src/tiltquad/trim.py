@@ -69,6 +69,7 @@ from typing import Any
 
 import numpy as np
 
+from ._virtual import limits, nearest, pair_set
 from .errors import TrimError, TrimInputError
 from .model import dynamics
 from .params import VehicleParams
@@ -277,7 +278,7 @@ def _trim_general(P: VehicleParams, att, vel, objective: Objective) -> Operating
     X, Z = _least_norm(f, (0.0, 0.0, 0.0), c, P.l)
 
     Tmax = P.kp * P.omega_max**2
-    feasible = [_pair_set(f[i], Z[i], Z[j], P.alpha_max, Tmax) for i, j in _PAIRS]
+    feasible = [pair_set(f[i], Z[i], Z[j], limits(P.alpha_max, Tmax)) for i, j in _PAIRS]
     if not (feasible[0] and feasible[1]):
         failures = [_pair_failure(i, j, f[i], Z[i], Z[j], P, Tmax)
                     for (i, j), feas in zip(_PAIRS, feasible) if not feas]
@@ -354,50 +355,6 @@ def _least_norm(F, M, c: float, l: float):
     return X, Z
 
 
-def _rotor_set(Z: float, A: float, Tm: float) -> list[tuple[float, float]]:
-    """Values of ``X`` with ``hypot(X, Z) <= Tm`` and ``|atan2(X, Z)| <= A``: closed intervals."""
-    if Tm == math.inf:
-        Xt = math.inf
-    else:
-        r = Tm * Tm - Z * Z
-        if r < 0.0:
-            return []
-        Xt = math.sqrt(r)
-    if Z > 0.0:
-        L = Xt if A >= _HALF_PI else min(Z * math.tan(A), Xt)
-        return [(-L, L)]
-    if Z == 0.0:  # |α| = 90° unless X = 0 (then T = 0 and α = 0)
-        return [(-Xt, Xt)] if A >= _HALF_PI else [(0.0, 0.0)]
-    if A <= _HALF_PI:  # Z < 0: the thrust must point below the rotor plane
-        return []
-    L = -Z * math.tan(math.pi - A)  # |α| = π - atan(|X| / |Z|) <= A  <=>  |X| >= L
-    if L > Xt:
-        return []
-    return [(-Xt, Xt)] if L == 0.0 else [(-Xt, -L), (L, Xt)]
-
-
-def _pair_set(f: float, Zi: float, Zj: float, A: float, Tm: float) -> list[tuple[float, float]]:
-    """Feasible ``x = X_i`` of an opposite pair with ``X_i - X_j = f``."""
-    Sj = [(lo + f, hi + f) for lo, hi in _rotor_set(Zj, A, Tm)]
-    out = []
-    for a0, a1 in _rotor_set(Zi, A, Tm):
-        for b0, b1 in Sj:
-            lo, hi = max(a0, b0), min(a1, b1)
-            if lo <= hi:
-                out.append((lo, hi))
-    return out
-
-
-def _nearest(intervals, t: float) -> float:
-    """Point of a non-empty union of intervals nearest to ``t`` (the first one on a tie)."""
-    best = None
-    for lo, hi in intervals:
-        p = min(max(t, lo), hi)
-        if best is None or abs(p - t) < abs(best - t):
-            best = p
-    return best
-
-
 def _contains(intervals, x: float) -> bool:
     return any(lo <= x <= hi for lo, hi in intervals)
 
@@ -423,14 +380,14 @@ def _solve_pair(feas, f, Zi, Zj, A, Tm, objective) -> float:
     """Optimal ``x = X_i`` (``X_j = x - f``) of a pair whose feasible set ``feas`` is not empty."""
     if objective is Objective.MIN_THRUST:
         x = 0.5 * f  # least norm; else the nearest feasible point (the cost is |x - f/2|-monotone)
-        return x if _contains(feas, x) else _nearest(feas, x)
+        return x if _contains(feas, x) else nearest(feas, x)
     if Zi > 0.0 and Zj > 0.0:  # equal tilts atan(|f| / (Zi + Zj)) minimise the larger one
         x = Zi * f / (Zi + Zj)
         if _contains(feas, x):
             return x
     # Smallest tilt bound that still admits a solution, then the least thrust at that bound.
-    a = _bisect(lambda a: bool(_pair_set(f, Zi, Zj, a, Tm)), 0.0, A)
-    return _nearest(_pair_set(f, Zi, Zj, a, Tm), 0.5 * f)
+    a = _bisect(lambda a: bool(pair_set(f, Zi, Zj, limits(a, Tm))), 0.0, A)
+    return nearest(pair_set(f, Zi, Zj, limits(a, Tm)), 0.5 * f)
 
 
 def _pair_failure(i, j, f, Zi, Zj, P: VehicleParams, Tmax: float) -> str:
@@ -443,15 +400,15 @@ def _pair_failure(i, j, f, Zi, Zj, P: VehicleParams, Tmax: float) -> str:
         z = Zi if k == i + 1 else Zj
         return (f"rotor {k} must tilt more than 90 deg (the force and moment balance fixes its "
                 f"thrust component along z_B at {z:.3g} N) but alpha_max = {amax:.1f} deg")
-    a_free = _bisect(lambda a: bool(_pair_set(f, Zi, Zj, a, math.inf)), 0.0, math.pi)
+    a_free = _bisect(lambda a: bool(pair_set(f, Zi, Zj, limits(a, math.inf))), 0.0, math.pi)
     if a_free > P.alpha_max:
         return f"{rotors} need a tilt of {math.degrees(a_free):.1f} deg but alpha_max = {amax:.1f} deg"
     t_hi = max(math.hypot(0.5 * f, Zi), math.hypot(0.5 * f, Zj))
-    t_free = _bisect(lambda t: bool(_pair_set(f, Zi, Zj, math.pi, t)), 0.0, t_hi)
+    t_free = _bisect(lambda t: bool(pair_set(f, Zi, Zj, limits(math.pi, t))), 0.0, t_hi)
     if t_free > Tmax:
         return (f"{rotors} need |Omega| = {math.sqrt(t_free / P.kp):.1f} rad/s but "
                 f"omega_max = {P.omega_max:.1f} rad/s")
-    a_lim = _bisect(lambda a: bool(_pair_set(f, Zi, Zj, a, Tmax)), 0.0, math.pi)
+    a_lim = _bisect(lambda a: bool(pair_set(f, Zi, Zj, limits(a, Tmax))), 0.0, math.pi)
     return (f"{rotors} need a tilt of {math.degrees(a_lim):.1f} deg to stay within omega_max = "
             f"{P.omega_max:.1f} rad/s but alpha_max = {amax:.1f} deg")
 

@@ -1,0 +1,603 @@
+"""Exact control allocation through the virtual inputs, and the allocation controller.
+
+Allocation
+----------
+In the *virtual inputs* ``X_i = kp Ω_i² sin α_i`` and ``Z_i = kp Ω_i² cos α_i`` (N) the part of
+the body wrench that does not depend on the body's motion — thrust force (eq. 3), thrust moment
+(eq. 7) and rotor drag moment (eq. 15), i.e. ``model.thrust_force + model.thrust_moment +
+model.rotor_drag_moment`` — is exactly linear (derivation in :mod:`tiltquad.trim`). With
+``c = b / kp`` (m) and the spin signs ``s = (+1, -1, +1, -1)`` fixed:
+
+    F_x = X1 - X3            M_x = l (Z2 - Z4) - c (X1 - X3)
+    F_y = X2 - X4            M_y = l (Z3 - Z1) + c (X2 - X4)
+    F_z = Z1 + Z2 + Z3 + Z4  M_z = -c (Z1 - Z2 + Z3 - Z4)
+
+The gyroscopic moment, drag and weight are *not* allocated: the controller compensates them.
+For ``b > 0`` the 6×8 map has rank 6 and its structure gives everything in closed form:
+
+* the four ``Z_i`` are fixed by ``(F_z, M_x + c F_x, M_y - c F_y, M_z)`` (a tilt along the arm
+  adds no moment about the CG);
+* the differences ``X1 - X3 = F_x`` and ``X2 - X4 = F_y`` are fixed;
+* the 2-D nullspace is the pair of *squeeze* modes ``X1 + X3`` and ``X2 + X4`` (opposite rotors
+  tilting against each other), one free scalar per opposite pair (1, 3) and (2, 4).
+
+**Weighted least squares.** ``weights`` ``w`` (8,), positive, for ``X1..X4, Z1..Z4`` (default
+all 1) define the cost ``Σ w_k v_k²`` over the virtual inputs ``v = (X, Z)``. Its minimiser on
+the map is, pair by pair, ``X_i = w_j f / (w_i + w_j)``, ``X_j = X_i - f`` (``f = F_x`` or
+``F_y``; equal weights give the least-norm split ``±f/2``, the same point as
+``trim(objective="min-thrust")``). The ``Z`` weights matter only when ``b = 0``.
+
+**Limits.** Per rotor ``T_i = hypot(X_i, Z_i) <= Tmax = kp omega_max²`` and
+``|α_i| = |atan2(X_i, Z_i)| <= alpha_max``; the spin signs (rotors 1, 3 ``Ω >= 0``, 2, 4
+``Ω <= 0``) hold by construction, ``Ω_i = s_i sqrt(T_i / kp)`` (a rotor reaches the spin limit
+when it stops). For the fixed ``Z_i`` each limit leaves a union of at most two intervals of
+``X_i``, so each pair's feasible squeeze is a union of intervals, computed exactly; the cost is
+a 1-D convex quadratic there, so the constrained optimum is the feasible point nearest the
+unconstrained one. When that set is not empty for both pairs the request is met *exactly*
+(``saturated`` false) — possibly with limits active, which ``active_limits`` reports.
+Finally ``Ω_i = s_i sqrt(hypot(X_i, Z_i) / kp)``, ``α_i = atan2(X_i, Z_i)``. No iteration,
+no optimiser: about 20 µs per call (saturated: ~0.1 ms, the level-4 bisection).
+
+**Saturation (infeasible requests).** Otherwise the wrench is reduced by *priority*, each level
+as little as possible while every higher level is kept (a deterministic, documented choice):
+
+1. roll and pitch moment ``(M_x, M_y)`` — scaled by ``s_rp`` in [0, 1] (direction kept): the
+   attitude is what keeps the vehicle flyable;
+2. vertical body force ``F_z`` — clipped into the interval in which level 1 is feasible (it
+   may be *raised*: a roll or pitch moment needs thrust on the rotors that push);
+3. yaw moment ``M_z`` — scaled by ``s_yaw``: the yaw authority ``c`` is 1/10 of the arm, so a
+   yaw demand is costly and must neither starve roll and pitch nor make the vehicle climb or
+   sink;
+4. horizontal body force ``(F_x, F_y)`` — scaled by ``s_h`` (direction kept), the lowest
+   priority: the attitude stays under control and only the translation slows down.
+
+Levels 1–3 use the rotor limits ``0 <= Z_i <= Tmax`` with the tilts at zero (linear bounds,
+closed form); level 4 bisects ``s_h`` on the exact limits (for ``alpha_max <= 90°`` the
+attainable set is convex, so this is the largest feasible scale; for ``alpha_max > 90°`` it is
+a feasible one). ``message`` gives the scales and the clip; ``force``/``moment`` are the
+achieved values, evaluated on the nonlinear model functions.
+
+Degenerate cases
+----------------
+* ``Z_i < 0`` would need ``|α_i| > 90°`` (thrust pointing below the rotor plane): infeasible
+  with the default ``alpha_max = 90°``. This, not thrust, bounds a hovering pure pitch or roll
+  at ``tan θ = l / (2c)`` (79.34° on the default vehicle): the drag torque of the tilted pair,
+  ``c F_x``, is balanced by a thrust difference ``Z2 - Z4`` of the other pair until one of its
+  ``Z`` reaches zero.
+* Squeeze nullspace: ``X1 + X3`` and ``X2 + X4`` change no wrench component; the weights choose
+  them (equal weights: least thrust, equal and opposite tilts of a pair), the limits may move
+  them (e.g. a rotor with little ``Z`` cannot take half of a large ``F_x`` within
+  ``alpha_max < 90°``, so its partner takes more).
+* ``b = 0``: no yaw moment exists (rank 5): ``M_z`` is not produced (``saturated`` is set when
+  it was requested) and the nullspace is 3-D, the extra direction being ``(Z1 + Z3) -
+  (Z2 + Z4)``. Its weighted least-squares value (equal weights: ``Z1 + Z3 = Z2 + Z4``, the limit
+  ``b → 0⁺`` of the rank-6 solution) is used, moved just enough to keep every ``Z_i`` in
+  ``[0, Tmax]`` when that is possible.
+* A rotor with zero thrust has an undefined tilt: it gets ``idle_alpha`` (default 0; the
+  controller passes its previous tilt so that the servo does not move needlessly).
+
+Allocation controller
+---------------------
+:class:`AllocationController` commands position and attitude *independently* (the point of
+thrust vectoring):
+
+* **Position** (inertial frame): ``a_des = -k_p e_p - k_d e_v - k_i ∫e_p`` with ``e_p`` the
+  position error and ``e_v = R v_B - R_d v_ref`` the inertial velocity error; the gains place
+  the poles of each axis at ``(s + λ)(s² + 2ζωs + ω²)``: ``k_p = ω² + 2ζωλ``,
+  ``k_d = 2ζω + λ``, ``k_i = λω²`` (``λ = integral_pole``; 0, the default, is PD and the
+  controller keeps no integrator). The integrator only runs while the allocation is not
+  saturated (conditional integration, against wind-up). The rotors must produce
+  ``F_B = Rᵀ m (a_des + g e_z) - F_drag(v_B)`` (``model.drag_force`` on the current body
+  velocity, still air assumed), rotated with the *current* attitude ``R``.
+* **Attitude**: the desired attitude is the reference's ``(φ, θ, ψ)``, whatever the force.
+  Error on SO(3) (Lee, Leok & McClamroch 2010): ``e_R = ½ vee(R_dᵀ R - Rᵀ R_d)``,
+  ``e_ω = ω - Rᵀ R_d ω_d`` (``ω_d`` the reference body rates); ``e_R ≈`` the small rotation
+  angle, so each body axis has natural frequency ω and damping ζ near the reference
+  (``|e_R| = sin`` of the error angle: the restoring action weakens beyond 90°).
+  ``α_des = -ω² e_R - 2ζω e_ω`` per axis and ``M = J α_des + ω × (J ω) - M_G(ω, u_prev)``:
+  Euler's equation inverted, with the gyroscopic moment of the *previous command* ``u_prev``
+  (kept in the controller state ``z``) compensated.
+* **Default gains** (:class:`AllocationGains`): roll/pitch ω = 10 rad/s, ζ = 0.9 (4× slower
+  than the motors, 1/tau_down = 40 rad/s); yaw ω = 4 rad/s, ζ = 0.9 (the yaw moment comes only
+  from the drag torques, ``c = 0.016 m``: at hover this meets yaw errors up to 34° without
+  saturating, where a 10 rad/s loop would saturate at 5°);
+  position ω = 2.5 rad/s, ζ = 1 (critically damped, 1 m step settles to 2 cm in 2.3 s;
+  4× slower than the attitude loop).
+
+``ref.u`` (the trim input) is not used: the allocation computes the feedforward exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from functools import cached_property
+
+import numpy as np
+
+from .._virtual import limits, nearest, pair_set
+from ..errors import InputError
+from ..model import drag_force, gyroscopic_moment, rotor_drag_moment, thrust_force, thrust_moment
+from ..params import VehicleParams
+from ..state import INPUT_NAMES, SPIN_SIGNS
+from .base import Setpoint
+
+__all__ = ["Limit", "Allocation", "allocate", "AllocationGains", "AllocationController"]
+
+_HALF_PI = 0.5 * math.pi
+# Opposite rotor pairs (0-based): rotors 1 and 3 tilt along x_B, rotors 2 and 4 along y_B.
+_PAIRS = ((0, 2), (1, 3))
+# Relative tolerance (of Tmax) under which a Z at a bound counts as on it (rounding only).
+_TOL = 1e-13
+# Relative closeness to a limit reported as "active".
+_ACTIVE = 1e-9
+
+
+class Limit(StrEnum):
+    """An actuator limit a rotor sits on after allocation."""
+
+    #: ``|Ω_i| = omega_max`` (thrust ``kp omega_max²``).
+    OMEGA_MAX = "omega_max"
+    #: ``|α_i| = alpha_max``.
+    ALPHA_MAX = "alpha_max"
+    #: ``Ω_i = 0``: the rotor is stopped and its spin sign forbids reversing it.
+    STOPPED = "stopped (spin sign)"
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Allocation:
+    """Result of :func:`allocate`.
+
+    Attributes
+    ----------
+    u : ndarray (8,)
+        ``Ω1..Ω4`` (signed, rad/s) and ``α1..α4`` (rad), within every limit; read-only.
+    X, Z : ndarray (4,)
+        Virtual inputs ``kp Ω_i² sin α_i`` and ``kp Ω_i² cos α_i``, N; read-only.
+    force_requested, moment_requested : ndarray (3,)
+        The request, body frame, N and N m; read-only.
+    saturated : bool
+        True when the request could not be met (reduced by priority, see the module docstring).
+    active_limits : tuple of 4 tuples of Limit
+        Per rotor, the limits it sits on (may be non-empty when ``saturated`` is false).
+    message : str
+        One human-readable line: exact, or which priority levels were reduced and how much.
+    params : VehicleParams
+        The vehicle the allocation is for.
+
+    ``force`` and ``moment`` (the achieved values) are evaluated on first access on the
+    nonlinear model functions, so that :func:`allocate` stays cheap inside a control loop.
+    """
+
+    u: np.ndarray
+    X: np.ndarray
+    Z: np.ndarray
+    force_requested: np.ndarray
+    moment_requested: np.ndarray
+    saturated: bool
+    active_limits: tuple[tuple[Limit, ...], ...]
+    message: str
+    params: VehicleParams
+
+    def __post_init__(self) -> None:
+        for name, size in (("u", 8), ("X", 4), ("Z", 4), ("force_requested", 3), ("moment_requested", 3)):
+            a = np.array(getattr(self, name), dtype=np.float64)
+            if a.shape != (size,):
+                raise ValueError(f"Allocation.{name} must have shape ({size},), got {a.shape}")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    @cached_property
+    def force(self) -> np.ndarray:
+        """Achieved thrust force, body frame, N (3,): ``model.thrust_force(Ω, α)``."""
+        a = thrust_force(self.u[0:4], self.u[4:8], self.params)
+        a.setflags(write=False)
+        return a
+
+    @cached_property
+    def moment(self) -> np.ndarray:
+        """Achieved ``model.thrust_moment + model.rotor_drag_moment``, body frame, N m (3,)."""
+        a = (thrust_moment(self.u[0:4], self.u[4:8], self.params)
+             + rotor_drag_moment(self.u[0:4], self.u[4:8], self.params))
+        a.setflags(write=False)
+        return a
+
+    @property
+    def Omega(self) -> np.ndarray:
+        """Signed rotor speeds, rad/s (4,)."""
+        return self.u[0:4]
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """Tilts, rad (4,)."""
+        return self.u[4:8]
+
+
+# ---------------------------------------------------------------------------------- allocate
+def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=None) -> Allocation:
+    """Rotor speeds and tilts producing a body force and moment, within the actuator limits.
+
+    Parameters
+    ----------
+    force : array (3,)
+        Desired thrust force, body frame, N (what ``model.thrust_force`` returns).
+    moment : array (3,)
+        Desired ``model.thrust_moment + model.rotor_drag_moment``, body frame, N m. The
+        gyroscopic moment is not part of it.
+    params : VehicleParams
+    weights : array (8,), optional
+        Positive weights of ``X1..X4, Z1..Z4`` in the least-squares cost (default all 1).
+    idle_alpha : array (4,), optional
+        Tilts, rad, given to rotors with zero thrust (their tilt is undefined); default 0.
+
+    Returns
+    -------
+    Allocation
+        Exact when feasible; otherwise reduced by priority (roll/pitch moment kept first, then
+        vertical force, then yaw moment, then horizontal force), ``saturated`` set. See the
+        module docstring.
+
+    Raises
+    ------
+    InputError
+        Malformed ``force``, ``moment``, ``weights`` or ``idle_alpha``.
+    """
+    fx, fy, fz = _vec(force, 3, "force")
+    mx, my, mz = _vec(moment, 3, "moment")
+    w = _DEFAULT_WEIGHTS if weights is None else _weights(weights)
+    idle = (0.0, 0.0, 0.0, 0.0) if idle_alpha is None else _vec(idle_alpha, 4, "idle_alpha")
+    P = params
+    c, l = P.b / P.kp, P.l
+    Tm = P.kp * P.omega_max * P.omega_max
+    A = P.alpha_max
+    tol = _TOL * Tm
+    lim = limits(A, Tm, tol)
+
+    Z = _z_of(fx, fy, fz, mx, my, mz, c, l, w, Tm)
+    sets = _feasible(fx, fy, Z, lim)
+    yaw_missing = c == 0.0 and mz != 0.0
+    if sets is not None:
+        f = (fx, fy)
+        notes = []
+    else:
+        f, Z, sets, notes = _prioritized(fx, fy, fz, mx, my, mz, c, l, w, lim)
+    if yaw_missing:
+        notes.append(f"yaw moment {mz:.4g} N m not available (b = 0)")
+    X = [0.0] * 4
+    for (i, j), fp, feas in zip(_PAIRS, f, sets):
+        x = nearest(feas, w[j] * fp / (w[i] + w[j]))
+        X[i], X[j] = x, x - fp
+    Z = [0.0 if -tol <= z < 0.0 else z for z in Z]  # rounding at the Z = 0 bound
+    u, active = _inputs(X, Z, P, idle)
+    if notes:
+        message = "saturated: " + "; ".join(notes)
+    else:
+        message = "exact"
+    if any(active):
+        message += "; active limits: " + ", ".join(
+            f"rotor {k + 1} {lim_.value}" for k, a in enumerate(active) for lim_ in a)
+    return Allocation(
+        u=u, X=X, Z=Z, force_requested=(fx, fy, fz), moment_requested=(mx, my, mz),
+        saturated=bool(notes), active_limits=active, message=message, params=P,
+    )
+
+
+_DEFAULT_WEIGHTS = (1.0,) * 8
+
+
+def _vec(value, size: int, name: str) -> list[float]:
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} = {value!r}: must be {size} real numbers") from None
+    out = a.tolist()
+    if a.shape != (size,) or not all(map(math.isfinite, out)):
+        raise InputError(f"{name} = {value!r}: must be {size} finite real numbers, shape ({size},)")
+    return out
+
+
+def _weights(weights) -> tuple[float, ...]:
+    w = tuple(_vec(weights, 8, "weights"))
+    if not all(v > 0.0 for v in w):
+        raise InputError(f"weights = {list(w)!r}: must all be > 0 (X1..X4, Z1..Z4)")
+    return w
+
+
+def _z_of(fx, fy, fz, mx, my, mz, c, l, w, Tm=None):
+    """The four ``Z_i`` (N) of the wrench; linear in it unless ``Tm`` is given (b = 0 only).
+
+    For ``c > 0`` they are unique. For ``c = 0`` the free direction ``(Z1 + Z3) - (Z2 + Z4)`` takes
+    its weighted least-squares value, then (if ``Tm`` is given) the value nearest to it that
+    keeps every ``Z_i`` in ``[0, Tm]``, when one exists.
+    """
+    h24 = 0.5 * (mx + c * fx) / l   # (Z2 - Z4) / 2
+    h31 = 0.5 * (my - c * fy) / l   # (Z3 - Z1) / 2
+    q = 0.25 * fz
+    if c > 0.0:
+        e = -0.25 * mz / c          # ((Z1 + Z3) - (Z2 + Z4)) / 4
+    else:
+        z0 = (q - h31, q + h24, q + h31, q - h24)
+        e = -(w[4] * z0[0] - w[5] * z0[1] + w[6] * z0[2] - w[7] * z0[3]) / (w[4] + w[5] + w[6] + w[7])
+        if Tm is not None:
+            lo = max(-z0[0], -z0[2], z0[1] - Tm, z0[3] - Tm)
+            hi = min(Tm - z0[0], Tm - z0[2], z0[1], z0[3])
+            if lo <= hi:
+                e = min(max(e, lo), hi)
+    return (q + e - h31, q - e + h24, q + e + h31, q - e - h24)
+
+
+def _feasible(fx, fy, Z, lim):
+    """Both pairs' feasible squeeze sets, or None when one is empty."""
+    s13 = pair_set(fx, Z[0], Z[2], lim)
+    if not s13:
+        return None
+    s24 = pair_set(fy, Z[1], Z[3], lim)
+    if not s24:
+        return None
+    return s13, s24
+
+
+def _max_scale(a, m, Tm: float) -> float:
+    """Largest ``s`` in [0, 1] such that some ``F_z`` puts every ``a_i F_z + s m_i`` in [0, Tm].
+
+    Such an ``F_z`` exists iff ``max_i(-s m_i / a_i) <= min_j((Tm - s m_j) / a_j)``, i.e.
+    ``s (a_i m_j - a_j m_i) <= a_i Tm`` for all ``i ≠ j`` (``a_i > 0``): closed form.
+    """
+    s = 1.0
+    for i in range(4):
+        for j in range(4):
+            if i != j:
+                den = a[i] * m[j] - a[j] * m[i]
+                if den > 0.0:
+                    s = min(s, a[i] * Tm / den)
+    return s
+
+
+def _prioritized(fx, fy, fz, mx, my, mz, c, l, w, lim):
+    """The saturated path: reduce the request level by level (module docstring)."""
+    Tm = lim[2]
+    a = _z_of(0.0, 0.0, 1.0, 0.0, 0.0, 0.0, c, l, w)
+    m_rp = _z_of(0.0, 0.0, 0.0, mx, my, 0.0, c, l, w)
+    m_yaw = _z_of(0.0, 0.0, 0.0, 0.0, 0.0, mz, c, l, w) if c > 0.0 else (0.0,) * 4
+    s_rp = _max_scale(a, m_rp, Tm)
+    k = tuple(s_rp * v for v in m_rp)
+    lo = max(-kv / av for kv, av in zip(k, a))
+    hi = min((Tm - kv) / av for kv, av in zip(k, a))
+    fz2 = min(max(fz, lo), hi)
+    # Yaw last among the Z levels: with F_z fixed each Z_i is linear in the yaw scale.
+    s_yaw = 1.0
+    for av, kv, mv in zip(a, k, m_yaw):
+        z0 = av * fz2 + kv
+        if mv > 0.0:
+            s_yaw = min(s_yaw, max(Tm - z0, 0.0) / mv)
+        elif mv < 0.0:
+            s_yaw = min(s_yaw, max(z0, 0.0) / -mv)
+    mx2, my2, mz2 = s_rp * mx, s_rp * my, s_yaw * mz
+
+    def at(s):
+        Z = _z_of(s * fx, s * fy, fz2, mx2, my2, mz2, c, l, w)
+        return Z, _feasible(s * fx, s * fy, Z, lim)
+
+    Z, sets = at(1.0)
+    s_h = 1.0
+    if sets is None:
+        lo_s, hi_s = 0.0, 1.0
+        Z, sets = at(0.0)
+        while hi_s - lo_s > 1e-12:
+            mid = 0.5 * (lo_s + hi_s)
+            Zm, sm = at(mid)
+            if sm is None:
+                hi_s = mid
+            else:
+                lo_s, Z, sets = mid, Zm, sm
+        s_h = lo_s
+        if sets is None:  # defensive: rounding defeated the bounds; stop every tilt
+            Z = tuple(min(max(z, 0.0), Tm) for z in Z)
+            sets, s_h = ([(0.0, 0.0)], [(0.0, 0.0)]), 0.0
+    notes = []
+    if s_rp < 1.0:
+        notes.append(f"roll/pitch moment scaled by {s_rp:.4g}")
+    if c > 0.0 and s_yaw < 1.0:
+        notes.append(f"yaw moment scaled by {s_yaw:.4g}")
+    if fz2 != fz:
+        notes.append(f"vertical force {fz:.4g} N clipped to {fz2:.4g} N")
+    if s_h < 1.0:
+        notes.append(f"horizontal force scaled by {s_h:.4g}")
+    return (s_h * fx, s_h * fy), Z, sets, notes
+
+
+def _inputs(X, Z, P: VehicleParams, idle):
+    """``u = [Ω, α]`` and the active limits; rounding at a limit is clamped to it (ulps)."""
+    u = [0.0] * 8
+    active = []
+    Tm = P.kp * P.omega_max * P.omega_max
+    A = P.alpha_max
+    for k in range(4):
+        T = math.hypot(X[k], Z[k])
+        act = []
+        if T > 0.0:
+            u[k] = SPIN_SIGNS[k] * min(math.sqrt(T / P.kp), P.omega_max)
+            a = max(-A, min(math.atan2(X[k], Z[k]), A))
+            if T >= Tm * (1.0 - _ACTIVE):
+                act.append(Limit.OMEGA_MAX)
+            if abs(a) >= A * (1.0 - _ACTIVE):
+                act.append(Limit.ALPHA_MAX)
+        else:
+            a = max(-A, min(idle[k], A))
+        if T <= _TOL * Tm:
+            act.append(Limit.STOPPED)
+        u[4 + k] = a
+        active.append(tuple(act))
+    return u, tuple(active)
+
+
+# ---------------------------------------------------------------------------------- controller
+@dataclass(frozen=True, kw_only=True)
+class AllocationGains:
+    """Gains of :class:`AllocationController` as natural frequencies (rad/s) and damping ratios.
+
+    Attributes
+    ----------
+    attitude_omega, attitude_zeta : float
+        Roll and pitch loops (body x and y): default 10 rad/s, 0.9.
+    yaw_omega, yaw_zeta : float
+        Yaw loop (body z): default 4 rad/s, 0.9 (the yaw moment is weak: drag torques only).
+    position_omega, position_zeta : float
+        Each inertial position axis: default 2.5 rad/s, 1.0.
+    integral_pole : float
+        ``λ`` ≥ 0, rad/s: the position poles are ``(s + λ)(s² + 2ζωs + ω²)``. 0 (default): no
+        integral action and no integrator states.
+    """
+
+    attitude_omega: float = 10.0
+    attitude_zeta: float = 0.9
+    yaw_omega: float = 4.0
+    yaw_zeta: float = 0.9
+    position_omega: float = 2.5
+    position_zeta: float = 1.0
+    integral_pole: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("attitude_omega", "attitude_zeta", "yaw_omega", "yaw_zeta",
+                     "position_omega", "position_zeta", "integral_pole"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InputError(f"AllocationGains.{name} = {v!r}: must be a finite real number")
+            if name == "integral_pole" and v < 0.0:
+                raise InputError(f"AllocationGains.{name} = {v!r}: must be >= 0")
+            if name != "integral_pole" and not v > 0.0:
+                raise InputError(f"AllocationGains.{name} = {v!r}: must be > 0")
+            object.__setattr__(self, name, float(v))
+
+    @property
+    def position_gains(self) -> tuple[float, float, float]:
+        """``(k_p, k_d, k_i)`` of each position axis (1/s², 1/s, 1/s³)."""
+        w, z, lam = self.position_omega, self.position_zeta, self.integral_pole
+        return w * w + 2.0 * z * w * lam, 2.0 * z * w + lam, lam * w * w
+
+
+_INTEGRAL_NAMES = ("int_xE", "int_yE", "int_zE")
+
+
+class AllocationController:
+    """Position and attitude commanded independently, through exact allocation.
+
+    Implements :class:`~tiltquad.control.base.Controller`. The internal state ``z`` is the
+    previous command ``u_prev`` (8, for the gyroscopic compensation and the tilt of a stopped
+    rotor), followed by the three position integrators when ``gains.integral_pole > 0``.
+    See the module docstring for the laws and the default gains.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle model the controller inverts.
+    gains : AllocationGains, optional
+    weights : array (8,), optional
+        Allocation weights (see :func:`allocate`).
+    """
+
+    def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None) -> None:
+        if not isinstance(params, VehicleParams):
+            raise InputError(f"params = {params!r}: must be a VehicleParams")
+        if gains is None:
+            gains = AllocationGains()
+        if not isinstance(gains, AllocationGains):
+            raise InputError(f"gains = {gains!r}: must be an AllocationGains")
+        self.params = params
+        self.gains = gains
+        self.weights = None if weights is None else _weights(weights)
+        self.integral = gains.integral_pole > 0.0
+        self.state_names: tuple[str, ...] = tuple(f"{n}_prev" for n in INPUT_NAMES) + (
+            _INTEGRAL_NAMES if self.integral else ())
+
+    def __repr__(self) -> str:
+        return f"AllocationController(gains={self.gains!r})"
+
+    def initial_state(self) -> np.ndarray:
+        """``u_prev`` = the level-hover command (speed capped at omega_max), integrators 0."""
+        w = min(self.params.hover_speed, self.params.omega_max)
+        z = np.zeros(len(self.state_names))
+        z[0:4] = np.multiply(SPIN_SIGNS, w)
+        return z
+
+    def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Command ``u_cmd`` (8,) and the next internal state; see :meth:`step`."""
+        alloc, z_next = self.step(t, x, z, ref, dt)
+        return np.array(alloc.u), z_next
+
+    def step(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[Allocation, np.ndarray]:
+        """Like ``__call__`` but returns the whole :class:`Allocation` (saturation, limits).
+
+        Parameters
+        ----------
+        t : float, s (unused: the laws are time-invariant)
+        x : (12,) measured full state
+        z : (8,) or (11,) internal state (``initial_state()`` at t = 0)
+        ref : Setpoint — ``ref.x`` position, attitude, body velocity and rates wanted
+        dt : float, s — controller period (integrates the position error)
+        """
+        P, G = self.params, self.gains
+        x = np.asarray(x, dtype=np.float64)
+        z = np.asarray(z, dtype=np.float64)
+        if x.shape != (12,):
+            raise InputError(f"x must have shape (12,), got {x.shape}")
+        if z.shape != (len(self.state_names),):
+            raise InputError(f"z must have shape ({len(self.state_names)},), got {z.shape}")
+        xs, rs = x.tolist(), ref.x.tolist()
+        omega, vb = xs[0:3], xs[6:9]
+        R = _rot(xs[3:6])
+        Rd = _rot(rs[3:6])
+
+        # Position loop, inertial frame -> thrust force in the body frame.
+        kp, kd, ki = G.position_gains
+        vI = _mv(R, vb)
+        vrI = _mv(Rd, rs[6:9])
+        ep = [xs[9 + i] - rs[9 + i] for i in range(3)]
+        zi = z[8:11].tolist() if self.integral else (0.0, 0.0, 0.0)
+        a_des = [-kp * ep[i] - kd * (vI[i] - vrI[i]) - ki * zi[i] for i in range(3)]
+        FI = [P.m * a_des[0], P.m * a_des[1], P.m * (a_des[2] + P.g)]
+        FD = drag_force(vb, P).tolist()
+        FB = [v - d for v, d in zip(_mtv(R, FI), FD)]
+
+        # Attitude loop on SO(3): e_R = vee(E - Eᵀ)/2 with E = R_dᵀ R.
+        E = [[Rd[0][i] * R[0][j] + Rd[1][i] * R[1][j] + Rd[2][i] * R[2][j] for j in range(3)]
+             for i in range(3)]
+        eR = (0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1]))
+        wd = _mtv(E, rs[0:3])  # Rᵀ R_d ω_d = Eᵀ ω_d
+        ew = [omega[i] - wd[i] for i in range(3)]
+        wn = (G.attitude_omega, G.attitude_omega, G.yaw_omega)
+        ze = (G.attitude_zeta, G.attitude_zeta, G.yaw_zeta)
+        acc = [-wn[i] * wn[i] * eR[i] - 2.0 * ze[i] * wn[i] * ew[i] for i in range(3)]
+        J = (P.Jxx, P.Jyy, P.Jzz)
+        Jw = [J[i] * omega[i] for i in range(3)]
+        gyro = gyroscopic_moment(omega, z[0:4], z[4:8], P).tolist()
+        p, q, r = omega
+        wxJw = (q * Jw[2] - r * Jw[1], r * Jw[0] - p * Jw[2], p * Jw[1] - q * Jw[0])
+        M = [J[i] * acc[i] + wxJw[i] - gyro[i] for i in range(3)]
+
+        alloc = allocate(FB, M, P, weights=self.weights, idle_alpha=z[4:8])
+        z_next = np.empty_like(z)
+        z_next[0:8] = alloc.u
+        if self.integral:
+            z_next[8:11] = z[8:11] if alloc.saturated else z[8:11] + dt * np.asarray(ep)
+        return alloc, z_next
+
+
+def _rot(euler):
+    """``R = Rz(ψ) Ry(θ) Rx(φ)`` as nested lists (as model.rotation_matrix)."""
+    phi, theta, psi = euler
+    sp, cp = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    ss, cs = math.sin(psi), math.cos(psi)
+    return ((cs * ct, cs * st * sp - ss * cp, cs * st * cp + ss * sp),
+            (ss * ct, ss * st * sp + cs * cp, ss * st * cp - cs * sp),
+            (-st, ct * sp, ct * cp))
+
+
+def _mv(R, v):
+    return [R[i][0] * v[0] + R[i][1] * v[1] + R[i][2] * v[2] for i in range(3)]
+
+
+def _mtv(R, v):
+    return [R[0][i] * v[0] + R[1][i] * v[1] + R[2][i] * v[2] for i in range(3)]

@@ -1,0 +1,218 @@
+"""Actuator models: what the rotors and tilt servos actually do with a command.
+
+Two kinds (:class:`ActuatorModel`):
+
+``ideal``
+    The seed's assumption: the actual input *is* the (saturated) command, with no lag, and it is
+    constant between controller updates (``Ω̇ = α̇ = 0`` within each hold interval; the input
+    jumps at the update times). No actuator states are integrated.
+
+``realistic``
+    Eight actuator states, the actual ``Ω1..Ω4`` and ``α1..α4``, integrated together with the 12
+    body states in one augmented ODE. With ``c`` the saturated command (held constant over the
+    controller period):
+
+    * rotor speed, first order with separate time constants (RotorS' motor model)::
+
+          dΩ_i/dt = (c_i - Ω_i) / τ_i,   τ_i = tau_up if |c_i| > |Ω_i| else tau_down
+
+      which, since the spin sign is kept, is ``d|Ω_i|/dt = (|c_i| - |Ω_i|)/τ_i``;
+    * tilt servo, first order with time constant ``tau_servo`` and a rate limit::
+
+          dα_i/dt = clip((c_{4+i} - α_i) / tau_servo, -tilt_rate_max, +tilt_rate_max)
+
+      A tilt step larger than ``tilt_rate_max * tau_servo`` (0.2 rad with the defaults) moves at
+      the rate limit, then settles exponentially.
+
+Saturation (both kinds, unless ``saturate=False``) acts on the command before the actuator
+dynamics: ``|Ω_i| <= omega_max`` with the spin sign kept (rotors 1, 3 have ``Ω >= 0``, rotors 2, 4
+``Ω <= 0``; a command of the wrong sign saturates to 0), and ``|α_i| <= alpha_max``. A command is
+*clipped* when its saturated value differs from it; the simulator reports the time each actuator
+spends clipped. The tilt-rate limit is part of the servo dynamics, not a saturation of the command,
+and is not counted.
+
+The time derivative of the rotors' angular momentum (the ``H`` of eqs. 8–11, non-zero when
+``Ω`` or ``α`` change) is not added to the body's moment balance: :func:`tiltquad.model.dynamics`
+keeps the seed's assumption (docs/model.md, eqs. 8–11).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+from ..errors import InputError
+from ..params import VehicleParams
+from ..state import SPIN_SIGNS
+
+__all__ = ["ActuatorModel", "Actuators", "DEFAULT_TAU_SERVO"]
+
+#: Default tilt-servo time constant, s. Hobby-grade digital servos settle a small step in a few
+#: tens of milliseconds; 20 ms keeps the servo well inside a 1 kHz simulation step and faster than
+#: the rotors' 25 ms spin-down, so the rate limit (10 rad/s) dominates for steps above 0.2 rad.
+DEFAULT_TAU_SERVO = 0.02
+
+
+class ActuatorModel(StrEnum):
+    """Which actuator dynamics the simulator uses (see the module docstring)."""
+
+    #: Actual input = saturated command, no lag (the seed's ``Ω̇ = α̇ = 0``).
+    IDEAL = "ideal"
+    #: First-order rotors (tau_up / tau_down) and rate-limited first-order tilt servos.
+    REALISTIC = "realistic"
+
+    @classmethod
+    def _missing_(cls, value: object) -> "ActuatorModel":
+        choices = ", ".join(repr(m.value) for m in cls)
+        raise InputError(f"unknown actuator model {value!r}; choices: {choices}")
+
+
+def _number(value: Any, name: str, *, positive: bool, allow_inf: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"Actuators.{name} = {value!r}: must be a real number")
+    value = float(value)
+    if math.isnan(value) or (math.isinf(value) and not allow_inf):
+        raise InputError(f"Actuators.{name} = {value!r}: must be {'a number' if allow_inf else 'finite'}")
+    if positive and not value > 0.0:
+        raise InputError(f"Actuators.{name} = {value!r}: must be > 0")
+    if not value >= 0.0:
+        raise InputError(f"Actuators.{name} = {value!r}: must be >= 0")
+    return value
+
+
+@dataclass(frozen=True, kw_only=True)
+class Actuators:
+    """Actuator dynamics and limits, validated at construction.
+
+    Attributes
+    ----------
+    kind : ActuatorModel
+        ``ideal`` or ``realistic``.
+    omega_max : float
+        Largest rotor speed magnitude, rad/s (> 0; ``inf`` for none).
+    alpha_max : float
+        Largest tilt magnitude, rad (> 0; ``inf`` for none).
+    tau_up, tau_down : float
+        Rotor time constants when speeding up / slowing down, s (> 0 for ``realistic``; unused
+        by ``ideal``).
+    tilt_rate_max : float
+        Tilt servo rate limit, rad/s (> 0, ``inf`` for none; unused by ``ideal``).
+    tau_servo : float
+        Tilt servo time constant, s (> 0 for ``realistic``; unused by ``ideal``).
+    saturate : bool
+        Saturate commands to the limits and spin signs (default). ``False`` passes commands
+        through unchanged (e.g. to compare with an unconstrained linear model).
+    """
+
+    kind: ActuatorModel
+    omega_max: float
+    alpha_max: float
+    tau_up: float = 0.0
+    tau_down: float = 0.0
+    tilt_rate_max: float = math.inf
+    tau_servo: float = DEFAULT_TAU_SERVO
+    saturate: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", ActuatorModel(self.kind))
+        realistic = self.kind is ActuatorModel.REALISTIC
+        for name, positive, allow_inf in (
+            ("omega_max", True, True), ("alpha_max", True, True),
+            ("tau_up", realistic, False), ("tau_down", realistic, False),
+            ("tilt_rate_max", True, True), ("tau_servo", realistic, False),
+        ):
+            object.__setattr__(self, name, _number(getattr(self, name), name, positive=positive, allow_inf=allow_inf))
+        if not isinstance(self.saturate, bool):
+            raise InputError(f"Actuators.saturate = {self.saturate!r}: must be True or False")
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def ideal(cls, params: VehicleParams, *, saturate: bool = True) -> "Actuators":
+        """No lag; limits ``omega_max`` and ``alpha_max`` from ``params``."""
+        return cls(kind=ActuatorModel.IDEAL, omega_max=params.omega_max, alpha_max=params.alpha_max,
+                   tilt_rate_max=params.tilt_rate_max, saturate=saturate)
+
+    @classmethod
+    def realistic(cls, params: VehicleParams, *, tau_servo: float = DEFAULT_TAU_SERVO,
+                  saturate: bool = True) -> "Actuators":
+        """Motor lag ``tau_up``/``tau_down``, tilt rate limit and limits from ``params``; servo
+        time constant ``tau_servo`` (s, default :data:`DEFAULT_TAU_SERVO`)."""
+        return cls(kind=ActuatorModel.REALISTIC, omega_max=params.omega_max, alpha_max=params.alpha_max,
+                   tau_up=params.tau_up, tau_down=params.tau_down, tilt_rate_max=params.tilt_rate_max,
+                   tau_servo=tau_servo, saturate=saturate)
+
+    @classmethod
+    def resolve(cls, spec: "Actuators | ActuatorModel | str", params: VehicleParams) -> "Actuators":
+        """An :class:`Actuators` as is, or the named model built from ``params``."""
+        if isinstance(spec, Actuators):
+            return spec
+        if not isinstance(spec, str):
+            raise InputError(f"actuators must be an Actuators or one of 'ideal', 'realistic', got {spec!r}")
+        kind = ActuatorModel(spec)
+        return cls.ideal(params) if kind is ActuatorModel.IDEAL else cls.realistic(params)
+
+    def replace(self, **changes: Any) -> "Actuators":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Fields as plain values (``kind`` as its string), SI units."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["kind"] = self.kind.value
+        return d
+
+    # ------------------------------------------------------------------ behaviour
+    @property
+    def n_states(self) -> int:
+        """Number of integrated actuator states: 0 (``ideal``) or 8 (``realistic``)."""
+        return 8 if self.kind is ActuatorModel.REALISTIC else 0
+
+    def saturate_command(self, u_cmd) -> tuple[list[float], list[bool]]:
+        """Saturated command and which entries were clipped.
+
+        Parameters
+        ----------
+        u_cmd : 8 finite floats, ``Ω1..Ω4`` (rad/s, signed) and ``α1..α4`` (rad)
+
+        Returns
+        -------
+        c : list of 8 floats
+            ``Ω_i`` with ``s_i Ω_i`` clipped to ``[0, omega_max]`` (``s = +1, -1, +1, -1``) and
+            ``α_i`` clipped to ``[-alpha_max, alpha_max]``; ``u_cmd`` itself if not ``saturate``.
+        clipped : list of 8 bool
+            ``c_i != u_cmd_i``.
+        """
+        u = [float(v) for v in u_cmd]
+        if not self.saturate:
+            return u, [False] * 8
+        wmax, amax = self.omega_max, self.alpha_max
+        c = []
+        for s, w in zip(SPIN_SIGNS, u[:4]):
+            sw = s * w
+            c.append(0.0 if sw < 0.0 else (s * wmax if sw > wmax else w))
+        for a in u[4:]:
+            c.append(-amax if a < -amax else (amax if a > amax else a))
+        return c, [ci != ui for ci, ui in zip(c, u)]
+
+    def rates(self, a, c) -> list[float]:
+        """Time derivative of the actuator state (``realistic``), 8 floats.
+
+        Parameters
+        ----------
+        a : 8 floats
+            Actual ``Ω1..Ω4`` (rad/s) and ``α1..α4`` (rad).
+        c : 8 floats
+            Saturated command.
+        """
+        up, down, ts, rmax = self.tau_up, self.tau_down, self.tau_servo, self.tilt_rate_max
+        out = []
+        for i in range(4):
+            ci, ai = c[i], a[i]
+            out.append((ci - ai) / (up if abs(ci) > abs(ai) else down))
+        for i in range(4, 8):
+            d = (c[i] - a[i]) / ts
+            out.append(-rmax if d < -rmax else (rmax if d > rmax else d))
+        return out
