@@ -97,3 +97,49 @@ def test_analyze_table_and_json(capsys):
     code, out, _ = run(capsys, "analyze", "--format", "json", "--states", "full")
     d = json.loads(out)
     assert d["controllability"]["tilts"]["rank"] == 8
+
+
+def test_lqr_command(capsys):
+    code, out, _ = run(capsys, "lqr", "--integral", "xE,yE,zE", "--format", "json")
+    d = json.loads(out)
+    assert code == 0 and len(d["K"]) == 8 and len(d["K"][0]) == 13 and d["state_names"][-1] == "int_zE"
+    assert all(p[0] < 0 for p in d["poles"])
+    code, out, _ = run(capsys, "lqr", "--dt", "0.002")
+    assert code == 0 and "closed-loop poles" in out
+
+
+def test_simulate_writes_outputs(capsys, tmp_path):
+    out_dir = tmp_path / "run"
+    code, out, err = run(capsys, "simulate", "hover-recovery", "-o", str(out_dir), "--format", "json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["status"] == "completed" and d["metrics"]["final_position_error_m"] < 0.01
+    header = (out_dir / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[:2] == ["t [s]", "p [rad/s]"] and "Omega1_cmd [rad/s]" in header and "xE_ref [m]" in header
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["scenario"] == "hover-recovery" and summary["params"] == P.to_dict()
+    assert (out_dir / "plots" / "states.png").stat().st_size > 10_000
+    assert tq.Trajectory.load(out_dir / "trajectory.npz").n_samples == 6001
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["simulate", "loop"], "unknown scenario 'loop'"),
+    (["simulate", "gust", "--controller", "pid"], "'pid' is not one of"),
+    (["simulate", "gust", "--params", "nope.toml"], "nope.toml: cannot read"),
+    (["simulate", "gust", "--dt", "0.003"], "multiple"),
+    (["lqr", "--integral", "xE,bogus"], "bogus"),
+])
+def test_simulate_errors_one_line(capsys, args, fragment, tmp_path):
+    code, _, err = run(capsys, *args, *(["-o", str(tmp_path / "x")] if args[0] == "simulate" else []))
+    assert code == 2 and err.count("\n") == 1 and fragment in err, err
+
+
+def test_report_from_folder(capsys, tmp_path):
+    run_dir = tmp_path / "flight"
+    assert run(capsys, "simulate", "gust", "-o", str(run_dir), "--no-plots")[0] == 0
+    code, out, err = run(capsys, "report", "--from", str(run_dir), "-o", str(tmp_path / "rep"))
+    assert code == 0, err
+    html = (tmp_path / "rep" / "report.html").read_text()
+    assert "gust" in html and "<math" in html
+    code, _, err = run(capsys, "report", "--from", str(tmp_path / "empty"), "-o", str(tmp_path / "rep2"))
+    assert code == 2 and "no trajectory.csv" in err and err.count("\n") == 1

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import sys
+from pathlib import Path
 
 import click
 
@@ -117,13 +118,18 @@ def render_equations(fmt: str) -> str:
 
 @cli.command("demo")
 @params_option
-def demo_cmd(params_file: str | None) -> None:
-    """The main job on the default vehicle: parameters, equations, trim, linear model, analysis."""
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True)
+def demo_cmd(params_file: str | None, out_dir: str) -> None:
+    """The main job: params -> equations -> trim -> linearize -> analyze -> LQR -> fly -> report."""
     from .analysis import analyze
+    from .control.lqr import design_default
     from .linearize import linearize
+    from .sim.outputs import write_run
+    from .sim.scenarios import run_scenario
     from .trim import hover
 
     P = _params(params_file)
+    out = Path(out_dir)
     click.echo("== Vehicle parameters (SI) ==")
     click.echo(render_params(P, "table"))
     click.echo("\n== Model equations as implemented (docs/model.md has the errata) ==")
@@ -136,6 +142,19 @@ def demo_cmd(params_file: str | None) -> None:
     click.echo(render_linear(lin, "table"))
     click.echo("\n== Controllability and observability ==")
     click.echo(render_analysis(analyze(lin), "table"))
+    click.echo("\n== LQR at hover (seed states, digital at 500 Hz) ==")
+    click.echo(render_lqr(design_default(P, op, states="seed", dt=2e-3), "table"))
+    folders = []
+    for name in ("translate-level", "hover-recovery"):
+        click.echo(f"\n== Flight: {name} (nonlinear model, realistic actuators) ==")
+        result = run_scenario(name, P, controller="lqr", progress=True)
+        click.echo(render_metrics(result, "table"))
+        folders.append(write_run(result, P, out / name))
+    from .report import build_report
+
+    report = build_report(folders, params=params_file or P, out=out)
+    click.echo(f"\noutputs under {out}/: {', '.join(f.name for f in folders)}")
+    click.echo(f"report: {report}")
 
 
 @cli.command("trim")
@@ -238,6 +257,106 @@ def render_analysis(an, fmt: str) -> str:
             + _format.table(rows, header=("inputs", "rank", "controllable", "cond", "uncontrollable modes (PBH)",
                                           "uncontrollable states"))
             + f"\n(rank tolerance: max(shape) * eps * sigma_max of the Kalman matrix)\n{obs}")
+
+
+@cli.command("lqr")
+@point_options
+@click.option("--states", type=click.Choice(["seed", "full"]), default="seed", show_default=True)
+@click.option("--integral", default=None, metavar="NAMES", help="Comma-separated states to integrate (LQI), e.g. xE,yE,zE.")
+@click.option("--dt", type=float, default=None, help="Design a digital controller for this period, s (ZOH).")
+@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
+def lqr_cmd(params_file, attitude_deg, velocity, objective, states, integral, dt, fmt) -> None:
+    """LQR / LQI gains and closed-loop poles at an operating point (Bryson weights)."""
+    from .control.lqr import design_default
+
+    P, op = _operating_point(params_file, attitude_deg, velocity, objective)
+    names = None if integral is None else tuple(n.strip() for n in integral.split(","))
+    design = design_default(P, op, states=states, integral=names, dt=dt)
+    click.echo(render_lqr(design, fmt))
+
+
+def render_lqr(design, fmt: str) -> str:
+    if fmt == "json":
+        return _format.to_json(design.to_dict())
+    kind = f"discrete, dt = {design.dt:g} s" if design.dt else "continuous"
+    poles = ", ".join(_format.complex_str(z) for z in design.poles)
+    return (f"LQR ({kind}, {design.states.value} states{', integral on ' + ', '.join(design.integral) if design.integral else ''})"
+            f"\nconvention: u = u0 - K (x - x0)\n\nK =\n"
+            + _format.matrix(design.K, design.input_names, design.state_names)
+            + f"\n\nclosed-loop poles: {poles}")
+
+
+@cli.command("simulate")
+@click.argument("scenario")
+@click.option("--controller", type=click.Choice(["lqr", "lqi", "allocation"]), default="lqr", show_default=True)
+@params_option
+@click.option("--actuators", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True)
+@click.option("--tilt-deg", type=float, default=10.0, show_default=True, help="Attitude of tilted-hover, deg.")
+@click.option("--dt", type=float, default=1e-3, show_default=True, help="RK4 step, s.")
+@click.option("--controller-dt", type=float, default=2e-3, show_default=True, help="Controller period, s.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder for trajectory.csv, summary.json and plots (default out/SCENARIO).")
+@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots) -> None:
+    """Fly a named SCENARIO on the nonlinear model and write its outputs."""
+    from .sim.outputs import write_run
+    from .sim.scenarios import Scenario, run_scenario
+
+    name = Scenario(scenario)
+    P = _params(params_file)
+    result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
+                          tilt_deg=tilt_deg, progress=True)
+    folder = write_run(result, P, out_dir or f"out/{name.value}", plots=not no_plots)
+    click.echo(render_metrics(result, fmt))
+    click.echo(f"wrote {folder}", err=True)
+
+
+def render_metrics(result, fmt: str) -> str:
+    m = result.metrics
+    if fmt == "json":
+        return _format.to_json({"scenario": result.spec.name.value, "controller": result.controller,
+                                "status": m["status"], "message": result.trajectory.message, "metrics": m})
+    rows = [(k, "-" if v is None else v) for k, v in m.items()]
+    return (f"{result.spec.name.value} with {result.controller}: {result.spec.description}\n"
+            f"status: {m['status']} ({result.trajectory.message})\n" + _format.table(rows, header=("metric", "value")))
+
+
+@cli.command("report")
+@click.option("--from", "from_dirs", multiple=True, type=click.Path(file_okay=False), metavar="DIR",
+              help="Rebuild from earlier `simulate` output folders (repeatable); no flying.")
+@click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
+              help="Fly these scenarios first (repeatable; default: translate-level and hover-recovery).")
+@click.option("--controller", type=click.Choice(["lqr", "lqi", "allocation"]), default="lqr", show_default=True)
+@params_option
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True)
+@click.option("--static", is_flag=True, help="Also write the figures as PNG and SVG under OUT/figures.")
+def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static) -> None:
+    """Write OUT/report.html: one self-contained page (offline) with the whole design and its flights."""
+    from .report import build_report, build_static
+
+    out = Path(out_dir)
+    P = _params(params_file)
+    if from_dirs:
+        if scenarios:
+            raise _Fail("--from rebuilds from files; give either --from or --scenario")
+        folders = [Path(d) for d in from_dirs]
+        for d in folders:
+            if not (d / "trajectory.csv").is_file():
+                raise _Fail(f"--from {str(d)!r}: no trajectory.csv there (write one with `tiltquad simulate -o DIR`)")
+    else:
+        from .sim.outputs import write_run
+        from .sim.scenarios import Scenario, run_scenario
+
+        names = [Scenario(s) for s in (scenarios or ("translate-level", "hover-recovery"))]
+        folders = []
+        for name in names:
+            result = run_scenario(name, P, controller=controller, progress=True)
+            folders.append(write_run(result, P, out / name.value))
+    path = build_report(folders, params=params_file or P, out=out)
+    if static:
+        build_static(folders, out / "figures")
+    click.echo(str(path))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -91,6 +91,7 @@ class ScenarioResult:
     controller: str
     trajectory: Trajectory
     metrics: dict[str, Any] = field(default_factory=dict)
+    controller_object: Controller | None = field(default=None, compare=False, repr=False)
 
 
 def _min_jerk(s: float) -> tuple[float, float]:
@@ -190,7 +191,7 @@ def run_scenario(name: Scenario | str, params: VehicleParams, *, controller: Con
                     wind=spec.wind, actuators=actuators, integrator=integrator, controller_dt=controller_dt,
                     progress=progress)
     return ScenarioResult(spec=spec, controller=str(ControllerKind(controller).value), trajectory=traj,
-                          metrics=metrics(traj, spec, params))
+                          metrics=metrics(traj, spec, params), controller_object=ctrl)
 
 
 def metrics(traj: Trajectory, spec: ScenarioSpec, params: VehicleParams) -> dict[str, Any]:

@@ -1,0 +1,20 @@
+"""The flight report: one self-contained HTML page (plotly, MathML, a 3D viewer) and static
+figures for papers (matplotlib), built from the files ``tiltquad simulate`` writes.
+
+Generation only reads results; it never flies anything::
+
+    from tiltquad.report import build_report, build_static
+    build_report(["out/hover", "out/sideways"], out="out")     # -> out/report.html
+    build_static(["out/sideways"], "out/figures")              # -> PNG + SVG per flight
+
+Needs plotly, jinja2 and latex2mathml (the page) and matplotlib (static figures); the page itself
+needs only a browser (MathML and WebGL), no network.
+"""
+
+from __future__ import annotations
+
+from ._load import Run, Table, load_run, read_csv
+from .html import REPORT_NAME, build_report, render_report
+from .static import build_static
+
+__all__ = ["build_report", "render_report", "build_static", "load_run", "read_csv", "Run", "Table", "REPORT_NAME"]

@@ -1,0 +1,194 @@
+"""Interactive plotly figures of recorded results (time plots, gains, poles). Data in, figure out."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import plotly.graph_objects as go
+from plotly.subplots import make_subplots
+
+from ..params import VehicleParams
+from ..state import INPUT_NAMES
+from . import labels
+from ._load import Run, Table
+
+__all__ = ["decimate", "states_figure", "inputs_figure", "linear_vs_nonlinear_figure", "gains_figure",
+           "poles_figure", "eigenvalues_figure", "MAX_POINTS"]
+
+#: Largest number of samples drawn per trace in the interactive time plots (the files keep all).
+MAX_POINTS = 1500
+#: An input's limit is drawn once the input exceeds this fraction of it.
+LIMIT_SHOWN = 0.8
+COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
+FONT = dict(family="system-ui, -apple-system, 'Segoe UI', Roboto, sans-serif", size=12)
+
+
+def decimate(n: int, max_points: int = MAX_POINTS) -> np.ndarray:
+    """Indices of at most ``max_points`` evenly strided samples of ``n``, the last one included."""
+    if n <= max_points:
+        return np.arange(n)
+    step = math.ceil(n / max_points)
+    idx = np.arange(0, n, step)
+    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+
+
+def _f32(a) -> np.ndarray:
+    # Display precision is plenty at float32 and halves the embedded data.
+    return np.asarray(a, dtype=np.float32)
+
+
+def _layout(fig: go.Figure, *, height: int, title: str | None = None) -> go.Figure:
+    fig.update_layout(height=height, margin=dict(l=60, r=20, t=70 if title else 56, b=40), font=FONT,
+                      title=dict(text=title) if title else None, hovermode="x unified",
+                      legend=dict(orientation="h", yanchor="bottom", y=1.0, xanchor="left", x=0,
+))
+    return fig
+
+
+def states_figure(run: Run) -> go.Figure | None:
+    """The 12 states against time, each with its reference (dashed) where recorded."""
+    tr = run.trajectory
+    present = [(g, [n for n in names if n in tr]) for g, names in labels.STATE_GROUPS]
+    present = [(g, ns) for g, ns in present if ns]
+    if not present:
+        return None
+    idx = decimate(tr.n_rows)
+    t = _f32(tr["t"][idx])
+    fig = make_subplots(rows=len(present), cols=3, shared_xaxes=True, vertical_spacing=0.06,
+                        horizontal_spacing=0.07,
+                        subplot_titles=[f"{labels.html(n)} [{labels.unit(n, tr.units)}]" if n else ""
+                                        for _, ns in present for n in (list(ns) + ["", "", ""])[:3]])
+    shown = set()
+    for row, (_, names) in enumerate(present, start=1):
+        for col, n in enumerate(names, start=1):
+            fig.add_trace(go.Scatter(x=t, y=_f32(tr[n][idx]), mode="lines", name="actual", legendgroup="actual",
+                                     showlegend="actual" not in shown, line=dict(color=COLORS[0], width=1.6),
+                                     hovertemplate=f"{labels.html(n)} = %{{y:.4g}}<extra></extra>"),
+                          row=row, col=col)
+            shown.add("actual")
+            if f"{n}_ref" in tr:
+                fig.add_trace(go.Scatter(x=t, y=_f32(tr[f"{n}_ref"][idx]), mode="lines", name="reference",
+                                         legendgroup="reference", showlegend="reference" not in shown,
+                                         line=dict(color="#555", width=1.2, dash="dash"),
+                                         hovertemplate=f"{labels.html(n)} ref = %{{y:.4g}}<extra></extra>"),
+                              row=row, col=col)
+                shown.add("reference")
+    for col in (1, 2, 3):
+        fig.update_xaxes(title_text="t [s]", row=len(present), col=col)
+    return _layout(fig, height=190 * len(present) + 80)
+
+
+def inputs_figure(run: Run, params: VehicleParams | None = None) -> go.Figure | None:
+    """Commanded (dashed) and actual (solid) rotor speeds and tilts, with the limits (dotted)."""
+    tr = run.trajectory
+    groups = [(g, [n for n in names if n in tr or f"{n}_cmd" in tr]) for g, names in labels.INPUT_GROUPS]
+    groups = [(g, ns) for g, ns in groups if ns]
+    if not groups:
+        return None
+    idx = decimate(tr.n_rows)
+    t = _f32(tr["t"][idx])
+    fig = make_subplots(rows=len(groups), cols=4, shared_xaxes=True, vertical_spacing=0.12, horizontal_spacing=0.06,
+                        subplot_titles=[f"{labels.html(n)} [{labels.unit(n, tr.units)}]"
+                                        for _, ns in groups for n in (list(ns) + [""] * 4)[:4]])
+    shown = set()
+    for row, (g, names) in enumerate(groups, start=1):
+        for col, n in enumerate(names, start=1):
+            for key, kind, dash, color in ((f"{n}_cmd", "commanded", "dash", "#ff7f0e"), (n, "actual", None, COLORS[0])):
+                if key in tr:
+                    fig.add_trace(go.Scatter(x=t, y=_f32(tr[key][idx]), mode="lines", name=kind, legendgroup=kind,
+                                             showlegend=kind not in shown, line=dict(color=color, width=1.5, dash=dash),
+                                             hovertemplate=f"{labels.html(n)} {kind} = %{{y:.4g}}<extra></extra>"),
+                                  row=row, col=col)
+                    shown.add(kind)
+            if params is not None:
+                # The limit is drawn only when the input comes near it: otherwise it would
+                # squash the curve into a flat line.
+                lim = params.omega_max if n.startswith("Omega") else params.alpha_max
+                peak = max(float(np.nanmax(np.abs(tr[key]))) for key in (n, f"{n}_cmd") if key in tr)
+                if peak >= LIMIT_SHOWN * lim:
+                    sign = (1, -1, 1, -1)[INPUT_NAMES.index(n) % 4] if n.startswith("Omega") else None
+                    for y in ((sign * lim,) if sign is not None else (-lim, lim)):
+                        fig.add_hline(y=y, line=dict(color="#c00", width=1, dash="dot"), row=row, col=col)
+    for col in range(1, 5):
+        fig.update_xaxes(title_text="t [s]", row=len(groups), col=col)
+    return _layout(fig, height=230 * len(groups) + 80)
+
+
+def linear_vs_nonlinear_figure(table: Table) -> go.Figure | None:
+    """Each state that has ``<state>_linear`` and ``<state>_nonlinear`` columns, both against time."""
+    names = [n[: -len("_linear")] for n in table.names if n.endswith("_linear") and n[: -len("_linear")] + "_nonlinear" in table]
+    if not names:
+        return None
+    idx = decimate(table.n_rows)
+    t = _f32(table["t"][idx])
+    ncol = 3
+    nrow = math.ceil(len(names) / ncol)
+    fig = make_subplots(rows=nrow, cols=ncol, shared_xaxes=True, vertical_spacing=0.08 if nrow > 1 else 0.1,
+                        horizontal_spacing=0.07,
+                        subplot_titles=[f"{labels.html(n)} [{labels.unit(n, table.units) or labels.unit(n)}]" for n in names])
+    for k, n in enumerate(names):
+        row, col = divmod(k, ncol)
+        for key, kind, dash, color in ((f"{n}_nonlinear", "nonlinear", None, COLORS[0]), (f"{n}_linear", "linear", "dash", "#ff7f0e")):
+            fig.add_trace(go.Scatter(x=t, y=_f32(table[key][idx]), mode="lines", name=kind, legendgroup=kind,
+                                     showlegend=k == 0, line=dict(color=color, width=1.5, dash=dash),
+                                     hovertemplate=f"{labels.html(n)} {kind} = %{{y:.4g}}<extra></extra>"),
+                          row=row + 1, col=col + 1)
+    for col in range(1, ncol + 1):
+        fig.update_xaxes(title_text="t [s]", row=nrow, col=col)
+    return _layout(fig, height=190 * nrow + 80)
+
+
+def gains_figure(K, state_names: Sequence[str], input_names: Sequence[str]) -> go.Figure:
+    """The gain matrix K (inputs × states) as a heat map, diverging about zero, values written in."""
+    K = np.asarray(K, dtype=np.float64)
+    zmax = float(np.max(np.abs(K))) or 1.0
+    x = [labels.html(n) for n in state_names]
+    y = [labels.html(n) for n in input_names]
+    text = [[("0" if v == 0 else f"{v:.3g}") for v in row] for row in K]
+    fig = go.Figure(go.Heatmap(z=K, x=x, y=y, text=text, texttemplate="%{text}", textfont=dict(size=10),
+                               colorscale="RdBu_r", zmid=0.0, zmin=-zmax, zmax=zmax,
+                               colorbar=dict(title=dict(text="gain (SI)")),
+                               hovertemplate="d %{y} / d %{x} = %{z:.5g}<extra></extra>"))
+    fig.update_yaxes(autorange="reversed", title_text="input")
+    fig.update_xaxes(title_text="state deviation", side="top")
+    fig.update_layout(height=80 + 42 * len(input_names), margin=dict(l=70, r=20, t=70, b=20), font=FONT)
+    return fig
+
+
+def _complex_list(values) -> np.ndarray:
+    out = []
+    for v in values:
+        if isinstance(v, (list, tuple)):
+            out.append(complex(float(v[0]), float(v[1]) if len(v) > 1 else 0.0))
+        else:
+            out.append(complex(float(v)))
+    return np.array(out, dtype=np.complex128)
+
+
+def poles_figure(series: Sequence[tuple[str, Sequence]], *, discrete: bool = False) -> go.Figure:
+    """Poles in the complex plane: ``series`` of (name, values as re or [re, im]); the unit circle
+    for a discrete-time design."""
+    fig = go.Figure()
+    symbols = ("x", "circle-open", "diamond", "square-open")
+    for k, (name, values) in enumerate(series):
+        z = _complex_list(values)
+        fig.add_trace(go.Scatter(x=z.real, y=z.imag, mode="markers", name=name,
+                                 marker=dict(symbol=symbols[k % 4], size=10, color=COLORS[k % 4], line=dict(width=2)),
+                                 hovertemplate="%{x:.4g} %{y:+.4g} j<extra>" + name + "</extra>"))
+    if discrete:
+        a = np.linspace(0, 2 * np.pi, 200)
+        fig.add_trace(go.Scatter(x=np.cos(a), y=np.sin(a), mode="lines", name="unit circle",
+                                 line=dict(color="#999", dash="dot"), hoverinfo="skip"))
+    fig.add_vline(x=0.0, line=dict(color="#bbb", width=1))
+    fig.add_hline(y=0.0, line=dict(color="#bbb", width=1))
+    fig.update_xaxes(title_text="real part" + (" (z-plane)" if discrete else " [1/s]"))
+    fig.update_yaxes(title_text="imaginary part" + ("" if discrete else " [rad/s]"))
+    fig.update_layout(height=380, margin=dict(l=60, r=20, t=30, b=40), font=FONT)
+    return fig
+
+
+def eigenvalues_figure(eig) -> go.Figure:
+    """Open-loop eigenvalues of A in the complex plane."""
+    return poles_figure([("eigenvalues of A", eig)])

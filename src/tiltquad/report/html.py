@@ -1,0 +1,453 @@
+"""The flight report: one self-contained HTML page built from result folders.
+
+:func:`build_report` only *reads* what the library wrote (``trajectory.csv``, ``summary.json`` and
+the optional ``linear.json``, ``analysis.json``, ``lqr.json``, ``linear_vs_nonlinear.csv``); it
+never flies anything. Every script and style is embedded (plotly's bundle in one ``<script>``),
+so the page opens offline and makes no network request. Equations are MathML.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import functools
+import json
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import numpy as np
+import plotly.graph_objects as go
+import plotly.io as pio
+from plotly.io.json import to_json_plotly
+from markupsafe import Markup
+
+from .._format import complex_str
+from .._io import atomic_write_text
+from ..errors import InputError, ParamsError
+from ..params import PARAM_UNITS, VehicleParams
+from ..state import INPUT_UNITS, SEED_STATE_NAMES, STATE_NAMES, STATE_UNITS
+from . import figures, labels
+from ._errata import errata_rows
+from ._load import Run, load_run
+from .mathml import inline_markdown, to_mathml
+from .vehicle import derived_quantities, parameter_rows
+from .viewer import MAX_FRAMES, viewer_figure
+
+__all__ = ["build_report", "render_report", "REPORT_NAME"]
+
+REPORT_NAME = "report.html"
+_UNITS = dict(zip(STATE_NAMES, STATE_UNITS)) | dict(zip(("Omega1", "Omega2", "Omega3", "Omega4",
+                                                         "alpha1", "alpha2", "alpha3", "alpha4"), INPUT_UNITS))
+
+
+# ------------------------------------------------------------------------------ public API
+def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | str | os.PathLike | None = None,
+                 out: str | os.PathLike, title: str | None = None, max_frames: int = MAX_FRAMES) -> Path:
+    """Write the flight report of the simulation folders ``dirs`` to ``out/report.html``.
+
+    Parameters
+    ----------
+    dirs : sequence of paths
+        Output folders of ``tiltquad simulate`` (each with ``trajectory.csv``; ``summary.json``,
+        ``linear.json``, ``analysis.json``, ``lqr.json``, ``linear_vs_nonlinear.csv`` optional).
+        May be empty: the page then shows the vehicle, the model and the level-hover linear model.
+    params : VehicleParams or path to a vehicle TOML file, optional
+        The vehicle shown. Default: the ``params`` of the first ``summary.json`` that has them,
+        else the default preset. A TOML file's comments are shown as the values' sources.
+    out : path
+        Folder to write ``report.html`` into (created); a path ending in ``.html`` is the file itself.
+    title : str, optional
+    max_frames : int
+        Largest number of animation frames per 3D viewer.
+
+    Returns
+    -------
+    Path
+        The report file.
+
+    Raises
+    ------
+    InputError
+        A folder is missing or a result file is malformed (the message names it).
+    ParamsError
+        ``params`` is not a valid vehicle.
+    """
+    runs = [load_run(d) for d in dirs]
+    text = render_report(runs, params=params, title=title, max_frames=max_frames)
+    out = Path(out)
+    path = out if out.suffix.lower() in (".html", ".htm") else out / REPORT_NAME
+    return atomic_write_text(path, text)
+
+
+def render_report(runs: Sequence[Run], *, params: VehicleParams | str | os.PathLike | None = None,
+                  title: str | None = None, max_frames: int = MAX_FRAMES) -> str:
+    """The report page for loaded runs, as HTML text (see :func:`build_report`)."""
+    P, toml_text, origin = _resolve_params(params, runs)
+    ctx = _Context()
+    page: dict[str, Any] = {
+        "title": title or "tiltquad flight report",
+        "generated": _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
+        "version": _version(),
+        "params_origin": origin,
+    }
+    page["vehicle"] = _vehicle_section(P, toml_text)
+    page["model"] = _model_section()
+    design_lin, design_an, lin_origin = _design_linear(runs, P)
+    page["linear"] = _linear_section(design_lin, design_an, lin_origin, ctx)
+    design_lqr = next(((r.lqr, r) for r in runs if r.lqr is not None), None)
+    page["controller"] = (_controller_section(design_lqr[0], design_lin, ctx, origin=str(design_lqr[1].path))
+                          if design_lqr else None)
+    page["flights"] = [_flight_section(k, r, P, design_lin, design_lqr[0] if design_lqr else None, ctx, max_frames)
+                       for k, r in enumerate(runs)]
+    page["figures"] = ctx.figures
+    page["plotly_template"] = _json_script(pio.templates["plotly_white"].to_plotly_json())
+    page["plotly_js"] = Markup(_plotly_js())
+    page["css"] = Markup(_asset("report.css"))
+    page["report_js"] = Markup(_asset("report.js"))
+    return _environment().get_template("report.html.j2").render(**page)
+
+
+# ------------------------------------------------------------------------------ helpers
+class _Context:
+    """Collects the page's plotly figures: each gets an id and its JSON in a script tag."""
+
+    def __init__(self):
+        self.figures: list[dict[str, Any]] = []
+
+    def add(self, fig: go.Figure | None, *, kind: str = "plot", extra: Mapping[str, Any] | None = None) -> str | None:
+        if fig is None:
+            return None
+        fid = f"fig{len(self.figures)}"
+        d = fig.to_plotly_json()
+        d["layout"].pop("template", None)
+        if extra:
+            d.update(extra)
+        self.figures.append({"id": fid, "kind": kind, "json": _json_script(d)})
+        return fid
+
+
+def _json_script(obj: Any) -> Markup:
+    """JSON safe inside ``<script type="application/json">`` (no ``</`` or ``<!--``)."""
+    text = to_json_plotly(obj) if not isinstance(obj, str) else obj
+    return Markup(text.replace("</", "<\\/").replace("<!--", "<\\!--"))
+
+
+@functools.lru_cache(maxsize=1)
+def _plotly_js() -> str:
+    from plotly.offline import get_plotlyjs
+
+    js = get_plotlyjs()
+    if re.search(r"</script", js, re.IGNORECASE):  # would end the inline script early
+        js = re.sub(r"</(script)", r"<\\/\1", js, flags=re.IGNORECASE)
+    return js
+
+
+@functools.lru_cache(maxsize=None)
+def _asset(name: str) -> str:
+    from importlib import resources
+
+    text = resources.files("tiltquad.report").joinpath("templates", name).read_text("utf-8")
+    if re.search(r"</(script|style)", text, re.IGNORECASE):
+        raise RuntimeError(f"report asset {name} must not contain a closing script or style tag")
+    return text
+
+
+@functools.lru_cache(maxsize=1)
+def _environment() -> jinja2.Environment:
+    env = jinja2.Environment(loader=jinja2.PackageLoader("tiltquad.report", "templates"),
+                             autoescape=jinja2.select_autoescape(["html", "j2"], default_for_string=True,
+                                                                 default=True),
+                             undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    env.filters["num"] = _num
+    env.filters["label"] = lambda n: Markup(labels.html(str(n)))
+    env.filters["slug"] = _slug
+    env.filters["cplx"] = lambda z: complex_str(_as_complex(z))
+    return env
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("tiltquad")
+    except Exception:  # noqa: BLE001 - metadata is cosmetic here
+        from .. import __version__
+
+        return __version__
+
+
+def _slug(s: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", str(s).lower()).strip("-") or "run"
+
+
+def _num(v: Any, digits: int = 6) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if math.isnan(v):
+            return "NaN"
+        if math.isinf(v):
+            return "∞" if v > 0 else "−∞"
+        if v == 0:
+            return "0"
+        return f"{v:.{digits}g}"
+    if v is None:
+        return "—"
+    return str(v)
+
+
+def _as_complex(v) -> complex:
+    if isinstance(v, (list, tuple)):
+        return complex(float(v[0]), float(v[1]) if len(v) > 1 else 0.0)
+    if isinstance(v, Mapping):
+        return complex(float(v.get("re", v.get("real", 0.0))), float(v.get("im", v.get("imag", 0.0))))
+    return complex(v)
+
+
+def _resolve_params(params, runs: Sequence[Run]) -> tuple[VehicleParams, str | None, str]:
+    if isinstance(params, VehicleParams):
+        return params, None, "given to the report"
+    if params is not None:
+        from .vehicle import read_params_file
+
+        P, text = read_params_file(params)
+        return P, text, f"file {params}"
+    for r in runs:
+        d = r.summary.get("params")
+        if isinstance(d, Mapping):
+            P = _params_from_summary(d)
+            if P is not None:
+                return P, None, f"{r.path / 'summary.json'}"
+    return VehicleParams.default(), None, "default preset hummingbird-tilt"
+
+
+def _params_from_summary(d: Mapping) -> VehicleParams | None:
+    names = [f.name for f in dataclasses.fields(VehicleParams)]
+    try:
+        return VehicleParams.from_dict({k: d[k] for k in names if k in d}, source="summary.json params")
+    except ParamsError:
+        return None
+
+
+# ------------------------------------------------------------------------------ sections
+def _vehicle_section(P: VehicleParams, toml_text: str | None) -> dict:
+    rows, notes = parameter_rows(P, toml_text=toml_text)
+    deg = {"alpha_max": math.degrees(P.alpha_max)}
+    return {"rows": rows, "notes": " ".join(notes), "derived": derived_quantities(P), "deg": deg}
+
+
+@functools.lru_cache(maxsize=1)
+def _equations_mathml() -> tuple[tuple[str, str, Markup], ...]:
+    from .. import symbolic
+
+    out = []
+    for number, eq_title, latex in symbolic.equations("latex"):
+        out.append((number, eq_title, Markup(to_mathml(latex, display=True))))
+    return tuple(out)
+
+
+def _model_section() -> dict:
+    errata = [{"eq": e.eq, "used": e.used, "finding": Markup(inline_markdown(e.finding)),
+               "tests": Markup(inline_markdown(e.tests)), "ok": e.used.startswith("yes")} for e in errata_rows()]
+    return {"equations": _equations_mathml(), "errata": errata}
+
+
+def _design_linear(runs: Sequence[Run], P: VehicleParams):
+    """The linear model shown in the design sections: the first run's ``linear.json``, else the
+    level-hover model of ``P`` (linearization is not a flight; this keeps a report of no runs whole)."""
+    for r in runs:
+        if r.linear is not None:
+            an = r.analysis
+            origin = str(r.path / "linear.json")
+            if an is None:
+                an = _analyze_dict(r.linear)
+                origin += " (analysis computed from it)"
+            return r.linear, an, origin
+    from ..analysis import analyze
+    from ..linearize import linearize
+    from ..trim import hover
+    from ..errors import TiltquadError
+
+    try:
+        lin = linearize(P, hover(P), states="seed")
+    except TiltquadError as exc:
+        return None, None, f"no linear model: {exc}"
+    return (lin.to_dict(), analyze(lin).to_dict(),
+            "computed for this report: level hover of the vehicle above, seed states (no run folder held linear.json)")
+
+
+def _analyze_dict(lin: Mapping) -> dict | None:
+    from ..analysis import analyze
+    from ..linearize import LinearModel
+
+    try:
+        return analyze(LinearModel.from_json(json.dumps(dict(lin)))).to_dict()
+    except (KeyError, ValueError, TypeError, InputError):
+        return None
+
+
+def _matrix(M, rows: Sequence[str], cols: Sequence[str]) -> dict:
+    M = np.asarray(M, dtype=np.float64)
+    vmax = float(np.max(np.abs(M))) if M.size else 0.0
+    cells = [[{"text": _num(float(v), 4), "zero": v == 0.0,
+               "w": 0.0 if vmax == 0 else round(math.log10(1 + 9 * abs(v) / vmax), 3), "neg": v < 0}
+              for v in row] for row in M]
+    return {"rows": list(rows), "cols": list(cols), "cells": cells}
+
+
+def _linear_section(lin: Mapping | None, an: Mapping | None, origin: str, ctx: _Context) -> dict | None:
+    if lin is None:
+        return {"origin": origin, "missing": True}
+    try:
+        sn, inn = list(lin["state_names"]), list(lin["input_names"])
+        A, B = np.asarray(lin["A"], float), np.asarray(lin["B"], float)
+    except (KeyError, TypeError, ValueError):
+        return {"origin": origin + " (unreadable: expected state_names, input_names, A, B)", "missing": True}
+    x0 = list(lin.get("x0") or [])
+    u0 = list(lin.get("u0") or [])
+    order_note = ""
+    if sorted(sn) == sorted(STATE_NAMES) and A.shape == (12, 12):
+        # Shown in the seed's order (eq. 19) with the two extra states last.
+        perm = [sn.index(n) for n in SEED_STATE_NAMES + ("r", "psi")]
+        A, B = A[np.ix_(perm, perm)], B[perm]
+        x0 = [x0[k] for k in perm] if len(x0) == 12 else x0
+        sn = [sn[k] for k in perm]
+        order_note = "full 12-state model, rows and columns in the seed's order (eq. 19) with r and ψ last"
+    def op_rows(names, values):
+        return [{"name": n, "value": float(v), "unit": _UNITS.get(n, ""),
+                 "deg": math.degrees(v) if _UNITS.get(n) == "rad" else None} for n, v in zip(names, values)]
+    eig = (an or {}).get("eigenvalues")
+    if eig is None:
+        eig = [[z.real, z.imag] for z in np.linalg.eigvals(A)]
+    ctrb = []
+    for g, c in ((an or {}).get("controllability") or {}).items():
+        ctrb.append({"group": g, "inputs": c.get("inputs", []), "rank": c.get("rank"), "n": c.get("n"),
+                     "controllable": c.get("controllable"), "cond": c.get("condition_number"),
+                     "modes": [complex_str(_as_complex(z)) for z in c.get("uncontrollable_modes", [])],
+                     "states": c.get("uncontrollable_states", {})})
+    obs = (an or {}).get("observability")
+    meta = lin.get("metadata") or {}
+    return {
+        "origin": origin, "missing": False, "layout": lin.get("states", ""), "order_note": order_note,
+        "op_states": op_rows(sn, x0), "op_inputs": op_rows(inn, u0), "meta": meta,
+        "A": _matrix(A, sn, sn), "B": _matrix(B, sn, inn),
+        "eigenvalues": [complex_str(_as_complex(z)) for z in eig],
+        "eig_fig": ctx.add(figures.eigenvalues_figure(eig)),
+        "ctrb": ctrb, "obs": obs,
+    }
+
+
+def _controller_section(lqr: Mapping, lin: Mapping | None, ctx: _Context, *, origin: str) -> dict:
+    try:
+        K = np.asarray(lqr["K"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        return {"origin": origin, "missing": True}
+    sn = list(lqr.get("state_names") or [f"x{k + 1}" for k in range(K.shape[1])])
+    inn = list(lqr.get("input_names") or [f"u{k + 1}" for k in range(K.shape[0])])
+    poles = list(lqr.get("poles") or [])
+    dt = lqr.get("dt")
+    discrete = isinstance(dt, (int, float)) and not isinstance(dt, bool) and dt > 0
+    cont = []
+    if discrete:
+        # A z-plane plot would crowd every pole next to 1; plot s = ln(z) / dt instead.
+        z = np.array([_as_complex(p) for p in poles])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.log(z.astype(complex)) / float(dt)
+        cont = [complex_str(v) for v in s]
+        series = [("closed-loop poles, s = ln(z)/dt", [[v.real, v.imag] for v in s if np.isfinite(v)])]
+    else:
+        series = [("closed-loop poles", poles)]
+    if lin is not None and lin.get("A") is not None and list(lin.get("state_names", [])) == sn:
+        series.append(("open-loop eigenvalues", [[z.real, z.imag] for z in np.linalg.eigvals(np.asarray(lin["A"], float))]))
+    extras = []
+    for key in ("Q", "R"):
+        M = lqr.get(key)
+        try:
+            M = np.asarray(M, dtype=np.float64)
+        except (TypeError, ValueError):
+            continue
+        if M.ndim == 2 and M.shape[0] == M.shape[1] and np.allclose(M, np.diag(np.diag(M))):
+            extras.append({"name": key, "names": sn if key == "Q" else inn, "diag": np.diag(M).tolist()})
+    return {
+        "origin": origin, "missing": False, "shape": K.shape, "states": sn, "inputs": inn,
+        "gains_fig": ctx.add(figures.gains_figure(K, sn, inn)),
+        "poles_fig": ctx.add(figures.poles_figure(series)),
+        "poles": [complex_str(_as_complex(p)) for p in poles], "continuous_poles": cont,
+        "discrete": discrete, "dt": dt, "convention": lqr.get("convention"), "integral": lqr.get("integral") or [],
+        "weights": extras,
+    }
+
+
+_KNOWN_SUMMARY = {"scenario", "description", "controller", "status", "message", "metrics", "events", "params"}
+
+
+def _flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, ctx: _Context, max_frames: int) -> dict:
+    s = run.summary
+    runP = P
+    note = None
+    if isinstance(s.get("params"), Mapping):
+        rp = _params_from_summary(s["params"])
+        if rp is not None and rp != P:
+            runP = rp
+            diff = [f"{n} = {_num(v)} {PARAM_UNITS[n]}" for n, v in rp.to_dict().items() if v != P.to_dict()[n]]
+            note = "this flight's vehicle differs from the one above: " + ", ".join(diff)
+    viewer = viewer_figure(run, runP, max_frames=max_frames)
+    viewer_id = None
+    if viewer is not None:
+        viewer_id = ctx.add(viewer.figure, kind="viewer",
+                            extra={"frames": viewer.frames, "times": [round(float(t), 6) for t in viewer.times],
+                                   "info": viewer.info})
+    metrics = [{"name": n, "value": v, "unit": _metric_unit(n)} for n, v in run.metrics().items()]
+    extra = []
+    for key, v in s.items():
+        if key in _KNOWN_SUMMARY:
+            continue
+        if isinstance(v, (str, int, float, bool)) or v is None:
+            extra.append({"key": key, "value": _num(v) if not isinstance(v, str) else v, "json": False})
+        else:
+            extra.append({"key": key, "value": json.dumps(v, indent=1, default=str)[:4000], "json": True})
+    own_lin = run.linear if (run.linear is not None and design_lin is not None and dict(run.linear) != dict(design_lin)) else None
+    own_lqr = run.lqr if (run.lqr is not None and design_lqr is not None and dict(run.lqr) != dict(design_lqr)) else None
+    t = run.t
+    return {
+        "index": k, "name": run.name, "slug": f"flight-{k + 1}-{_slug(run.name)}", "path": str(run.path),
+        "controller": s.get("controller"), "status": s.get("status"), "message": s.get("message"),
+        "description": s.get("description") if isinstance(s.get("description"), str) else None,
+        "ok": str(s.get("status", "")).lower() in ("completed", "ok", "success", "converged"),
+        "duration": float(t[-1] - t[0]), "samples": len(t), "note": note,
+        "metrics": metrics, "events": run.events(), "extra": extra,
+        "viewer": viewer_id, "viewer_frames": 0 if viewer is None else len(viewer.times),
+        "viewer_scale": None if viewer is None else viewer.scale,
+        "thrust_scale": None if viewer is None else viewer.thrust_scale,
+        "states_fig": ctx.add(figures.states_figure(run)),
+        "inputs_fig": ctx.add(figures.inputs_figure(run, runP)),
+        "lvn_fig": ctx.add(figures.linear_vs_nonlinear_figure(run.linear_vs_nonlinear)) if run.linear_vs_nonlinear else None,
+        "own_linear": _linear_section(own_lin, run.analysis or _analyze_dict(own_lin), str(run.path / "linear.json"), ctx)
+        if own_lin is not None else None,
+        "own_controller": _controller_section(own_lqr, run.linear, ctx, origin=str(run.path / "lqr.json"))
+        if own_lqr is not None else None,
+        "missing": [name for name, present in (("linear.json", run.linear is not None),
+                                               ("analysis.json", run.analysis is not None),
+                                               ("lqr.json", run.lqr is not None),
+                                               ("linear_vs_nonlinear.csv", run.linear_vs_nonlinear is not None),
+                                               ("summary.json", bool(run.summary))) if not present],
+    }
+
+
+_UNIT_SUFFIX = (("_deg", "deg"), ("_rad", "rad"), ("_mps", "m/s"), ("_m", "m"), ("_s", "s"), ("_Ns", "N s"),
+                ("_N", "N"), ("_fraction", "-"))
+
+
+def _metric_unit(name: str) -> str:
+    for suf, u in _UNIT_SUFFIX:
+        if name.endswith(suf):
+            return u
+    return ""

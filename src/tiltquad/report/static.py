@@ -1,0 +1,238 @@
+"""Static figures for papers (matplotlib, Agg backend): PNG and SVG of each recorded flight.
+
+Compute and display are separate: every ``*_plot`` function takes recorded data and an ``ax`` (or
+axes) and draws; :func:`build_static` reads the folders and writes the files.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..params import VehicleParams
+from ..state import INPUT_NAMES
+from . import labels
+from ._load import Run, Table, load_run
+from .figures import LIMIT_SHOWN
+from .geometry import ROTOR_RADIUS, vehicle_pose
+
+__all__ = ["build_static", "states_plot", "inputs_plot", "path3d_plot", "linear_vs_nonlinear_plot", "gains_plot",
+           "FORMATS"]
+
+FORMATS = ("png", "svg")
+_C = ("#1f77b4", "#ff7f0e", "#555555")
+
+
+def _plt():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() != "agg":
+        matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def states_plot(run: Run, axes) -> None:
+    """Draw the 12 states (solid) and references (dashed) on a 4×3 array of axes."""
+    tr = run.trajectory
+    t = tr["t"]
+    for row, (group, names) in enumerate(labels.STATE_GROUPS):
+        for col, n in enumerate(names):
+            ax = axes[row][col]
+            if n in tr:
+                ax.plot(t, tr[n], color=_C[0], lw=1.2, label="actual")
+            if f"{n}_ref" in tr:
+                ax.plot(t, tr[f"{n}_ref"], color=_C[2], lw=1.0, ls="--", label="reference")
+            ax.set_ylabel(f"{labels.tex(n)} [{labels.unit(n, tr.units)}]")
+            ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    axes[0][0].legend(loc="best", fontsize=8)
+
+
+def inputs_plot(run: Run, axes, params: VehicleParams | None = None) -> None:
+    """Draw commanded (dashed) and actual (solid) inputs on a 2×4 array of axes, limits dotted."""
+    tr = run.trajectory
+    t = tr["t"]
+    for k, n in enumerate(INPUT_NAMES):
+        ax = axes[k // 4][k % 4]
+        if f"{n}_cmd" in tr:
+            ax.plot(t, tr[f"{n}_cmd"], color=_C[1], lw=1.0, ls="--", label="commanded")
+        if n in tr:
+            ax.plot(t, tr[n], color=_C[0], lw=1.2, label="actual")
+        if params is not None:
+            lim = params.omega_max if k < 4 else params.alpha_max
+            peak = max((float(np.nanmax(np.abs(tr[c]))) for c in (n, f"{n}_cmd") if c in tr), default=0.0)
+            if peak >= LIMIT_SHOWN * lim:  # as in the page: a far limit would flatten the curve
+                for y in ((lim * (1, -1, 1, -1)[k],) if k < 4 else (-lim, lim)):
+                    ax.axhline(y, color="#c00", lw=0.8, ls=":")
+        ax.set_ylabel(f"{labels.tex(n)} [{labels.unit(n, tr.units)}]")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    axes[0][0].legend(loc="best", fontsize=8)
+
+
+def path3d_plot(run: Run, ax, params: VehicleParams, *, snapshots: int = 6) -> None:
+    """Draw the 3D path (and reference) with the vehicle, rotors tilted at their actual α_i and
+    thrust vectors, at ``snapshots`` instants, on a 3D ``ax``."""
+    X, U = run.states(), run.inputs()
+    ref = run.reference()
+    if ref is not None:
+        ax.plot(ref[:, 9], ref[:, 10], ref[:, 11], color=_C[2], ls="--", lw=1.0, label="reference")
+    ax.plot(X[:, 9], X[:, 10], X[:, 11], color=_C[0], lw=1.5, label="path")
+    idx = _snapshot_indices(X[:, 9:12], snapshots)
+    extent = float(np.max(np.ptp(X[:, 9:12], axis=0))) if len(X) > 1 else 0.0
+    scale = max(1.0, extent / (5.0 * 2 * (1 + ROTOR_RADIUS) * params.l))
+    pose = vehicle_pose(X[idx], U[idx], params, scale=scale)
+    for f in range(len(idx)):
+        for r in range(4):
+            hub, cg = pose.hubs[f, r], pose.cg[f]
+            ax.plot(*np.stack([cg, hub]).T, color="#d62728" if r == 0 else "#333", lw=1.6)
+            ax.plot(*pose.discs[f, r].T, color="#d62728" if r % 2 == 0 else "#1f77b4", lw=0.9)
+            ax.plot(*np.stack([hub, pose.tips[f, r]]).T, color="#ff7f0e", lw=1.3)
+    ax.set_xlabel("$x_E$ [m]")
+    ax.set_ylabel("$y_E$ [m]")
+    ax.set_zlabel("$z_E$ [m]")
+    pts = X[:, 9:12] if ref is None else np.vstack([X[:, 9:12], ref[:, 9:12]])
+    pts = np.vstack([pts, pose.tips.reshape(-1, 3), pose.discs.reshape(-1, 3)])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    half = np.maximum(0.5 * (hi - lo) + 0.05, 2 * params.l * scale)
+    c = 0.5 * (lo + hi)
+    ax.set_xlim(c[0] - half[0], c[0] + half[0])
+    ax.set_ylim(c[1] - half[1], c[1] + half[1])
+    ax.set_zlim(c[2] - half[2], c[2] + half[2])
+    ax.set_box_aspect(tuple(half / half.max()))  # equal scales
+    ax.legend(loc="upper left", fontsize=8)
+    if scale > 1:
+        ax.set_title(f"vehicle magnified ×{scale:.3g}", fontsize=9)
+
+
+def _snapshot_indices(pos: np.ndarray, n: int) -> np.ndarray:
+    """``n`` sample indices evenly spaced along the path (by arc length), first and last included;
+    by sample when the vehicle barely moves."""
+    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
+    if len(pos) <= n or d[-1] <= 1e-9:
+        return np.unique(np.linspace(0, len(pos) - 1, min(n, len(pos))).round().astype(int))
+    return np.unique(np.searchsorted(d, np.linspace(0.0, d[-1], n)).clip(0, len(pos) - 1))
+
+
+def linear_vs_nonlinear_plot(table: Table, axes_flat) -> list[str]:
+    """Draw each ``<state>_linear`` / ``<state>_nonlinear`` pair on its own axes; returns the names."""
+    names = [n[: -len("_linear")] for n in table.names
+             if n.endswith("_linear") and n[: -len("_linear")] + "_nonlinear" in table]
+    t = table["t"]
+    for ax, n in zip(axes_flat, names):
+        ax.plot(t, table[f"{n}_nonlinear"], color=_C[0], lw=1.2, label="nonlinear")
+        ax.plot(t, table[f"{n}_linear"], color=_C[1], lw=1.0, ls="--", label="linear")
+        ax.set_ylabel(f"{labels.tex(n)} [{labels.unit(n, table.units) or labels.unit(n)}]")
+        ax.grid(True, alpha=0.3)
+    if names:
+        axes_flat[0].legend(loc="best", fontsize=8)
+    return names
+
+
+def gains_plot(K, state_names: Sequence[str], input_names: Sequence[str], ax) -> None:
+    """Draw the gain matrix as a heat map (diverging about zero) with names and values."""
+    K = np.asarray(K, dtype=np.float64)
+    vmax = float(np.max(np.abs(K))) or 1.0
+    im = ax.imshow(K, cmap="RdBu_r", vmin=-vmax, vmax=vmax, aspect="auto")
+    ax.set_xticks(range(len(state_names)), [labels.tex(n) for n in state_names])
+    ax.set_yticks(range(len(input_names)), [labels.tex(n) for n in input_names])
+    for i in range(K.shape[0]):
+        for j in range(K.shape[1]):
+            if K.shape[0] * K.shape[1] <= 200:
+                ax.text(j, i, "0" if K[i, j] == 0 else f"{K[i, j]:.2g}", ha="center", va="center", fontsize=6.5)
+    ax.figure.colorbar(im, ax=ax, label="gain (SI)")
+
+
+def _save(fig, base: Path, formats: Sequence[str], dpi: float) -> list[Path]:
+    out = []
+    for fmt in formats:
+        p = base.with_suffix("." + fmt)
+        # No timestamps in the files, so they are reproducible.
+        meta = {"Date": None} if fmt == "svg" else ({"Software": None} if fmt == "png" else {})
+        fig.savefig(p, format=fmt, dpi=dpi, metadata=meta)
+        out.append(p)
+    return out
+
+
+def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
+                 params: VehicleParams | None = None, formats: Sequence[str] = FORMATS,
+                 dpi: float = 150, subfolders: bool = True) -> list[Path]:
+    """Write static figures of each simulation folder to ``out_dir/<scenario>/``.
+
+    With ``subfolders=False`` the files go into ``out_dir`` itself: named ``states.png`` etc. for
+    a single folder, ``<scenario>-states.png`` etc. for several.
+
+    Per folder: ``states``, ``inputs`` (commanded vs actual) and ``path3d``, plus
+    ``linear_vs_nonlinear`` and ``gains`` when those files are present; each as every format in
+    ``formats`` (default PNG and SVG; PDF too), PNG at ``dpi``.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    from .html import _params_from_summary, _slug
+
+    plt = _plt()
+    for fmt in formats:
+        if fmt not in ("png", "svg", "pdf"):
+            raise ValueError(f"unknown figure format {fmt!r}; expected png, svg or pdf")
+    out_dir = Path(out_dir)
+    written: list[Path] = []
+    used: set[str] = set()
+    style = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.fonttype": "none"}
+    with plt.rc_context(style):
+        for d in dirs:
+            run = load_run(d)
+            P = params or (_params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
+                           else None) or VehicleParams.default()
+            name = _slug(run.name)
+            while name in used:
+                name += "-2"
+            used.add(name)
+            if subfolders:
+                folder, prefix = out_dir / name, ""
+            else:
+                folder, prefix = out_dir, ("" if len(dirs) == 1 else f"{name}-")
+            folder.mkdir(parents=True, exist_ok=True)
+            fig, axes = plt.subplots(4, 3, figsize=(10, 9), sharex=True, constrained_layout=True)
+            states_plot(run, axes)
+            fig.suptitle(f"{run.name}: states")
+            written += _save(fig, folder / f"{prefix}states", formats, dpi)
+            plt.close(fig)
+            fig, axes = plt.subplots(2, 4, figsize=(12, 5), sharex=True, constrained_layout=True)
+            inputs_plot(run, axes, P)
+            fig.suptitle(f"{run.name}: inputs, commanded (dashed) vs actual")
+            written += _save(fig, folder / f"{prefix}inputs", formats, dpi)
+            plt.close(fig)
+            if run.states() is not None and run.inputs() is not None:
+                fig = plt.figure(figsize=(7, 6.5), constrained_layout=True)
+                ax = fig.add_subplot(projection="3d")
+                path3d_plot(run, ax, P, snapshots=5)
+                written += _save(fig, folder / f"{prefix}path3d", formats, dpi)
+                plt.close(fig)
+            if run.linear_vs_nonlinear is not None:
+                fig, axes = plt.subplots(4, 3, figsize=(10, 9), sharex=True, constrained_layout=True)
+                names = linear_vs_nonlinear_plot(run.linear_vs_nonlinear, axes.ravel())
+                for ax in axes.ravel()[len(names):]:
+                    ax.set_visible(False)
+                fig.suptitle(f"{run.name}: linear vs nonlinear")
+                written += _save(fig, folder / f"{prefix}linear_vs_nonlinear", formats, dpi)
+                plt.close(fig)
+            if run.lqr is not None and "K" in run.lqr:
+                K = np.asarray(run.lqr["K"], dtype=np.float64)
+                sn = list(run.lqr.get("state_names") or [f"x{k + 1}" for k in range(K.shape[1])])
+                inn = list(run.lqr.get("input_names") or [f"u{k + 1}" for k in range(K.shape[0])])
+                fig, ax = plt.subplots(figsize=(1.0 + 0.62 * K.shape[1], 1.2 + 0.4 * K.shape[0]), constrained_layout=True)
+                gains_plot(K, sn, inn, ax)
+                ax.set_title(f"{run.name}: gains K")
+                written += _save(fig, folder / f"{prefix}gains", formats, dpi)
+                plt.close(fig)
+    return written

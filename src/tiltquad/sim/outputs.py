@@ -1,0 +1,68 @@
+"""Write a flown scenario to a folder: the files ``tiltquad simulate`` produces and the report reads.
+
+``DIR/trajectory.csv`` (names with units), ``DIR/trajectory.npz`` (exact, for reloading),
+``DIR/summary.json`` (scenario, controller, status, events, metrics, parameters, settings), and for
+the LQR family the design behind it: ``linear.json`` (the linear model), ``lqr.json`` (gains and
+poles), ``analysis.json`` (controllability), ``linear_vs_nonlinear.csv`` (the closed loop of both
+models from a small perturbation), and PNG plots under ``DIR/plots/`` (:func:`tiltquad.report.build_static`).
+Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .._format import to_json
+from .._io import atomic_write_text
+from ..params import VehicleParams
+from .scenarios import ScenarioResult
+
+__all__ = ["write_run", "PERTURBATION"]
+
+#: Initial deviation for the linear-vs-nonlinear comparison: 2° of roll and pitch, 5 cm in each axis.
+PERTURBATION = {"phi": np.radians(2.0), "theta": np.radians(2.0), "xE": 0.05, "yE": 0.05, "zE": 0.05}
+
+
+def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.PathLike, *, plots: bool = True) -> Path:
+    """Write ``result`` under ``folder`` (created); returns the folder."""
+    from ..analysis import analyze
+    from ..control.lqr import LQRController
+    from .linear import linear_vs_nonlinear
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    traj = result.trajectory
+    traj.to_csv(folder / "trajectory.csv")
+    traj.save(folder / "trajectory.npz")
+    summary = {
+        "scenario": result.spec.name.value, "description": result.spec.description,
+        "controller": result.controller, "status": result.metrics["status"], "message": traj.message,
+        "metrics": result.metrics, "events": [e.to_dict() for e in traj.events],
+        "saturation_time_s": dict(zip(traj.input_names, traj.saturation_time.tolist())),
+        "params": params.to_dict(), "settings": dict(traj.settings),
+    }
+    ctrl = result.controller_object
+    if isinstance(ctrl, LQRController):
+        d = ctrl.design
+        lin = d.linear_model
+        atomic_write_text(folder / "linear.json", lin.to_json())
+        atomic_write_text(folder / "lqr.json", to_json(d.to_dict()))
+        atomic_write_text(folder / "analysis.json", to_json(analyze(lin).to_dict()))
+        dx0 = np.array([PERTURBATION.get(n, 0.0) for n in lin.state_names])
+        cmp = linear_vs_nonlinear(params, ctrl, dx0, t_final=3.0, dt=traj.settings.get("dt", 1e-3))
+        cols = cmp.columns()
+        buf = io.StringIO()
+        np.savetxt(buf, np.column_stack(list(cols.values())), delimiter=",", header=",".join(cols), comments="",
+                   fmt="%.17g")
+        atomic_write_text(folder / "linear_vs_nonlinear.csv", buf.getvalue())
+        summary["linear_vs_nonlinear_max_error"] = cmp.max_error
+    atomic_write_text(folder / "summary.json", to_json(summary))
+    if plots:
+        from ..report import build_static
+
+        build_static([folder], folder / "plots", formats=("png",), subfolders=False)
+    return folder

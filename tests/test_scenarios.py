@@ -1,0 +1,102 @@
+"""Scenario targets of the default vehicle (realistic actuators, default controllers).
+
+These are correctness thresholds of the closed loop on the nonlinear model, not timings.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tiltquad as tq
+from tiltquad.sim.linear import linear_vs_nonlinear
+from tiltquad.sim.scenarios import make_controller, run_scenario, scenario
+
+P = tq.VehicleParams.default()
+
+
+@pytest.fixture(scope="module")
+def runs():
+    cache = {}
+
+    def get(name, controller="lqr", **kw):
+        key = (name, controller, tuple(sorted(kw.items())))
+        if key not in cache:
+            cache[key] = run_scenario(name, P, controller=controller, **kw)
+        return cache[key]
+    return get
+
+
+@pytest.mark.parametrize("name", ["translate-level", "translate-level-x"])
+def test_translate_level(runs, name):
+    m = runs(name).metrics
+    assert m["status"] == "completed"
+    assert m["final_position_error_m"] < 0.02
+    assert m["max_abs_phi_deg"] < 1.0 and m["max_abs_theta_deg"] < 1.0
+    assert m["max_abs_alpha_deg"] > 3.0  # the tilts, not the body, moved it
+
+
+def test_hover_recovery(runs):
+    r = runs("hover-recovery")
+    m = r.metrics
+    assert m["status"] == "completed" and m["saturated_fraction"] < 0.05
+    traj = r.trajectory
+    after = traj.t >= 5.0
+    pos = np.linalg.norm(traj.x[after, 9:12], axis=1)
+    att = np.degrees(np.abs(traj.x[after, 3:6]))
+    assert pos.max() < 0.01 and att.max() < 0.5
+
+
+def test_tilted_hover(runs):
+    r = runs("tilted-hover")
+    traj = r.trajectory
+    pitch = (traj.t >= 3.0) & (traj.t < 5.0)
+    roll = traj.t >= 8.0
+    assert np.abs(np.degrees(traj.x[pitch, 4]) - 10.0).max() < 0.2
+    assert np.abs(np.degrees(traj.x[roll, 3]) - 10.0).max() < 0.2
+    assert r.metrics["hold_position_error_m"] < 0.02
+
+
+def test_gust_with_lqi(runs):
+    r = runs("gust", "lqi")
+    traj = r.trajectory
+    err = np.linalg.norm(traj.x[:, 9:12], axis=1)
+    assert err.max() > 0.05  # the gust did push it
+    assert err[traj.t >= 8.0].max() < 0.02
+    assert r.metrics["peak_position_error_m"] == pytest.approx(err.max())
+
+
+def test_allocation_holds_30_degrees_pitch(runs):
+    m = runs("tilted-hover", "allocation", tilt_deg=30.0).metrics
+    assert m["status"] == "completed"
+    assert m["hold_attitude_error_deg"] < 0.2 and m["hold_position_error_m"] < 0.02
+
+
+def test_ideal_actuators_run(runs):
+    m = runs("translate-level", actuators="ideal").metrics
+    assert m["status"] == "completed" and m["final_position_error_m"] < 0.02
+
+
+def test_square_completes_level(runs):
+    m = runs("square", "allocation").metrics
+    assert m["status"] == "completed" and m["max_abs_phi_deg"] < 1.0 and m["final_position_error_m"] < 0.02
+
+
+def test_unknown_scenario_and_controller():
+    with pytest.raises(tq.InputError, match="unknown scenario 'loop'"):
+        scenario("loop", P)
+    with pytest.raises(tq.InputError, match="unknown controller 'pid'"):
+        make_controller("pid", P)
+
+
+@pytest.mark.parametrize("kind", ["lqr", "lqi"])
+def test_linear_and_nonlinear_agree_for_small_perturbations(kind):
+    """The nonlinear-minus-linear difference is second order in the perturbation: halving δx0
+    quarters it."""
+    ctrl = make_controller(kind, P, dt=2e-3)
+    base = np.array([0.1, -0.1, 0.05, 0.05, 0.2, -0.1, 0.1, 0.3, -0.2, 0.1])
+    errs = [linear_vs_nonlinear(P, ctrl, e * base, t_final=2.0).max_error for e in (0.5, 0.25)]
+    assert 3.6 < errs[0] / errs[1] < 4.4
+    cmp = linear_vs_nonlinear(P, ctrl, 0.25 * base, t_final=2.0)
+    assert cmp.max_error < 0.05 * np.abs(cmp.x_linear).max()  # within 5 % at 7.5 cm / 3 deg
+    np.testing.assert_array_equal(cmp.x_linear[0], cmp.x_nonlinear[0])
