@@ -24,3 +24,11 @@ def test_errata_examines_every_equation():
     for a, b in re.findall(r"(\d+)(?:\s*(?:–|-|and)\s*(\d+))?", headings):
         numbers.update(range(int(a), int(b or a) + 1))
     assert set(range(1, 19)) <= numbers, sorted(set(range(1, 19)) - numbers)
+
+
+def test_readme_python_example_runs(capsys):
+    text = (ROOT / "README.md").read_text("utf-8")
+    block = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    exec(compile(block, "README.md", "exec"), {})
+    out = capsys.readouterr().out
+    assert "completed" in out
