@@ -137,3 +137,28 @@ def test_frozen_and_validated():
                        x0=np.zeros(2), u0=np.zeros(1))
     with pytest.raises(tq.LinearizationError, match="'half'"):
         tq.linearize(P, tq.hover(P), states="half")
+
+
+def test_generated_jacobian_cache(tmp_path):
+    """A cold cache generates the code (with SymPy); a warm one loads it without importing SymPy;
+    a corrupt entry is regenerated. All three give the same A and B."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, json, tiltquad as tq; P = tq.VehicleParams.default();"
+            "lin = tq.linearize(P, tq.trim(P, attitude=(0.1, 0.2, 0.0)), states='full');"
+            "print(json.dumps({'sympy': 'sympy' in sys.modules, 'A': lin.A.tolist(), 'B': lin.B.tolist()}))")
+    env = dict(os.environ, TILTQUAD_CACHE=str(tmp_path))
+    runs = []
+    for step in ("cold", "warm", "corrupt"):
+        if step == "corrupt":
+            (entry,) = tmp_path.glob("jacobian-*.py")
+            entry.write_text("# tiltquad generated Jacobian code: {not json\n")
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        runs.append(json.loads(out.stdout))
+    assert [r["sympy"] for r in runs] == [True, False, True]
+    for r in runs[1:]:
+        assert r["A"] == runs[0]["A"] and r["B"] == runs[0]["B"]
+    ref = tq.linearize(P, tq.trim(P, attitude=(0.1, 0.2, 0.0)), states="full")
+    np.testing.assert_array_equal(np.array(runs[0]["A"]), ref.A)

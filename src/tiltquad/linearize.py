@@ -5,8 +5,9 @@ derivation of :mod:`tiltquad.symbolic` once, common subexpressions are eliminate
 result is compiled to plain Python arithmetic on floats (a few thousand operations). That is exact
 to rounding — no step size, unlike python-control's finite-difference ``linearize`` — needs no
 extra dependency (automatic differentiation would add JAX or similar), and the same expressions
-print as the symbolic hover model. The derivation is cached, so only the first call in a process
-pays for it (see ``bench/``).
+print as the symbolic hover model. The generated code is cached on disk
+(:mod:`tiltquad._generated`), so only the first process on a machine pays for the derivation
+(about 1.5 s); later processes load it without SymPy in milliseconds (see ``bench/``).
 
 The linear model is ``δẋ = A δx + B δu``, ``y = C δx + D δu`` about ``(x0, u0)``, with ``C = I``
 (every state is an output) and ``D = 0``. States, inputs and outputs are named (SI units).
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._generated import model_jacobian
 from ._io import atomic_write_bytes, atomic_write_text
 from .errors import LinearizationError
 from .params import VehicleParams
@@ -175,9 +177,7 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
         layout = Layout(states)
     except ValueError:
         raise LinearizationError(f"states={states!r}: expected one of 'seed', 'full'") from None
-    from . import symbolic  # SymPy loads on first use, not at `import tiltquad`
-
-    A, B = symbolic.jacobian_function()(op.x, op.u, params)
+    A, B = model_jacobian()(op.x, op.u, params)
     meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}
     if layout is Layout.FULL:
         return LinearModel(A=A, B=B, C=np.eye(12), D=np.zeros((12, 8)), state_names=STATE_NAMES,

@@ -14,7 +14,7 @@ import numpy as np
 
 __all__ = [
     "STATE_NAMES", "SEED_STATE_NAMES", "INPUT_NAMES", "STATE_UNITS", "INPUT_UNITS",
-    "SEED_INDEX", "SPIN_SIGNS", "seed_to_full", "full_to_seed",
+    "SEED_INDEX", "SPIN_SIGNS", "MODEL_PARAM_NAMES", "seed_to_full", "full_to_seed",
 ]
 
 #: Full 12-state names, in order (ASCII, for files and programs).
@@ -29,6 +29,10 @@ INPUT_UNITS: tuple[str, ...] = ("rad/s",) * 4 + ("rad",) * 4
 
 #: Indices of the seed states inside the full state vector.
 SEED_INDEX: tuple[int, ...] = tuple(STATE_NAMES.index(n) for n in SEED_STATE_NAMES)
+
+#: The :class:`~tiltquad.params.VehicleParams` fields that enter the model equations, in the order
+#: the symbolic twin and the generated code take them.
+MODEL_PARAM_NAMES: tuple[str, ...] = ("m", "g", "l", "kp", "b", "Jxx", "Jyy", "Jzz", "JM", "kdx", "kdy", "kdz")
 
 #: Spin direction of each rotor: +1 counter-clockwise about its axis (rotors 1, 3), -1 clockwise.
 SPIN_SIGNS: tuple[float, ...] = (1.0, -1.0, 1.0, -1.0)

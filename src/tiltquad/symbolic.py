@@ -29,17 +29,15 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
+from ._generated import load_jacobian_code, model_jacobian
 from .params import VehicleParams
-from .state import SEED_INDEX, SPIN_SIGNS
+from .state import MODEL_PARAM_NAMES, SEED_INDEX, SPIN_SIGNS
 
 __all__ = [
     "MODEL_PARAM_NAMES", "Format", "Symbols", "HoverLinearModel",
     "symbols", "terms", "seed_printed", "rhs", "jacobians", "dynamics_function",
     "jacobian_function", "hover_linear_model", "equations", "hover_linear_model_text",
 ]
-
-#: The :class:`~tiltquad.params.VehicleParams` fields that enter the model, in symbol order.
-MODEL_PARAM_NAMES: tuple[str, ...] = ("m", "g", "l", "kp", "b", "Jxx", "Jyy", "Jzz", "JM", "kdx", "kdy", "kdz")
 
 # cos γi and sin γi for γi = 0, π/2, π, 3π/2, exactly.
 _COS_GAMMA = (1, 0, -1, 0)
@@ -300,47 +298,49 @@ def dynamics_function():
     return dynamics
 
 
-def compile_jacobians(f, x, u, args=()):
-    """Differentiate ``f(x, u, *args)`` exactly and compile the Jacobians for one point.
+def jacobian_code(f, x, u, args=()) -> tuple[str, list[int]]:
+    """Differentiate ``f(x, u, *args)`` exactly and print the Jacobians as Python source.
 
-    The non-zero entries of ``∂f/∂x`` and ``∂f/∂u`` go through ``sympy.lambdify(modules="math",
-    cse=True)``, which unpacks the point into Python floats once and returns the entries as a
-    flat tuple: no per-entry numpy overhead. :func:`jacobian_function` is this applied to
-    :func:`jacobians`; any other system (a test's hand-built linear one) goes the same way.
+    The non-zero entries of ``∂f/∂x`` and ``∂f/∂u`` (row-major ``A``, then ``B``) are printed by
+    ``sympy.lambdify(modules="math", cse=True)``: one function ``_lambdifygenerated(x, u, *args)``
+    of plain floats returning them as a flat list. Returns ``(source, index)`` with ``index`` the
+    flat positions of those entries.
 
     Parameters
     ----------
     f : sympy Matrix (n, 1), or a pair ``(A, B)`` of already differentiated matrices
     x, u : sequences of n and m symbols
     args : sequence of symbol groups passed after ``x`` and ``u``
-
-    Returns
-    -------
-    callable
-        ``jac(x, u, *args) -> (A (n, n), B (n, m))``, float64, each argument a flat sequence.
     """
+    import inspect
+
     if isinstance(f, tuple):
         A, B = f
     else:
         f = sp.Matrix(f)
         A, B = f.jacobian(list(x)), f.jacobian(list(u))
-    n, m = len(x), len(u)
-    entries = list(A) + list(B)  # row-major A, then row-major B
-    index = np.array([k for k, e in enumerate(entries) if e != 0], dtype=np.intp)
+    entries = list(A) + list(B)
+    index = [k for k, e in enumerate(entries) if e != 0]
     g = sp.lambdify((list(x), list(u), *args), [entries[k] for k in index], modules="math", cse=True)
-
-    def jac(xv, uv, *argv) -> tuple[np.ndarray, np.ndarray]:
-        out = np.zeros(n * n + n * m)
-        if index.size:
-            out[index] = g(xv, uv, *argv)
-        return out[: n * n].reshape(n, n), out[n * n:].reshape(n, m)
-
-    return jac
+    return inspect.getsource(g), index
 
 
-@functools.lru_cache(maxsize=None)
+def compile_jacobians(f, x, u, args=()):
+    """:func:`jacobian_code` compiled: ``jac(x, u, *args) -> (A (n, n), B (n, m))``, float64, each
+    argument a flat sequence. Any system goes this way (a test's hand-built linear one too)."""
+    source, index = jacobian_code(f, x, u, args)
+    return load_jacobian_code(source, index, len(x), len(u))
+
+
+def model_jacobian_code() -> tuple[str, list[int]]:
+    """:func:`jacobian_code` of the model (:func:`jacobians`), arguments ``(x, u, params, wind)``."""
+    S = symbols()
+    return jacobian_code(jacobians(), S.state, S.inputs, (S.params, S.wind))
+
+
 def jacobian_function():
-    """Compile :func:`jacobians` to a fast evaluator for one point (see :func:`compile_jacobians`).
+    """The exact Jacobians of the model at one point, compiled (and cached on disk:
+    :func:`tiltquad._generated.model_jacobian`).
 
     Returns
     -------
@@ -349,24 +349,7 @@ def jacobian_function():
         or None; ``A`` (12, 12) and ``B`` (12, 8) float64, the exact ``∂f/∂x`` and ``∂f/∂u``
         of :func:`tiltquad.model.dynamics` at that point.
     """
-    S = symbols()
-    core = compile_jacobians(jacobians(), S.state, S.inputs, (S.params, S.wind))
-    still_air = (0.0, 0.0, 0.0)
-
-    def jac(x, u, params: VehicleParams, wind=None) -> tuple[np.ndarray, np.ndarray]:
-        x, u = np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64)
-        if x.shape != (12,) or u.shape != (8,):
-            raise ValueError(f"x must have shape (12,) and u shape (8,), got {x.shape} and {u.shape}")
-        if wind is None:
-            w = still_air
-        else:
-            w = np.asarray(wind, dtype=np.float64)
-            if w.shape != (3,):
-                raise ValueError(f"wind must have shape (3,), got {w.shape}")
-            w = w.tolist()
-        return core(x.tolist(), u.tolist(), _get_params(params), w)
-
-    return jac
+    return model_jacobian()
 
 
 @dataclass(frozen=True)

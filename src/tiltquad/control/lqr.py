@@ -628,10 +628,10 @@ class LQRController:
 
     @staticmethod
     def _yaw_loop(design: LQRDesign, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
-        from .. import symbolic  # SymPy loads on first use
+        from .._generated import model_jacobian
 
         x_full = seed_to_full(design.x0)
-        A, B = symbolic.jacobian_function()(x_full, design.u0, params)
+        A, B = model_jacobian()(x_full, design.u0, params)
         u_dev = np.array([design.max_deviation[s] for s in design.input_names])
         d = yaw_direction(B, input_scale=u_dev)
         sub = [_IR, _IPSI]
