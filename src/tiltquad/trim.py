@@ -69,6 +69,7 @@ from typing import Any
 
 import numpy as np
 
+from ._choice import Choice
 from ._virtual import limits, nearest, pair_set
 from .errors import TrimError, TrimInputError
 from .model import dynamics
@@ -85,18 +86,16 @@ _HALF_PI = 0.5 * math.pi
 _PAIRS = ((0, 2), (1, 3))
 
 
-class Objective(StrEnum):
+class Objective(Choice):
     """What :func:`trim` minimises over the 2-D family of inputs that hold the trim point."""
+
+    __label__ = "trim objective"
+    __error__ = TrimInputError
 
     #: ``Σ T_i² = Σ (kp Ω_i²)²``, N²: a power proxy; the least-norm solution when no limit binds.
     MIN_THRUST = "min-thrust"
     #: ``max |α_i|``, rad, per opposite pair; ties broken by least ``Σ T_i²``.
     MIN_TILT = "min-tilt"
-
-    @classmethod
-    def _missing_(cls, value: object) -> "Objective":
-        choices = ", ".join(repr(m.value) for m in cls)
-        raise TrimInputError(f"unknown trim objective {value!r}; choices: {choices}")
 
 
 class TrimStatus(StrEnum):

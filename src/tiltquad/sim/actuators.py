@@ -41,9 +41,9 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Any
 
+from .._choice import Choice
 from ..errors import InputError
 from ..params import VehicleParams
 from ..state import SPIN_SIGNS
@@ -56,18 +56,15 @@ __all__ = ["ActuatorModel", "Actuators", "DEFAULT_TAU_SERVO"]
 DEFAULT_TAU_SERVO = 0.02
 
 
-class ActuatorModel(StrEnum):
+class ActuatorModel(Choice):
     """Which actuator dynamics the simulator uses (see the module docstring)."""
+
+    __label__ = "actuator model"
 
     #: Actual input = saturated command, no lag (the seed's ``Ω̇ = α̇ = 0``).
     IDEAL = "ideal"
     #: First-order rotors (tau_up / tau_down) and rate-limited first-order tilt servos.
     REALISTIC = "realistic"
-
-    @classmethod
-    def _missing_(cls, value: object) -> "ActuatorModel":
-        choices = ", ".join(repr(m.value) for m in cls)
-        raise InputError(f"unknown actuator model {value!r}; choices: {choices}")
 
 
 def _number(value: Any, name: str, *, positive: bool, allow_inf: bool) -> float:

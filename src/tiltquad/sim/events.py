@@ -8,8 +8,8 @@ time each actuator saturated).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import StrEnum
 
+from .._choice import Choice
 from ..errors import InputError
 
 __all__ = ["SimStatus", "EventKind", "Event", "COS_THETA_MIN", "DIVERGENCE_BOUND", "MAX_RHS_EVALUATIONS"]
@@ -29,8 +29,10 @@ DIVERGENCE_BOUND = 1e9
 MAX_RHS_EVALUATIONS = 20_000
 
 
-class SimStatus(StrEnum):
+class SimStatus(Choice):
     """How a simulation ended."""
+
+    __label__ = "simulation status"
 
     #: Reached ``t_final``.
     COMPLETED = "completed"
@@ -43,14 +45,11 @@ class SimStatus(StrEnum):
     #: The adaptive solver failed (its message says why); stopped.
     SOLVER_FAILED = "solver-failed"
 
-    @classmethod
-    def _missing_(cls, value: object) -> "SimStatus":
-        choices = ", ".join(repr(m.value) for m in cls)
-        raise InputError(f"unknown simulation status {value!r}; choices: {choices}")
 
-
-class EventKind(StrEnum):
+class EventKind(Choice):
     """Kinds of :class:`Event`."""
+
+    __label__ = "event kind"
 
     DIVERGED = "diverged"
     SINGULAR = "singular"
@@ -58,11 +57,6 @@ class EventKind(StrEnum):
     SOLVER_FAILED = "solver-failed"
     #: The first time an actuator's command was clipped (one event per actuator).
     SATURATION = "saturation"
-
-    @classmethod
-    def _missing_(cls, value: object) -> "EventKind":
-        choices = ", ".join(repr(m.value) for m in cls)
-        raise InputError(f"unknown event kind {value!r}; choices: {choices}")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -15,28 +15,24 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from enum import StrEnum
 
 import numpy as np
 
+from .._choice import Choice
 from ..errors import InputError
 
 __all__ = ["Integrator", "rk4_step", "solve_interval"]
 
 
-class Integrator(StrEnum):
+class Integrator(Choice):
     """Time integrator of :func:`~tiltquad.sim.simulate`. ``"adaptive"`` means ``dop853``."""
+
+    __label__ = "integrator"
+    __aliases__ = {"adaptive": "dop853"}
 
     RK4 = "rk4"
     RK45 = "rk45"
     DOP853 = "dop853"
-
-    @classmethod
-    def _missing_(cls, value: object) -> "Integrator":
-        if value == "adaptive":
-            return cls.DOP853
-        choices = ", ".join(repr(m.value) for m in cls) + ", 'adaptive'"
-        raise InputError(f"unknown integrator {value!r}; choices: {choices}")
 
     @property
     def adaptive(self) -> bool:

@@ -25,11 +25,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any
 
 import numpy as np
 
+from .._choice import Choice
 from ..control.base import Controller, Setpoint
 from ..errors import InputError
 from ..params import VehicleParams
@@ -46,7 +46,9 @@ _DEG = math.pi / 180.0
 SETTLE_BAND = 0.02
 
 
-class Scenario(StrEnum):
+class Scenario(Choice):
+
+    __label__ = "scenario"
     HOVER_RECOVERY = "hover-recovery"
     TRANSLATE_LEVEL = "translate-level"
     TRANSLATE_LEVEL_X = "translate-level-x"
@@ -54,19 +56,13 @@ class Scenario(StrEnum):
     SQUARE = "square"
     GUST = "gust"
 
-    @classmethod
-    def _missing_(cls, value: object):
-        raise InputError(f"unknown scenario {value!r}; choices: {', '.join(m.value for m in cls)}")
 
+class ControllerKind(Choice):
 
-class ControllerKind(StrEnum):
+    __label__ = "controller"
     LQR = "lqr"                #: seed-model LQR at hover + separate yaw loop
     LQI = "lqi"                #: the same with integral action on xE, yE, zE
     ALLOCATION = "allocation"  #: position/attitude loops + exact virtual-input allocation
-
-    @classmethod
-    def _missing_(cls, value: object):
-        raise InputError(f"unknown controller {value!r}; choices: {', '.join(m.value for m in cls)}")
 
 
 @dataclass(frozen=True, kw_only=True)
