@@ -19,7 +19,11 @@ demo: install
 test: install
 	$(PY) -m pytest
 
-bench: install
+$(VENV)/.bench: $(VENV)/.installed
+	$(PY) -m pip install --quiet -e '.[test,bench]'
+	touch $@
+
+bench: $(VENV)/.bench
 	$(PY) bench/run.py
 
 clean:
