@@ -142,4 +142,4 @@ def test_report_from_folder(capsys, tmp_path):
     html = (tmp_path / "rep" / "report.html").read_text()
     assert "gust" in html and "<math" in html
     code, _, err = run(capsys, "report", "--from", str(tmp_path / "empty"), "-o", str(tmp_path / "rep2"))
-    assert code == 2 and "no trajectory.csv" in err and err.count("\n") == 1
+    assert code == 2 and "neither a trajectory.csv" in err and err.count("\n") == 1

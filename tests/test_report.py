@@ -452,3 +452,105 @@ def test_static_figures_png_and_svg(tmp_path, flights):
     assert all(p.parent == tmp_path / "flat" for p in flat)
     with pytest.raises(ValueError, match="unknown figure format"):
         build_static([flights["minimal"]], tmp_path / "x", formats=("gif",))
+
+
+# ---------------------------------------------------------------------------------- Monte Carlo folders
+@pytest.fixture(scope="module")
+def mc_dir(tmp_path_factory):
+    pytest.importorskip("pyarrow", reason="Monte Carlo folders need pyarrow")
+    from tiltquad.montecarlo import montecarlo
+
+    out = tmp_path_factory.mktemp("mc") / "mc"
+    montecarlo("hover-recovery", n=16, uncertainty=None, seed=1, controller="lqi", out_dir=out, t_final=1.0,
+               plots=False)
+    return out
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.4g}"
+
+
+def test_montecarlo_folder_is_recognised(mc_dir, flights, tmp_path):
+    from tiltquad.report import MonteCarloRun, Run, is_montecarlo_dir, load_folder
+
+    assert is_montecarlo_dir(mc_dir) and not is_montecarlo_dir(flights["all"]) and not is_montecarlo_dir(tmp_path)
+    mc = load_folder(mc_dir)
+    assert isinstance(mc, MonteCarloRun) and isinstance(load_folder(flights["all"]), Run)
+    assert mc.format.startswith("tiltquad.MonteCarlo/") and mc.name == "hover-recovery"
+    assert mc.results is not None and len(mc.results["sample"]) == 16 and "param_m" in mc.results
+    # A campaign that has not finished (no summary.json) is a one-line input error.
+    import shutil
+
+    bad = tmp_path / "unfinished"
+    bad.mkdir()
+    shutil.copy(mc_dir / "manifest.json", bad / "manifest.json")
+    with pytest.raises(InputError, match="has not finished"):
+        build_report([bad], out=tmp_path / "out")
+    # Another program's manifest.json is not a Monte Carlo folder (and, without a trajectory, an error).
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "manifest.json").write_text('{"format": "something/1"}')
+    assert not is_montecarlo_dir(other)
+    with pytest.raises(InputError, match="trajectory.csv"):
+        build_report([other], out=tmp_path / "out")
+
+
+def test_montecarlo_section_shows_the_summary(mc_dir, flights, tmp_path, monkeypatch):
+    import tiltquad.montecarlo as _pkg_attr  # noqa: F401 - (the package exports the function too)
+    import sys
+
+    mcmod = sys.modules["tiltquad.montecarlo"]
+    s = json.loads((mc_dir / "summary.json").read_text())
+
+    def no(*a, **k):
+        raise AssertionError("the report must only read the Monte Carlo files")
+
+    for name in ("montecarlo", "summarize", "wilson_interval", "success_mask"):
+        monkeypatch.setattr(mcmod, name, no)
+    path = build_report([flights["all"], mc_dir], out=tmp_path / "out")
+    text = path.read_text("utf-8")
+    ids = _parse(text).ids
+    for sid in ("flights", "flight-1-sideways", "viewer-0", "montecarlo", "montecarlo-1-hover-recovery",
+                "montecarlo-1-hover-recovery-status", "montecarlo-1-hover-recovery-percentiles",
+                "montecarlo-1-hover-recovery-worst"):
+        assert sid in ids, sid
+    assert "6. Monte Carlo" in text and 'href="#montecarlo-1-hover-recovery"' in text
+    succ = s["success"]
+    lo, hi = succ["ci95"]
+    assert (f"Success rate <b>{_pct(succ['rate'])} %</b> ({succ['k']} of {s['n']} flights), "
+            f"95 % interval [{_pct(lo)} %, {_pct(hi)} %] (Wilson score)") in text
+    assert succ["criterion"].replace("<", "&lt;") in text
+    for status, count in s["status"].items():
+        assert f'<span class="badge {"ok" if status == "completed" else "bad"}">{status}</span></td>' \
+               f'<td class="num">{count}</td>' in text
+    p = s["percentiles"]["final_position_error_m"]
+    assert (f"<td><code>final_position_error_m</code></td><td>m</td><td class=\"num\">{p['p5']:.5g}</td>"
+            f"<td class=\"num\">{p['p50']:.5g}</td><td class=\"num\">{p['p95']:.5g}</td>") in text
+    q = s["inputs"]["param_m"]
+    assert f"<td><code>param_m</code></td><td>kg</td><td class=\"num\">{q['p5']:.5g}</td>" in text
+    w = s["worst"][0]
+    assert (f"<tr><td class=\"num\">{w['sample']}</td><td class=\"num\">{w['status']}</td>"
+            f"<td class=\"num\">{w['final_position_error_m']:.5g}</td>") in text
+    assert s["run"]["uncertainty"]["description"] in text and "<dt>controller</dt><dd>lqi</dd>" in text
+    # Plotly: the histogram with the tolerance line, error vs mass and vs wind speed.
+    figs = [f for f in _figures(text).values() if "final position error" in str(f["layout"].get("title"))]
+    titles = [f["layout"]["title"]["text"] for f in figs]
+    assert titles == ["final position error, 16 flights", "final position error vs m [kg]",
+                      "final position error vs horizontal wind speed [m/s]"]
+    assert any(sh.get("x0") == succ["tol_m"] for sh in figs[0]["layout"]["shapes"])
+    assert all(any(sh.get("y0") == succ["tol_m"] for sh in f["layout"]["shapes"]) for f in figs[1:])
+    assert {d["name"] for d in figs[1]["data"]} <= {"success", "failure"}
+    # Still one self-contained page: plotly once, the page's script once.
+    tags = _parse(text).tags
+    assert sum(1 for t, a in tags if t == "script" and not a.get("type")) == 2
+    assert not any(t == "script" and "src" in a for t, a in tags)
+
+
+def test_flight_only_report_has_no_montecarlo_section(report):
+    _, text = report
+    assert 'id="montecarlo"' not in text and "Monte Carlo" not in text
+
+
+def test_static_figures_skip_montecarlo_folders(mc_dir, flights, tmp_path):
+    files = build_static([mc_dir, flights["minimal"]], tmp_path / "fig", dpi=40, formats=("png",))
+    assert files and all("hover-recovery" not in str(f) for f in files)

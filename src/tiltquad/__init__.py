@@ -14,12 +14,15 @@ Nothing runs at import beyond defining names; SymPy loads only when ``tiltquad.s
 from .analysis import Analysis, analyze
 from .control import (AllocationController, LQRController, LQRDesign, Setpoint, allocate,
                       design_default, lqr)
-from .errors import InputError, LinearizationError, ParamsError, TiltquadError, TrimError, TrimInputError
+from .errors import (InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
+                     TrimInputError, UncertaintyError)
+from .montecarlo import MonteCarloResult, montecarlo
+from .uncertainty import Uncertainty, load_uncertainty
 from .linearize import Layout, LinearModel, linearize
 from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
-from .sim import (ActuatorModel, Actuators, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator, SimStatus,
-                  Trajectory, simulate)
+from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
+                  SimStatus, Trajectory, simulate, simulate_batch)
 from .sim.scenarios import ControllerKind, Scenario, run_scenario
 from .state import INPUT_NAMES, SEED_STATE_NAMES, STATE_NAMES
 from .trim import Objective, OperatingPoint, TrimStatus, hover, trim
@@ -34,10 +37,11 @@ __all__ = [
     "linearize", "LinearModel", "Layout",
     "analyze", "Analysis",
     "lqr", "design_default", "LQRDesign", "LQRController", "allocate", "AllocationController", "Setpoint",
-    "simulate", "Trajectory", "Actuators", "ActuatorModel", "Integrator", "SimStatus",
+    "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "Integrator", "SimStatus",
     "ConstantWind", "Gust1Cosine", "DrydenTurbulence",
     "Scenario", "ControllerKind", "run_scenario",
-    "TiltquadError", "InputError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
+    "montecarlo", "MonteCarloResult", "Uncertainty", "load_uncertainty",
+    "TiltquadError", "InputError", "UncertaintyError", "MonteCarloError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
 ]
 
 

@@ -333,7 +333,7 @@ def render_metrics(result, fmt: str) -> str:
 @click.option("--static", is_flag=True, help="Also write the figures as PNG and SVG under OUT/figures.")
 def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static) -> None:
     """Write OUT/report.html: one self-contained page (offline) with the whole design and its flights."""
-    from .report import build_report, build_static
+    from .report import build_report, build_static, is_montecarlo_dir
 
     out = Path(out_dir)
     P = _params(params_file)
@@ -342,8 +342,9 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static) -
             raise _Fail("--from rebuilds from files; give either --from or --scenario")
         folders = [Path(d) for d in from_dirs]
         for d in folders:
-            if not (d / "trajectory.csv").is_file():
-                raise _Fail(f"--from {str(d)!r}: no trajectory.csv there (write one with `tiltquad simulate -o DIR`)")
+            if not (d / "trajectory.csv").is_file() and not is_montecarlo_dir(d):
+                raise _Fail(f"--from {str(d)!r}: neither a trajectory.csv nor a Monte Carlo manifest.json there "
+                            "(write one with `tiltquad simulate -o DIR` or `tiltquad montecarlo -o DIR`)")
     else:
         from .sim.outputs import write_run
         from .sim.scenarios import Scenario, run_scenario
@@ -357,6 +358,15 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static) -
     if static:
         build_static(folders, out / "figures")
     click.echo(str(path))
+
+
+def _register_montecarlo() -> None:
+    from .montecarlo import montecarlo_command
+
+    cli.add_command(montecarlo_command)
+
+
+_register_montecarlo()
 
 
 def main(argv: list[str] | None = None) -> int:

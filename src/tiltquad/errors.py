@@ -29,3 +29,11 @@ class TrimInputError(InputError):
 
 class LinearizationError(TiltquadError):
     """The requested linear model cannot be formed at this operating point."""
+
+
+class UncertaintyError(TiltquadError, ValueError):
+    """An uncertainty file (or mapping) is malformed: unknown, missing, mistyped or out-of-range key."""
+
+
+class MonteCarloError(TiltquadError):
+    """A Monte Carlo output folder cannot be used: another run's manifest or a foreign chunk."""

@@ -5,6 +5,11 @@ A folder written by ``tiltquad simulate SCENARIO -o DIR`` holds ``trajectory.csv
 ``analysis.json`` (:meth:`tiltquad.Analysis.to_dict`), ``lqr.json`` (gains and closed-loop poles)
 and ``linear_vs_nonlinear.csv``. CSV columns are found by their header name with the unit in
 brackets stripped (``"xE [m]"`` -> ``xE``), never by position.
+
+A Monte Carlo folder (written by :func:`tiltquad.montecarlo.montecarlo`) is recognised by its
+``manifest.json`` whose ``"format"`` starts with ``tiltquad.MonteCarlo/``; :func:`load_montecarlo`
+reads its ``summary.json`` and, when present and pyarrow is importable, ``results.parquet``
+(the per-sample table). :func:`load_folder` reads either kind.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ import numpy as np
 from ..errors import InputError
 from ..state import INPUT_NAMES, STATE_NAMES
 
-__all__ = ["Table", "Run", "load_run", "read_csv", "split_header"]
+__all__ = ["Table", "Run", "MonteCarloRun", "load_run", "load_montecarlo", "load_folder", "is_montecarlo_dir",
+           "read_csv", "split_header"]
 
 TRAJECTORY = "trajectory.csv"
 SUMMARY = "summary.json"
@@ -32,6 +38,9 @@ LINEAR = "linear.json"
 ANALYSIS = "analysis.json"
 LQR = "lqr.json"
 LINEAR_VS_NONLINEAR = "linear_vs_nonlinear.csv"
+MC_MANIFEST = "manifest.json"
+MC_RESULTS = "results.parquet"
+MC_FORMAT_PREFIX = "tiltquad.MonteCarlo/"
 
 _HEADER = re.compile(r"^\s*(?P<name>.*?)\s*(?:\[(?P<unit>[^\]]*)\])?\s*$")
 
@@ -240,3 +249,104 @@ def finite_or_none(v) -> float | None:
         return None
     v = float(v)
     return v if math.isfinite(v) else None
+
+
+# ------------------------------------------------------------------------------ Monte Carlo folders
+def is_montecarlo_dir(path: str | Path) -> bool:
+    """Whether ``path`` is a folder holding a Monte Carlo ``manifest.json`` (its ``"format"`` is
+    ``tiltquad.MonteCarlo/...``). Never raises: an unreadable manifest is ``False``."""
+    p = Path(path) / MC_MANIFEST
+    if not p.is_file():
+        return False
+    try:
+        fmt = json.loads(p.read_text("utf-8")).get("format")
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(fmt, str) and fmt.startswith(MC_FORMAT_PREFIX)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class MonteCarloRun:
+    """What a Monte Carlo folder holds.
+
+    Attributes
+    ----------
+    path : Path
+    manifest, summary : dict
+        ``manifest.json`` and ``summary.json`` as read.
+    results : dict of numpy arrays or None
+        ``results.parquet``'s columns by name; ``None`` when the file is absent or pyarrow is not
+        installed (``results_note`` says which).
+    plots : tuple of Path
+        ``plots/*.png``, sorted.
+    """
+
+    path: Path
+    manifest: Mapping[str, Any]
+    summary: Mapping[str, Any]
+    results: Mapping[str, np.ndarray] | None = None
+    results_note: str | None = None
+    plots: tuple[Path, ...] = ()
+
+    @property
+    def run(self) -> Mapping[str, Any]:
+        """The run description (``summary["run"]``, else ``manifest["run"]``)."""
+        r = self.summary.get("run")
+        if not isinstance(r, Mapping):
+            r = self.manifest.get("run")
+        return r if isinstance(r, Mapping) else {}
+
+    @property
+    def name(self) -> str:
+        s = self.summary.get("scenario") or self.run.get("scenario")
+        return str(s) if isinstance(s, str) and s else self.path.name
+
+    @property
+    def format(self) -> str:
+        return str(self.manifest.get("format", ""))
+
+
+def load_montecarlo(path: str | Path) -> MonteCarloRun:
+    """Read a Monte Carlo output folder (see the module docstring).
+
+    Raises
+    ------
+    InputError
+        If the folder has no Monte Carlo ``manifest.json``, no ``summary.json`` (the run did not
+        finish), or a file present is malformed.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError(f"{path}: not a folder (expected the output folder of `tiltquad montecarlo`)")
+    if not is_montecarlo_dir(path):
+        raise InputError(f"{path}: no Monte Carlo {MC_MANIFEST} (format {MC_FORMAT_PREFIX}...)")
+    manifest = _read_json(path / MC_MANIFEST)
+    if not (path / SUMMARY).is_file():
+        raise InputError(f"{path}: no {SUMMARY}; the Monte Carlo run has not finished (resume it)")
+    summary = _read_json(path / SUMMARY)
+    if not isinstance(summary, dict):
+        raise InputError(f"{path / SUMMARY}: expected a JSON object")
+    results, note = None, None
+    rp = path / MC_RESULTS
+    if not rp.is_file():
+        note = f"no {MC_RESULTS}"
+    else:
+        try:
+            import pyarrow.parquet as pq
+        except ImportError:
+            note = f"{MC_RESULTS} not read: pyarrow is not installed"
+        else:
+            try:
+                table = pq.read_table(rp)
+            except Exception as exc:  # noqa: BLE001 - any reader failure is a malformed file
+                raise InputError(f"{rp}: cannot read ({exc})") from None
+            results = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
+    plots = tuple(sorted((path / "plots").glob("*.png"))) if (path / "plots").is_dir() else ()
+    return MonteCarloRun(path=path, manifest=MappingProxyType(manifest), summary=MappingProxyType(summary),
+                         results=None if results is None else MappingProxyType(results), results_note=note,
+                         plots=plots)
+
+
+def load_folder(path: str | Path) -> Run | MonteCarloRun:
+    """:func:`load_montecarlo` for a Monte Carlo folder, else :func:`load_run`."""
+    return load_montecarlo(path) if is_montecarlo_dir(path) else load_run(path)

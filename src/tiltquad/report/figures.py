@@ -15,10 +15,13 @@ from . import labels
 from ._load import Run, Table
 
 __all__ = ["decimate", "states_figure", "inputs_figure", "linear_vs_nonlinear_figure", "gains_figure",
-           "poles_figure", "eigenvalues_figure", "MAX_POINTS"]
+           "poles_figure", "eigenvalues_figure", "mc_error_histogram", "mc_error_scatter", "MAX_POINTS",
+           "MAX_SCATTER"]
 
 #: Largest number of samples drawn per trace in the interactive time plots (the files keep all).
 MAX_POINTS = 1500
+#: Largest number of samples drawn in a Monte Carlo scatter plot (evenly strided by sample).
+MAX_SCATTER = 5000
 #: An input's limit is drawn once the input exceeds this fraction of it.
 LIMIT_SHOWN = 0.8
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
@@ -192,3 +195,62 @@ def poles_figure(series: Sequence[tuple[str, Sequence]], *, discrete: bool = Fal
 def eigenvalues_figure(eig) -> go.Figure:
     """Open-loop eigenvalues of A in the complex plane."""
     return poles_figure([("eigenvalues of A", eig)])
+
+
+# ------------------------------------------------------------------------------ Monte Carlo
+_OK, _BAD, _TOL = "#1f77b4", "#d62728", "#d62728"
+
+
+def mc_error_histogram(err, *, tol: float | None = None, bins: int = 40) -> go.Figure | None:
+    """Histogram of the final position error of every flight (finite values; the counts are
+    binned here so the page does not embed every sample) with the success tolerance dashed."""
+    e = np.asarray(err, dtype=np.float64)
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return None
+    lo, hi = float(e.min()), float(e.max())
+    if tol is not None and math.isfinite(tol):
+        lo, hi = min(lo, 0.0), max(hi, tol)
+    if hi <= lo:
+        hi = lo + 1.0
+    counts, edges = np.histogram(e, bins=bins, range=(lo, hi))
+    fig = go.Figure(go.Bar(x=_f32((edges[:-1] + edges[1:]) / 2), y=counts, width=_f32(np.diff(edges)),
+                           marker_color=_OK, name="flights",
+                           hovertemplate="%{x:.4g} m: %{y} flights<extra></extra>"))
+    if tol is not None and math.isfinite(tol):
+        fig.add_vline(x=tol, line=dict(color=_TOL, dash="dash"), annotation_text=f"success < {tol:g} m",
+                      annotation_position="top right")
+    _layout(fig, height=340, title=f"final position error, {e.size} flights")
+    fig.update_layout(hovermode="closest", bargap=0, showlegend=False)
+    fig.update_xaxes(title_text="final position error [m]")
+    fig.update_yaxes(title_text="flights")
+    return fig
+
+
+def mc_error_scatter(x, err, ok=None, *, xlabel: str, tol: float | None = None, sample=None,
+                     max_points: int = MAX_SCATTER) -> go.Figure | None:
+    """Final position error against an input, successes blue and failures red (at most
+    ``max_points`` samples, evenly strided), the tolerance dashed."""
+    x = np.asarray(x, dtype=np.float64)
+    e = np.asarray(err, dtype=np.float64)
+    if x.size == 0 or x.shape != e.shape:
+        return None
+    ok = np.ones(e.size, bool) if ok is None else np.asarray(ok, dtype=bool)
+    sample = np.arange(e.size) if sample is None else np.asarray(sample)
+    idx = decimate(e.size, max_points)
+    x, e, ok, sample = x[idx], e[idx], ok[idx], sample[idx]
+    fig = go.Figure()
+    for mask, name, color in ((ok, "success", _OK), (~ok, "failure", _BAD)):
+        if mask.any():
+            fig.add_trace(go.Scatter(x=_f32(x[mask]), y=_f32(e[mask]), mode="markers", name=name,
+                                       marker=dict(size=5, color=color), customdata=sample[mask],
+                                       hovertemplate="sample %{customdata}: %{x:.4g}, %{y:.4g} m<extra></extra>"))
+    if tol is not None and math.isfinite(tol):
+        fig.add_hline(y=tol, line=dict(color=_TOL, dash="dash", width=1))
+    n_all = idx.size if idx.size == 0 else int(np.asarray(err).size)
+    title = f"final position error vs {xlabel}" + (f" ({idx.size} of {n_all} samples)" if idx.size < n_all else "")
+    _layout(fig, height=340, title=title)
+    fig.update_layout(hovermode="closest")
+    fig.update_xaxes(title_text=xlabel)
+    fig.update_yaxes(title_text="final position error [m]")
+    return fig

@@ -1,8 +1,9 @@
 """The flight report: one self-contained HTML page built from result folders.
 
 :func:`build_report` only *reads* what the library wrote (``trajectory.csv``, ``summary.json`` and
-the optional ``linear.json``, ``analysis.json``, ``lqr.json``, ``linear_vs_nonlinear.csv``); it
-never flies anything. Every script and style is embedded (plotly's bundle in one ``<script>``),
+the optional ``linear.json``, ``analysis.json``, ``lqr.json``, ``linear_vs_nonlinear.csv``; for a
+Monte Carlo folder ``manifest.json``, ``summary.json`` and ``results.parquet``); it never flies
+anything and computes no statistics (a Monte Carlo section shows ``summary.json``'s). Every script and style is embedded (plotly's bundle in one ``<script>``),
 so the page opens offline and makes no network request. Equations are MathML.
 """
 
@@ -33,7 +34,7 @@ from ..params import PARAM_UNITS, VehicleParams
 from ..state import INPUT_UNITS, SEED_STATE_NAMES, STATE_NAMES, STATE_UNITS
 from . import figures, labels
 from ._errata import errata_rows
-from ._load import Run, load_run
+from ._load import MonteCarloRun, Run, finite_or_none, load_folder
 from .mathml import inline_markdown, to_mathml
 from .vehicle import derived_quantities, parameter_rows
 from .viewer import MAX_FRAMES, viewer_figure
@@ -54,8 +55,10 @@ def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | s
     ----------
     dirs : sequence of paths
         Output folders of ``tiltquad simulate`` (each with ``trajectory.csv``; ``summary.json``,
-        ``linear.json``, ``analysis.json``, ``lqr.json``, ``linear_vs_nonlinear.csv`` optional).
-        May be empty: the page then shows the vehicle, the model and the level-hover linear model.
+        ``linear.json``, ``analysis.json``, ``lqr.json``, ``linear_vs_nonlinear.csv`` optional)
+        and/or of ``tiltquad montecarlo`` (recognised by their ``manifest.json``; each gets a
+        "Monte Carlo" section). May be empty: the page then shows the vehicle, the model and the
+        level-hover linear model.
     params : VehicleParams or path to a vehicle TOML file, optional
         The vehicle shown. Default: the ``params`` of the first ``summary.json`` that has them,
         else the default preset. A TOML file's comments are shown as the values' sources.
@@ -77,16 +80,19 @@ def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | s
     ParamsError
         ``params`` is not a valid vehicle.
     """
-    runs = [load_run(d) for d in dirs]
+    runs = [load_folder(d) for d in dirs]
     text = render_report(runs, params=params, title=title, max_frames=max_frames)
     out = Path(out)
     path = out if out.suffix.lower() in (".html", ".htm") else out / REPORT_NAME
     return atomic_write_text(path, text)
 
 
-def render_report(runs: Sequence[Run], *, params: VehicleParams | str | os.PathLike | None = None,
+def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams | str | os.PathLike | None = None,
                   title: str | None = None, max_frames: int = MAX_FRAMES) -> str:
-    """The report page for loaded runs, as HTML text (see :func:`build_report`)."""
+    """The report page for loaded runs (flights and Monte Carlo campaigns), as HTML text (see
+    :func:`build_report`)."""
+    mcs = [r for r in runs if isinstance(r, MonteCarloRun)]
+    runs = [r for r in runs if not isinstance(r, MonteCarloRun)]
     P, toml_text, origin = _resolve_params(params, runs)
     ctx = _Context()
     page: dict[str, Any] = {
@@ -104,6 +110,7 @@ def render_report(runs: Sequence[Run], *, params: VehicleParams | str | os.PathL
                           if design_lqr else None)
     page["flights"] = [_flight_section(k, r, P, design_lin, design_lqr[0] if design_lqr else None, ctx, max_frames)
                        for k, r in enumerate(runs)]
+    page["montecarlo"] = [_montecarlo_section(k, m, ctx) for k, m in enumerate(mcs)]
     page["figures"] = ctx.figures
     page["plotly_template"] = _json_script(pio.templates["plotly_white"].to_plotly_json())
     page["plotly_js"] = Markup(_plotly_js())
@@ -451,3 +458,90 @@ def _metric_unit(name: str) -> str:
         if name.endswith(suf):
             return u
     return ""
+
+
+# ------------------------------------------------------------------------------ Monte Carlo
+_MC_PCT = ("p5", "p50", "p95", "mean", "min", "max", "n_finite")
+_MC_WORST_FIRST = ("sample", "status", "final_position_error_m", "peak_position_error_m", "event_time_s")
+_MC_INPUT_PREFIX = ("param_", "dx0_", "wind_")
+
+
+def _mc_input_unit(c: str) -> str:
+    if c.startswith("param_"):
+        return PARAM_UNITS.get(c[6:], "")
+    if c.startswith("dx0_"):
+        return _UNITS.get(c[4:], "")
+    if c.startswith("wind_"):
+        return "m/s"
+    return _metric_unit(c)
+
+
+def _mc_stats_rows(stats: Any) -> list[dict]:
+    if not isinstance(stats, Mapping):
+        return []
+    rows = []
+    for name, st in stats.items():
+        if isinstance(st, Mapping):
+            rows.append({"name": str(name), "unit": _mc_input_unit(str(name)),
+                         "cells": [st.get(key) for key in _MC_PCT]})
+    return rows
+
+
+def _montecarlo_section(k: int, mc: MonteCarloRun, ctx: _Context) -> dict:
+    s, run = mc.summary, mc.run
+    succ = s.get("success") if isinstance(s.get("success"), Mapping) else {}
+    tol = finite_or_none(succ.get("tol_m"))
+    ci = succ.get("ci95") if isinstance(succ.get("ci95"), (list, tuple)) and len(succ.get("ci95")) == 2 else None
+    status = s.get("status") if isinstance(s.get("status"), Mapping) else {}
+    n = s.get("n")
+    worst = [w for w in (s.get("worst") or []) if isinstance(w, Mapping)]
+    wcols: list[str] = []
+    for w in worst:
+        for c in w:
+            if c not in wcols:
+                wcols.append(c)
+    wcols = ([c for c in _MC_WORST_FIRST if c in wcols]
+             + [c for c in wcols if c.startswith(_MC_INPUT_PREFIX) and c not in _MC_WORST_FIRST])
+    unc = run.get("uncertainty") if isinstance(run.get("uncertainty"), Mapping) else None
+    run_rows = [{"key": key, "value": _num(run[key]) if not isinstance(run[key], str) else run[key]}
+                for key in ("scenario", "controller", "n", "seed", "engine", "t_final", "dt", "controller_dt",
+                            "actuators", "tilt_deg", "chunk_size", "tiltquad_version", "uncertainty_sha256")
+                if key in run and not isinstance(run[key], (Mapping, list))]
+    uf = mc.manifest.get("uncertainty_file")
+    if isinstance(uf, str) and uf:
+        run_rows.append({"key": "uncertainty_file", "value": uf})
+    figs, note = [], mc.results_note
+    R = mc.results
+    if R is not None and "final_position_error_m" in R:
+        err = np.asarray(R["final_position_error_m"], dtype=np.float64)
+        ok = np.asarray(R["success"], dtype=bool) if "success" in R else None
+        sample = np.asarray(R["sample"]) if "sample" in R else None
+        figs.append(ctx.add(figures.mc_error_histogram(err, tol=tol)))
+        if "param_m" in R:
+            figs.append(ctx.add(figures.mc_error_scatter(R["param_m"], err, ok, xlabel="m [kg]", tol=tol,
+                                                         sample=sample)))
+        if "wind_x" in R and "wind_y" in R:
+            speed = np.hypot(np.asarray(R["wind_x"], float), np.asarray(R["wind_y"], float))
+            figs.append(ctx.add(figures.mc_error_scatter(speed, err, ok, xlabel="horizontal wind speed [m/s]",
+                                                         tol=tol, sample=sample)))
+        figs = [f for f in figs if f]
+    elif R is not None:
+        note = "results.parquet has no final_position_error_m column"
+    timing = s.get("timing") if isinstance(s.get("timing"), Mapping) else {}
+    return {
+        "index": k, "name": mc.name, "slug": f"montecarlo-{k + 1}-{_slug(mc.name)}", "path": str(mc.path),
+        "format": mc.format, "n": n, "k": succ.get("k"), "rate": finite_or_none(succ.get("rate")),
+        "ci": [finite_or_none(ci[0]), finite_or_none(ci[1])] if ci else None,
+        "ci_method": succ.get("ci_method"), "criterion": succ.get("criterion"), "tol": tol,
+        "status": [{"status": str(st), "count": c,
+                    "share": (c / n) if isinstance(c, int) and isinstance(n, int) and n > 0 else None,
+                    "ok": str(st) == "completed"} for st, c in status.items()],
+        "metrics": _mc_stats_rows(s.get("percentiles")), "inputs": _mc_stats_rows(s.get("inputs")),
+        "pct_cols": _MC_PCT, "redraws": s.get("redraws"),
+        "worst_cols": [{"name": c, "unit": _mc_input_unit(c) if c not in ("sample", "status") else ""} for c in wcols],
+        "worst": [[w.get(c) for c in wcols] for w in worst],
+        "description": unc.get("description") if unc and isinstance(unc.get("description"), str) else None,
+        "uncertainty_json": json.dumps(unc, indent=1, default=str)[:6000] if unc else None,
+        "run": run_rows, "elapsed": finite_or_none(timing.get("elapsed_s")),
+        "figures": figs, "note": note, "plots": [p.name for p in mc.plots],
+    }

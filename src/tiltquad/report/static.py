@@ -15,7 +15,7 @@ import numpy as np
 from ..params import VehicleParams
 from ..state import INPUT_NAMES
 from . import labels
-from ._load import Run, Table, load_run
+from ._load import Run, Table, is_montecarlo_dir, load_run
 from .figures import LIMIT_SHOWN
 from .geometry import ROTOR_RADIUS, vehicle_pose
 
@@ -190,6 +190,8 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     style = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.fonttype": "none"}
     with plt.rc_context(style):
         for d in dirs:
+            if is_montecarlo_dir(d):
+                continue  # a Monte Carlo folder has its own plots/*.png
             run = load_run(d)
             P = params or (_params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
                            else None) or VehicleParams.default()

@@ -4,6 +4,7 @@
 :mod:`tiltquad.sim.simulate` for the exact step logic.
 """
 
+from .batch import BatchResult, BatchStatus, full_gain_matrix, simulate_batch
 from .actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators
 from .events import COS_THETA_MIN, DIVERGENCE_BOUND, MAX_RHS_EVALUATIONS, Event, EventKind, SimStatus
 from .integrators import Integrator, rk4_step
@@ -13,7 +14,7 @@ from .simulate import simulate
 from .wind import ConstantWind, DrydenTurbulence, Gust1Cosine, Wind, WindSum
 
 __all__ = [
-    "simulate", "Trajectory",
+    "simulate", "Trajectory", "simulate_batch", "BatchResult", "BatchStatus", "full_gain_matrix",
     "Actuators", "ActuatorModel", "DEFAULT_TAU_SERVO",
     "Integrator", "rk4_step",
     "SimStatus", "Event", "EventKind", "COS_THETA_MIN", "DIVERGENCE_BOUND", "MAX_RHS_EVALUATIONS",

@@ -1,0 +1,195 @@
+"""Benchmark: the batched closed-loop simulator (tiltquad.sim.batch.simulate_batch).
+
+Prints a table and writes JSON (default out/bench/batch.json). Not part of `make test`.
+
+Measured, in one run:
+* closed-loop vehicle-steps/s of ``simulate_batch`` at N = 1, 1e3, 1e4, 1e5, 1e6: dt = 1 ms, RK4,
+  realistic actuators (rotor lag, servo rate limit, saturation), the default seed LQR designed for
+  and run at **1 kHz** (a controller update every step: the harder case; the scenarios' 500 Hz is
+  also given at N = 1e5), random initial states around hover, still air; per-vehicle metrics
+  reduced on the fly, no trajectories. Each size runs a flight long enough for ~1e7-1e8
+  vehicle-steps (N = 1e6: 0.2 s) and the best of a few repeats is kept. Wall-clock rates and
+  rates per CPU-second (``time.process_time``, all threads): on a shared machine another process's
+  load lowers the first but not the second;
+* the compile time separately: cold (SymPy generation + gcc into an empty cache, in a fresh
+  process) and cached (a fresh process importing tiltquad and loading the library);
+* one vehicle, 10 s at 1 kHz: ``simulate_batch(N=1)`` (after compilation, the whole call) and
+  ``tq.simulate`` (the pure-Python reference simulator);
+* the fraction of the FP64 peak (166 GFLOP/s: 2 cores x 8 lanes x 2 FMA units x 2 flops x
+  2.6 GHz), with flops per closed-loop step counted in the generated code: ``sympy.count_ops`` of
+  codegen's common-subexpression output (additions, subtractions, multiplications, divisions,
+  negations; each sin+cos pair counted as the 41 flops of the inline implementation), times 4
+  right-hand-side evaluations of the 20-state system (the input part recomputed at every stage,
+  the actuator rates 2 flops each), plus the RK4 combinations of 20 states, the controller update
+  per step and the per-sample metrics (counted by hand from sim/_batch_c.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tiltquad as tq
+from tiltquad import codegen
+from tiltquad.sim import batch
+from tiltquad.sim.scenarios import make_controller
+
+PEAK_FLOPS = 166e9
+TRIG_PAIR_FLOPS = 41
+SIZES = (1, 1_000, 10_000, 100_000, 1_000_000)
+# flight duration per size (s at dt = 1 ms) and repeats: ~1e7..1e8 vehicle-steps each
+PLAN = {1: (10.0, 20), 1_000: (10.0, 3), 10_000: (2.0, 3), 100_000: (1.0, 3), 1_000_000: (0.2, 2)}
+
+
+def flops_per_step(m: int, n_int: int = 0) -> dict:
+    """Flops of one closed-loop step (realistic actuators, controller every ``m`` steps)."""
+    fr = codegen.c_fragments()
+
+    def arith(ops):
+        return sum(ops.get(k, 0) for k in ("ADD", "SUB", "MUL", "DIV", "NEG", "ABS", "POW"))
+
+    core = arith(fr.ops_core) + TRIG_PAIR_FLOPS * fr.ops_core.get("SIN", 0)
+    pre = arith(fr.ops_pre) + TRIG_PAIR_FLOPS * fr.ops_pre.get("SIN", 0)
+    rates = 8 * 2                              # (c - a) * (1/tau), clipped / selected
+    rhs = core + pre + rates
+    combine = 20 * (3 * 2 + 7)                 # three y + h k, one y + h6 (((k1 + 2k2) + 2k3) + k4)
+    ncol = 12 + n_int
+    control = 12 + 3 * 4 + 8 * ncol * 2 + 8 + n_int * 2 + 8 * 3   # error, wrap, K [e; z], ref.u -, z, saturation
+    sample = 3 * 3 + 1 + 4 * 2 + 4 * 3 + 4 + 10 + 8               # |p - p_ref|, maxima, thrust trapezoid, sums
+    per_step = 4 * rhs + combine + control / m + sample
+    return {"core": core, "pre": pre, "rates": rates, "rk4_combine": combine, "control_update": control,
+            "sample": sample, "per_step": per_step, "core_ops": fr.ops_core, "pre_ops": fr.ops_pre}
+
+
+def problem(n: int, rng):
+    x = np.zeros((n, 12))
+    x[:, 0:3] = rng.uniform(-0.3, 0.3, (n, 3))
+    x[:, 3:6] = rng.uniform(-0.2, 0.2, (n, 3))
+    x[:, 6:9] = rng.uniform(-0.5, 0.5, (n, 3))
+    x[:, 9:12] = rng.uniform(-1.0, 1.0, (n, 3))
+    return x
+
+
+def timed(fn):
+    c0, t0 = time.process_time(), time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, time.process_time() - c0, out
+
+
+def rate(P, ctrl, n: int, t_final: float, repeat: int, rng, cdt: float) -> dict:
+    x0 = problem(n, rng)
+    best = None
+    for _ in range(repeat):
+        wall, cpu, res = timed(lambda: batch.simulate_batch(P, ctrl, x0=x0, t_final=t_final, dt=1e-3,
+                                                            controller_dt=cdt, actuators="realistic"))
+        steps = res.vehicle_steps
+        r = {"n": n, "t_final_s": t_final, "vehicle_steps": steps, "wall_s": wall, "cpu_s": cpu,
+             "kernel_wall_s": res.wall_seconds, "vehicle_steps_per_s": steps / wall,
+             "vehicle_steps_per_cpu_s": steps / cpu, "completed": int(res.completed.sum()),
+             "controller_hz": 1.0 / cdt}
+        if best is None or r["vehicle_steps_per_s"] > best["vehicle_steps_per_s"]:
+            best = r
+    return best
+
+
+def startup() -> dict:
+    code = ("import json, time; t = time.perf_counter(); from tiltquad.sim import batch; "
+            "k = batch.load_batch_kernel(); "
+            "print(json.dumps({'backend': k.backend.value, 'compiled': k.compiled, "
+            "'compile_seconds': k.compile_seconds, 'load_seconds': k.load_seconds, "
+            "'import_and_load_seconds': time.perf_counter() - t}))")
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="tq-bench-cache-") as cache:
+        env = dict(os.environ, TILTQUAD_CACHE=cache)
+        env.pop("TILTQUAD_BACKEND", None)
+        for label in ("cold", "cached"):
+            t0 = time.perf_counter()
+            res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+            d = json.loads(res.stdout)
+            d["process_seconds"] = time.perf_counter() - t0
+            out[label] = d
+    return out
+
+
+def single_vehicle(P, ctrl) -> dict:
+    x0 = problem(1, np.random.default_rng(1))[0]
+    kw = dict(x0=x0, t_final=10.0, dt=1e-3, controller_dt=1e-3, actuators="realistic")
+    batch.simulate_batch(P, ctrl, **kw)  # warm
+    walls = [timed(lambda: batch.simulate_batch(P, ctrl, **kw))[0] for _ in range(20)]
+    t0 = time.perf_counter()
+    tr = tq.simulate(P, ctrl, **kw)
+    sim = time.perf_counter() - t0
+    return {"simulate_batch_N1_s": min(walls), "simulate_batch_N1_median_s": float(np.median(walls)),
+            "tq_simulate_s": sim, "speedup": sim / min(walls), "status": tr.status.value}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--output", default="out/bench/batch.json")
+    ap.add_argument("--quick", action="store_true", help="sizes up to 1e5, fewer repeats (a smoke run)")
+    args = ap.parse_args()
+    t_start = time.perf_counter()
+    start = startup()
+    loaded = batch.load_batch_kernel()
+    if loaded.backend is not codegen.Backend.C:
+        sys.exit(f"the batched C kernel is not available here: {loaded.reason}")
+    P = tq.VehicleParams.default()
+    ctrl = make_controller("lqr", P, dt=1e-3)
+    ctrl500 = make_controller("lqr", P, dt=2e-3)
+    rng = np.random.default_rng(0)
+    sizes = SIZES[:-1] if args.quick else SIZES
+    rows = []
+    for n in sizes:
+        t_final, repeat = PLAN[n]
+        rows.append(rate(P, ctrl, n, t_final, 1 if args.quick else repeat, rng, 1e-3))
+    r500 = rate(P, ctrl500, 100_000, 1.0, 1 if args.quick else 3, rng, 2e-3)
+    one = single_vehicle(P, ctrl)
+    fl = flops_per_step(1)
+    fl500 = flops_per_step(2)
+    for r in rows + [r500]:
+        f = fl if r["controller_hz"] > 600 else fl500
+        r["gflops"] = r["vehicle_steps_per_s"] * f["per_step"] / 1e9
+        r["fraction_of_peak"] = r["gflops"] * 1e9 / PEAK_FLOPS
+        r["gflops_per_cpu_s"] = r["vehicle_steps_per_cpu_s"] * f["per_step"] / 1e9
+
+    print(f"simulate_batch, closed loop (RK4, dt = 1 ms, realistic actuators, seed LQR at 1 kHz), "
+          f"{loaded.kernel.max_threads} threads, {platform.processor() or platform.machine()}")
+    print(f"{'N':>9} {'flight':>7} {'vehicle-steps/s':>16} {'per CPU-s':>12} {'GFLOP/s':>8} {'of peak':>8}")
+    for r in rows + [r500]:
+        tag = "" if r["controller_hz"] > 600 else "  (LQR at 500 Hz)"
+        print(f"{r['n']:>9,} {r['t_final_s']:>6g}s {r['vehicle_steps_per_s'] / 1e6:>14.1f} M "
+              f"{r['vehicle_steps_per_cpu_s'] / 1e6:>10.1f} M {r['gflops']:>8.1f} {100 * r['fraction_of_peak']:>7.1f}%{tag}")
+    print(f"flops per closed-loop step: {fl['per_step']:.0f} (1 kHz), {fl500['per_step']:.0f} (500 Hz); "
+          f"FP64 peak {PEAK_FLOPS / 1e9:.0f} GFLOP/s")
+    print(f"one vehicle, 10 s at 1 kHz: simulate_batch(N=1) {1e3 * one['simulate_batch_N1_s']:.2f} ms, "
+          f"tq.simulate {one['tq_simulate_s']:.2f} s ({one['speedup']:.0f}x)")
+    c, w = start["cold"], start["cached"]
+    print(f"start-up: cold {c['compile_seconds']:.1f} s compile ({c['process_seconds']:.1f} s process), "
+          f"cached {1e3 * w['load_seconds']:.1f} ms load ({w['process_seconds']:.2f} s process incl. Python)")
+
+    out = {
+        "machine": {"processor": platform.processor(), "machine": platform.machine(), "cpus": os.cpu_count(),
+                    "threads": loaded.kernel.max_threads, "peak_flops": PEAK_FLOPS},
+        "settings": {"dt": 1e-3, "actuators": "realistic", "controller": "seed LQR (design_default, discrete)",
+                     "integrator": "rk4", "block": batch.BATCH_BLOCK},
+        "closed_loop": rows, "closed_loop_500hz_1e5": r500, "single_vehicle_10s": one, "startup": start,
+        "flops": {k: v for k, v in fl.items()}, "flops_500hz": fl500["per_step"],
+        "bench_seconds": time.perf_counter() - t_start,
+    }
+    path = Path(args.output)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1, default=str), encoding="utf-8")
+    print(f"wrote {path} ({out['bench_seconds']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

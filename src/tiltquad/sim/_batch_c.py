@@ -1,0 +1,539 @@
+"""The C of :func:`tiltquad.sim.batch.simulate_batch`: the closed loop, appended to the kernel of
+:mod:`tiltquad.codegen` (its ``tq_rhs_pre`` / ``tq_rhs_core``, ``tq_load`` / ``tq_store`` of
+blocks, ``tq_team``).
+
+Private. The step logic is that of :mod:`tiltquad.sim.simulate`; ``batch.py`` documents it and
+holds the numpy twin. The source is a pure function of this file (no SymPy), so a cached start
+computes the cache key without deriving anything.
+
+Layout: each thread takes blocks of ``TQ_BLOCK`` vehicles and keeps, for the whole run, every
+per-vehicle quantity of the block in small arrays ``A[row * TQ_BLOCK + j]`` (lane ``j``). Each
+phase of a step is its own loop over the lanes, written so gcc vectorises it across vehicles:
+
+* the controller update: loops ``for row { for lane }`` (matrix-vector products per lane with
+  the lane loop innermost), then one lane loop for the finite check and the saturation;
+* the sample: one lane loop for the reduced metrics, one per active hold window;
+* the RK4 step of the 20-state (realistic) or 12-state (ideal) system: one lane loop per stage
+  with the model inlined, every copy written out statement by statement (as codegen does), the
+  stage states and the running RK4 sum passed through block arrays.
+
+Outputs are vehicle-major ``(n, k)`` arrays, so each block writes one contiguous chunk.
+
+Lanes whose vehicle has stopped (diverged, singular, ground, or a padded lane past the last
+vehicle) keep computing on their frozen state and are masked out by selects, so the vector code
+has no per-lane branches; a block leaves the time loop when none of its lanes runs.
+"""
+
+from __future__ import annotations
+
+__all__ = ["source", "NY", "MAXZ", "MAXH", "NACT", "NMET", "MET"]
+
+NY = 20        # body states + actuator states
+MAXZ = 12      # largest number of controller integrators
+MAXH = 8       # largest number of hold windows
+NACT = 7       # per-vehicle actuator values, in ACT order below
+#: Reciprocal time constants: a multiplication instead of 32 divisions per step (+15 %; a division
+#: costs ~16 cycles per AVX-512 vector here); 1 ulp from ``tq.simulate``'s ``(c - a) / tau``.
+ACT = ("omega_max", "alpha_max", "1/tau_up", "1/tau_down", "1/tau_servo", "tilt_rate_max", "saturate")
+
+#: Columns of the metrics output ``(n, NMET + 2 * n_holds)``, vehicle-major like every output.
+MET: dict[str, int] = {}
+_row = 0
+for _name, _rows in (("status", 1), ("event_step", 1), ("last_step", 1), ("max_pos_err", 1),
+                     ("last_outside", 1), ("max_abs_phi", 1), ("max_abs_theta", 1), ("max_abs_alpha", 4),
+                     ("effort", 1), ("effort_c", 1), ("overshoot", 1), ("sat_steps", 8), ("hold", 0)):
+    MET[_name] = _row
+    _row += _rows
+#: Columns before the hold windows' (``n_holds`` of position error, then ``n_holds`` of attitude
+#: error, rad, from ``MET["hold"]``).
+NMET = _row
+
+# Status codes (the order of batch.py's _STATUS).
+_ST = {"diverged": 1, "singular": 2, "ground": 3}
+
+
+def _ld(dst: str, src: str, rows: int, indent: str) -> str:
+    """``dst[k] = src[k * TQ_BLOCK + j]`` for k < rows, one statement each."""
+    return "\n".join(f"{indent}{dst}[{k}] = {src}[{k} * TQ_BLOCK + j];" for k in range(rows))
+
+
+def _lane_loop(body: list[str]) -> str:
+    return ("            #pragma GCC ivdep\n            for (int j = 0; j < TQ_BLOCK; j++) {\n"
+            + "\n".join(body) + "\n            }")
+
+
+def _step_loops(realistic: bool) -> str:
+    """One RK4 step as four lane loops, one per stage (the exact operation order of
+    :func:`tiltquad.sim.integrators.rk4_step`), then the divergence / singularity / ground checks.
+
+    Stage s reads its state ``yt`` from the block array YT (Y for the first), evaluates the
+    right-hand side with the wind of its time (w0 at t, w1 at t + h/2, w2 at t + h), and writes
+    the next stage's state and the running sum ``((k1 + 2 k2) + 2 k3)`` (ACC). Measured as fast as
+    the whole step in one loop (which spills heavily), with loops a quarter of the size.
+    """
+    ny = NY if realistic else 12
+    I = " " * 16
+    if realistic:
+        call = "tqb_f_real(yt, c, pj, aj, w, kd);"
+        extra = [f"{I}double c[8], aj[TQB_NACT];", _ld("c", "C", 8, I), _ld("aj", "ACT", NACT, I)]
+    else:
+        call = "tq_rhs_core(yt, cj, pj, w, kd);"
+        extra = [f"{I}double cj[TQ_NC];", _nc_copy("cj[{k}] = CP[{k} * TQ_BLOCK + j];", I)]
+    loops = []
+    # stage: (wind row in the step's table: 0 at t, 1 at t + h/2, 2 at t + h; step to the next
+    # stage's state; where this stage's state is)
+    for s, (wrow, h, src) in enumerate(((0, "hh", "Y"), (1, "hh", "YT"), (1, "h", "YT"), (2, None, "YT"))):
+        body = [f"{I}double yt[{ny}], kd[{ny}], pj[TQ_NP], w[3];", _ld("yt", src, ny, I), _ld("pj", "PRM", 12, I)]
+        body += extra
+        body += [f"{I}w[{c}] = WC[{c} * TQ_BLOCK + j] + wt[{3 * wrow + c}];" for c in range(3)]
+        body.append(I + call)
+        if s < 3:
+            body += [f"{I}YT[{i} * TQ_BLOCK + j] = Y[{i} * TQ_BLOCK + j] + {h} * kd[{i}];" for i in range(ny)]
+        if s == 0:
+            body += [f"{I}ACC[{i} * TQ_BLOCK + j] = kd[{i}];" for i in range(ny)]
+        elif s < 3:
+            body += [f"{I}ACC[{i} * TQ_BLOCK + j] = ACC[{i} * TQ_BLOCK + j] + 2.0 * kd[{i}];" for i in range(ny)]
+        else:
+            body += [f"{I}double y[{ny}], yn[{ny}];", _ld("y", "Y", ny, I)]
+            body += [f"{I}yn[{i}] = y[{i}] + h6 * (ACC[{i} * TQ_BLOCK + j] + kd[{i}]);" for i in range(ny)]
+            body += _checks(ny, I)
+        loops.append(_lane_loop(body))
+    return "\n".join(loops)
+
+
+def _checks(ny: int, I: str) -> list[str]:
+    """Keep the step (finite, within DIVERGENCE_BOUND), count saturation, then singular / ground."""
+    ok = " & ".join(f"(fabs(yn[{i}]) <= TQB_BOUND)" for i in range(ny))
+    body = [
+        f"{I}const long run = RUN[j] != 0.0;",
+        f"{I}const long ok = {ok};",
+        f"{I}const long keep = run & ok;",
+    ]
+    body += [f"{I}Y[{i} * TQ_BLOCK + j] = keep ? yn[{i}] : y[{i}];" for i in range(ny)]
+    body += [f"{I}SAT[{i} * TQ_BLOCK + j] += keep ? CL[{i} * TQ_BLOCK + j] : 0.0;" for i in range(8)]
+    body += [
+        f"{I}const long div = run & !ok;",
+        f"{I}const long sing = keep & (fabs(tq_cos(yn[4])) < TQB_COS_MIN);",
+        f"{I}const long gnd = keep & !sing & ground & (yn[11] < 0.0);",
+        f"{I}const long stop = div | sing | gnd;",
+        f"{I}ST[j] = div ? {_ST['diverged']}.0 : (sing ? {_ST['singular']}.0 : (gnd ? {_ST['ground']}.0 : ST[j]));",
+        f"{I}EV[j] = stop ? (double)(k + 1) : EV[j];",
+        f"{I}RUN[j] = stop ? 0.0 : RUN[j];",
+        f"{I}FIN[j] = (sing | gnd) ? 1.0 : FIN[j];",
+    ]
+    return body
+
+
+#: Upper bound of codegen's ``TQ_NC`` (17 today) for the guarded copies below.
+_NC_MAX = 64
+
+
+def _nc_copy(stmt: str, indent: str) -> str:
+    """``stmt`` for k < TQ_NC, one statement each, guarded by the preprocessor: the source needs
+    no SymPy (its text is part of the cache key, computed on every start) and gcc sees straight-line
+    code (it does not unroll a 17-iteration inner loop before vectorising the lane loop)."""
+    out = []
+    for k in range(_NC_MAX):
+        out += [f"#if TQ_NC > {k}", indent + stmt.format(k=k), "#endif"]
+    out.append(f"#if TQ_NC > {_NC_MAX}\n#error \"TQ_NC exceeds tiltquad.sim._batch_c._NC_MAX\"\n#endif")
+    return "\n".join(out)
+
+
+def _pre_loop() -> str:
+    """Ideal actuators: the input-only part of the model, once per controller update."""
+    I = " " * 12
+    return ("        #pragma GCC ivdep\n        for (int j = 0; j < TQ_BLOCK; j++) {\n"
+            f"{I}double cj[TQ_NC], uj[8], pj[TQ_NP];\n" + _ld("uj", "C", 8, I) + "\n" + _ld("pj", "PRM", 12, I)
+            + f"\n{I}tq_rhs_pre(uj, pj, cj);\n"
+            + _nc_copy("CP[{k} * TQ_BLOCK + j] = cj[{k}];", I)
+            + "\n        }")
+
+
+_TEMPLATE = r"""
+/* ======================= tiltquad.sim.batch: the closed loop (see sim/_batch_c.py) ============ */
+#define TQB_NY 20
+#define TQB_MAXZ __MAXZ__
+#define TQB_MAXH __MAXH__
+#define TQB_NACT __NACT__
+#define TQB_NMET __NMET__
+#define TQB_NG (8 * (12 + TQB_MAXZ))
+#define TQB_BOUND 1e9
+#define TQB_COS_MIN 0.05
+#define TQB_TWO_PI 6.283185307179586
+#define TQB_PI 3.141592653589793
+#define TQB_BIG 1.7976931348623157e308
+enum { A_WMAX, A_AMAX, A_TUP, A_TDOWN, A_TSERVO, A_RMAX, A_SAT };  /* A_T*: reciprocals */
+
+typedef struct {
+    long n, n_steps, m, rec_every, n_rec;
+    double dt, cdt, band;
+    int realistic, ground, nz, n_holds, os_mode, nthreads;
+    const long *int_idx;
+    const double *x0; long x0k, x0i;
+    const double *prm; long pk, pi;
+    const double *act; long ak, ai;
+    const double *gain; long gk, gi;
+    const double *wc; long wck, wci;
+    const double *ref; long rs, rk, ri;
+    const double *wt; long wts;
+    const long *hold_k0, *hold_k1;
+    const double *hold_sp;
+    const double *os;
+    double *y_out, *z_out, *u_out, *met;
+    double *rec_x, *rec_uc, *rec_u, *rec_z;
+} tqb_args;
+
+long tqb_args_size(void) { return (long)sizeof(tqb_args); }
+int tqb_max_z(void) { return TQB_MAXZ; }
+int tqb_max_holds(void) { return TQB_MAXH; }
+int tqb_n_met(void) { return TQB_NMET; }
+
+/* max that keeps a NaN once seen (numpy's max over the samples propagates NaN); written as two
+   plain selects: gcc 12 does not vectorise an OR of the two comparisons' masks here */
+static inline __attribute__((always_inline)) double tqb_max(double m, double v)
+{
+    const double t = (m >= v) ? m : v;
+    return (m != m) ? m : t;
+}
+
+/* numpy's a % b for b > 0 (np.remainder): the exact fmod, then + b when negative (rounded).
+   trunc(a / b) may be one off; fma(-q, b, a) is exact once q is right (fmod's result is
+   representable). Selects only, so the hold-window loop vectorises. */
+static inline __attribute__((always_inline)) double tqb_pymod(double a, double b)
+{
+    double q = trunc(a / b);
+    double r = __builtin_fma(-q, b, a);
+    const double pos = a >= 0.0 ? 1.0 : 0.0;
+    const double up = pos != 0.0 ? (r >= b ? 1.0 : 0.0) : (r > 0.0 ? 1.0 : 0.0);
+    const double dn = pos != 0.0 ? (r < 0.0 ? 1.0 : 0.0) : (r <= -b ? 1.0 : 0.0);
+    q = (q + up) - dn;
+    r = __builtin_fma(-q, b, a);
+    const double rb = r + b;
+    r = r < 0.0 ? rb : r;
+    return r == 0.0 ? 0.0 : r;
+}
+
+/* Right-hand side of the 20-state system (realistic actuators): body + actuator rates. */
+static inline __attribute__((always_inline))
+void tqb_f_real(const double *restrict y, const double *restrict c, const double *restrict prm,
+                const double *restrict act, const double *restrict w, double *restrict yd)
+{
+    double cp[TQ_NC];
+    tq_rhs_pre(y + 12, prm, cp);
+    tq_rhs_core(y, cp, prm, w, yd);
+    const double iup = act[A_TUP], idown = act[A_TDOWN], its = act[A_TSERVO], rmax = act[A_RMAX];
+__RATES__
+}
+
+static void tqb_block(const tqb_args *restrict A, long i0, int nb)
+{
+    enum { B = TQ_BLOCK };
+    const int nz = A->nz, ncol = 12 + A->nz;
+    /* flags as 64-bit integers: mixed with the lanes' 64-bit masks they keep the loops vectorisable */
+    const long real = A->realistic != 0, ground = A->ground != 0;
+    const long os_on = A->os_mode != 0, os_ref = A->os_mode == 2;
+    const long M = A->m, n_steps = A->n_steps;
+    const double dt = A->dt, hh = 0.5 * dt, h = dt, h6 = dt / 6.0, cdt = A->cdt, band = A->band;
+    double Y[TQB_NY * B] TQ_ALIGN, C[8 * B] TQ_ALIGN, UC[8 * B] TQ_ALIGN, UN[8 * B] TQ_ALIGN;
+    double CL[8 * B] TQ_ALIGN, CP[TQ_NC * B] TQ_ALIGN, PRM[TQ_NP * B] TQ_ALIGN, ACT[TQB_NACT * B] TQ_ALIGN;
+    double G[TQB_NG * B] TQ_ALIGN, WC[3 * B] TQ_ALIGN, REF[20 * B] TQ_ALIGN, E[12 * B] TQ_ALIGN;
+    double Z[TQB_MAXZ * B] TQ_ALIGN, ZH[TQB_MAXZ * B] TQ_ALIGN, ZN[TQB_MAXZ * B] TQ_ALIGN;
+    double OKZ[B] TQ_ALIGN, COMMIT[B] TQ_ALIGN, SUM[B] TQ_ALIGN;
+    double YT[TQB_NY * B] TQ_ALIGN, ACC[TQB_NY * B] TQ_ALIGN;  /* RK4 stage state, running sum */
+    double RUN[B] TQ_ALIGN, FIN[B] TQ_ALIGN, ST[B] TQ_ALIGN, EV[B] TQ_ALIGN, KL[B] TQ_ALIGN;
+    double MPE[B] TQ_ALIGN, LOUT[B] TQ_ALIGN, MPHI[B] TQ_ALIGN, MTH[B] TQ_ALIGN, MAL[4 * B] TQ_ALIGN;
+    double EFF[B] TQ_ALIGN, EFFC[B] TQ_ALIGN, OS[B] TQ_ALIGN, TPREV[4 * B] TQ_ALIGN, SAT[8 * B] TQ_ALIGN;
+    double HP[TQB_MAXH * B] TQ_ALIGN, HA[TQB_MAXH * B] TQ_ALIGN;
+    static const double zero9[9] = {0.0};
+
+    tq_load(Y, A->x0, 12, A->x0k, A->x0i, i0, nb);
+    for (int k = 12 * B; k < TQB_NY * B; k++) Y[k] = 0.0;
+    tq_load(PRM, A->prm, TQ_NP, A->pk, A->pi, i0, nb);
+    tq_load(ACT, A->act, TQB_NACT, A->ak, A->ai, i0, nb);
+    tq_load(G, A->gain, 8 * ncol, A->gk, A->gi, i0, nb);
+    tq_load(WC, A->wc, 3, A->wck, A->wci, i0, nb);
+    tq_load(REF, A->ref, 20, A->rk, A->ri, i0, nb);
+    for (int k = 0; k < TQB_MAXZ * B; k++) { Z[k] = 0.0; ZH[k] = 0.0; ZN[k] = 0.0; }
+    for (int k = 0; k < 8 * B; k++) { C[k] = 0.0; UC[k] = 0.0; CL[k] = 0.0; SAT[k] = 0.0; }
+    for (int k = 0; k < TQ_NC * B; k++) CP[k] = 0.0;
+    for (int k = 0; k < 4 * B; k++) { MAL[k] = 0.0; TPREV[k] = 0.0; }
+    for (int k = 0; k < TQB_MAXH * B; k++) { HP[k] = -INFINITY; HA[k] = -INFINITY; }
+    for (int j = 0; j < B; j++) {
+        RUN[j] = 1.0; FIN[j] = 0.0; ST[j] = 0.0; EV[j] = -1.0; KL[j] = 0.0; COMMIT[j] = 0.0;
+        MPE[j] = 0.0; LOUT[j] = -1.0; MPHI[j] = 0.0; MTH[j] = 0.0; EFF[j] = 0.0; EFFC[j] = 0.0;
+        OS[j] = -INFINITY;
+    }
+    /* invariants in locals: gcc does not vectorise a lane loop that reads them through a pointer */
+    const double os0 = A->os[0], os1 = A->os[1], os2 = A->os[2], os3 = A->os[3], os4 = A->os[4], os5 = A->os[5];
+
+    for (long k = 0;; k++) {
+        const int last = (k == n_steps);
+        if (A->rs != 0) tq_load(REF, A->ref + k * A->rs, 20, A->rk, A->ri, i0, nb);
+        for (int j = 0; j < B; j++) COMMIT[j] = 0.0;
+
+        /* ------------------------------------------------ controller update at k % M == 0 */
+        if (!last && k % M == 0) {
+            for (int c = 0; c < 12; c++) {
+                #pragma GCC ivdep
+                for (int j = 0; j < B; j++) E[c * B + j] = Y[c * B + j] - REF[c * B + j];
+            }
+            for (int c = 3; c < 6; c++) {  /* Euler-angle errors wrapped (control.base.angle_error) */
+                #pragma GCC ivdep
+                for (int j = 0; j < B; j++) {
+                    const double d = E[c * B + j];
+                    E[c * B + j] = d - TQB_TWO_PI * rint(d / TQB_TWO_PI);
+                }
+            }
+            /* u = ref.u - K_x e - K_z z */
+            for (int r = 0; r < 8; r++) {
+                for (int j = 0; j < B; j++) SUM[j] = 0.0;
+                for (int c = 0; c < 12; c++) {
+                    const double *g = G + (r * ncol + c) * B, *e = E + c * B;
+                    #pragma GCC ivdep
+                    for (int j = 0; j < B; j++) SUM[j] += g[j] * e[j];
+                }
+                #pragma GCC ivdep
+                for (int j = 0; j < B; j++) UN[r * B + j] = REF[(12 + r) * B + j] - SUM[j];
+                if (nz) {
+                    for (int j = 0; j < B; j++) SUM[j] = 0.0;
+                    for (int m = 0; m < nz; m++) {
+                        const double *g = G + (r * ncol + 12 + m) * B, *z = Z + m * B;
+                        #pragma GCC ivdep
+                        for (int j = 0; j < B; j++) SUM[j] += g[j] * z[j];
+                    }
+                    #pragma GCC ivdep
+                    for (int j = 0; j < B; j++) UN[r * B + j] = UN[r * B + j] - SUM[j];
+                }
+            }
+            for (int j = 0; j < B; j++) OKZ[j] = 1.0;
+            for (int m = 0; m < nz; m++) {  /* z_next = z + dt_c e_I */
+                const double *e = E + A->int_idx[m] * B;
+                #pragma GCC ivdep
+                for (int j = 0; j < B; j++) {
+                    const double zn = Z[m * B + j] + cdt * e[j];
+                    ZN[m * B + j] = zn;
+                    OKZ[j] = fabs(zn) <= TQB_BIG ? OKZ[j] : 0.0;
+                }
+            }
+            #pragma GCC ivdep
+            for (int j = 0; j < B; j++) {
+__UPDATE__
+            }
+            for (int m = 0; m < nz; m++) {
+                #pragma GCC ivdep
+                for (int j = 0; j < B; j++) {
+                    const double zo = Z[m * B + j];
+                    ZH[m * B + j] = COMMIT[j] != 0.0 ? zo : ZH[m * B + j];
+                    Z[m * B + j] = COMMIT[j] != 0.0 ? ZN[m * B + j] : zo;
+                }
+            }
+            if (!real) {
+__PRE__
+            }
+        }
+
+        /* ------------------------------------------------ sample k: metrics reduced on the fly */
+        {
+            const double dtk = (double)k * dt - (double)(k - 1) * dt;
+            #pragma GCC ivdep
+            for (int j = 0; j < B; j++) {
+__SAMPLE__
+            }
+        }
+        for (int hd = 0; hd < A->n_holds; hd++) {
+            if (k < A->hold_k0[hd] || k > A->hold_k1[hd]) continue;
+            const double *sp = A->hold_sp + 6 * hd;
+            const double s0 = sp[0], s1 = sp[1], s2 = sp[2], s3 = sp[3], s4 = sp[4], s5 = sp[5];
+            #pragma GCC ivdep
+            for (int j = 0; j < B; j++) {
+                const long on = (RUN[j] != 0.0) | (FIN[j] != 0.0);
+                const double dx = Y[9 * B + j] - s0, dy = Y[10 * B + j] - s1, dz = Y[11 * B + j] - s2;
+                const double pe = sqrt(dx * dx + dy * dy + dz * dz);
+                /* numpy: abs((x - sp + pi) % (2 pi) - pi), as sim.scenarios.metrics */
+                const double a0 = fabs(tqb_pymod(Y[3 * B + j] - s3 + TQB_PI, TQB_TWO_PI) - TQB_PI);
+                const double a1 = fabs(tqb_pymod(Y[4 * B + j] - s4 + TQB_PI, TQB_TWO_PI) - TQB_PI);
+                const double a2 = fabs(tqb_pymod(Y[5 * B + j] - s5 + TQB_PI, TQB_TWO_PI) - TQB_PI);
+                const double am = tqb_max(tqb_max(a0, a1), a2);
+                HP[hd * B + j] = on ? tqb_max(HP[hd * B + j], pe) : HP[hd * B + j];
+                HA[hd * B + j] = on ? tqb_max(HA[hd * B + j], am) : HA[hd * B + j];
+            }
+        }
+        if (A->rec_x && (k % A->rec_every == 0 || last)) {
+            const long row = last ? A->n_rec - 1 : k / A->rec_every;
+            const int held = (k % M == 0);
+            for (int j = 0; j < nb; j++) {
+                if (RUN[j] == 0.0 && FIN[j] == 0.0) continue;
+                const long base = (i0 + j) * A->n_rec + row;
+                for (int c = 0; c < 12; c++) A->rec_x[base * 12 + c] = Y[c * B + j];
+                for (int c = 0; c < 8; c++) {
+                    A->rec_uc[base * 8 + c] = UC[c * B + j];
+                    A->rec_u[base * 8 + c] = real ? Y[(12 + c) * B + j] : C[c * B + j];
+                }
+                for (int m = 0; m < nz; m++)
+                    A->rec_z[base * nz + m] = (COMMIT[j] == 0.0 && held) ? Z[m * B + j] : ZH[m * B + j];
+            }
+        }
+        for (int j = 0; j < B; j++) FIN[j] = 0.0;
+        if (last) break;
+
+        /* ------------------------------------------------ one RK4 step, t_k -> t_k+1 */
+        {
+            const double *wt = A->wt ? A->wt + k * A->wts : zero9;
+            if (real) {
+__STEP_REAL__
+            } else {
+__STEP_IDEAL__
+            }
+        }
+        double alive = 0.0;
+        for (int j = 0; j < B; j++) alive += RUN[j] + FIN[j];
+        if (alive == 0.0) break;
+    }
+
+    /* outputs vehicle-major, (n, rows): a block writes one contiguous chunk (structure-of-arrays
+       outputs cost a cache-line miss per row and block: 6 us per block at N = 1e6) */
+    if (!real)  /* the actual input of ideal actuators is the held saturated command */
+        for (int k = 0; k < 8 * B; k++) Y[12 * B + k] = C[k];
+    tq_store(A->y_out, Y, TQB_NY, 1, TQB_NY, i0, nb);
+    if (nz) tq_store(A->z_out, Z, nz, 1, nz, i0, nb);
+    tq_store(A->u_out, UC, 8, 1, 8, i0, nb);
+    const long nm = TQB_NMET + 2 * A->n_holds;
+    double *met = A->met;
+    tq_store(met + __M_status__, ST, 1, 1, nm, i0, nb);
+    tq_store(met + __M_event_step__, EV, 1, 1, nm, i0, nb);
+    tq_store(met + __M_last_step__, KL, 1, 1, nm, i0, nb);
+    tq_store(met + __M_max_pos_err__, MPE, 1, 1, nm, i0, nb);
+    tq_store(met + __M_last_outside__, LOUT, 1, 1, nm, i0, nb);
+    tq_store(met + __M_max_abs_phi__, MPHI, 1, 1, nm, i0, nb);
+    tq_store(met + __M_max_abs_theta__, MTH, 1, 1, nm, i0, nb);
+    tq_store(met + __M_max_abs_alpha__, MAL, 4, 1, nm, i0, nb);
+    tq_store(met + __M_effort__, EFF, 1, 1, nm, i0, nb);
+    tq_store(met + __M_effort_c__, EFFC, 1, 1, nm, i0, nb);
+    tq_store(met + __M_overshoot__, OS, 1, 1, nm, i0, nb);
+    tq_store(met + __M_sat_steps__, SAT, 8, 1, nm, i0, nb);
+    if (A->n_holds) {
+        tq_store(met + __M_hold__, HP, A->n_holds, 1, nm, i0, nb);
+        tq_store(met + __M_hold__ + A->n_holds, HA, A->n_holds, 1, nm, i0, nb);
+    }
+}
+
+/* The closed loop for A->n vehicles, OpenMP over blocks of TQ_BLOCK vehicles. */
+void tqb_run(const tqb_args *A)
+{
+    const long nblk = (A->n + TQ_BLOCK - 1) / TQ_BLOCK;
+    #pragma omp parallel for schedule(dynamic, 1) num_threads(tq_team(A->nthreads, nblk))
+    for (long b = 0; b < nblk; b++) {
+        const long i0 = b * TQ_BLOCK;
+        tqb_block(A, i0, (int)(A->n - i0 < TQ_BLOCK ? A->n - i0 : TQ_BLOCK));
+    }
+}
+"""
+
+_SPIN = (1.0, -1.0, 1.0, -1.0)
+
+
+def _rates() -> str:
+    I = " " * 4
+    out = []
+    for i in range(4):
+        out.append(f"{I}yd[{12 + i}] = (c[{i}] - y[{12 + i}]) * (fabs(c[{i}]) > fabs(y[{12 + i}]) ? iup : idown);")
+    for i in range(4, 8):
+        out.append(f"{I}{{ const double d = (c[{i}] - y[{12 + i}]) * its; "
+                   f"yd[{12 + i}] = d < -rmax ? -rmax : (d > rmax ? rmax : d); }}")
+    return "\n".join(out)
+
+
+def _update() -> str:
+    """Lane body of the update: finite check, saturation (actuators.saturate_command), commit."""
+    I = " " * 16
+    out = [
+        f"{I}const long run = RUN[j] != 0.0;",
+        f"{I}const double wmax = ACT[A_WMAX * B + j], amax = ACT[A_AMAX * B + j];",
+        f"{I}const long sat = ACT[A_SAT * B + j] != 0.0;",
+        f"{I}const long first = run & (k == 0) & real;",
+        f"{I}double u[8], c[8];",
+        _ld("u", "UN", 8, I),
+    ]
+    ok = " & ".join(f"(fabs(u[{i}]) <= TQB_BIG)" for i in range(8))
+    for i in range(4):
+        s = _SPIN[i]
+        out.append(f"{I}{{ const double sw = {s!r} * u[{i}]; "
+                   f"const double v = sw < 0.0 ? 0.0 : (sw > wmax ? {s!r} * wmax : u[{i}]); c[{i}] = sat ? v : u[{i}]; }}")
+    for i in range(4, 8):
+        out.append(f"{I}{{ const double v = u[{i}] < -amax ? -amax : (u[{i}] > amax ? amax : u[{i}]); "
+                   f"c[{i}] = sat ? v : u[{i}]; }}")
+    out += [
+        f"{I}const long bad = !({ok} & (OKZ[j] != 0.0));",
+    ]
+    for i in range(8):
+        out.append(f"{I}UC[{i} * B + j] = run ? u[{i}] : UC[{i} * B + j];")
+        out.append(f"{I}C[{i} * B + j] = run ? c[{i}] : C[{i} * B + j];")
+        out.append(f"{I}CL[{i} * B + j] = run ? (c[{i}] != u[{i}] ? 1.0 : 0.0) : CL[{i} * B + j];")
+        out.append(f"{I}Y[{12 + i} * B + j] = first ? c[{i}] : Y[{12 + i} * B + j];")
+    out += [
+        f"{I}const long div = run & bad;",
+        f"{I}COMMIT[j] = (run & !bad) ? 1.0 : 0.0;",
+        f"{I}ST[j] = div ? {_ST['diverged']}.0 : ST[j];",
+        f"{I}EV[j] = div ? (double)k : EV[j];",
+        f"{I}FIN[j] = div ? 1.0 : FIN[j];",
+        f"{I}RUN[j] = div ? 0.0 : RUN[j];",
+    ]
+    return "\n".join(out)
+
+
+def _sample() -> str:
+    """Lane body of the per-sample reductions (sim.scenarios.metrics, reduced on the fly)."""
+    I = " " * 16
+    out = [
+        f"{I}const long on = (RUN[j] != 0.0) | (FIN[j] != 0.0);",
+        f"{I}const double dx = Y[9 * B + j] - REF[9 * B + j], dy = Y[10 * B + j] - REF[10 * B + j],"
+        f" dz = Y[11 * B + j] - REF[11 * B + j];",
+        f"{I}const double pe = sqrt(dx * dx + dy * dy + dz * dz);",
+        f"{I}MPE[j] = on ? tqb_max(MPE[j], pe) : MPE[j];",
+        f"{I}LOUT[j] = (on & (pe >= band)) ? (double)k : LOUT[j];",
+        f"{I}MPHI[j] = on ? tqb_max(MPHI[j], fabs(Y[3 * B + j])) : MPHI[j];",
+        f"{I}MTH[j] = on ? tqb_max(MTH[j], fabs(Y[4 * B + j])) : MTH[j];",
+        f"{I}double ua[8];",
+    ]
+    out += [f"{I}ua[{i}] = real ? Y[{12 + i} * B + j] : C[{i} * B + j];" for i in range(8)]
+    out += [f"{I}MAL[{i} * B + j] = on ? tqb_max(MAL[{i} * B + j], fabs(ua[{4 + i}])) : MAL[{i} * B + j];"
+            for i in range(4)]
+    out.append(f"{I}const double kp = PRM[3 * B + j];")
+    out += [f"{I}const double T{i} = kp * (ua[{i}] * ua[{i}]);" for i in range(4)]
+    out += [
+        f"{I}const double s = (((T0 + TPREV[0 * B + j]) + (T1 + TPREV[1 * B + j])) + (T2 + TPREV[2 * B + j]))"
+        f" + (T3 + TPREV[3 * B + j]);",
+        f"{I}const double term = 0.5 * s * dtk;",
+        # Neumaier's compensated sum: the trapezoid over 1e4+ samples stays exact to ~1 ulp.
+        f"{I}const double e0 = EFF[j], e1 = e0 + term;",
+        f"{I}const double err = fabs(e0) >= fabs(term) ? (e0 - e1) + term : (term - e1) + e0;",
+        f"{I}const long add = on & (k > 0);",
+        f"{I}EFF[j] = add ? e1 : EFF[j];",
+        f"{I}EFFC[j] = add ? EFFC[j] + err : EFFC[j];",
+    ]
+    out += [f"{I}TPREV[{i} * B + j] = on ? T{i} : TPREV[{i} * B + j];" for i in range(4)]
+    out += [
+        f"{I}const double ox = os_ref ? REF[9 * B + j] : os0, oy = os_ref ? REF[10 * B + j] : os1,"
+        f" oz = os_ref ? REF[11 * B + j] : os2;",
+        f"{I}const double sg = os_ref ? -1.0 : 1.0;",
+        f"{I}const double ov = sg * (((Y[9 * B + j] - ox) * os3 + (Y[10 * B + j] - oy) * os4)"
+        f" + (Y[11 * B + j] - oz) * os5);",
+        f"{I}OS[j] = (on & os_on) ? tqb_max(OS[j], ov) : OS[j];",
+        f"{I}KL[j] = on ? (double)k : KL[j];",
+    ]
+    return "\n".join(out)
+
+
+def source() -> str:
+    """The C appended to :func:`tiltquad.codegen.generate_c_source` (its ``extra``)."""
+    src = _TEMPLATE
+    sub = {
+        "__MAXZ__": str(MAXZ), "__MAXH__": str(MAXH), "__NACT__": str(NACT), "__NMET__": str(NMET),
+        "__RATES__": _rates(), "__UPDATE__": _update(), "__SAMPLE__": _sample(),
+        "__PRE__": _pre_loop(), "__STEP_REAL__": _step_loops(True), "__STEP_IDEAL__": _step_loops(False),
+    }
+    for name, row in MET.items():
+        sub[f"__M_{name}__"] = str(row)
+    for k, v in sub.items():
+        src = src.replace(k, v)
+    return src
