@@ -25,7 +25,7 @@ import pytest
 
 import tiltquad as tq
 from tiltquad import codegen, model
-from tiltquad.symbolic import MODEL_PARAM_NAMES
+from tiltquad.state import MODEL_PARAM_NAMES
 from helpers import rk4
 
 P0 = tq.VehicleParams.default()
@@ -307,12 +307,6 @@ def test_broken_cache_entry_is_rebuilt(cold, cache, tmp_path):
     assert codegen.compile_count() == before + 1
     x = np.zeros((2, 12))
     np.testing.assert_array_equal(fresh.dynamics(x, np.zeros(8), P0), k.dynamics(x, np.zeros(8), P0))
-
-
-def test_param_order_matches_the_symbolic_twin():
-    from tiltquad import symbolic
-
-    assert codegen.MODEL_PARAM_NAMES == symbolic.MODEL_PARAM_NAMES
 
 
 def test_trigonometry_of_the_kernel(kern):

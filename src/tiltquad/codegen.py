@@ -83,6 +83,7 @@ from pathlib import Path
 import numpy as np
 
 from .params import VehicleParams
+from .state import MODEL_PARAM_NAMES
 
 __all__ = [
     "Backend", "Trig", "CFragments", "Kernel", "BLOCK", "COMPILE_FLAGS", "MODEL_PARAM_NAMES",
@@ -105,9 +106,6 @@ _ABI_VERSION = "2"
 
 NX, NU, NP, NW = 12, 8, 12, 3
 
-#: :data:`tiltquad.symbolic.MODEL_PARAM_NAMES`, repeated so a cached start never imports SymPy
-#: (a test checks that the two agree).
-MODEL_PARAM_NAMES: tuple[str, ...] = ("m", "g", "l", "kp", "b", "Jxx", "Jyy", "Jzz", "JM", "kdx", "kdy", "kdz")
 
 
 class Backend(str, enum.Enum):
@@ -345,7 +343,6 @@ class _Printer:
 
 def _c_names():
     from .state import INPUT_NAMES, STATE_NAMES
-    from .symbolic import MODEL_PARAM_NAMES
 
     return (list(STATE_NAMES), list(INPUT_NAMES), ["P_" + n for n in MODEL_PARAM_NAMES], ["vw_x", "vw_y", "vw_z"])
 
@@ -1005,7 +1002,7 @@ class Kernel:
     Obtain one with :func:`load_kernel`. ``x`` is ``(N, 12)`` (:data:`tiltquad.state.STATE_NAMES`),
     ``u`` ``(N, 8)`` or ``(8,)``, ``params`` a :class:`~tiltquad.params.VehicleParams`, a
     sequence of N of them, or an array ``(12,)``/``(N, 12)`` in
-    :data:`tiltquad.symbolic.MODEL_PARAM_NAMES` order, ``wind`` ``(N, 3)``/``(3,)`` inertial air
+    :data:`tiltquad.state.MODEL_PARAM_NAMES` order, ``wind`` ``(N, 3)``/``(3,)`` inertial air
     velocity (m/s) or None. float64 throughout.
 
     Attributes
