@@ -34,6 +34,9 @@ __all__ = ["Layout", "LinearModel", "linearize"]
 
 # |entry| above which a dropped (r, ψ) column counts as coupling into the seed states.
 _COUPLING_TOL = 1e-12
+_SEED = np.array(SEED_INDEX)
+_SEED_IX = np.ix_(_SEED, _SEED)
+_FEED_IX = np.ix_(_SEED, np.array([2, 5]))
 
 
 class Layout(str, enum.Enum):
@@ -80,6 +83,20 @@ class LinearModel:
             a.flags.writeable = False
             object.__setattr__(self, name, a)
         object.__setattr__(self, "states", Layout(self.states))
+
+    @classmethod
+    def _trusted(cls, **fields) -> "LinearModel":
+        """Construction for :func:`linearize`'s own arrays: shapes hold by construction and the
+        arrays are fresh (or already read-only), so only finiteness is checked; they are frozen
+        in place instead of copied (the validated path costs ~20 µs, twice the Jacobian)."""
+        if not (np.isfinite(fields["A"]).all() and np.isfinite(fields["B"]).all()):
+            raise LinearizationError("the Jacobians are not finite at this operating point")
+        self = object.__new__(cls)
+        for name, value in fields.items():
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+            object.__setattr__(self, name, value)
+        return self
 
     # ------------------------------------------------------------------ exports
     def to_statespace(self):
@@ -151,6 +168,11 @@ def _latex_name(name: str) -> str:
     return _LATEX.get(name, name)
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` itself when already read-only (an OperatingPoint's arrays), else a frozen copy."""
+    return a if not a.flags.writeable else np.array(a, dtype=np.float64)
+
+
 def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str = Layout.SEED) -> LinearModel:
     """Exact Jacobians of :func:`tiltquad.dynamics` at an operating point.
 
@@ -180,18 +202,18 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     A, B = model_jacobian()(op.x, op.u, params)
     meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}
     if layout is Layout.FULL:
-        return LinearModel(A=A, B=B, C=np.eye(12), D=np.zeros((12, 8)), state_names=STATE_NAMES,
-                           input_names=INPUT_NAMES, output_names=STATE_NAMES, x0=op.x, u0=op.u,
-                           states=layout, metadata=meta)
-    idx = list(SEED_INDEX)
-    feed = A[np.ix_(idx, [2, 5])]  # how r and psi enter the seed states' rates
-    row_scale = np.maximum(1.0, np.abs(A[idx]).max(axis=1, keepdims=True))
+        return LinearModel._trusted(A=A, B=B, C=np.eye(12), D=np.zeros((12, 8)), state_names=STATE_NAMES,
+                                    input_names=INPUT_NAMES, output_names=STATE_NAMES, x0=_frozen(op.x),
+                                    u0=_frozen(op.u), states=layout, metadata=meta)
+    feed = A[_FEED_IX]  # how r and psi enter the seed states' rates
+    big = np.abs(feed) > _COUPLING_TOL * np.maximum(1.0, np.abs(A[_SEED]).max(axis=1, keepdims=True))
     coupling = [f"d({SEED_STATE_NAMES[i]}_dot)/d({('r', 'psi')[j]}) = {feed[i, j]:.4g}"
-                for i, j in zip(*np.nonzero(np.abs(feed) > _COUPLING_TOL * row_scale))]
+                for i, j in zip(*np.nonzero(big))] if big.any() else []
     if coupling:
         raise LinearizationError(
             "the seed's 10-state model does not hold here: r and psi feed the other states ("
             + ", ".join(coupling) + "); use states='full'")
-    return LinearModel(A=A[np.ix_(idx, idx)], B=B[idx], C=np.eye(10), D=np.zeros((10, 8)),
-                       state_names=SEED_STATE_NAMES, input_names=INPUT_NAMES,
-                       output_names=SEED_STATE_NAMES, x0=op.x[idx], u0=op.u, states=layout, metadata=meta)
+    return LinearModel._trusted(A=A[_SEED_IX], B=B[_SEED], C=np.eye(10), D=np.zeros((10, 8)),
+                                state_names=SEED_STATE_NAMES, input_names=INPUT_NAMES,
+                                output_names=SEED_STATE_NAMES, x0=op.x[_SEED], u0=_frozen(op.u), states=layout,
+                                metadata=meta)
