@@ -82,12 +82,12 @@ import time
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from enum import StrEnum
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
+from ._choice import Choice
 from ._io import atomic_write_bytes, atomic_write_text
 from .errors import InputError, MonteCarloError
 from .params import VehicleParams
@@ -99,7 +99,7 @@ __all__ = [
     "montecarlo", "MonteCarloResult", "Uncertainty", "Distribution", "DistKind", "load_uncertainty",
     "draw_samples", "Samples", "Engine", "summarize", "success_mask", "wilson_interval", "write_plots",
     "plot_error_histogram", "plot_error_scatter", "UncertaintyError", "MonteCarloError", "MonteCarloWarning",
-    "SUCCESS_TOL", "BLOCK", "METRIC_NAMES", "montecarlo_command",
+    "SUCCESS_TOL", "BLOCK", "METRIC_NAMES",
 ]
 
 
@@ -125,14 +125,12 @@ _STATE_UNIT = dict(zip(STATE_NAMES, STATE_UNITS))
 
 
 # ====================================================================== engines and chunks
-class Engine(StrEnum):
+class Engine(Choice):
+    __label__ = "engine"
+
     AUTO = "auto"    #: "batch" when available and the controller is LQR/LQI, else "loop"
     BATCH = "batch"  #: tiltquad.sim.batch.simulate_batch over a chunk
     LOOP = "loop"    #: one tiltquad.simulate per sample (reference implementation)
-
-    @classmethod
-    def _missing_(cls, value: object):
-        raise InputError(f"unknown engine {value!r}; choices: {', '.join(m.value for m in cls)}")
 
 
 def _batch_available() -> bool:

@@ -87,7 +87,6 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
-import scipy.linalg as sla
 
 from ..errors import InputError
 from ..linearize import Layout, LinearModel, linearize
@@ -371,6 +370,8 @@ def _check_integral(integral, state_names: tuple[str, ...]) -> tuple[str, ...]:
 # ------------------------------------------------------------------------------ Riccati
 def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretization: ``expm([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]``."""
+    import scipy.linalg as sla  # deferred: keeps `import tiltquad` light
+
     n, m = B.shape
     M = np.zeros((n + m, n + m))
     M[:n, :n], M[:n, n:] = A, B
@@ -380,6 +381,8 @@ def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
 
 def _solve(A, B, Q, R, discrete: bool, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(K, S, poles) of the regulator, or InputError if there is no stabilizing solution."""
+    import scipy.linalg as sla  # deferred: keeps `import tiltquad` light
+
     hint = (f"no stabilizing Riccati solution for {what}: (A, B) must be stabilizable and (Q, A) "
             "have no unobservable mode on the stability boundary")
     try:

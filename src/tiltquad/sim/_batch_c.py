@@ -26,6 +26,8 @@ has no per-lane branches; a block leaves the time loop when none of its lanes ru
 
 from __future__ import annotations
 
+from .events import COS_THETA_MIN, DIVERGENCE_BOUND
+
 __all__ = ["source", "NY", "MAXZ", "MAXH", "NACT", "NMET", "MET"]
 
 NY = 20        # body states + actuator states
@@ -157,8 +159,8 @@ _TEMPLATE = r"""
 #define TQB_NACT __NACT__
 #define TQB_NMET __NMET__
 #define TQB_NG (8 * (12 + TQB_MAXZ))
-#define TQB_BOUND 1e9
-#define TQB_COS_MIN 0.05
+#define TQB_BOUND __BOUND__
+#define TQB_COS_MIN __COS_MIN__
 #define TQB_TWO_PI 6.283185307179586
 #define TQB_PI 3.141592653589793
 #define TQB_BIG 1.7976931348623157e308
@@ -528,6 +530,7 @@ def source() -> str:
     """The C appended to :func:`tiltquad.codegen.generate_c_source` (its ``extra``)."""
     src = _TEMPLATE
     sub = {
+        "__BOUND__": repr(DIVERGENCE_BOUND), "__COS_MIN__": repr(COS_THETA_MIN),
         "__MAXZ__": str(MAXZ), "__MAXH__": str(MAXH), "__NACT__": str(NACT), "__NMET__": str(NMET),
         "__RATES__": _rates(), "__UPDATE__": _update(), "__SAMPLE__": _sample(),
         "__PRE__": _pre_loop(), "__STEP_REAL__": _step_loops(True), "__STEP_IDEAL__": _step_loops(False),

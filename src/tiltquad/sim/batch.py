@@ -80,20 +80,21 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any
 
 import numpy as np
 
 from .. import codegen
+from .._choice import Choice
 from ..control.base import Setpoint
 from ..control.lqr import LQRController
-from ..errors import InputError, TrimError
+from ..errors import InputError
 from ..params import VehicleParams
 from ..state import SPIN_SIGNS, STATE_NAMES
 from . import _batch_c
 from .actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators
-from .events import COS_THETA_MIN, Event, EventKind, SimStatus
+from .events import COS_THETA_MIN, DIVERGENCE_BOUND, Event, EventKind, SimStatus
+from ..trim import hover
 from .result import Trajectory
 from .scenarios import SETTLE_BAND, ScenarioSpec
 from .simulate import _MULTIPLE_RTOL, _multiple, _positive
@@ -109,17 +110,15 @@ BATCH_BLOCK = 8
 DEFAULT_MAX_MEMORY = 2 * 1024**3
 
 
-class BatchStatus(StrEnum):
+class BatchStatus(Choice):
     """How each vehicle's run ended (the values of :class:`~tiltquad.sim.events.SimStatus`)."""
+
+    __label__ = "batch status"
 
     COMPLETED = SimStatus.COMPLETED.value
     DIVERGED = SimStatus.DIVERGED.value
     SINGULAR = SimStatus.SINGULAR.value
     GROUND = SimStatus.GROUND.value
-
-    @classmethod
-    def _missing_(cls, value: object):
-        raise InputError(f"unknown batch status {value!r}; choices: {', '.join(m.value for m in cls)}")
 
 
 # status codes of the kernels, in this order
@@ -745,7 +744,7 @@ def _run_numpy(P: _Problem):
             k3 = f(y + hh * k2, w[1])
             k4 = f(y + dt * k3, w[2])
             yn = y + h6 * (((k1 + 2.0 * k2) + 2.0 * k3) + k4)
-            ok = np.all(np.abs(yn) <= 1e9, axis=0)
+            ok = np.all(np.abs(yn) <= DIVERGENCE_BOUND, axis=0)
             run = RUN.copy()
             keep = run & ok
             y[:, keep] = yn[:, keep]
@@ -918,14 +917,6 @@ def _scenario_windows(spec: ScenarioSpec | None, t: np.ndarray, ref0: np.ndarray
     return hold_k, hold_sp, 0, np.zeros(6)
 
 
-def _threads(n_threads) -> int:
-    if n_threads is None:
-        return 0
-    if isinstance(n_threads, bool) or not isinstance(n_threads, (int, np.integer)) or n_threads < 1:
-        raise InputError(f"n_threads must be None or an int >= 1, got {n_threads!r}")
-    return int(n_threads)
-
-
 # ---------------------------------------------------------------------------------- the entry point
 def simulate_batch(
     params: VehicleParams | Sequence[VehicleParams],
@@ -1022,7 +1013,7 @@ def simulate_batch(
     M = _multiple(cdt, dt, "controller_dt")
     if not isinstance(ground, bool):
         raise InputError(f"ground = {ground!r}: must be True or False")
-    nthreads = _threads(n_threads)
+    nthreads = codegen.Kernel._threads(n_threads)
     if record_every is not None and (isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer))
                                      or record_every < 1):
         raise InputError(f"record_every = {record_every!r}: must be None or an integer >= 1")
@@ -1062,14 +1053,8 @@ def simulate_batch(
     # shared tables
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
     if reference is None:
-        w = np.sqrt(prm[:, 0] * prm[:, 1] / (4.0 * prm[:, 3]))  # VehicleParams.hover_speed
-        wmax = _per_vehicle_rows(np.array([[p.omega_max] for p in puniq]), pidx, n)[:, 0]
-        if np.any(w > wmax):
-            i = int(np.nonzero(w > wmax)[0][0])
-            raise TrimError(f"level hover of vehicle {i} needs |Omega| = {w[i]:.1f} rad/s but omega_max = "
-                            f"{wmax[i]:.1f} rad/s")
-        ref = np.zeros((1, w.size, 20))
-        ref[0, :, 12:16] = w[:, None] * np.array(SPIN_SIGNS)
+        hovers = np.array([np.concatenate([op.x, op.u]) for op in map(hover, puniq)])  # raises TrimError
+        ref = _per_vehicle_rows(hovers, pidx, n)[None]
     elif isinstance(reference, Setpoint):
         ref = np.concatenate([reference.x, reference.u])[None, None, :]
     elif callable(reference):

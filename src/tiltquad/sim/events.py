@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .._choice import Choice
-from ..errors import InputError
 
 __all__ = ["SimStatus", "EventKind", "Event", "COS_THETA_MIN", "DIVERGENCE_BOUND", "MAX_RHS_EVALUATIONS"]
 

@@ -19,7 +19,6 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .._choice import Choice
-from ..errors import InputError
 
 __all__ = ["Integrator", "rk4_step", "solve_interval"]
 

@@ -31,7 +31,6 @@ import numpy as np
 
 from .._choice import Choice
 from ..control.base import Controller, Setpoint
-from ..errors import InputError
 from ..params import VehicleParams
 from ..trim import hover, trim
 from .result import Trajectory

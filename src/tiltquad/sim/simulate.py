@@ -55,7 +55,6 @@ fixed sequence of float operations, so a run is bitwise reproducible on one mach
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from typing import Any
 
