@@ -32,11 +32,22 @@ from .trim import OperatingPoint
 
 __all__ = ["Layout", "LinearModel", "linearize"]
 
-# |entry| above which a dropped (r, ψ) column counts as coupling into the seed states.
+# |entry| (relative to the largest entry of A) above which a dropped (r, ψ) column counts as
+# coupling into the seed states.
 _COUPLING_TOL = 1e-12
 _SEED = np.array(SEED_INDEX)
 _SEED_IX = np.ix_(_SEED, _SEED)
 _FEED_IX = np.ix_(_SEED, np.array([2, 5]))
+
+
+def _constant(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+# C = I and D = 0 of every linearized model (12 or 10 states): shared and read-only.
+_C12, _D12 = _constant(np.eye(12)), _constant(np.zeros((12, 8)))
+_C10, _D10 = _constant(np.eye(10)), _constant(np.zeros((10, 8)))
 
 
 class Layout(str, enum.Enum):
@@ -85,16 +96,18 @@ class LinearModel:
         object.__setattr__(self, "states", Layout(self.states))
 
     @classmethod
-    def _trusted(cls, **fields) -> "LinearModel":
-        """Construction for :func:`linearize`'s own arrays: shapes hold by construction and the
-        arrays are fresh (or already read-only), so only finiteness is checked; they are frozen
-        in place instead of copied (the validated path costs ~20 µs, twice the Jacobian)."""
-        if not (np.isfinite(fields["A"]).all() and np.isfinite(fields["B"]).all()):
+    def _trusted(cls, *, A, B, **fields) -> "LinearModel":
+        """Construction for :func:`linearize`'s own arrays: shapes hold by construction, ``A`` and
+        ``B`` are fresh and frozen in place, every other array is already read-only; only
+        finiteness is checked (the validated path costs ~20 µs, twice the Jacobian)."""
+        if not (np.isfinite(A).all() and np.isfinite(B).all()):
             raise LinearizationError("the Jacobians are not finite at this operating point")
+        A.flags.writeable = False
+        B.flags.writeable = False
         self = object.__new__(cls)
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
         for name, value in fields.items():
-            if isinstance(value, np.ndarray):
-                value.flags.writeable = False
             object.__setattr__(self, name, value)
         return self
 
@@ -196,24 +209,24 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
         For ``states="seed"`` when r or ψ feed the seed states (the message lists the entries).
     """
     try:
-        layout = Layout(states)
+        layout = states if isinstance(states, Layout) else Layout(states)
     except ValueError:
         raise LinearizationError(f"states={states!r}: expected one of 'seed', 'full'") from None
     A, B = model_jacobian()(op.x, op.u, params)
     meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}
     if layout is Layout.FULL:
-        return LinearModel._trusted(A=A, B=B, C=np.eye(12), D=np.zeros((12, 8)), state_names=STATE_NAMES,
+        return LinearModel._trusted(A=A, B=B, C=_C12, D=_D12, state_names=STATE_NAMES,
                                     input_names=INPUT_NAMES, output_names=STATE_NAMES, x0=_frozen(op.x),
                                     u0=_frozen(op.u), states=layout, metadata=meta)
     feed = A[_FEED_IX]  # how r and psi enter the seed states' rates
-    big = np.abs(feed) > _COUPLING_TOL * np.maximum(1.0, np.abs(A[_SEED]).max(axis=1, keepdims=True))
+    big = np.abs(feed) > _COUPLING_TOL * max(1.0, float(np.abs(A).max()))
     coupling = [f"d({SEED_STATE_NAMES[i]}_dot)/d({('r', 'psi')[j]}) = {feed[i, j]:.4g}"
                 for i, j in zip(*np.nonzero(big))] if big.any() else []
     if coupling:
         raise LinearizationError(
             "the seed's 10-state model does not hold here: r and psi feed the other states ("
             + ", ".join(coupling) + "); use states='full'")
-    return LinearModel._trusted(A=A[_SEED_IX], B=B[_SEED], C=np.eye(10), D=np.zeros((10, 8)),
+    return LinearModel._trusted(A=A[_SEED_IX], B=B[_SEED], C=_C10, D=_D10,
                                 state_names=SEED_STATE_NAMES, input_names=INPUT_NAMES,
                                 output_names=SEED_STATE_NAMES, x0=op.x[_SEED], u0=_frozen(op.u), states=layout,
                                 metadata=meta)
