@@ -328,7 +328,7 @@ def test_lane_loops_are_vectorised(kernel):
 
 
 def test_second_process_loads_the_cache(kernel):
-    code = ("import time; t = time.perf_counter(); from tiltquad import codegen; from tiltquad.sim import batch; "
+    code = ("from tiltquad import codegen; from tiltquad.sim import batch; "
             "k = batch.load_batch_kernel(); print(k.backend.value, k.compiled, codegen.compile_count())")
     env = dict(os.environ)
     env.pop("TILTQUAD_BACKEND", None)
