@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -19,7 +18,7 @@ from typing import Any
 
 import tomli_w
 
-from ._io import atomic_write_text
+from ._io import atomic_write_text, parse_toml, read_toml
 from .errors import ParamsError
 
 __all__ = ["VehicleParams", "load_params", "PARAM_UNITS", "PARAM_DESCRIPTIONS", "PRESETS"]
@@ -141,7 +140,7 @@ class VehicleParams:
         if name not in PRESETS:
             raise ParamsError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
         text = resources.files("tiltquad").joinpath(f"presets/{name}.toml").read_text("utf-8")
-        return _from_toml_text(text, f"preset {name}")
+        return cls.from_dict(parse_toml(text, f"preset {name}", ParamsError), source=f"preset {name}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, source: str = "dict") -> "VehicleParams":
@@ -198,17 +197,4 @@ def load_params(path: str | os.PathLike) -> VehicleParams:
         If the file cannot be read or parsed, or a key is unknown, missing, mistyped,
         non-finite or out of range; the message names the file, the key and the value.
     """
-    path = Path(path)
-    try:
-        text = path.read_text("utf-8")
-    except OSError as exc:
-        raise ParamsError(f"{path}: cannot read parameter file ({exc.strerror or exc})") from None
-    return _from_toml_text(text, str(path))
-
-
-def _from_toml_text(text: str, source: str) -> VehicleParams:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamsError(f"{source}: not valid TOML ({exc})") from None
-    return VehicleParams.from_dict(data, source=source)
+    return VehicleParams.from_dict(read_toml(path, "parameter file", ParamsError), source=str(Path(path)))

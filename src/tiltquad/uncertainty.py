@@ -48,7 +48,6 @@ import hashlib
 import json
 import math
 import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -58,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from ._io import parse_toml, read_toml
 from .errors import TiltquadError, UncertaintyError
 from .params import VehicleParams
 from .state import STATE_NAMES
@@ -236,7 +236,7 @@ class Uncertainty:
         if name != "default":
             raise UncertaintyError(f"unknown uncertainty preset {name!r}; known: default")
         text = resources.files("tiltquad").joinpath("presets/uncertainty-default.toml").read_text("utf-8")
-        return _from_toml_text(text, "preset uncertainty-default")
+        return _parse(parse_toml(text, "preset uncertainty-default", UncertaintyError), "preset uncertainty-default")
 
     def to_dict(self) -> dict[str, Any]:
         """The normalised specification (SI, canonical keys); :meth:`from_dict` reads it back equal."""
@@ -299,20 +299,7 @@ def load_uncertainty(path: str | os.PathLike) -> Uncertainty:
         If the file cannot be read or parsed, or a key is unknown, missing, mistyped, non-finite
         or out of range; the one-line message names the file, the key and the value.
     """
-    path = Path(path)
-    try:
-        text = path.read_text("utf-8")
-    except OSError as exc:
-        raise UncertaintyError(f"{path}: cannot read uncertainty file ({exc.strerror or exc})") from None
-    return _from_toml_text(text, str(path))
-
-
-def _from_toml_text(text: str, source: str) -> Uncertainty:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise UncertaintyError(f"{source}: not valid TOML ({str(exc).splitlines()[0]})") from None
-    return _parse(data, source)
+    return _parse(read_toml(path, "uncertainty file", UncertaintyError), str(Path(path)))
 
 
 def _show(v: Any) -> str:
