@@ -97,7 +97,7 @@ from .events import COS_THETA_MIN, DIVERGENCE_BOUND, Event, EventKind, SimStatus
 from ..trim import hover
 from .result import Trajectory
 from .scenarios import SETTLE_BAND, ScenarioSpec
-from .simulate import _MULTIPLE_RTOL, _multiple, _positive
+from .simulate import _time_grid
 from .wind import ConstantWind
 
 __all__ = ["simulate_batch", "BatchResult", "BatchStatus", "full_gain_matrix", "load_batch_kernel",
@@ -1004,13 +1004,7 @@ def simulate_batch(
         raise InputError("inconsistent numbers of vehicles: " + ", ".join(f"{k} {v}" for k, v in sizes.items() if v > 1))
     n = ns.pop() if ns else 1
 
-    t_final = _positive(t_final, "t_final")
-    dt = _positive(dt, "dt")
-    if dt > t_final * (1.0 + _MULTIPLE_RTOL):
-        raise InputError(f"dt = {dt!r} s is longer than t_final = {t_final!r} s")
-    n_steps = _multiple(t_final, dt, "t_final")
-    cdt = dt if controller_dt is None else _positive(controller_dt, "controller_dt")
-    M = _multiple(cdt, dt, "controller_dt")
+    t_final, dt, n_steps, cdt, M = _time_grid(t_final, dt, controller_dt)
     if not isinstance(ground, bool):
         raise InputError(f"ground = {ground!r}: must be True or False")
     nthreads = codegen.Kernel._threads(n_threads)

@@ -114,6 +114,17 @@ def _multiple(value: float, dt: float, name: str) -> int:
     return int(n)
 
 
+def _time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, int]:
+    """Validated ``(t_final, dt, steps, controller period, steps per controller update)``."""
+    t_final = _positive(t_final, "t_final")
+    dt = _positive(dt, "dt")
+    if dt > t_final * (1.0 + _MULTIPLE_RTOL):
+        raise InputError(f"dt = {dt!r} s is longer than t_final = {t_final!r} s")
+    n_steps = _multiple(t_final, dt, "t_final")
+    cdt = dt if controller_dt is None else _positive(controller_dt, "controller_dt")
+    return t_final, dt, n_steps, cdt, _multiple(cdt, dt, "controller_dt")
+
+
 def _vector(value: Any, size: int, name: str) -> np.ndarray:
     try:
         a = np.array(value, dtype=np.float64)
@@ -256,13 +267,7 @@ def simulate(
         raise InputError(f"controller {type(controller).__name__} does not implement tiltquad.control.Controller "
                          "(state_names, initial_state(), __call__)")
     x0 = _vector(x0, 12, "x0")
-    t_final = _positive(t_final, "t_final")
-    dt = _positive(dt, "dt")
-    if dt > t_final * (1.0 + _MULTIPLE_RTOL):
-        raise InputError(f"dt = {dt!r} s is longer than t_final = {t_final!r} s")
-    n_steps = _multiple(t_final, dt, "t_final")
-    cdt = dt if controller_dt is None else _positive(controller_dt, "controller_dt")
-    M = _multiple(cdt, dt, "controller_dt")
+    t_final, dt, n_steps, cdt, M = _time_grid(t_final, dt, controller_dt)
     act = Actuators.resolve(actuators, params)
     if not isinstance(integrator, str):
         raise InputError(f"integrator must be one of 'rk4', 'rk45', 'dop853', 'adaptive', got {integrator!r}")
