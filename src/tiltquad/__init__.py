@@ -27,7 +27,7 @@ from .sim.scenarios import ControllerKind, Scenario, run_scenario
 from .state import INPUT_NAMES, SEED_STATE_NAMES, STATE_NAMES
 from .trim import Objective, OperatingPoint, TrimStatus, hover, trim
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 __all__ = [
     "VehicleParams", "load_params",

@@ -1,0 +1,106 @@
+"""Run folders: what kind of tiltquad run a folder holds, and replacing one atomically.
+
+Every run folder carries a marker file ``tiltquad-run.json`` (``{"kind": "simulate" |
+"montecarlo", "tiltquad": VERSION}``). A writer calls :func:`check_target` before it computes
+anything: a folder that exists, is not empty and is not a run of the same kind is refused with one
+line unless ``force`` is given, so a user's own files (or another kind of run) are never
+overwritten. :func:`staged_folder` writes a whole run into a temporary sibling and swaps it into
+place at the end, so a reader sees either the old run or the new one, never a mixture, and no stale
+file of an earlier run survives; a run killed mid-write leaves the old folder untouched.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from ._io import atomic_write_text, umask
+from ._version import __version__
+from .errors import InputError
+
+__all__ = ["MARKER", "KINDS", "run_kind", "check_target", "write_marker", "staged_folder"]
+
+MARKER = "tiltquad-run.json"
+KINDS = ("simulate", "montecarlo")
+_MARKER_MAX_BYTES = 4096
+
+
+def run_kind(folder: str | os.PathLike) -> str | None:
+    """The kind of tiltquad run in ``folder`` (``"simulate"`` or ``"montecarlo"``), or ``None``.
+
+    Only the marker counts; a marker that is not a regular file, is too large or does not hold a
+    known kind means "not a tiltquad run"."""
+    path = Path(folder) / MARKER
+    try:
+        if path.is_symlink() or not path.is_file() or path.stat().st_size > _MARKER_MAX_BYTES:
+            return None
+        data = json.loads(path.read_text("utf-8"))
+    except (OSError, ValueError):
+        return None
+    kind = data.get("kind") if isinstance(data, dict) else None
+    return kind if kind in KINDS else None
+
+
+def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, option: str = "-o") -> Path:
+    """Refuse ``folder`` unless it is absent, empty, a run of ``kind``, or ``force`` is true.
+
+    Raises :class:`~tiltquad.errors.InputError` naming the folder and what is in it."""
+    if kind not in KINDS:
+        raise InputError(f"run kind {kind!r}: expected one of {', '.join(KINDS)}")
+    folder = Path(folder)
+    if folder.is_symlink():
+        raise InputError(f"{option} {str(folder)!r}: is a symbolic link; give the real folder")
+    if not folder.exists():
+        return folder
+    if not folder.is_dir():
+        raise InputError(f"{option} {str(folder)!r}: exists and is not a folder")
+    if force:
+        return folder
+    found = run_kind(folder)
+    if found == kind:
+        return folder
+    if found is not None:
+        raise InputError(f"{option} {str(folder)!r}: holds a tiltquad {found} run, not a {kind} run; "
+                         "choose another folder or pass --force to replace it")
+    if any(folder.iterdir()):
+        raise InputError(f"{option} {str(folder)!r}: is not empty and is not a tiltquad {kind} run; "
+                         "choose another folder or pass --force to replace it")
+    return folder
+
+
+def write_marker(folder: str | os.PathLike, kind: str) -> Path:
+    """Write the marker of a ``kind`` run into ``folder`` (atomically)."""
+    return atomic_write_text(Path(folder) / MARKER, json.dumps({"kind": kind, "tiltquad": __version__}) + "\n")
+
+
+@contextlib.contextmanager
+def staged_folder(folder: str | os.PathLike, kind: str) -> Iterator[Path]:
+    """Yield a temporary sibling of ``folder`` to write a whole ``kind`` run into; on success the
+    marker is written last and the sibling replaces ``folder`` (the old one is removed); on any
+    error the sibling is removed and ``folder`` is left as it was.
+
+    The caller checks the target with :func:`check_target` first."""
+    folder = Path(folder)
+    parent = folder.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=parent))
+    try:
+        yield tmp
+        write_marker(tmp, kind)
+        os.chmod(tmp, 0o777 & ~umask())  # mkdtemp makes 0700; give the folder the usual mode
+        if folder.exists():
+            trash = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".old", dir=parent))
+            os.rename(folder, trash / "old")
+            os.rename(tmp, folder)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.rename(tmp, folder)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
