@@ -1,12 +1,16 @@
 """Command line: a thin layer of argument parsing over the library (``tiltquad --help``).
 
-Every error the user can cause ends in one line on stderr and exit code 2, without a traceback.
+Exit codes: 0 the command completed (a flight reached its final time); 1 a flight ended early
+(diverged, singular attitude, ground contact, solver failure) or a Monte Carlo campaign's success
+rate is below its ``--require``; 2 bad input (one line on stderr naming the bad value, no
+traceback); 130 interrupted. Warnings print as one line ``tiltquad: warning: ...`` on stderr.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import warnings
 from pathlib import Path
 
 import click
@@ -74,10 +78,18 @@ def _emit(text: str | bytes, output: str | None) -> None:
     click.echo(f"wrote {output}", err=True)
 
 
+force_option = click.option("--force", is_flag=True,
+                            help="Replace the output folder even if it is not a tiltquad run of this kind.")
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="tiltquad")
 def cli() -> None:
-    """tiltquad: model, trim, linearize, control and simulate a tilt-rotor quadcopter."""
+    """tiltquad: model, trim, linearize, control and simulate a tilt-rotor quadcopter.
+
+    Exit codes: 0 completed; 1 a flight ended early (diverged, singular, ground, solver failure)
+    or a campaign fell below --require; 2 bad input (one line on stderr).
+    """
 
 
 @cli.command("params")
@@ -86,7 +98,19 @@ def cli() -> None:
 def params_cmd(file: str | None, fmt: str) -> None:
     """Validate and print a vehicle parameter FILE (default: the built-in preset)."""
     P = _params(file)
+    for line in params_warnings(P):
+        warnings.warn(line, UserWarning, stacklevel=1)
     click.echo(render_params(P, fmt))
+
+
+def params_warnings(P: VehicleParams) -> list[str]:
+    """Why a valid vehicle cannot hover (thrust/weight below 1, hover speed above omega_max)."""
+    out = []
+    if P.thrust_to_weight < 1.0:
+        out.append(f"thrust/weight {P.thrust_to_weight:.3g} < 1: this vehicle cannot hover")
+    if P.hover_speed > P.omega_max:
+        out.append(f"hover speed {P.hover_speed:.4g} rad/s exceeds omega_max {P.omega_max:.4g} rad/s")
+    return out
 
 
 def render_params(P: VehicleParams, fmt: str) -> str:
@@ -119,8 +143,10 @@ def render_equations(fmt: str) -> str:
 @cli.command("demo")
 @params_option
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True)
-def demo_cmd(params_file: str | None, out_dir: str) -> None:
+@force_option
+def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
     """The main job: params -> equations -> trim -> linearize -> analyze -> LQR -> fly -> report."""
+    from ._rundir import check_target
     from .analysis import analyze
     from .control.lqr import design_default
     from .linearize import linearize
@@ -130,6 +156,8 @@ def demo_cmd(params_file: str | None, out_dir: str) -> None:
 
     P = _params(params_file)
     out = Path(out_dir)
+    flights = ("translate-level", "hover-recovery")
+    targets = [check_target(out / name, "simulate", force=force) for name in flights]
     click.echo("== Vehicle parameters (SI) ==")
     click.echo(render_params(P, "table"))
     click.echo("\n== Model equations as implemented (docs/model.md has the errata) ==")
@@ -145,11 +173,11 @@ def demo_cmd(params_file: str | None, out_dir: str) -> None:
     click.echo("\n== LQR at hover (seed states, digital at 500 Hz) ==")
     click.echo(render_lqr(design_default(P, op, states="seed", dt=2e-3), "table"))
     folders = []
-    for name in ("translate-level", "hover-recovery"):
+    for name, target in zip(flights, targets):
         click.echo(f"\n== Flight: {name} (nonlinear model, realistic actuators) ==")
         result = run_scenario(name, P, controller="lqr", progress=True)
         click.echo(render_metrics(result, "table"))
-        folders.append(write_run(result, P, out / name))
+        folders.append(write_run(result, P, target, force=force))
     from .report import build_report
 
     report = build_report(folders, params=params_file or P, out=out)
@@ -298,18 +326,32 @@ def render_lqr(design, fmt: str) -> str:
               help="Folder for trajectory.csv, summary.json and plots (default out/SCENARIO).")
 @click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
-def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots) -> None:
-    """Fly a named SCENARIO on the nonlinear model and write its outputs."""
+@force_option
+def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots,
+                 force) -> None:
+    """Fly a named SCENARIO on the nonlinear model and write its outputs (exit 1 if it ends early)."""
+    from ._rundir import check_target
     from .sim.outputs import write_run
     from .sim.scenarios import Scenario, run_scenario
 
     name = Scenario(scenario)
     P = _params(params_file)
+    target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
     result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
                           tilt_deg=tilt_deg, progress=True)
-    folder = write_run(result, P, out_dir or f"out/{name.value}", plots=not no_plots)
+    folder = write_run(result, P, target, plots=not no_plots, force=force)
     click.echo(render_metrics(result, fmt))
     click.echo(f"wrote {folder}", err=True)
+    _exit_on_early_end(result)
+
+
+def _exit_on_early_end(result) -> None:
+    """Exit code 1 when the flight stopped before its final time (diverged, singular, ground, ...)."""
+    status = result.metrics["status"]
+    if status != "completed":
+        click.echo(f"tiltquad: flight {result.spec.name.value} ended early: {status} ({result.trajectory.message})",
+                   err=True)
+        raise click.exceptions.Exit(1)
 
 
 def render_metrics(result, fmt: str) -> str:
@@ -331,7 +373,8 @@ def render_metrics(result, fmt: str) -> str:
 @params_option
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True)
 @click.option("--static", is_flag=True, help="Also write the figures as PNG and SVG under OUT/figures.")
-def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static) -> None:
+@force_option
+def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, force) -> None:
     """Write OUT/report.html: one self-contained page (offline) with the whole design and its flights."""
     from .report import build_report, build_static, is_montecarlo_dir
 
@@ -346,14 +389,16 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static) -
                 raise _Fail(f"--from {str(d)!r}: neither a trajectory.csv nor a Monte Carlo manifest.json there "
                             "(write one with `tiltquad simulate -o DIR` or `tiltquad montecarlo -o DIR`)")
     else:
+        from ._rundir import check_target
         from .sim.outputs import write_run
         from .sim.scenarios import Scenario, run_scenario
 
         names = [Scenario(s) for s in (scenarios or ("translate-level", "hover-recovery"))]
+        targets = [check_target(out / name.value, "simulate", force=force) for name in names]
         folders = []
-        for name in names:
+        for name, target in zip(names, targets):
             result = run_scenario(name, P, controller=controller, progress=True)
-            folders.append(write_run(result, P, out / name.value))
+            folders.append(write_run(result, P, target, force=force))
     path = build_report(folders, params=params_file or P, out=out)
     if static:
         build_static(folders, out / "figures")
@@ -371,21 +416,48 @@ _register_montecarlo()
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the CLI and turn user errors into one line on stderr with exit code 2."""
+    previous = warnings.showwarning
+    warnings.showwarning = _show_warning
     try:
-        cli.main(args=argv, prog_name="tiltquad", standalone_mode=False)
+        return _run(argv)
+    finally:
+        warnings.showwarning = previous
+
+
+_LINE_MAX = 400  # characters of one error or warning line (a huge value in a file is cut, not echoed)
+
+
+def _one_line(kind: str, text: str) -> None:
+    text = " ".join(str(text).split())
+    if len(text) > _LINE_MAX:
+        text = text[: _LINE_MAX - 1] + "…"
+    click.echo(f"tiltquad: {kind}: {text}", err=True)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as one line on stderr, with no source line."""
+    _one_line("warning", message)
+
+
+def _run(argv: list[str] | None) -> int:
+    try:
+        # with standalone_mode=False, click returns the code of a click.exceptions.Exit
+        code = cli.main(args=argv, prog_name="tiltquad", standalone_mode=False)
+        if isinstance(code, int):
+            return code
     except click.exceptions.Exit as exc:
         return exc.exit_code
     except click.exceptions.Abort:
-        click.echo("tiltquad: aborted", err=True)
+        _one_line("error", "aborted")
         return 130
     except click.ClickException as exc:
-        click.echo(f"tiltquad: error: {exc.format_message()}", err=True)
+        _one_line("error", exc.format_message())
         return 2
     except (TiltquadError, _Fail) as exc:
-        click.echo(f"tiltquad: error: {exc}", err=True)
+        _one_line("error", exc)
         return 2
     except OSError as exc:
-        click.echo(f"tiltquad: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), err=True)
+        _one_line("error", f"{exc.strerror or exc}: {exc.filename or ''}".rstrip(": "))
         return 2
     return 0
 

@@ -5,7 +5,12 @@
 the LQR family the design behind it: ``linear.json`` (the linear model), ``lqr.json`` (gains and
 poles), ``analysis.json`` (controllability), ``linear_vs_nonlinear.csv`` (the closed loop of both
 models from a small perturbation), and PNG plots under ``DIR/plots/`` (:func:`tiltquad.report.build_static`).
-Every file is written atomically.
+
+The whole folder is written into a temporary sibling and swapped into place at the end
+(:func:`tiltquad._rundir.staged_folder`), with the marker ``tiltquad-run.json`` written last: a
+reader sees the previous run or this one, never a mixture, no file of an earlier run (another
+controller's ``lqr.json``, old plots) survives, and a run killed mid-write leaves the old folder as
+it was. A folder that is not empty and is not a ``simulate`` run is refused unless ``force``.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 
 from .._format import to_json
 from .._io import atomic_write_text
+from .._rundir import check_target, staged_folder
 from ..params import VehicleParams
 from .scenarios import ScenarioResult
 
@@ -27,14 +33,24 @@ __all__ = ["write_run", "PERTURBATION"]
 PERTURBATION = {"phi": np.radians(2.0), "theta": np.radians(2.0), "xE": 0.05, "yE": 0.05, "zE": 0.05}
 
 
-def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.PathLike, *, plots: bool = True) -> Path:
-    """Write ``result`` under ``folder`` (created); returns the folder."""
+def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.PathLike, *, plots: bool = True,
+              force: bool = False) -> Path:
+    """Write ``result`` as the run folder ``folder`` (replacing an earlier ``simulate`` run there);
+    returns the folder.
+
+    Raises :class:`~tiltquad.errors.InputError` when ``folder`` exists, is not empty and is not a
+    ``simulate`` run, unless ``force``."""
+    folder = check_target(folder, "simulate", force=force)
+    with staged_folder(folder, "simulate") as tmp:
+        _write_files(result, params, tmp, plots=plots)
+    return folder
+
+
+def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *, plots: bool) -> None:
     from ..analysis import analyze
     from ..control.lqr import LQRController
     from .linear import linear_vs_nonlinear
 
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     traj = result.trajectory
     traj.to_csv(folder / "trajectory.csv")
     traj.save(folder / "trajectory.npz")
@@ -65,4 +81,3 @@ def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.Pa
         from ..report import build_static
 
         build_static([folder], folder / "plots", formats=("png",), subfolders=False)
-    return folder

@@ -1,0 +1,124 @@
+"""Run folders (issue "Hardening", findings 5, 9, 11): nothing a user wrote is overwritten, no
+stale file of an earlier run survives, a killed write leaves the old run intact, exit codes, and
+one-line warnings."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import tiltquad as tq
+from tiltquad import _rundir
+from tiltquad.cli import main
+from tiltquad.errors import InputError
+
+P = tq.VehicleParams.default()
+
+
+def run(capsys, *args):
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_simulate_refuses_a_users_folder_and_leaves_it_untouched(capsys, tmp_path):
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "trajectory.csv").write_text("my own data\n")
+    (folder / "summary.json").write_text('{"mine": true}')
+    code, _, err = run(capsys, "simulate", "hover-recovery", "-o", str(folder), "--no-plots")
+    assert code == 2 and err.count("\n") == 1 and "is not empty and is not a tiltquad simulate run" in err
+    assert (folder / "trajectory.csv").read_text() == "my own data\n"
+    assert (folder / "summary.json").read_text() == '{"mine": true}'
+    # --force replaces it with a complete run
+    code, _, err = run(capsys, "simulate", "hover-recovery", "-o", str(folder), "--no-plots", "--force")
+    assert code == 0, err
+    assert json.loads((folder / "summary.json").read_text())["scenario"] == "hover-recovery"
+    assert _rundir.run_kind(folder) == "simulate"
+
+
+def test_rerun_with_another_controller_leaves_no_stale_files(capsys, tmp_path):
+    folder = tmp_path / "run"
+    assert run(capsys, "simulate", "hover-recovery", "-o", str(folder), "--no-plots")[0] == 0
+    assert (folder / "lqr.json").is_file() and (folder / "linear.json").is_file()
+    code, _, err = run(capsys, "simulate", "hover-recovery", "--controller", "allocation", "-o", str(folder),
+                       "--no-plots")
+    assert code == 0, err
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == ["summary.json", "tiltquad-run.json", "trajectory.csv", "trajectory.npz"]
+    assert json.loads((folder / "summary.json").read_text())["controller"] == "allocation"
+    # no temporary siblings left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_a_write_killed_midway_leaves_the_old_run(tmp_path):
+    folder = tmp_path / "run"
+    with _rundir.staged_folder(folder, "simulate") as tmp:
+        (tmp / "summary.json").write_text('{"run": 1}')
+    with pytest.raises(KeyboardInterrupt):
+        with _rundir.staged_folder(folder, "simulate") as tmp:
+            (tmp / "summary.json").write_text('{"run": 2}')
+            (tmp / "trajectory.csv").write_text("half")
+            raise KeyboardInterrupt  # the process is stopped mid-write
+    assert sorted(p.name for p in folder.iterdir()) == ["summary.json", "tiltquad-run.json"]
+    assert (folder / "summary.json").read_text() == '{"run": 1}'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_check_target_kinds(tmp_path):
+    assert _rundir.check_target(tmp_path / "new", "simulate") == tmp_path / "new"
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert _rundir.check_target(empty, "montecarlo") == empty
+    sim = tmp_path / "sim"
+    sim.mkdir()
+    _rundir.write_marker(sim, "simulate")
+    with pytest.raises(InputError, match="holds a tiltquad simulate run, not a montecarlo run"):
+        _rundir.check_target(sim, "montecarlo")
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    with pytest.raises(InputError, match="exists and is not a folder"):
+        _rundir.check_target(a_file, "simulate", force=True)
+    link = tmp_path / "link"
+    link.symlink_to(sim)
+    with pytest.raises(InputError, match="symbolic link"):
+        _rundir.check_target(link, "simulate")
+    # a marker that is not a regular small JSON file with a known kind is not a run
+    (empty / _rundir.MARKER).write_text('{"kind": "evil"}')
+    assert _rundir.run_kind(empty) is None
+    with pytest.raises(InputError, match="is not empty"):
+        _rundir.check_target(empty, "simulate")
+    with pytest.raises(InputError, match="run kind 'other'"):
+        _rundir.check_target(empty, "other")
+
+
+def test_flight_that_ends_early_exits_1(capsys, tmp_path):
+    code, out, err = run(capsys, "simulate", "tilted-hover", "--tilt-deg", "70", "-o", str(tmp_path / "r"),
+                         "--no-plots", "--format", "json")
+    assert code == 1
+    assert json.loads(out)["status"] == "singular"
+    assert "ended early: singular" in err and "Traceback" not in err
+    assert (tmp_path / "r" / "summary.json").is_file()  # the results are still written
+
+
+def test_params_warns_in_one_line_when_the_vehicle_cannot_hover(capsys, tmp_path):
+    data = P.to_dict()
+    data["m"] = 3.0  # thrust/weight 0.816
+    path = tmp_path / "heavy.toml"
+    path.write_text("\n".join(f"{k} = {v!r}" for k, v in data.items()))
+    code, out, err = run(capsys, "params", str(path))
+    assert code == 0 and "thrust/weight" in out
+    lines = err.splitlines()
+    assert lines[0].startswith("tiltquad: warning: thrust/weight 0.816 < 1") and "cannot hover" in lines[0]
+    assert lines[1].startswith("tiltquad: warning: hover speed 927.7 rad/s") and "exceeds omega_max 838" in lines[1]
+    assert len(lines) == 2
+    code, _, err = run(capsys, "params")
+    assert code == 0 and err == ""
+
+
+def test_a_huge_value_is_not_echoed_whole(capsys, tmp_path):
+    path = tmp_path / "big.toml"
+    path.write_text(f'm = "{"x" * 200_000}"\n')
+    code, _, err = run(capsys, "params", str(path))
+    assert code == 2 and err.count("\n") == 1 and len(err) <= 420
