@@ -2,11 +2,18 @@
 
 :func:`tiltquad.symbolic.jacobian_code` differentiates the symbolic twin and prints the non-zero
 entries of ``A`` and ``B`` as one Python function of plain floats (common subexpressions
-eliminated, ``math`` functions). That source is stored in the cache folder of
-:func:`tiltquad.codegen.cache_dir` under a key of the generator's sources and SymPy's version;
-later processes ``exec`` it directly (a few ms instead of about 1.5 s of SymPy). A stale or
-corrupt entry is regenerated. The numbers are those of the lambdified SymPy expressions: the
-source is exactly what ``sympy.lambdify`` would compile.
+eliminated, ``math`` functions). That source is stored in the private cache folder of
+:func:`tiltquad.codegen._private_cache` under a key of the generator's sources and SymPy's
+version; later processes ``exec`` it directly (a few ms instead of about 1.5 s of SymPy). The
+numbers are those of the lambdified SymPy expressions: the source is exactly what
+``sympy.lambdify`` would compile.
+
+Two files per key: ``jacobian-<key>-<sha>.py`` (the source, named after the first 16 hex digits
+of its SHA-256) and ``jacobian-<key>.json`` (format, sizes, the returned entries and the full
+SHA-256), written in that order, each atomically, so the metadata always names a complete source.
+The source is read, hashed and compared with the recorded digest, and only those checked bytes
+are executed (nothing is read twice, so nothing can be swapped in between). A missing, stale,
+corrupt or altered entry is regenerated (an altered one with a warning) and never executed.
 """
 
 from __future__ import annotations
@@ -17,19 +24,21 @@ import importlib.metadata
 import json
 import math
 import operator
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_write_text
+from ._io import atomic_write_bytes, atomic_write_text
 from .params import VehicleParams
 from .state import MODEL_PARAM_NAMES
 
 __all__ = ["load_jacobian_code", "model_jacobian"]
 
 _get_params = operator.attrgetter(*MODEL_PARAM_NAMES)
-_FORMAT = 1
-_HEADER = "# tiltquad generated Jacobian code: "
+_FORMAT = 2
+_N, _M = 12, 8
 
 
 def load_jacobian_code(source: str, index, n: int, m: int, *, filename: str = "<tiltquad-jacobian>"):
@@ -61,25 +70,62 @@ def _key() -> str:
     return h.hexdigest()[:20]
 
 
-def _cached_source() -> tuple[str, list[int], Path]:
-    from .codegen import cache_dir
+def _read_entry(root: Path, key: str) -> tuple[str, list[int], Path] | None:
+    """``(source, index, path)`` of the cached entry if it is complete and its source matches its
+    recorded SHA-256; None if there is none (or it is stale or corrupt); a warning if it was altered."""
+    from .codegen import CacheIntegrityError, _read_regular, _read_verified
 
-    path = cache_dir() / f"jacobian-{_key()}.py"
     try:
-        text = path.read_text("utf-8")
-        head, source = text.split("\n", 1)
-        meta = json.loads(head[len(_HEADER):])
-        if meta.get("format") == _FORMAT and (meta["n"], meta["m"]) == (12, 8):
-            return source, meta["index"], path
-    except (OSError, ValueError, KeyError):
-        pass  # missing, stale or corrupt: regenerate
+        meta = json.loads(_read_regular(root / f"jacobian-{key}.json", 1 << 20))
+    except (OSError, ValueError):
+        return None  # missing or corrupt: regenerate
+    n_entries = _N * _N + _N * _M
+    if not isinstance(meta, dict) or meta.get("format") != _FORMAT or meta.get("n") != _N or meta.get("m") != _M:
+        return None
+    index, digest = meta.get("index"), meta.get("sha256")
+    if (not isinstance(index, list) or not all(type(i) is int and 0 <= i < n_entries for i in index)
+            or not isinstance(digest, str) or not re.fullmatch(r"[0-9a-f]{64}", digest)):
+        return None
+    path = root / f"jacobian-{key}-{digest[:16]}.py"
+    try:
+        source = _read_verified(path, digest).decode("utf-8")
+    except CacheIntegrityError as exc:
+        warnings.warn(f"tiltquad: {exc}; not executed, regenerating it", RuntimeWarning, stacklevel=4)
+        path.unlink(missing_ok=True)
+        return None
+    except (OSError, UnicodeDecodeError):
+        return None
+    return source, index, path
+
+
+def _cached_source() -> tuple[str, list[int], Path | None]:
+    """``(source, index, path)`` of the generated Jacobian, from the cache or generated now (and
+    cached); ``path`` is None where no private cache folder exists."""
+    from .codegen import _private_cache, _sha256
+
+    key = _key()
+    try:
+        root = _private_cache()
+    except OSError:
+        root = None  # nowhere private to cache: generate in memory
+    if root is not None:
+        entry = _read_entry(root, key)
+        if entry is not None:
+            return entry
     from . import symbolic
 
     source, index = symbolic.model_jacobian_code()
+    if root is None:
+        return source, index, None
+    data = source.encode("utf-8")
+    digest = _sha256(data)
+    path = root / f"jacobian-{key}-{digest[:16]}.py"
     try:
-        atomic_write_text(path, _HEADER + json.dumps({"format": _FORMAT, "n": 12, "m": 8, "index": index}) + "\n" + source)
+        atomic_write_bytes(path, data)
+        atomic_write_text(root / f"jacobian-{key}.json",
+                          json.dumps({"format": _FORMAT, "n": _N, "m": _M, "index": index, "sha256": digest}))
     except OSError:
-        pass  # a read-only cache only costs speed
+        pass  # an unwritable cache only costs speed
     return source, index, path
 
 
@@ -89,7 +135,7 @@ def model_jacobian():
     of :func:`tiltquad.model.dynamics` at one point (``x`` (12,), ``u`` (8,), ``wind`` (3,) or
     None), float64."""
     source, index, path = _cached_source()
-    core = load_jacobian_code(source, index, 12, 8, filename=str(path))
+    core = load_jacobian_code(source, index, _N, _M, filename=str(path or "<tiltquad-jacobian>"))
     still_air = (0.0, 0.0, 0.0)
 
     def jac(x, u, params: VehicleParams, wind=None) -> tuple[np.ndarray, np.ndarray]:

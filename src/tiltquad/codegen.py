@@ -51,6 +51,19 @@ Where no compiler works, :func:`load_kernel` warns and returns the numpy fallbac
 (``backend == "numpy"``): the same SymPy expressions through :func:`sympy.lambdify`, the same RK4
 arithmetic; it agrees with the compiled kernel and :func:`tiltquad.model.dynamics` to rounding.
 
+The cache is trusted only as far as it is private (DESIGN.md §7). :func:`_private_cache` accepts a
+folder only if it is a real directory (not a symbolic link) owned by the user, not writable by group
+or others, below folders that only the user or root can change (a world-writable parent must be
+sticky, as ``/tmp`` is); it creates folders with mode 0700. A folder that fails (also one named by
+an environment variable) is refused with a warning: the fallback ``$TMPDIR/tiltquad-cache-<uid>``
+is used if it passes the same checks, else a fresh ``tempfile.mkdtemp`` folder. Every build records
+the SHA-256 of its library and source in ``sha256.json`` before it is published; a library is
+loaded only from bytes whose digest matches: they are read, hashed and written to a new file in the
+private folder, which is then loaded (and unlinked), so the file loaded is the file hashed and the
+checked bytes cannot be swapped between hash and load by anyone but the user. A mismatch discards
+the entry (with a warning) and rebuilds it. The digest catches corrupt and altered files; the
+privacy of the folder is what keeps other users from writing the digest as well.
+
 Environment: ``TILTQUAD_CACHE`` (cache folder, default ``~/.cache/tiltquad``), ``CC`` (compiler,
 default ``cc``, ``gcc``, ``clang``), ``TILTQUAD_BACKEND=numpy`` forces the fallback. OpenMP uses
 ``OMP_NUM_THREADS`` threads (default: all cores) unless a call passes ``n_threads``. The library
@@ -71,6 +84,7 @@ import os
 import platform
 import re
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -82,6 +96,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._io import atomic_write_text
 from .params import VehicleParams
 from .state import MODEL_PARAM_NAMES
 
@@ -695,6 +710,152 @@ def cache_dir() -> Path:
     return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "tiltquad"
 
 
+class CacheIntegrityError(OSError):
+    """A cached artefact whose bytes do not match their recorded SHA-256 (or have none)."""
+
+
+def _uid() -> int | None:
+    return os.getuid() if hasattr(os, "getuid") else None
+
+
+def _unsafe_chain(folder: Path) -> str | None:
+    """Why ``folder`` or one of its parents lets another user replace what lies below it (None if
+    none does): each must be owned by root or the user and, if writable by group or others, sticky.
+    Both the path as given and its resolved form are walked, so a symbolic link is judged by the
+    folder that holds it and by the folders it leads to."""
+    uid = _uid()
+    if uid is None:  # pragma: no cover  (no POSIX ownership to check)
+        return None
+    given = Path(os.path.abspath(folder))
+    real = Path(os.path.realpath(given))
+    for p in dict.fromkeys([given, *given.parents, real, *real.parents]):
+        try:
+            st = os.stat(p)
+        except OSError as exc:
+            return f"{p} cannot be inspected ({exc.strerror or exc})"
+        if st.st_uid not in (0, uid):
+            return f"{p} is owned by uid {st.st_uid}"
+        if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
+            return f"{p} is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def _unsafe_folder(folder: Path) -> str | None:
+    """Why ``folder`` is not a private cache folder, or None if it is one."""
+    try:
+        st = os.lstat(folder)
+    except OSError as exc:
+        return f"cannot be inspected ({exc.strerror or exc})"
+    uid = _uid()
+    if stat.S_ISLNK(st.st_mode):
+        return "is a symbolic link"
+    if not stat.S_ISDIR(st.st_mode):
+        return "is not a directory"
+    if uid is not None and st.st_uid != uid:
+        return f"is owned by uid {st.st_uid}, not {uid}"
+    if uid is not None and st.st_mode & 0o022:
+        return f"is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+    why = _unsafe_chain(folder.parent)
+    if why:
+        return f"lies below a folder others can change: {why}"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return "is not writable"
+    return None
+
+
+def _claim(folder: Path) -> str | None:
+    """Create ``folder`` (mode 0700) if missing; None if it is then a private cache folder, else why not."""
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(mode=0o700)
+            os.chmod(folder, 0o700)  # what mkdir made is 0700 minus the umask
+        except FileExistsError:
+            pass
+    except OSError:
+        return "is not writable"
+    return _unsafe_folder(folder)
+
+
+_private: dict = {}
+_private_lock = threading.Lock()
+
+
+def _private_cache(root: str | os.PathLike | None = None) -> Path:
+    """The private cache folder to use for ``root`` (default :func:`cache_dir`).
+
+    ``root`` itself where it is (or can be created as) a private folder (see the module notes),
+    else ``$TMPDIR/tiltquad-cache-<uid>`` if that is private, else a new folder from
+    :func:`tempfile.mkdtemp`; each fallback warns once per process. Raises OSError where the
+    temporary folder itself is not safe (then nothing is cached).
+    """
+    root = Path(root).expanduser() if root is not None else cache_dir()
+    tmpdir = Path(tempfile.gettempdir())
+    memo = (str(root), str(tmpdir))
+    with _private_lock:
+        known = _private.get(memo)
+        if known is not None and _unsafe_folder(known) is None:
+            return known
+        why = _claim(root)
+        if why is None:
+            _private[memo] = root
+            return root
+        why = why if why == "is not writable" else f"is refused: it {why}"
+        unsafe_tmp = _unsafe_chain(tmpdir)
+        if unsafe_tmp:
+            raise OSError(f"no private cache folder: {root} {why}, and the temporary folder is not "
+                          f"safe ({unsafe_tmp})")
+        fixed = tmpdir / f"tiltquad-cache-{_uid() if _uid() is not None else 'user'}"
+        fixed_why = _claim(fixed)
+        if fixed_why is None:
+            folder, note = fixed, ""
+        else:
+            folder = Path(tempfile.mkdtemp(prefix=f"{fixed.name}-", dir=tmpdir))
+            note = f" ({fixed} is refused: it {fixed_why})"
+        warnings.warn(f"tiltquad.codegen: cache folder {root} {why}; using {folder}{note}", RuntimeWarning,
+                      stacklevel=4)
+        _private[memo] = folder
+        return folder
+
+
+#: Largest cached file read (the kernel library is ~0.3 MB).
+_MAX_CACHED_BYTES = 64 << 20
+
+
+def _read_regular(path: Path, limit: int = _MAX_CACHED_BYTES) -> bytes:
+    """The bytes of ``path`` if it is a regular file (not followed through a symbolic link) of at
+    most ``limit`` bytes; OSError otherwise."""
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
+    fd = os.open(path, flags)
+    with os.fdopen(fd, "rb") as fh:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise OSError(f"{path} is not a regular file")
+        if st.st_size > limit:
+            raise OSError(f"{path} is larger than {limit} bytes")
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise OSError(f"{path} is larger than {limit} bytes")
+    return data
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+_HEX64 = re.compile(r"[0-9a-f]{64}")
+
+
+def _read_verified(path: Path, digest: str | None) -> bytes:
+    """The bytes of ``path`` if their SHA-256 is ``digest``; :class:`CacheIntegrityError` if not."""
+    if not isinstance(digest, str) or not _HEX64.fullmatch(digest):
+        raise CacheIntegrityError(f"{path} has no recorded SHA-256")
+    data = _read_regular(path)
+    if _sha256(data) != digest:
+        raise CacheIntegrityError(f"{path} does not match its recorded SHA-256")
+    return data
+
+
 @functools.lru_cache(maxsize=None)
 def _compiler(cc: str | None) -> tuple[tuple[str, ...], str] | None:
     """``(command, version text)`` of the C compiler, or None where none runs."""
@@ -803,6 +964,36 @@ _LIB = "tiltquad_kernel.so"
 _SRC = "tiltquad_kernel.c"
 _META = "meta.json"
 _FAILED = "failed.txt"
+_DIGESTS = "sha256.json"  # {"sha256": {file name: hex digest}} of the library and its source
+
+
+def _recorded_digest(folder: Path, name: str) -> str | None:
+    """The SHA-256 that ``folder``'s ``sha256.json`` records for ``name`` (None if none)."""
+    try:
+        doc = json.loads(_read_regular(folder / _DIGESTS, 1 << 16))
+    except (OSError, ValueError):
+        return None
+    table = doc.get("sha256") if isinstance(doc, dict) else None
+    return table.get(name) if isinstance(table, dict) else None
+
+
+def _dlopen_verified(folder: Path) -> ctypes.CDLL:
+    """Load ``folder``'s library only if its bytes match the recorded SHA-256.
+
+    The checked bytes are written to a new file (0600, unique name) in the private cache folder
+    and that file is loaded, then unlinked: what ``dlopen`` maps is what was hashed (only the user
+    can write there between the two), a later change of the cached file cannot alter a loaded
+    library, and each load gets a fresh path (``dlopen`` would return an earlier library of the
+    same path).
+    """
+    data = _read_verified(folder / _LIB, _recorded_digest(folder, _LIB))
+    fd, tmp = tempfile.mkstemp(prefix=".load-", suffix=".so", dir=folder.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        return ctypes.CDLL(tmp)
+    finally:
+        os.unlink(tmp)
 
 
 def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
@@ -853,6 +1044,8 @@ def _compile_into(folder: Path, variant: _Variant, compiler) -> tuple[float, str
         "created": time.time(),
     }
     (folder / _META).write_text(json.dumps(meta, indent=1), encoding="utf-8")
+    digests = {name: _sha256(_read_regular(folder / name)) for name in (_LIB, _SRC)}
+    atomic_write_text(folder / _DIGESTS, json.dumps({"sha256": digests}, indent=1))
     return gen_seconds + cc_seconds, report
 
 
@@ -865,16 +1058,18 @@ def _load_or_build(root: Path, variant: _Variant, compiler):
         raise RuntimeError((final / _FAILED).read_text(encoding="utf-8", errors="replace"))
     if (final / _LIB).exists() and (final / _META).exists():
         try:
-            return _bind(ctypes.CDLL(str(final / _LIB))), final, False, 0.0
-        except (OSError, AttributeError):
-            # A broken entry (truncated by a crash, foreign file): move it aside, rebuild.
+            return _bind(_dlopen_verified(final)), final, False, 0.0
+        except (OSError, AttributeError) as exc:
+            # A broken entry (altered, truncated by a crash, foreign file): move it aside, rebuild.
+            if isinstance(exc, CacheIntegrityError):
+                warnings.warn(f"tiltquad.codegen: {exc}; not loaded, discarding the entry and rebuilding",
+                              RuntimeWarning, stacklevel=4)
             trash = root / f".broken-{key}-{os.getpid()}-{time.monotonic_ns()}"
             try:
                 os.rename(final, trash)
                 shutil.rmtree(trash, ignore_errors=True)
             except OSError:
                 pass
-    root.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".build-{key}-", dir=root))
     try:
         try:
@@ -892,7 +1087,7 @@ def _load_or_build(root: Path, variant: _Variant, compiler):
         except OSError:
             if not (final / _LIB).exists():
                 raise
-        lib = _bind(ctypes.CDLL(str(final / _LIB)))
+        lib = _bind(_dlopen_verified(final))
         return lib, final, True, seconds
     finally:
         if tmp.exists():
@@ -1181,7 +1376,8 @@ def load_kernel(*, backend: Backend | str | None = None, cache: str | os.PathLik
         fallback (and a :class:`RuntimeWarning` naming the reason) where no compiler works.
         ``"c"`` given explicitly raises instead of falling back.
     cache : path, optional
-        Cache folder (default :func:`cache_dir`).
+        Cache folder (default :func:`cache_dir`); used only if private (see the module notes),
+        else a private temporary folder, with a warning.
     trig : {"inline", "libmvec", "libm"}, optional
         Only builds with this sin/cos (:class:`Trig`); default: inline where the CPU has FMA,
         else libm.
@@ -1213,22 +1409,6 @@ def load_kernel(*, backend: Backend | str | None = None, cache: str | os.PathLik
         return _load(memo, backend, root, explicit, trig, flags, rebuild, reload)
 
 
-def _writable_cache(root: Path) -> Path:
-    """``root``, or a per-user temporary folder (with a warning) where ``root`` is not writable."""
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        if os.access(root, os.W_OK | os.X_OK):
-            return root
-    except OSError:
-        pass
-    uid = os.getuid() if hasattr(os, "getuid") else "user"
-    tmp = Path(tempfile.gettempdir()) / f"tiltquad-cache-{uid}"
-    warnings.warn(f"tiltquad.codegen: cache folder {root} is not writable; using {tmp}", RuntimeWarning,
-                  stacklevel=4)
-    tmp.mkdir(parents=True, exist_ok=True)
-    return tmp
-
-
 def _first_error(exc: BaseException) -> str:
     """The informative line of a failed build: the compiler's first ``error`` line."""
     lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
@@ -1251,8 +1431,13 @@ def _load(memo, backend, root, explicit, trig, flags, rebuild, reload) -> Kernel
     if compiler is None:
         errors.append("no C compiler found (set CC, or install gcc)")
     else:
-        root = _writable_cache(root)
-        for variant in _variants(None if flags is None else tuple(flags), None if trig is None else Trig(trig)):
+        variants = _variants(None if flags is None else tuple(flags), None if trig is None else Trig(trig))
+        try:
+            root = _private_cache(root)
+        except OSError as exc:
+            errors.append(str(exc))
+            variants = []
+        for variant in variants:
             if rebuild:
                 shutil.rmtree(root / _build_key(variant, compiler), ignore_errors=True)
             try:
@@ -1279,8 +1464,7 @@ def _load_variant(variant: _Variant, *, cache: str | os.PathLike | None = None) 
     if compiler is None:
         raise RuntimeError("no C compiler found (set CC, or install gcc)")
     t0 = time.perf_counter()
-    root = Path(cache).expanduser() if cache is not None else cache_dir()
-    lib, folder, compiled, seconds = _load_or_build(root, variant, compiler)
+    lib, folder, compiled, seconds = _load_or_build(_private_cache(cache), variant, compiler)
     return Kernel(backend=Backend.C, lib=lib, path=folder, compiled=compiled, compile_seconds=seconds,
                   load_seconds=time.perf_counter() - t0, variant=variant)
 

@@ -489,9 +489,15 @@ def load_batch_kernel(*, backend: str | None = None, reload: bool = False) -> Ba
         if codegen._compiler(os.environ.get("CC")) is None:
             errors.append("no C compiler found (set CC, or install gcc)")
         else:
-            root = codegen._writable_cache(root)
-            for variant in _variants():
+            try:
+                root = codegen._private_cache(root)  # refuses a folder others can write to
+                variants = _variants()
+            except OSError as exc:
+                errors.append(str(exc))
+                variants = []
+            for variant in variants:
                 try:
+                    # verifies the library's recorded SHA-256 before loading it
                     k = codegen._load_variant(variant, cache=root)
                     _bind(k.lib)
                 except (RuntimeError, OSError, AttributeError, subprocess.SubprocessError) as exc:
