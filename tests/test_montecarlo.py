@@ -303,7 +303,7 @@ def test_outputs_written(tmp_path, reference_table):
                         **{**FAST, "plots": True})
     assert same_table(res.table, reference_table)
     names = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
-    assert names == {".lock", "manifest.json", "results.parquet", "results.csv", "summary.json",
+    assert names == {".lock", "tiltquad-run.json", "manifest.json", "results.parquet", "results.csv", "summary.json",
                      "chunks/chunk-000000.parquet", "chunks/chunk-000001.parquet", "chunks/chunk-000002.parquet",
                      "plots/final_error_hist.png", "plots/error_vs_m.png", "plots/error_vs_wind_speed.png",
                      next(n for n in names if n.startswith("plots/error_vs_dx0_") or n.startswith("plots/error_vs_J")

@@ -27,7 +27,13 @@ Reproducibility
     one chunk or many, one worker or two, local processes or Dask give bitwise the same table.
 
 Output folder (``out_dir``)
-    ``manifest.json`` (atomic; the run: scenario, controller, n, seed, chunk size, step sizes,
+    Checked before anything is created (:func:`tiltquad._rundir.check_target`): a folder that
+    is not empty and not a Monte Carlo run (a user's own files, a ``simulate`` folder) is refused
+    unless ``force=True`` (``--force``), which removes its contents when the run starts. Every
+    input (options, uncertainty and its first samples, scenario, controller design, scheduler
+    connection) is checked before the folder is touched, so a run that cannot start leaves
+    nothing behind. The folder is updated in place, chunk by chunk, under an exclusive lock:
+    the marker ``tiltquad-run.json`` (kind ``montecarlo``), ``manifest.json`` (atomic; the run: scenario, controller, n, seed, chunk size, step sizes,
     nominal vehicle, normalised uncertainty and its SHA-256, engine, tiltquad version, columns;
     and per chunk: file, first and last sample, row count, SHA-256), ``chunks/chunk-NNNNNN.parquet``
     (each written atomically by the parent, with the run key and its sample range in the Parquet
@@ -41,7 +47,9 @@ Output folder (``out_dir``)
     (:class:`MonteCarloWarning`; the flights are deterministic). A *foreign* chunk (another run's
     key, wrong sample indices or columns) or a manifest of another run is a
     :class:`MonteCarloError`: never merged, never overwritten. Without ``resume``, a folder that
-    already holds a run is an error.
+    already holds a run is an error. A manifest is untrusted input: a regular file of at most
+    64 MiB, UTF-8 JSON, every chunk key a chunk number of this run and every entry typed, or a
+    one-line :class:`MonteCarloError` naming the file and the key.
 
 Engines
     ``"batch"`` (default when :mod:`tiltquad.sim.batch` is importable and the controller is of
@@ -57,7 +65,21 @@ Scale-out
     ``scheduler=ADDRESS`` (or a ``distributed.Client``) submits them to a Dask cluster. Workers
     return each chunk as Parquet bytes and the parent writes it, so workers need no shared
     filesystem; the parent holds the per-sample table only (O(n) small rows), each chunk's
-    flights only O(chunk) memory.
+    flights only O(chunk) memory. Chunks are handed out lazily, at most two per worker (per Dask
+    thread, at least 8) in flight. A local worker exits as soon as its parent is gone (a thread
+    watches it), so a run killed with SIGKILL leaves no process behind. A scheduler address
+    (``tcp://HOST:PORT``, ``tls://...``, ``inproc://...``) must answer as a Dask scheduler within
+    :data:`CONNECT_TIMEOUT_S` (5 s): a refused port, silence or another service is a one-line
+    :class:`MonteCarloError`.
+
+Limits
+    ``n`` <= :data:`N_MAX` (10^9), ``chunk_size`` <= :data:`CHUNK_SIZE_MAX` (10^6), at most
+    :data:`CHUNKS_MAX` (20,000) chunks (the default chunk size grows with ``n`` to stay within
+    it), ``workers`` <= :data:`WORKERS_MAX` (256); beyond them, a one-line :class:`InputError`.
+
+Exit status of ``tiltquad montecarlo``
+    0 finished; 1 finished with a success rate below ``--require RATE`` (results written);
+    2 bad input or an unusable folder or scheduler (one line, nothing written); 130 interrupted.
 
 Success (:data:`SUCCESS_TOL`)
     A flight succeeds when its status is ``completed`` and its ``final_position_error_m`` is
@@ -69,15 +91,22 @@ Success (:data:`SUCCESS_TOL`)
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import functools
 import hashlib
 import io
+import itertools
 import json
+import logging
 import math
 import multiprocessing
 import os
 import signal
+import socket
+import stat
+import struct
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -87,9 +116,10 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from . import _rundir
 from ._choice import Choice
 from ._io import atomic_write_bytes, atomic_write_text
-from .errors import InputError, MonteCarloError
+from .errors import InputError, MonteCarloError, shown
 from .params import VehicleParams
 from .state import STATE_NAMES, STATE_UNITS
 from .uncertainty import (BLOCK, DistKind, Distribution, Samples, Uncertainty, UncertaintyError, draw_samples,
@@ -99,7 +129,8 @@ __all__ = [
     "montecarlo", "MonteCarloResult", "Uncertainty", "Distribution", "DistKind", "load_uncertainty",
     "draw_samples", "Samples", "Engine", "summarize", "success_mask", "wilson_interval", "write_plots",
     "plot_error_histogram", "plot_error_scatter", "UncertaintyError", "MonteCarloError", "MonteCarloWarning",
-    "SUCCESS_TOL", "BLOCK", "METRIC_NAMES",
+    "SUCCESS_TOL", "BLOCK", "METRIC_NAMES", "N_MAX", "CHUNK_SIZE_MAX", "CHUNKS_MAX", "WORKERS_MAX",
+    "CONNECT_TIMEOUT_S",
 ]
 
 
@@ -118,6 +149,15 @@ METRIC_NAMES: tuple[str, ...] = (
     "max_abs_alpha_deg", "hold_position_error_m", "hold_attitude_error_deg", "peak_position_error_m",
     "control_effort_Ns", "saturated_fraction",
 )
+#: Upper bounds of a campaign (an error names the value beyond them): flights, flights per chunk,
+#: chunks (the manifest lists every chunk and is rewritten after each one), local worker processes.
+N_MAX = 10**9
+CHUNK_SIZE_MAX = 10**6
+CHUNKS_MAX = 20_000
+WORKERS_MAX = 256
+#: Seconds to reach a Dask scheduler (TCP connect, its greeting, then the client's handshake).
+CONNECT_TIMEOUT_S = 5.0
+_MANIFEST_MAX_BYTES = 64 << 20  # 20,000 chunk entries take ~4 MB
 _FORMAT = "tiltquad.MonteCarlo/1"
 _META_KEY = b"tiltquad.montecarlo"
 _Z95 = 1.959963984540054  # Phi^-1(0.975)
@@ -401,17 +441,22 @@ class _Folder:
         return pq.read_table(self.out / _chunk_name(c))
 
     # ------------------------------------------------------------------ opening
-    def open(self, resume: bool) -> None:
+    def open(self, resume: bool, force: bool = False) -> None:
+        """Lock the folder, check what it holds (``force``: remove it all first), write the marker
+        and the manifest. The caller has checked the folder with :func:`_check_out`."""
         self._lock()
+        if force:
+            _clear(self.out, keep=".lock")
         chunk_dir = self.out / "chunks"
         on_disk = sorted(chunk_dir.glob("chunk-*.parquet")) if chunk_dir.is_dir() else []
-        if self.path.exists() and not resume:
+        if os.path.lexists(self.path) and not resume:
             raise MonteCarloError(f"{self.out}: already holds a Monte Carlo run (manifest.json); "
-                                  "resume it with resume=True (--resume) or choose another folder")
+                                  "resume it with resume=True (--resume), replace it with force=True (--force) "
+                                  "or choose another folder")
         if on_disk and not self.path.exists() and not resume:
             raise MonteCarloError(f"{on_disk[0]}: a chunk file without a manifest in the output folder; "
                                   "remove it or choose another folder")
-        if self.path.exists():
+        if os.path.lexists(self.path):
             self._load_manifest()
         listed = {self.out / e["file"] for e in self.chunks.values()}
         listed |= {self.out / _chunk_name(c) for c in self.recomputed}  # damaged: overwritten when recomputed
@@ -420,29 +465,45 @@ class _Folder:
                 self._adopt(f)
         for f in (chunk_dir.glob(".chunk-*.tmp") if chunk_dir.is_dir() else []):
             f.unlink(missing_ok=True)  # our own interrupted atomic writes
+        _rundir.write_marker(self.out, "montecarlo")
         self.write_manifest()
 
     def _load_manifest(self) -> None:
-        try:
-            doc = json.loads(self.path.read_text("utf-8"))
-            run, chunks = doc["run"], doc["chunks"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise MonteCarloError(f"{self.path}: unreadable manifest ({exc}); choose another folder") from None
+        doc = _read_manifest(self.path)
+        run, chunks = doc.get("run"), doc.get("chunks")
+        for key, value in (("run", run), ("chunks", chunks)):
+            if not isinstance(value, dict):
+                raise MonteCarloError(f"{self.path}: key {key!r} = {shown(value)}: must be a JSON object; "
+                                      "not resuming into it")
         mine = self.run.to_dict()
         diff = [k for k in sorted(set(mine) | set(run)) if mine.get(k) != run.get(k)]
         if diff:
-            shown = "; ".join(f"{k}: manifest {_short(run.get(k))}, this run {_short(mine.get(k))}" for k in diff[:3])
-            raise MonteCarloError(f"{self.path}: belongs to another run ({shown}); not resuming into it")
+            text = "; ".join(f"{shown(k) if k not in mine else k}: manifest {_short(run.get(k))}, "
+                             f"this run {_short(mine.get(k))}" for k in diff[:3])
+            raise MonteCarloError(f"{self.path}: belongs to another run ({text}); not resuming into it")
         for cs, entry in chunks.items():
-            c = int(cs)
+            c = self._entry(cs, entry)
             problem = self._check(c, entry)
             if problem == "":
                 self.chunks[c] = entry
             elif problem.startswith("foreign"):
-                raise MonteCarloError(f"{self.out / entry['file']}: {problem}; not merged (remove it or choose another folder)")
+                raise MonteCarloError(f"{self.out / _chunk_name(c)}: {problem}; not merged (remove it or choose another folder)")
             else:
-                warnings.warn(f"{self.out / entry['file']}: {problem}; recomputing chunk {c}", MonteCarloWarning, stacklevel=4)
+                warnings.warn(f"{self.out / _chunk_name(c)}: {problem}; recomputing chunk {c}", MonteCarloWarning, stacklevel=4)
                 self.recomputed.append(c)
+
+    def _entry(self, cs: str, entry: Any) -> int:
+        """The chunk number of manifest key ``cs`` after checking the key and the entry's types."""
+        n = self.run.n_chunks
+        if not (cs.isascii() and cs.isdigit() and len(cs) <= 9 and str(int(cs)) == cs and int(cs) < n):
+            raise MonteCarloError(f"{self.path}: key 'chunks' has a key {shown(cs)}: not a chunk number "
+                                  f"0 .. {n - 1} of this run; not resuming into it")
+        ok = isinstance(entry, dict) and isinstance(entry.get("file"), str) and isinstance(entry.get("sha256"), str) \
+            and all(type(entry.get(k)) is int for k in ("start", "stop", "rows"))
+        if not ok:
+            raise MonteCarloError(f"{self.path}: key 'chunks.{cs}' = {shown(entry)}: must be an object with a string "
+                                  "file and sha256 and integer start, stop and rows; not resuming into it")
+        return int(cs)
 
     def _check(self, c: int, entry: Mapping[str, Any]) -> str:
         """'' if chunk c is ours and intact; 'foreign: ...' or another reason otherwise."""
@@ -489,6 +550,61 @@ class _Folder:
         start, stop = self.run.chunk_range(c)
         self.chunks[c] = {"file": _chunk_name(c), "start": start, "stop": stop, "rows": stop - start,
                           "sha256": _sha256_file(path)}
+
+
+def _read_manifest(path: Path) -> dict[str, Any]:
+    """The manifest's JSON object: a regular file (not a link, FIFO or device) of at most
+    ``_MANIFEST_MAX_BYTES``, UTF-8, JSON; anything else is a one-line :class:`MonteCarloError`."""
+    def fail(why: str) -> MonteCarloError:
+        return MonteCarloError(f"{path}: unreadable manifest ({why}); choose another folder")
+
+    try:
+        st = path.lstat()
+        if not stat.S_ISREG(st.st_mode):
+            raise fail("not a regular file")
+        if st.st_size > _MANIFEST_MAX_BYTES:
+            raise fail(f"{st.st_size} bytes, more than {_MANIFEST_MAX_BYTES}")
+        with open(path, "rb") as fh:
+            data = fh.read(_MANIFEST_MAX_BYTES + 1)
+    except OSError as exc:
+        raise fail(exc.strerror or type(exc).__name__) from None
+    if len(data) > _MANIFEST_MAX_BYTES:
+        raise fail(f"more than {_MANIFEST_MAX_BYTES} bytes")
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise fail(f"not UTF-8 at byte {exc.start}") from None
+    except ValueError as exc:
+        raise fail(f"not valid JSON: {str(exc)[:80]}") from None
+    except RecursionError:
+        raise fail("JSON nested too deeply") from None
+    if not isinstance(doc, dict):
+        raise fail(f"a JSON {type(doc).__name__}, not an object")
+    return doc
+
+
+def _clear(folder: Path, *, keep: str) -> None:
+    """Remove everything in ``folder`` but the entry named ``keep`` (``force``: replace a folder)."""
+    import shutil
+
+    for p in folder.iterdir():
+        if p.name == keep:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
+def _check_out(out: Path, force: bool) -> None:
+    """Refuse an output folder that is not ours (:func:`tiltquad._rundir.check_target`), before
+    anything is created. A folder that already holds Monte Carlo files (a ``manifest.json`` or
+    chunk files) but no marker, from before markers or damaged, is left to the stricter checks of
+    :meth:`_Folder.open`: they refuse anything but this very run (and resuming it)."""
+    if not force and _rundir.run_kind(out) is None and out.is_dir() and not out.is_symlink() \
+            and (os.path.lexists(out / "manifest.json") or any((out / "chunks").glob("chunk-*.parquet"))):
+        return
+    _rundir.check_target(out, "montecarlo", force=force)
 
 
 def _read_checked(path: Path):
@@ -597,9 +713,11 @@ class MonteCarloResult:
 
 
 # ====================================================================== montecarlo()
-def _int(value: Any, name: str, *, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise InputError(f"{name} = {value!r}: must be an integer >= {minimum}")
+def _int(value: Any, name: str, *, minimum: int, maximum: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum \
+            or (maximum is not None and value > maximum):
+        bound = f"an integer >= {minimum}" + ("" if maximum is None else f" and <= {maximum}")
+        raise InputError(f"{name} = {shown(value)}: must be {bound}")
     return int(value)
 
 
@@ -628,6 +746,7 @@ def montecarlo(
     workers: int = 1,
     scheduler: Any = None,
     resume: bool = False,
+    force: bool = False,
     progress: bool = False,
     engine: Engine | str = Engine.AUTO,
     t_final: float | None = None,
@@ -648,7 +767,8 @@ def montecarlo(
     scenario : str
         A :class:`~tiltquad.sim.scenarios.Scenario` name.
     n : int
-        Number of flights (samples ``0 .. n-1``).
+        Number of flights (samples ``0 .. n-1``), at most :data:`N_MAX` (10^9; the parent
+        holds the per-sample table, ~300 bytes a flight).
     uncertainty : path, mapping, Uncertainty or None
         The uncertainty file (module docstring); ``None``: the shipped ``uncertainty-default``.
     seed : int >= 0
@@ -659,16 +779,22 @@ def montecarlo(
         The nominal vehicle (default preset).
     out_dir : path, optional
         Output folder (manifest, chunks, results, summary, plots); ``None`` keeps everything in
-        memory (no resume).
+        memory (no resume). A folder that is not empty and not a Monte Carlo run is refused
+        (:func:`tiltquad._rundir.check_target`) unless ``force``.
     chunk_size : int, optional
-        Samples per chunk (default 8192 for the batch engine, 16 for the loop engine). Part of
-        the run: resume with the same value.
+        Samples per chunk, at most :data:`CHUNK_SIZE_MAX`, and at most :data:`CHUNKS_MAX`
+        chunks (default 8192 for the batch engine, 16 for the loop engine, or ``n / CHUNKS_MAX``
+        if that is more). Part of the run: resume with the same value.
     workers : int
-        Local worker processes (``spawn``); 1 flies in this process.
+        Local worker processes (``spawn``), at most :data:`WORKERS_MAX`; 1 flies in this process.
     scheduler : str or distributed.Client, optional
-        A Dask scheduler address (or client): chunks run on that cluster instead.
+        A Dask scheduler address ``tcp://HOST:PORT`` (or a client): chunks run on that cluster
+        instead. An address must answer as a Dask scheduler within :data:`CONNECT_TIMEOUT_S`.
     resume : bool
         Continue the run in ``out_dir`` (module docstring).
+    force : bool
+        Replace whatever ``out_dir`` holds (its files are removed when the run starts, after every
+        check passed); not with ``resume``.
     progress : bool
         A progress line (rate, ETA) on stderr if it is a terminal.
     engine : "auto", "batch" or "loop"
@@ -700,23 +826,32 @@ def montecarlo(
     Raises
     ------
     UncertaintyError, InputError, MonteCarloError
-        One-line messages (bad file, bad option, unusable output folder).
+        One-line messages (bad file, bad option, unusable output folder, unreachable scheduler),
+        all raised before anything is written when they concern the inputs.
     """
     t_start = time.perf_counter()
     from .sim.scenarios import ControllerKind, Scenario, scenario as make_spec
 
+    # ---- every check first: nothing is created before the run is known to be able to start
     name = Scenario(scenario).value
     kind = ControllerKind(controller).value
-    n = _int(n, "n", minimum=1)
+    n = _int(n, "n", minimum=1, maximum=N_MAX)
     seed = _int(seed, "seed", minimum=0)
-    workers = _int(workers, "workers", minimum=1)
+    workers = _int(workers, "workers", minimum=1, maximum=WORKERS_MAX)
     n_worst = _int(n_worst, "n_worst", minimum=0)
-    if not isinstance(resume, bool):
-        raise InputError(f"resume = {resume!r}: must be True or False")
+    for flag, label in ((resume, "resume"), (force, "force")):
+        if not isinstance(flag, bool):
+            raise InputError(f"{label} = {shown(flag)}: must be True or False")
     if scheduler is not None and workers != 1:
         raise InputError("give either workers (local processes) or scheduler (a Dask cluster), not both")
     if resume and out_dir is None:
         raise InputError("resume needs out_dir (the folder of the run to continue)")
+    if resume and force:
+        raise InputError("give either resume (continue the run in out_dir) or force (replace what is in it), not both")
+    address = _scheduler_address(scheduler) if scheduler is not None else None
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        _check_out(out, force)
     unc, unc_file = _resolve_uncertainty(uncertainty)
     P = VehicleParams.default() if params is None else params
     if not isinstance(P, VehicleParams):
@@ -731,34 +866,45 @@ def montecarlo(
             raise InputError(f"engine 'batch' flies the LQR family only; use engine 'loop' for controller {kind!r}")
         if not _batch_available():
             raise InputError("engine 'batch' needs tiltquad.sim.batch, which is not available; use engine 'loop'")
-    chunk_size = _int(chunk_size if chunk_size is not None else (8192 if eng is Engine.BATCH else 16),
-                      "chunk_size", minimum=1)
+    if chunk_size is None:  # the default grows with n so that a campaign stays within CHUNKS_MAX chunks
+        chunk_size = max(8192 if eng is Engine.BATCH else 16, -(-n // CHUNKS_MAX))
+    chunk_size = _int(chunk_size, "chunk_size", minimum=1, maximum=CHUNK_SIZE_MAX)
+    if -(-n // chunk_size) > CHUNKS_MAX:
+        raise InputError(f"n = {n} in chunks of chunk_size = {chunk_size} is {-(-n // chunk_size)} chunks, more than "
+                         f"{CHUNKS_MAX}: give chunk_size >= {-(-n // CHUNKS_MAX)}")
     for v, label in ((dt, "dt"), (controller_dt, "controller_dt"), (tilt_deg, "tilt_deg")):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(f"{label} = {v!r}: must be a finite number")
+            raise InputError(f"{label} = {shown(v)}: must be a finite number")
     if actuators not in ("realistic", "ideal"):
-        raise InputError(f"actuators = {actuators!r}: must be 'realistic' or 'ideal'")
+        raise InputError(f"actuators = {shown(actuators)}: must be 'realistic' or 'ideal'")
     if t_final is None:
         t_final = make_spec(name, P, tilt_deg=tilt_deg).t_final
     elif isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not (math.isfinite(t_final) and t_final > 0):
-        raise InputError(f"t_final = {t_final!r}: must be a positive number of seconds")
+        raise InputError(f"t_final = {shown(t_final)}: must be a positive number of seconds")
     tol = SUCCESS_TOL[name] if success_tol is None else success_tol
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (math.isfinite(tol) and tol > 0):
-        raise InputError(f"success_tol = {tol!r}: must be a positive number of metres")
+        raise InputError(f"success_tol = {shown(tol)}: must be a positive number of metres")
     run = _Run(scenario=name, controller=kind, n=n, seed=seed, chunk_size=chunk_size, t_final=float(t_final),
                dt=float(dt), controller_dt=float(controller_dt), actuators=actuators, tilt_deg=float(tilt_deg),
                engine=eng.value, params=tuple(P.to_dict().items()), uncertainty=unc)
-    # validate the step sizes once, here, with simulate's own messages (not inside a worker)
+    # the step sizes with simulate's own messages, the scenario and the controller design (cached
+    # for this process) and the first samples (an impossible distribution): here, not in a worker
+    # after the manifest exists
     _check_grid(run)
+    spec, _ = _setup(run)
+    draw_samples(unc, P, spec.x0, seed=seed, start=0, stop=min(n, 64))
 
-    folder = _Folder(Path(out_dir), run, unc_file) if out_dir is not None else None
-    try:
+    with contextlib.ExitStack() as stack:
+        client = None
+        if scheduler is not None:
+            client = stack.enter_context(_connect(scheduler, address))
+        folder = _Folder(out, run, unc_file) if out is not None else None
         if folder is not None:
-            folder.open(resume)  # takes the folder's lock first
+            stack.callback(folder.close)
+            folder.open(resume, force)  # takes the folder's lock first
         key = run.key()
-        done: dict[int, bytes | None] = {c: None for c in (folder.chunks if folder else {})}
-        todo = [c for c in range(run.n_chunks) if c not in done]
-        reused = len(done)
+        done = set(folder.chunks if folder else ())
+        n_todo = run.n_chunks - len(done)
         memory: dict[int, bytes] = {}
         bar = _Progress(n, sum(run.chunk_range(c)[1] - run.chunk_range(c)[0] for c in done), enabled=progress)
         flown = [bar.done0]
@@ -773,18 +919,19 @@ def montecarlo(
             flown[0] += hi - lo
             bar.update(flown[0])
             written[0] += 1
-            if stop_after is not None and written[0] >= stop_after and len(todo) > written[0]:
+            if stop_after is not None and written[0] >= stop_after and n_todo > written[0]:
                 raise KeyboardInterrupt(f"stop_after = {stop_after} chunks")
 
         n_threads = None
         if workers > 1:
             n_threads = max(1, (os.cpu_count() or 1) // workers)
-        tasks = [_Task(run, c, key, n_threads) for c in todo]
+        # generated one at a time: the work in flight is bounded, whatever n
+        tasks = (_Task(run, c, key, n_threads) for c in range(run.n_chunks) if c not in done)
         try:
-            if scheduler is not None:
-                _run_dask(tasks, scheduler, accept)
-            elif workers > 1 and len(tasks) > 1:
-                _run_processes(tasks, workers, accept)
+            if client is not None:
+                _run_dask(tasks, client, accept)
+            elif workers > 1 and n_todo > 1:
+                _run_processes(tasks, min(workers, n_todo), accept)
             else:
                 for t in tasks:
                     c, data, _ = _run_chunk(t)
@@ -799,11 +946,10 @@ def montecarlo(
         summary["run"] = {k: v for k, v in run.to_dict().items() if k not in ("columns",)}
         summary["timing"] = {"elapsed_s": elapsed, "flights_flown": flights_now,
                              "flights_per_s": flights_now / elapsed if elapsed > 0 and flights_now else None,
-                             "chunks_computed": len(todo), "chunks_reused": reused, "backends": backends,
+                             "chunks_computed": n_todo, "chunks_reused": len(done), "backends": backends,
                              "chunks_recomputed": sorted(folder.recomputed) if folder else []}
         files: dict[str, Path] = {}
         if folder is not None:
-            out = folder.out
             files["manifest"] = folder.path
             files["results"] = _write_parquet(table, out / "results.parquet")
             if csv:
@@ -811,11 +957,8 @@ def montecarlo(
             if plots:
                 files.update(write_plots(table, out / "plots", success_tol=tol))
             files["summary"] = atomic_write_text(out / "summary.json", _json(summary) + "\n")
-        return MonteCarloResult(table=table, summary=summary, run=run.to_dict(), out_dir=folder.out if folder else None,
-                                files=files, chunks_computed=len(todo), chunks_reused=reused, elapsed_s=elapsed)
-    finally:
-        if folder is not None:
-            folder.close()
+        return MonteCarloResult(table=table, summary=summary, run=run.to_dict(), out_dir=out, files=files,
+                                chunks_computed=n_todo, chunks_reused=len(done), elapsed_s=elapsed)
 
 
 def _check_grid(run: _Run) -> None:
@@ -828,24 +971,50 @@ def _check_grid(run: _Run) -> None:
     _multiple(_positive(run.controller_dt, "controller_dt"), dt, "controller_dt")
 
 
-def _ignore_sigint() -> None:
-    # the parent handles Ctrl-C and stops the workers; they must not print tracebacks of their own
+# ====================================================================== local worker processes
+def _worker_init(parent: int) -> None:
+    """Initializer of every local worker process.
+
+    The parent handles Ctrl-C and stops the workers, so they ignore SIGINT (no tracebacks of their
+    own). A thread watches the parent: once it has gone (killed with SIGKILL, say, so that it
+    could not stop them) the worker is re-parented and exits at once, so a killed run leaves no
+    worker running; the resource tracker exits when the last of them has closed its pipe."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        os._exit(1)
 
-def _run_processes(tasks: list[_Task], workers: int, accept) -> None:
+    threading.Thread(target=watch, name="tiltquad-parent-watch", daemon=True).start()
+
+
+def _run_processes(tasks, workers: int, accept) -> None:
+    """Run the ``_Task`` iterable on ``workers`` local processes, at most two chunks per worker
+    in flight; ``accept(chunk, bytes)`` each result as it comes."""
     ctx = multiprocessing.get_context("spawn")
-    ex = cf.ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx, initializer=_ignore_sigint)
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                initargs=(os.getpid(),))
+    tasks = iter(tasks)
+    pending: set[cf.Future] = set()
+
+    def fill() -> None:
+        for t in itertools.islice(tasks, max(0, 2 * workers - len(pending))):
+            pending.add(ex.submit(_run_chunk, t))
+
     try:
-        futures = [ex.submit(_run_chunk, t) for t in tasks]
-        for f in cf.as_completed(futures):
-            try:
-                c, data, _ = f.result()
-            except cf.process.BrokenProcessPool:
-                raise MonteCarloError("a worker process died (killed, out of memory, or a script that starts "
-                                      "workers without an `if __name__ == \"__main__\":` guard); the chunks "
-                                      "written so far are kept: resume to continue") from None
-            accept(c, data)
+        fill()
+        while pending:
+            finished, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for f in finished:
+                try:
+                    c, data, _ = f.result()
+                except cf.process.BrokenProcessPool:
+                    raise MonteCarloError("a worker process died (killed, out of memory, or a script that starts "
+                                          "workers without an `if __name__ == \"__main__\":` guard); the chunks "
+                                          "written so far are kept: resume to continue") from None
+                accept(c, data)
+            fill()
     except BaseException:
         procs = list((getattr(ex, "_processes", None) or {}).values())  # shutdown forgets them
         ex.shutdown(wait=False, cancel_futures=True)
@@ -855,30 +1024,148 @@ def _run_processes(tasks: list[_Task], workers: int, accept) -> None:
     ex.shutdown(wait=True)
 
 
-def _run_dask(tasks: list[_Task], scheduler: Any, accept) -> None:
+# ====================================================================== Dask
+def _scheduler_address(scheduler: Any) -> str | None:
+    """Check a scheduler argument without any network traffic: a ``distributed.Client`` (returns
+    ``None``) or an address ``tcp://HOST:PORT``, ``tls://HOST:PORT``, ``HOST:PORT`` or
+    ``inproc://...`` (returned)."""
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
     except ImportError:  # pragma: no cover - depends on the installation
         raise InputError("scheduler needs Dask distributed (pip install 'dask[distributed]')") from None
-    own = not isinstance(scheduler, Client)
-    if own and not isinstance(scheduler, str):
-        raise InputError(f"scheduler must be an address like 'tcp://host:8786' or a distributed.Client, got {scheduler!r}")
+    if isinstance(scheduler, Client):
+        return None
+    if not isinstance(scheduler, str):
+        raise InputError(f"scheduler = {shown(scheduler)}: must be an address like 'tcp://HOST:8786' or a "
+                         "distributed.Client")
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    why = ""
+    if not scheduler.strip():
+        why = "empty"
+    elif len(scheduler) > 300 or not scheduler.isprintable():
+        why = "not an address"
+    else:
+        try:
+            scheme, loc = parse_address(scheduler)
+            if scheme not in ("tcp", "tls", "inproc"):
+                why = f"scheme {shown(scheme)} is not a Dask scheme"
+            elif scheme != "inproc":  # inproc: a cluster in this process (no network)
+                host, port = parse_host_port(loc)
+                if not host or not isinstance(port, int) or not 0 < port < 65536:
+                    why = "no host or a port outside 1..65535"
+        except (ValueError, TypeError) as exc:
+            why = str(exc).splitlines()[0][:80] if str(exc) else "not an address"
+    if why:
+        raise InputError(f"scheduler = {shown(scheduler)}: {why}; give an address like tcp://HOST:8786")
+    return scheduler
+
+
+def _recv_exact(sock: socket.socket, n: int) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        part = sock.recv(min(n - len(buf), 1 << 16))
+        if not part:
+            raise ConnectionError("closed the connection")
+        buf += part
+    return bytes(buf)
+
+
+def _probe(address: str) -> None:
+    """Reach the scheduler at ``address`` within :data:`CONNECT_TIMEOUT_S` and, for ``tcp``, read
+    its greeting: a Dask server speaks first, with a small framed handshake message (a byte count,
+    a frame count and the frame lengths, all uint64). Anything else is not a Dask scheduler, and is
+    refused here, before Dask would trust a length it reads (a garbage length is an allocation of
+    up to 16 EiB)."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    scheme, loc = parse_address(address)
+    if scheme == "inproc":
+        return
+    host, port = parse_host_port(loc)
     try:
-        client = Client(scheduler, timeout=30) if own else scheduler
-    except (OSError, TimeoutError) as exc:
-        raise InputError(f"scheduler {scheduler!r}: cannot connect ({exc})") from None
-    futures = []
+        sock = socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S)
+    except OSError as exc:
+        raise MonteCarloError(f"scheduler {shown(address)}: cannot connect ({exc.strerror or type(exc).__name__})") from None
+    with sock:
+        if scheme != "tcp":
+            return
+        try:
+            (nbytes,) = struct.unpack("Q", _recv_exact(sock, 8))
+            ok = 16 <= nbytes <= 1 << 20
+            if ok:
+                body = _recv_exact(sock, nbytes)
+                (n_frames,) = struct.unpack_from("Q", body)
+                ok = 1 <= n_frames <= 64 and 8 * (1 + n_frames) <= nbytes
+                ok = ok and sum(struct.unpack_from(f"{n_frames}Q", body, 8)) <= 1 << 20
+        except socket.timeout:
+            raise MonteCarloError(f"scheduler {shown(address)}: no greeting within {CONNECT_TIMEOUT_S:g} s; "
+                                  "not a Dask scheduler") from None
+        except OSError as exc:
+            raise MonteCarloError(f"scheduler {shown(address)}: {exc.strerror or exc} before its greeting; "
+                                  "not a Dask scheduler") from None
+        if not ok:
+            raise MonteCarloError(f"scheduler {shown(address)}: answers, but not as a Dask scheduler does")
+
+
+@contextlib.contextmanager
+def _connect(scheduler: Any, address: str | None):
+    """The client of ``scheduler`` (a client given is used as is; an address is probed, then
+    connected with :data:`CONNECT_TIMEOUT_S` and closed at the end)."""
+    if address is None:
+        yield scheduler
+        return
+    from distributed import Client
+
+    _probe(address)
+    log = logging.getLogger("distributed")
+    level = log.level
+    log.setLevel(logging.CRITICAL + 1)  # a garbled reply is logged with a traceback: the error below says it
     try:
-        futures = [client.submit(_run_chunk, t, pure=False) for t in tasks]
-        for f, (c, data, _) in as_completed(futures, with_results=True):
+        client = Client(address, timeout=CONNECT_TIMEOUT_S)
+    except Exception as exc:  # the network: OSError, TimeoutError, CommClosedError, a garbled reply...
+        text = str(exc).splitlines()[0][:80] if str(exc) else ""
+        raise MonteCarloError(f"scheduler {shown(address)}: cannot connect ({type(exc).__name__}"
+                              + (f": {text}" if text else "") + ")") from None
+    finally:
+        log.setLevel(level)
+    try:
+        yield client
+    finally:
+        client.close()
+
+
+def _run_dask(tasks, client, accept) -> None:
+    """Run the ``_Task`` iterable on a Dask cluster, at most two chunks per worker thread (at least
+    8) in flight; ``accept(chunk, bytes)`` each result as it comes."""
+    from distributed import as_completed
+
+    tasks = iter(tasks)
+    try:
+        window = max(8, 2 * sum(client.nthreads().values()))
+    except Exception:  # an old or unusual scheduler: a fixed window
+        window = 8
+    live: set = set()
+
+    def submit(t: _Task) -> None:
+        f = client.submit(_run_chunk, t, pure=False)
+        live.add(f)
+        queue.add(f)
+
+    queue = as_completed(with_results=True)
+    try:
+        for t in itertools.islice(tasks, window):
+            submit(t)
+        for f, (c, data, _) in queue:
+            live.discard(f)
             accept(c, data)
             f.release()
+            t = next(tasks, None)
+            if t is not None:
+                submit(t)
     except BaseException:
-        client.cancel(futures)
+        client.cancel(list(live))
         raise
-    finally:
-        if own:
-            client.close()
 
 
 def _assemble(run: _Run, folder: _Folder | None, memory: Mapping[int, bytes], tol: float):
@@ -1142,7 +1429,7 @@ def _make_command():
 
     @click.command("montecarlo")
     @click.argument("scenario")
-    @click.option("--n", "n", type=int, required=True, help="Number of flights.")
+    @click.option("--n", "n", type=int, required=True, help=f"Number of flights (at most {N_MAX:.0e}).")
     @click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
                   help="Uncertainty TOML file (default: the shipped uncertainty-default preset).")
     @click.option("--seed", type=int, default=0, show_default=True)
@@ -1150,10 +1437,17 @@ def _make_command():
                   help="Designed once for the nominal vehicle.")
     @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
                   help="Nominal vehicle TOML file (default: the hummingbird-tilt preset).")
-    @click.option("--workers", type=int, default=1, show_default=True, help="Local worker processes.")
-    @click.option("--scheduler", default=None, metavar="ADDRESS", help="Run the chunks on this Dask scheduler.")
-    @click.option("--chunk-size", type=int, default=None, help="Flights per chunk (default 8192; 16 with --engine loop).")
+    @click.option("--workers", type=int, default=1, show_default=True,
+                  help=f"Local worker processes (at most {WORKERS_MAX}).")
+    @click.option("--scheduler", default=None, metavar="ADDRESS",
+                  help="Run the chunks on this Dask scheduler (tcp://HOST:PORT).")
+    @click.option("--chunk-size", type=int, default=None,
+                  help=f"Flights per chunk (default 8192; 16 with --engine loop; at most {CHUNK_SIZE_MAX:.0e} "
+                       f"and {CHUNKS_MAX} chunks).")
     @click.option("--resume", is_flag=True, help="Continue the run in -o DIR, reusing its complete chunks.")
+    @click.option("--force", is_flag=True, help="Replace the output folder even if it is not a Monte Carlo run.")
+    @click.option("--require", "require", type=float, default=None, metavar="RATE",
+                  help="Exit with status 1 if the success rate is below RATE (in [0, 1]).")
     @click.option("--csv", "csv_", is_flag=True, help="Also write results.csv.")
     @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
                   help="Output folder (default out/montecarlo-SCENARIO).")
@@ -1167,20 +1461,28 @@ def _make_command():
     @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
     @click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
     def montecarlo_cmd(scenario, n, uncertainty_file, seed, controller, params_file, workers, scheduler, chunk_size,
-                       resume, csv_, out_dir, engine, t_final, dt, controller_dt, actuators, tilt_deg, success_tol,
-                       no_plots, fmt) -> None:
+                       resume, force, require, csv_, out_dir, engine, t_final, dt, controller_dt, actuators, tilt_deg,
+                       success_tol, no_plots, fmt) -> None:
         """Fly N closed-loop flights of SCENARIO on uncertain vehicles (nominal-vehicle controller);
-        write the per-sample table, summary.json and plots."""
+        write the per-sample table, summary.json and plots.
+
+        Exit status: 0 the campaign finished (and met --require); 1 it finished, but its success
+        rate is below --require (the results are written); 2 bad input, an unusable output folder
+        or an unreachable scheduler (one line on stderr, nothing written); 130 interrupted (the
+        chunks so far are kept: continue with --resume).
+        """
         from .params import load_params
         from .sim.scenarios import Scenario
 
         name = Scenario(scenario).value
+        if require is not None and not 0.0 <= require <= 1.0:  # also refuses NaN
+            raise InputError(f"--require {shown(require)}: must be a success rate in [0, 1]")
         P = load_params(params_file) if params_file else VehicleParams.default()
         out = Path(out_dir or f"out/montecarlo-{name}")
         try:
             res = montecarlo(name, n=n, uncertainty=uncertainty_file, seed=seed, controller=controller, params=P,
                              out_dir=out, chunk_size=chunk_size, workers=workers, scheduler=scheduler, resume=resume,
-                             progress=True, engine=engine, t_final=t_final, dt=dt, controller_dt=controller_dt,
+                             force=force, progress=True, engine=engine, t_final=t_final, dt=dt, controller_dt=controller_dt,
                              actuators=actuators, tilt_deg=tilt_deg, success_tol=success_tol, csv=csv_,
                              plots=not no_plots)
         except KeyboardInterrupt:
@@ -1192,15 +1494,18 @@ def _make_command():
         else:
             click.echo(render_summary(res.summary, text_table))
         click.echo(f"wrote {out}/ ({', '.join(sorted(p.name for p in res.files.values()))})", err=True)
+        if require is not None and res.success_rate < require:
+            click.echo(f"tiltquad: success rate {res.success_rate:.4f} is below the required {require:g}", err=True)
+            raise click.exceptions.Exit(1)
 
     return montecarlo_cmd
 
 
 def _saved_chunks(out: Path) -> str:
     try:
-        doc = json.loads((out / "manifest.json").read_text("utf-8"))
-        return f"{len(doc['chunks'])} of {doc['n_chunks']} chunks"
-    except (OSError, ValueError, KeyError):
+        doc = _read_manifest(out / "manifest.json")
+        return f"{len(doc['chunks'])} of {int(doc['n_chunks'])} chunks"
+    except (MonteCarloError, KeyError, TypeError, ValueError):
         return "no chunks"
 
 
