@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 import tomllib
 from pathlib import Path
@@ -37,20 +38,87 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
+#: Largest TOML file :func:`read_toml` reads, bytes (1 MiB; a vehicle file is about 1 KB).
+TOML_MAX_BYTES = 1 << 20
+
+
 def parse_toml(text: str, source: str, error: type[Exception]) -> dict:
     """Parse TOML text; a syntax error raises ``error`` with one line naming ``source``."""
     try:
         return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise error(f"{source}: not valid TOML ({str(exc).splitlines()[0]})") from None
+    except ValueError as exc:  # TOMLDecodeError, or an integer of more than 4300 digits
+        raise error(f"{source}: not valid TOML ({(str(exc).splitlines() or ['?'])[0][:200]})") from None
+    except RecursionError:
+        raise error(f"{source}: not valid TOML (arrays or tables nested too deeply)") from None
 
 
 def read_toml(path: str | os.PathLike, what: str, error: type[Exception]) -> dict:
     """Read and parse a TOML file; an unreadable or invalid file raises ``error`` in one line that
-    names the file (``what`` says which kind of file, e.g. "parameter file")."""
+    names the file (``what`` says which kind of file, e.g. "parameter file").
+
+    The file must be a regular file (not a folder, FIFO, socket or device) of at most
+    :data:`TOML_MAX_BYTES` bytes, encoded in UTF-8.
+    """
     path = Path(path)
+    return parse_toml(read_text(path, what, error), str(path), error)
+
+
+def read_text(path: str | os.PathLike, what: str, error: type[Exception], *, limit: int = TOML_MAX_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most ``limit`` bytes; anything else (missing,
+    unreadable, a folder, FIFO or device, too large, not UTF-8) raises ``error`` in one line
+    naming the file. Use this, not ``Path.read_text``, for any file a user hands over."""
+    path = Path(path)
+    data = _read_regular(path, limit, what, error)
     try:
-        text = path.read_text("utf-8")
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: cannot read {what} (not UTF-8 text: byte 0x{data[exc.start]:02x} "
+                    f"at offset {exc.start})") from None
+
+
+def _read_regular(path: Path, limit: int, what: str, error: type[Exception]) -> bytes:
+    """The bytes of the regular file ``path`` (at most ``limit``), else ``error`` in one line.
+
+    The path is checked before opening (so a FIFO or a device is never opened) and the opened
+    file again (so a file swapped in between is caught); O_NONBLOCK keeps even that from
+    blocking, and at most ``limit + 1`` bytes are read, so a file growing meanwhile cannot
+    exhaust memory.
+    """
+    def refuse(why: str) -> Exception:
+        return error(f"{path}: cannot read {what} ({why})")
+
+    def check(st: os.stat_result) -> None:
+        if not stat.S_ISREG(st.st_mode):
+            raise refuse(f"not a regular file: {_kind(st.st_mode)}")
+        if st.st_size > limit:
+            raise refuse(f"{st.st_size} bytes; the limit is {limit}")
+
+    try:
+        check(os.stat(path))
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except OSError as exc:
-        raise error(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
-    return parse_toml(text, str(path), error)
+        raise refuse(exc.strerror or str(exc)) from None
+    try:
+        check(os.fstat(fd))
+        chunks, n = [], 0
+        while n <= limit:
+            chunk = os.read(fd, limit + 1 - n)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            n += len(chunk)
+    except OSError as exc:
+        raise refuse(exc.strerror or str(exc)) from None
+    finally:
+        os.close(fd)
+    if n > limit:
+        raise refuse(f"more than {limit} bytes")
+    return b"".join(chunks)
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return name
+    return "a special file"

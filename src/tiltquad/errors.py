@@ -37,3 +37,22 @@ class UncertaintyError(TiltquadError, ValueError):
 
 class MonteCarloError(TiltquadError):
     """A Monte Carlo output folder cannot be used: another run's manifest or a foreign chunk."""
+
+
+#: Characters of an echoed value kept in a message (a longer one is cut and ends in '…').
+SHOWN_MAX = 80
+
+
+def shown(value: object, limit: int = SHOWN_MAX) -> str:
+    """``repr(value)`` for a one-line message: on one line, cut to ``limit`` characters + '…'.
+
+    Every error that echoes a value the user gave (a file's value or key, an argument) goes
+    through this, so a 200 KB string in a file gives a short line, not 200 KB of output.
+    """
+    try:
+        text = repr(value)
+    except Exception:  # a hostile __repr__ must not replace the real error
+        text = f"<{type(value).__name__}>"
+    # a string's repr escapes its newlines already; other reprs (numpy arrays) wrap lines
+    text = " ".join(text.split()) if "\n" in text or "\r" in text else text
+    return text if len(text) <= limit else text[:limit] + "…"

@@ -25,7 +25,8 @@ import numpy as np
 
 from ._generated import model_jacobian
 from ._io import atomic_write_bytes, atomic_write_text
-from .errors import LinearizationError
+from ._check import real_array
+from .errors import InputError, LinearizationError, shown
 from .params import VehicleParams
 from .state import INPUT_NAMES, SEED_INDEX, SEED_STATE_NAMES, STATE_NAMES
 from .trim import OperatingPoint
@@ -84,16 +85,26 @@ class LinearModel:
     metadata: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
+        for name in ("state_names", "input_names", "output_names"):
+            names = getattr(self, name)
+            if isinstance(names, str) or not all(isinstance(v, str) for v in names):
+                raise InputError(f"LinearModel.{name} = {shown(names)}: must be a sequence of strings")
+            object.__setattr__(self, name, tuple(names))
         n, m, p = len(self.state_names), len(self.input_names), len(self.output_names)
         for name, shape in (("A", (n, n)), ("B", (n, m)), ("C", (p, n)), ("D", (p, m)), ("x0", (n,)), ("u0", (m,))):
-            a = np.array(getattr(self, name), dtype=np.float64)  # a private copy
+            a = np.array(real_array(getattr(self, name), f"LinearModel.{name}", finite=False))  # a private copy
             if a.shape != shape:
-                raise ValueError(f"LinearModel.{name} has shape {a.shape}, expected {shape}")
+                raise InputError(f"LinearModel.{name} has shape {a.shape}, expected {shape}")
             if not np.isfinite(a).all():
-                raise ValueError(f"LinearModel.{name} has non-finite entries")
+                raise InputError(f"LinearModel.{name} has non-finite entries")
             a.flags.writeable = False
             object.__setattr__(self, name, a)
-        object.__setattr__(self, "states", Layout(self.states))
+        try:
+            object.__setattr__(self, "states", Layout(self.states))
+        except ValueError:
+            raise InputError(f"LinearModel.states = {shown(self.states)}: expected one of 'seed', 'full'") from None
+        if not isinstance(self.metadata, dict):
+            raise InputError(f"LinearModel.metadata = {shown(self.metadata)}: must be a dict")
 
     @classmethod
     def _trusted(cls, *, A, B, **fields) -> "LinearModel":
@@ -136,7 +147,17 @@ class LinearModel:
 
     @classmethod
     def from_json(cls, text: str) -> "LinearModel":
-        d = json.loads(text)
+        """The model that :meth:`to_json` wrote; malformed text raises :class:`InputError` in one line."""
+        try:
+            d = json.loads(text)
+        except (ValueError, RecursionError) as exc:
+            raise InputError(f"linear model JSON: not valid JSON ({shown(str(exc), 120)})") from None
+        if not isinstance(d, dict):
+            raise InputError(f"linear model JSON: must be an object, got {type(d).__name__}")
+        keys = ("A", "B", "C", "D", "state_names", "input_names", "output_names", "x0", "u0", "states")
+        missing = [k for k in keys if k not in d]
+        if missing:
+            raise InputError(f"linear model JSON: missing key {missing[0]!r}")
         return cls(A=d["A"], B=d["B"], C=d["C"], D=d["D"], state_names=tuple(d["state_names"]),
                    input_names=tuple(d["input_names"]), output_names=tuple(d["output_names"]),
                    x0=d["x0"], u0=d["u0"], states=d["states"], metadata=d.get("metadata", {}))
@@ -205,13 +226,20 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
 
     Raises
     ------
+    InputError
+        If ``params`` is not a :class:`VehicleParams` or ``op`` not an :class:`OperatingPoint`.
     LinearizationError
-        For ``states="seed"`` when r or ψ feed the seed states (the message lists the entries).
+        For an unknown ``states``, or for ``states="seed"`` when r or ψ feed the seed states (the message lists the entries).
     """
+    if not isinstance(params, VehicleParams):
+        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+    if not isinstance(op, OperatingPoint):
+        raise InputError(f"op must be an OperatingPoint (from tiltquad.trim or tiltquad.hover), "
+                         f"got {type(op).__name__}")
     try:
         layout = states if isinstance(states, Layout) else Layout(states)
     except ValueError:
-        raise LinearizationError(f"states={states!r}: expected one of 'seed', 'full'") from None
+        raise LinearizationError(f"states={shown(states)}: expected one of 'seed', 'full'") from None
     A, B = model_jacobian()(op.x, op.u, params)
     meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}
     if layout is Layout.FULL:

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._check import real_array
+from .errors import InputError
 from .params import VehicleParams
 
 __all__ = [
@@ -216,9 +218,17 @@ def rotation_matrix(euler) -> np.ndarray:
     """Body-to-inertial rotation ``R = Rz(ψ) Ry(θ) Rx(φ)``, shape (..., 3, 3) — eq. 18.
 
     ``euler = [φ, θ, ψ]`` (..., 3), rad. A body vector ``v_B`` is ``R v_B`` in the inertial frame.
-    (The seed prints the factors in the order Rx Ry Rz; see docs/model.md.)
+    (The seed prints the factors in the order Rx Ry Rz; see docs/model.md.) Anything but real
+    finite numbers with a trailing axis of 3 raises :class:`~tiltquad.errors.InputError`.
     """
-    euler = _f64(euler)
+    euler = real_array(euler, "euler")
+    if euler.shape[-1:] != (3,):
+        raise InputError(f"euler must have shape (..., 3), got {euler.shape}")
+    return _rotation(euler)
+
+
+def _rotation(euler: np.ndarray) -> np.ndarray:
+    """:func:`rotation_matrix` of a validated float64 array."""
     sp, cp = np.sin(euler[..., 0]), np.cos(euler[..., 0])
     st, ct = np.sin(euler[..., 1]), np.cos(euler[..., 1])
     ss, cs = np.sin(euler[..., 2]), np.cos(euler[..., 2])
@@ -240,20 +250,29 @@ def _matTvec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
                      for i in range(3)], axis=-1)
 
 
-def _broadcast(x, u, wind):
-    """Validate trailing sizes and broadcast the leading (batch) axes of x, u and wind."""
-    x, u = _f64(x), _f64(u)
+def _broadcast(x, u, wind, params):
+    """Validate the arguments (a VehicleParams; real finite arrays with the trailing sizes) and
+    broadcast the leading (batch) axes of x, u and wind; one-line InputError otherwise."""
+    if not isinstance(params, VehicleParams):
+        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+    x, u = real_array(x, "x"), real_array(u, "u")
     if x.shape[-1:] != (12,):
-        raise ValueError(f"x must have shape (..., 12), got {x.shape}")
+        raise InputError(f"x must have shape (..., 12), got {x.shape}")
     if u.shape[-1:] != (8,):
-        raise ValueError(f"u must have shape (..., 8), got {u.shape}")
+        raise InputError(f"u must have shape (..., 8), got {u.shape}")
     shapes = [x.shape[:-1], u.shape[:-1]]
     if wind is not None:
-        wind = _f64(wind)
+        wind = real_array(wind, "wind")
         if wind.shape[-1:] != (3,):
-            raise ValueError(f"wind must have shape (..., 3), got {wind.shape}")
+            raise InputError(f"wind must have shape (..., 3), got {wind.shape}")
         shapes.append(wind.shape[:-1])
-    shape = np.broadcast_shapes(*shapes)
+    if shapes[0] == shapes[1] and len(shapes) == 2:
+        return x, u, wind  # the common single-point and equal-batch case
+    try:
+        shape = np.broadcast_shapes(*shapes)
+    except ValueError:
+        raise InputError("the batch axes of x " + str(x.shape) + ", u " + str(u.shape)
+                         + ("" if wind is None else ", wind " + str(wind.shape)) + " do not broadcast") from None
     x = np.broadcast_to(x, shape + (12,))
     u = np.broadcast_to(u, shape + (8,))
     if wind is not None:
@@ -267,14 +286,25 @@ def body_wrench(x, u, params: VehicleParams, *, wind=None) -> tuple[np.ndarray, 
     ``F = F_T + F_D + F_G`` (eqs. 2–5) and ``M = M_T + M_G + M_F`` (eqs. 6–15), for the full
     state ``x`` (..., 12) and input ``u`` (..., 8); ``wind`` is the inertial air velocity (..., 3),
     m/s (default still air), on which the drag of eq. 4 acts.
+
+    Raises
+    ------
+    InputError
+        If ``params`` is not a :class:`VehicleParams`, or an array is not real and finite
+        (complex values are refused, not cast), has the wrong trailing size, or the batch axes
+        do not broadcast.
     """
-    x, u, wind = _broadcast(x, u, wind)
+    return _wrench(*_broadcast(x, u, wind, params), params)
+
+
+def _wrench(x, u, wind, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`body_wrench` for validated, broadcast arguments."""
     omega, euler, vel = x[..., 0:3], x[..., 3:6], x[..., 6:9]
     Omega, alpha = u[..., 0:4], u[..., 4:8]
     if wind is None:
         v_rel = vel
     else:
-        v_rel = vel - _matTvec(rotation_matrix(euler), wind)
+        v_rel = vel - _matTvec(_rotation(euler), wind)
     F = thrust_force(Omega, alpha, params) + drag_force(v_rel, params) + gravity_force(euler[..., 0], euler[..., 1], params)
     M = (thrust_moment(Omega, alpha, params) + gyroscopic_moment(omega, Omega, alpha, params)
          + rotor_drag_moment(Omega, alpha, params))
@@ -298,10 +328,16 @@ def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
     -----
     Translation (eqs. 1–2): ``m (v̇ + ω × v) = F``. Rotation (eq. 6, Euler's equations):
     ``J ω̇ + ω × (J ω) = M``. Kinematics: eq. 16 for the Euler rates, eq. 17 ``ṗ_E = R v``.
-    Leading axes of ``x``, ``u`` and ``wind`` broadcast against each other.
+    Leading axes of ``x``, ``u`` and ``wind`` broadcast against each other; all must be real
+    and finite.
+
+    Raises
+    ------
+    InputError
+        As :func:`body_wrench`.
     """
-    x, u, wind = _broadcast(x, u, wind)
-    F, M = body_wrench(x, u, params, wind=wind)
+    x, u, wind = _broadcast(x, u, wind, params)
+    F, M = _wrench(x, u, wind, params)
     omega, euler, vel = x[..., 0:3], x[..., 3:6], x[..., 6:9]
     p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
     Jx, Jy, Jz = params.Jxx, params.Jyy, params.Jzz
@@ -311,5 +347,5 @@ def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
     rdot = (M[..., 2] - p * q * (Jy - Jx)) / Jz
     vdot = F / params.m - _cross(omega, vel)
     eta_dot = euler_rates(euler, omega)
-    pos_dot = _matvec(rotation_matrix(euler), vel)
+    pos_dot = _matvec(_rotation(euler), vel)
     return np.concatenate([np.stack([pdot, qdot, rdot], -1), eta_dot, vdot, pos_dot], axis=-1)

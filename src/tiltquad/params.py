@@ -14,14 +14,15 @@ import os
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any
 
 import tomli_w
 
 from ._io import atomic_write_text, parse_toml, read_toml
-from .errors import ParamsError
+from .errors import ParamsError, shown
 
-__all__ = ["VehicleParams", "load_params", "PARAM_UNITS", "PARAM_DESCRIPTIONS", "PRESETS"]
+__all__ = ["VehicleParams", "load_params", "PARAM_UNITS", "PARAM_DESCRIPTIONS", "PARAM_RANGES", "PRESETS"]
 
 #: Unit of every field, SI.
 PARAM_UNITS: dict[str, str] = {
@@ -50,6 +51,20 @@ PRESETS: tuple[str, ...] = ("hummingbird-tilt",)
 
 _POSITIVE = ("m", "l", "kp", "Jxx", "Jyy", "Jzz", "omega_max", "tilt_rate_max", "tau_up", "tau_down")
 _NONNEGATIVE = ("g", "b", "JM", "kdx", "kdy", "kdz")
+
+#: Accepted range ``(low, high)`` of every field, inclusive, SI units: wide enough for any
+#: multirotor from a 1 g micro drone to a 10 t cargo vehicle, narrow enough that no derived
+#: quantity (hover speed, thrust/weight, the model's products) overflows. A value outside is a
+#: typo or a unit slip (grams for kilograms), not a vehicle. Fields that must be > 0 (see the
+#: class docstring) are also refused at 0 whatever the low end says.
+PARAM_RANGES: dict[str, tuple[float, float]] = {
+    "m": (1e-3, 1e4), "g": (0.0, 100.0), "l": (1e-3, 100.0),
+    "kp": (1e-12, 1.0), "b": (0.0, 1.0),
+    "Jxx": (1e-9, 1e5), "Jyy": (1e-9, 1e5), "Jzz": (1e-9, 1e5), "JM": (0.0, 1e3),
+    "kdx": (0.0, 1e5), "kdy": (0.0, 1e5), "kdz": (0.0, 1e5),
+    "omega_max": (1e-3, 1e5), "alpha_max": (0.0, math.pi), "tilt_rate_max": (1e-6, 1e4),
+    "tau_up": (1e-6, 100.0), "tau_down": (1e-6, 100.0),
+}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,6 +98,9 @@ class VehicleParams:
         Tilt servo rate limit, rad/s (> 0).
     tau_up, tau_down : float
         Motor first-order time constants when speeding up and slowing down, s (> 0).
+
+    Every field must also lie in its :data:`PARAM_RANGES` interval (e.g. m in [1e-3, 1e4] kg),
+    so that the derived quantities stay finite.
     """
 
     m: float
@@ -107,10 +125,14 @@ class VehicleParams:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParamsError(f"key '{f.name}' = {value!r}: must be a real number ({PARAM_UNITS[f.name]})")
+                raise ParamsError(f"key '{f.name}' = {shown(value)}: must be a real number ({PARAM_UNITS[f.name]})")
+            try:
+                value = float(value)  # an int too large for a float overflows here
+            except OverflowError:
+                raise ParamsError(f"key '{f.name}' = {shown(value)}: must be finite") from None
             if not math.isfinite(value):
                 raise ParamsError(f"key '{f.name}' = {value!r}: must be finite")
-            object.__setattr__(self, f.name, float(value))
+            object.__setattr__(self, f.name, value)
         for key in _POSITIVE:
             if not getattr(self, key) > 0.0:
                 raise ParamsError(f"key '{key}' = {getattr(self, key)!r}: must be > 0")
@@ -119,6 +141,11 @@ class VehicleParams:
                 raise ParamsError(f"key '{key}' = {getattr(self, key)!r}: must be >= 0")
         if not 0.0 < self.alpha_max <= math.pi:
             raise ParamsError(f"key 'alpha_max' = {self.alpha_max!r}: must be in (0, pi]")
+        for key, (lo, hi) in PARAM_RANGES.items():
+            value = getattr(self, key)
+            if not lo <= value <= hi:
+                raise ParamsError(f"key '{key}' = {value!r}: outside the physically sensible range "
+                                  f"[{lo:g}, {hi:g}] {PARAM_UNITS[key]}")
         J = {"Jxx": self.Jxx, "Jyy": self.Jyy, "Jzz": self.Jzz}
         for k in J:
             a, c = (o for o in J if o != k)
@@ -127,6 +154,8 @@ class VehicleParams:
                     f"key '{k}' = {J[k]!r}: violates the inertia triangle inequality "
                     f"{a} + {c} >= {k} ({J[a]!r} + {J[c]!r} < {J[k]!r})"
                 )
+        if not math.isfinite(self.hover_speed) or (self.g > 0.0 and not math.isfinite(self.thrust_to_weight)):
+            raise ParamsError(f"key 'g' = {self.g!r}: the hover speed or thrust/weight overflows")
 
     # ------------------------------------------------------------------ constructors / export
     @classmethod
@@ -138,17 +167,19 @@ class VehicleParams:
     def preset(cls, name: str) -> "VehicleParams":
         """A preset shipped with the package, by name (see :data:`PRESETS`)."""
         if name not in PRESETS:
-            raise ParamsError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+            raise ParamsError(f"unknown preset {shown(name)}; known: {', '.join(PRESETS)}")
         text = resources.files("tiltquad").joinpath(f"presets/{name}.toml").read_text("utf-8")
         return cls.from_dict(parse_toml(text, f"preset {name}", ParamsError), source=f"preset {name}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, source: str = "dict") -> "VehicleParams":
         """Build from a mapping with exactly the field names as keys; strict like a file."""
+        if not isinstance(data, Mapping):
+            raise ParamsError(f"{source}: must be a table of parameters, got {type(data).__name__}")
         names = [f.name for f in dataclasses.fields(cls)]
         unknown = [k for k in data if k not in names]
         if unknown:
-            raise ParamsError(f"{source}: unknown key '{unknown[0]}' = {data[unknown[0]]!r}")
+            raise ParamsError(f"{source}: unknown key {shown(unknown[0])} = {shown(data[unknown[0]])}")
         missing = [k for k in names if k not in data]
         if missing:
             raise ParamsError(f"{source}: missing key '{missing[0]}' ({PARAM_DESCRIPTIONS[missing[0]]}, {PARAM_UNITS[missing[0]]})")
@@ -173,6 +204,10 @@ class VehicleParams:
 
     def replace(self, **changes: float) -> "VehicleParams":
         """A copy with some fields changed (validated again)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        for key in changes:
+            if key not in names:
+                raise ParamsError(f"unknown key {shown(key)}; known: {', '.join(PARAM_UNITS)}")
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ derived quantities

@@ -71,7 +71,8 @@ import numpy as np
 
 from ._choice import Choice
 from ._virtual import limits, nearest, pair_set
-from .errors import TrimError, TrimInputError
+from ._check import real_array, real_number
+from .errors import InputError, TrimError, TrimInputError, shown
 from .model import dynamics
 from .params import VehicleParams
 from .state import INPUT_NAMES, SPIN_SIGNS, STATE_NAMES
@@ -143,25 +144,23 @@ class OperatingPoint:
 
     def __post_init__(self) -> None:
         for name, size in (("x", 12), ("u", 8)):
-            a = np.array(getattr(self, name), dtype=np.float64)  # always a copy
-            if a.shape != (size,):
-                raise ValueError(f"OperatingPoint.{name} must have shape ({size},), got {a.shape}")
-            if not np.isfinite(a).all():
-                raise ValueError(f"OperatingPoint.{name} must be finite, got {a.tolist()}")
+            a = np.array(real_array(getattr(self, name), f"OperatingPoint.{name}", size))  # always a copy
             a.setflags(write=False)
             object.__setattr__(self, name, a)
         for name in ("residual", "objective_value"):
-            v = float(getattr(self, name))
-            if not math.isfinite(v):
-                raise ValueError(f"OperatingPoint.{name} must be finite, got {v!r}")
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, real_number(getattr(self, name), f"OperatingPoint.{name}"))
         if self.residual < 0.0:
-            raise ValueError(f"OperatingPoint.residual must be >= 0, got {self.residual!r}")
+            raise InputError(f"OperatingPoint.residual must be >= 0, got {self.residual!r}")
         object.__setattr__(self, "objective", Objective(self.objective))
-        object.__setattr__(self, "status", TrimStatus(self.status))
-        object.__setattr__(self, "message", str(self.message))
-        object.__setattr__(self, "attitude", _vec3(self.attitude, "attitude"))
-        object.__setattr__(self, "velocity", _vec3(self.velocity, "velocity"))
+        try:
+            object.__setattr__(self, "status", TrimStatus(self.status))
+        except ValueError:
+            raise InputError(f"OperatingPoint.status = {shown(self.status)}: unknown; choices: "
+                             + ", ".join(repr(s.value) for s in TrimStatus)) from None
+        if not isinstance(self.message, str):
+            raise InputError(f"OperatingPoint.message = {shown(self.message)}: must be a string")
+        object.__setattr__(self, "attitude", _vec3(self.attitude, "OperatingPoint.attitude"))
+        object.__setattr__(self, "velocity", _vec3(self.velocity, "OperatingPoint.velocity"))
 
     @property
     def Omega(self) -> np.ndarray:
@@ -205,8 +204,10 @@ def hover(params: VehicleParams) -> OperatingPoint:
     ------
     TrimError
         If ``sqrt(m g / (4 kp)) > omega_max``.
+    InputError
+        If ``params`` is not a :class:`VehicleParams`.
     """
-    return _hover(params, Objective.MIN_THRUST)
+    return _hover(_check_params(params), Objective.MIN_THRUST)
 
 
 def trim(
@@ -243,7 +244,10 @@ def trim(
         No input within ``alpha_max`` and ``omega_max`` holds the point; the one-line message
         names the binding limit, the required value and the limit. Also if the residual cannot
         be brought below :data:`RESIDUAL_TOL`.
+    InputError
+        If ``params`` is not a :class:`VehicleParams`.
     """
+    _check_params(params)
     objective = Objective(objective)
     att = _vec3(attitude, "attitude", error=TrimInputError)
     vel = _vec3(velocity, "velocity", error=TrimInputError)
@@ -296,14 +300,20 @@ def _trim_general(P: VehicleParams, att, vel, objective: Objective) -> Operating
     return _result(x, u, residual, objective, steps, att, vel, P)
 
 
-def _vec3(value, name: str, *, error: type[Exception] = ValueError) -> tuple[float, float, float]:
+def _vec3(value, name: str, *, error: type[Exception] = InputError) -> tuple[float, float, float]:
     try:
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise error(f"{name} = {value!r}: must be 3 real numbers") from None
-    if len(out) != 3 or not all(map(math.isfinite, out)):
-        raise error(f"{name} = {value!r}: must be 3 finite real numbers")
-    return out  # type: ignore[return-value]
+        a = real_array(value, name, finite=False, error=error)
+    except error:
+        raise error(f"{name} = {shown(value)}: must be 3 real numbers") from None
+    if a.shape != (3,) or not np.isfinite(a).all():
+        raise error(f"{name} = {shown(value)}: must be 3 finite real numbers")
+    return tuple(a.tolist())  # type: ignore[return-value]
+
+
+def _check_params(params: Any) -> VehicleParams:
+    if not isinstance(params, VehicleParams):
+        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+    return params
 
 
 def _describe(att, vel) -> str:

@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 
 from ._io import parse_toml, read_toml
-from .errors import TiltquadError, UncertaintyError
+from .errors import SHOWN_MAX, TiltquadError, UncertaintyError, shown
 from .params import VehicleParams
 from .state import STATE_NAMES
 
@@ -234,7 +234,7 @@ class Uncertainty:
     def preset(cls, name: str = "default") -> "Uncertainty":
         """A shipped uncertainty file, ``presets/uncertainty-NAME.toml`` (``"default"``)."""
         if name != "default":
-            raise UncertaintyError(f"unknown uncertainty preset {name!r}; known: default")
+            raise UncertaintyError(f"unknown uncertainty preset {shown(name)}; known: default")
         text = resources.files("tiltquad").joinpath("presets/uncertainty-default.toml").read_text("utf-8")
         return _parse(parse_toml(text, "preset uncertainty-default", UncertaintyError), "preset uncertainty-default")
 
@@ -303,10 +303,24 @@ def load_uncertainty(path: str | os.PathLike) -> Uncertainty:
 
 
 def _show(v: Any) -> str:
-    """A value for a one-line message (TOML-ish, no newlines)."""
+    """A value for a one-line message (TOML-ish, no newlines, cut like :func:`errors.shown`)."""
+    try:
+        text = _toml_ish(v)
+    except RecursionError:  # tables nested thousands deep
+        text = "{…}"
+    return text if len(text) <= SHOWN_MAX else text[:SHOWN_MAX] + "…"
+
+
+def _toml_ish(v: Any) -> str:
     if isinstance(v, Mapping):
-        return "{" + ", ".join(f"{k} = {_show(x)}" for k, x in v.items()) + "}"
-    return repr(v).replace("\n", " ")
+        return "{" + ", ".join(f"{k} = {_toml_ish(x)}" for k, x in v.items()) + "}"
+    return shown(v, limit=SHOWN_MAX + 1)
+
+
+def _name(key: Any) -> str:
+    """A key for a message: newlines escaped, cut to 60 characters (a file can hold any key)."""
+    text = str(key).replace("\n", "\\n").replace("\r", "\\r")
+    return text if len(text) <= 60 else text[:60] + "…"
 
 
 class _Fail:
@@ -316,7 +330,7 @@ class _Fail:
         self.source = source
 
     def __call__(self, key: str, value: Any, why: str) -> UncertaintyError:
-        return UncertaintyError(f"{self.source}: key '{key}' = {_show(value)}: {why}")
+        return UncertaintyError(f"{self.source}: key '{_name(key)}' = {_show(value)}: {why}")
 
     def missing(self, text: str) -> UncertaintyError:
         return UncertaintyError(f"{self.source}: missing key {text}")
@@ -330,7 +344,7 @@ def _parse(data: Mapping[str, Any], source: str) -> Uncertainty:
     allowed = ("description", "params", "initial", "wind")
     for k, v in data.items():
         if k not in allowed:
-            raise UncertaintyError(f"{source}: unknown key '{k}' = {_show(v)} (allowed: {', '.join(allowed)})")
+            raise UncertaintyError(f"{source}: unknown key '{_name(k)}' = {_show(v)} (allowed: {', '.join(allowed)})")
     description = data.get("description", "")
     if not isinstance(description, str):
         raise fail("description", description, "must be a string")
@@ -342,7 +356,7 @@ def _parse(data: Mapping[str, Any], source: str) -> Uncertainty:
     sec = data.get("params", {})
     for k, v in sec.items():
         if k not in _PARAM_NAMES:
-            raise UncertaintyError(f"{source}: unknown key 'params.{k}' = {_show(v)} "
+            raise UncertaintyError(f"{source}: unknown key 'params.{_name(k)}' = {_show(v)} "
                                    f"(vehicle parameters: {', '.join(_PARAM_NAMES)})")
     for k in _PARAM_NAMES:
         if k in sec:
@@ -353,7 +367,7 @@ def _parse(data: Mapping[str, Any], source: str) -> Uncertainty:
     for k, v in sec.items():
         base, deg = (k[:-4], True) if k.endswith("_deg") else (k, False)
         if base not in STATE_NAMES or (deg and base not in _ANGLE_STATES):
-            raise UncertaintyError(f"{source}: unknown key 'initial.{k}' = {_show(v)} (states: {', '.join(STATE_NAMES)}; "
+            raise UncertaintyError(f"{source}: unknown key 'initial.{_name(k)}' = {_show(v)} (states: {', '.join(STATE_NAMES)}; "
                                    f"angles and rates also as {', '.join(s + '_deg' for s in _ANGLE_STATES)})")
         if base in initial:
             raise fail(f"initial.{k}", v, f"state '{base}' is given twice (as '{base}' and '{base}_deg')")
@@ -365,14 +379,14 @@ def _parse(data: Mapping[str, Any], source: str) -> Uncertainty:
     sec = data.get("wind", {})
     for k, v in sec.items():
         if k not in ("x", "y", "z", "disc"):
-            raise UncertaintyError(f"{source}: unknown key 'wind.{k}' = {_show(v)} (allowed: x, y, z, disc)")
+            raise UncertaintyError(f"{source}: unknown key 'wind.{_name(k)}' = {_show(v)} (allowed: x, y, z, disc)")
     if "disc" in sec:
         v = sec["disc"]
         if not isinstance(v, Mapping):
             raise fail("wind.disc", v, "must be a table like {radius = 2.0}")
         for kk, vv in v.items():
             if kk != "radius":
-                raise UncertaintyError(f"{source}: unknown key 'wind.disc.{kk}' = {_show(vv)} (allowed: radius)")
+                raise UncertaintyError(f"{source}: unknown key 'wind.disc.{_name(kk)}' = {_show(vv)} (allowed: radius)")
         if "radius" not in v:
             raise fail.missing("'wind.disc.radius' (m/s)")
         disc = _number(v["radius"], "wind.disc.radius", fail)
@@ -400,7 +414,10 @@ def _parse(data: Mapping[str, Any], source: str) -> Uncertainty:
 def _number(v: Any, key: str, fail: _Fail) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise fail(key, v, "must be a real number")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:  # an integer beyond the float range
+        raise fail(key, v, "must be finite") from None
     if not math.isfinite(v):
         raise fail(key, v, "must be finite")
     return v

@@ -117,7 +117,8 @@ from functools import cached_property
 import numpy as np
 
 from .._virtual import limits, nearest, pair_set
-from ..errors import InputError
+from .._check import real_array, real_number
+from ..errors import InputError, shown
 from ..model import drag_force, gyroscopic_moment, rotor_drag_moment, thrust_force, thrust_moment
 from ..params import VehicleParams
 from ..state import INPUT_NAMES, SPIN_SIGNS
@@ -182,9 +183,7 @@ class Allocation:
 
     def __post_init__(self) -> None:
         for name, size in (("u", 8), ("X", 4), ("Z", 4), ("force_requested", 3), ("moment_requested", 3)):
-            a = np.array(getattr(self, name), dtype=np.float64)
-            if a.shape != (size,):
-                raise ValueError(f"Allocation.{name} must have shape ({size},), got {a.shape}")
+            a = np.array(real_array(getattr(self, name), f"Allocation.{name}", size, finite=False))
             a.setflags(write=False)
             object.__setattr__(self, name, a)
 
@@ -241,8 +240,11 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     Raises
     ------
     InputError
-        Malformed ``force``, ``moment``, ``weights`` or ``idle_alpha``.
+        Malformed ``force``, ``moment``, ``weights`` or ``idle_alpha``; ``params`` not a
+        :class:`VehicleParams`.
     """
+    if not isinstance(params, VehicleParams):
+        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
     fx, fy, fz = _vec(force, 3, "force")
     mx, my, mz = _vec(moment, 3, "moment")
     w = _DEFAULT_WEIGHTS if weights is None else _weights(weights)
@@ -288,12 +290,12 @@ _DEFAULT_WEIGHTS = (1.0,) * 8
 
 def _vec(value, size: int, name: str) -> list[float]:
     try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} = {value!r}: must be {size} real numbers") from None
+        a = real_array(value, name, finite=False)
+    except InputError:
+        raise InputError(f"{name} = {shown(value)}: must be {size} real numbers") from None
     out = a.tolist()
     if a.shape != (size,) or not all(map(math.isfinite, out)):
-        raise InputError(f"{name} = {value!r}: must be {size} finite real numbers, shape ({size},)")
+        raise InputError(f"{name} = {shown(value)}: must be {size} finite real numbers, shape ({size},)")
     return out
 
 
@@ -461,9 +463,11 @@ class AllocationGains:
     def __post_init__(self) -> None:
         for name in ("attitude_omega", "attitude_zeta", "yaw_omega", "yaw_zeta",
                      "position_omega", "position_zeta", "integral_pole"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputError(f"AllocationGains.{name} = {v!r}: must be a finite real number")
+            try:
+                v = real_number(getattr(self, name), f"AllocationGains.{name}")
+            except InputError:
+                raise InputError(f"AllocationGains.{name} = {shown(getattr(self, name))}: "
+                                 "must be a finite real number") from None
             if name == "integral_pole" and v < 0.0:
                 raise InputError(f"AllocationGains.{name} = {v!r}: must be >= 0")
             if name != "integral_pole" and not v > 0.0:
@@ -499,11 +503,11 @@ class AllocationController:
 
     def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None) -> None:
         if not isinstance(params, VehicleParams):
-            raise InputError(f"params = {params!r}: must be a VehicleParams")
+            raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
         if gains is None:
             gains = AllocationGains()
         if not isinstance(gains, AllocationGains):
-            raise InputError(f"gains = {gains!r}: must be an AllocationGains")
+            raise InputError(f"gains = {shown(gains)}: must be an AllocationGains")
         self.params = params
         self.gains = gains
         self.weights = None if weights is None else _weights(weights)
@@ -538,8 +542,10 @@ class AllocationController:
         dt : float, s — controller period (integrates the position error)
         """
         P, G = self.params, self.gains
-        x = np.asarray(x, dtype=np.float64)
-        z = np.asarray(z, dtype=np.float64)
+        x = real_array(x, "x", finite=False)
+        z = real_array(z, "z", finite=False)
+        if not isinstance(ref, Setpoint):
+            raise InputError(f"ref must be a Setpoint, got {type(ref).__name__}")
         if x.shape != (12,):
             raise InputError(f"x must have shape (12,), got {x.shape}")
         if z.shape != (len(self.state_names),):

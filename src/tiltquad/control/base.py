@@ -15,13 +15,13 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from .._check import real_array
+
 __all__ = ["Setpoint", "Reference", "Controller", "constant_reference", "angle_error"]
 
 
 def _frozen(a, size: int, name: str) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
-    if a.shape != (size,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"Setpoint.{name} must be {size} finite numbers, got {a!r}")
+    a = np.array(real_array(a, f"Setpoint.{name}", size))  # a private copy
     a.setflags(write=False)
     return a
 
@@ -31,6 +31,8 @@ class Setpoint:
     """A desired full state ``x`` (12,) and the input ``u`` (8,) that holds it (feedforward).
 
     Usually a trim point (:func:`tiltquad.trim`) with the position moved to the target.
+    Both are copied and frozen; anything but real finite numbers of the right shape raises
+    :class:`~tiltquad.errors.InputError` naming the field.
     """
 
     x: np.ndarray

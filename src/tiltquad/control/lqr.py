@@ -88,7 +88,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from ..errors import InputError
+from .._check import real_array
+from ..errors import InputError, shown
 from ..linearize import Layout, LinearModel, linearize
 from ..params import VehicleParams
 from ..state import INPUT_NAMES, SEED_INDEX, STATE_NAMES, seed_to_full
@@ -258,7 +259,7 @@ def default_input_deviation(u0, *, omega_max: float, alpha_max: float) -> np.nda
         If a rotor is stopped or at its speed limit, or a tilt at its limit, at ``u0`` (no
         headroom to base a default on: give ``R`` or ``max_deviation`` explicitly).
     """
-    u0 = np.asarray(u0, dtype=np.float64)
+    u0 = real_array(u0, "u0", 8)
     speed = np.abs(u0[:4])
     head = np.minimum(omega_max - speed, speed)
     tilt = np.minimum(DEFAULT_TILT_DEVIATION, alpha_max - np.abs(u0[4:]))
@@ -281,14 +282,14 @@ def _deviation_table(lin: LinearModel, integral: tuple[str, ...], params: Vehicl
     """
     overrides = {} if overrides is None else overrides
     if not isinstance(overrides, Mapping):
-        raise InputError(f"max_deviation={overrides!r}: expected a mapping of name -> maximum deviation")
+        raise InputError(f"max_deviation={shown(overrides)}: expected a mapping of name -> maximum deviation")
     int_names = ["int_" + n for n in integral]
     known = list(dict.fromkeys([*DEFAULT_MAX_DEVIATION, *lin.state_names, *int_names, *lin.input_names]))
     for name, value in overrides.items():
         if name not in known:
-            raise InputError(f"max_deviation: unknown name {name!r}; known: {', '.join(known)}")
+            raise InputError(f"max_deviation: unknown name {shown(name)}; known: {', '.join(known)}")
         if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or not value > 0:
-            raise InputError(f"max_deviation[{name!r}] = {value!r}: must be a finite number > 0")
+            raise InputError(f"max_deviation[{name!r}] = {shown(value)}: must be a finite number > 0")
         if Q_given and (name in lin.state_names or name in int_names):
             raise InputError(f"max_deviation[{name!r}] has no effect: Q is given explicitly")
         if R is not None and name in lin.input_names:
@@ -320,9 +321,9 @@ def _bryson(table: Mapping[str, float], names: Sequence[str], weight: str) -> np
 
 def _check_weight(M, n: int, name: str, *, definite: bool) -> np.ndarray:
     try:
-        M = np.array(M, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a real ({n}, {n}) matrix, got {M!r}") from None
+        M = np.array(real_array(M, name, finite=False))  # a private copy; complex is refused
+    except InputError:
+        raise InputError(f"{name} must be a real ({n}, {n}) matrix, got {shown(M)}") from None
     if M.shape != (n, n):
         raise InputError(f"{name} has shape {M.shape}, expected ({n}, {n})")
     if not np.all(np.isfinite(M)):
@@ -345,7 +346,7 @@ def _check_dt(dt) -> float | None:
     if dt is None:
         return None
     if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not math.isfinite(dt) or not dt > 0:
-        raise InputError(f"dt={dt!r}: the sample time must be a finite number of seconds > 0")
+        raise InputError(f"dt={shown(dt)}: the sample time must be a finite number of seconds > 0")
     return float(dt)
 
 
@@ -357,10 +358,10 @@ def _check_integral(integral, state_names: tuple[str, ...]) -> tuple[str, ...]:
     try:
         names = tuple(integral)
     except TypeError:
-        raise InputError(f"integral={integral!r}: expected a sequence of state names") from None
+        raise InputError(f"integral={shown(integral)}: expected a sequence of state names") from None
     for name in names:
         if not isinstance(name, str) or name not in state_names:
-            raise InputError(f"integral: {name!r} is not a state of this model ({', '.join(state_names)})")
+            raise InputError(f"integral: {shown(name)} is not a state of this model ({', '.join(state_names)})")
     dup = [n for i, n in enumerate(names) if n in names[:i]]
     if dup:
         raise InputError(f"integral: {dup[0]!r} is named twice")
@@ -464,6 +465,8 @@ def lqr(
     """
     if not isinstance(linear_model, LinearModel):
         raise InputError(f"linear_model must be a tiltquad LinearModel, got {type(linear_model).__name__}")
+    if params is not None and not isinstance(params, VehicleParams):
+        raise InputError(f"params must be a VehicleParams or None, got {type(params).__name__}")
     lin = linear_model
     dt = _check_dt(dt)
     integral = _check_integral(integral, lin.state_names)
@@ -546,12 +549,12 @@ def yaw_direction(B_full, *, input_scale=None) -> np.ndarray:
         If no input direction changes ``ṙ`` without changing a seed state's derivative (the
         seed rows of ``B`` span the ``r`` row), e.g. with ``b = 0`` at hover.
     """
-    B_full = np.asarray(B_full, dtype=np.float64)
+    B_full = real_array(B_full, "B_full")
     if B_full.shape != (12, 8):
         raise InputError(f"B_full has shape {B_full.shape}, expected (12, 8)")
-    w = np.ones(8) if input_scale is None else np.asarray(input_scale, dtype=np.float64)
+    w = np.ones(8) if input_scale is None else real_array(input_scale, "input_scale", finite=False)
     if w.shape != (8,) or not np.all(np.isfinite(w)) or not np.all(w > 0):
-        raise InputError(f"input_scale must be 8 finite numbers > 0, got {input_scale!r}")
+        raise InputError(f"input_scale must be 8 finite numbers > 0, got {shown(input_scale)}")
     M = np.vstack([B_full[list(SEED_INDEX)], B_full[_IR]])
     e = np.zeros(11)
     e[-1] = 1.0
@@ -620,9 +623,10 @@ class LQRController:
         if design.states is Layout.SEED:
             self.yaw_direction, gains = self._yaw_loop(design, params)
             if yaw_gains is not None:
-                gains = np.array(yaw_gains, dtype=np.float64)
-                if gains.shape != (2,) or not np.all(np.isfinite(gains)):
-                    raise InputError(f"yaw_gains must be two finite numbers (k_r, k_psi), got {yaw_gains!r}")
+                try:
+                    gains = np.array(real_array(yaw_gains, "yaw_gains", 2))
+                except InputError:
+                    raise InputError(f"yaw_gains must be two finite numbers (k_r, k_psi), got {shown(yaw_gains)}") from None
             self.yaw_direction.setflags(write=False)
             gains.setflags(write=False)
             self.yaw_gains = gains
@@ -673,8 +677,13 @@ class LQRController:
         z_next : (..., n_int) array
             ``z + dt e_I``.
         """
-        x = np.asarray(x, dtype=np.float64)
-        z = np.asarray(z, dtype=np.float64)
+        # NaN may pass (a batch of vehicles, some diverged); complex or text may not.
+        x = real_array(x, "x", finite=False)
+        z = real_array(z, "z", finite=False)
+        if not isinstance(ref, Setpoint):
+            raise InputError(f"ref must be a Setpoint, got {type(ref).__name__}")
+        if isinstance(dt, bool) or not isinstance(dt, (float, int, np.floating, np.integer)):
+            raise InputError(f"dt = {shown(dt)}: must be a real number of seconds")
         if x.shape[-1:] != (12,):
             raise InputError(f"x must be a full state of 12 numbers, got shape {x.shape}")
         if z.shape[-1:] != (len(self.state_names),):

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .._check import real_number
 from .._choice import Choice
 from ..control.base import Controller, Setpoint
 from ..params import VehicleParams
@@ -119,9 +120,11 @@ def scenario(name: Scenario | str, params: VehicleParams, *, tilt_deg: float = 1
     """The named scenario for this vehicle (trim points computed with its parameters).
 
     ``tilt_deg`` sets the attitude of ``tilted-hover`` (10° by default); the trim raises
-    :class:`~tiltquad.errors.TrimError` when the vehicle cannot hold it.
+    :class:`~tiltquad.errors.TrimError` when the vehicle cannot hold it; a malformed argument
+    raises :class:`~tiltquad.errors.InputError`.
     """
     name = Scenario(name)
+    tilt_deg = real_number(tilt_deg, "tilt_deg")
     hv = hover(params)
     level = Setpoint(x=hv.x, u=hv.u)
     x0 = hv.x.copy()

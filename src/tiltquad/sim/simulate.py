@@ -61,7 +61,8 @@ from typing import Any
 import numpy as np
 
 from ..control.base import Controller, Setpoint
-from ..errors import InputError
+from .._check import real_array, real_number
+from ..errors import InputError, shown
 from ..params import VehicleParams
 from ..state import INPUT_NAMES, STATE_NAMES
 from ..trim import hover
@@ -73,9 +74,15 @@ from .progress import Progress
 from .result import Trajectory
 from .wind import ConstantWind
 
-__all__ = ["simulate"]
+__all__ = ["simulate", "MAX_STEPS", "MAX_SAMPLES", "MIN_DT"]
 
 _MULTIPLE_RTOL = 1e-9
+#: Most integration steps one run may plan (``t_final / dt``; about a minute of RK4 per 10^6).
+MAX_STEPS = 10**8
+#: Most samples one run may record (``steps / record_every``; 10^6 samples hold about 330 MB).
+MAX_SAMPLES = 10**6
+#: Smallest integration step, s.
+MIN_DT = 1e-9
 
 
 class _NonFinite(Exception):
@@ -92,12 +99,7 @@ def _good(y) -> bool:
 
 
 def _real(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InputError(f"{name} = {value!r}: must be a real number")
-    value = float(value)
-    if not math.isfinite(value):
-        raise InputError(f"{name} = {value!r}: must be finite")
-    return value
+    return real_number(value, name)
 
 
 def _positive(value: Any, name: str) -> float:
@@ -108,16 +110,28 @@ def _positive(value: Any, name: str) -> float:
 
 
 def _multiple(value: float, dt: float, name: str) -> int:
-    n = round(value / dt)
+    ratio = value / dt
+    if ratio > MAX_STEPS * (1.0 + _MULTIPLE_RTOL):
+        if name == "t_final":
+            raise InputError(f"dt = {dt!r} s and t_final = {value!r} s make {ratio:.4g} steps; the limit is "
+                             f"{MAX_STEPS:.0e} steps (take a larger dt or a shorter t_final)")
+        raise InputError(f"{name} = {value!r} s is {ratio:.4g} steps of dt = {dt!r} s; the limit is {MAX_STEPS:.0e}")
+    n = round(ratio)
     if n < 1 or abs(n * dt - value) > _MULTIPLE_RTOL * value:
         raise InputError(f"{name} = {value!r} s is not an integer multiple of dt = {dt!r} s")
     return int(n)
 
 
 def _time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, int]:
-    """Validated ``(t_final, dt, steps, controller period, steps per controller update)``."""
+    """Validated ``(t_final, dt, steps, controller period, steps per controller update)``.
+
+    ``dt >= MIN_DT`` and at most ``MAX_STEPS`` steps (and controller periods of at most that
+    many steps), so a typo cannot plan hours of work or exhaust memory.
+    """
     t_final = _positive(t_final, "t_final")
     dt = _positive(dt, "dt")
+    if dt < MIN_DT:
+        raise InputError(f"dt = {dt!r} s is below the smallest step {MIN_DT:g} s")
     if dt > t_final * (1.0 + _MULTIPLE_RTOL):
         raise InputError(f"dt = {dt!r} s is longer than t_final = {t_final!r} s")
     n_steps = _multiple(t_final, dt, "t_final")
@@ -125,16 +139,16 @@ def _time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, in
     return t_final, dt, n_steps, cdt, _multiple(cdt, dt, "controller_dt")
 
 
+def _check_samples(n_steps: int, record_every: int, dt: float, t_final: float) -> None:
+    """At most ``MAX_SAMPLES`` recorded samples (each holds 41 floats and the controller state)."""
+    n = n_steps // record_every + 1 + (n_steps % record_every != 0)  # k = 0, r, 2r, ... and the last
+    if n > MAX_SAMPLES:
+        raise InputError(f"dt = {dt!r} s, t_final = {t_final!r} s and record_every = {record_every} record "
+                         f"{n} samples; the limit is {MAX_SAMPLES:.0e} (raise record_every or dt)")
+
+
 def _vector(value: Any, size: int, name: str) -> np.ndarray:
-    try:
-        a = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be {size} finite numbers, got {value!r}") from None
-    if a.shape != (size,):
-        raise InputError(f"{name} must have shape ({size},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name} must be finite, got {a.tolist()}")
-    return a
+    return real_array(value, name, size)
 
 
 def _reference(reference: Any, params: VehicleParams) -> tuple[Callable[[float], Setpoint], Setpoint | None]:
@@ -159,19 +173,20 @@ def _wind(wind: Any) -> Callable[[float], np.ndarray] | None:
     if wind is None:
         return None
     if callable(wind):
-        w = np.asarray(wind(0.0), dtype=np.float64)
+        w = real_array(wind(0.0), "wind(0)", finite=False)
         if w.shape != (3,):
             raise InputError(f"wind(0) must return shape (3,), got {w.shape}")
         return wind
     try:
         return ConstantWind(wind)
     except InputError:
-        raise InputError(f"wind must be a callable t -> (3,) m/s or 3 numbers, got {wind!r}") from None
+        raise InputError(f"wind must be a callable t -> (3,) m/s or 3 numbers, got {shown(wind)}") from None
 
 
 def _check_command(u_cmd: Any, z_next: Any, n_z: int, t: float) -> tuple[np.ndarray, np.ndarray]:
-    u = np.asarray(u_cmd, dtype=np.float64)
-    z = np.asarray(z_next, dtype=np.float64)
+    # non-finite values are a divergence (handled by the caller); complex or text is an error
+    u = real_array(u_cmd, f"controller u_cmd at t = {t:g} s", finite=False)
+    z = real_array(z_next, f"controller z_next at t = {t:g} s", finite=False)
     if u.shape != (8,):
         raise InputError(f"controller returned u_cmd of shape {u.shape} at t = {t:g} s; expected (8,)")
     if z.shape != (n_z,):
@@ -226,8 +241,9 @@ def simulate(
     x0 : 12 floats
         Initial full state (SI). ``|cos θ| >= COS_THETA_MIN``; ``zE >= 0`` if ``ground``.
     t_final : float, s (> 0, a multiple of ``dt``)
-    dt : float, s (> 0)
-        Integration step (``rk4``) and sample period.
+    dt : float, s (>= :data:`MIN_DT` = 1e-9 s)
+        Integration step (``rk4``) and sample period; ``t_final / dt`` is at most
+        :data:`MAX_STEPS` = 10^8.
     reference : Setpoint or callable t -> Setpoint, optional
         Default: level hover at the origin (:func:`tiltquad.trim.hover`).
     wind : callable t -> (3,) m/s, or 3 numbers, optional
@@ -245,7 +261,7 @@ def simulate(
         Initial actual actuator values (realistic actuators only; saturated); default: the
         saturated first command.
     record_every : int
-        Keep every n-th sample (and always the last).
+        Keep every n-th sample (and always the last); at most :data:`MAX_SAMPLES` = 10^6 samples.
     progress : bool
         Show a progress line on stderr if it is a terminal and the run lasts more than a second.
 
@@ -270,16 +286,17 @@ def simulate(
     t_final, dt, n_steps, cdt, M = _time_grid(t_final, dt, controller_dt)
     act = Actuators.resolve(actuators, params)
     if not isinstance(integrator, str):
-        raise InputError(f"integrator must be one of 'rk4', 'rk45', 'dop853', 'adaptive', got {integrator!r}")
+        raise InputError(f"integrator must be one of 'rk4', 'rk45', 'dop853', 'adaptive', got {shown(integrator)}")
     method = Integrator(integrator)
     if not isinstance(ground, bool):
-        raise InputError(f"ground = {ground!r}: must be True or False")
+        raise InputError(f"ground = {shown(ground)}: must be True or False")
     if not isinstance(progress, bool):
-        raise InputError(f"progress = {progress!r}: must be True or False")
+        raise InputError(f"progress = {shown(progress)}: must be True or False")
     rtol, atol = _positive(rtol, "rtol"), _positive(atol, "atol")
     if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)) or record_every < 1:
-        raise InputError(f"record_every = {record_every!r}: must be an integer >= 1")
+        raise InputError(f"record_every = {shown(record_every)}: must be an integer >= 1")
     record_every = int(record_every)
+    _check_samples(n_steps, record_every, dt, t_final)
     realistic = act.kind is ActuatorModel.REALISTIC
     if u0 is not None:
         if not realistic:
