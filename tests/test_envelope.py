@@ -1,0 +1,198 @@
+"""Envelope: wrench-set support vs brute force on model.body_wrench, containment, margin, hover
+envelope (closed-form largest pitch, agreement with trim), hover after failures."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from tiltquad import model
+from tiltquad.envelope import failed_hover, hover_envelope, wrench_set
+from tiltquad.errors import InputError, TrimError
+from tiltquad.params import VehicleParams
+from tiltquad.state import SPIN_SIGNS
+from tiltquad.trim import trim
+
+P = VehicleParams.default()
+P0 = P.replace(g=0.0)  # body_wrench at rest with g = 0 is the rotor wrench alone
+CASES = [((), None), ((1,), None), ((2, 4), None), ((), {1: 0.3}), ((3,), {2: -P.alpha_max})]
+
+
+def _rotor_wrench(u):
+    F, M = model.body_wrench(np.zeros(12), u, P0)
+    return np.concatenate([F, M], axis=-1)
+
+
+def _brute_support(d, failed, stuck, rng, starts=7):
+    """max d·w over the inputs: the wrench is a sum over rotors, so each rotor's two inputs are
+    maximised separately (multi-start L-BFGS-B on body_wrench with the other rotors at rest)."""
+    total = 0.0
+    for i in range(4):
+        if i + 1 in failed:
+            continue
+        a_lo, a_hi = (-P.alpha_max, P.alpha_max)
+        if stuck and i + 1 in stuck:
+            a_lo = a_hi = stuck[i + 1]
+
+        def f(z):
+            u = np.zeros(8)
+            u[i] = SPIN_SIGNS[i] * z[0] * P.omega_max
+            u[4 + i] = z[1]
+            return -float(d @ _rotor_wrench(u))
+
+        best = 0.0
+        for a0 in np.linspace(a_lo, a_hi, starts) + rng.uniform(-0.05, 0.05, starts) * (a_hi - a_lo):
+            z0 = [0.9, min(max(a0, a_lo), a_hi)]
+            r = minimize(f, z0, method="L-BFGS-B", bounds=[(0.0, 1.0), (a_lo, a_hi)],
+                         options={"ftol": 1e-16, "gtol": 1e-13, "maxiter": 500})
+            best = max(best, -r.fun)
+        total += best
+    return total
+
+
+@pytest.mark.parametrize("failed,stuck", CASES)
+def test_support_matches_brute_force(failed, stuck):
+    ws = wrench_set(P, failed_rotors=failed, stuck_tilts=stuck)
+    rng = np.random.default_rng(11)
+    D = rng.standard_normal((40, 6)) / ws.scale
+    h = ws.support(D)
+    assert h.shape == (40,)
+    brute = np.array([_brute_support(d, failed, stuck or {}, rng) for d in D])
+    np.testing.assert_allclose(h, brute, rtol=1e-9, atol=1e-12 * np.abs(h).max())
+
+
+def test_support_is_vectorised():
+    ws = wrench_set(P, failed_rotors=(2,))
+    D = np.random.default_rng(1).standard_normal((3, 5, 6))
+    h = ws.support(D)
+    assert h.shape == (3, 5)
+    assert np.array_equal(h[1, 2], ws.support(D[1, 2]))
+
+
+@pytest.mark.parametrize("failed,stuck", CASES)
+def test_random_admissible_inputs_are_inside(failed, stuck):
+    rng = np.random.default_rng(5)
+    n = 100_000 if not failed and not stuck else 20_000
+    Om = rng.uniform(0.0, 1.0, (n, 4)) * P.omega_max * np.array(SPIN_SIGNS)
+    al = rng.uniform(-1.0, 1.0, (n, 4)) * P.alpha_max
+    for k in failed:
+        Om[:, k - 1] = 0.0
+    for k, a in (stuck or {}).items():
+        al[:, k - 1] = a
+    W = _rotor_wrench(np.concatenate([Om, al], axis=1))
+    ws = wrench_set(P, failed_rotors=failed, stuck_tilts=stuck)
+    assert ws.contains(W).all()
+    # and each lies below every supporting hyperplane
+    D = rng.standard_normal((200, 6)) / ws.scale
+    assert np.all(W @ D.T <= ws.support(D)[None, :] * (1 + 1e-12) + 1e-12)
+
+
+@pytest.mark.parametrize("failed,att", [((), (0.0, 0.0)), ((), (0.3, 0.5)), ((), (0.0, -1.37)),
+                                        ((), (1.36, 0.49)), ((1,), None)])
+def test_margin_is_the_inscribed_ball(failed, att):
+    ws = wrench_set(P, failed_rotors=failed)
+    if att is None:
+        att = failed_hover(P, failed).strict.attitude[:2]
+    w = ws.hover_wrench(*att)
+    m, d = ws.nearest_normal(w)
+    assert m > 0 and math.isclose(float(ws.margin(w)), m, rel_tol=2e-2)
+    rng = np.random.default_rng(2)
+    Q = ws._Q
+    u = rng.standard_normal((20000, Q.shape[1])) @ Q.T
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    assert ws.contains(w + 0.999 * m * u * ws.scale).all()
+    assert not ws.contains(w + 1.001 * m * d * ws.scale)
+    far = w + 2.0 * ws.scale * d
+    assert ws.margin(far) < 0
+
+
+def test_nominal_largest_hover_pitch_and_roll_closed_form():
+    env = hover_envelope(P, step_deg=1.0)
+    expected = math.atan(P.l * P.kp / (2.0 * P.b))
+    assert math.degrees(expected) == pytest.approx(79.34, abs=0.005)
+    assert abs(env.max_pitch - expected) <= 1e-9
+    assert abs(env.max_roll - expected) <= 1e-9
+    assert env.pitch_range[0] == pytest.approx(-expected, abs=1e-9)
+    assert env.feasible[90, 90] and env.margin[90, 90] > 0
+    assert env.hover_dim == 2
+    assert env.best_attitude == (0.0, 0.0)
+
+
+def test_hover_envelope_agrees_with_trim():
+    env = hover_envelope(P, step_deg=5.0)
+    for i in range(0, len(env.phi), 3):
+        for j in range(0, len(env.theta), 3):
+            phi, theta = env.phi[i], env.theta[j]
+            if abs(theta) >= math.pi / 2:
+                continue
+            try:
+                trim(P, attitude=(phi, theta, 0.0))
+                ok = True
+            except TrimError:
+                ok = False
+            assert env.feasible[i, j] == ok, (math.degrees(phi), math.degrees(theta))
+
+
+@pytest.mark.parametrize("failed,stuck", [((1,), None), ((3,), None), ((1, 2), None), ((), {2: 0.0}),
+                                          ((), {4: P.alpha_max})])
+def test_failed_hover_residual_and_limits(failed, stuck):
+    case = failed_hover(P, failed, stuck)
+    assert case.strict is not None or case.relaxed is not None
+    for op in [p for p in (case.strict, case.relaxed) if p is not None]:
+        assert op.residual <= 1e-9
+        assert np.all(np.abs(op.u[:4]) <= P.omega_max * (1 + 1e-12))
+        assert np.all(np.abs(op.u[4:]) <= P.alpha_max * (1 + 1e-12))
+        assert np.all(op.u[:4] * np.array(SPIN_SIGNS) >= 0.0)
+        for k in failed:
+            assert op.u[k - 1] == 0.0 and op.u[3 + k] == 0.0
+        for k, a in (stuck or {}).items():
+            assert op.u[3 + k] == a
+    if case.strict is not None:
+        xd = model.dynamics(case.strict.x, case.strict.u, P)
+        assert np.abs(xd).max() <= 1e-9
+        assert case.strict_margin > 0
+
+
+def test_relaxed_hover_spins_about_the_vertical_thrust():
+    case = failed_hover(P, (1,))
+    r = case.relaxed
+    assert r is not None and abs(r.spin_rate) > 1.0
+    xd = model.dynamics(r.x, r.u, P)
+    assert np.abs(xd[0:3]).max() <= 1e-9 and np.abs(xd[6:12]).max() <= 1e-9
+    F = model.thrust_force(r.u[:4], r.u[4:], P)
+    np.testing.assert_allclose(F, P.m * P.g * r.axis, atol=1e-9)
+    np.testing.assert_allclose(r.x[0:3], r.spin_rate * r.axis, rtol=1e-12)
+
+
+def test_opposite_double_failure_has_no_hover_and_says_why():
+    case = failed_hover(P, (1, 3))
+    assert case.kind == "none"
+    assert "same way" in case.message and "damping" in case.message
+
+
+@pytest.mark.parametrize("kwargs,text", [
+    (dict(failed_rotors=(5,)), "rotor number 5"),
+    (dict(failed_rotors=(0,)), "rotor number 0"),
+    (dict(stuck_tilts={1: 2.0}), "stuck tilt of rotor 1 = 2.0"),
+    (dict(stuck_tilts={1: "x"}), "stuck tilt of rotor 1 = 'x'"),
+    (dict(stuck_tilts=[1]), "stuck_tilts = [1]"),
+])
+def test_bad_input_one_line(kwargs, text):
+    with pytest.raises(InputError) as e:
+        wrench_set(P, **kwargs)
+    assert text in str(e.value) and "\n" not in str(e.value)
+
+
+def test_slices_are_on_the_boundary():
+    ws = wrench_set(P)
+    F = ws.force_slice(40, n_arc=64)
+    assert F.shape == (40, 3)
+    W = np.concatenate([F, np.zeros_like(F)], axis=1)
+    assert ws.contains(W, tol=1e-7).all()
+    assert not ws.contains(np.concatenate([1.01 * F, np.zeros_like(F)], axis=1)).any()
+    M = ws.moment_slice(20, n_arc=64)
+    assert M.shape == (20, 3)
+    assert ws.contains(np.concatenate([np.tile([0, 0, P.m * P.g], (20, 1)), M], axis=1), tol=1e-7).all()
