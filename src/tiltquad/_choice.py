@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 
-from .errors import InputError
+from .errors import InputError, shown
 
 
 class Choice(StrEnum):
@@ -19,4 +19,4 @@ class Choice(StrEnum):
             return cls(aliases[value])
         label = getattr(cls, "__label__", cls.__name__)
         choices = ", ".join([repr(m.value) for m in cls] + [repr(a) for a in aliases])
-        raise getattr(cls, "__error__", InputError)(f"unknown {label} {value!r}; choices: {choices}")
+        raise getattr(cls, "__error__", InputError)(f"unknown {label} {shown(value)}; choices: {choices}")
