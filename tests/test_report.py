@@ -8,6 +8,8 @@ only read such folders, whatever wrote them.
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import json
 import math
 import re
@@ -342,8 +344,16 @@ def test_report_is_one_self_contained_file(report):
     assert not re.search(r"@import|url\(\s*['\"]?\s*(?:https?:)?//", markup, re.IGNORECASE)
     # The browser itself refuses any network access from this page.
     csp = next(a for t, a in tags if t == "meta" and a.get("http-equiv") == "Content-Security-Policy")["content"]
-    assert "default-src 'none'" in csp and "connect-src" not in csp
-    assert sum(1 for t, _ in tags if t == "script" and not _.get("type")) == 2  # plotly.js + the page's script
+    directives = {d.split()[0]: d.split()[1:] for d in csp.split(";") if d.strip()}
+    for d in ("default-src", "connect-src", "object-src", "base-uri", "form-action", "frame-src"):
+        assert directives[d] == ["'none'"], d
+    assert directives["img-src"] == ["data:", "blob:"]
+    # Scripts only by hash: exactly the page's two inline scripts (plotly.js + the page's), so no
+    # injected script, inline event handler or javascript: URL could run.
+    inline = re.findall(r"<script>(.*?)</script>", text, flags=re.S)
+    assert len(inline) == 2 == sum(1 for t, a in tags if t == "script" and not a.get("type"))
+    hashes = sorted("'sha256-" + base64.b64encode(hashlib.sha256(js.encode()).digest()).decode() + "'" for js in inline)
+    assert sorted(directives["script-src"]) == hashes
 
 
 def test_report_has_every_section(report):
@@ -395,7 +405,7 @@ def test_untrusted_text_is_escaped(tmp_path, flights):
     shutil.copytree(flights["summary"], d)
     s = json.loads((d / "summary.json").read_text())
     s.update(scenario="<script>alert(1)</script>", message="</script><b>x", status="diverged",
-             metrics={"a<b": float("nan"), "n": None, "big": 1e300}, events=[{"time": 1, "kind": "ground"}, "junk"],
+             metrics={"a<b": float("nan"), "n": None, "big": 1e300}, events=[{"time": 1, "kind": "ground"}],
              params={"m": "heavy"}, nested={"k": [1, 2, {"z": None}]})
     (d / "summary.json").write_text(json.dumps(s))
     text = build_report([d], out=tmp_path / "out").read_text()

@@ -1,6 +1,9 @@
 """The report in a real browser: headless Chromium (Debian's ``chromium``, driven by Playwright;
 never a downloaded browser) opens ``report.html`` from disk and checks that it draws, plays and
-stays offline. Skipped, with the reason, where Chromium or Playwright is missing.
+stays offline, that its Content-Security-Policy reports no violation, that names carrying markup
+in a result folder show as text and run nothing, and that the policy blocks a script or an inline
+event handler that reached the page anyway. Skipped, with the reason, where Chromium or
+Playwright is missing.
 
 The screenshot of the 3D viewer is saved as ``out/report_screenshot.png`` for a person to look at.
 """
@@ -25,6 +28,7 @@ pytest.importorskip("PIL", reason="Pillow is needed to inspect screenshots")
 from PIL import Image  # noqa: E402
 
 from test_report import make_flight  # noqa: E402
+from test_report_security import IMG, SCRIPT, make_evil_flight, make_montecarlo  # noqa: E402
 from tiltquad.report import build_report  # noqa: E402
 
 
@@ -59,35 +63,68 @@ def page_report(tmp_path_factory):
     return build_report(dirs, out=base / "out")
 
 
+#: Records the page's Content-Security-Policy violations (run before any of the page's scripts).
+CSP_PROBE = """window.__tqCsp = [];
+document.addEventListener('securitypolicyviolation',
+    e => window.__tqCsp.push(e.effectiveDirective + ' ' + (e.blockedURI || '') + ' ' + (e.sample || '')));"""
+
+
 @pytest.fixture(scope="module")
-def browser_page(page_report):
-    """A loaded page plus what it logged and what it tried to fetch."""
+def chromium():
     pw = sync_api.sync_playwright().start()
     browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
-    context = browser.new_context(viewport={"width": 1280, "height": 900}, service_workers="block")
-    page = context.new_page()
-    errors: list[str] = []
-    outside: list[str] = []
-    page.on("console", lambda m: errors.append(f"console.{m.type}: {m.text}") if m.type == "error" else None)
-    page.on("pageerror", lambda e: errors.append(f"uncaught: {e}"))
-
-    def route(r):
-        if r.request.url.startswith(LOCAL):
-            r.continue_()
-        else:
-            outside.append(r.request.url)
-            r.abort()
-
-    context.route("**/*", route)
-    page.on("request", lambda req: None if req.url.startswith(LOCAL) else outside.append(req.url))
-    t0 = time.monotonic()
-    page.goto(page_report.as_uri())
-    page.wait_for_selector("body[data-ready=true]", timeout=90_000)
-    load_s = time.monotonic() - t0
-    yield page, errors, outside, load_s
-    context.close()
+    yield browser
     browser.close()
     pw.stop()
+
+
+class Opened:
+    """A page opened from disk, with what it logged, tried to fetch and the dialogs it raised."""
+
+    def __init__(self, browser, path: Path, *, wait_ready: bool = True):
+        self.context = browser.new_context(viewport={"width": 1280, "height": 900}, service_workers="block")
+        self.page = page = self.context.new_page()
+        self.errors: list[str] = []
+        self.outside: list[str] = []
+        self.dialogs: list[str] = []
+        page.on("console", lambda m: self.errors.append(f"console.{m.type}: {m.text}") if m.type == "error" else None)
+        page.on("pageerror", lambda e: self.errors.append(f"uncaught: {e}"))
+        page.on("dialog", lambda d: (self.dialogs.append(d.message), d.dismiss()))
+        page.add_init_script(CSP_PROBE)
+
+        def route(r):
+            if r.request.url.startswith(LOCAL):
+                r.continue_()
+            else:
+                self.outside.append(r.request.url)
+                r.abort()
+
+        self.context.route("**/*", route)
+        page.on("request", lambda req: None if req.url.startswith(LOCAL) else self.outside.append(req.url))
+        t0 = time.monotonic()
+        page.goto(path.as_uri())
+        if wait_ready:
+            page.wait_for_selector("body[data-ready=true]", timeout=90_000)
+        self.load_s = time.monotonic() - t0
+
+    def csp_violations(self) -> list[str]:
+        return self.page.evaluate("window.__tqCsp")
+
+    def close(self):
+        self.context.close()
+
+
+@pytest.fixture(scope="module")
+def opened(chromium, page_report):
+    o = Opened(chromium, page_report)
+    yield o
+    o.close()
+
+
+@pytest.fixture(scope="module")
+def browser_page(opened):
+    """A loaded page plus what it logged and what it tried to fetch."""
+    return opened.page, opened.errors, opened.outside, opened.load_s
 
 
 def _png(data: bytes) -> np.ndarray:
@@ -122,9 +159,10 @@ def _body_centre(page, viewer_id: str) -> np.ndarray:
     return np.array(xyz)
 
 
-def test_page_loads_without_errors_and_stays_offline(browser_page):
+def test_page_loads_without_errors_and_stays_offline(browser_page, opened):
     page, errors, outside, load_s = browser_page
     assert errors == []
+    assert opened.csp_violations() == [] and opened.dialogs == []
     assert outside == [], f"the page tried to reach the network: {outside[:5]}"
     assert page.locator(".tq-plot[data-drawn=true]").count() == page.locator(".tq-plot").count() > 5
     assert page.locator(".tq-viewer[data-drawn=true]").count() == 2
@@ -193,3 +231,52 @@ def test_3d_scene_draws_plays_and_follows_the_slider(browser_page):
     viewer.locator(".tq-play").click()
     assert t_fast / 0.7 > 2.0 * (t_play / 1.5), (t_fast, t_play)
     assert errors == []
+
+
+def test_markup_in_result_files_shows_as_text_and_runs_nothing(chromium, tmp_path):
+    # State and input names, summary texts and Monte Carlo names carrying </script><script>,
+    # <img onerror> and javascript: links (see test_report_security.make_evil_flight).
+    dirs = [make_evil_flight(make_flight(tmp_path / "src", files="all", t_final=1.0), tmp_path / "evil"),
+            make_montecarlo(tmp_path / "mc", text=IMG)]
+    path = build_report(dirs, out=tmp_path / "out")
+    o = Opened(chromium, path)
+    try:
+        page = o.page
+        page.evaluate("() => window.tiltquadReport.renderAll()")
+        page.wait_for_timeout(300)
+        assert o.dialogs == [] and o.errors == [] and o.outside == []
+        assert o.csp_violations() == []  # escaping stopped it before the policy had to
+        assert page.evaluate("document.querySelectorAll('img, a[href^=javascript], [onerror]').length") == 0
+        assert page.evaluate("document.scripts.length") == path.read_text().count("<script")
+        body = page.evaluate("document.body.innerText")
+        assert IMG in body and SCRIPT in body  # shown as the text it is
+        # plotly shows the names as text too (the gain matrix's axis labels are SVG text).
+        svg_text = page.evaluate("Array.from(document.querySelectorAll('.xtick text, .ytick text'))"
+                                 ".map(t => t.textContent)")
+        assert IMG in svg_text and SCRIPT in svg_text
+        assert page.locator(".tq-viewer[data-drawn=true]").count() == 1
+    finally:
+        o.close()
+
+
+def test_the_policy_blocks_a_script_or_handler_that_slipped_through(chromium, page_report, tmp_path):
+    # As if an escaping slip let markup through: the policy must still stop it.
+    text = page_report.read_text("utf-8")
+    slip = ('<img src="data:," onerror="alert(1)"><script>alert(2)</script>'
+            '<a id="js" href="javascript:alert(3)">x</a><div onclick="alert(4)" id="clk">y</div>')
+    bad = tmp_path / "slipped.html"
+    bad.write_text(text.replace("<main>", "<main>" + slip, 1), "utf-8")
+    o = Opened(chromium, bad)
+    try:
+        o.page.click("#js")
+        o.page.click("#clk")
+        o.page.wait_for_timeout(300)
+        assert o.dialogs == []
+        blocked = o.csp_violations()
+        # onerror and onclick (script-src-attr), the <script> and the javascript: URL (script-src-elem)
+        assert sorted(v.split()[0] for v in blocked) == ["script-src-attr"] * 2 + ["script-src-elem"] * 2, blocked
+        assert o.outside == []
+        # ...while the page's own scripts, allowed by their hashes, still drew everything.
+        assert o.page.locator(".tq-plot[data-drawn=true]").count() == o.page.locator(".tq-plot").count() > 5
+    finally:
+        o.close()

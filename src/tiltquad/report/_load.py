@@ -9,16 +9,35 @@ brackets stripped (``"xE [m]"`` -> ``xE``), never by position.
 A Monte Carlo folder (written by :func:`tiltquad.montecarlo.montecarlo`) is recognised by its
 ``manifest.json`` whose ``"format"`` starts with ``tiltquad.MonteCarlo/``; :func:`load_montecarlo`
 reads its ``summary.json`` and, when present and pyarrow is importable, ``results.parquet``
-(the per-sample table). :func:`load_folder` reads either kind.
+(the per-sample table). :func:`load_folder` reads either kind (by the folder's marker
+``tiltquad-run.json`` when it has one; folders of older runs without it are read too).
+
+A result folder is untrusted input (it may come from someone else). The readers therefore:
+
+* read only regular files: a file of the folder that is a symbolic link (``summary.json ->
+  ~/secret.json``), a FIFO, a device or a folder is refused with one line, never followed; the
+  folder given may itself be a symbolic link (the user named it);
+* refuse files larger than :data:`MAX_JSON_BYTES` (JSON) or :data:`MAX_TABLE_BYTES` (CSV and
+  Parquet), CSV files of more than :data:`MAX_COLUMNS` columns and Parquet tables of more than
+  :data:`MAX_RESULT_CELLS` cells;
+* require UTF-8 text and check every JSON file's structure strictly (types, shapes, finite numbers;
+  see :mod:`tiltquad.report._schema`).
+
+Every refusal is an :class:`~tiltquad.errors.InputError` whose one line names the file (and the
+key or line).
 """
 
 from __future__ import annotations
 
+import array
 import csv
+import errno
 import io
 import json
 import math
+import os
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -26,11 +45,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..errors import InputError
+from .._rundir import MARKER, run_kind
+from ..errors import InputError, shown
 from ..state import INPUT_NAMES, STATE_NAMES
+from . import _schema
 
 __all__ = ["Table", "Run", "MonteCarloRun", "load_run", "load_montecarlo", "load_folder", "is_montecarlo_dir",
-           "read_csv", "split_header"]
+           "read_csv", "split_header", "read_regular_file", "MAX_JSON_BYTES", "MAX_TABLE_BYTES", "MAX_COLUMNS",
+           "MAX_RESULT_CELLS"]
 
 TRAJECTORY = "trajectory.csv"
 SUMMARY = "summary.json"
@@ -41,6 +63,17 @@ LINEAR_VS_NONLINEAR = "linear_vs_nonlinear.csv"
 MC_MANIFEST = "manifest.json"
 MC_RESULTS = "results.parquet"
 MC_FORMAT_PREFIX = "tiltquad.MonteCarlo/"
+#: Every file name the readers open in a result folder.
+KNOWN_FILES = (TRAJECTORY, SUMMARY, LINEAR, ANALYSIS, LQR, LINEAR_VS_NONLINEAR, MC_MANIFEST, MC_RESULTS, MARKER)
+
+#: Largest JSON file read (16 MiB).
+MAX_JSON_BYTES = 16 * 2**20
+#: Largest CSV or Parquet file read (256 MiB).
+MAX_TABLE_BYTES = 256 * 2**20
+#: Most columns in a CSV file.
+MAX_COLUMNS = 4096
+#: Most cells (rows x columns) in ``results.parquet``.
+MAX_RESULT_CELLS = 50_000_000
 
 _HEADER = re.compile(r"^\s*(?P<name>.*?)\s*(?:\[(?P<unit>[^\]]*)\])?\s*$")
 
@@ -90,53 +123,136 @@ class Table:
         return np.column_stack(cols) if cols else None
 
 
+def read_regular_file(path: str | Path, max_bytes: int) -> bytes:
+    """The bytes of ``path``, which must be a regular file (not a symbolic link) of at most
+    ``max_bytes`` bytes.
+
+    The file is opened without following a symbolic link and without blocking (a FIFO is refused,
+    not waited on), and its type and size are checked on the open file, so a file swapped for a
+    link between a check and the read is refused too.
+
+    Raises
+    ------
+    InputError
+        One line naming the file: a symbolic link, not a regular file, too large, unreadable.
+    """
+    path = Path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP or path.is_symlink():
+            raise InputError(f"{path}: is a symbolic link; only regular files of a result folder are read") from None
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    with os.fdopen(fd, "rb") as fh:
+        st = os.fstat(fh.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError(f"{path}: not a regular file; only regular files of a result folder are read")
+        if st.st_size > max_bytes:
+            raise InputError(f"{path}: {st.st_size} bytes, more than the {_size(max_bytes)} a result file may have")
+        try:
+            data = fh.read(max_bytes + 1)
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(data) > max_bytes:
+        raise InputError(f"{path}: more than the {_size(max_bytes)} a result file may have")
+    return data
+
+
+def _size(n: int) -> str:
+    return f"{n // 2**20} MiB" if n >= 2**20 else f"{n} bytes"
+
+
+def _read_text(path: Path, max_bytes: int) -> str:
+    data = read_regular_file(path, max_bytes)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text (byte {exc.start} is {data[exc.start]:#04x})") from None
+
+
+def _check_entries(folder: Path) -> None:
+    """Refuse a result folder whose known files (:data:`KNOWN_FILES`) include a symbolic link or
+    something that is not a regular file (checked before anything is read or detected)."""
+    for name in KNOWN_FILES:
+        p = folder / name
+        try:
+            st = os.lstat(p)
+        except FileNotFoundError:
+            continue
+        except OSError as exc:
+            raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+        if stat.S_ISLNK(st.st_mode):
+            raise InputError(f"{p}: is a symbolic link; only regular files of a result folder are read")
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError(f"{p}: not a regular file; only regular files of a result folder are read")
+
+
+def _present(p: Path) -> bool:
+    """Whether ``p`` exists (a link or any other kind of file counts: reading it then refuses it)."""
+    return os.path.lexists(p)
+
+
 def read_csv(path: str | Path) -> Table:
     """Read a numeric CSV with a header row, columns keyed by name (units stripped).
 
     Raises
     ------
     InputError
-        If the file cannot be read, has no header, repeats a column name, or a cell is not a
-        number; the message names the file (and the line).
+        If the file is not a regular file of at most :data:`MAX_TABLE_BYTES`, is not UTF-8, has
+        no header or more than :data:`MAX_COLUMNS` columns, repeats a column name, or a cell is
+        not a number; the message names the file (and the line).
     """
     path = Path(path)
+    rows = csv.reader(io.StringIO(_read_text(path, MAX_TABLE_BYTES)))
     try:
-        text = path.read_text("utf-8")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    rows = csv.reader(io.StringIO(text))
-    try:
-        header = next(rows)
-    except StopIteration:
-        raise InputError(f"{path}: empty file, expected a header row") from None
-    names, units = zip(*(split_header(c) for c in header)) if header else ((), ())
-    if len(set(names)) != len(names):
-        dup = next(n for n in names if names.count(n) > 1)
-        raise InputError(f"{path}: column {dup!r} appears twice")
-    data = []
-    for lineno, row in enumerate(rows, start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) != len(names):
-            raise InputError(f"{path}, line {lineno}: {len(row)} cells, header has {len(names)}")
         try:
-            data.append([float(c) for c in row])
-        except ValueError:
-            raise InputError(f"{path}, line {lineno}: a cell is not a number") from None
-    arr = np.array(data, dtype=np.float64).reshape(len(data), len(names))
+            header = next(rows)
+        except StopIteration:
+            raise InputError(f"{path}: empty file, expected a header row") from None
+        if len(header) > MAX_COLUMNS:
+            raise InputError(f"{path}: {len(header)} columns, more than {MAX_COLUMNS}")
+        names, units = zip(*(split_header(c) for c in header)) if header else ((), ())
+        seen: set[str] = set()
+        for n in names:
+            if n in seen:
+                raise InputError(f"{path}: column {shown(n)} appears twice")
+            seen.add(n)
+        data = array.array("d")
+        n_rows = 0
+        for row in rows:
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != len(names):
+                raise InputError(f"{path}, line {rows.line_num}: {len(row)} cells, header has {len(names)}")
+            try:
+                data.extend([float(c) for c in row])
+            except ValueError:
+                raise InputError(f"{path}, line {rows.line_num}: a cell is not a number") from None
+            n_rows += 1
+    except csv.Error as exc:
+        raise InputError(f"{path}, line {rows.line_num}: not a valid CSV row ({exc})") from None
+    arr = np.frombuffer(data, dtype=np.float64).reshape(n_rows, len(names))
     cols = {n: arr[:, k].copy() for k, n in enumerate(names)}
     for a in cols.values():
         a.setflags(write=False)
     return Table(columns=MappingProxyType(cols), units=MappingProxyType(dict(zip(names, units))), path=path)
 
 
-def _read_json(path: Path) -> Any:
+def _read_json(path: Path, check=None) -> dict:
+    """A JSON object from ``path`` (regular file, at most :data:`MAX_JSON_BYTES`, UTF-8), checked
+    by ``check(path, data)`` (one of the :mod:`._schema` functions) when given."""
+    text = _read_text(path, MAX_JSON_BYTES)
     try:
-        return json.loads(path.read_text("utf-8"))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    except (ValueError, RecursionError) as exc:  # e.g. an integer of 5000 digits, [[[[...]]]]
+        raise InputError(f"{path}: not valid JSON ({type(exc).__name__}: {shown(str(exc))})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    _schema.check_depth(path, data)
+    return check(path, data) if check is not None else data
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -199,8 +315,8 @@ class Run:
         ev = self.summary.get("events")
         if not isinstance(ev, list):
             return []
-        return [{"time": finite_or_none(e.get("time")), "kind": str(e.get("kind", "")),
-                 "message": str(e.get("message", ""))} for e in ev if isinstance(e, Mapping)]
+        return [{"time": finite_or_none(e.get("time")), "kind": str(e.get("kind") or ""),
+                 "message": str(e.get("message") or "")} for e in ev if isinstance(e, Mapping)]
 
 
 def load_run(path: str | Path) -> Run:
@@ -215,7 +331,8 @@ def load_run(path: str | Path) -> Run:
     path = Path(path)
     if not path.is_dir():
         raise InputError(f"{path}: not a folder (expected the output folder of `tiltquad simulate`)")
-    if not (path / TRAJECTORY).is_file():
+    _check_entries(path)
+    if not _present(path / TRAJECTORY):
         raise InputError(f"{path}: no {TRAJECTORY} (expected the output folder of `tiltquad simulate`)")
     traj = read_csv(path / TRAJECTORY)
     if "t" not in traj:
@@ -226,21 +343,17 @@ def load_run(path: str | Path) -> Run:
     if not (np.all(np.isfinite(t)) and np.all(np.diff(t) >= 0)):
         raise InputError(f"{path / TRAJECTORY}: time column is not finite and non-decreasing")
 
-    def opt_json(name):
+    def opt_json(name, check):
         p = path / name
-        if not p.is_file():
-            return None
-        d = _read_json(p)
-        if not isinstance(d, dict):
-            raise InputError(f"{p}: expected a JSON object")
-        return MappingProxyType(d)
+        return MappingProxyType(_read_json(p, check)) if _present(p) else None
 
-    summary = opt_json(SUMMARY) or MappingProxyType({})
-    lvn = read_csv(path / LINEAR_VS_NONLINEAR) if (path / LINEAR_VS_NONLINEAR).is_file() else None
+    summary = opt_json(SUMMARY, _schema.check_summary) or MappingProxyType({})
+    lvn = read_csv(path / LINEAR_VS_NONLINEAR) if _present(path / LINEAR_VS_NONLINEAR) else None
     if lvn is not None and "t" not in lvn:
         raise InputError(f"{path / LINEAR_VS_NONLINEAR}: no time column 't [s]'")
-    return Run(path=path, trajectory=traj, summary=summary, linear=opt_json(LINEAR),
-               analysis=opt_json(ANALYSIS), lqr=opt_json(LQR), linear_vs_nonlinear=lvn)
+    return Run(path=path, trajectory=traj, summary=summary, linear=opt_json(LINEAR, _schema.check_linear),
+               analysis=opt_json(ANALYSIS, _schema.check_analysis), lqr=opt_json(LQR, _schema.check_lqr),
+               linear_vs_nonlinear=lvn)
 
 
 def finite_or_none(v) -> float | None:
@@ -254,13 +367,12 @@ def finite_or_none(v) -> float | None:
 # ------------------------------------------------------------------------------ Monte Carlo folders
 def is_montecarlo_dir(path: str | Path) -> bool:
     """Whether ``path`` is a folder holding a Monte Carlo ``manifest.json`` (its ``"format"`` is
-    ``tiltquad.MonteCarlo/...``). Never raises: an unreadable manifest is ``False``."""
+    ``tiltquad.MonteCarlo/...``). Never raises: an unreadable manifest (a symbolic link among
+    them) is ``False``."""
     p = Path(path) / MC_MANIFEST
-    if not p.is_file():
-        return False
     try:
-        fmt = json.loads(p.read_text("utf-8")).get("format")
-    except (OSError, ValueError, AttributeError):
+        fmt = _read_json(p).get("format")
+    except InputError:
         return False
     return isinstance(fmt, str) and fmt.startswith(MC_FORMAT_PREFIX)
 
@@ -318,35 +430,70 @@ def load_montecarlo(path: str | Path) -> MonteCarloRun:
     path = Path(path)
     if not path.is_dir():
         raise InputError(f"{path}: not a folder (expected the output folder of `tiltquad montecarlo`)")
-    if not is_montecarlo_dir(path):
+    _check_entries(path)
+    if not _present(path / MC_MANIFEST):
         raise InputError(f"{path}: no Monte Carlo {MC_MANIFEST} (format {MC_FORMAT_PREFIX}...)")
-    manifest = _read_json(path / MC_MANIFEST)
-    if not (path / SUMMARY).is_file():
+    manifest = _read_json(path / MC_MANIFEST, _schema.check_mc_manifest)
+    if not manifest["format"].startswith(MC_FORMAT_PREFIX):
+        raise InputError(f"{path / MC_MANIFEST}: format: expected {MC_FORMAT_PREFIX}..., "
+                         f"got {shown(manifest['format'])}")
+    if not _present(path / SUMMARY):
         raise InputError(f"{path}: no {SUMMARY}; the Monte Carlo run has not finished (resume it)")
-    summary = _read_json(path / SUMMARY)
-    if not isinstance(summary, dict):
-        raise InputError(f"{path / SUMMARY}: expected a JSON object")
+    summary = _read_json(path / SUMMARY, _schema.check_mc_summary)
     results, note = None, None
     rp = path / MC_RESULTS
-    if not rp.is_file():
+    if not _present(rp):
         note = f"no {MC_RESULTS}"
     else:
         try:
+            import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:
             note = f"{MC_RESULTS} not read: pyarrow is not installed"
         else:
-            try:
-                table = pq.read_table(rp)
-            except Exception as exc:  # noqa: BLE001 - any reader failure is a malformed file
-                raise InputError(f"{rp}: cannot read ({exc})") from None
-            results = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
-    plots = tuple(sorted((path / "plots").glob("*.png"))) if (path / "plots").is_dir() else ()
+            results = _read_results(rp, pa, pq)
+    plots = (tuple(sorted(p for p in (path / "plots").glob("*.png") if p.is_file() and not p.is_symlink()))
+             if (path / "plots").is_dir() and not (path / "plots").is_symlink() else ())
     return MonteCarloRun(path=path, manifest=MappingProxyType(manifest), summary=MappingProxyType(summary),
                          results=None if results is None else MappingProxyType(results), results_note=note,
                          plots=plots)
 
 
+#: Columns of results.parquet the report computes with; each must be numeric (or boolean).
+_RESULT_NUMERIC = ("sample", "final_position_error_m", "success", "param_m", "wind_x", "wind_y")
+
+
+def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
+    """``results.parquet``'s columns (regular file, bounded size and cell count)."""
+    data = read_regular_file(rp, MAX_TABLE_BYTES)
+    try:
+        meta = pq.ParquetFile(pa.BufferReader(data)).metadata
+        cells = meta.num_rows * meta.num_columns
+        if cells > MAX_RESULT_CELLS:
+            raise InputError(f"{rp}: {meta.num_rows} rows x {meta.num_columns} columns, more than "
+                             f"{MAX_RESULT_CELLS} cells")
+        table = pq.read_table(pa.BufferReader(data))
+        results = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any reader failure is a malformed file
+        raise InputError(f"{rp}: cannot read ({type(exc).__name__}: {shown(str(exc))})") from None
+    for c in _RESULT_NUMERIC:
+        if c in results and (results[c].ndim != 1 or results[c].dtype.kind not in "biuf"):
+            raise InputError(f"{rp}: column {c!r}: expected numbers, got {results[c].dtype}")
+    return results
+
+
 def load_folder(path: str | Path) -> Run | MonteCarloRun:
-    """:func:`load_montecarlo` for a Monte Carlo folder, else :func:`load_run`."""
-    return load_montecarlo(path) if is_montecarlo_dir(path) else load_run(path)
+    """:func:`load_montecarlo` for a Monte Carlo folder, else :func:`load_run`.
+
+    The kind is the one the folder's marker ``tiltquad-run.json`` names; a folder without a marker
+    (an older run) is a Monte Carlo folder when it has a Monte Carlo ``manifest.json``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        _check_entries(path)
+    kind = run_kind(path)
+    if kind is None:
+        kind = "montecarlo" if is_montecarlo_dir(path) else "simulate"
+    return load_montecarlo(path) if kind == "montecarlo" else load_run(path)

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import plotly.graph_objects as go
+from markupsafe import escape
 from plotly.subplots import make_subplots
 
 from ..params import VehicleParams
@@ -37,6 +38,12 @@ def decimate(n: int, max_points: int = MAX_POINTS) -> np.ndarray:
     return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
 
 
+def _title(name: str, units=None) -> str:
+    """A subplot title ``label [unit]``; the unit comes from a CSV header, so it is escaped (plotly
+    reads a few HTML tags in its text)."""
+    return f"{labels.html(name)} [{escape(labels.unit(name, units) or labels.unit(name))}]" if name else ""
+
+
 def _f32(a) -> np.ndarray:
     # Display precision is plenty at float32 and halves the embedded data.
     return np.asarray(a, dtype=np.float32)
@@ -61,8 +68,7 @@ def states_figure(run: Run) -> go.Figure | None:
     t = _f32(tr["t"][idx])
     fig = make_subplots(rows=len(present), cols=3, shared_xaxes=True, vertical_spacing=0.06,
                         horizontal_spacing=0.07,
-                        subplot_titles=[f"{labels.html(n)} [{labels.unit(n, tr.units)}]" if n else ""
-                                        for _, ns in present for n in (list(ns) + ["", "", ""])[:3]])
+                        subplot_titles=[_title(n, tr.units) for _, ns in present for n in (list(ns) + ["", "", ""])[:3]])
     shown = set()
     for row, (_, names) in enumerate(present, start=1):
         for col, n in enumerate(names, start=1):
@@ -93,8 +99,7 @@ def inputs_figure(run: Run, params: VehicleParams | None = None) -> go.Figure | 
     idx = decimate(tr.n_rows)
     t = _f32(tr["t"][idx])
     fig = make_subplots(rows=len(groups), cols=4, shared_xaxes=True, vertical_spacing=0.12, horizontal_spacing=0.06,
-                        subplot_titles=[f"{labels.html(n)} [{labels.unit(n, tr.units)}]"
-                                        for _, ns in groups for n in (list(ns) + [""] * 4)[:4]])
+                        subplot_titles=[_title(n, tr.units) for _, ns in groups for n in (list(ns) + [""] * 4)[:4]])
     shown = set()
     for row, (g, names) in enumerate(groups, start=1):
         for col, n in enumerate(names, start=1):
@@ -130,7 +135,7 @@ def linear_vs_nonlinear_figure(table: Table) -> go.Figure | None:
     nrow = math.ceil(len(names) / ncol)
     fig = make_subplots(rows=nrow, cols=ncol, shared_xaxes=True, vertical_spacing=0.08 if nrow > 1 else 0.1,
                         horizontal_spacing=0.07,
-                        subplot_titles=[f"{labels.html(n)} [{labels.unit(n, table.units) or labels.unit(n)}]" for n in names])
+                        subplot_titles=[_title(n, table.units) for n in names])
     for k, n in enumerate(names):
         row, col = divmod(k, ncol)
         for key, kind, dash, color in ((f"{n}_nonlinear", "nonlinear", None, COLORS[0]), (f"{n}_linear", "linear", "dash", "#ff7f0e")):

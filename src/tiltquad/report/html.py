@@ -5,13 +5,22 @@ the optional ``linear.json``, ``analysis.json``, ``lqr.json``, ``linear_vs_nonli
 Monte Carlo folder ``manifest.json``, ``summary.json`` and ``results.parquet``); it never flies
 anything and computes no statistics (a Monte Carlo section shows ``summary.json``'s). Every script and style is embedded (plotly's bundle in one ``<script>``),
 so the page opens offline and makes no network request. Equations are MathML.
+
+Result folders are untrusted: every string read from them is HTML-escaped (names get markup only
+when tiltquad generates them, see :mod:`.labels`), JSON embedded in ``<script>`` has every ``<``,
+``>`` and ``&`` written as a ``\\u`` escape, and the page carries a Content-Security-Policy
+(:func:`content_security_policy`) under which only the page's own two scripts run (by their
+SHA-256), inline event handlers and ``javascript:`` URLs do not, and nothing is fetched from
+anywhere.
 """
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import datetime as _dt
 import functools
+import hashlib
 import json
 import math
 import os
@@ -29,7 +38,7 @@ from markupsafe import Markup
 
 from .._format import complex_str
 from .._io import atomic_write_text
-from ..errors import InputError, ParamsError
+from ..errors import InputError, TiltquadError
 from ..params import PARAM_UNITS, VehicleParams
 from ..state import INPUT_UNITS, SEED_STATE_NAMES, STATE_NAMES, STATE_UNITS
 from . import figures, labels
@@ -39,7 +48,7 @@ from .mathml import inline_markdown, to_mathml
 from .vehicle import derived_quantities, parameter_rows
 from .viewer import MAX_FRAMES, viewer_figure
 
-__all__ = ["build_report", "render_report", "REPORT_NAME"]
+__all__ = ["build_report", "render_report", "content_security_policy", "REPORT_NAME"]
 
 REPORT_NAME = "report.html"
 _UNITS = dict(zip(STATE_NAMES, STATE_UNITS)) | dict(zip(("Omega1", "Omega2", "Omega3", "Omega4",
@@ -116,7 +125,28 @@ def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams 
     page["plotly_js"] = Markup(_plotly_js())
     page["css"] = Markup(_asset("report.css"))
     page["report_js"] = Markup(_asset("report.js"))
+    page["csp"] = content_security_policy([page["plotly_js"], page["report_js"]])
     return _environment().get_template("report.html.j2").render(**page)
+
+
+def content_security_policy(scripts: Sequence[str]) -> str:
+    """The page's Content-Security-Policy: nothing but the given inline ``scripts`` (allowed by
+    their SHA-256) runs, and nothing is loaded from anywhere.
+
+    ``default-src 'none'`` (so ``connect-src``, ``frame-src``, ``font-src``, ``object-src`` ... are
+    ``'none'`` too, spelled out for the ones that matter), no ``'unsafe-inline'`` or
+    ``'unsafe-eval'`` for scripts, hence no inline event handler (``onerror=...``) and no
+    ``javascript:`` URL runs. Styles are ``'unsafe-inline'``: plotly.js sets ``style`` attributes,
+    and a style can load nothing here (images only from ``data:`` and ``blob:``, which plotly's
+    "download plot" button uses). ``base-uri`` and ``form-action`` are not covered by
+    ``default-src`` and are ``'none'``."""
+    hashes = " ".join(f"'sha256-{base64.b64encode(hashlib.sha256(s.encode('utf-8')).digest()).decode('ascii')}'"
+                      for s in scripts)
+    return ("default-src 'none'; "
+            f"script-src {hashes}; "
+            "style-src 'unsafe-inline'; img-src data: blob:; "
+            "connect-src 'none'; font-src 'none'; object-src 'none'; frame-src 'none'; worker-src 'none'; "
+            "base-uri 'none'; form-action 'none'")
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -139,26 +169,36 @@ class _Context:
 
 
 def _json_script(obj: Any) -> Markup:
-    """JSON safe inside ``<script type="application/json">`` (no ``</`` or ``<!--``)."""
+    """JSON safe inside ``<script type="application/json">``: ``<``, ``>`` and ``&`` (which occur
+    only inside JSON strings) are written ``\\u003c``, ``\\u003e``, ``\\u0026``, so no ``</script>``
+    or ``<!--`` can occur, whatever the strings hold; ``JSON.parse`` reads the same strings."""
     text = to_json_plotly(obj) if not isinstance(obj, str) else obj
-    return Markup(text.replace("</", "<\\/").replace("<!--", "<\\!--"))
+    return Markup(text.replace("&", "\\u0026").replace("<", "\\u003c").replace(">", "\\u003e"))
 
 
 @functools.lru_cache(maxsize=1)
 def _plotly_js() -> str:
     from plotly.offline import get_plotlyjs
 
-    js = get_plotlyjs()
+    js = _html_newlines(get_plotlyjs())
     if re.search(r"</script", js, re.IGNORECASE):  # would end the inline script early
         js = re.sub(r"</(script)", r"<\\/\1", js, flags=re.IGNORECASE)
     return js
+
+
+def _html_newlines(text: str) -> str:
+    """Line ends as an HTML parser hands them to the script (CR LF and CR become LF), so the
+    script's CSP hash matches what the browser hashes."""
+    if "\0" in text:
+        raise RuntimeError("an embedded script must not contain NUL characters")
+    return text.replace("\r\n", "\n").replace("\r", "\n")
 
 
 @functools.lru_cache(maxsize=None)
 def _asset(name: str) -> str:
     from importlib import resources
 
-    text = resources.files("tiltquad.report").joinpath("templates", name).read_text("utf-8")
+    text = _html_newlines(resources.files("tiltquad.report").joinpath("templates", name).read_text("utf-8"))
     if re.search(r"</(script|style)", text, re.IGNORECASE):
         raise RuntimeError(f"report asset {name} must not contain a closing script or style tag")
     return text
@@ -171,7 +211,7 @@ def _environment() -> jinja2.Environment:
                                                                  default=True),
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
     env.filters["num"] = _num
-    env.filters["label"] = lambda n: Markup(labels.html(str(n)))
+    env.filters["label"] = lambda n: Markup(labels.html(str(n)))  # escaped there unless a tiltquad name
     env.filters["slug"] = _slug
     env.filters["cplx"] = lambda z: complex_str(_as_complex(z))
     return env
@@ -240,7 +280,7 @@ def _params_from_summary(d: Mapping) -> VehicleParams | None:
     names = [f.name for f in dataclasses.fields(VehicleParams)]
     try:
         return VehicleParams.from_dict({k: d[k] for k in names if k in d}, source="summary.json params")
-    except ParamsError:
+    except (TiltquadError, TypeError, ValueError, OverflowError):
         return None
 
 
@@ -305,7 +345,7 @@ def _matrix(M, rows: Sequence[str], cols: Sequence[str]) -> dict:
     M = np.asarray(M, dtype=np.float64)
     vmax = float(np.max(np.abs(M))) if M.size else 0.0
     cells = [[{"text": _num(float(v), 4), "zero": v == 0.0,
-               "w": 0.0 if vmax == 0 else round(math.log10(1 + 9 * abs(v) / vmax), 3), "neg": v < 0}
+               "w": 0.0 if vmax == 0 else round(math.log10(1 + abs(v) / vmax * 9), 3), "neg": v < 0}
               for v in row] for row in M]
     return {"rows": list(rows), "cols": list(cols), "cells": cells}
 
@@ -336,11 +376,14 @@ def _linear_section(lin: Mapping | None, an: Mapping | None, origin: str, ctx: _
         eig = [[z.real, z.imag] for z in np.linalg.eigvals(A)]
     ctrb = []
     for g, c in ((an or {}).get("controllability") or {}).items():
-        ctrb.append({"group": g, "inputs": c.get("inputs", []), "rank": c.get("rank"), "n": c.get("n"),
+        ctrb.append({"group": g, "inputs": c.get("inputs") or [], "rank": c.get("rank"), "n": c.get("n"),
                      "controllable": c.get("controllable"), "cond": c.get("condition_number"),
-                     "modes": [complex_str(_as_complex(z)) for z in c.get("uncontrollable_modes", [])],
-                     "states": c.get("uncontrollable_states", {})})
+                     "modes": [complex_str(_as_complex(z)) for z in c.get("uncontrollable_modes") or []],
+                     "states": c.get("uncontrollable_states") or {}})
     obs = (an or {}).get("observability")
+    if obs:
+        obs = {"outputs": obs.get("outputs") or [], "rank": obs.get("rank"), "n": obs.get("n"),
+               "observable": obs.get("observable")}
     meta = lin.get("metadata") or {}
     return {
         "origin": origin, "missing": False, "layout": lin.get("states", ""), "order_note": order_note,

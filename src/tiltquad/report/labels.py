@@ -1,13 +1,22 @@
-"""Display names of states and inputs (HTML for the page and plotly, mathtext for matplotlib)."""
+"""Display names of states and inputs (HTML for the page and plotly, mathtext for matplotlib).
+
+Names come from result files, which are untrusted: only names tiltquad itself generates (those of
+:mod:`tiltquad.state`, with the suffixes ``_cmd``, ``_ref`` and the prefix ``int_`` of an integral
+state) are given markup; every other name is escaped and shown as it is.
+"""
 
 from __future__ import annotations
 
+from markupsafe import escape
+
 from ..state import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 
-__all__ = ["html", "tex", "unit", "STATE_GROUPS", "INPUT_GROUPS"]
+__all__ = ["html", "tex", "tex_text", "unit", "STATE_GROUPS", "INPUT_GROUPS"]
 
 _GREEK = {"phi": "φ", "theta": "θ", "psi": "ψ", "Omega": "Ω", "alpha": "α", "omega": "ω", "gamma": "γ"}
 _UNITS = dict(zip(STATE_NAMES, STATE_UNITS)) | dict(zip(INPUT_NAMES, INPUT_UNITS)) | {"t": "s"}
+_KNOWN = frozenset(STATE_NAMES) | frozenset(INPUT_NAMES)
+_SUFFIXES = {"": "", "_cmd": " (cmd)", "_ref": " (ref)"}
 
 #: State groups of the time plots: (title, names).
 STATE_GROUPS = (
@@ -19,36 +28,56 @@ STATE_GROUPS = (
 INPUT_GROUPS = (("rotor speeds", INPUT_NAMES[:4]), ("tilts", INPUT_NAMES[4:]))
 
 
-def _split(name: str) -> tuple[str, str, str]:
-    """``"Omega1_cmd"`` -> (``"Omega"``, ``"1"``, ``"_cmd"``); ``"xE"`` -> (``"x"``, ``"E"``, ``""``)."""
-    base, _, suffix = name.partition("_")
-    suffix = "_" + suffix if suffix else ""
+def _known(name: str) -> tuple[str, str, str] | None:
+    """(prefix, state or input name, suffix) of a name tiltquad generates, else ``None``:
+    ``"Omega1_cmd"`` -> (``""``, ``"Omega1"``, ``"_cmd"``), ``"int_xE"`` -> (``"int_"``, ``"xE"``, ``""``)."""
+    if name.startswith("int_") and name[4:] in _KNOWN:
+        return "int_", name[4:], ""
+    base, sep, suffix = name.partition("_")
+    if base in _KNOWN and sep + suffix in _SUFFIXES:
+        return "", base, sep + suffix
+    return None
+
+
+def _split(base: str) -> tuple[str, str]:
+    """``"Omega1"`` -> (``"Omega"``, ``"1"``); ``"xE"`` -> (``"x"``, ``"E"``); ``"p"`` -> (``"p"``, ``"")``."""
     for g in _GREEK:
         if base.startswith(g) and base[len(g):].isdigit():
-            return g, base[len(g):], suffix
+            return g, base[len(g):]
     if base in ("xE", "yE", "zE"):
-        return base[0], "E", suffix
-    return base, "", suffix
+        return base[0], "E"
+    return base, ""
 
 
 def html(name: str) -> str:
-    """HTML label: ``phi`` -> ``φ``, ``Omega1`` -> ``Ω<sub>1</sub>``, ``xE`` -> ``x<sub>E</sub>``;
-    other names (e.g. controller states ``int_xE``) pass through with their subscripts."""
-    base, sub, suffix = _split(name)
-    s = _GREEK.get(base, base) + (f"<sub>{sub}</sub>" if sub else "")
-    if suffix:
-        s += {"_cmd": " (cmd)", "_ref": " (ref)"}.get(suffix, suffix.replace("_", " "))
-    return s
+    """HTML label (safe to put into a page as markup): ``phi`` -> ``φ``, ``Omega1`` ->
+    ``Ω<sub>1</sub>``, ``xE_ref`` -> ``x<sub>E</sub> (ref)``, ``int_xE`` -> ``∫x<sub>E</sub>``; any
+    other name is HTML-escaped, character for character."""
+    name = str(name)
+    parts = _known(name)
+    if parts is None:
+        return str(escape(name))
+    prefix, base, suffix = parts
+    g, sub = _split(base)
+    return ("∫" if prefix else "") + _GREEK.get(g, g) + (f"<sub>{sub}</sub>" if sub else "") + _SUFFIXES[suffix]
+
+
+def tex_text(text: str) -> str:
+    """Plain text for a matplotlib label: ``$`` escaped, so no mathtext is parsed from it."""
+    return str(text).replace("$", r"\$")
 
 
 def tex(name: str) -> str:
-    """matplotlib mathtext label, e.g. ``$\\Omega_{1}$``."""
-    base, sub, suffix = _split(name)
-    if not sub and base not in _GREEK and base not in _UNITS:
-        return name
-    b = ("\\" + base) if base in _GREEK else base
+    """matplotlib mathtext label, e.g. ``$\\Omega_{1}$``; any other name as plain text."""
+    name = str(name)
+    parts = _known(name)
+    if parts is None:
+        return tex_text(name)
+    prefix, base, suffix = parts
+    g, sub = _split(base)
+    b = ("\\" + g) if g in _GREEK else g
     s = f"${b}_{{{sub}}}$" if sub else f"${b}$"
-    return s + ({"_cmd": " (cmd)", "_ref": " (ref)"}.get(suffix, suffix.replace("_", " ")) if suffix else "")
+    return (r"$\int$" if prefix else "") + s + _SUFFIXES[suffix]
 
 
 def unit(name: str, units: dict[str, str] | None = None) -> str:

@@ -47,7 +47,7 @@ def states_plot(run: Run, axes) -> None:
                 ax.plot(t, tr[n], color=_C[0], lw=1.2, label="actual")
             if f"{n}_ref" in tr:
                 ax.plot(t, tr[f"{n}_ref"], color=_C[2], lw=1.0, ls="--", label="reference")
-            ax.set_ylabel(f"{labels.tex(n)} [{labels.unit(n, tr.units)}]")
+            ax.set_ylabel(f"{labels.tex(n)} [{labels.tex_text(labels.unit(n, tr.units))}]")
             ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
@@ -70,7 +70,7 @@ def inputs_plot(run: Run, axes, params: VehicleParams | None = None) -> None:
             if peak >= LIMIT_SHOWN * lim:  # as in the page: a far limit would flatten the curve
                 for y in ((lim * (1, -1, 1, -1)[k],) if k < 4 else (-lim, lim)):
                     ax.axhline(y, color="#c00", lw=0.8, ls=":")
-        ax.set_ylabel(f"{labels.tex(n)} [{labels.unit(n, tr.units)}]")
+        ax.set_ylabel(f"{labels.tex(n)} [{labels.tex_text(labels.unit(n, tr.units))}]")
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
@@ -129,7 +129,7 @@ def linear_vs_nonlinear_plot(table: Table, axes_flat) -> list[str]:
     for ax, n in zip(axes_flat, names):
         ax.plot(t, table[f"{n}_nonlinear"], color=_C[0], lw=1.2, label="nonlinear")
         ax.plot(t, table[f"{n}_linear"], color=_C[1], lw=1.0, ls="--", label="linear")
-        ax.set_ylabel(f"{labels.tex(n)} [{labels.unit(n, table.units) or labels.unit(n)}]")
+        ax.set_ylabel(f"{labels.tex(n)} [{labels.tex_text(labels.unit(n, table.units) or labels.unit(n))}]")
         ax.grid(True, alpha=0.3)
     if names:
         axes_flat[0].legend(loc="best", fontsize=8)
@@ -206,12 +206,12 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
             folder.mkdir(parents=True, exist_ok=True)
             fig, axes = plt.subplots(4, 3, figsize=(10, 9), sharex=True, constrained_layout=True)
             states_plot(run, axes)
-            fig.suptitle(f"{run.name}: states")
+            fig.suptitle(f"{labels.tex_text(run.name)}: states")
             written += _save(fig, folder / f"{prefix}states", formats, dpi)
             plt.close(fig)
             fig, axes = plt.subplots(2, 4, figsize=(12, 5), sharex=True, constrained_layout=True)
             inputs_plot(run, axes, P)
-            fig.suptitle(f"{run.name}: inputs, commanded (dashed) vs actual")
+            fig.suptitle(f"{labels.tex_text(run.name)}: inputs, commanded (dashed) vs actual")
             written += _save(fig, folder / f"{prefix}inputs", formats, dpi)
             plt.close(fig)
             if run.states() is not None and run.inputs() is not None:
@@ -225,7 +225,7 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
                 names = linear_vs_nonlinear_plot(run.linear_vs_nonlinear, axes.ravel())
                 for ax in axes.ravel()[len(names):]:
                     ax.set_visible(False)
-                fig.suptitle(f"{run.name}: linear vs nonlinear")
+                fig.suptitle(f"{labels.tex_text(run.name)}: linear vs nonlinear")
                 written += _save(fig, folder / f"{prefix}linear_vs_nonlinear", formats, dpi)
                 plt.close(fig)
             if run.lqr is not None and "K" in run.lqr:
@@ -234,7 +234,7 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
                 inn = list(run.lqr.get("input_names") or [f"u{k + 1}" for k in range(K.shape[0])])
                 fig, ax = plt.subplots(figsize=(1.0 + 0.62 * K.shape[1], 1.2 + 0.4 * K.shape[0]), constrained_layout=True)
                 gains_plot(K, sn, inn, ax)
-                ax.set_title(f"{run.name}: gains K")
+                ax.set_title(f"{labels.tex_text(run.name)}: gains K")
                 written += _save(fig, folder / f"{prefix}gains", formats, dpi)
                 plt.close(fig)
     return written
