@@ -189,11 +189,11 @@ BYTE_CASES = [
     ("linear.json", b"[1, 2, 3]", "linear.json: expected a JSON object, got list"),
     ("analysis.json", b"{\"eigenvalues\": [1, 2", "analysis.json: not valid JSON"),
     ("lqr.json", b"\"K\"", "lqr.json: expected a JSON object, got str"),
-    ("summary.json", "{\"scenario\": \"caf\xe9\"}".encode("latin-1"), "summary.json: not UTF-8 text (byte 17 is 0xe9)"),
+    ("summary.json", "{\"scenario\": \"caf\xe9\"}".encode("latin-1"), "summary.json: cannot read result file (not UTF-8 text: byte 0xe9 at offset 17)"),
     ("summary.json", b"{\"n\": " + b"9" * 5000 + b"}", "summary.json: not valid JSON"),
     ("summary.json", b"[" * 100_000 + b"]" * 100_000, "summary.json: not valid JSON"),
     ("summary.json", b"{\"a\": " + b"[" * 40 + b"]" * 40 + b"}", "summary.json: nested deeper than 32 levels"),
-    ("trajectory.csv", b"t [s],xE [m]\n0,\xff\n", "trajectory.csv: not UTF-8 text (byte 15 is 0xff)"),
+    ("trajectory.csv", b"t [s],xE [m]\n0,\xff\n", "trajectory.csv: cannot read result file (not UTF-8 text: byte 0xff at offset 15)"),
     ("trajectory.csv", b"t [s],xE [m]\n0,1\x00\n", "trajectory.csv, line 2: a cell is not a number"),
     ("trajectory.csv", b"t [s],xE [m]\n0,\"" + b"1" * 200_000 + b"\"\n", "trajectory.csv, line 2: not a valid CSV"),
     ("trajectory.csv", b"t [s],xE [m]\n0,1\n0.1,x\n", "trajectory.csv, line 3: a cell is not a number"),
@@ -254,11 +254,11 @@ def test_oversized_files_are_refused_before_parsing(flight, tmp_path, monkeypatc
     shutil.copytree(flight, d)
     size = (d / "summary.json").stat().st_size
     monkeypatch.setattr(_load, "MAX_JSON_BYTES", size - 1)
-    with pytest.raises(InputError, match=rf"summary.json: {size} bytes, more than the {size - 1} bytes"):
+    with pytest.raises(InputError, match=rf"summary.json: cannot read result file \({size} bytes; the limit is {size - 1}\)"):
         load_folder(d)
     monkeypatch.setattr(_load, "MAX_JSON_BYTES", 16 * 2**20)
     monkeypatch.setattr(_load, "MAX_TABLE_BYTES", 1000)
-    with pytest.raises(InputError, match=r"trajectory.csv: \d+ bytes, more than the 1000 bytes"):
+    with pytest.raises(InputError, match=r"trajectory.csv: cannot read result file \(\d+ bytes; the limit is 1000\)"):
         load_folder(d)
     assert _load.MAX_JSON_BYTES == 16 * 2**20 and _load.MAX_COLUMNS == 4096
     monkeypatch.undo()
@@ -301,7 +301,7 @@ def test_fifos_and_folders_in_place_of_files_are_refused_without_blocking(flight
     os.mkfifo(d / "lqr.json")  # reading it would block forever
     with pytest.raises(InputError, match="lqr.json: not a regular file"):
         load_folder(d)
-    with pytest.raises(InputError, match="lqr.json: not a regular file"):
+    with pytest.raises(InputError, match=r"lqr.json: cannot read result file \(not a regular file: a FIFO\)"):
         _load.read_regular_file(d / "lqr.json", 100)
     (d / "lqr.json").unlink()
     (d / "analysis.json").unlink()

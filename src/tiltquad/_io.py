@@ -63,12 +63,14 @@ def read_toml(path: str | os.PathLike, what: str, error: type[Exception]) -> dic
     return parse_toml(read_text(path, what, error), str(path), error)
 
 
-def read_text(path: str | os.PathLike, what: str, error: type[Exception], *, limit: int = TOML_MAX_BYTES) -> str:
+def read_text(path: str | os.PathLike, what: str, error: type[Exception], *, limit: int = TOML_MAX_BYTES,
+              follow_symlinks: bool = True) -> str:
     """The UTF-8 text of a regular file of at most ``limit`` bytes; anything else (missing,
-    unreadable, a folder, FIFO or device, too large, not UTF-8) raises ``error`` in one line
-    naming the file. Use this, not ``Path.read_text``, for any file a user hands over."""
+    unreadable, a folder, FIFO or device, too large, not UTF-8, a symbolic link when
+    ``follow_symlinks`` is false) raises ``error`` in one line naming the file. Use this, not
+    ``Path.read_text``, for any file a user hands over."""
     path = Path(path)
-    data = _read_regular(path, limit, what, error)
+    data = read_bytes(path, what, error, limit=limit, follow_symlinks=follow_symlinks)
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -76,26 +78,36 @@ def read_text(path: str | os.PathLike, what: str, error: type[Exception], *, lim
                     f"at offset {exc.start})") from None
 
 
-def _read_regular(path: Path, limit: int, what: str, error: type[Exception]) -> bytes:
-    """The bytes of the regular file ``path`` (at most ``limit``), else ``error`` in one line.
+def read_bytes(path: str | os.PathLike, what: str, error: type[Exception], *, limit: int,
+               follow_symlinks: bool = True) -> bytes:
+    """The bytes of the regular file ``path`` (at most ``limit``), else ``error`` in one line
+    ``"<path>: cannot read <what> (<why>)"``.
 
     The path is checked before opening (so a FIFO or a device is never opened) and the opened
     file again (so a file swapped in between is caught); O_NONBLOCK keeps even that from
     blocking, and at most ``limit + 1`` bytes are read, so a file growing meanwhile cannot
-    exhaust memory.
+    exhaust memory. With ``follow_symlinks=False`` a symbolic link is refused, also one swapped
+    in after the check (O_NOFOLLOW).
     """
+    path = Path(path)
+
     def refuse(why: str) -> Exception:
         return error(f"{path}: cannot read {what} ({why})")
 
     def check(st: os.stat_result) -> None:
+        if stat.S_ISLNK(st.st_mode):
+            raise refuse("a symbolic link; only regular files are read")
         if not stat.S_ISREG(st.st_mode):
             raise refuse(f"not a regular file: {_kind(st.st_mode)}")
         if st.st_size > limit:
             raise refuse(f"{st.st_size} bytes; the limit is {limit}")
 
+    flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+    if not follow_symlinks:
+        flags |= getattr(os, "O_NOFOLLOW", 0)
     try:
-        check(os.stat(path))
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        check(os.stat(path, follow_symlinks=follow_symlinks))
+        fd = os.open(path, flags)
     except OSError as exc:
         raise refuse(exc.strerror or str(exc)) from None
     try:

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import array
 import csv
-import errno
 import io
 import json
 import math
@@ -46,6 +45,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .._rundir import MARKER, run_kind
+from .._io import read_bytes, read_text
 from ..errors import InputError, shown
 from ..state import INPUT_NAMES, STATE_NAMES
 from . import _schema
@@ -125,50 +125,18 @@ class Table:
 
 def read_regular_file(path: str | Path, max_bytes: int) -> bytes:
     """The bytes of ``path``, which must be a regular file (not a symbolic link) of at most
-    ``max_bytes`` bytes.
-
-    The file is opened without following a symbolic link and without blocking (a FIFO is refused,
-    not waited on), and its type and size are checked on the open file, so a file swapped for a
-    link between a check and the read is refused too.
+    ``max_bytes`` bytes (:func:`tiltquad._io.read_bytes` without following links).
 
     Raises
     ------
     InputError
         One line naming the file: a symbolic link, not a regular file, too large, unreadable.
     """
-    path = Path(path)
-    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
-    try:
-        fd = os.open(path, flags)
-    except OSError as exc:
-        if exc.errno == errno.ELOOP or path.is_symlink():
-            raise InputError(f"{path}: is a symbolic link; only regular files of a result folder are read") from None
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    with os.fdopen(fd, "rb") as fh:
-        st = os.fstat(fh.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            raise InputError(f"{path}: not a regular file; only regular files of a result folder are read")
-        if st.st_size > max_bytes:
-            raise InputError(f"{path}: {st.st_size} bytes, more than the {_size(max_bytes)} a result file may have")
-        try:
-            data = fh.read(max_bytes + 1)
-        except OSError as exc:
-            raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    if len(data) > max_bytes:
-        raise InputError(f"{path}: more than the {_size(max_bytes)} a result file may have")
-    return data
-
-
-def _size(n: int) -> str:
-    return f"{n // 2**20} MiB" if n >= 2**20 else f"{n} bytes"
+    return read_bytes(path, "result file", InputError, limit=max_bytes, follow_symlinks=False)
 
 
 def _read_text(path: Path, max_bytes: int) -> str:
-    data = read_regular_file(path, max_bytes)
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{path}: not UTF-8 text (byte {exc.start} is {data[exc.start]:#04x})") from None
+    return read_text(path, "result file", InputError, limit=max_bytes, follow_symlinks=False)
 
 
 def _check_entries(folder: Path) -> None:
