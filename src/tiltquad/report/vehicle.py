@@ -161,8 +161,11 @@ def derived_quantities(params: VehicleParams) -> list[Derived]:
 
 
 def read_params_file(path: str | Path) -> tuple[VehicleParams, str]:
-    """A vehicle TOML file's parameters and its text (for the sources)."""
-    from ..params import load_params
+    """A vehicle TOML file's parameters and its text (for the sources), from one guarded read."""
+    from .._io import parse_toml, read_text
+    from ..errors import ParamsError
+    from ..params import VehicleParams
 
     path = Path(path)
-    return load_params(path), path.read_text("utf-8")
+    text = read_text(path, "parameter file", ParamsError)
+    return VehicleParams.from_dict(parse_toml(text, str(path), ParamsError), source=str(path)), text
