@@ -19,10 +19,15 @@ from . import _format
 from ._io import atomic_write_bytes, atomic_write_text
 from .errors import TiltquadError
 from .params import PARAM_DESCRIPTIONS, PARAM_UNITS, VehicleParams, load_params
+from .sim.scenarios import Scenario
 
 
 class _Fail(Exception):
     """Raised inside commands for a user error; ``main`` prints it on one line."""
+
+
+#: The scenario names, for the help texts (tiltquad.Scenario).
+SCENARIO_LIST = ", ".join(s.value for s in Scenario)
 
 
 def _params(path: str | None) -> VehicleParams:
@@ -78,11 +83,19 @@ def _emit(text: str | bytes, output: str | None) -> None:
     click.echo(f"wrote {output}", err=True)
 
 
+format_option = click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True,
+                             help="table for people; json for programs (SI units, names with every vector).")
+states_option = click.option("--states", type=click.Choice(["seed", "full"]), default="seed", show_default=True,
+                             help="seed: the source's 10 states of eq. 19 (no r, psi); full: all 12 states.")
+controller_option = click.option("--controller", type=click.Choice(["lqr", "lqi", "allocation"]), default="lqr",
+                                 show_default=True,
+                                 help="lqr: LQR at hover with a yaw loop; lqi: the same with integral action on "
+                                      "position; allocation: position/attitude loops with exact allocation.")
 force_option = click.option("--force", is_flag=True,
                             help="Replace the output folder even if it is not a tiltquad run of this kind.")
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(package_name="tiltquad")
 def cli() -> None:
     """tiltquad: model, trim, linearize, control and simulate a tilt-rotor quadcopter.
@@ -92,9 +105,10 @@ def cli() -> None:
     """
 
 
-@cli.command("params")
+@cli.command("params", short_help="Validate and print a vehicle parameter file.")
 @click.argument("file", required=False, type=click.Path(dir_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["table", "json", "toml"]), default="table", show_default=True)
+@click.option("--format", "fmt", type=click.Choice(["table", "json", "toml"]), default="table", show_default=True,
+              help="table for people, json for programs (SI), toml to start a vehicle file of your own.")
 def params_cmd(file: str | None, fmt: str) -> None:
     """Validate and print a vehicle parameter FILE (default: the built-in preset)."""
     P = _params(file)
@@ -124,8 +138,9 @@ def render_params(P: VehicleParams, fmt: str) -> str:
     return _format.table(rows + derived, header=("name", "value", "unit", "meaning"))
 
 
-@cli.command("equations")
-@click.option("--format", "fmt", type=click.Choice(["text", "latex"]), default="text", show_default=True)
+@cli.command("equations", short_help="Print the model's equations 1-18 as implemented.")
+@click.option("--format", "fmt", type=click.Choice(["text", "latex"]), default="text", show_default=True,
+              help="Plain text (Unicode) or LaTeX.")
 def equations_cmd(fmt: str) -> None:
     """Print the model's equations 1-18 as implemented, numbered like the seed document."""
     click.echo(render_equations(fmt))
@@ -140,9 +155,10 @@ def render_equations(fmt: str) -> str:
     return "\n".join(blocks).rstrip()
 
 
-@cli.command("demo")
+@cli.command("demo", short_help="The main job, as `make demo` runs it.")
 @params_option
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True)
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True,
+              help="Folder for the flights' run folders and report.html.")
 @force_option
 def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
     """The main job: params -> equations -> trim -> linearize -> analyze -> LQR -> fly -> report."""
@@ -185,9 +201,9 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
     click.echo(f"report: {report}")
 
 
-@cli.command("trim")
+@cli.command("trim", short_help="Operating point for an attitude and a velocity.")
 @point_options
-@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
+@format_option
 def trim_cmd(params_file, attitude_deg, velocity, objective, fmt) -> None:
     """Find the operating point for an attitude and an inertial velocity."""
     _, op = _operating_point(params_file, attitude_deg, velocity, objective)
@@ -208,9 +224,9 @@ def render_op(op, fmt: str) -> str:
     return head + "\n" + _format.table(rows + deg, header=("name", "value", "unit"))
 
 
-@cli.command("linearize")
+@cli.command("linearize", short_help="Exact linear model (A, B) at an operating point.")
 @point_options
-@click.option("--states", type=click.Choice(["seed", "full"]), default="seed", show_default=True)
+@states_option
 @click.option("--format", "fmt", type=click.Choice(["table", "json", "latex", "mat", "text"]), default="table",
               show_default=True, help="'mat' needs -o; 'text' only with --symbolic.")
 @click.option("--symbolic", is_flag=True, help="Print the level-hover A and B in terms of the parameters.")
@@ -251,12 +267,12 @@ def render_linear(lin, fmt: str) -> str:
             + "\n\nB =\n" + _format.matrix(lin.B, lin.state_names, lin.input_names))
 
 
-@cli.command("analyze")
+@cli.command("analyze", short_help="Eigenvalues, controllability, observability.")
 @point_options
-@click.option("--states", type=click.Choice(["seed", "full"]), default="seed", show_default=True)
+@states_option
 @click.option("--outputs", default=None, metavar="NAMES",
               help="Comma-separated measured states for observability (default: position and attitude).")
-@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
+@format_option
 def analyze_cmd(params_file, attitude_deg, velocity, objective, states, outputs, fmt) -> None:
     """Eigenvalues, controllability per input group, observability."""
     from .analysis import analyze
@@ -287,12 +303,12 @@ def render_analysis(an, fmt: str) -> str:
             + f"\n(rank tolerance: max(shape) * eps * sigma_max of the Kalman matrix)\n{obs}")
 
 
-@cli.command("lqr")
+@cli.command("lqr", short_help="LQR / LQI gains and closed-loop poles.")
 @point_options
-@click.option("--states", type=click.Choice(["seed", "full"]), default="seed", show_default=True)
+@states_option
 @click.option("--integral", default=None, metavar="NAMES", help="Comma-separated states to integrate (LQI), e.g. xE,yE,zE.")
 @click.option("--dt", type=float, default=None, help="Design a digital controller for this period, s (ZOH).")
-@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
+@format_option
 def lqr_cmd(params_file, attitude_deg, velocity, objective, states, integral, dt, fmt) -> None:
     """LQR / LQI gains and closed-loop poles at an operating point (Bryson weights)."""
     from .control.lqr import design_default
@@ -314,17 +330,19 @@ def render_lqr(design, fmt: str) -> str:
             + f"\n\nclosed-loop poles: {poles}")
 
 
-@cli.command("simulate")
+@cli.command("simulate", short_help="Fly a scenario on the nonlinear model.",
+             epilog=f"Scenarios: {SCENARIO_LIST}.")
 @click.argument("scenario")
-@click.option("--controller", type=click.Choice(["lqr", "lqi", "allocation"]), default="lqr", show_default=True)
+@controller_option
 @params_option
-@click.option("--actuators", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True)
+@click.option("--actuators", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True,
+              help="realistic: rotor lag, tilt-rate limit and saturation; ideal: inputs as commanded.")
 @click.option("--tilt-deg", type=float, default=10.0, show_default=True, help="Attitude of tilted-hover, deg.")
 @click.option("--dt", type=float, default=1e-3, show_default=True, help="RK4 step, s.")
 @click.option("--controller-dt", type=float, default=2e-3, show_default=True, help="Controller period, s.")
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for trajectory.csv, summary.json and plots (default out/SCENARIO).")
-@click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True)
+@format_option
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @force_option
 def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots,
@@ -364,14 +382,16 @@ def render_metrics(result, fmt: str) -> str:
             f"status: {m['status']} ({result.trajectory.message})\n" + _format.table(rows, header=("metric", "value")))
 
 
-@cli.command("report")
+@cli.command("report", short_help="One self-contained HTML page of the design and flights.")
 @click.option("--from", "from_dirs", multiple=True, type=click.Path(file_okay=False), metavar="DIR",
               help="Rebuild from earlier `simulate` output folders (repeatable); no flying.")
 @click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
-              help="Fly these scenarios first (repeatable; default: translate-level and hover-recovery).")
-@click.option("--controller", type=click.Choice(["lqr", "lqi", "allocation"]), default="lqr", show_default=True)
+              help=f"Fly these scenarios first (repeatable; default: translate-level and hover-recovery). "
+                   f"Scenarios: {SCENARIO_LIST}.")
+@controller_option
 @params_option
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True)
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True,
+              help="Folder for report.html (and the flown scenarios' run folders).")
 @click.option("--static", is_flag=True, help="Also write the figures as PNG and SVG under OUT/figures.")
 @force_option
 def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, force) -> None:
