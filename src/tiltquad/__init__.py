@@ -14,6 +14,8 @@ Nothing runs at import beyond defining names; SymPy loads only when ``tiltquad.s
 from .analysis import Analysis, analyze
 from .control import (AllocationController, LQRController, LQRDesign, Setpoint, allocate,
                       design_default, lqr)
+from .envelope import (FailureCase, HoverEnvelope, RelaxedHover, WrenchSet, failed_hover, failure_table,
+                       hover_envelope, wrench_set)
 from .errors import (InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
                      TrimInputError, UncertaintyError)
 from .montecarlo import MonteCarloResult, montecarlo
@@ -40,6 +42,8 @@ __all__ = [
     "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "Integrator", "SimStatus",
     "ConstantWind", "Gust1Cosine", "DrydenTurbulence",
     "Scenario", "ControllerKind", "run_scenario",
+    "wrench_set", "WrenchSet", "hover_envelope", "HoverEnvelope", "failed_hover", "failure_table", "FailureCase",
+    "RelaxedHover",
     "montecarlo", "MonteCarloResult", "Uncertainty", "load_uncertainty",
     "TiltquadError", "InputError", "UncertaintyError", "MonteCarloError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
 ]
