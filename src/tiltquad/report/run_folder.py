@@ -5,6 +5,7 @@
 the LQR family the design behind it: ``linear.json`` (the linear model), ``lqr.json`` (gains and
 poles), ``analysis.json`` (controllability), ``linear_vs_nonlinear.csv`` (the closed loop of both
 models from a small perturbation), and PNG plots under ``DIR/plots/`` (:func:`tiltquad.report.build_static`).
+The writer lives beside its reader (:mod:`tiltquad.report._load`), so the two keep one format.
 
 The whole folder is written into a temporary sibling and swapped into place at the end
 (:func:`tiltquad._rundir.staged_folder`), with the marker ``tiltquad-run.json`` written last: a
@@ -25,7 +26,7 @@ from .._format import to_json
 from .._io import atomic_write_text
 from .._rundir import check_target, staged_folder
 from ..params import VehicleParams
-from .scenarios import ScenarioResult
+from ..sim.scenarios import ScenarioResult
 
 __all__ = ["write_run", "PERTURBATION"]
 
@@ -49,7 +50,7 @@ def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.Pa
 def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *, plots: bool) -> None:
     from ..analysis import analyze
     from ..control.lqr import LQRController
-    from .linear import linear_vs_nonlinear
+    from ..sim.linear import linear_vs_nonlinear
 
     traj = result.trajectory
     traj.to_csv(folder / "trajectory.csv")
@@ -78,6 +79,6 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
         summary["linear_vs_nonlinear_max_error"] = cmp.max_error
     atomic_write_text(folder / "summary.json", to_json(summary))
     if plots:
-        from ..report import build_static
+        from .static import build_static
 
         build_static([folder], folder / "plots", formats=("png",), subfolders=False)
