@@ -39,7 +39,8 @@ from pathlib import Path
 import numpy as np
 
 import tiltquad as tq
-from tiltquad import codegen
+from tiltquad.compiled import c_model
+from tiltquad.compiled.kernel import Backend
 from tiltquad.sim import batch
 from tiltquad.sim.scenarios import make_controller
 
@@ -52,7 +53,7 @@ PLAN = {1: (10.0, 20), 1_000: (10.0, 3), 10_000: (2.0, 3), 100_000: (1.0, 3), 1_
 
 def flops_per_step(m: int, n_int: int = 0) -> dict:
     """Flops of one closed-loop step (realistic actuators, controller every ``m`` steps)."""
-    fr = codegen.c_fragments()
+    fr = c_model.c_fragments()
 
     def arith(ops):
         return sum(ops.get(k, 0) for k in ("ADD", "SUB", "MUL", "DIV", "NEG", "ABS", "POW"))
@@ -140,7 +141,7 @@ def main() -> None:
     t_start = time.perf_counter()
     start = startup()
     loaded = batch.load_batch_kernel()
-    if loaded.backend is not codegen.Backend.C:
+    if loaded.backend is not Backend.C:
         sys.exit(f"the batched C kernel is not available here: {loaded.reason}")
     P = tq.VehicleParams.default()
     ctrl = make_controller("lqr", P, dt=1e-3)

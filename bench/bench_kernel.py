@@ -1,4 +1,4 @@
-"""Benchmark: the generated C kernel (tiltquad.codegen) — open-loop batched RK4 throughput.
+"""Benchmark: the generated C kernel (tiltquad.compiled) — open-loop batched RK4 throughput.
 
 Prints a table and writes JSON (default out/bench/kernel.json). Not part of `make test`.
 
@@ -37,7 +37,10 @@ from pathlib import Path
 import numpy as np
 
 import tiltquad as tq
-from tiltquad import codegen, model
+from tiltquad import model
+from tiltquad.compiled import c_model, loader
+from tiltquad.compiled.c_model import Trig
+from tiltquad.compiled.toolchain import Variant
 
 PEAK_FLOPS = 166e9
 TRIG_PAIR_FLOPS = 41
@@ -45,7 +48,7 @@ RK4_COMBINE_FLOPS = 12 * (3 * 2 + 7)  # three x + h k, one x + h6 (k1 + 2 k2 + 2
 
 
 def flops_per_step(pre_per_step: bool) -> dict:
-    fr = codegen.c_fragments()
+    fr = c_model.c_fragments()
 
     def arith(ops):
         return sum(ops.get(k, 0) for k in ("ADD", "SUB", "MUL", "DIV", "NEG", "ABS", "POW"))
@@ -132,8 +135,8 @@ def numpy_rk4_rate(n: int, rng, steps: int = 3) -> float:
 
 
 def startup(cache: Path) -> dict:
-    code = ("import json, time; t = time.perf_counter(); from tiltquad import codegen; "
-            "k = codegen.load_kernel(); "
+    code = ("import json, time; t = time.perf_counter(); from tiltquad.compiled import loader; "
+            "k = loader.load_kernel(); "
             "print(json.dumps({'backend': k.backend.value, 'compiled': k.compiled, "
             "'compile_seconds': k.compile_seconds, 'load_seconds': k.load_seconds, "
             "'import_and_load_seconds': time.perf_counter() - t, 'meta': k.meta}))")
@@ -162,16 +165,16 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="tq-bench-cache-") as tmp:
         start = startup(Path(tmp))
         cold = start["cold"]
-        kernel = codegen.load_kernel(cache=tmp)
+        kernel = loader.load_kernel(cache=tmp)
         variants = {
             "inline (default)": kernel,
-            "inline, pre every step": codegen._load_variant(
-                codegen._Variant(kernel.variant.trig, kernel.variant.flags, pre_per_step=True), cache=tmp),
+            "inline, pre every step": loader.load_variant(
+                Variant(kernel.variant.trig, kernel.variant.flags, pre_per_step=True), cache=tmp),
         }
-        for trig in (codegen.Trig.LIBMVEC, codegen.Trig.LIBM):
+        for trig in (Trig.LIBMVEC, Trig.LIBM):
             try:
-                variants[f"{trig.value} sin/cos"] = codegen._load_variant(
-                    codegen._Variant(trig, kernel.variant.flags), cache=tmp)
+                variants[f"{trig.value} sin/cos"] = loader.load_variant(
+                    Variant(trig, kernel.variant.flags), cache=tmp)
             except RuntimeError as exc:
                 print(f"({trig.value} build unavailable: {str(exc).splitlines()[-1]})", file=sys.stderr)
 
@@ -198,7 +201,7 @@ def main(argv=None) -> int:
         r["fraction_of_peak"] = r["gflops"] * 1e9 / PEAK_FLOPS
         r["fraction_of_peak_per_cpu_s"] = r["vehicle_steps_per_cpu_s"] * f * r["threads"] / PEAK_FLOPS
     numpy_model = numpy_rk4_rate(100_000, rng)
-    fallback = codegen.load_kernel(backend="numpy")
+    fallback = loader.load_kernel(backend="numpy")
     x, u, P, wind = problem(100_000, rng)
     wall, _ = timed(lambda: fallback.rk4(x, u, P, dt=1e-3, steps=3, wind=wind))
     numpy_fallback = 100_000 * 3 / wall

@@ -23,7 +23,9 @@ import numpy as np
 import pytest
 
 import tiltquad as tq
-from tiltquad import codegen
+from tiltquad.compiled import toolchain
+from tiltquad.compiled.c_model import Trig
+from tiltquad.compiled.kernel import Backend
 from tiltquad.control.base import Setpoint, angle_error
 from tiltquad.control.lqr import LQRController, design_default
 from tiltquad.errors import InputError
@@ -41,7 +43,7 @@ def kernel():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         k = B.load_batch_kernel()
-    if k.backend is not codegen.Backend.C:
+    if k.backend is not Backend.C:
         pytest.skip(f"the batched C kernel could not be built here: {k.reason}")
     return k
 
@@ -309,7 +311,7 @@ def test_no_compiler_falls_back_to_numpy_with_a_warning(monkeypatch, tmp_path):
 def test_lane_loops_are_vectorised(kernel):
     meta = kernel.kernel.meta
     # (meta["compiler"] is only the first line of `cc --version`, which need not say "gcc")
-    if not meta["vectorization"] or kernel.kernel.variant.trig is codegen.Trig.LIBM:
+    if not meta["vectorization"] or kernel.kernel.variant.trig is Trig.LIBM:
         pytest.skip("vectorisation report only from gcc builds with FMA")
     lines = kernel.kernel.source.splitlines()
     start = next(i for i, ln in enumerate(lines) if "tiltquad.sim.batch" in ln)
@@ -328,8 +330,8 @@ def test_lane_loops_are_vectorised(kernel):
 
 
 def test_second_process_loads_the_cache(kernel):
-    code = ("from tiltquad import codegen; from tiltquad.sim import batch; "
-            "k = batch.load_batch_kernel(); print(k.backend.value, k.compiled, codegen.compile_count())")
+    code = ("from tiltquad.compiled import toolchain; from tiltquad.sim import batch; "
+            "k = batch.load_batch_kernel(); print(k.backend.value, k.compiled, toolchain.compile_count())")
     env = dict(os.environ)
     env.pop("TILTQUAD_BACKEND", None)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)

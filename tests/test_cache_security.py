@@ -4,7 +4,7 @@ finding 2; DESIGN.md §7).
 A planted shared library here carries a constructor that writes a marker file when the library is
 loaded: a marker that never appears proves the library was never mapped. Builds use a cheap variant
 (-O0, libm sin/cos: ~0.1 s of gcc once the C is generated) instead of the tuned 8 s one; it goes
-through the same ``_load_or_build`` path as every kernel (codegen's and the batched closed loop's).
+through the same ``_load_or_build`` path as every kernel (the open-loop one and the batched closed loop's).
 Every test points ``TILTQUAD_CACHE``/``HOME`` and the temporary folder at its own folders, so the
 real cache is never touched.
 """
@@ -24,10 +24,15 @@ import numpy as np
 import pytest
 
 import tiltquad as tq
-from tiltquad import _generated, codegen
+from tiltquad import _generated
+from tiltquad.compiled import c_source, loader, pycode, toolchain
+from tiltquad.compiled.cache import DIGESTS, private_cache
+from tiltquad.compiled.c_model import Trig
+from tiltquad.compiled.kernel import LIB, SRC, Backend
+from tiltquad.state import MODEL_PARAM_NAMES
 
 P0 = tq.VehicleParams.default()
-CHEAP = codegen._Variant(codegen.Trig.LIBM, ("-O0", "-fPIC", "-shared", "-std=gnu11"))
+CHEAP = toolchain.Variant(Trig.LIBM, ("-O0", "-fPIC", "-shared", "-std=gnu11"))
 UID = os.getuid() if hasattr(os, "getuid") else None
 
 pytestmark = pytest.mark.skipif(UID is None, reason="POSIX ownership and modes only")
@@ -55,7 +60,7 @@ def isolated(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def compiler():
-    cc = codegen._compiler(os.environ.get("CC"))
+    cc = toolchain.find_compiler(os.environ.get("CC"))
     if cc is None:
         pytest.skip("no C compiler: nothing compiled is cached")
     return cc
@@ -70,7 +75,7 @@ def planted(compiler, tmp_path_factory):
     src.write_text('#include <stdio.h>\n'
                    '__attribute__((constructor)) static void planted(void)\n'
                    f'{{ FILE *f = fopen({json.dumps(str(marker))}, "w"); if (f) {{ fputs("ran", f); fclose(f); }} }}\n'
-                   'int tq_abi_version(void) { return ' + codegen._ABI_VERSION + '; }\n')
+                   'int tq_abi_version(void) { return ' + c_source.ABI_VERSION + '; }\n')
     lib = d / "evil.so"
     subprocess.run([*compiler[0], "-shared", "-fPIC", "-o", str(lib), str(src)], check=True, capture_output=True)
     # it is live: loading it (in another process) runs the constructor
@@ -84,7 +89,7 @@ def planted(compiler, tmp_path_factory):
 def warm(compiler, tmp_path_factory):
     """``(cache root, kernel)``: one cheap build, reused by the tests of this module."""
     root = tmp_path_factory.mktemp("warm-cache")
-    k = codegen._load_variant(CHEAP, cache=root)
+    k = loader.load_variant(CHEAP, cache=root)
     assert k.compiled and k.path.parent == root
     return root, k
 
@@ -98,10 +103,10 @@ def same_numbers(k, ref) -> None:
 
 # ---------------------------------------------------------------------------- the private folder
 def test_new_cache_folders_are_created_with_mode_0700(isolated, monkeypatch):
-    got = codegen._private_cache()
+    got = private_cache()
     assert got == isolated / "cache" and mode(got) == 0o700 and os.stat(got).st_uid == UID
     monkeypatch.delenv("TILTQUAD_CACHE")  # the default, ~/.cache/tiltquad
-    got = codegen._private_cache()
+    got = private_cache()
     assert got == isolated / "home" / ".cache" / "tiltquad" and mode(got) == 0o700
 
 
@@ -140,9 +145,9 @@ def test_an_unsafe_cache_named_by_the_environment_is_refused(isolated, monkeypat
     bad, why = _unsafe(kind, isolated)
     monkeypatch.setenv("TILTQUAD_CACHE", str(bad))
     with pytest.warns(RuntimeWarning, match=f"cache folder {bad} is refused: .*{why}"):
-        got = codegen._private_cache()
+        got = private_cache()
     assert got == isolated / "tmp" / f"tiltquad-cache-{UID}" and mode(got) == 0o700
-    assert codegen._private_cache() == got  # remembered: no second warning, no second folder
+    assert private_cache() == got  # remembered: no second warning, no second folder
 
 
 @pytest.mark.parametrize("kind", ["world-writable", "other-owner"])
@@ -157,22 +162,22 @@ def test_a_planted_fallback_folder_is_refused_and_its_library_never_loaded(isola
     fixed = isolated / "tmp" / f"tiltquad-cache-{UID}"
     entry = fixed / ref.path.name
     shutil.copytree(ref.path, entry)
-    shutil.copyfile(lib, entry / codegen._LIB)
-    (entry / codegen._DIGESTS).write_text(json.dumps({"sha256": {codegen._LIB: sha256(lib)}}))
+    shutil.copyfile(lib, entry / LIB)
+    (entry / DIGESTS).write_text(json.dumps({"sha256": {LIB: sha256(lib)}}))
     if kind == "world-writable":
         os.chmod(fixed, 0o777)
     else:
         for p in (fixed, entry, *entry.iterdir()):
             os.chown(p, 65534, 65534)
     (isolated / "a-file").write_text("not a folder")
-    before = codegen.compile_count()
+    before = toolchain.compile_count()
     with pytest.warns(RuntimeWarning, match=f"not writable; using .*tiltquad-cache-{UID}-.* is refused"):
-        k = codegen._load_variant(CHEAP, cache=isolated / "a-file" / "cache")
+        k = loader.load_variant(CHEAP, cache=isolated / "a-file" / "cache")
     assert not marker.exists()
     fresh = k.path.parent
     assert fresh != fixed and fresh.parent == isolated / "tmp" and fresh.name.startswith(f"tiltquad-cache-{UID}-")
     assert mode(fresh) == 0o700 and os.stat(fresh).st_uid == UID
-    assert k.compiled and codegen.compile_count() == before + 1
+    assert k.compiled and toolchain.compile_count() == before + 1
     same_numbers(k, ref)
 
 
@@ -184,10 +189,10 @@ def test_no_safe_temporary_folder_means_no_cache(isolated, monkeypatch, compiler
     (isolated / "a-file").write_text("not a folder")
     monkeypatch.setenv("TILTQUAD_CACHE", str(isolated / "a-file" / "cache"))
     with pytest.raises(OSError, match="no private cache folder.*bad-tmp is writable by group or others"):
-        codegen._private_cache()
+        private_cache()
     with pytest.warns(RuntimeWarning, match="numpy fallback.*no private cache folder"):
-        k = codegen.load_kernel(reload=True)
-    assert k.backend is codegen.Backend.NUMPY
+        k = loader.load_kernel(reload=True)
+    assert k.backend is Backend.NUMPY
     assert list(bad_tmp.iterdir()) == []
     assert _generated._cached_source()[2] is None  # the Jacobian is generated in memory only
 
@@ -195,8 +200,8 @@ def test_no_safe_temporary_folder_means_no_cache(isolated, monkeypatch, compiler
 # ---------------------------------------------------------------------------- verified artefacts
 def test_a_build_records_the_digests_of_its_library_and_source(warm):
     _, k = warm
-    table = json.loads((k.path / codegen._DIGESTS).read_text())["sha256"]
-    assert table == {codegen._LIB: sha256(k.path / codegen._LIB), codegen._SRC: sha256(k.path / codegen._SRC)}
+    table = json.loads((k.path / DIGESTS).read_text())["sha256"]
+    assert table == {LIB: sha256(k.path / LIB), SRC: sha256(k.path / SRC)}
     assert mode(k.path) == 0o700
     assert not [p for p in k.path.parent.iterdir() if p.name.startswith(".load-")]  # loaded copies unlinked
 
@@ -206,17 +211,17 @@ def test_a_tampered_library_is_refused_and_rebuilt(isolated, warm, planted):
     lib, marker = planted
     cache = isolated / "cache"
     shutil.copytree(root, cache)
-    so = cache / ref.path.name / codegen._LIB
+    so = cache / ref.path.name / LIB
     so.write_bytes(lib.read_bytes())  # a loadable library, but not the one recorded
-    before = codegen.compile_count()
+    before = toolchain.compile_count()
     with pytest.warns(RuntimeWarning, match="tiltquad_kernel.so does not match its recorded SHA-256; not loaded"):
-        k = codegen._load_variant(CHEAP)
+        k = loader.load_variant(CHEAP)
     assert not marker.exists()
-    assert k.compiled and codegen.compile_count() == before + 1 and k.path == cache / ref.path.name
-    assert sha256(so) == json.loads((k.path / codegen._DIGESTS).read_text())["sha256"][codegen._LIB]
+    assert k.compiled and toolchain.compile_count() == before + 1 and k.path == cache / ref.path.name
+    assert sha256(so) == json.loads((k.path / DIGESTS).read_text())["sha256"][LIB]
     same_numbers(k, ref)
-    again = codegen._load_variant(CHEAP)  # the rebuilt entry verifies: loaded without a compile
-    assert not again.compiled and codegen.compile_count() == before + 1
+    again = loader.load_variant(CHEAP)  # the rebuilt entry verifies: loaded without a compile
+    assert not again.compiled and toolchain.compile_count() == before + 1
     same_numbers(again, ref)
 
 
@@ -225,10 +230,10 @@ def test_a_library_without_recorded_digest_is_not_loaded(isolated, warm, planted
     lib, marker = planted
     cache = isolated / "cache"
     shutil.copytree(root, cache)
-    shutil.copyfile(lib, cache / ref.path.name / codegen._LIB)
-    (cache / ref.path.name / codegen._DIGESTS).unlink()
+    shutil.copyfile(lib, cache / ref.path.name / LIB)
+    (cache / ref.path.name / DIGESTS).unlink()
     with pytest.warns(RuntimeWarning, match="no recorded SHA-256"):
-        k = codegen._load_variant(CHEAP)
+        k = loader.load_variant(CHEAP)
     assert not marker.exists() and k.compiled
     same_numbers(k, ref)
 
@@ -249,9 +254,9 @@ def test_a_tampered_jacobian_source_is_not_executed_and_is_regenerated(isolated,
     assert again != tampered and "jacobian-code-ran" not in again and index2 == index
     meta = json.loads((cache / f"jacobian-{_generated._key()}.json").read_text())
     assert path2.read_text() == again and meta["sha256"] == sha256(path2)
-    jac = _generated.load_jacobian_code(again, index2, 12, 8)
+    jac = pycode.load_jacobian_code(again, index2, 12, 8)
     x, u = np.full(12, 0.1), np.concatenate([np.full(4, 500.0), np.full(4, 0.05)])
-    args = ([getattr(P0, k) for k in codegen.MODEL_PARAM_NAMES], [0.5, 0.0, -0.2])
+    args = ([getattr(P0, k) for k in MODEL_PARAM_NAMES], [0.5, 0.0, -0.2])
     for a, b in zip(jac(x.tolist(), u.tolist(), *args), _generated.model_jacobian()(x, u, P0, [0.5, 0.0, -0.2])):
         np.testing.assert_array_equal(a, b)
 

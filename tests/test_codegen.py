@@ -1,4 +1,4 @@
-"""Generated C kernel (tiltquad.codegen) against the numeric model, the numpy fallback and itself.
+"""Generated C kernel (tiltquad.compiled) against the numeric model, the numpy fallback and itself.
 
 Tolerances (DESIGN.md §6, compiled vs plain: rtol 1e-12). The C evaluates the same expressions as
 ``model.dynamics`` in a different order (common subexpressions, invariant parts hoisted, FMA
@@ -24,7 +24,10 @@ import numpy as np
 import pytest
 
 import tiltquad as tq
-from tiltquad import codegen, model
+from tiltquad import model
+from tiltquad.compiled import c_model, c_source, loader, toolchain
+from tiltquad.compiled.c_model import Trig
+from tiltquad.compiled.kernel import Backend
 from tiltquad.state import MODEL_PARAM_NAMES
 from helpers import rk4
 
@@ -41,15 +44,15 @@ def cache(tmp_path_factory):
 @pytest.fixture(scope="module")
 def cold(cache):
     """The first load into an empty cache (compiles), with the compiler runs it took."""
-    if codegen._compiler(os.environ.get("CC")) is None:
+    if toolchain.find_compiler(os.environ.get("CC")) is None:
         pytest.skip("no C compiler (cc, gcc or clang, or $CC) found: only the numpy fallback is tested")
-    before = codegen.compile_count()
+    before = toolchain.compile_count()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        k = codegen.load_kernel(cache=cache, reload=True)
-    if k.backend is not codegen.Backend.C:
+        k = loader.load_kernel(cache=cache, reload=True)
+    if k.backend is not Backend.C:
         pytest.skip(f"the C kernel could not be built here: {k.reason}")
-    return k, codegen.compile_count() - before
+    return k, toolchain.compile_count() - before
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +62,7 @@ def kern(cold):
 
 @pytest.fixture(scope="module")
 def fallback():
-    return codegen.load_kernel(backend="numpy")
+    return loader.load_kernel(backend="numpy")
 
 
 @pytest.fixture(params=["c", "numpy"])
@@ -123,24 +126,24 @@ def assert_close_to_scale(a, ref, scale):
 
 # ---------------------------------------------------------------------------- generated source
 def test_source_has_the_kernels_and_no_scalar_only_math():
-    src = codegen.generate_c_source()
+    src = c_source.generate_c_source()
     for name in ("void tq_dynamics_soa(", "void tq_rk4_soa(", "tq_rhs_pre(", "tq_rhs_core(", "tq_rhs("):
         assert name in src
     assert "pow(" not in src and "tan(" not in src  # integer powers as products, tan as sin/cos
     assert "fabs(Omega1)" in src
-    fr = codegen.c_fragments()
+    fr = c_model.c_fragments()
     assert f"#define TQ_NC {fr.n_pre}" in fr.prelude and fr.ops_core["SIN"] == 3
 
 
 def test_extra_c_is_appended_after_the_pieces_it_may_use():
     extra = "int tq_probe(void) { return TQ_NC; }\n"
-    src = codegen.generate_c_source(extra=extra)
+    src = c_source.generate_c_source(extra=extra)
     assert src.endswith(extra) and src.index("tq_rk4_step(") < src.index("tq_probe")
 
 
 def test_bad_generator_options():
     with pytest.raises(ValueError, match="block"):
-        codegen.generate_c_source(block=0)
+        c_source.generate_c_source(block=0)
 
 
 # ---------------------------------------------------------------------------- equality with the model
@@ -184,7 +187,7 @@ def test_rk4_equals_numpy_loop_of_model(any_kernel):
     np.testing.assert_allclose(got, ref, rtol=RTOL, atol=0)
     # C: N = 1 runs the very same code (a padded block), so bitwise equal per vehicle; and so do
     # splitting the steps over calls and changing the thread count (numpy: to rounding)
-    same = np.testing.assert_array_equal if k.backend is codegen.Backend.C else (
+    same = np.testing.assert_array_equal if k.backend is Backend.C else (
         lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-14, atol=0))
     one = np.array([k.rk4(x[i], u[i], prm[i], dt=dt, steps=steps, wind=wind[i])[0] for i in range(n)])
     same(one, got)
@@ -212,7 +215,7 @@ def test_layouts_give_identical_results(kern, fallback):
         assert not big[1::2].any()
     d = kern.dynamics(x, u, P0, wind)
     np.testing.assert_array_equal(kern.dynamics_soa(np.asfortranarray(x.T), u.T, np.broadcast_to(
-        np.array([getattr(P0, n) for n in codegen.MODEL_PARAM_NAMES])[:, None], (12, 20)), wind.T), d.T)
+        np.array([getattr(P0, n) for n in MODEL_PARAM_NAMES])[:, None], (12, 20)), wind.T), d.T)
     np.testing.assert_array_equal(kern.dynamics(x, u[:1], P0), kern.dynamics(x, np.repeat(u[:1], 20, 0), P0))
 
 
@@ -247,28 +250,28 @@ def test_bad_inputs_raise(kern):
 # ---------------------------------------------------------------------------- backends and the cache
 def test_fallback_forced_by_env(monkeypatch, cache):
     monkeypatch.setenv("TILTQUAD_BACKEND", "numpy")
-    k = codegen.load_kernel(cache=cache, reload=True)
-    assert k.backend is codegen.Backend.NUMPY and k.reason
+    k = loader.load_kernel(cache=cache, reload=True)
+    assert k.backend is Backend.NUMPY and k.reason
     monkeypatch.setenv("TILTQUAD_BACKEND", "fortran")
     with pytest.raises(tq.InputError, match="backend"):
-        codegen.load_kernel(cache=cache, reload=True)
+        loader.load_kernel(cache=cache, reload=True)
 
 
 def test_no_compiler_falls_back_with_a_warning(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", "/nonexistent/tq-cc")
     with pytest.warns(RuntimeWarning, match="numpy fallback.*no C compiler"):
-        k = codegen.load_kernel(cache=tmp_path, reload=True)
-    assert k.backend is codegen.Backend.NUMPY
+        k = loader.load_kernel(cache=tmp_path, reload=True)
+    assert k.backend is Backend.NUMPY
     with pytest.raises(RuntimeError, match="no C compiler"):
-        codegen.load_kernel(cache=tmp_path, backend="c", reload=True)
+        loader.load_kernel(cache=tmp_path, backend="c", reload=True)
 
 
 def test_cold_load_compiles_and_reports_vectorisation(cold):
     k, runs = cold
     assert k.compiled and runs >= 1 and k.compile_seconds > 0
     meta = k.meta
-    assert meta["source_sha256"] and k.source.startswith("/* Generated by tiltquad.codegen")
-    if codegen._is_gcc(codegen._compiler(os.environ.get("CC"))[1]) and k.variant.trig is not codegen.Trig.LIBM:
+    assert meta["source_sha256"] and k.source.startswith("/* Generated by tiltquad.compiled")
+    if toolchain.is_gcc(toolchain.find_compiler(os.environ.get("CC"))[1]) and k.variant.trig is not Trig.LIBM:
         # the three lane loops (dynamics, pre, RK4 step) vectorised across vehicles
         lines = k.source.splitlines()
         lane_loops = [i + 2 for i, ln in enumerate(lines[:-1]) if ln.strip() == "#pragma GCC ivdep"
@@ -281,13 +284,13 @@ def test_cold_load_compiles_and_reports_vectorisation(cold):
 
 def test_second_load_uses_the_cache(cold, cache):
     k, _ = cold
-    before = codegen.compile_count()
-    again = codegen.load_kernel(cache=cache, reload=True)
-    assert again.backend is codegen.Backend.C and not again.compiled and again.path == k.path
-    assert codegen.compile_count() == before
+    before = toolchain.compile_count()
+    again = loader.load_kernel(cache=cache, reload=True)
+    assert again.backend is Backend.C and not again.compiled and again.path == k.path
+    assert toolchain.compile_count() == before
     # and so does another process
-    code = ("from tiltquad import codegen; k = codegen.load_kernel(); "
-            "print(k.backend.value, k.compiled, codegen.compile_count())")
+    code = ("from tiltquad.compiled import loader, toolchain; k = loader.load_kernel(); "
+            "print(k.backend.value, k.compiled, toolchain.compile_count())")
     env = dict(os.environ, TILTQUAD_CACHE=str(cache))
     env.pop("TILTQUAD_BACKEND", None)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
@@ -301,10 +304,10 @@ def test_broken_cache_entry_is_rebuilt(cold, cache, tmp_path):
     copy = tmp_path / "cache"
     shutil.copytree(cache, copy)
     (copy / k.path.name / "tiltquad_kernel.so").write_bytes(b"not a library")
-    before = codegen.compile_count()
-    fresh = codegen.load_kernel(cache=copy, reload=True)
-    assert fresh.backend is codegen.Backend.C and fresh.compiled
-    assert codegen.compile_count() == before + 1
+    before = toolchain.compile_count()
+    fresh = loader.load_kernel(cache=copy, reload=True)
+    assert fresh.backend is Backend.C and fresh.compiled
+    assert toolchain.compile_count() == before + 1
     x = np.zeros((2, 12))
     np.testing.assert_array_equal(fresh.dynamics(x, np.zeros(8), P0), k.dynamics(x, np.zeros(8), P0))
 
@@ -321,7 +324,7 @@ def test_trigonometry_of_the_kernel(kern):
         assert err.max() <= 2.0, a[np.argmax(err)]
     s, c = kern.sincos([np.nan, np.inf, -np.inf])
     assert np.isnan(s).all() and np.isnan(c).all()
-    if kern.variant.trig is codegen.Trig.INLINE:
+    if kern.variant.trig is Trig.INLINE:
         s, c = kern.sincos([2.0**49, -1e300])
         assert np.isnan(s).all() and np.isnan(c).all()
 
@@ -348,8 +351,8 @@ def test_unwritable_cache_falls_back_to_a_temporary_folder(cold, cache, tmp_path
     shutil.copytree(cache, tmp_path / f"tiltquad-cache-{uid}")  # so the fallback folder is warm
     monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path))
     with pytest.warns(RuntimeWarning, match="not writable"):
-        again = codegen.load_kernel(cache=tmp_path / "a-file" / "cache", reload=True)
-    assert again.backend is codegen.Backend.C and again.path.parent == tmp_path / f"tiltquad-cache-{uid}"
+        again = loader.load_kernel(cache=tmp_path / "a-file" / "cache", reload=True)
+    assert again.backend is Backend.C and again.path.parent == tmp_path / f"tiltquad-cache-{uid}"
     assert not again.compiled
 
 
@@ -358,7 +361,7 @@ def test_other_trig_builds_agree(cold, cache, trig, term_scale):
     """The fallback builds (scalar libm sin/cos; glibc's libmvec) compute the same model."""
     k, _ = cold
     try:
-        other = codegen.load_kernel(cache=cache, trig=trig, backend="c", reload=True)
+        other = loader.load_kernel(cache=cache, trig=trig, backend="c", reload=True)
     except RuntimeError as exc:
         pytest.skip(f"{trig} build not available here: {exc}")
     assert other.variant.trig.value == trig and other.path != k.path

@@ -3,7 +3,7 @@
 :func:`tiltquad.symbolic.jacobian_code` differentiates the symbolic twin and prints the non-zero
 entries of ``A`` and ``B`` as one Python function of plain floats (common subexpressions
 eliminated, ``math`` functions). That source is stored in the private cache folder of
-:func:`tiltquad.codegen._private_cache` under a key of the generator's sources and SymPy's
+:func:`tiltquad.compiled.cache.private_cache` under a key of the generator's sources and SymPy's
 version; later processes ``exec`` it directly (a few ms instead of about 1.5 s of SymPy). The
 numbers are those of the lambdified SymPy expressions: the source is exactly what
 ``sympy.lambdify`` would compile.
@@ -19,64 +19,34 @@ corrupt or altered entry is regenerated (an altered one with a warning) and neve
 from __future__ import annotations
 
 import functools
-import hashlib
 import importlib.metadata
 import json
-import math
-import operator
 import re
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 from ._io import atomic_write_bytes, atomic_write_text
-from .params import VehicleParams
-from .state import MODEL_PARAM_NAMES
+from .compiled.cache import CacheIntegrityError, digest_of, private_cache, read_regular, read_verified, sha256
+from .compiled.pycode import model_jacobian_from
 
-__all__ = ["load_jacobian_code", "model_jacobian"]
+__all__ = ["model_jacobian"]
 
-_get_params = operator.attrgetter(*MODEL_PARAM_NAMES)
 _FORMAT = 2
 _N, _M = 12, 8
 
 
-def load_jacobian_code(source: str, index, n: int, m: int, *, filename: str = "<tiltquad-jacobian>"):
-    """Turn generated source (one function ``_lambdifygenerated``) into ``jac(x, u, *args) -> (A, B)``.
-
-    ``index`` lists the flat positions (row-major ``A`` then ``B``) of the entries the function
-    returns, in order; the other entries are exactly zero.
-    """
-    namespace = {k: v for k, v in vars(math).items() if not k.startswith("_")}
-    namespace["abs"] = abs
-    exec(compile(source, filename, "exec"), namespace)
-    g = namespace["_lambdifygenerated"]
-    index = np.asarray(index, dtype=np.intp)
-
-    def jac(xv, uv, *argv) -> tuple[np.ndarray, np.ndarray]:
-        out = np.zeros(n * n + n * m)
-        if index.size:
-            out[index] = g(xv, uv, *argv)
-        return out[: n * n].reshape(n, n), out[n * n:].reshape(n, m)
-
-    return jac
-
-
 def _key() -> str:
     here = Path(__file__).resolve().parent
-    h = hashlib.sha256(f"format {_FORMAT} sympy {importlib.metadata.version('sympy')}".encode())
-    for name in ("symbolic.py", "state.py", "_generated.py"):  # what the generated source depends on
-        h.update((here / name).read_bytes())
-    return h.hexdigest()[:20]
+    # what the generated source depends on
+    files = [here / name for name in ("symbolic.py", "state.py", "_generated.py")]
+    return digest_of(files, f"format {_FORMAT} sympy {importlib.metadata.version('sympy')}")[:20]
 
 
 def _read_entry(root: Path, key: str) -> tuple[str, list[int], Path] | None:
     """``(source, index, path)`` of the cached entry if it is complete and its source matches its
     recorded SHA-256; None if there is none (or it is stale or corrupt); a warning if it was altered."""
-    from .codegen import CacheIntegrityError, _read_regular, _read_verified
-
     try:
-        meta = json.loads(_read_regular(root / f"jacobian-{key}.json", 1 << 20))
+        meta = json.loads(read_regular(root / f"jacobian-{key}.json", 1 << 20))
     except (OSError, ValueError):
         return None  # missing or corrupt: regenerate
     n_entries = _N * _N + _N * _M
@@ -88,7 +58,7 @@ def _read_entry(root: Path, key: str) -> tuple[str, list[int], Path] | None:
         return None
     path = root / f"jacobian-{key}-{digest[:16]}.py"
     try:
-        source = _read_verified(path, digest).decode("utf-8")
+        source = read_verified(path, digest).decode("utf-8")
     except CacheIntegrityError as exc:
         warnings.warn(f"tiltquad: {exc}; not executed, regenerating it", RuntimeWarning, stacklevel=4)
         path.unlink(missing_ok=True)
@@ -101,11 +71,9 @@ def _read_entry(root: Path, key: str) -> tuple[str, list[int], Path] | None:
 def _cached_source() -> tuple[str, list[int], Path | None]:
     """``(source, index, path)`` of the generated Jacobian, from the cache or generated now (and
     cached); ``path`` is None where no private cache folder exists."""
-    from .codegen import _private_cache, _sha256
-
     key = _key()
     try:
-        root = _private_cache()
+        root = private_cache()
     except OSError:
         root = None  # nowhere private to cache: generate in memory
     if root is not None:
@@ -118,7 +86,7 @@ def _cached_source() -> tuple[str, list[int], Path | None]:
     if root is None:
         return source, index, None
     data = source.encode("utf-8")
-    digest = _sha256(data)
+    digest = sha256(data)
     path = root / f"jacobian-{key}-{digest[:16]}.py"
     try:
         atomic_write_bytes(path, data)
@@ -133,22 +101,6 @@ def _cached_source() -> tuple[str, list[int], Path | None]:
 def model_jacobian():
     """``jac(x, u, params, wind=None) -> (A, B)``: exact ``∂f/∂x`` (12, 12) and ``∂f/∂u`` (12, 8)
     of :func:`tiltquad.model.dynamics` at one point (``x`` (12,), ``u`` (8,), ``wind`` (3,) or
-    None), float64."""
+    None), float64 (:func:`tiltquad.compiled.pycode.model_jacobian_from` of the cached source)."""
     source, index, path = _cached_source()
-    core = load_jacobian_code(source, index, _N, _M, filename=str(path or "<tiltquad-jacobian>"))
-    still_air = (0.0, 0.0, 0.0)
-
-    def jac(x, u, params: VehicleParams, wind=None) -> tuple[np.ndarray, np.ndarray]:
-        x, u = np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64)
-        if x.shape != (12,) or u.shape != (8,):
-            raise ValueError(f"x must have shape (12,) and u shape (8,), got {x.shape} and {u.shape}")
-        if wind is None:
-            w = still_air
-        else:
-            w = np.asarray(wind, dtype=np.float64)
-            if w.shape != (3,):
-                raise ValueError(f"wind must have shape (3,), got {w.shape}")
-            w = w.tolist()
-        return core(x.tolist(), u.tolist(), _get_params(params), w)
-
-    return jac
+    return model_jacobian_from(source, index, filename=str(path or "<tiltquad-jacobian>"))

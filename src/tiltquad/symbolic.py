@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from ._generated import load_jacobian_code, model_jacobian
+from .compiled.pycode import load_jacobian_code, model_jacobian_from
 from .params import VehicleParams
 from .state import MODEL_PARAM_NAMES, SEED_INDEX, SPIN_SIGNS
 
@@ -338,9 +338,10 @@ def model_jacobian_code() -> tuple[str, list[int]]:
     return jacobian_code(jacobians(), S.state, S.inputs, (S.params, S.wind))
 
 
+@functools.lru_cache(maxsize=None)
 def jacobian_function():
-    """The exact Jacobians of the model at one point, compiled (and cached on disk:
-    :func:`tiltquad._generated.model_jacobian`).
+    """The exact Jacobians of the model at one point, compiled in memory (the same function, cached
+    on disk so a new process needs no SymPy, is :func:`tiltquad._generated.model_jacobian`).
 
     Returns
     -------
@@ -349,7 +350,8 @@ def jacobian_function():
         or None; ``A`` (12, 12) and ``B`` (12, 8) float64, the exact ``∂f/∂x`` and ``∂f/∂u``
         of :func:`tiltquad.model.dynamics` at that point.
     """
-    return model_jacobian()
+    source, index = model_jacobian_code()
+    return model_jacobian_from(source, index)
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ has no per-lane branches; a block leaves the time loop when none of its lanes ru
 
 from __future__ import annotations
 
+from ..compiled.c_source import lane_copy
 from .events import COS_THETA_MIN, DIVERGENCE_BOUND
 
 __all__ = ["source", "NY", "MAXZ", "MAXH", "NACT", "NMET", "MET"]
@@ -54,11 +55,6 @@ NMET = _row
 _ST = {"diverged": 1, "singular": 2, "ground": 3}
 
 
-def _ld(dst: str, src: str, rows: int, indent: str) -> str:
-    """``dst[k] = src[k * TQ_BLOCK + j]`` for k < rows, one statement each."""
-    return "\n".join(f"{indent}{dst}[{k}] = {src}[{k} * TQ_BLOCK + j];" for k in range(rows))
-
-
 def _lane_loop(body: list[str]) -> str:
     return ("            #pragma GCC ivdep\n            for (int j = 0; j < TQ_BLOCK; j++) {\n"
             + "\n".join(body) + "\n            }")
@@ -77,7 +73,7 @@ def _step_loops(realistic: bool) -> str:
     I = " " * 16
     if realistic:
         call = "tqb_f_real(yt, c, pj, aj, w, kd);"
-        extra = [f"{I}double c[8], aj[TQB_NACT];", _ld("c", "C", 8, I), _ld("aj", "ACT", NACT, I)]
+        extra = [f"{I}double c[8], aj[TQB_NACT];", lane_copy("c", "C", 8, I), lane_copy("aj", "ACT", NACT, I)]
     else:
         call = "tq_rhs_core(yt, cj, pj, w, kd);"
         extra = [f"{I}double cj[TQ_NC];", _nc_copy("cj[{k}] = CP[{k} * TQ_BLOCK + j];", I)]
@@ -85,7 +81,7 @@ def _step_loops(realistic: bool) -> str:
     # stage: (wind row in the step's table: 0 at t, 1 at t + h/2, 2 at t + h; step to the next
     # stage's state; where this stage's state is)
     for s, (wrow, h, src) in enumerate(((0, "hh", "Y"), (1, "hh", "YT"), (1, "h", "YT"), (2, None, "YT"))):
-        body = [f"{I}double yt[{ny}], kd[{ny}], pj[TQ_NP], w[3];", _ld("yt", src, ny, I), _ld("pj", "PRM", 12, I)]
+        body = [f"{I}double yt[{ny}], kd[{ny}], pj[TQ_NP], w[3];", lane_copy("yt", src, ny, I), lane_copy("pj", "PRM", 12, I)]
         body += extra
         body += [f"{I}w[{c}] = WC[{c} * TQ_BLOCK + j] + wt[{3 * wrow + c}];" for c in range(3)]
         body.append(I + call)
@@ -96,7 +92,7 @@ def _step_loops(realistic: bool) -> str:
         elif s < 3:
             body += [f"{I}ACC[{i} * TQ_BLOCK + j] = ACC[{i} * TQ_BLOCK + j] + 2.0 * kd[{i}];" for i in range(ny)]
         else:
-            body += [f"{I}double y[{ny}], yn[{ny}];", _ld("y", "Y", ny, I)]
+            body += [f"{I}double y[{ny}], yn[{ny}];", lane_copy("y", "Y", ny, I)]
             body += [f"{I}yn[{i}] = y[{i}] + h6 * (ACC[{i} * TQ_BLOCK + j] + kd[{i}]);" for i in range(ny)]
             body += _checks(ny, I)
         loops.append(_lane_loop(body))
@@ -145,7 +141,7 @@ def _pre_loop() -> str:
     """Ideal actuators: the input-only part of the model, once per controller update."""
     I = " " * 12
     return ("        #pragma GCC ivdep\n        for (int j = 0; j < TQ_BLOCK; j++) {\n"
-            f"{I}double cj[TQ_NC], uj[8], pj[TQ_NP];\n" + _ld("uj", "C", 8, I) + "\n" + _ld("pj", "PRM", 12, I)
+            f"{I}double cj[TQ_NC], uj[8], pj[TQ_NP];\n" + lane_copy("uj", "C", 8, I) + "\n" + lane_copy("pj", "PRM", 12, I)
             + f"\n{I}tq_rhs_pre(uj, pj, cj);\n"
             + _nc_copy("CP[{k} * TQ_BLOCK + j] = cj[{k}];", I)
             + "\n        }")
@@ -454,7 +450,7 @@ def _update() -> str:
         f"{I}const long sat = ACT[A_SAT * B + j] != 0.0;",
         f"{I}const long first = run & (k == 0) & real;",
         f"{I}double u[8], c[8];",
-        _ld("u", "UN", 8, I),
+        lane_copy("u", "UN", 8, I),
     ]
     ok = " & ".join(f"(fabs(u[{i}]) <= TQB_BIG)" for i in range(8))
     for i in range(4):

@@ -84,7 +84,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import codegen
+from ..compiled.arrays import param_values, thread_count, vehicle_rows
+from ..compiled.fallback import numpy_rhs
+from ..compiled.kernel import Backend, Kernel
+from ..compiled.loader import load_compiled, resolve_backend
+from ..compiled.cache import cache_dir
+from ..compiled.toolchain import variants as build_variants
 from .._choice import Choice
 from ..control.base import Setpoint
 from ..control.lqr import LQRController
@@ -425,9 +430,9 @@ class BatchKernel:
 
     Attributes
     ----------
-    backend : codegen.Backend
+    backend : Backend
         ``c`` or ``numpy`` (the fallback).
-    kernel : codegen.Kernel or None
+    kernel : Kernel or None
         The compiled library (codegen's kernel plus the closed loop), its cache folder, source and
         ``meta.json`` (with gcc's vectorisation report); None for numpy.
     reason : str or None
@@ -438,8 +443,8 @@ class BatchKernel:
         Generation + compilation (0 from the cache) and the whole load, s.
     """
 
-    backend: codegen.Backend
-    kernel: codegen.Kernel | None
+    backend: Backend
+    kernel: Kernel | None
     reason: str | None
     compiled: bool
     compile_seconds: float
@@ -452,65 +457,32 @@ _lock = threading.RLock()
 
 def _variants() -> list:
     extra = _batch_c.source()
-    return [dataclasses.replace(v, block=BATCH_BLOCK, extra=extra) for v in codegen._variants(None, None)]
+    return [dataclasses.replace(v, block=BATCH_BLOCK, extra=extra) for v in build_variants(None, None)]
 
 
 def load_batch_kernel(*, backend: str | None = None, reload: bool = False) -> BatchKernel:
-    """The compiled closed loop (codegen's kernel plus :mod:`tiltquad.sim._batch_c`), from the
+    """The compiled closed loop (the model kernel plus :mod:`tiltquad.sim._batch_c`), from the
     cache, compiled now, or the numpy fallback; memoised per process.
 
     Parameters
     ----------
     backend : {"c", "numpy"}, optional
-        As :func:`tiltquad.codegen.load_kernel`: default ``$TILTQUAD_BACKEND`` or ``"c"`` with the
-        numpy fallback (and a :class:`RuntimeWarning`) where no compiler works; ``"c"`` given
-        explicitly raises instead.
+        As :func:`tiltquad.compiled.loader.load_kernel`: default ``$TILTQUAD_BACKEND`` or ``"c"``
+        with the numpy fallback (and a :class:`RuntimeWarning`) where no compiler works; ``"c"``
+        given explicitly raises instead.
     reload : bool
         Look at the cache again.
     """
-    env = os.environ.get("TILTQUAD_BACKEND")
-    explicit = backend is not None
-    try:
-        kind = codegen.Backend(backend if explicit else (env or "c"))
-    except ValueError:
-        raise InputError(f"backend must be one of {[b.value for b in codegen.Backend]}, got "
-                         f"{backend if explicit else env!r}") from None
-    root = codegen.cache_dir()
-    memo = (kind, explicit, str(root), os.environ.get("CC"))
+    kind, explicit = resolve_backend(backend)
+    root = cache_dir()
+    memo = ("batch", kind, explicit, str(root), os.environ.get("CC"))
     with _lock:
         if memo in _loaded and not reload:
             return _loaded[memo]
-        t0 = time.perf_counter()
-        if kind is codegen.Backend.NUMPY:
-            res = BatchKernel(kind, None, "numpy backend requested", False, 0.0, 0.0)
-            _loaded[memo] = res
-            return res
-        errors = []
-        if codegen._compiler(os.environ.get("CC")) is None:
-            errors.append("no C compiler found (set CC, or install gcc)")
-        else:
-            try:
-                root = codegen._private_cache(root)  # refuses a folder others can write to
-                variants = _variants()
-            except OSError as exc:
-                errors.append(str(exc))
-                variants = []
-            for variant in variants:
-                try:
-                    # verifies the library's recorded SHA-256 before loading it
-                    k = codegen._load_variant(variant, cache=root)
-                    _bind(k.lib)
-                except (RuntimeError, OSError, AttributeError, subprocess.SubprocessError) as exc:
-                    errors.append(f"{variant.trig.value} build: {codegen._first_error(exc)}")
-                    continue
-                res = BatchKernel(codegen.Backend.C, k, None, k.compiled, k.compile_seconds, time.perf_counter() - t0)
-                _loaded[memo] = res
-                return res
-        reason = "; ".join(errors)
-        if explicit:
-            raise RuntimeError(f"cannot build the batched C kernel: {reason}")
-        warnings.warn(f"tiltquad.sim.batch: using the numpy fallback ({reason})", RuntimeWarning, stacklevel=3)
-        res = BatchKernel(codegen.Backend.NUMPY, None, reason, False, 0.0, time.perf_counter() - t0)
+        k = load_compiled(memo, _variants, backend=kind, explicit=explicit, root=root, bind=_bind, reload=True,
+                          what="the batched C kernel", origin="tiltquad.sim.batch", stacklevel=3)
+        res = BatchKernel(k.backend, k if k.backend is Backend.C else None, k.reason, k.compiled,
+                          k.compile_seconds, k.load_seconds)
         _loaded[memo] = res
         return res
 
@@ -617,7 +589,7 @@ def _run_c(kern, P: _Problem):
 def _run_numpy(P: _Problem):
     """The loop of the C kernel on arrays over the N vehicles (same order of operations, except
     FMA contraction and sin/cos, so equal to rounding)."""
-    rhs = codegen._numpy_rhs()
+    rhs = numpy_rhs()
     n, nz = P.n, P.nz
     bc = lambda a: np.broadcast_to(a, (n, a.shape[-1])).T.copy()  # noqa: E731  (rows, N)
     Y = np.zeros((_batch_c.NY, n))
@@ -1013,14 +985,14 @@ def simulate_batch(
     t_final, dt, n_steps, cdt, M = _time_grid(t_final, dt, controller_dt)
     if not isinstance(ground, bool):
         raise InputError(f"ground = {ground!r}: must be True or False")
-    nthreads = codegen.Kernel._threads(n_threads)
+    nthreads = thread_count(n_threads)
     if record_every is not None and (isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer))
                                      or record_every < 1):
         raise InputError(f"record_every = {record_every!r}: must be None or an integer >= 1")
 
     # vehicles
     puniq, pidx = _unique(plist)
-    prm = np.array([[getattr(p, k) for k in codegen.MODEL_PARAM_NAMES] for p in puniq])
+    prm = np.array([param_values(p) for p in puniq])
     prm = _per_vehicle_rows(prm, pidx, n)
     act_rows, realistic = _actuator_rows(actuators, puniq)
     act = _per_vehicle_rows(act_rows, pidx, n)
@@ -1085,7 +1057,7 @@ def simulate_batch(
     n_loaded = len(_loaded)
     loaded = load_batch_kernel(backend=backend)
     fresh = len(_loaded) > n_loaded  # this call loaded (and maybe compiled) the kernel
-    if loaded.backend is codegen.Backend.C:
+    if loaded.backend is Backend.C:
         y, z, uc, met, rec = _run_c(loaded.kernel, P)
     else:
         y, z, uc, met, rec = _run_numpy(P)
