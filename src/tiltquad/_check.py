@@ -1,7 +1,11 @@
 """Argument checks shared by the public entry points: one-line errors that name the argument.
 
 A number or array argument must be real (a ``complex`` is refused, never silently cast), finite
-unless the caller says otherwise, and of the expected shape.
+unless the caller says otherwise, and of the expected shape. This is the one set of validators of
+the package: :func:`real_array`, :func:`real_vector`, :func:`rows` (arrays); :func:`real_number`,
+:func:`positive`, :func:`nonnegative` (numbers); :func:`integer` and :func:`flag`. Each raises
+``error`` (default :class:`~tiltquad.errors.InputError`) with one line naming ``name``; a caller
+that owes its users another wording catches it and raises its own.
 """
 
 from __future__ import annotations
@@ -59,14 +63,111 @@ def real_array(value: Any, name: str, size: int | None = None, *, finite: bool =
     return a
 
 
-def real_number(value: Any, name: str, *, error: type[Exception] = InputError) -> float:
-    """``value`` as a finite float (int, float or numpy real scalar; bool and complex refused)."""
+def real_vector(value: Any, name: str, size: int, *, error: type[Exception] = InputError) -> list[float]:
+    """``value`` as ``size`` finite floats (a list).
+
+    Messages: ``"<name> = <value>: must be <size> real numbers"`` (not numbers, complex, ragged)
+    or ``"... must be <size> finite real numbers"`` (wrong shape or non-finite).
+    """
+    try:
+        a = real_array(value, name, finite=False, error=error)
+    except error:
+        raise error(f"{name} = {shown(value)}: must be {size} real numbers") from None
+    out = a.tolist()
+    if a.shape != (size,) or not all(map(math.isfinite, out)):
+        raise error(f"{name} = {shown(value)}: must be {size} finite real numbers")
+    return out
+
+
+def rows(value: Any, name: str, width: int, *, n: int | None = None,
+         error: type[Exception] = InputError) -> np.ndarray:
+    """``(1, width)`` or ``(k, width)`` finite float64 rows from ``(width,)`` or ``(k, width)``.
+
+    Parameters
+    ----------
+    value : array_like
+        One row for every vehicle, or one row per vehicle.
+    name : str
+    width : int
+        Entries per row.
+    n : int, optional
+        Number of vehicles: ``k`` must be 1 or ``n``.
+    """
+    try:
+        a = real_array(value, name, finite=False, error=error)
+    except error:
+        raise error(f"{name} must be an array of shape ({width},) or (N, {width}), "
+                    f"got {type(value).__name__}") from None
+    if a.ndim == 1:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != width or a.shape[0] < 1:
+        raise error(f"{name} must have shape ({width},) or (N, {width}), got {np.shape(value)}")
+    if n is not None and a.shape[0] not in (1, n):
+        raise error(f"{name} has {a.shape[0]} rows, expected 1 or N = {n}")
+    if not np.isfinite(a).all():
+        i = int(np.argwhere(~np.isfinite(a))[0, 0])
+        raise error(f"{name} must be finite (vehicle {i}: {shown(a[i].tolist())})")
+    return a
+
+
+def real_number(value: Any, name: str, *, finite: bool = True, error: type[Exception] = InputError) -> float:
+    """``value`` as a float (int, float or numpy real scalar; bool and complex refused).
+
+    ``finite=False`` admits ``±inf`` (a limit that may be absent) but still refuses NaN.
+    """
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise error(f"{name} = {shown(value)}: must be a real number")
     try:
         out = float(value)
     except (TypeError, ValueError, OverflowError):
         raise error(f"{name} = {shown(value)}: must be a real number") from None
-    if not math.isfinite(out):
+    if math.isnan(out) and not finite:
+        raise error(f"{name} = {shown(value)}: must be a number")
+    if finite and not math.isfinite(out):
         raise error(f"{name} = {shown(value)}: must be finite")
     return out
+
+
+def positive(value: Any, name: str, *, finite: bool = True, error: type[Exception] = InputError) -> float:
+    """:func:`real_number` that is ``> 0``: ``"<name> = <value>: must be > 0"``."""
+    out = real_number(value, name, finite=finite, error=error)
+    if not out > 0.0:
+        raise error(f"{name} = {out!r}: must be > 0")
+    return out
+
+
+def nonnegative(value: Any, name: str, *, finite: bool = True, error: type[Exception] = InputError) -> float:
+    """:func:`real_number` that is ``>= 0``: ``"<name> = <value>: must be >= 0"``."""
+    out = real_number(value, name, finite=finite, error=error)
+    if not out >= 0.0:
+        raise error(f"{name} = {out!r}: must be >= 0")
+    return out
+
+
+def integer(value: Any, name: str, *, minimum: int | None = None, maximum: int | None = None,
+            error: type[Exception] = InputError) -> int:
+    """``value`` as an int (Python or numpy integer; bool refused) in ``[minimum, maximum]``.
+
+    Message: ``"<name> = <value>: must be an integer >= <minimum> and <= <maximum>"``.
+    """
+    ok = not isinstance(value, bool) and isinstance(value, (int, np.integer))
+    if not ok or (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+        bound = "" if minimum is None else f" >= {minimum}"
+        bound += "" if maximum is None else (" and" if bound else "") + f" <= {maximum}"
+        raise error(f"{name} = {shown(value)}: must be an integer{bound}")
+    return int(value)
+
+
+def flag(value: Any, name: str, *, error: type[Exception] = InputError) -> bool:
+    """``value`` if it is ``True`` or ``False``: ``"<name> = <value>: must be True or False"``."""
+    if not isinstance(value, bool):
+        raise error(f"{name} = {shown(value)}: must be True or False")
+    return value
+
+
+def instance(value: Any, cls: type, name: str, *, error: type[Exception] = InputError) -> Any:
+    """``value`` if it is a ``cls``: ``"<name> must be a <cls>, got <type>"`` (``an`` before a vowel)."""
+    if not isinstance(value, cls):
+        article = "an" if cls.__name__[:1] in "AEIOU" else "a"
+        raise error(f"{name} must be {article} {cls.__name__}, got {type(value).__name__}")
+    return value

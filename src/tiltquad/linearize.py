@@ -25,7 +25,7 @@ import numpy as np
 
 from ._generated import model_jacobian
 from ._io import atomic_write_bytes, atomic_write_text
-from ._check import real_array
+from ._check import instance, real_array
 from .errors import InputError, LinearizationError, shown
 from .params import VehicleParams
 from .state import INPUT_NAMES, SEED_INDEX, SEED_STATE_NAMES, STATE_NAMES
@@ -231,8 +231,7 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     LinearizationError
         For an unknown ``states``, or for ``states="seed"`` when r or ψ feed the seed states (the message lists the entries).
     """
-    if not isinstance(params, VehicleParams):
-        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+    instance(params, VehicleParams, "params")
     if not isinstance(op, OperatingPoint):
         raise InputError(f"op must be an OperatingPoint (from tiltquad.trim or tiltquad.hover), "
                          f"got {type(op).__name__}")

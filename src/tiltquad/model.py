@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._check import real_array
+from ._check import instance, real_array
 from .errors import InputError
 from .params import VehicleParams
 
@@ -253,8 +253,7 @@ def _matTvec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
 def _broadcast(x, u, wind, params):
     """Validate the arguments (a VehicleParams; real finite arrays with the trailing sizes) and
     broadcast the leading (batch) axes of x, u and wind; one-line InputError otherwise."""
-    if not isinstance(params, VehicleParams):
-        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+    instance(params, VehicleParams, "params")
     x, u = real_array(x, "x"), real_array(u, "u")
     if x.shape[-1:] != (12,):
         raise InputError(f"x must have shape (..., 12), got {x.shape}")

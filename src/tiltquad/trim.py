@@ -71,7 +71,7 @@ import numpy as np
 
 from ._choice import Choice
 from ._virtual import limits, nearest, pair_set
-from ._check import real_array, real_number
+from ._check import instance, real_array, real_number, real_vector
 from .errors import InputError, TrimError, TrimInputError, shown
 from .model import dynamics
 from .params import VehicleParams
@@ -301,19 +301,11 @@ def _trim_general(P: VehicleParams, att, vel, objective: Objective) -> Operating
 
 
 def _vec3(value, name: str, *, error: type[Exception] = InputError) -> tuple[float, float, float]:
-    try:
-        a = real_array(value, name, finite=False, error=error)
-    except error:
-        raise error(f"{name} = {shown(value)}: must be 3 real numbers") from None
-    if a.shape != (3,) or not np.isfinite(a).all():
-        raise error(f"{name} = {shown(value)}: must be 3 finite real numbers")
-    return tuple(a.tolist())  # type: ignore[return-value]
+    return tuple(real_vector(value, name, 3, error=error))  # type: ignore[return-value]
 
 
 def _check_params(params: Any) -> VehicleParams:
-    if not isinstance(params, VehicleParams):
-        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
-    return params
+    return instance(params, VehicleParams, "params")
 
 
 def _describe(att, vel) -> str:

@@ -117,7 +117,7 @@ from functools import cached_property
 import numpy as np
 
 from .._virtual import limits, nearest, pair_set
-from .._check import real_array, real_number
+from .._check import instance, nonnegative, positive, real_array, real_number, real_vector
 from ..errors import InputError, shown
 from ..model import drag_force, gyroscopic_moment, rotor_drag_moment, thrust_force, thrust_moment
 from ..params import VehicleParams
@@ -243,12 +243,11 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         Malformed ``force``, ``moment``, ``weights`` or ``idle_alpha``; ``params`` not a
         :class:`VehicleParams`.
     """
-    if not isinstance(params, VehicleParams):
-        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
-    fx, fy, fz = _vec(force, 3, "force")
-    mx, my, mz = _vec(moment, 3, "moment")
+    instance(params, VehicleParams, "params")
+    fx, fy, fz = real_vector(force, "force", 3)
+    mx, my, mz = real_vector(moment, "moment", 3)
     w = _DEFAULT_WEIGHTS if weights is None else _weights(weights)
-    idle = (0.0, 0.0, 0.0, 0.0) if idle_alpha is None else _vec(idle_alpha, 4, "idle_alpha")
+    idle = (0.0, 0.0, 0.0, 0.0) if idle_alpha is None else real_vector(idle_alpha, "idle_alpha", 4)
     P = params
     c, l = P.b / P.kp, P.l
     Tm = P.kp * P.omega_max * P.omega_max
@@ -288,19 +287,8 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
 _DEFAULT_WEIGHTS = (1.0,) * 8
 
 
-def _vec(value, size: int, name: str) -> list[float]:
-    try:
-        a = real_array(value, name, finite=False)
-    except InputError:
-        raise InputError(f"{name} = {shown(value)}: must be {size} real numbers") from None
-    out = a.tolist()
-    if a.shape != (size,) or not all(map(math.isfinite, out)):
-        raise InputError(f"{name} = {shown(value)}: must be {size} finite real numbers, shape ({size},)")
-    return out
-
-
 def _weights(weights) -> tuple[float, ...]:
-    w = tuple(_vec(weights, 8, "weights"))
+    w = tuple(real_vector(weights, "weights", 8))
     if not all(v > 0.0 for v in w):
         raise InputError(f"weights = {list(w)!r}: must all be > 0 (X1..X4, Z1..Z4)")
     return w
@@ -463,16 +451,13 @@ class AllocationGains:
     def __post_init__(self) -> None:
         for name in ("attitude_omega", "attitude_zeta", "yaw_omega", "yaw_zeta",
                      "position_omega", "position_zeta", "integral_pole"):
+            value, label = getattr(self, name), f"AllocationGains.{name}"
             try:
-                v = real_number(getattr(self, name), f"AllocationGains.{name}")
+                value = real_number(value, label)
             except InputError:
-                raise InputError(f"AllocationGains.{name} = {shown(getattr(self, name))}: "
-                                 "must be a finite real number") from None
-            if name == "integral_pole" and v < 0.0:
-                raise InputError(f"AllocationGains.{name} = {v!r}: must be >= 0")
-            if name != "integral_pole" and not v > 0.0:
-                raise InputError(f"AllocationGains.{name} = {v!r}: must be > 0")
-            object.__setattr__(self, name, float(v))
+                raise InputError(f"{label} = {shown(value)}: must be a finite real number") from None
+            check = nonnegative if name == "integral_pole" else positive
+            object.__setattr__(self, name, check(value, label))
 
     @property
     def position_gains(self) -> tuple[float, float, float]:
@@ -502,8 +487,7 @@ class AllocationController:
     """
 
     def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None) -> None:
-        if not isinstance(params, VehicleParams):
-            raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+        instance(params, VehicleParams, "params")
         if gains is None:
             gains = AllocationGains()
         if not isinstance(gains, AllocationGains):
@@ -544,8 +528,7 @@ class AllocationController:
         P, G = self.params, self.gains
         x = real_array(x, "x", finite=False)
         z = real_array(z, "z", finite=False)
-        if not isinstance(ref, Setpoint):
-            raise InputError(f"ref must be a Setpoint, got {type(ref).__name__}")
+        instance(ref, Setpoint, "ref")
         if x.shape != (12,):
             raise InputError(f"x must have shape (12,), got {x.shape}")
         if z.shape != (len(self.state_names),):

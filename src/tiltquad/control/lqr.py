@@ -81,14 +81,13 @@ To second order the thrust grows by ``4 kp δΩ²``, which the seed loop sees as
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
 
-from .._check import real_array
+from .._check import instance, positive, real_array
 from ..errors import InputError, shown
 from ..linearize import Layout, LinearModel, linearize
 from ..params import VehicleParams
@@ -288,8 +287,10 @@ def _deviation_table(lin: LinearModel, integral: tuple[str, ...], params: Vehicl
     for name, value in overrides.items():
         if name not in known:
             raise InputError(f"max_deviation: unknown name {shown(name)}; known: {', '.join(known)}")
-        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or not value > 0:
-            raise InputError(f"max_deviation[{name!r}] = {shown(value)}: must be a finite number > 0")
+        try:
+            positive(value, "max_deviation")
+        except InputError:
+            raise InputError(f"max_deviation[{name!r}] = {shown(value)}: must be a finite number > 0") from None
         if Q_given and (name in lin.state_names or name in int_names):
             raise InputError(f"max_deviation[{name!r}] has no effect: Q is given explicitly")
         if R is not None and name in lin.input_names:
@@ -345,9 +346,10 @@ def _check_weight(M, n: int, name: str, *, definite: bool) -> np.ndarray:
 def _check_dt(dt) -> float | None:
     if dt is None:
         return None
-    if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not math.isfinite(dt) or not dt > 0:
-        raise InputError(f"dt={shown(dt)}: the sample time must be a finite number of seconds > 0")
-    return float(dt)
+    try:
+        return positive(dt, "dt")
+    except InputError:
+        raise InputError(f"dt={shown(dt)}: the sample time must be a finite number of seconds > 0") from None
 
 
 def _check_integral(integral, state_names: tuple[str, ...]) -> tuple[str, ...]:
@@ -602,8 +604,7 @@ class LQRController:
     """
 
     def __init__(self, design: LQRDesign, params: VehicleParams, *, yaw_gains=None) -> None:
-        if not isinstance(design, LQRDesign):
-            raise InputError(f"design must be an LQRDesign, got {type(design).__name__}")
+        instance(design, LQRDesign, "design")
         if not isinstance(params, VehicleParams):
             raise InputError(f"params must be VehicleParams, got {type(params).__name__}")
         if not set(design.linear_model.state_names) <= set(STATE_NAMES) or design.input_names != INPUT_NAMES:
@@ -680,8 +681,7 @@ class LQRController:
         # NaN may pass (a batch of vehicles, some diverged); complex or text may not.
         x = real_array(x, "x", finite=False)
         z = real_array(z, "z", finite=False)
-        if not isinstance(ref, Setpoint):
-            raise InputError(f"ref must be a Setpoint, got {type(ref).__name__}")
+        instance(ref, Setpoint, "ref")
         if isinstance(dt, bool) or not isinstance(dt, (float, int, np.floating, np.integer)):
             raise InputError(f"dt = {shown(dt)}: must be a real number of seconds")
         if x.shape[-1:] != (12,):

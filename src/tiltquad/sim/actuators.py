@@ -43,6 +43,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from .._check import flag, nonnegative, positive
 from .._choice import Choice
 from ..errors import InputError
 from ..params import VehicleParams
@@ -65,19 +66,6 @@ class ActuatorModel(Choice):
     IDEAL = "ideal"
     #: First-order rotors (tau_up / tau_down) and rate-limited first-order tilt servos.
     REALISTIC = "realistic"
-
-
-def _number(value: Any, name: str, *, positive: bool, allow_inf: bool) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"Actuators.{name} = {value!r}: must be a real number")
-    value = float(value)
-    if math.isnan(value) or (math.isinf(value) and not allow_inf):
-        raise InputError(f"Actuators.{name} = {value!r}: must be {'a number' if allow_inf else 'finite'}")
-    if positive and not value > 0.0:
-        raise InputError(f"Actuators.{name} = {value!r}: must be > 0")
-    if not value >= 0.0:
-        raise InputError(f"Actuators.{name} = {value!r}: must be >= 0")
-    return value
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -116,14 +104,14 @@ class Actuators:
     def __post_init__(self) -> None:
         object.__setattr__(self, "kind", ActuatorModel(self.kind))
         realistic = self.kind is ActuatorModel.REALISTIC
-        for name, positive, allow_inf in (
+        for name, strict, allow_inf in (
             ("omega_max", True, True), ("alpha_max", True, True),
             ("tau_up", realistic, False), ("tau_down", realistic, False),
             ("tilt_rate_max", True, True), ("tau_servo", realistic, False),
         ):
-            object.__setattr__(self, name, _number(getattr(self, name), name, positive=positive, allow_inf=allow_inf))
-        if not isinstance(self.saturate, bool):
-            raise InputError(f"Actuators.saturate = {self.saturate!r}: must be True or False")
+            check = positive if strict else nonnegative
+            object.__setattr__(self, name, check(getattr(self, name), f"Actuators.{name}", finite=not allow_inf))
+        flag(self.saturate, "Actuators.saturate")
 
     # ------------------------------------------------------------------ constructors
     @classmethod

@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 
 from ..control.base import Controller, Setpoint
-from .._check import real_array, real_number
+from .._check import flag, instance, integer, positive, real_array
 from ..errors import InputError, shown
 from ..params import VehicleParams
 from ..state import INPUT_NAMES, STATE_NAMES
@@ -98,15 +98,8 @@ def _good(y) -> bool:
     return all(-DIVERGENCE_BOUND <= v <= DIVERGENCE_BOUND for v in y)
 
 
-def _real(value: Any, name: str) -> float:
-    return real_number(value, name)
-
-
-def _positive(value: Any, name: str) -> float:
-    value = _real(value, name)
-    if not value > 0.0:
-        raise InputError(f"{name} = {value!r}: must be > 0")
-    return value
+# montecarlo's grid check still imports this name; it goes once montecarlo uses _check.positive.
+_positive = positive
 
 
 def _multiple(value: float, dt: float, name: str) -> int:
@@ -128,14 +121,14 @@ def _time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, in
     ``dt >= MIN_DT`` and at most ``MAX_STEPS`` steps (and controller periods of at most that
     many steps), so a typo cannot plan hours of work or exhaust memory.
     """
-    t_final = _positive(t_final, "t_final")
-    dt = _positive(dt, "dt")
+    t_final = positive(t_final, "t_final")
+    dt = positive(dt, "dt")
     if dt < MIN_DT:
         raise InputError(f"dt = {dt!r} s is below the smallest step {MIN_DT:g} s")
     if dt > t_final * (1.0 + _MULTIPLE_RTOL):
         raise InputError(f"dt = {dt!r} s is longer than t_final = {t_final!r} s")
     n_steps = _multiple(t_final, dt, "t_final")
-    cdt = dt if controller_dt is None else _positive(controller_dt, "controller_dt")
+    cdt = dt if controller_dt is None else positive(controller_dt, "controller_dt")
     return t_final, dt, n_steps, cdt, _multiple(cdt, dt, "controller_dt")
 
 
@@ -145,10 +138,6 @@ def _check_samples(n_steps: int, record_every: int, dt: float, t_final: float) -
     if n > MAX_SAMPLES:
         raise InputError(f"dt = {dt!r} s, t_final = {t_final!r} s and record_every = {record_every} record "
                          f"{n} samples; the limit is {MAX_SAMPLES:.0e} (raise record_every or dt)")
-
-
-def _vector(value: Any, size: int, name: str) -> np.ndarray:
-    return real_array(value, name, size)
 
 
 def _reference(reference: Any, params: VehicleParams) -> tuple[Callable[[float], Setpoint], Setpoint | None]:
@@ -277,31 +266,25 @@ def simulate(
         reference returns something of the wrong type or shape.
     """
     # ------------------------------------------------------------------ validation
-    if not isinstance(params, VehicleParams):
-        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+    instance(params, VehicleParams, "params")
     if not isinstance(controller, Controller):
         raise InputError(f"controller {type(controller).__name__} does not implement tiltquad.control.Controller "
                          "(state_names, initial_state(), __call__)")
-    x0 = _vector(x0, 12, "x0")
+    x0 = real_array(x0, "x0", 12)
     t_final, dt, n_steps, cdt, M = _time_grid(t_final, dt, controller_dt)
     act = Actuators.resolve(actuators, params)
     if not isinstance(integrator, str):
         raise InputError(f"integrator must be one of 'rk4', 'rk45', 'dop853', 'adaptive', got {shown(integrator)}")
     method = Integrator(integrator)
-    if not isinstance(ground, bool):
-        raise InputError(f"ground = {shown(ground)}: must be True or False")
-    if not isinstance(progress, bool):
-        raise InputError(f"progress = {shown(progress)}: must be True or False")
-    rtol, atol = _positive(rtol, "rtol"), _positive(atol, "atol")
-    if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)) or record_every < 1:
-        raise InputError(f"record_every = {shown(record_every)}: must be an integer >= 1")
-    record_every = int(record_every)
+    ground, progress = flag(ground, "ground"), flag(progress, "progress")
+    rtol, atol = positive(rtol, "rtol"), positive(atol, "atol")
+    record_every = integer(record_every, "record_every", minimum=1)
     _check_samples(n_steps, record_every, dt, t_final)
     realistic = act.kind is ActuatorModel.REALISTIC
     if u0 is not None:
         if not realistic:
             raise InputError("u0 (initial actuator values) applies to realistic actuators only")
-        u0 = _vector(u0, 8, "u0")
+        u0 = real_array(u0, "u0", 8)
     if abs(math.cos(x0[4])) < COS_THETA_MIN:
         raise InputError(f"x0 theta = {x0[4]!r} rad: |cos theta| < {COS_THETA_MIN} (Euler-angle singularity)")
     if ground and x0[11] < 0.0:
@@ -310,7 +293,7 @@ def simulate(
     wind_fn = _wind(wind)
     z_names = tuple(str(s) for s in controller.state_names)
     n_z = len(z_names)
-    z = _vector(controller.initial_state(), n_z, "controller.initial_state()") if n_z else np.zeros(0)
+    z = real_array(controller.initial_state(), "controller.initial_state()", n_z) if n_z else np.zeros(0)
 
     # ------------------------------------------------------------------ right-hand side
     body = body_rhs(params)

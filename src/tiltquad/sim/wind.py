@@ -16,32 +16,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InputError
+from .._check import integer, positive, real_array, real_number
+from ..errors import InputError, shown
 
 __all__ = ["Wind", "ConstantWind", "Gust1Cosine", "DrydenTurbulence", "WindSum"]
 
 
 def _vec3(value, name: str) -> tuple[float, float, float]:
+    """3 finite floats, or one broadcast to three."""
     try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be 3 finite numbers, got {value!r}") from None
+        a = real_array(value, name, finite=False)
+    except InputError:
+        raise InputError(f"{name} must be 3 finite numbers, got {shown(value)}") from None
     if a.ndim == 0:
         a = np.full(3, float(a))
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise InputError(f"{name} must be 3 finite numbers (or one), got {np.asarray(value).tolist()!r}")
+        raise InputError(f"{name} must be 3 finite numbers (or one), got {shown(a.tolist())}")
     return (float(a[0]), float(a[1]), float(a[2]))
-
-
-def _real(value, name: str, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise InputError(f"{name} = {value!r}: must be a real number")
-    value = float(value)
-    if not math.isfinite(value):
-        raise InputError(f"{name} = {value!r}: must be finite")
-    if positive and not value > 0.0:
-        raise InputError(f"{name} = {value!r}: must be > 0")
-    return value
 
 
 class Wind:
@@ -102,8 +93,8 @@ class Gust1Cosine(Wind):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "amplitude", _vec3(self.amplitude, "Gust1Cosine.amplitude"))
-        object.__setattr__(self, "start", _real(self.start, "Gust1Cosine.start"))
-        object.__setattr__(self, "duration", _real(self.duration, "Gust1Cosine.duration", positive=True))
+        object.__setattr__(self, "start", real_number(self.start, "Gust1Cosine.start"))
+        object.__setattr__(self, "duration", positive(self.duration, "Gust1Cosine.duration"))
 
     def __call__(self, t: float) -> np.ndarray:
         s = t - self.start
@@ -187,9 +178,7 @@ class DrydenTurbulence(Wind):
     BLOCK = 4096
 
     def __post_init__(self) -> None:
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise InputError(f"DrydenTurbulence.seed = {self.seed!r}: must be an integer >= 0")
-        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "seed", integer(self.seed, "DrydenTurbulence.seed", minimum=0))
         sigma = _vec3(self.sigma, "DrydenTurbulence.sigma")
         if min(sigma) < 0.0:
             raise InputError(f"DrydenTurbulence.sigma = {sigma!r}: must be >= 0")
@@ -198,8 +187,8 @@ class DrydenTurbulence(Wind):
             raise InputError(f"DrydenTurbulence.length_scale = {L!r}: must be > 0")
         object.__setattr__(self, "sigma", sigma)
         object.__setattr__(self, "length_scale", L)
-        object.__setattr__(self, "airspeed", _real(self.airspeed, "DrydenTurbulence.airspeed", positive=True))
-        object.__setattr__(self, "dt", _real(self.dt, "DrydenTurbulence.dt", positive=True))
+        object.__setattr__(self, "airspeed", positive(self.airspeed, "DrydenTurbulence.airspeed"))
+        object.__setattr__(self, "dt", positive(self.dt, "DrydenTurbulence.dt"))
         object.__setattr__(self, "_grid", _Grid())
         object.__setattr__(self, "_filters", tuple(self._filter(i) for i in range(3)))
 
