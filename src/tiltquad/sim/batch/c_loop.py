@@ -1,8 +1,8 @@
-"""The C of :func:`tiltquad.sim.batch.simulate_batch`: the closed loop, appended to the kernel of
-:mod:`tiltquad.codegen` (its ``tq_rhs_pre`` / ``tq_rhs_core``, ``tq_load`` / ``tq_store`` of
+"""The C of :func:`tiltquad.simulate_batch`: the closed loop, appended to the model kernel of
+:mod:`tiltquad.compiled` (its ``tq_rhs_pre`` / ``tq_rhs_core``, ``tq_load`` / ``tq_store`` of
 blocks, ``tq_team``).
 
-Private. The step logic is that of :mod:`tiltquad.sim.simulate`; ``batch.py`` documents it and
+The step logic is that of :mod:`tiltquad.sim.simulate`; :mod:`tiltquad.sim.batch.numpy_backend`
 holds the numpy twin. The source is a pure function of this file (no SymPy), so a cached start
 computes the cache key without deriving anything.
 
@@ -14,8 +14,9 @@ phase of a step is its own loop over the lanes, written so gcc vectorises it acr
   the lane loop innermost), then one lane loop for the finite check and the saturation;
 * the sample: one lane loop for the reduced metrics, one per active hold window;
 * the RK4 step of the 20-state (realistic) or 12-state (ideal) system: one lane loop per stage
-  with the model inlined, every copy written out statement by statement (as codegen does), the
-  stage states and the running RK4 sum passed through block arrays.
+  with the model inlined, every copy written out statement by statement (as
+  :mod:`tiltquad.compiled.c_source` does), the stage states and the running RK4 sum passed
+  through block arrays.
 
 Outputs are vehicle-major ``(n, k)`` arrays, so each block writes one contiguous chunk.
 
@@ -26,8 +27,8 @@ has no per-lane branches; a block leaves the time loop when none of its lanes ru
 
 from __future__ import annotations
 
-from ..compiled.c_source import lane_copy
-from .events import COS_THETA_MIN, DIVERGENCE_BOUND
+from ...compiled.c_source import lane_copy
+from ..events import COS_THETA_MIN, DIVERGENCE_BOUND
 
 __all__ = ["source", "NY", "MAXZ", "MAXH", "NACT", "NMET", "MET"]
 
@@ -51,7 +52,7 @@ for _name, _rows in (("status", 1), ("event_step", 1), ("last_step", 1), ("max_p
 #: error, rad, from ``MET["hold"]``).
 NMET = _row
 
-# Status codes (the order of batch.py's _STATUS).
+# Status codes (the order of tiltquad.sim.batch.result.STATUS).
 _ST = {"diverged": 1, "singular": 2, "ground": 3}
 
 
@@ -122,7 +123,7 @@ def _checks(ny: int, I: str) -> list[str]:
     return body
 
 
-#: Upper bound of codegen's ``TQ_NC`` (17 today) for the guarded copies below.
+#: Upper bound of the model kernel's ``TQ_NC`` (17 today) for the guarded copies below.
 _NC_MAX = 64
 
 
@@ -133,7 +134,7 @@ def _nc_copy(stmt: str, indent: str) -> str:
     out = []
     for k in range(_NC_MAX):
         out += [f"#if TQ_NC > {k}", indent + stmt.format(k=k), "#endif"]
-    out.append(f"#if TQ_NC > {_NC_MAX}\n#error \"TQ_NC exceeds tiltquad.sim._batch_c._NC_MAX\"\n#endif")
+    out.append(f"#if TQ_NC > {_NC_MAX}\n#error \"TQ_NC exceeds tiltquad.sim.batch.c_loop._NC_MAX\"\n#endif")
     return "\n".join(out)
 
 
@@ -148,7 +149,7 @@ def _pre_loop() -> str:
 
 
 _TEMPLATE = r"""
-/* ======================= tiltquad.sim.batch: the closed loop (see sim/_batch_c.py) ============ */
+/* ======================= tiltquad.sim.batch: the closed loop (see sim/batch/c_loop.py) ======== */
 #define TQB_NY 20
 #define TQB_MAXZ __MAXZ__
 #define TQB_MAXH __MAXH__
@@ -523,7 +524,7 @@ def _sample() -> str:
 
 
 def source() -> str:
-    """The C appended to :func:`tiltquad.codegen.generate_c_source` (its ``extra``)."""
+    """The C appended to :func:`tiltquad.compiled.c_source.generate_c_source` (its ``extra``)."""
     src = _TEMPLATE
     sub = {
         "__BOUND__": repr(DIVERGENCE_BOUND), "__COS_MIN__": repr(COS_THETA_MIN),

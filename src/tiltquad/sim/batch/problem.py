@@ -1,0 +1,341 @@
+"""The packed input of :func:`tiltquad.simulate_batch`: :func:`pack` -> :class:`Problem`.
+
+Checks every argument (one-line :class:`~tiltquad.errors.InputError` naming the value) and packs
+it as float64 arrays, per vehicle ``(N, rows)`` or shared ``(1, rows)`` (broadcast), plus the tables
+shared by all vehicles (reference, wind at the RK4 stage times, hold windows), in the layout both
+backends read (:mod:`tiltquad.sim.batch.c_loop`: ``ACT`` order of the actuator rows, gains
+row-major ``(8, 12 + n_z)``).
+
+``params`` a :class:`VehicleParams` or a sequence of N; ``controller`` an
+:class:`~tiltquad.control.lqr.LQRController` or a sequence of N (all with the same integrated
+states); ``x0`` (12,) or (N, 12); ``wind`` None, (3,) or (N, 3) steady inertial wind (m/s), a
+callable ``t -> (3,)`` shared by all vehicles (sampled at the RK4 stage times into a table, e.g.
+:class:`~tiltquad.sim.wind.Gust1Cosine`), or a pair ``(steady, callable)`` (their sum);
+``reference`` None (each vehicle's level hover at the origin, as ``tq.simulate``), a
+:class:`Setpoint`, or a callable ``t -> Setpoint`` shared by all vehicles (sampled at every
+sample time into a table); ``actuators`` "ideal" / "realistic" (built from each vehicle's
+parameters) or one :class:`Actuators` for all.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...compiled.arrays import param_values, thread_count, vehicle_rows
+from ...control.base import Setpoint
+from ...control.lqr import LQRController
+from ...errors import InputError
+from ...params import VehicleParams
+from ...state import STATE_NAMES
+from ...trim import hover
+from ..actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators
+from ..events import COS_THETA_MIN
+from ..scenarios import ScenarioSpec
+from ..simulate import _time_grid
+from ..wind import ConstantWind
+from . import c_loop
+
+__all__ = ["Problem", "pack", "full_gain_matrix"]
+
+_IR, _IPSI = STATE_NAMES.index("r"), STATE_NAMES.index("psi")
+
+
+def full_gain_matrix(controller: LQRController) -> tuple[np.ndarray, np.ndarray]:
+    """The LQR/LQI law of ``controller`` as one matrix on the full 12-state error.
+
+    :class:`~tiltquad.control.lqr.LQRController` commands ``u = ref.u - K [e_layout; z]`` plus, for
+    seed designs, the yaw loop ``v d`` with ``v = -(k_r e_r + k_ψ e_ψ)``; all of it is linear in the
+    full error ``e = x - ref.x`` (Euler angles wrapped to (-π, π]) and the integrators ``z``::
+
+        u = ref.u - K_full [e; z]          z_next = z + dt_c e[int_index]
+
+    with ``K_full[:, layout] = K_x``, ``K_full[:, 12:] = K_z`` and, for seed designs,
+    ``K_full[:, r] = k_r d`` and ``K_full[:, ψ] = k_ψ d`` (``d`` the yaw direction).
+
+    Parameters
+    ----------
+    controller : LQRController
+
+    Returns
+    -------
+    K_full : ndarray (8, 12 + n_int)
+        Rad/s or rad of input per unit of state (SI), columns :data:`tiltquad.STATE_NAMES` then the
+        controller's ``state_names``.
+    int_index : ndarray (n_int,) of int
+        The full-state index integrated by each integrator.
+    """
+    if not isinstance(controller, LQRController):
+        raise InputError(f"simulate_batch needs LQRController controllers (an affine law), got "
+                         f"{type(controller).__name__}")
+    d = controller.design
+    layout = [STATE_NAMES.index(s) for s in d.linear_model.state_names]
+    n = len(layout)
+    K = np.zeros((8, 12 + len(d.integral)))
+    K[:, layout] = d.K[:, :n]
+    K[:, 12:] = d.K[:, n:]
+    if controller.yaw_direction is not None:
+        K[:, _IR] += controller.yaw_gains[0] * controller.yaw_direction
+        K[:, _IPSI] += controller.yaw_gains[1] * controller.yaw_direction
+    return K, np.array([STATE_NAMES.index(s) for s in d.integral], dtype=np.int64)
+
+
+@dataclass
+class Problem:
+    """Everything both backends need, as float64 arrays: per-vehicle ``(N, rows)`` or shared
+    ``(1, rows)`` (broadcast), tables shared by all vehicles."""
+
+    n: int
+    n_steps: int
+    m: int
+    dt: float
+    cdt: float
+    realistic: bool
+    ground: bool
+    int_idx: np.ndarray          # (nz,) int64
+    x0: np.ndarray               # (N|1, 12)
+    prm: np.ndarray              # (N|1, 12)  tiltquad.state.MODEL_PARAM_NAMES
+    act: np.ndarray              # (N|1, 7)   c_loop.ACT
+    gain: np.ndarray             # (N|1, 8 * (12 + nz))  K_full row-major
+    wc: np.ndarray               # (N|1, 3)
+    ref: np.ndarray              # (R, N|1, 20)  R = 1 (constant) or n_steps + 1
+    wt: np.ndarray | None        # (n_steps, 9) or None
+    hold_k: np.ndarray           # (H, 2) int64, sample index ranges
+    hold_sp: np.ndarray          # (H, 6) position (3), Euler angles (3)
+    os_mode: int                 # 0 none, 1 fixed target, 2 relative to the reference
+    os: np.ndarray               # (6,) origin, direction
+    rec_every: int
+    n_rec: int
+    nthreads: int
+    t_final: float = 0.0
+    t_rec: np.ndarray | None = None  # (n_rec,) recorded sample times, s
+    z_names: tuple[str, ...] = ()
+    scenario: ScenarioSpec | None = None
+
+    @property
+    def nz(self) -> int:
+        return int(self.int_idx.size)
+
+
+def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind, actuators, ground, scenario,
+         record_every, max_memory, n_threads) -> Problem:
+    """Check and pack the arguments of :func:`tiltquad.simulate_batch` (see its docstring)."""
+    plist = _params(params)
+    clist = _controllers(controller)
+    sizes = {"params": len(plist), "controller": len(clist)}
+    x0m = vehicle_rows(x0, 12, "x0", None, finite=True, empty=False)
+    sizes["x0"] = x0m.shape[0]
+    steady, wind_fn = _split_wind(wind, None)
+    sizes["wind"] = steady.shape[0]
+    ns = {v for v in sizes.values() if v > 1}  # one row / one object is shared by all vehicles
+    if len(ns) > 1:
+        raise InputError("inconsistent numbers of vehicles: " + ", ".join(f"{k} {v}" for k, v in sizes.items() if v > 1))
+    n = ns.pop() if ns else 1
+
+    t_final, dt, n_steps, cdt, M = _time_grid(t_final, dt, controller_dt)
+    if not isinstance(ground, bool):
+        raise InputError(f"ground = {ground!r}: must be True or False")
+    nthreads = thread_count(n_threads)
+    if record_every is not None and (isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer))
+                                     or record_every < 1):
+        raise InputError(f"record_every = {record_every!r}: must be None or an integer >= 1")
+
+    # vehicles
+    puniq, pidx = _unique(plist)
+    prm = np.array([param_values(p) for p in puniq])
+    prm = _per_vehicle_rows(prm, pidx, n)
+    act_rows, realistic = _actuator_rows(actuators, puniq)
+    act = _per_vehicle_rows(act_rows, pidx, n)
+    bad = np.nonzero(np.abs(np.cos(x0m[:, 4])) < COS_THETA_MIN)[0]
+    if bad.size:
+        raise InputError(f"x0 theta = {x0m[bad[0], 4]!r} rad (vehicle {bad[0]}): |cos theta| < {COS_THETA_MIN} "
+                         "(Euler-angle singularity)")
+    if ground and np.any(x0m[:, 11] < 0.0):
+        i = int(np.nonzero(x0m[:, 11] < 0.0)[0][0])
+        raise InputError(f"x0 zE = {x0m[i, 11]!r} m (vehicle {i}) is below the ground (ground=True)")
+    gain, ints, z_names = _gains(clist, cdt, n)
+
+    # shared tables
+    t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
+    ref = _reference_table(reference, puniq, pidx, n, t_grid)
+    wt = _wind_table(wind_fn, n_steps, dt) if wind_fn is not None else None
+    hold_k, hold_sp, os_mode, os_vec = _scenario_windows(scenario, t_grid, ref[0, 0])
+    rec_every, n_rec, t_rec = _recording(record_every, n, n_steps, dt, int(ints.size), max_memory)
+    return Problem(n=n, n_steps=n_steps, m=M, dt=dt, cdt=cdt, realistic=realistic, ground=ground, int_idx=ints,
+                   x0=x0m, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt, hold_k=hold_k, hold_sp=hold_sp,
+                   os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec, nthreads=nthreads, t_final=t_final,
+                   t_rec=t_rec, z_names=tuple(z_names), scenario=scenario)
+
+
+def _gains(clist: list[LQRController], cdt: float, n: int):
+    """(gain rows (1|N, 8 (12 + n_z)), integrated indices (n_z,), integrator names)."""
+    cuniq, cidx = _unique(clist)
+    gains, ints = [], None
+    for c in cuniq:
+        dtd = c.design.dt
+        if dtd is not None and not math.isclose(cdt, dtd, rel_tol=1e-9, abs_tol=0.0):
+            raise InputError(f"controller period dt={cdt!r} differs from the discrete design's dt={dtd!r}")
+        K, idx = full_gain_matrix(c)
+        if ints is None:
+            ints, z_names = idx, c.state_names
+        elif not np.array_equal(idx, ints):
+            raise InputError("all controllers of a batch must integrate the same states "
+                             f"({', '.join(z_names) or 'none'} vs {', '.join(c.state_names) or 'none'})")
+        gains.append(K.ravel())
+    if ints.size > c_loop.MAXZ:
+        raise InputError(f"at most {c_loop.MAXZ} integrators, got {ints.size}")
+    return _per_vehicle_rows(np.array(gains), cidx, n), ints, z_names
+
+
+def _reference_table(reference, puniq, pidx, n: int, t_grid: np.ndarray) -> np.ndarray:
+    """(1 | n_steps + 1, 1 | N, 20) ``[x, u]`` of the reference at the sample times."""
+    if reference is None:
+        hovers = np.array([np.concatenate([op.x, op.u]) for op in map(hover, puniq)])  # raises TrimError
+        return _per_vehicle_rows(hovers, pidx, n)[None]
+    if isinstance(reference, Setpoint):
+        return np.concatenate([reference.x, reference.u])[None, None, :]
+    if callable(reference):
+        return _sample_reference(reference, t_grid)[:, None, :]
+    raise InputError(f"reference must be a Setpoint or a callable t -> Setpoint, got {type(reference).__name__}")
+
+
+def _recording(record_every, n: int, n_steps: int, dt: float, nz: int, max_memory: int):
+    """(every, samples, times (n_rec,) or None) of the recorded trajectories, their memory checked."""
+    if record_every is None:
+        return 0, 0, None
+    rec_every = int(record_every)
+    ks = np.arange(0, n_steps + 1, rec_every)
+    if ks[-1] != n_steps:
+        ks = np.append(ks, n_steps)
+    n_rec = ks.size
+    need = n * n_rec * (12 + 8 + 8 + max(nz, 1)) * 8
+    if need > max_memory:
+        raise InputError(f"record_every={rec_every} keeps {n_rec} samples of {n} vehicles: {need} bytes "
+                         f"({need / 2**30:.3g} GiB) > max_memory = {max_memory} bytes")
+    return rec_every, n_rec, ks * dt
+
+
+def _params(params) -> list[VehicleParams]:
+    if isinstance(params, VehicleParams):
+        return [params]
+    if isinstance(params, (list, tuple)) and params and all(isinstance(p, VehicleParams) for p in params):
+        return list(params)
+    raise InputError(f"params must be a VehicleParams or a sequence of them, got {type(params).__name__}")
+
+
+def _controllers(controller) -> list[LQRController]:
+    items = list(controller) if isinstance(controller, (list, tuple)) else [controller]
+    for c in items:
+        if not isinstance(c, LQRController):
+            raise InputError(f"simulate_batch needs LQRController controllers (an affine law), got "
+                             f"{type(c).__name__}")
+    return items
+
+
+def _unique(items) -> tuple[list, np.ndarray]:
+    """Distinct objects (by identity) and each item's index among them."""
+    first: dict[int, int] = {}
+    uniq, index = [], np.empty(len(items), dtype=np.int64)
+    for i, it in enumerate(items):
+        j = first.setdefault(id(it), len(uniq))
+        if j == len(uniq):
+            uniq.append(it)
+        index[i] = j
+    return uniq, index
+
+
+def _per_vehicle_rows(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
+    """``(1, k)`` when every vehicle shares one row, else ``(N, k)``."""
+    if values.shape[0] == 1:
+        return values
+    return values[index] if index.shape[0] == n else np.broadcast_to(values, (n, values.shape[1]))
+
+
+def _actuator_rows(actuators, plist: list[VehicleParams]) -> tuple[np.ndarray, bool]:
+    """Rows in :data:`c_loop.ACT` order (one shared, or one per distinct vehicle of ``plist``)
+    and whether the actuators are realistic."""
+    if isinstance(actuators, Actuators):
+        a = actuators
+        rows = np.array([[a.omega_max, a.alpha_max, a.tau_up, a.tau_down, a.tau_servo, a.tilt_rate_max,
+                          float(a.saturate)]])
+        realistic = a.kind is ActuatorModel.REALISTIC
+    elif isinstance(actuators, str):
+        realistic = ActuatorModel(actuators) is ActuatorModel.REALISTIC
+        rows = np.array([[p.omega_max, p.alpha_max, p.tau_up, p.tau_down, DEFAULT_TAU_SERVO, p.tilt_rate_max, 1.0]
+                         for p in plist])
+    else:
+        raise InputError(f"actuators must be an Actuators or one of 'ideal', 'realistic', got {actuators!r}")
+    with np.errstate(divide="ignore"):
+        rows[:, 2:5] = 1.0 / rows[:, 2:5] if realistic else 0.0  # reciprocal time constants
+    return rows, realistic
+
+
+def _sample_reference(reference, t: np.ndarray) -> np.ndarray:
+    """(T, 20) ``[x, u]`` of a callable reference at the times ``t``."""
+    out = np.empty((t.size, 20))
+    prev = None
+    for k, tk in enumerate(t.tolist()):
+        sp = reference(tk)
+        if sp is not prev:
+            if not isinstance(sp, Setpoint):
+                raise InputError(f"reference({tk!r}) returned {type(sp).__name__}, expected a Setpoint")
+            row = np.concatenate([sp.x, sp.u])
+            prev = sp
+        out[k] = row
+    return out
+
+
+def _wind_table(fn, n_steps: int, dt: float) -> np.ndarray:
+    """(n_steps, 9): ``fn`` at the RK4 stage times ``t_k``, ``t_k + dt/2``, ``t_k + dt``
+    (each rounded as :func:`~tiltquad.sim.integrators.rk4_step` rounds them)."""
+    w0 = np.asarray(fn(0.0), dtype=np.float64)
+    if w0.shape != (3,):
+        raise InputError(f"wind(0) must return shape (3,), got {w0.shape}")
+    out = np.empty((n_steps, 3, 3))
+    hh = 0.5 * dt
+    for k in range(n_steps):
+        t = k * dt
+        for s, ts in enumerate((t, t + hh, t + dt)):
+            out[k, s] = np.asarray(fn(ts), dtype=np.float64)
+    return out.reshape(n_steps, 9)
+
+
+def _split_wind(wind, n: int | None):
+    """(steady (1|N, 3), callable or None)."""
+    if wind is None:
+        return np.zeros((1, 3)), None
+    if isinstance(wind, ConstantWind):
+        return np.array([wind.velocity]), None
+    if callable(wind):
+        return np.zeros((1, 3)), wind
+    if isinstance(wind, tuple) and len(wind) == 2 and callable(wind[1]) and not callable(wind[0]):
+        return vehicle_rows(wind[0], 3, "wind (steady part)", n, finite=True, empty=False), wind[1]
+    return vehicle_rows(wind, 3, "wind", n, finite=True, empty=False), None
+
+
+def _scenario_windows(spec: ScenarioSpec | None, t: np.ndarray, ref0: np.ndarray):
+    """Hold windows as sample ranges, and the overshoot's (mode, origin + direction), exactly as
+    :func:`tiltquad.sim.scenarios.metrics` selects them."""
+    if spec is None:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros((0, 6)), 0, np.zeros(6)
+    if not isinstance(spec, ScenarioSpec):
+        raise InputError(f"scenario must be a ScenarioSpec (tiltquad.sim.scenarios.scenario), got {type(spec).__name__}")
+    if len(spec.holds) > c_loop.MAXH:
+        raise InputError(f"scenario {spec.name!s} has {len(spec.holds)} hold windows; at most {c_loop.MAXH}")
+    ks, sps = [], []
+    for t0, t1, sp in spec.holds:
+        w = np.nonzero((t >= t0 - 1e-12) & (t <= t1 + 1e-12))[0]
+        ks.append((w[0], w[-1]) if w.size else (1, 0))
+        sps.append(np.concatenate([sp.x[9:12], sp.x[3:6]]))
+    hold_k = np.array(ks, dtype=np.int64).reshape(-1, 2)
+    hold_sp = np.array(sps, dtype=np.float64).reshape(-1, 6)
+    if spec.move is not None:
+        d = spec.move / np.linalg.norm(spec.move)
+        return hold_k, hold_sp, 1, np.concatenate([spec.x0[9:12] + spec.move, d])
+    e0 = spec.x0[9:12] - ref0[9:12]
+    n0 = np.linalg.norm(e0)
+    if n0 > 0:
+        return hold_k, hold_sp, 2, np.concatenate([np.zeros(3), e0 / n0])
+    return hold_k, hold_sp, 0, np.zeros(6)
