@@ -19,7 +19,9 @@ import pytest
 import tomli_w
 
 import tiltquad as tq
+from tiltquad.cli import montecarlo_command
 from tiltquad.montecarlo import MonteCarloError, MonteCarloWarning, UncertaintyError
+from tiltquad.sim.progress import Progress
 
 # the module itself, even once `tiltquad.montecarlo` is also exported as the function
 mc = importlib.import_module("tiltquad.montecarlo")
@@ -455,7 +457,7 @@ def test_a_folder_in_use_is_refused(tmp_path):
 def test_killed_process_resumes_to_the_same_table(tmp_path):
     """A real SIGKILL of `tiltquad montecarlo` mid-run, then --resume."""
     out = tmp_path / "killed"
-    args = [sys.executable, "-c", "import sys; from tiltquad.montecarlo import montecarlo_command as c; "
+    args = [sys.executable, "-c", "import sys; from tiltquad.cli import montecarlo_command as c; "
             "c.main(sys.argv[1:], standalone_mode=True)",
             "hover-recovery", "--n", "48", "--chunk-size", "4", "--seed", "3", "--t-final", "0.5",
             "--engine", "loop", "--no-plots", "-o", str(out)]
@@ -531,7 +533,7 @@ def test_progress_line_on_a_terminal():
             return True
 
     stream = Tty()
-    bar = mc._Progress(1000, 200, enabled=True, stream=stream)
+    bar = Progress(1000, initial=200, unit="flights", stream=stream, delay=0.0, interval=0.0)
     time.sleep(0.02)
     bar.update(600)
     text = stream.getvalue()
@@ -539,7 +541,7 @@ def test_progress_line_on_a_terminal():
     bar.close()
     assert stream.getvalue().endswith("\r")
     quiet = io.StringIO()  # not a terminal: nothing
-    mc._Progress(10, 0, enabled=True, stream=quiet).update(5)
+    Progress(10, unit="flights", stream=quiet, delay=0.0, interval=0.0).update(5)
     assert quiet.getvalue() == ""
 
 
@@ -613,7 +615,7 @@ def run_cli(capsys, *args):
     from tiltquad.cli import cli, main
 
     if "montecarlo" not in cli.commands:  # until cli.py registers it
-        cli.add_command(mc.montecarlo_command)
+        cli.add_command(montecarlo_command)
     code = main(list(args))
     out = capsys.readouterr()
     return code, out.out, out.err

@@ -22,7 +22,8 @@ import pytest
 
 import tiltquad as tq
 from tiltquad import _rundir
-from tiltquad.montecarlo import MonteCarloError, UncertaintyError
+from tiltquad.cli import montecarlo_command
+from tiltquad.montecarlo import MonteCarloError, UncertaintyError, campaign, executors, store
 
 mc = importlib.import_module("tiltquad.montecarlo")
 
@@ -35,7 +36,7 @@ def run_cli(capsys, *args):
     from tiltquad.cli import cli, main
 
     if "montecarlo" not in cli.commands:
-        cli.add_command(mc.montecarlo_command)
+        cli.add_command(montecarlo_command)
     code = main(list(args))
     out = capsys.readouterr()
     return code, out.out, out.err
@@ -83,19 +84,19 @@ def test_cli_huge_n_is_one_line(capsys, tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def _run(n: int, chunk_size: int) -> mc._Run:
+def _run(n: int, chunk_size: int) -> campaign.Run:
     P = tq.VehicleParams.default()
-    return mc._Run(scenario="hover-recovery", controller="lqr", n=n, seed=1, chunk_size=chunk_size, t_final=0.05,
-                   dt=1e-3, controller_dt=2e-3, actuators="realistic", tilt_deg=10.0, engine="loop",
-                   params=tuple(P.to_dict().items()), uncertainty=mc.Uncertainty.preset())
+    return campaign.Run(scenario="hover-recovery", controller="lqr", n=n, seed=1, chunk_size=chunk_size, t_final=0.05,
+                        dt=1e-3, controller_dt=2e-3, actuators="realistic", tilt_deg=10.0, engine="loop",
+                        params=tuple(P.to_dict().items()), uncertainty=mc.Uncertainty.preset())
 
 
 class Counted:
     """An iterator of the tasks of ``run`` that counts how many were taken."""
 
-    def __init__(self, run: mc._Run) -> None:
+    def __init__(self, run: campaign.Run) -> None:
         self.taken = 0
-        self._it = (mc._Task(run, c, run.key(), 1) for c in range(run.n_chunks))
+        self._it = (campaign.Task(run, c, run.key(), 1) for c in range(run.n_chunks))
 
     def __iter__(self):
         return self
@@ -121,7 +122,7 @@ def test_worker_pool_takes_chunks_lazily():
     run = _run(1000, 1)
     tasks, got = Counted(run), []
     with pytest.raises(KeyboardInterrupt):
-        mc._run_processes(tasks, 2, stop_after(2, got))
+        executors.run_processes(tasks, 2, stop_after(2, got))
     assert len(got) == 2 and tasks.taken <= 6
 
 
@@ -132,7 +133,7 @@ def test_dask_takes_chunks_lazily():
     with distributed.LocalCluster(n_workers=1, processes=False, threads_per_worker=2, dashboard_address=None) as cl, \
             distributed.Client(cl) as client:
         with pytest.raises(KeyboardInterrupt):
-            mc._run_dask(tasks, client, stop_after(2, got))
+            executors.run_dask(tasks, client, stop_after(2, got))
     assert len(got) == 2 and tasks.taken <= 8 + 2  # the window: max(8, 2 x 2 threads), then one per result
 
 
@@ -331,7 +332,7 @@ def _designed():
     (struct.pack("Q", 24) + struct.pack("QQ", 1, 8) + b"\x93garbage", "cannot connect (ExtraData"),
 ])
 def test_a_server_that_is_not_a_scheduler(tmp_path, monkeypatch, payload, fragment):
-    monkeypatch.setattr(mc, "CONNECT_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 0.5)
     server = FakeServer(payload)
     out = tmp_path / "run"
     address = f"tcp://127.0.0.1:{server.port}"
@@ -432,7 +433,7 @@ def test_malformed_manifest_entries(run_folder, edit, fragment):
 ])
 def test_unreadable_manifests(run_folder, monkeypatch, content, fragment):
     if "more than" in fragment:  # the real cap is 64 MiB
-        monkeypatch.setattr(mc, "_MANIFEST_MAX_BYTES", 1000)
+        monkeypatch.setattr(store, "_MANIFEST_MAX_BYTES", 1000)
     path = run_folder / "manifest.json"
     path.write_bytes(content)
     with pytest.raises(MonteCarloError) as info:
@@ -535,7 +536,7 @@ def test_cli_require_out_of_range(capsys, tmp_path, require):
 def test_exit_codes_are_documented():
     from click.testing import CliRunner
 
-    text = " ".join(CliRunner().invoke(mc.montecarlo_command, ["--help"]).output.split())
+    text = " ".join(CliRunner().invoke(montecarlo_command, ["--help"]).output.split())
     assert "Exit status: 0 the campaign finished (and met --require); 1 it finished, but its success rate is " \
            "below --require" in text
     assert "2 bad input" in text and "--require RATE" in text

@@ -17,9 +17,12 @@ import click
 
 from . import _format
 from ._io import atomic_write_bytes, atomic_write_text
-from .errors import TiltquadError
+from .errors import InputError, MonteCarloError, TiltquadError, shown
+from .montecarlo import CHUNK_SIZE_MAX, CHUNKS_MAX, N_MAX, WORKERS_MAX, Engine, montecarlo, render_summary
+from .montecarlo.store import read_manifest
 from .params import PARAM_DESCRIPTIONS, PARAM_UNITS, VehicleParams, load_params
-from .sim.scenarios import Scenario
+from .sim.actuators import ActuatorModel
+from .sim.scenarios import ControllerKind, Scenario
 
 
 class _Fail(Exception):
@@ -425,13 +428,84 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
     click.echo(str(path))
 
 
-def _register_montecarlo() -> None:
-    from .montecarlo import montecarlo_command
+@cli.command("montecarlo", short_help="Fly N flights of a scenario on uncertain vehicles.",
+             epilog=f"Scenarios: {SCENARIO_LIST}.")
+@click.argument("scenario")
+@click.option("--n", "n", type=int, required=True, help=f"Number of flights (at most {N_MAX:.0e}).")
+@click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
+              help="Uncertainty TOML file (default: the shipped uncertainty-default preset).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--controller", type=click.Choice([k.value for k in ControllerKind]), default="lqr", show_default=True,
+              help="Designed once for the nominal vehicle.")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
+              help="Nominal vehicle TOML file (default: the hummingbird-tilt preset).")
+@click.option("--workers", type=int, default=1, show_default=True,
+              help=f"Local worker processes (at most {WORKERS_MAX}).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Run the chunks on this Dask scheduler (tcp://HOST:PORT).")
+@click.option("--chunk-size", type=int, default=None,
+              help=f"Flights per chunk (default 8192; 16 with --engine loop; at most {CHUNK_SIZE_MAX:.0e} "
+                   f"and {CHUNKS_MAX} chunks).")
+@click.option("--resume", is_flag=True, help="Continue the run in -o DIR, reusing its complete chunks.")
+@force_option
+@click.option("--require", "require", type=float, default=None, metavar="RATE",
+              help="Exit with status 1 if the success rate is below RATE (in [0, 1]).")
+@click.option("--csv", "csv_", is_flag=True, help="Also write results.csv.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Output folder (default out/montecarlo-SCENARIO).")
+@click.option("--engine", type=click.Choice([e.value for e in Engine]), default="auto", show_default=True)
+@click.option("--t-final", type=float, default=None, help="Override the scenario's duration, s.")
+@click.option("--dt", type=float, default=1e-3, show_default=True, help="RK4 step, s.")
+@click.option("--controller-dt", type=float, default=2e-3, show_default=True, help="Controller period, s.")
+@click.option("--actuators", type=click.Choice([a.value for a in ActuatorModel]), default="realistic",
+              show_default=True)
+@click.option("--tilt-deg", type=float, default=10.0, show_default=True, help="Attitude of tilted-hover, deg.")
+@click.option("--success-tol", type=float, default=None, help="Success: final position error below this, m.")
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@format_option
+def montecarlo_command(scenario, n, uncertainty_file, seed, controller, params_file, workers, scheduler, chunk_size,
+                       resume, force, require, csv_, out_dir, engine, t_final, dt, controller_dt, actuators, tilt_deg,
+                       success_tol, no_plots, fmt) -> None:
+    """Fly N closed-loop flights of SCENARIO on uncertain vehicles (nominal-vehicle controller);
+    write the per-sample table, summary.json and plots.
 
-    cli.add_command(montecarlo_command)
+    Exit status: 0 the campaign finished (and met --require); 1 it finished, but its success
+    rate is below --require (the results are written); 2 bad input, an unusable output folder
+    or an unreachable scheduler (one line on stderr, nothing written); 130 interrupted (the
+    chunks so far are kept: continue with --resume).
+    """
+    name = Scenario(scenario).value
+    if require is not None and not 0.0 <= require <= 1.0:  # also refuses NaN
+        raise InputError(f"--require {shown(require)}: must be a success rate in [0, 1]")
+    P = _params(params_file)
+    out = Path(out_dir or f"out/montecarlo-{name}")
+    try:
+        res = montecarlo(name, n=n, uncertainty=uncertainty_file, seed=seed, controller=controller, params=P,
+                         out_dir=out, chunk_size=chunk_size, workers=workers, scheduler=scheduler, resume=resume,
+                         force=force, progress=True, engine=engine, t_final=t_final, dt=dt, controller_dt=controller_dt,
+                         actuators=actuators, tilt_deg=tilt_deg, success_tol=success_tol, csv=csv_,
+                         plots=not no_plots)
+    except KeyboardInterrupt:
+        saved = _saved_chunks(out)
+        click.echo(f"interrupted: {saved} saved in {out}; continue with --resume", err=True)
+        raise
+    if fmt == "json":
+        click.echo(_format.to_json({"summary": res.summary, "files": {k: str(v) for k, v in res.files.items()}}))
+    else:
+        click.echo(render_summary(res.summary))
+    click.echo(f"wrote {out}/ ({', '.join(sorted(p.name for p in res.files.values()))})", err=True)
+    if require is not None and res.success_rate < require:
+        click.echo(f"tiltquad: success rate {res.success_rate:.4f} is below the required {require:g}", err=True)
+        raise click.exceptions.Exit(1)
 
 
-_register_montecarlo()
+def _saved_chunks(out: Path) -> str:
+    """How many chunks an interrupted campaign left in ``out`` (for the message)."""
+    try:
+        doc = read_manifest(out / "manifest.json")
+        return f"{len(doc['chunks'])} of {int(doc['n_chunks'])} chunks"
+    except (MonteCarloError, KeyError, TypeError, ValueError):
+        return "no chunks"
 
 
 def main(argv: list[str] | None = None) -> int:

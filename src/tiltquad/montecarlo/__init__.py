@@ -1,0 +1,42 @@
+"""Monte Carlo robustness campaigns: many closed-loop flights of a scenario on uncertain vehicles.
+
+``montecarlo(scenario, n=..., uncertainty=..., seed=...) -> MonteCarloResult`` flies ``n``
+closed-loop flights of a named :class:`~tiltquad.sim.scenarios.Scenario`, each on a vehicle, an
+initial state and a constant wind drawn from an uncertainty file, and measures every flight with
+:func:`tiltquad.sim.scenarios.metrics`. The command line is ``tiltquad montecarlo``.
+
+One module per concern:
+
+- :mod:`~tiltquad.montecarlo.uncertainty`: the strict uncertainty file (``uncertainty-default``,
+  ``presets/uncertainty-default.toml``, is the shipped example);
+- :mod:`~tiltquad.montecarlo.sampling`: the distributions (``scipy.stats``) and reproducible draws;
+- :mod:`~tiltquad.montecarlo.campaign`: the run's specification, the robustness question, the
+  engines, and the flying of one chunk;
+- :mod:`~tiltquad.montecarlo.store`: the output folder (Parquet chunks, manifest, resume, lock);
+- :mod:`~tiltquad.montecarlo.executors`: local worker processes and Dask;
+- :mod:`~tiltquad.montecarlo.stats`: success with Wilson's interval, percentiles, worst samples;
+- :mod:`~tiltquad.montecarlo.entry`: :func:`montecarlo` itself (checks, limits, the final files);
+- the plots are :mod:`tiltquad.report.montecarlo_figures`.
+
+Exit status of ``tiltquad montecarlo``
+    0 finished; 1 finished with a success rate below ``--require RATE`` (results written);
+    2 bad input or an unusable folder or scheduler (one line, nothing written); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+from ..errors import MonteCarloError, UncertaintyError
+from .campaign import Engine
+from .entry import CHUNK_SIZE_MAX, CHUNKS_MAX, N_MAX, WORKERS_MAX, MonteCarloResult, montecarlo
+from .executors import CONNECT_TIMEOUT_S
+from .sampling import BLOCK, DistKind, Samples, draw_samples
+from .stats import METRIC_NAMES, SUCCESS_TOL, render_summary, success_mask, summarize, wilson_interval
+from .store import MonteCarloWarning
+from .uncertainty import Distribution, Uncertainty, load_uncertainty
+
+__all__ = [
+    "montecarlo", "MonteCarloResult", "Uncertainty", "Distribution", "DistKind", "load_uncertainty",
+    "draw_samples", "Samples", "Engine", "summarize", "success_mask", "wilson_interval", "render_summary",
+    "UncertaintyError", "MonteCarloError", "MonteCarloWarning", "SUCCESS_TOL", "BLOCK", "METRIC_NAMES", "N_MAX",
+    "CHUNK_SIZE_MAX", "CHUNKS_MAX", "WORKERS_MAX", "CONNECT_TIMEOUT_S",
+]
