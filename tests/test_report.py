@@ -29,6 +29,7 @@ pytest.importorskip("latex2mathml", reason="the report needs latex2mathml (the '
 
 from tiltquad.report import build_report, build_static, load_run, read_csv  # noqa: E402
 from tiltquad.report._errata import ERRATA, errata_rows  # noqa: E402
+from tiltquad.report._pack import inflate_b64, unpack_figures  # noqa: E402
 from tiltquad.report.geometry import frame_indices, vehicle_pose  # noqa: E402
 from tiltquad.report.vehicle import max_tilted_hover, param_sources, parameter_rows  # noqa: E402
 
@@ -348,11 +349,18 @@ def test_report_is_one_self_contained_file(report):
     for d in ("default-src", "connect-src", "object-src", "base-uri", "form-action", "frame-src"):
         assert directives[d] == ["'none'"], d
     assert directives["img-src"] == ["data:", "blob:"]
-    # Scripts only by hash: exactly the page's two inline scripts (plotly.js + the page's), so no
-    # injected script, inline event handler or javascript: URL could run.
+    # Scripts only by hash: the page's one inline script and plotly.js, which it inflates from the
+    # octet-stream block and inserts (so no injected script, inline event handler or javascript:
+    # URL could run, and the browser checks the inflated text against the hash).
     inline = re.findall(r"<script>(.*?)</script>", text, flags=re.S)
-    assert len(inline) == 2 == sum(1 for t, a in tags if t == "script" and not a.get("type"))
-    hashes = sorted("'sha256-" + base64.b64encode(hashlib.sha256(js.encode()).digest()).decode() + "'" for js in inline)
+    assert len(inline) == 1 == sum(1 for t, a in tags if t == "script" and not a.get("type"))
+    packed = re.search(r'<script type="application/octet-stream" id="tq-plotly-js">(.*?)</script>', text, re.S)
+    plotly_js = inflate_b64(packed.group(1)).decode("utf-8")
+    from plotly.offline import get_plotlyjs
+
+    assert plotly_js == get_plotlyjs()
+    hashes = sorted("'sha256-" + base64.b64encode(hashlib.sha256(js.encode()).digest()).decode() + "'"
+                    for js in inline + [plotly_js])
     assert sorted(directives["script-src"]) == hashes
 
 
@@ -377,8 +385,16 @@ def test_report_has_every_section(report):
 
 
 def _figures(text: str) -> dict[str, dict]:
-    return {m.group(1): json.loads(m.group(2).replace("<\\/", "</")) for m in
-            re.finditer(r'<script type="application/json" id="(fig\d+)-data">(.*?)</script>', text, re.S)}
+    """The page's figures by id, read from its compressed payload (arrays as numpy arrays)."""
+    return figures_of(text)
+
+
+def figures_of(text: str) -> dict[str, dict]:
+    m = re.search(r'<script type="application/octet-stream" id="tq-figures" data-count="(\d+)">(.*?)</script>',
+                  text, re.S)
+    figs = unpack_figures(m.group(2))
+    assert len(figs) == int(m.group(1))
+    return {f"fig{k}": f for k, f in enumerate(figs)}
 
 
 def test_viewer_frames_draw_the_vehicle(report):
@@ -550,9 +566,10 @@ def test_montecarlo_section_shows_the_summary(mc_dir, flights, tmp_path, monkeyp
     assert any(sh.get("x0") == succ["tol_m"] for sh in figs[0]["layout"]["shapes"])
     assert all(any(sh.get("y0") == succ["tol_m"] for sh in f["layout"]["shapes"]) for f in figs[1:])
     assert {d["name"] for d in figs[1]["data"]} <= {"success", "failure"}
-    # Still one self-contained page: plotly once, the page's script once.
+    # Still one self-contained page: plotly once (packed), the page's script once.
     tags = _parse(text).tags
-    assert sum(1 for t, a in tags if t == "script" and not a.get("type")) == 2
+    assert sum(1 for t, a in tags if t == "script" and not a.get("type")) == 1
+    assert sum(1 for t, a in tags if t == "script" and a.get("id") == "tq-plotly-js") == 1
     assert not any(t == "script" and "src" in a for t, a in tags)
 
 

@@ -27,7 +27,7 @@ pytest.importorskip("plotly", reason="the report needs plotly (the 'report' extr
 pytest.importorskip("jinja2", reason="the report needs jinja2 (the 'report' extra)")
 pytest.importorskip("latex2mathml", reason="the report needs latex2mathml (the 'report' extra)")
 
-from test_report import make_flight  # noqa: E402
+from test_report import figures_of, make_flight  # noqa: E402
 from tiltquad.report import _load, build_report, labels, load_folder  # noqa: E402
 
 SCRIPT = "</script><script>alert(1)</script>"
@@ -129,15 +129,15 @@ def test_names_and_texts_from_files_reach_the_page_escaped(evil_report):
     # Every piece shows up as text: in the tables (HTML-escaped) ...
     assert "&lt;img src=x onerror=alert(1)&gt;" in text
     assert "&lt;/script&gt;&lt;script&gt;alert(1)&lt;/script&gt;" in text
-    # ... and in the plotly figures (JSON strings with < > & as \u escapes, escaped HTML inside,
-    # which plotly shows as the literal text).
-    figs = [json.loads(m) for m in re.findall(r'<script type="application/json" id="fig\d+-data">(.*?)</script>',
-                                               text, re.S)]
+    # ... and in the plotly figures (compressed payload, escaped HTML inside, which plotly shows as
+    # the literal text).
+    figs = list(figures_of(text).values())
     gains = next(f for f in figs if f["data"] and f["data"][0].get("type") == "heatmap")
     assert "&lt;img src=x onerror=alert(1)&gt;" in gains["data"][0]["x"]
-    # The only scripts are the page's own two plus JSON data blocks.
-    assert len(re.findall(r"<script>", text)) == 2
-    assert all(t == 'type="application/json"' for t in re.findall(r"<script ([^>]*?)\s*id=", text))
+    # The only script is the page's own, plus JSON and octet-stream data blocks (plotly.js among them).
+    assert len(re.findall(r"<script>", text)) == 1
+    assert all(t in ('type="application/json"', 'type="application/octet-stream"')
+               for t in re.findall(r"<script ([^>]*?)\s*id=", text))
 
 
 def test_csv_units_reach_plot_titles_escaped(flight, tmp_path):
@@ -148,7 +148,7 @@ def test_csv_units_reach_plot_titles_escaped(flight, tmp_path):
                                       + "\n" + lines[1])
     text = build_report([d], out=tmp_path / "out").read_text()
     assert IMG not in text and "<img" not in text
-    states = [json.loads(m) for m in re.findall(r'id="fig\d+-data">(.*?)</script>', text, re.S)]
+    states = list(figures_of(text).values())
     titles = [a["text"] for f in states for a in f["layout"].get("annotations", []) if "text" in a]
     assert "p [&lt;img src=x onerror=alert(1)&gt;]" in titles
 

@@ -11,16 +11,14 @@ when tiltquad generates them, see :mod:`.labels`), JSON embedded in ``<script>``
 ``>`` and ``&`` written as a ``\\u`` escape, and the page carries a Content-Security-Policy
 (:func:`content_security_policy`) under which only the page's own two scripts run (by their
 SHA-256), inline event handlers and ``javascript:`` URLs do not, and nothing is fetched from
-anywhere.
+anywhere. plotly.js and the figures are embedded deflated (:mod:`._pack`): 9 MB became about 3.
 """
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import datetime as _dt
 import functools
-import hashlib
 import json
 import math
 import os
@@ -44,6 +42,7 @@ from ..state import INPUT_UNITS, SEED_STATE_NAMES, STATE_NAMES, STATE_UNITS
 from . import figures, labels
 from ._errata import errata_rows
 from ._load import MonteCarloRun, Run, finite_or_none, load_folder
+from ._pack import pack_figures, plotly_js_packed, sha256_source
 from .mathml import inline_markdown, to_mathml
 from .vehicle import derived_quantities, parameter_rows
 from .viewer import MAX_FRAMES, viewer_figure
@@ -120,18 +119,21 @@ def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams 
     page["flights"] = [_flight_section(k, r, P, design_lin, design_lqr[0] if design_lqr else None, ctx, max_frames)
                        for k, r in enumerate(runs)]
     page["montecarlo"] = [_montecarlo_section(k, m, ctx) for k, m in enumerate(mcs)]
-    page["figures"] = ctx.figures
+    page["figures_packed"] = pack_figures(ctx.figures)
+    page["n_figures"] = len(ctx.figures)
     page["plotly_template"] = _json_script(pio.templates["plotly_white"].to_plotly_json())
-    page["plotly_js"] = Markup(_plotly_js())
+    page["plotly_packed"], plotly_hash = plotly_js_packed()
     page["css"] = Markup(_asset("report.css"))
     page["report_js"] = Markup(_asset("report.js"))
-    page["csp"] = content_security_policy([page["plotly_js"], page["report_js"]])
+    page["csp"] = content_security_policy([page["report_js"]], hashes=[plotly_hash])
     return _environment().get_template("report.html.j2").render(**page)
 
 
-def content_security_policy(scripts: Sequence[str]) -> str:
+def content_security_policy(scripts: Sequence[str], *, hashes: Sequence[str] = ()) -> str:
     """The page's Content-Security-Policy: nothing but the given inline ``scripts`` (allowed by
-    their SHA-256) runs, and nothing is loaded from anywhere.
+    their SHA-256) and the scripts of the given CSP ``hashes`` (``'sha256-…'``: plotly.js, which
+    the page's script inflates and inserts, see :mod:`._pack`) runs, and nothing is loaded from
+    anywhere.
 
     ``default-src 'none'`` (so ``connect-src``, ``frame-src``, ``font-src``, ``object-src`` ... are
     ``'none'`` too, spelled out for the ones that matter), no ``'unsafe-inline'`` or
@@ -140,10 +142,9 @@ def content_security_policy(scripts: Sequence[str]) -> str:
     and a style can load nothing here (images only from ``data:`` and ``blob:``, which plotly's
     "download plot" button uses). ``base-uri`` and ``form-action`` are not covered by
     ``default-src`` and are ``'none'``."""
-    hashes = " ".join(f"'sha256-{base64.b64encode(hashlib.sha256(s.encode('utf-8')).digest()).decode('ascii')}'"
-                      for s in scripts)
+    sources = " ".join([sha256_source(s) for s in scripts] + list(hashes))
     return ("default-src 'none'; "
-            f"script-src {hashes}; "
+            f"script-src {sources}; "
             "style-src 'unsafe-inline'; img-src data: blob:; "
             "connect-src 'none'; font-src 'none'; object-src 'none'; frame-src 'none'; worker-src 'none'; "
             "base-uri 'none'; form-action 'none'")
@@ -151,7 +152,8 @@ def content_security_policy(scripts: Sequence[str]) -> str:
 
 # ------------------------------------------------------------------------------ helpers
 class _Context:
-    """Collects the page's plotly figures: each gets an id and its JSON in a script tag."""
+    """Collects the page's plotly figures: each gets an id (``fig<k>``, its index in the page's
+    compressed payload, see :mod:`._pack`)."""
 
     def __init__(self):
         self.figures: list[dict[str, Any]] = []
@@ -164,7 +166,7 @@ class _Context:
         d["layout"].pop("template", None)
         if extra:
             d.update(extra)
-        self.figures.append({"id": fid, "kind": kind, "json": _json_script(d)})
+        self.figures.append(d)
         return fid
 
 
@@ -174,16 +176,6 @@ def _json_script(obj: Any) -> Markup:
     or ``<!--`` can occur, whatever the strings hold; ``JSON.parse`` reads the same strings."""
     text = to_json_plotly(obj) if not isinstance(obj, str) else obj
     return Markup(text.replace("&", "\\u0026").replace("<", "\\u003c").replace(">", "\\u003e"))
-
-
-@functools.lru_cache(maxsize=1)
-def _plotly_js() -> str:
-    from plotly.offline import get_plotlyjs
-
-    js = _html_newlines(get_plotlyjs())
-    if re.search(r"</script", js, re.IGNORECASE):  # would end the inline script early
-        js = re.sub(r"</(script)", r"<\\/\1", js, flags=re.IGNORECASE)
-    return js
 
 
 def _html_newlines(text: str) -> str:

@@ -9,7 +9,6 @@ plotly's own camera controls rotate and zoom.
 
 from __future__ import annotations
 
-import base64
 import math
 
 import numpy as np
@@ -31,10 +30,10 @@ _ARM1, _ARM, _THRUST = "#d62728", "#333333", "#ff7f0e"
 _CCW, _CW = "rgba(214,39,40,0.45)", "rgba(31,119,180,0.45)"
 
 
-def typed(a) -> dict:
-    """A plotly.js typed array (float32, base64): compact, and read natively by plotly.js."""
-    a = np.ascontiguousarray(a, dtype="<f4")
-    return {"dtype": "f4", "bdata": base64.b64encode(a.tobytes()).decode("ascii")}
+def typed(a) -> np.ndarray:
+    """A float32 array for a frame: the page's payload stores it compactly and plotly.js reads it
+    as a typed array (:mod:`._pack`)."""
+    return np.ascontiguousarray(a, dtype="<f4")
 
 
 def _f32(a) -> np.ndarray:
@@ -163,11 +162,15 @@ def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAM
         return (pose.cg[: f + 1], arms[:2], arms[3:], pose.body[f], disc_v, _loops(pose.discs[f]),
                 _segments(pose.hubs[f], pose.tips[f]), pose.tips[f])
 
+    # The path flown so far is a prefix of one array per axis: the payload stores it once.
+    path = [typed(pose.cg[:, c]) for c in range(3)]
+
     def dynamic(f: int) -> list[dict]:
         # Plain dicts of typed arrays: plotly's validation of hundreds of frames would cost
         # seconds and adds nothing to data built here.
-        return [{"type": kind, "x": typed(a[:, 0]), "y": typed(a[:, 1]), "z": typed(a[:, 2])}
-                for kind, a in zip(kinds, points(f))]
+        out = [{"type": kind, "x": typed(a[:, 0]), "y": typed(a[:, 1]), "z": typed(a[:, 2])}
+               for kind, a in zip(kinds[1:], points(f)[1:])]
+        return [{"type": kinds[0], "x": path[0][: f + 1], "y": path[1][: f + 1], "z": path[2][: f + 1]}] + out
 
     first = [(go.Scatter3d if kind == "scatter3d" else go.Mesh3d)(x=_f32(a[:, 0]), y=_f32(a[:, 1]), z=_f32(a[:, 2]))
              for kind, a in zip(kinds, points(0))]
