@@ -654,6 +654,37 @@ class LQRController:
         K_y, _, _ = _solve(A_y, B_y, Q_y, R_y, design.dt is not None, "the yaw (r, psi) subsystem")
         return d, K_y[0].copy()
 
+    def gain_matrix(self) -> tuple[np.ndarray, np.ndarray]:
+        """This law as one matrix on the full 12-state error (what a batched or compiled loop runs).
+
+        The controller commands ``u = ref.u - K [e_layout; z]`` plus, for seed designs, the yaw loop
+        ``v d`` with ``v = -(k_r e_r + k_ψ e_ψ)``; all of it is linear in the full error
+        ``e = x - ref.x`` (Euler angles wrapped to (-π, π]) and the integrators ``z``::
+
+            u = ref.u - K_full [e; z]          z_next = z + dt_c e[int_index]
+
+        with ``K_full[:, layout] = K_x``, ``K_full[:, 12:] = K_z`` and, for seed designs,
+        ``K_full[:, r] = k_r d`` and ``K_full[:, ψ] = k_ψ d`` (``d`` the yaw direction).
+
+        Returns
+        -------
+        K_full : ndarray (8, 12 + n_int)
+            Rad/s or rad of input per unit of state (SI), columns :data:`tiltquad.STATE_NAMES`
+            then :attr:`state_names`.
+        int_index : ndarray (n_int,) of int
+            The full-state index integrated by each integrator.
+        """
+        d = self.design
+        layout = [STATE_NAMES.index(s) for s in d.linear_model.state_names]
+        n = len(layout)
+        K = np.zeros((8, 12 + len(d.integral)))
+        K[:, layout] = d.K[:, :n]
+        K[:, 12:] = d.K[:, n:]
+        if self.yaw_direction is not None:
+            K[:, _IR] += self.yaw_gains[0] * self.yaw_direction
+            K[:, _IPSI] += self.yaw_gains[1] * self.yaw_direction
+        return K, np.array([STATE_NAMES.index(s) for s in d.integral], dtype=np.int64)
+
     def initial_state(self) -> np.ndarray:
         """Integrators at t = 0: zeros, shape ``(len(state_names),)``."""
         return np.zeros(len(self.state_names))

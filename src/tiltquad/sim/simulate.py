@@ -102,7 +102,8 @@ def _good(y) -> bool:
 _positive = positive
 
 
-def _multiple(value: float, dt: float, name: str) -> int:
+def steps_of(value: float, dt: float, name: str) -> int:
+    """``value`` (s) as a whole number of steps ``dt`` (s), at most ``MAX_STEPS``; InputError if it is not one."""
     ratio = value / dt
     if ratio > MAX_STEPS * (1.0 + _MULTIPLE_RTOL):
         if name == "t_final":
@@ -115,7 +116,7 @@ def _multiple(value: float, dt: float, name: str) -> int:
     return int(n)
 
 
-def _time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, int]:
+def time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, int]:
     """Validated ``(t_final, dt, steps, controller period, steps per controller update)``.
 
     ``dt >= MIN_DT`` and at most ``MAX_STEPS`` steps (and controller periods of at most that
@@ -127,9 +128,13 @@ def _time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, in
         raise InputError(f"dt = {dt!r} s is below the smallest step {MIN_DT:g} s")
     if dt > t_final * (1.0 + _MULTIPLE_RTOL):
         raise InputError(f"dt = {dt!r} s is longer than t_final = {t_final!r} s")
-    n_steps = _multiple(t_final, dt, "t_final")
+    n_steps = steps_of(t_final, dt, "t_final")
     cdt = dt if controller_dt is None else positive(controller_dt, "controller_dt")
-    return t_final, dt, n_steps, cdt, _multiple(cdt, dt, "controller_dt")
+    return t_final, dt, n_steps, cdt, steps_of(cdt, dt, "controller_dt")
+
+
+# montecarlo/entry.py still imports the old name; it goes once montecarlo imports time_grid.
+_time_grid = time_grid
 
 
 def _check_samples(n_steps: int, record_every: int, dt: float, t_final: float) -> None:
@@ -271,7 +276,7 @@ def simulate(
         raise InputError(f"controller {type(controller).__name__} does not implement tiltquad.control.Controller "
                          "(state_names, initial_state(), __call__)")
     x0 = real_array(x0, "x0", 12)
-    t_final, dt, n_steps, cdt, M = _time_grid(t_final, dt, controller_dt)
+    t_final, dt, n_steps, cdt, M = time_grid(t_final, dt, controller_dt)
     act = Actuators.resolve(actuators, params)
     if not isinstance(integrator, str):
         raise InputError(f"integrator must be one of 'rk4', 'rk45', 'dop853', 'adaptive', got {shown(integrator)}")

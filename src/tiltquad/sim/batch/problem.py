@@ -29,57 +29,23 @@ from ...control.base import Setpoint
 from ...control.lqr import LQRController
 from ...errors import InputError
 from ...params import VehicleParams
-from ...state import STATE_NAMES
 from ...trim import hover
 from ..actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators
 from ..events import COS_THETA_MIN
 from ..scenarios import ScenarioSpec
-from ..simulate import _time_grid
+from ..simulate import time_grid
 from ..wind import ConstantWind
 from . import c_loop
 
 __all__ = ["Problem", "pack", "full_gain_matrix"]
 
-_IR, _IPSI = STATE_NAMES.index("r"), STATE_NAMES.index("psi")
-
-
 def full_gain_matrix(controller: LQRController) -> tuple[np.ndarray, np.ndarray]:
-    """The LQR/LQI law of ``controller`` as one matrix on the full 12-state error.
-
-    :class:`~tiltquad.control.lqr.LQRController` commands ``u = ref.u - K [e_layout; z]`` plus, for
-    seed designs, the yaw loop ``v d`` with ``v = -(k_r e_r + k_ψ e_ψ)``; all of it is linear in the
-    full error ``e = x - ref.x`` (Euler angles wrapped to (-π, π]) and the integrators ``z``::
-
-        u = ref.u - K_full [e; z]          z_next = z + dt_c e[int_index]
-
-    with ``K_full[:, layout] = K_x``, ``K_full[:, 12:] = K_z`` and, for seed designs,
-    ``K_full[:, r] = k_r d`` and ``K_full[:, ψ] = k_ψ d`` (``d`` the yaw direction).
-
-    Parameters
-    ----------
-    controller : LQRController
-
-    Returns
-    -------
-    K_full : ndarray (8, 12 + n_int)
-        Rad/s or rad of input per unit of state (SI), columns :data:`tiltquad.STATE_NAMES` then the
-        controller's ``state_names``.
-    int_index : ndarray (n_int,) of int
-        The full-state index integrated by each integrator.
-    """
+    """``controller.gain_matrix()`` (:meth:`~tiltquad.control.lqr.LQRController.gain_matrix`): the
+    law as ``(K_full (8, 12 + n_int), int_index (n_int,))``; InputError for another controller."""
     if not isinstance(controller, LQRController):
         raise InputError(f"simulate_batch needs LQRController controllers (an affine law), got "
                          f"{type(controller).__name__}")
-    d = controller.design
-    layout = [STATE_NAMES.index(s) for s in d.linear_model.state_names]
-    n = len(layout)
-    K = np.zeros((8, 12 + len(d.integral)))
-    K[:, layout] = d.K[:, :n]
-    K[:, 12:] = d.K[:, n:]
-    if controller.yaw_direction is not None:
-        K[:, _IR] += controller.yaw_gains[0] * controller.yaw_direction
-        K[:, _IPSI] += controller.yaw_gains[1] * controller.yaw_direction
-    return K, np.array([STATE_NAMES.index(s) for s in d.integral], dtype=np.int64)
+    return controller.gain_matrix()
 
 
 @dataclass
@@ -134,7 +100,7 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
         raise InputError("inconsistent numbers of vehicles: " + ", ".join(f"{k} {v}" for k, v in sizes.items() if v > 1))
     n = ns.pop() if ns else 1
 
-    t_final, dt, n_steps, cdt, M = _time_grid(t_final, dt, controller_dt)
+    t_final, dt, n_steps, cdt, M = time_grid(t_final, dt, controller_dt)
     if not isinstance(ground, bool):
         raise InputError(f"ground = {ground!r}: must be True or False")
     nthreads = thread_count(n_threads)
