@@ -181,21 +181,23 @@ def draw_samples(uncertainty: Uncertainty, nominal: VehicleParams, x0: np.ndarra
         return P, ""
 
     V = transform(U)
-    params: list[VehicleParams] = []
+    checked = [check(row) for row in V]
     redraws = np.zeros(n, dtype=np.int64)
-    for i in range(n):
-        P, why = check(V[i])
-        a = 0
-        while P is None:
-            if a >= _MAX_REDRAWS:
-                raise UncertaintyError(f"{uncertainty.source}: sample {start + i}: {_MAX_REDRAWS} draws in a row give "
-                                       f"no valid vehicle or initial state (last: {why})")
-            ss = np.random.SeedSequence(seed, spawn_key=(1, start + i, a))
-            V[i] = transform(_uniforms(np.random.Generator(np.random.PCG64(ss)), (1, d)))[0]
-            a += 1
-            P, why = check(V[i])
-        redraws[i] = a
-        params.append(P)
+    bad = [i for i, (P, _) in enumerate(checked) if P is None]
+    for a in range(_MAX_REDRAWS + 1):  # redraw a of every sample still invalid, in one transform
+        if not bad:
+            break
+        if a == _MAX_REDRAWS:
+            raise UncertaintyError(f"{uncertainty.source}: sample {start + bad[0]}: {_MAX_REDRAWS} draws in a row give "
+                                   f"no valid vehicle or initial state (last: {checked[bad[0]][1]})")
+        u = [_uniforms(np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(1, start + i, a)))),
+                       (1, d)) for i in bad]
+        V[bad] = transform(np.concatenate(u))
+        for i in bad:
+            checked[i] = check(V[i])
+        redraws[bad] = a + 1
+        bad = [i for i in bad if checked[i][0] is None]
+    params = [P for P, _ in checked]
     dx0 = np.zeros((n, 12))
     for j, k in enumerate(names_x):
         dx0[:, STATE_NAMES.index(k)] = V[:, np_ + j]
