@@ -229,3 +229,17 @@ def test_wind_acts_through_relative_velocity():
     F, _ = tq.body_wrench(x_drift, u, P, wind=wind)
     F_nodrag = model.thrust_force(u[:, :4], u[:, 4:], P) + model.gravity_force(x[:, 3], x[:, 4], P)
     np.testing.assert_allclose(F, F_nodrag, rtol=1e-12, atol=1e-12)
+
+
+def test_named_state_layouts_match_the_names():
+    from tiltquad import state
+
+    names = state.STATE_NAMES
+    assert names[state.RATES] == ("p", "q", "r") and names[state.EULER] == ("phi", "theta", "psi")
+    assert names[state.VELOCITY] == ("u", "v", "w") and names[state.POSITION] == ("xE", "yE", "zE")
+    assert [names[i] for i in (state.YAW_RATE, state.PHI, state.THETA, state.PSI, state.ZE)] == \
+        ["r", "phi", "theta", "psi", "zE"]
+    assert state.INPUT_NAMES[state.OMEGA] == ("Omega1", "Omega2", "Omega3", "Omega4")
+    assert state.INPUT_NAMES[state.ALPHA] == ("alpha1", "alpha2", "alpha3", "alpha4")
+    assert (state.N_STATES, state.N_SEED_STATES, state.N_INPUTS) == (len(names), len(state.SEED_STATE_NAMES), 8)
+    assert (state.BODY.stop, state.ACTUAL.start, state.ACTUAL.stop) == (12, 12, 20)

@@ -11,9 +11,10 @@ import pytest
 from tiltquad import model
 from tiltquad.errors import TiltquadError, TrimError
 from tiltquad.params import VehicleParams
+from tiltquad._virtual import least_norm as _least_norm
 from tiltquad.state import SPIN_SIGNS
 from tiltquad.trim import (
-    RESIDUAL_TOL, Objective, OperatingPoint, TrimInputError, TrimStatus, _least_norm, _polish,
+    RESIDUAL_TOL, Objective, OperatingPoint, TrimInputError, TrimStatus, _polish,
     _trim_general, hover, trim,
 )
 

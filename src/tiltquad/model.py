@@ -19,16 +19,19 @@ calls (no reduction whose order depends on the batch size).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._check import instance, real_array
 from .errors import InputError
 from .params import VehicleParams
+from .state import ALPHA, EULER, OMEGA, RATES, VELOCITY
 
 __all__ = [
     "rotor_positions", "rotor_axes", "thrust_force", "drag_force", "gravity_force",
     "thrust_moment", "rotor_angular_momentum", "gyroscopic_moment", "rotor_drag_moment",
-    "euler_rate_matrix", "euler_rates", "rotation_matrix", "body_wrench", "dynamics",
+    "euler_rate_matrix", "euler_rates", "rotation_matrix", "rotation_rows", "body_wrench", "dynamics",
 ]
 
 # cos γi and sin γi for γi = 0, π/2, π, 3π/2, exactly (cos(π/2) in floating point is 6e-17).
@@ -227,6 +230,20 @@ def rotation_matrix(euler) -> np.ndarray:
     return _rotation(euler)
 
 
+def rotation_rows(phi: float, theta: float, psi: float) -> tuple[tuple[float, float, float], ...]:
+    """:func:`rotation_matrix` of one attitude on Python floats (:mod:`math`), as 3 row tuples.
+
+    For the scalar code of trim and allocation, where a numpy call per matrix would dominate.
+    The entries are the same expressions as :func:`rotation_matrix`'s.
+    """
+    sp, cp = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    ss, cs = math.sin(psi), math.cos(psi)
+    return ((cs * ct, cs * st * sp - ss * cp, cs * st * cp + ss * sp),
+            (ss * ct, ss * st * sp + cs * cp, ss * st * cp - cs * sp),
+            (-st, ct * sp, ct * cp))
+
+
 def _rotation(euler: np.ndarray) -> np.ndarray:
     """:func:`rotation_matrix` of a validated float64 array."""
     sp, cp = np.sin(euler[..., 0]), np.cos(euler[..., 0])
@@ -298,8 +315,8 @@ def body_wrench(x, u, params: VehicleParams, *, wind=None) -> tuple[np.ndarray, 
 
 def _wrench(x, u, wind, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     """:func:`body_wrench` for validated, broadcast arguments."""
-    omega, euler, vel = x[..., 0:3], x[..., 3:6], x[..., 6:9]
-    Omega, alpha = u[..., 0:4], u[..., 4:8]
+    omega, euler, vel = x[..., RATES], x[..., EULER], x[..., VELOCITY]
+    Omega, alpha = u[..., OMEGA], u[..., ALPHA]
     if wind is None:
         v_rel = vel
     else:
@@ -337,7 +354,7 @@ def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
     """
     x, u, wind = _broadcast(x, u, wind, params)
     F, M = _wrench(x, u, wind, params)
-    omega, euler, vel = x[..., 0:3], x[..., 3:6], x[..., 6:9]
+    omega, euler, vel = x[..., RATES], x[..., EULER], x[..., VELOCITY]
     p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
     Jx, Jy, Jz = params.Jxx, params.Jyy, params.Jzz
     # Euler's equations, J diagonal: J ω̇ = M - ω × (J ω).

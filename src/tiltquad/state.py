@@ -15,6 +15,8 @@ import numpy as np
 __all__ = [
     "STATE_NAMES", "SEED_STATE_NAMES", "INPUT_NAMES", "STATE_UNITS", "INPUT_UNITS",
     "SEED_INDEX", "SPIN_SIGNS", "MODEL_PARAM_NAMES", "seed_to_full", "full_to_seed",
+    "RATES", "EULER", "VELOCITY", "POSITION", "YAW_RATE", "PHI", "THETA", "PSI", "ZE", "OMEGA", "ALPHA",
+    "N_STATES", "N_SEED_STATES", "N_INPUTS", "BODY", "ACTUAL",
 ]
 
 #: Full 12-state names, in order (ASCII, for files and programs).
@@ -37,14 +39,27 @@ MODEL_PARAM_NAMES: tuple[str, ...] = ("m", "g", "l", "kp", "b", "Jxx", "Jyy", "J
 #: Spin direction of each rotor: +1 counter-clockwise about its axis (rotors 1, 3), -1 clockwise.
 SPIN_SIGNS: tuple[float, ...] = (1.0, -1.0, 1.0, -1.0)
 
-# Slices of the full state.
+# Named slices and indices: no magic index elsewhere (``x[..., POSITION]``, not ``x[..., 9:12]``).
+#: Body rates ``p q r`` (rad/s) in the full state.
 RATES = slice(0, 3)
+#: Z-Y-X Euler angles ``φ θ ψ`` (rad) in the full state.
 EULER = slice(3, 6)
+#: Body-frame velocity ``u v w`` (m/s) in the full state.
 VELOCITY = slice(6, 9)
+#: Inertial position ``xE yE zE`` (m, z up) in the full state.
 POSITION = slice(9, 12)
-SPEEDS = slice(0, 4)
-TILTS = slice(4, 8)
-
+#: Indices of single full-state entries: yaw rate ``r``, ``φ``, ``θ``, ``ψ`` and height ``zE``.
+YAW_RATE, PHI, THETA, PSI, ZE = 2, 3, 4, 5, 11
+#: Signed rotor speeds ``Ω1..Ω4`` (rad/s) in the input.
+OMEGA = slice(0, 4)
+#: Tilts ``α1..α4`` (rad) in the input.
+ALPHA = slice(4, 8)
+#: Sizes of the full state, the seed state and the input.
+N_STATES, N_SEED_STATES, N_INPUTS = 12, 10, 8
+#: The simulator's augmented state ``y = [x, a]``: the body state, then (realistic actuators)
+#: the actual actuator values ``a = [Ω, α]``.
+BODY = slice(0, 12)
+ACTUAL = slice(12, 20)
 
 def full_to_seed(x: np.ndarray) -> np.ndarray:
     """Seed state (..., 10) from a full state (..., 12)."""
@@ -55,8 +70,8 @@ def full_to_seed(x: np.ndarray) -> np.ndarray:
 def seed_to_full(x_seed: np.ndarray, r: float | np.ndarray = 0.0, psi: float | np.ndarray = 0.0) -> np.ndarray:
     """Full state (..., 12) from a seed state (..., 10), with the given yaw rate and yaw."""
     x_seed = np.asarray(x_seed, dtype=np.float64)
-    out = np.empty(x_seed.shape[:-1] + (12,))
+    out = np.empty(x_seed.shape[:-1] + (N_STATES,))
     out[..., list(SEED_INDEX)] = x_seed
-    out[..., 2] = r
-    out[..., 5] = psi
+    out[..., YAW_RATE] = r
+    out[..., PSI] = psi
     return out

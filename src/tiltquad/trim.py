@@ -70,12 +70,12 @@ from typing import Any
 import numpy as np
 
 from ._choice import Choice
-from ._virtual import limits, nearest, pair_set
+from ._virtual import inputs, least_norm, limits, nearest, pair_set
 from ._check import instance, real_array, real_number, real_vector
 from .errors import InputError, TrimError, TrimInputError, shown
-from .model import dynamics
+from .model import dynamics, rotation_rows
 from .params import VehicleParams
-from .state import INPUT_NAMES, SPIN_SIGNS, STATE_NAMES
+from .state import ALPHA, EULER, INPUT_NAMES, N_STATES, OMEGA, POSITION, PSI, RATES, STATE_NAMES, VELOCITY
 
 __all__ = ["Objective", "TrimStatus", "OperatingPoint", "TrimInputError", "RESIDUAL_TOL", "trim", "hover"]
 
@@ -165,12 +165,12 @@ class OperatingPoint:
     @property
     def Omega(self) -> np.ndarray:
         """Signed rotor speeds ``Ω1..Ω4``, rad/s, shape (4,) (read-only view)."""
-        return self.u[0:4]
+        return self.u[OMEGA]
 
     @property
     def alpha(self) -> np.ndarray:
         """Tilts ``α1..α4``, rad, shape (4,) (read-only view)."""
-        return self.u[4:8]
+        return self.u[ALPHA]
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, JSON-ready data in SI units, every vector with its names."""
@@ -268,17 +268,13 @@ def _trim_general(P: VehicleParams, att, vel, objective: Objective) -> Operating
     phi, theta, psi = att
     sp, cp = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
-    ss, cs = math.sin(psi), math.cos(psi)
-    # Body velocity Rᵀ v_I with R = Rz(ψ) Ry(θ) Rx(φ), the rows written as in model.rotation_matrix.
-    R = ((cs * ct, cs * st * sp - ss * cp, cs * st * cp + ss * sp),
-         (ss * ct, ss * st * sp + cs * cp, ss * st * cp - cs * sp),
-         (-st, ct * sp, ct * cp))
+    R = rotation_rows(phi, theta, psi)  # body velocity Rᵀ v_I
     vb = tuple(R[0][k] * vel[0] + R[1][k] * vel[1] + R[2][k] * vel[2] for k in range(3))
     # Required thrust force = -(drag + weight), body frame, N (model.drag_force, gravity_force).
     mg = P.m * P.g
     f = (P.kdx * vb[0] - mg * st, P.kdy * vb[1] + mg * sp * ct, P.kdz * vb[2] + mg * cp * ct)
     c = P.b / P.kp
-    X, Z = _least_norm(f, (0.0, 0.0, 0.0), c, P.l)
+    X, Z = least_norm(f, (0.0, 0.0, 0.0), c, P.l)
 
     Tmax = P.kp * P.omega_max**2
     feasible = [pair_set(f[i], Z[i], Z[j], limits(P.alpha_max, Tmax)) for i, j in _PAIRS]
@@ -291,11 +287,12 @@ def _trim_general(P: VehicleParams, att, vel, objective: Objective) -> Operating
     for (i, j), feas in zip(_PAIRS, feasible):
         xi = _solve_pair(feas, f[i], Z[i], Z[j], P.alpha_max, Tmax, objective)
         X[i], X[j] = xi, xi - f[i]
-    u = _inputs(X, Z, P)
+    u = np.array(inputs(X, Z, P)[0])
 
-    x = np.array([0.0, 0.0, 0.0, phi, theta, psi, vb[0], vb[1], vb[2], 0.0, 0.0, 0.0])
-    target = np.zeros(12)
-    target[9:12] = vel
+    x = np.zeros(N_STATES)
+    x[EULER], x[VELOCITY] = att, vb
+    target = np.zeros(N_STATES)
+    target[POSITION] = vel
     u, residual, steps = _polish(x, u, target, P)
     return _result(x, u, residual, objective, steps, att, vel, P)
 
@@ -326,8 +323,8 @@ def _hover(params: VehicleParams, objective: Objective, psi: float = 0.0) -> Ope
             f"{P.thrust_to_weight:.3g})"
         )
     u = np.array([w, -w, w, -w, 0.0, 0.0, 0.0, 0.0])
-    x = np.zeros(12)
-    x[5] = psi
+    x = np.zeros(N_STATES)
+    x[PSI] = psi
     residual = float(np.max(np.abs(dynamics(x, u, P))))
     if residual > RESIDUAL_TOL:  # only for absurd parameter magnitudes
         raise TrimError(f"level hover residual {residual:.3g} exceeds {RESIDUAL_TOL:g}")
@@ -338,22 +335,6 @@ def _hover(params: VehicleParams, objective: Objective, psi: float = 0.0) -> Ope
         status=TrimStatus.CONVERGED, message="level hover, closed form sqrt(m g / (4 kp))",
         attitude=(0.0, 0.0, psi), velocity=(0.0, 0.0, 0.0),
     )
-
-
-def _least_norm(F, M, c: float, l: float):
-    """Least-norm ``(X, Z)`` (4-tuples, N) producing body thrust force ``F`` and moment ``M``.
-
-    The closed-form pseudo-inverse of the 6×8 map of the module docstring (``X1 + X3 = 0``,
-    ``X2 + X4 = 0``; for ``c = 0`` also ``Z1 + Z3 = Z2 + Z4``).
-    """
-    fx, fy, fz = F
-    d24 = (M[0] + c * fx) / l          # Z2 - Z4
-    d31 = (M[1] - c * fy) / l          # Z3 - Z1
-    e = -M[2] / c if c > 0.0 else 0.0  # (Z1 + Z3) - (Z2 + Z4)
-    s13, s24 = 0.5 * (fz + e), 0.5 * (fz - e)
-    X = (0.5 * fx, 0.5 * fy, -0.5 * fx, -0.5 * fy)
-    Z = (0.5 * (s13 - d31), 0.5 * (s24 + d24), 0.5 * (s13 + d31), 0.5 * (s24 - d24))
-    return X, Z
 
 
 def _contains(intervals, x: float) -> bool:
@@ -414,17 +395,6 @@ def _pair_failure(i, j, f, Zi, Zj, P: VehicleParams, Tmax: float) -> str:
             f"{P.omega_max:.1f} rad/s but alpha_max = {amax:.1f} deg")
 
 
-def _inputs(X, Z, P: VehicleParams) -> np.ndarray:
-    """``u = [Ω, α]`` from virtual inputs; rounding at an active limit is clamped to it (ulps)."""
-    u = [0.0] * 8
-    for k in range(4):
-        T = math.hypot(X[k], Z[k])
-        u[k] = SPIN_SIGNS[k] * min(math.sqrt(T / P.kp), P.omega_max)
-        a = math.atan2(X[k], Z[k]) if T > 0.0 else 0.0
-        u[4 + k] = max(-P.alpha_max, min(a, P.alpha_max))
-    return np.array(u)
-
-
 def _polish(x: np.ndarray, u: np.ndarray, target: np.ndarray, P: VehicleParams, steps: int = 3):
     """Newton steps in ``(X, Z)`` on the nonlinear model until the residual is within tolerance.
 
@@ -439,19 +409,20 @@ def _polish(x: np.ndarray, u: np.ndarray, target: np.ndarray, P: VehicleParams, 
             return u, residual, n
         if n == steps:
             break
-        T = P.kp * u[0:4] ** 2
-        X = T * np.sin(u[4:8])
-        Z = T * np.cos(u[4:8])
-        dF = -P.m * r[6:9]
-        dM = (-P.Jxx * r[0], -P.Jyy * r[1], -P.Jzz * r[2])
-        dX, dZ = _least_norm(dF, dM, c, P.l)
-        u = _inputs(X + dX, Z + dZ, P)
+        T = P.kp * u[OMEGA] ** 2
+        X = T * np.sin(u[ALPHA])
+        Z = T * np.cos(u[ALPHA])
+        dF = -P.m * r[VELOCITY]
+        p_dot, q_dot, r_dot = r[RATES]
+        dM = (-P.Jxx * p_dot, -P.Jyy * q_dot, -P.Jzz * r_dot)
+        dX, dZ = least_norm(dF, dM, c, P.l)
+        u = np.array(inputs(X + dX, Z + dZ, P)[0])
     raise TrimError(f"trim residual {residual:.3g} exceeds {RESIDUAL_TOL:g} after {steps} Newton steps")
 
 
 def _result(x, u, residual, objective, steps, att, vel, P) -> OperatingPoint:
     ul = u.tolist()
-    Omega, alpha = ul[0:4], ul[4:8]
+    Omega, alpha = ul[OMEGA], ul[ALPHA]
     if objective is Objective.MIN_THRUST:
         value = sum((P.kp * w * w) ** 2 for w in Omega)
     else:

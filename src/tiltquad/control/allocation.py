@@ -116,12 +116,13 @@ from functools import cached_property
 
 import numpy as np
 
-from .._virtual import limits, nearest, pair_set
+from .._virtual import inputs, limits, nearest, pair_set, z_of
 from .._check import instance, nonnegative, positive, real_array, real_number, real_vector
 from ..errors import InputError, shown
-from ..model import drag_force, gyroscopic_moment, rotor_drag_moment, thrust_force, thrust_moment
+from ..model import (drag_force, gyroscopic_moment, rotation_rows, rotor_drag_moment, thrust_force,
+                     thrust_moment)
 from ..params import VehicleParams
-from ..state import INPUT_NAMES, SPIN_SIGNS
+from ..state import ALPHA, EULER, INPUT_NAMES, N_INPUTS, N_STATES, OMEGA, POSITION, RATES, SPIN_SIGNS, VELOCITY
 from .base import Setpoint
 
 __all__ = ["Limit", "Allocation", "allocate", "AllocationGains", "AllocationController"]
@@ -190,27 +191,27 @@ class Allocation:
     @cached_property
     def force(self) -> np.ndarray:
         """Achieved thrust force, body frame, N (3,): ``model.thrust_force(Ω, α)``."""
-        a = thrust_force(self.u[0:4], self.u[4:8], self.params)
+        a = thrust_force(self.u[OMEGA], self.u[ALPHA], self.params)
         a.setflags(write=False)
         return a
 
     @cached_property
     def moment(self) -> np.ndarray:
         """Achieved ``model.thrust_moment + model.rotor_drag_moment``, body frame, N m (3,)."""
-        a = (thrust_moment(self.u[0:4], self.u[4:8], self.params)
-             + rotor_drag_moment(self.u[0:4], self.u[4:8], self.params))
+        a = (thrust_moment(self.u[OMEGA], self.u[ALPHA], self.params)
+             + rotor_drag_moment(self.u[OMEGA], self.u[ALPHA], self.params))
         a.setflags(write=False)
         return a
 
     @property
     def Omega(self) -> np.ndarray:
         """Signed rotor speeds, rad/s (4,)."""
-        return self.u[0:4]
+        return self.u[OMEGA]
 
     @property
     def alpha(self) -> np.ndarray:
         """Tilts, rad (4,)."""
-        return self.u[4:8]
+        return self.u[ALPHA]
 
 
 # ---------------------------------------------------------------------------------- allocate
@@ -255,7 +256,7 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     tol = _TOL * Tm
     lim = limits(A, Tm, tol)
 
-    Z = _z_of(fx, fy, fz, mx, my, mz, c, l, w, Tm)
+    Z = z_of(fx, fy, fz, mx, my, mz, c, l, w, Tm)
     sets = _feasible(fx, fy, Z, lim)
     yaw_missing = c == 0.0 and mz != 0.0
     if sets is not None:
@@ -270,7 +271,8 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         x = nearest(feas, w[j] * fp / (w[i] + w[j]))
         X[i], X[j] = x, x - fp
     Z = [0.0 if -tol <= z < 0.0 else z for z in Z]  # rounding at the Z = 0 bound
-    u, active = _inputs(X, Z, P, idle)
+    u, T = inputs(X, Z, P, idle)
+    active = _active(u, T, Tm, A)
     if notes:
         message = "saturated: " + "; ".join(notes)
     else:
@@ -292,29 +294,6 @@ def _weights(weights) -> tuple[float, ...]:
     if not all(v > 0.0 for v in w):
         raise InputError(f"weights = {list(w)!r}: must all be > 0 (X1..X4, Z1..Z4)")
     return w
-
-
-def _z_of(fx, fy, fz, mx, my, mz, c, l, w, Tm=None):
-    """The four ``Z_i`` (N) of the wrench; linear in it unless ``Tm`` is given (b = 0 only).
-
-    For ``c > 0`` they are unique. For ``c = 0`` the free direction ``(Z1 + Z3) - (Z2 + Z4)`` takes
-    its weighted least-squares value, then (if ``Tm`` is given) the value nearest to it that
-    keeps every ``Z_i`` in ``[0, Tm]``, when one exists.
-    """
-    h24 = 0.5 * (mx + c * fx) / l   # (Z2 - Z4) / 2
-    h31 = 0.5 * (my - c * fy) / l   # (Z3 - Z1) / 2
-    q = 0.25 * fz
-    if c > 0.0:
-        e = -0.25 * mz / c          # ((Z1 + Z3) - (Z2 + Z4)) / 4
-    else:
-        z0 = (q - h31, q + h24, q + h31, q - h24)
-        e = -(w[4] * z0[0] - w[5] * z0[1] + w[6] * z0[2] - w[7] * z0[3]) / (w[4] + w[5] + w[6] + w[7])
-        if Tm is not None:
-            lo = max(-z0[0], -z0[2], z0[1] - Tm, z0[3] - Tm)
-            hi = min(Tm - z0[0], Tm - z0[2], z0[1], z0[3])
-            if lo <= hi:
-                e = min(max(e, lo), hi)
-    return (q + e - h31, q - e + h24, q + e + h31, q - e - h24)
 
 
 def _feasible(fx, fy, Z, lim):
@@ -347,9 +326,9 @@ def _max_scale(a, m, Tm: float) -> float:
 def _prioritized(fx, fy, fz, mx, my, mz, c, l, w, lim):
     """The saturated path: reduce the request level by level (module docstring)."""
     Tm = lim[2]
-    a = _z_of(0.0, 0.0, 1.0, 0.0, 0.0, 0.0, c, l, w)
-    m_rp = _z_of(0.0, 0.0, 0.0, mx, my, 0.0, c, l, w)
-    m_yaw = _z_of(0.0, 0.0, 0.0, 0.0, 0.0, mz, c, l, w) if c > 0.0 else (0.0,) * 4
+    a = z_of(0.0, 0.0, 1.0, 0.0, 0.0, 0.0, c, l, w)
+    m_rp = z_of(0.0, 0.0, 0.0, mx, my, 0.0, c, l, w)
+    m_yaw = z_of(0.0, 0.0, 0.0, 0.0, 0.0, mz, c, l, w) if c > 0.0 else (0.0,) * 4
     s_rp = _max_scale(a, m_rp, Tm)
     k = tuple(s_rp * v for v in m_rp)
     lo = max(-kv / av for kv, av in zip(k, a))
@@ -366,7 +345,7 @@ def _prioritized(fx, fy, fz, mx, my, mz, c, l, w, lim):
     mx2, my2, mz2 = s_rp * mx, s_rp * my, s_yaw * mz
 
     def at(s):
-        Z = _z_of(s * fx, s * fy, fz2, mx2, my2, mz2, c, l, w)
+        Z = z_of(s * fx, s * fy, fz2, mx2, my2, mz2, c, l, w)
         return Z, _feasible(s * fx, s * fy, Z, lim)
 
     Z, sets = at(1.0)
@@ -397,29 +376,20 @@ def _prioritized(fx, fy, fz, mx, my, mz, c, l, w, lim):
     return (s_h * fx, s_h * fy), Z, sets, notes
 
 
-def _inputs(X, Z, P: VehicleParams, idle):
-    """``u = [Ω, α]`` and the active limits; rounding at a limit is clamped to it (ulps)."""
-    u = [0.0] * 8
+def _active(u, T, Tm: float, A: float) -> tuple[tuple[Limit, ...], ...]:
+    """Per rotor, the limits it sits on (thrusts ``T`` N, tilts ``u[4:8]`` rad)."""
     active = []
-    Tm = P.kp * P.omega_max * P.omega_max
-    A = P.alpha_max
     for k in range(4):
-        T = math.hypot(X[k], Z[k])
         act = []
-        if T > 0.0:
-            u[k] = SPIN_SIGNS[k] * min(math.sqrt(T / P.kp), P.omega_max)
-            a = max(-A, min(math.atan2(X[k], Z[k]), A))
-            if T >= Tm * (1.0 - _ACTIVE):
+        if T[k] > 0.0:
+            if T[k] >= Tm * (1.0 - _ACTIVE):
                 act.append(Limit.OMEGA_MAX)
-            if abs(a) >= A * (1.0 - _ACTIVE):
+            if abs(u[4 + k]) >= A * (1.0 - _ACTIVE):
                 act.append(Limit.ALPHA_MAX)
-        else:
-            a = max(-A, min(idle[k], A))
-        if T <= _TOL * Tm:
+        if T[k] <= _TOL * Tm:
             act.append(Limit.STOPPED)
-        u[4 + k] = a
         active.append(tuple(act))
-    return u, tuple(active)
+    return tuple(active)
 
 
 # ---------------------------------------------------------------------------------- controller
@@ -467,6 +437,9 @@ class AllocationGains:
 
 
 _INTEGRAL_NAMES = ("int_xE", "int_yE", "int_zE")
+# Layout of the controller state z: the previous command, then the position integrators.
+_U_PREV = slice(0, N_INPUTS)
+_INTEGRATORS = slice(N_INPUTS, N_INPUTS + 3)
 
 
 class AllocationController:
@@ -506,7 +479,7 @@ class AllocationController:
         """``u_prev`` = the level-hover command (speed capped at omega_max), integrators 0."""
         w = min(self.params.hover_speed, self.params.omega_max)
         z = np.zeros(len(self.state_names))
-        z[0:4] = np.multiply(SPIN_SIGNS, w)
+        z[_U_PREV][OMEGA] = np.multiply(SPIN_SIGNS, w)
         return z
 
     def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -529,21 +502,21 @@ class AllocationController:
         x = real_array(x, "x", finite=False)
         z = real_array(z, "z", finite=False)
         instance(ref, Setpoint, "ref")
-        if x.shape != (12,):
+        if x.shape != (N_STATES,):
             raise InputError(f"x must have shape (12,), got {x.shape}")
         if z.shape != (len(self.state_names),):
             raise InputError(f"z must have shape ({len(self.state_names)},), got {z.shape}")
         xs, rs = x.tolist(), ref.x.tolist()
-        omega, vb = xs[0:3], xs[6:9]
-        R = _rot(xs[3:6])
-        Rd = _rot(rs[3:6])
+        omega, vb = xs[RATES], xs[VELOCITY]
+        R = rotation_rows(*xs[EULER])
+        Rd = rotation_rows(*rs[EULER])
 
         # Position loop, inertial frame -> thrust force in the body frame.
         kp, kd, ki = G.position_gains
         vI = _mv(R, vb)
-        vrI = _mv(Rd, rs[6:9])
-        ep = [xs[9 + i] - rs[9 + i] for i in range(3)]
-        zi = z[8:11].tolist() if self.integral else (0.0, 0.0, 0.0)
+        vrI = _mv(Rd, rs[VELOCITY])
+        ep = [a - b for a, b in zip(xs[POSITION], rs[POSITION])]
+        zi = z[_INTEGRATORS].tolist() if self.integral else (0.0, 0.0, 0.0)
         a_des = [-kp * ep[i] - kd * (vI[i] - vrI[i]) - ki * zi[i] for i in range(3)]
         FI = [P.m * a_des[0], P.m * a_des[1], P.m * (a_des[2] + P.g)]
         FD = drag_force(vb, P).tolist()
@@ -553,35 +526,26 @@ class AllocationController:
         E = [[Rd[0][i] * R[0][j] + Rd[1][i] * R[1][j] + Rd[2][i] * R[2][j] for j in range(3)]
              for i in range(3)]
         eR = (0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1]))
-        wd = _mtv(E, rs[0:3])  # Rᵀ R_d ω_d = Eᵀ ω_d
+        wd = _mtv(E, rs[RATES])  # Rᵀ R_d ω_d = Eᵀ ω_d
         ew = [omega[i] - wd[i] for i in range(3)]
         wn = (G.attitude_omega, G.attitude_omega, G.yaw_omega)
         ze = (G.attitude_zeta, G.attitude_zeta, G.yaw_zeta)
         acc = [-wn[i] * wn[i] * eR[i] - 2.0 * ze[i] * wn[i] * ew[i] for i in range(3)]
         J = (P.Jxx, P.Jyy, P.Jzz)
         Jw = [J[i] * omega[i] for i in range(3)]
-        gyro = gyroscopic_moment(omega, z[0:4], z[4:8], P).tolist()
+        u_prev = z[_U_PREV]
+        gyro = gyroscopic_moment(omega, u_prev[OMEGA], u_prev[ALPHA], P).tolist()
         p, q, r = omega
         wxJw = (q * Jw[2] - r * Jw[1], r * Jw[0] - p * Jw[2], p * Jw[1] - q * Jw[0])
         M = [J[i] * acc[i] + wxJw[i] - gyro[i] for i in range(3)]
 
-        alloc = allocate(FB, M, P, weights=self.weights, idle_alpha=z[4:8])
+        alloc = allocate(FB, M, P, weights=self.weights, idle_alpha=u_prev[ALPHA])
         z_next = np.empty_like(z)
-        z_next[0:8] = alloc.u
+        z_next[_U_PREV] = alloc.u
         if self.integral:
-            z_next[8:11] = z[8:11] if alloc.saturated else z[8:11] + dt * np.asarray(ep)
+            zi = z[_INTEGRATORS]
+            z_next[_INTEGRATORS] = zi if alloc.saturated else zi + dt * np.asarray(ep)
         return alloc, z_next
-
-
-def _rot(euler):
-    """``R = Rz(ψ) Ry(θ) Rx(φ)`` as nested lists (as model.rotation_matrix)."""
-    phi, theta, psi = euler
-    sp, cp = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    ss, cs = math.sin(psi), math.cos(psi)
-    return ((cs * ct, cs * st * sp - ss * cp, cs * st * cp + ss * sp),
-            (ss * ct, ss * st * sp + cs * cp, ss * st * cp - cs * sp),
-            (-st, ct * sp, ct * cp))
 
 
 def _mv(R, v):

@@ -91,7 +91,7 @@ from .._check import instance, positive, real_array
 from ..errors import InputError, shown
 from ..linearize import Layout, LinearModel, linearize
 from ..params import VehicleParams
-from ..state import INPUT_NAMES, SEED_INDEX, STATE_NAMES, seed_to_full
+from ..state import ALPHA, EULER, INPUT_NAMES, OMEGA, PSI, SEED_INDEX, STATE_NAMES, YAW_RATE, seed_to_full
 from .base import Setpoint, angle_error
 
 __all__ = [
@@ -115,7 +115,7 @@ SPEED_HEADROOM_FRACTION: float = 0.125
 #: Largest default tilt deviation, rad (20°), further capped by ``alpha_max - |α0|``.
 DEFAULT_TILT_DEVIATION: float = 20.0 * _DEG
 
-_IR, _IPSI = STATE_NAMES.index("r"), STATE_NAMES.index("psi")
+_IR, _IPSI = YAW_RATE, PSI  # gain_matrix's names for state.YAW_RATE and state.PSI
 _SYM_RTOL = 1e-10   # |M - Mᵀ| / max(1, |M|) accepted as symmetric
 _PSD_RTOL = 1e-10   # smallest eigenvalue >= -tol·max(1, |M|) accepted as semidefinite
 
@@ -259,9 +259,9 @@ def default_input_deviation(u0, *, omega_max: float, alpha_max: float) -> np.nda
         headroom to base a default on: give ``R`` or ``max_deviation`` explicitly).
     """
     u0 = real_array(u0, "u0", 8)
-    speed = np.abs(u0[:4])
+    speed = np.abs(u0[OMEGA])
     head = np.minimum(omega_max - speed, speed)
-    tilt = np.minimum(DEFAULT_TILT_DEVIATION, alpha_max - np.abs(u0[4:]))
+    tilt = np.minimum(DEFAULT_TILT_DEVIATION, alpha_max - np.abs(u0[ALPHA]))
     dev = np.concatenate([SPEED_HEADROOM_FRACTION * head, tilt])
     bad = [i for i in range(8) if not dev[i] > 0.0]
     if bad:
@@ -557,12 +557,12 @@ def yaw_direction(B_full, *, input_scale=None) -> np.ndarray:
     w = np.ones(8) if input_scale is None else real_array(input_scale, "input_scale", finite=False)
     if w.shape != (8,) or not np.all(np.isfinite(w)) or not np.all(w > 0):
         raise InputError(f"input_scale must be 8 finite numbers > 0, got {shown(input_scale)}")
-    M = np.vstack([B_full[list(SEED_INDEX)], B_full[_IR]])
+    M = np.vstack([B_full[list(SEED_INDEX)], B_full[YAW_RATE]])
     e = np.zeros(11)
     e[-1] = 1.0
     d = w * (np.linalg.pinv(M * w) @ e)
     # Fails when the r row lies in the span of the seed rows: then pinv returns a compromise.
-    if not np.all(np.isfinite(d)) or abs(B_full[_IR] @ d - 1.0) > 1e-9 or \
+    if not np.all(np.isfinite(d)) or abs(B_full[YAW_RATE] @ d - 1.0) > 1e-9 or \
             np.abs(M[:-1] @ d).max() > 1e-9 * max(1.0, np.abs(M[:-1] * w).max() * np.abs(d / w).max()):
         raise InputError("no input direction changes the yaw acceleration without disturbing the "
                          "seed states here; use a full (12-state) design")
@@ -642,7 +642,7 @@ class LQRController:
         A, B = model_jacobian()(x_full, design.u0, params)
         u_dev = np.array([design.max_deviation[s] for s in design.input_names])
         d = yaw_direction(B, input_scale=u_dev)
-        sub = [_IR, _IPSI]
+        sub = [YAW_RATE, PSI]
         A_y = A[np.ix_(sub, sub)]
         B_y = (B[sub] @ d).reshape(2, 1)
         nz = np.abs(d) > 1e-12 * np.abs(d).max()
@@ -724,12 +724,12 @@ class LQRController:
         if dt_design is not None and not math.isclose(dt, dt_design, rel_tol=1e-9, abs_tol=0.0):
             raise InputError(f"controller period dt={dt!r} differs from the discrete design's dt={dt_design!r}")
         e = x - ref.x
-        e[..., 3:6] = angle_error(x[..., 3:6], ref.x[3:6])
+        e[..., EULER] = angle_error(x[..., EULER], ref.x[EULER])
         u = ref.u - e[..., self._idx] @ self._Kx.T
         if self.state_names:
             u = u - z @ self._Kz.T
         if self.yaw_direction is not None:
-            v = -(self.yaw_gains[0] * e[..., _IR] + self.yaw_gains[1] * e[..., _IPSI])
+            v = -(self.yaw_gains[0] * e[..., YAW_RATE] + self.yaw_gains[1] * e[..., PSI])
             u = u + v[..., None] * self.yaw_direction
         z_next = z + dt * e[..., self._int_idx]
         return u, z_next

@@ -33,6 +33,7 @@ from .._check import real_number
 from .._choice import Choice
 from ..control.base import Controller, Setpoint
 from ..params import VehicleParams
+from ..state import ALPHA, EULER, OMEGA, PHI, POSITION, THETA, VELOCITY
 from ..trim import hover, trim
 from .result import Trajectory
 from .simulate import simulate
@@ -110,8 +111,8 @@ def _moving(base: Setpoint, waypoints: list[tuple[float, float, np.ndarray, np.n
                 p = p0 + f * (p1 - p0)
                 v = (df / (t1 - t0)) * (p1 - p0) if t < t1 else np.zeros(3)
         x = base.x.copy()
-        x[6:9] = v
-        x[9:12] = p
+        x[VELOCITY] = v
+        x[POSITION] = p
         return Setpoint(x=x, u=base.u)
     return ref
 
@@ -129,8 +130,8 @@ def scenario(name: Scenario | str, params: VehicleParams, *, tilt_deg: float = 1
     level = Setpoint(x=hv.x, u=hv.u)
     x0 = hv.x.copy()
     if name is Scenario.HOVER_RECOVERY:
-        x0[3], x0[4] = 20 * _DEG, 20 * _DEG
-        x0[9:12] = [0.6, 0.6, math.sqrt(1 - 0.72)]  # 1 m from the hover point
+        x0[PHI], x0[THETA] = 20 * _DEG, 20 * _DEG
+        x0[POSITION] = [0.6, 0.6, math.sqrt(1 - 0.72)]  # 1 m from the hover point
         return ScenarioSpec(name=name, description="recover from phi = theta = 20 deg and 1 m position error",
                             x0=x0, t_final=6.0, reference=lambda t: level, holds=((5.0, 6.0, level),))
     if name in (Scenario.TRANSLATE_LEVEL, Scenario.TRANSLATE_LEVEL_X):
@@ -218,35 +219,35 @@ def metrics(traj: Trajectory, spec: ScenarioSpec, params: VehicleParams) -> dict
         The simulator's status.
     """
     t, x, ref = traj.t, traj.x, traj.reference
-    pos_err = np.linalg.norm(x[:, 9:12] - ref[:, 9:12], axis=1)
+    pos_err = np.linalg.norm(x[:, POSITION] - ref[:, POSITION], axis=1)
     outside = np.nonzero(pos_err >= SETTLE_BAND)[0]
     settled = traj.completed and (outside.size == 0 or outside[-1] < len(t) - 1)
     settling = (0.0 if outside.size == 0 else float(t[outside[-1] + 1])) if settled else None
     if spec.move is not None:
         d = spec.move / np.linalg.norm(spec.move)
-        target = spec.x0[9:12] + spec.move
-        overshoot = max(0.0, float(np.max((x[:, 9:12] - target) @ d)))
+        target = spec.x0[POSITION] + spec.move
+        overshoot = max(0.0, float(np.max((x[:, POSITION] - target) @ d)))
     else:
-        e0 = spec.x0[9:12] - ref[0, 9:12]
+        e0 = spec.x0[POSITION] - ref[0, POSITION]
         n0 = np.linalg.norm(e0)
-        overshoot = max(0.0, float(np.max(-(x[:, 9:12] - ref[:, 9:12]) @ (e0 / n0)))) if n0 > 0 else 0.0
+        overshoot = max(0.0, float(np.max(-(x[:, POSITION] - ref[:, POSITION]) @ (e0 / n0)))) if n0 > 0 else 0.0
     hold_pos, hold_att = 0.0, 0.0
     for t0, t1, sp in spec.holds:
         w = (t >= t0 - 1e-12) & (t <= t1 + 1e-12)
         if w.any():
-            hold_pos = max(hold_pos, float(np.max(np.linalg.norm(x[w, 9:12] - sp.x[9:12], axis=1))))
-            att = np.abs((x[w, 3:6] - sp.x[3:6] + np.pi) % (2 * np.pi) - np.pi)
+            hold_pos = max(hold_pos, float(np.max(np.linalg.norm(x[w, POSITION] - sp.x[POSITION], axis=1))))
+            att = np.abs((x[w, EULER] - sp.x[EULER] + np.pi) % (2 * np.pi) - np.pi)
             hold_att = max(hold_att, float(np.degrees(att.max())))
-    T = params.kp * traj.u[:, :4] ** 2
+    T = params.kp * traj.u[:, OMEGA] ** 2
     effort = float(np.sum(0.5 * (T[1:] + T[:-1]).sum(axis=1) * np.diff(t))) if len(t) > 1 else 0.0
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     return {
         "final_position_error_m": float(pos_err[-1]),
         "settling_time_s": settling,
         "overshoot_m": overshoot,
-        "max_abs_phi_deg": float(np.degrees(np.max(np.abs(x[:, 3])))),
-        "max_abs_theta_deg": float(np.degrees(np.max(np.abs(x[:, 4])))),
-        "max_abs_alpha_deg": float(np.degrees(np.max(np.abs(traj.u[:, 4:8])))),
+        "max_abs_phi_deg": float(np.degrees(np.max(np.abs(x[:, PHI])))),
+        "max_abs_theta_deg": float(np.degrees(np.max(np.abs(x[:, THETA])))),
+        "max_abs_alpha_deg": float(np.degrees(np.max(np.abs(traj.u[:, ALPHA])))),
         "hold_position_error_m": hold_pos,
         "hold_attitude_error_deg": hold_att,
         "peak_position_error_m": float(pos_err.max()),
