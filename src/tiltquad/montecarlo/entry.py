@@ -228,6 +228,7 @@ def montecarlo(
 def _plan(scenario, *, n, uncertainty, seed, controller, params, out_dir, chunk_size, workers, scheduler, resume,
           force, engine, t_final, dt, controller_dt, actuators, tilt_deg, success_tol, n_worst) -> _Plan:
     """Every check, in this order, before anything is created (see :func:`montecarlo`)."""
+    from ..sim.actuators import ActuatorModel
     from ..sim.scenarios import ControllerKind, Scenario, scenario as make_spec
 
     name = Scenario(scenario).value
@@ -261,8 +262,7 @@ def _plan(scenario, *, n, uncertainty, seed, controller, params, out_dir, chunk_
     for v, label in ((dt, "dt"), (controller_dt, "controller_dt"), (tilt_deg, "tilt_deg")):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise InputError(f"{label} = {shown(v)}: must be a finite number")
-    if actuators not in ("realistic", "ideal"):
-        raise InputError(f"actuators = {shown(actuators)}: must be 'realistic' or 'ideal'")
+    actuators = ActuatorModel(actuators).value
     if t_final is None:
         t_final = make_spec(name, P, tilt_deg=tilt_deg).t_final
     elif isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not (math.isfinite(t_final) and t_final > 0):
