@@ -301,9 +301,9 @@ def _engine(engine, kind: str) -> Engine:
 
 def _check_grid(run: Run) -> None:
     """The time grid with simulate's own checks and messages."""
-    from ..sim.simulate import _time_grid
+    from ..sim.simulate import time_grid
 
-    _time_grid(run.t_final, run.dt, run.controller_dt)
+    time_grid(run.t_final, run.dt, run.controller_dt)
 
 
 def _execute(plan: _Plan, t_start: float, *, progress: bool, csv: bool, plots: bool,
