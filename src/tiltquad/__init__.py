@@ -18,8 +18,7 @@ from .envelope import (FailureCase, HoverEnvelope, RelaxedHover, WrenchSet, fail
                        hover_envelope, wrench_set)
 from .errors import (InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
                      TrimInputError, UncertaintyError)
-from .montecarlo import MonteCarloResult, montecarlo
-from .uncertainty import Uncertainty, load_uncertainty
+from .montecarlo import MonteCarloResult, Uncertainty, load_uncertainty, montecarlo
 from .linearize import Layout, LinearModel, linearize
 from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
