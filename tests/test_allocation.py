@@ -17,6 +17,7 @@ from tiltquad.errors import InputError
 from tiltquad.params import VehicleParams
 from tiltquad.state import SPIN_SIGNS
 from tiltquad.trim import trim
+from helpers import rk4
 
 P = VehicleParams.default()
 MG = P.m * P.g
@@ -303,12 +304,7 @@ def fly(ctrl, x0, ref, t_final, dt=0.005, h=0.0025, plant=P):
         alloc, z = ctrl.step(k * dt, x, z, ref, dt)
         u = np.array(alloc.u)
         sat.append(alloc.saturated)
-        for _ in range(n_sub):
-            k1 = f(x, u)
-            k2 = f(x + 0.5 * h * k1, u)
-            k3 = f(x + 0.5 * h * k2, u)
-            k4 = f(x + h * k3, u)
-            x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        x = rk4(lambda y: f(y, u), x, h, n_sub)[-1]
         xs.append(x)
     return np.arange(len(xs)) * dt, np.array(xs), np.array(sat)
 

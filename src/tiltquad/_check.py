@@ -3,7 +3,8 @@
 A number or array argument must be real (a ``complex`` is refused, never silently cast), finite
 unless the caller says otherwise, and of the expected shape. This is the one set of validators of
 the package: :func:`real_array`, :func:`real_vector`, :func:`rows` (arrays); :func:`real_number`,
-:func:`positive`, :func:`nonnegative` (numbers); :func:`integer` and :func:`flag`. Each raises
+:func:`positive`, :func:`nonnegative` (numbers); :func:`integer`, :func:`flag` and
+:func:`instance`; :func:`time_grid` and :func:`steps_of` (a simulation's time grid). Each raises
 ``error`` (default :class:`~tiltquad.errors.InputError`) with one line naming ``name``; a caller
 that owes its users another wording catches it and raises its own.
 """
@@ -19,6 +20,11 @@ import numpy as np
 from .errors import InputError, shown
 
 _F64 = np.dtype(np.float64)
+_MULTIPLE_RTOL = 1e-9
+#: Most integration steps one run may plan (``t_final / dt``; about a minute of RK4 per 10^6).
+MAX_STEPS = 10**8
+#: Smallest integration step, s.
+MIN_DT = 1e-9
 _REAL_KINDS = "iuf"  # integer, unsigned, float; not bool, complex, strings or bytes
 
 
@@ -171,3 +177,34 @@ def instance(value: Any, cls: type, name: str, *, error: type[Exception] = Input
         article = "an" if cls.__name__[:1] in "AEIOU" else "a"
         raise error(f"{name} must be {article} {cls.__name__}, got {type(value).__name__}")
     return value
+
+
+def steps_of(value: float, dt: float, name: str) -> int:
+    """``value`` (s) as a whole number of steps ``dt`` (s), at most ``MAX_STEPS``; InputError if it is not one."""
+    ratio = value / dt
+    if ratio > MAX_STEPS * (1.0 + _MULTIPLE_RTOL):
+        if name == "t_final":
+            raise InputError(f"dt = {dt!r} s and t_final = {value!r} s make {ratio:.4g} steps; the limit is "
+                             f"{MAX_STEPS:.0e} steps (take a larger dt or a shorter t_final)")
+        raise InputError(f"{name} = {value!r} s is {ratio:.4g} steps of dt = {dt!r} s; the limit is {MAX_STEPS:.0e}")
+    n = round(ratio)
+    if n < 1 or abs(n * dt - value) > _MULTIPLE_RTOL * value:
+        raise InputError(f"{name} = {value!r} s is not an integer multiple of dt = {dt!r} s")
+    return int(n)
+
+
+def time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, int]:
+    """Validated ``(t_final, dt, steps, controller period, steps per controller update)``.
+
+    ``dt >= MIN_DT`` and at most ``MAX_STEPS`` steps (and controller periods of at most that
+    many steps), so a typo cannot plan hours of work or exhaust memory.
+    """
+    t_final = positive(t_final, "t_final")
+    dt = positive(dt, "dt")
+    if dt < MIN_DT:
+        raise InputError(f"dt = {dt!r} s is below the smallest step {MIN_DT:g} s")
+    if dt > t_final * (1.0 + _MULTIPLE_RTOL):
+        raise InputError(f"dt = {dt!r} s is longer than t_final = {t_final!r} s")
+    n_steps = steps_of(t_final, dt, "t_final")
+    cdt = dt if controller_dt is None else positive(controller_dt, "controller_dt")
+    return t_final, dt, n_steps, cdt, steps_of(cdt, dt, "controller_dt")

@@ -56,15 +56,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..control.base import Controller, Setpoint
-from .._check import flag, instance, integer, positive, real_array
+from .._check import MAX_STEPS, MIN_DT, flag, instance, integer, positive, real_array, steps_of, time_grid
 from ..errors import InputError, shown
 from ..params import VehicleParams
-from ..state import INPUT_NAMES, STATE_NAMES
+from ..state import ACTUAL, BODY, INPUT_NAMES, N_INPUTS, N_STATES, STATE_NAMES, THETA, ZE
 from ..trim import hover
 from ._scalar import body_rhs
 from .actuators import ActuatorModel, Actuators
@@ -74,15 +75,10 @@ from .progress import Progress
 from .result import Trajectory
 from .wind import ConstantWind
 
-__all__ = ["simulate", "MAX_STEPS", "MAX_SAMPLES", "MIN_DT"]
+__all__ = ["simulate", "MAX_STEPS", "MAX_SAMPLES", "MIN_DT", "time_grid", "steps_of"]
 
-_MULTIPLE_RTOL = 1e-9
-#: Most integration steps one run may plan (``t_final / dt``; about a minute of RK4 per 10^6).
-MAX_STEPS = 10**8
 #: Most samples one run may record (``steps / record_every``; 10^6 samples hold about 330 MB).
 MAX_SAMPLES = 10**6
-#: Smallest integration step, s.
-MIN_DT = 1e-9
 
 
 class _NonFinite(Exception):
@@ -96,45 +92,6 @@ class _TooMany(Exception):
 def _good(y) -> bool:
     """All entries finite and within DIVERGENCE_BOUND (NaN fails the comparison)."""
     return all(-DIVERGENCE_BOUND <= v <= DIVERGENCE_BOUND for v in y)
-
-
-# montecarlo's grid check still imports this name; it goes once montecarlo uses _check.positive.
-_positive = positive
-
-
-def steps_of(value: float, dt: float, name: str) -> int:
-    """``value`` (s) as a whole number of steps ``dt`` (s), at most ``MAX_STEPS``; InputError if it is not one."""
-    ratio = value / dt
-    if ratio > MAX_STEPS * (1.0 + _MULTIPLE_RTOL):
-        if name == "t_final":
-            raise InputError(f"dt = {dt!r} s and t_final = {value!r} s make {ratio:.4g} steps; the limit is "
-                             f"{MAX_STEPS:.0e} steps (take a larger dt or a shorter t_final)")
-        raise InputError(f"{name} = {value!r} s is {ratio:.4g} steps of dt = {dt!r} s; the limit is {MAX_STEPS:.0e}")
-    n = round(ratio)
-    if n < 1 or abs(n * dt - value) > _MULTIPLE_RTOL * value:
-        raise InputError(f"{name} = {value!r} s is not an integer multiple of dt = {dt!r} s")
-    return int(n)
-
-
-def time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, int]:
-    """Validated ``(t_final, dt, steps, controller period, steps per controller update)``.
-
-    ``dt >= MIN_DT`` and at most ``MAX_STEPS`` steps (and controller periods of at most that
-    many steps), so a typo cannot plan hours of work or exhaust memory.
-    """
-    t_final = positive(t_final, "t_final")
-    dt = positive(dt, "dt")
-    if dt < MIN_DT:
-        raise InputError(f"dt = {dt!r} s is below the smallest step {MIN_DT:g} s")
-    if dt > t_final * (1.0 + _MULTIPLE_RTOL):
-        raise InputError(f"dt = {dt!r} s is longer than t_final = {t_final!r} s")
-    n_steps = steps_of(t_final, dt, "t_final")
-    cdt = dt if controller_dt is None else positive(controller_dt, "controller_dt")
-    return t_final, dt, n_steps, cdt, steps_of(cdt, dt, "controller_dt")
-
-
-# montecarlo/entry.py still imports the old name; it goes once montecarlo imports time_grid.
-_time_grid = time_grid
 
 
 def _check_samples(n_steps: int, record_every: int, dt: float, t_final: float) -> None:
@@ -270,12 +227,58 @@ def simulate(
         On any malformed option (one line naming the value); also if the controller or the
         reference returns something of the wrong type or shape.
     """
-    # ------------------------------------------------------------------ validation
+    plan = _plan(params, controller, x0=x0, t_final=t_final, dt=dt, reference=reference, wind=wind,
+                 actuators=actuators, integrator=integrator, controller_dt=controller_dt, ground=ground,
+                 rtol=rtol, atol=atol, u0=u0, record_every=record_every, progress=progress)
+    run = _Run(plan)
+    bar = Progress(plan.t_final, enabled=plan.progress)
+    try:
+        run.fly(bar)
+    finally:
+        bar.close()
+    return run.trajectory()
+
+
+# ---------------------------------------------------------------------------------- the plan
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """A validated run of :func:`simulate`: every option checked, the time grid fixed."""
+
+    params: VehicleParams
+    controller: Controller
+    x0: np.ndarray
+    t_final: float
+    dt: float
+    n_steps: int
+    cdt: float                 # controller period, s
+    M: int                     # steps per controller period
+    act: Actuators
+    method: Integrator
+    ground: bool
+    progress: bool
+    rtol: float
+    atol: float
+    record_every: int
+    u0: np.ndarray | None
+    reference: Callable[[float], Setpoint]
+    ref_const: Setpoint | None  # the reference when it is constant
+    wind: Callable[[float], np.ndarray] | None
+    z_names: tuple[str, ...]
+    z0: np.ndarray
+
+    @property
+    def realistic(self) -> bool:
+        return self.act.kind is ActuatorModel.REALISTIC
+
+
+def _plan(params, controller, *, x0, t_final, dt, reference, wind, actuators, integrator, controller_dt,
+          ground, rtol, atol, u0, record_every, progress) -> _Plan:
+    """Check every argument of :func:`simulate` (in this order: the first bad one is named)."""
     instance(params, VehicleParams, "params")
     if not isinstance(controller, Controller):
         raise InputError(f"controller {type(controller).__name__} does not implement tiltquad.control.Controller "
                          "(state_names, initial_state(), __call__)")
-    x0 = real_array(x0, "x0", 12)
+    x0 = real_array(x0, "x0", N_STATES)
     t_final, dt, n_steps, cdt, M = time_grid(t_final, dt, controller_dt)
     act = Actuators.resolve(actuators, params)
     if not isinstance(integrator, str):
@@ -285,24 +288,30 @@ def simulate(
     rtol, atol = positive(rtol, "rtol"), positive(atol, "atol")
     record_every = integer(record_every, "record_every", minimum=1)
     _check_samples(n_steps, record_every, dt, t_final)
-    realistic = act.kind is ActuatorModel.REALISTIC
     if u0 is not None:
-        if not realistic:
+        if act.kind is not ActuatorModel.REALISTIC:
             raise InputError("u0 (initial actuator values) applies to realistic actuators only")
-        u0 = real_array(u0, "u0", 8)
-    if abs(math.cos(x0[4])) < COS_THETA_MIN:
-        raise InputError(f"x0 theta = {x0[4]!r} rad: |cos theta| < {COS_THETA_MIN} (Euler-angle singularity)")
-    if ground and x0[11] < 0.0:
-        raise InputError(f"x0 zE = {x0[11]!r} m is below the ground (ground=True)")
+        u0 = real_array(u0, "u0", N_INPUTS)
+    if abs(math.cos(x0[THETA])) < COS_THETA_MIN:
+        raise InputError(f"x0 theta = {x0[THETA]!r} rad: |cos theta| < {COS_THETA_MIN} (Euler-angle singularity)")
+    if ground and x0[ZE] < 0.0:
+        raise InputError(f"x0 zE = {x0[ZE]!r} m is below the ground (ground=True)")
     ref_fn, ref_const = _reference(reference, params)
     wind_fn = _wind(wind)
     z_names = tuple(str(s) for s in controller.state_names)
     n_z = len(z_names)
-    z = real_array(controller.initial_state(), "controller.initial_state()", n_z) if n_z else np.zeros(0)
+    z0 = real_array(controller.initial_state(), "controller.initial_state()", n_z) if n_z else np.zeros(0)
+    return _Plan(params=params, controller=controller, x0=x0, t_final=t_final, dt=dt, n_steps=n_steps, cdt=cdt,
+                 M=M, act=act, method=method, ground=ground, progress=progress, rtol=rtol, atol=atol,
+                 record_every=record_every, u0=u0, reference=ref_fn, ref_const=ref_const, wind=wind_fn,
+                 z_names=z_names, z0=z0)
 
-    # ------------------------------------------------------------------ right-hand side
-    body = body_rhs(params)
-    c: list[float] = [0.0] * 8  # held saturated command, overwritten in place at each update
+
+# ---------------------------------------------------------------------------------- right-hand side
+def _rhs(plan: _Plan, c: list[float]) -> Callable[[float, list[float]], list[float]]:
+    """``f(t, y)`` of the augmented ODE with the held saturated command ``c`` (updated in place)."""
+    body = body_rhs(plan.params)
+    wind_fn = plan.wind
     const_wind = wind_fn.velocity if isinstance(wind_fn, ConstantWind) else None
 
     def air(t: float) -> tuple[float, float, float]:
@@ -313,184 +322,249 @@ def simulate(
         wx, wy, wz = np.asarray(wind_fn(t), dtype=np.float64).tolist()
         return wx, wy, wz
 
-    if realistic:
-        rates = act.rates
+    if plan.realistic:
+        rates = plan.act.rates
 
         def f(t: float, y) -> list[float]:
             wx, wy, wz = air(t)
-            a = y[12:20]
+            a = y[ACTUAL]
             return body(y, a, wx, wy, wz) + rates(a, c)
     else:
         def f(t: float, y) -> list[float]:
             wx, wy, wz = air(t)
             return body(y, c, wx, wy, wz)
+    return f
 
-    n_eval = [0]
-    last_y: list = [None]
 
-    def f_checked(t: float, y) -> list[float]:
-        n_eval[0] += 1
-        if n_eval[0] > MAX_RHS_EVALUATIONS:
+class _Guarded:
+    """``f`` as the adaptive solver calls it: evaluations counted (at most ``MAX_RHS_EVALUATIONS``
+    per controller period), the last state kept, a bad state or derivative refused."""
+
+    def __init__(self, f: Callable[[float, list[float]], list[float]]) -> None:
+        self.f = f
+        self.evaluations = 0
+        self.last_y = None
+
+    def __call__(self, t: float, y) -> list[float]:
+        self.evaluations += 1
+        if self.evaluations > MAX_RHS_EVALUATIONS:
             raise _TooMany
-        last_y[0] = y
+        self.last_y = y
         if not _good(y):
             raise _NonFinite
-        out = f(t, y)
+        out = self.f(t, y)
         if not all(map(math.isfinite, out)):
             raise _NonFinite
         return out
 
-    # ------------------------------------------------------------------ loop
-    rows: list[list[float]] = []
-    zs: list[np.ndarray] = []
-    events: list[Event] = []
-    sat_steps = [0] * 8
-    clipped = [False] * 8
-    ever_clipped = [False] * 8
-    u_cmd = np.full(8, np.nan)
-    z_held = z
-    y: list[float] = x0.tolist()
-    status, stop_message = SimStatus.COMPLETED, ""
-    buffer: list[list[float]] = []
-    buffer_start = 0
-    buffer_error = ""
-    bar = Progress(t_final, enabled=progress)
 
-    def record(t: float, ref: Setpoint | None, z_k: np.ndarray) -> None:
+# ---------------------------------------------------------------------------------- the stepper
+# One recorded sample: t, x (12), the raw command (8), the actual input (8), reference.x (12).
+_T, _X, _U_CMD, _U, _REF = 0, slice(1, 13), slice(13, 21), slice(21, 29), slice(29, 41)
+_ROW = 41
+
+
+class _Run:
+    """One run while it steps (module docstring): the state ``y``, the held command ``c``, the
+    controller state, the samples and events so far, and how the run ended."""
+
+    def __init__(self, plan: _Plan) -> None:
+        self.plan = plan
+        self.c: list[float] = [0.0] * N_INPUTS  # held saturated command, overwritten in place at each update
+        self.f = _rhs(plan, self.c)
+        self.guarded = _Guarded(self.f)
+        self.y: list[float] = plan.x0.tolist()
+        self.u_cmd = np.full(N_INPUTS, np.nan)
+        self.z = plan.z0          # the state the next update receives
+        self.z_held = plan.z0     # the state the last update received
+        self.z_next = plan.z0
+        self.clipped = [False] * N_INPUTS
+        self.ever_clipped = [False] * N_INPUTS
+        self.sat_steps = [0] * N_INPUTS
+        self.rows: list[list[float]] = []
+        self.zs: list[np.ndarray] = []
+        self.events: list[Event] = []
+        self.status, self.stop_message = SimStatus.COMPLETED, ""
+        # adaptive integrators: the states of the current controller period, from step buffer_start
+        self.buffer: list[list[float]] = []
+        self.buffer_start = 0
+        self.buffer_error = ""
+
+    def record(self, t: float, ref: Setpoint | None, z_k: np.ndarray) -> None:
+        p = self.plan
         if ref is None:
-            ref = ref_const if ref_const is not None else ref_fn(t)
-        actual = y[12:20] if realistic else c
-        rows.append([t] + y[:12] + u_cmd.tolist() + list(actual) + ref.x.tolist())
-        zs.append(z_k)
+            ref = p.ref_const if p.ref_const is not None else p.reference(t)
+        y = self.y
+        actual = y[ACTUAL] if p.realistic else self.c
+        self.rows.append([t] + y[BODY] + self.u_cmd.tolist() + list(actual) + ref.x.tolist())
+        self.zs.append(z_k)
 
-    k = 0
-    try:
+    def stop(self, status: SimStatus, t: float, message: str, kind: EventKind | None = None) -> None:
+        self.status, self.stop_message = status, message
+        self.events.append(Event(time=t, kind=kind if kind is not None else EventKind(status.value), message=message))
+
+    def fly(self, bar: Progress) -> None:
+        """Step from k = 0 until ``n_steps`` or a stop."""
+        p = self.plan
+        n_steps, M, dt = p.n_steps, p.M, p.dt
+        k = 0
         while True:
             t = k * dt
             ref_now: Setpoint | None = None
-            if k < n_steps and k % M == 0:
-                ref_now = ref_fn(t)
-                x_meas = np.array(y[:12])
-                u_cmd, z_next = _check_command(*controller(t, x_meas, z.copy(), ref_now, cdt), n_z, t)
-                c_new, clipped = act.saturate_command(u_cmd)
-                c[:] = c_new
-                if k == 0 and realistic:
-                    a0 = c if u0 is None else act.saturate_command(u0)[0]
-                    y = y[:12] + list(a0)
-                bad_cmd = not (np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(z_next)))
-                if bad_cmd:
-                    record(t, ref_now, z)
-                    which = "command" if not np.all(np.isfinite(u_cmd)) else "internal state"
-                    bad = _names(u_cmd.tolist(), INPUT_NAMES) if which == "command" else _names(z_next.tolist(), z_names)
-                    status = SimStatus.DIVERGED
-                    stop_message = f"diverged: the controller returned a non-finite {which} ({bad}) at t = {t:.6g} s; trajectory kept up to t = {t:.6g} s"
-                    events.append(Event(time=t, kind=EventKind.DIVERGED, message=stop_message))
-                    break
-                for i in range(8):
-                    if clipped[i] and not ever_clipped[i]:
-                        ever_clipped[i] = True
-                        events.append(Event(time=t, kind=EventKind.SATURATION,
-                                            message=_clip_message(i, float(u_cmd[i]), c[i], t)))
-                if method.adaptive:
-                    k_end = min(k + M, n_steps)
-                    t_eval = np.arange(k, k_end + 1) * dt
-                    n_eval[0] = 0
-                    try:
-                        ys, ok, msg = solve_interval(f_checked, t_eval, y, method, rtol, atol)
-                        buffer_error = "" if ok else f"solver failed: {msg}"
-                    except (_NonFinite, ArithmeticError, ValueError):
-                        ys, buffer_error = np.zeros((1, len(y))), "non-finite"
-                    except _TooMany:
-                        ys = np.zeros((1, len(y)))
-                        big = max(map(abs, last_y[0]))
-                        buffer_error = (f"solver failed: more than {MAX_RHS_EVALUATIONS} right-hand-side evaluations in one "
-                                        f"controller period (stiff or diverging: max |y| = {big:.3g})")
-                    buffer, buffer_start = ys[1:].tolist(), k
+            update = k < n_steps and k % M == 0
+            if update:
+                ref_now = self.update(k, t)
+                if ref_now is None:
+                    return
             # z at sample k: at an update time, the state the update receives (at a final sample
             # without an update, the one the last update returned); in between, the one the last
             # update received.
-            z_k = z if k % M == 0 else z_held
-            recorded = k % record_every == 0 or k == n_steps
+            z_k = self.z if k % M == 0 else self.z_held
+            recorded = k % p.record_every == 0 or k == n_steps
             if recorded:
-                record(t, ref_now, z_k)
-            if k < n_steps and k % M == 0:
-                z_held, z = z, z_next
+                self.record(t, ref_now, z_k)
+            if update:
+                self.z_held, self.z = self.z, self.z_next
             if k == n_steps:
-                break
+                return
             bar.update(t)
-
-            # one step
             t_next = (k + 1) * dt
-            error = ""
-            if method.adaptive:
-                i = k - buffer_start
-                if i < len(buffer):
-                    y_new = buffer[i]
-                else:
-                    y_new, error = None, buffer_error
-            else:
-                try:
-                    y_new = rk4_step(f, t, y, dt)
-                except (ArithmeticError, ValueError):
-                    y_new, error = None, "non-finite"
-            if y_new is not None and not _good(y_new):
-                error = "non-finite"
+            y_new, error = self.advance(k, t)
             if error:
                 if not recorded:  # keep the last good state
-                    record(t, ref_now, z_k)
-                if error == "non-finite":
-                    status = SimStatus.DIVERGED
-                    what = _divergence(y_new)
-                    where = (f"between t = {t:.6g} s and {t_next:.6g} s" if not method.adaptive else
-                             f"between t = {buffer_start * dt:.6g} s and {min(buffer_start + M, n_steps) * dt:.6g} s")
-                    stop_message = (f"diverged: the state {what} {where}; "
-                                    f"trajectory kept up to t = {rows[-1][0]:.6g} s")
-                    events.append(Event(time=t_next, kind=EventKind.DIVERGED, message=stop_message))
-                else:
-                    status = SimStatus.SOLVER_FAILED
-                    stop_message = f"{error} between t = {t:.6g} s and {t_next:.6g} s; trajectory kept up to t = {rows[-1][0]:.6g} s"
-                    events.append(Event(time=t_next, kind=EventKind.SOLVER_FAILED, message=stop_message))
-                break
-            y = list(y_new)
-            for i in range(8):
-                if clipped[i]:
-                    sat_steps[i] += 1
+                    self.record(t, ref_now, z_k)
+                self.fail(error, y_new, t, t_next)
+                return
+            self.y = list(y_new)
+            for i in range(N_INPUTS):
+                if self.clipped[i]:
+                    self.sat_steps[i] += 1
             k += 1
-            cos_theta = math.cos(y[4])
-            if abs(cos_theta) < COS_THETA_MIN:
-                status = SimStatus.SINGULAR
-                stop_message = (f"singular: |cos theta| = {abs(cos_theta):.3g} < {COS_THETA_MIN} (theta = "
-                                f"{math.degrees(y[4]):.2f} deg, Euler-angle singularity approached) at t = {t_next:.6g} s; stopped")
-            elif ground and y[11] < 0.0:
-                status = SimStatus.GROUND
-                stop_message = f"ground: contact (zE = {y[11]:.3g} m < 0) at t = {t_next:.6g} s; stopped"
-            if status is not SimStatus.COMPLETED:
-                record(t_next, None, z if k % M == 0 else z_held)
-                events.append(Event(time=t_next, kind=EventKind(status.value), message=stop_message))
-                break
-    finally:
-        bar.close()
+            if self.stopped(t_next):
+                self.record(t_next, None, self.z if k % M == 0 else self.z_held)
+                self.events.append(Event(time=t_next, kind=EventKind(self.status.value), message=self.stop_message))
+                return
 
-    sat_time = np.array(sat_steps, dtype=np.float64) * dt
-    if status is SimStatus.COMPLETED:
-        message = (f"completed: {t_final:g} s in {n_steps} steps of {dt:g} s ({method.value}, "
-                   f"{act.kind.value} actuators, controller every {cdt:g} s)")
-    else:
-        message = stop_message
-    if np.any(sat_time > 0):
-        message += "; saturated: " + ", ".join(f"{n} {s:.4g} s" for n, s in zip(INPUT_NAMES, sat_time) if s > 0)
-    data = np.array(rows, dtype=np.float64).reshape(len(rows), 41)
-    settings = {
-        "t_final": t_final, "dt": dt, "controller_dt": cdt, "integrator": method.value,
-        "actuators": act.to_dict(), "ground": ground, "record_every": record_every,
-        "rtol": rtol, "atol": atol, "wind": repr(wind_fn) if wind_fn is not None else None,
-        "controller": type(controller).__name__,
-    }
-    return Trajectory(
-        t=data[:, 0], x=data[:, 1:13], u_cmd=data[:, 13:21], u=data[:, 21:29], reference=data[:, 29:41],
-        z=np.array(zs, dtype=np.float64).reshape(len(zs), n_z), events=tuple(sorted(events, key=lambda e: e.time)),
-        status=status, message=message, saturation_time=sat_time, z_names=z_names, settings=settings,
-    )
+    def update(self, k: int, t: float) -> Setpoint | None:
+        """The controller update at step ``k``: its reference, or None if the run stopped."""
+        p = self.plan
+        ref_now = p.reference(t)
+        x_meas = np.array(self.y[BODY])
+        u_cmd, z_next = _check_command(*p.controller(t, x_meas, self.z.copy(), ref_now, p.cdt), len(p.z_names), t)
+        self.u_cmd, self.z_next = u_cmd, z_next
+        c_new, self.clipped = p.act.saturate_command(u_cmd)
+        self.c[:] = c_new
+        if k == 0 and p.realistic:
+            a0 = self.c if p.u0 is None else p.act.saturate_command(p.u0)[0]
+            self.y = self.y[BODY] + list(a0)
+        if not (np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(z_next))):
+            self.record(t, ref_now, self.z)
+            which = "command" if not np.all(np.isfinite(u_cmd)) else "internal state"
+            bad = _names(u_cmd.tolist(), INPUT_NAMES) if which == "command" else _names(z_next.tolist(), p.z_names)
+            self.stop(SimStatus.DIVERGED, t, f"diverged: the controller returned a non-finite {which} ({bad}) at "
+                      f"t = {t:.6g} s; trajectory kept up to t = {t:.6g} s")
+            return None
+        for i in range(N_INPUTS):
+            if self.clipped[i] and not self.ever_clipped[i]:
+                self.ever_clipped[i] = True
+                self.events.append(Event(time=t, kind=EventKind.SATURATION,
+                                         message=_clip_message(i, float(u_cmd[i]), self.c[i], t)))
+        if p.method.adaptive:
+            self.solve_period(k)
+        return ref_now
+
+    def solve_period(self, k: int) -> None:
+        """Adaptive integrators: the states of the controller period from step ``k``, in the buffer."""
+        p = self.plan
+        t_eval = np.arange(k, min(k + p.M, p.n_steps) + 1) * p.dt
+        g = self.guarded
+        g.evaluations = 0
+        try:
+            ys, ok, msg = solve_interval(g, t_eval, self.y, p.method, p.rtol, p.atol)
+            self.buffer_error = "" if ok else f"solver failed: {msg}"
+        except (_NonFinite, ArithmeticError, ValueError):
+            ys, self.buffer_error = np.zeros((1, len(self.y))), "non-finite"
+        except _TooMany:
+            ys = np.zeros((1, len(self.y)))
+            big = max(map(abs, g.last_y))
+            self.buffer_error = (f"solver failed: more than {MAX_RHS_EVALUATIONS} right-hand-side evaluations in "
+                                 f"one controller period (stiff or diverging: max |y| = {big:.3g})")
+        self.buffer, self.buffer_start = ys[1:].tolist(), k
+
+    def advance(self, k: int, t: float) -> tuple[list[float] | None, str]:
+        """``y_{k+1}`` and "" (kept), or the failure: "non-finite" or the solver's message."""
+        p = self.plan
+        error = ""
+        if p.method.adaptive:
+            i = k - self.buffer_start
+            if i < len(self.buffer):
+                y_new = self.buffer[i]
+            else:
+                y_new, error = None, self.buffer_error
+        else:
+            try:
+                y_new = rk4_step(self.f, t, self.y, p.dt)
+            except (ArithmeticError, ValueError):
+                y_new, error = None, "non-finite"
+        if y_new is not None and not _good(y_new):
+            error = "non-finite"
+        return y_new, error
+
+    def fail(self, error: str, y_new, t: float, t_next: float) -> None:
+        """Stop after a failed step from ``t`` to ``t_next`` (the trajectory ends at the last good state)."""
+        p = self.plan
+        kept = self.rows[-1][_T]
+        if error == "non-finite":
+            what = _divergence(y_new)
+            if p.method.adaptive:
+                s0 = self.buffer_start
+                where = f"between t = {s0 * p.dt:.6g} s and {min(s0 + p.M, p.n_steps) * p.dt:.6g} s"
+            else:
+                where = f"between t = {t:.6g} s and {t_next:.6g} s"
+            self.stop(SimStatus.DIVERGED, t_next,
+                      f"diverged: the state {what} {where}; trajectory kept up to t = {kept:.6g} s")
+        else:
+            self.stop(SimStatus.SOLVER_FAILED, t_next,
+                      f"{error} between t = {t:.6g} s and {t_next:.6g} s; trajectory kept up to t = {kept:.6g} s")
+
+    def stopped(self, t_next: float) -> bool:
+        """After a kept step: the Euler-angle singularity or the ground ends the run (status set)."""
+        y = self.y
+        cos_theta = math.cos(y[THETA])
+        if abs(cos_theta) < COS_THETA_MIN:
+            self.status = SimStatus.SINGULAR
+            self.stop_message = (f"singular: |cos theta| = {abs(cos_theta):.3g} < {COS_THETA_MIN} (theta = "
+                                 f"{math.degrees(y[THETA]):.2f} deg, Euler-angle singularity approached) at "
+                                 f"t = {t_next:.6g} s; stopped")
+        elif self.plan.ground and y[ZE] < 0.0:
+            self.status = SimStatus.GROUND
+            self.stop_message = f"ground: contact (zE = {y[ZE]:.3g} m < 0) at t = {t_next:.6g} s; stopped"
+        return self.status is not SimStatus.COMPLETED
+
+    def trajectory(self) -> Trajectory:
+        p = self.plan
+        sat_time = np.array(self.sat_steps, dtype=np.float64) * p.dt
+        if self.status is SimStatus.COMPLETED:
+            message = (f"completed: {p.t_final:g} s in {p.n_steps} steps of {p.dt:g} s ({p.method.value}, "
+                       f"{p.act.kind.value} actuators, controller every {p.cdt:g} s)")
+        else:
+            message = self.stop_message
+        if np.any(sat_time > 0):
+            message += "; saturated: " + ", ".join(f"{n} {s:.4g} s" for n, s in zip(INPUT_NAMES, sat_time) if s > 0)
+        data = np.array(self.rows, dtype=np.float64).reshape(len(self.rows), _ROW)
+        settings = {
+            "t_final": p.t_final, "dt": p.dt, "controller_dt": p.cdt, "integrator": p.method.value,
+            "actuators": p.act.to_dict(), "ground": p.ground, "record_every": p.record_every,
+            "rtol": p.rtol, "atol": p.atol, "wind": repr(p.wind) if p.wind is not None else None,
+            "controller": type(p.controller).__name__,
+        }
+        n_z = len(p.z_names)
+        return Trajectory(
+            t=data[:, _T], x=data[:, _X], u_cmd=data[:, _U_CMD], u=data[:, _U], reference=data[:, _REF],
+            z=np.array(self.zs, dtype=np.float64).reshape(len(self.zs), n_z),
+            events=tuple(sorted(self.events, key=lambda e: e.time)), status=self.status, message=message,
+            saturation_time=sat_time, z_names=p.z_names, settings=settings,
+        )
 
 
 def _clip_message(i: int, cmd: float, sat: float, t: float) -> str:
