@@ -5,10 +5,11 @@ realistic actuators) under out/bench/report/, or takes ``--report PATH`` (an exi
 opens it from disk ``--repeat`` times in Debian's Chromium (``/usr/bin/chromium`` through
 Playwright; never a downloaded browser; every non-local request aborted and counted).
 
-Time to interactive: from ``page.goto`` to ``body[data-ready=true]``, which report.js sets once
-plotly is loaded and every figure of the page, the 3D viewers included, is drawn. Also printed:
-the time until the first figure is drawn, and the page's bytes by part (plotly.js, figure data,
-the rest). Prints a table and writes out/bench/report.json.
+Time to interactive: from ``page.goto`` to ``body[data-interactive=true]``, which report.js sets
+once plotly.js is loaded and the figures in view are drawn (a page without that mark, such as an
+older report, counts when every figure is drawn). Also printed: the time until
+``body[data-ready=true]`` (every figure of the page, the 3D viewers included, drawn in the
+background one at a time), and the page's bytes by part (plotly.js, figure data, the rest). Prints a table and writes out/bench/report.json.
 
     python bench/bench_report.py [--report out/report.html] [--repeat 3]
 """
@@ -84,14 +85,18 @@ def open_once(browser, path: Path) -> dict:
     page.on("pageerror", lambda e: errors.append(str(e)))
     t0 = time.monotonic()
     page.goto(path.as_uri())
-    page.wait_for_selector("[data-drawn=true]", state="attached", timeout=120_000)
+    page.wait_for_selector("body[data-interactive=true], body[data-ready=true]", state="attached", timeout=120_000)
     first = time.monotonic() - t0
     page.wait_for_selector("body[data-ready=true]", state="attached", timeout=120_000)
     ready = time.monotonic() - t0
     dom = page.evaluate("performance.getEntriesByType('navigation')[0].domContentLoadedEventEnd / 1000")
+    # The page's own clock (ms since navigation start) where it records them: no polling delay.
+    marks = page.evaluate("[document.body.dataset.interactiveMs, document.body.dataset.readyMs]")
+    first = float(marks[0]) / 1000 if marks[0] else first
+    ready = float(marks[1]) / 1000 if marks[1] else ready
     n_fig = page.locator("[data-drawn=true]").count()
     context.close()
-    return {"dom_content_loaded_s": dom, "first_figure_s": first, "interactive_s": ready, "figures": n_fig,
+    return {"dom_content_loaded_s": dom, "interactive_s": first, "all_figures_drawn_s": ready, "figures": n_fig,
             "outside_requests": len(outside), "errors": errors}
 
 
@@ -112,7 +117,7 @@ def main() -> int:
             runs.append(open_once(browser, path))
         browser.close()
     med = {k: statistics.median(r[k] for r in runs)
-           for k in ("dom_content_loaded_s", "first_figure_s", "interactive_s")}
+           for k in ("dom_content_loaded_s", "interactive_s", "all_figures_drawn_s")}
     print(f"report {path}")
     print(f"{'part':<28} {'MB':>8}")
     for k in ("plotly_js", "figures", "rest", "total"):

@@ -581,3 +581,59 @@ def test_flight_only_report_has_no_montecarlo_section(report):
 def test_static_figures_skip_montecarlo_folders(mc_dir, flights, tmp_path):
     files = build_static([mc_dir, flights["minimal"]], tmp_path / "fig", dpi=40, formats=("png",))
     assert files and all("hover-recovery" not in str(f) for f in files)
+
+
+# ---------------------------------------------------------------------------------- polish (issue 11)
+def test_payload_round_trip_shares_identical_arrays_and_prefixes():
+    from tiltquad.report._pack import pack_figures
+
+    t = np.linspace(0.0, 1.0, 500, dtype=np.float32)
+    path = np.cumsum(np.ones(300, dtype=np.float32))
+    figs = [{"data": [{"x": t, "y": np.sin(t)}, {"x": t.copy(), "y": np.arange(7, dtype=np.int32)}],
+             "frames": [{"x": path[: k + 1]} for k in range(300)], "layout": {"title": "<b>&"}}]
+    back = unpack_figures(pack_figures(figs))[0]
+    assert back["layout"]["title"] == "<b>&"
+    np.testing.assert_array_equal(back["data"][0]["y"], np.sin(t))
+    assert back["data"][1]["y"].dtype == np.int32 and back["data"][1]["y"].tolist() == list(range(7))
+    assert [len(f["x"]) for f in back["frames"]] == list(range(1, 301))
+    np.testing.assert_array_equal(back["frames"][-1]["x"], path)
+    # The copies of t and the 300 prefixes of the path are stored once: the payload is far smaller
+    # than 300 separate paths (45 150 floats) would be.
+    alone = len(pack_figures([{"frames": [{"x": path[: k + 1].copy()} for k in range(300)]}]))
+    assert len(pack_figures([{"frames": figs[0]["frames"]}])) < alone / 3
+
+
+def test_modes_sorted_slowest_first_with_damping_and_time_constant():
+    from tiltquad.report.html import _modes, _sorted_complex
+
+    z = _sorted_complex([-5.0, [-1.0, -2.0], [-1.0, 2.0], -0.5])
+    assert z == [-0.5, complex(-1, 2), complex(-1, -2), -5.0]
+    rows = _modes(z)
+    assert len(rows) == 3  # a conjugate pair is one mode
+    assert rows[1]["zeta"] == pytest.approx(1 / math.sqrt(5)) and rows[1]["wn"] == pytest.approx(math.sqrt(5))
+    assert rows[0]["tau"] == pytest.approx(2.0) and rows[1]["tau"] == pytest.approx(1.0)
+    assert _modes([complex(0.5, 0)])[0]["tau"] is None  # unstable: no time constant
+
+
+def test_criteria_check_the_scenario_targets():
+    from tiltquad.report.criteria import check
+
+    ok = {"final_position_error_m": 0.005, "max_abs_phi_deg": 0.2, "max_abs_theta_deg": 0.0, "max_abs_alpha_deg": 9.7}
+    rows = check("translate-level", ok, "completed")
+    assert [r["ok"] for r in rows] == [True] * 5
+    bad = check("translate-level", ok | {"final_position_error_m": 0.03, "max_abs_alpha_deg": float("nan")}, "diverged")
+    assert [r["ok"] for r in bad] == [False, False, True, True, None]
+    assert check("no-such-scenario", ok, "completed") == []
+
+
+def test_report_polish_sections(report):
+    _, text = report
+    assert 'id="closed-loop-modes"' in text and "damping ζ" in text
+    assert "Other summary entries" not in text and "<pre>{" not in text
+    assert 'class="lvn-caption"' in text or "Not recorded (no <code>linear_vs_nonlinear.csv</code>)" in text
+    figs = _figures(text)
+    titles = [a["text"] for f in figs.values() for a in f["layout"].get("annotations", []) if "text" in a]
+    assert "φ [deg]" in titles and "α<sub>1</sub> [deg]" in titles and "φ [rad]" not in titles
+    # the legend sits above the subplot titles
+    states = next(f for f in figs.values() if "φ [deg]" in [a.get("text") for a in f["layout"].get("annotations", [])])
+    assert states["layout"]["legend"]["y"] > 1.0

@@ -38,10 +38,28 @@ def decimate(n: int, max_points: int = MAX_POINTS) -> np.ndarray:
     return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
 
 
+_ANGLES = frozenset({"phi", "theta", "psi", "alpha1", "alpha2", "alpha3", "alpha4"})
+
+
+def _scale(name: str, units=None) -> tuple[float, str]:
+    """(factor, unit) for display: angles recorded in rad are drawn in degrees (the files keep rad)."""
+    unit = labels.unit(name, units) or labels.unit(name)
+    base = name.split("_")[0]
+    if base in _ANGLES and unit == "rad":
+        return 180.0 / math.pi, "deg"
+    return 1.0, unit
+
+
 def _title(name: str, units=None) -> str:
     """A subplot title ``label [unit]``; the unit comes from a CSV header, so it is escaped (plotly
     reads a few HTML tags in its text)."""
-    return f"{labels.html(name)} [{escape(labels.unit(name, units) or labels.unit(name))}]" if name else ""
+    return f"{labels.html(name)} [{escape(_scale(name, units)[1])}]" if name else ""
+
+
+def _y(table, key: str, idx, name: str | None = None) -> np.ndarray:
+    """Column ``key`` at the samples ``idx``, in display units (see :func:`_scale`)."""
+    k, _ = _scale(name or key, table.units)
+    return _f32(np.asarray(table[key][idx], dtype=np.float64) * k)
 
 
 def _f32(a) -> np.ndarray:
@@ -50,10 +68,12 @@ def _f32(a) -> np.ndarray:
 
 
 def _layout(fig: go.Figure, *, height: int, title: str | None = None) -> go.Figure:
-    fig.update_layout(height=height, margin=dict(l=60, r=20, t=70 if title else 56, b=40), font=FONT,
-                      title=dict(text=title) if title else None, hovermode="x unified",
-                      legend=dict(orientation="h", yanchor="bottom", y=1.0, xanchor="left", x=0,
-))
+    # The legend sits in its own band above the subplot titles (they are ~20 px above each plot).
+    top = 96 if title else 72
+    band = 30 / max(height - top - 40, 1)
+    fig.update_layout(height=height, margin=dict(l=60, r=20, t=top, b=40), font=FONT,
+                      title=dict(text=title, y=0.995, yanchor="top") if title else None, hovermode="x unified",
+                      legend=dict(orientation="h", yanchor="bottom", y=1.0 + band, xanchor="left", x=0))
     return fig
 
 
@@ -72,13 +92,13 @@ def states_figure(run: Run) -> go.Figure | None:
     shown = set()
     for row, (_, names) in enumerate(present, start=1):
         for col, n in enumerate(names, start=1):
-            fig.add_trace(go.Scatter(x=t, y=_f32(tr[n][idx]), mode="lines", name="actual", legendgroup="actual",
+            fig.add_trace(go.Scatter(x=t, y=_y(tr, n, idx), mode="lines", name="actual", legendgroup="actual",
                                      showlegend="actual" not in shown, line=dict(color=COLORS[0], width=1.6),
                                      hovertemplate=f"{labels.html(n)} = %{{y:.4g}}<extra></extra>"),
                           row=row, col=col)
             shown.add("actual")
             if f"{n}_ref" in tr:
-                fig.add_trace(go.Scatter(x=t, y=_f32(tr[f"{n}_ref"][idx]), mode="lines", name="reference",
+                fig.add_trace(go.Scatter(x=t, y=_y(tr, f"{n}_ref", idx, n), mode="lines", name="reference",
                                          legendgroup="reference", showlegend="reference" not in shown,
                                          line=dict(color="#555", width=1.2, dash="dash"),
                                          hovertemplate=f"{labels.html(n)} ref = %{{y:.4g}}<extra></extra>"),
@@ -105,7 +125,7 @@ def inputs_figure(run: Run, params: VehicleParams | None = None) -> go.Figure | 
         for col, n in enumerate(names, start=1):
             for key, kind, dash, color in ((f"{n}_cmd", "commanded", "dash", "#ff7f0e"), (n, "actual", None, COLORS[0])):
                 if key in tr:
-                    fig.add_trace(go.Scatter(x=t, y=_f32(tr[key][idx]), mode="lines", name=kind, legendgroup=kind,
+                    fig.add_trace(go.Scatter(x=t, y=_y(tr, key, idx, n), mode="lines", name=kind, legendgroup=kind,
                                              showlegend=kind not in shown, line=dict(color=color, width=1.5, dash=dash),
                                              hovertemplate=f"{labels.html(n)} {kind} = %{{y:.4g}}<extra></extra>"),
                                   row=row, col=col)
@@ -116,6 +136,7 @@ def inputs_figure(run: Run, params: VehicleParams | None = None) -> go.Figure | 
                 lim = params.omega_max if n.startswith("Omega") else params.alpha_max
                 peak = max(float(np.nanmax(np.abs(tr[key]))) for key in (n, f"{n}_cmd") if key in tr)
                 if peak >= LIMIT_SHOWN * lim:
+                    lim *= _scale(n, tr.units)[0]
                     sign = (1, -1, 1, -1)[INPUT_NAMES.index(n) % 4] if n.startswith("Omega") else None
                     for y in ((sign * lim,) if sign is not None else (-lim, lim)):
                         fig.add_hline(y=y, line=dict(color="#c00", width=1, dash="dot"), row=row, col=col)
@@ -139,7 +160,7 @@ def linear_vs_nonlinear_figure(table: Table) -> go.Figure | None:
     for k, n in enumerate(names):
         row, col = divmod(k, ncol)
         for key, kind, dash, color in ((f"{n}_nonlinear", "nonlinear", None, COLORS[0]), (f"{n}_linear", "linear", "dash", "#ff7f0e")):
-            fig.add_trace(go.Scatter(x=t, y=_f32(table[key][idx]), mode="lines", name=kind, legendgroup=kind,
+            fig.add_trace(go.Scatter(x=t, y=_y(table, key, idx, n), mode="lines", name=kind, legendgroup=kind,
                                      showlegend=k == 0, line=dict(color=color, width=1.5, dash=dash),
                                      hovertemplate=f"{labels.html(n)} {kind} = %{{y:.4g}}<extra></extra>"),
                           row=row + 1, col=col + 1)
@@ -149,8 +170,10 @@ def linear_vs_nonlinear_figure(table: Table) -> go.Figure | None:
 
 
 def gains_figure(K, state_names: Sequence[str], input_names: Sequence[str]) -> go.Figure:
-    """The gain matrix K (inputs × states) as a heat map, diverging about zero, values written in."""
-    K = np.asarray(K, dtype=np.float64)
+    """The gain matrix K (inputs × states) as a heat map, diverging about zero, values written in
+    (entries below 1e-9 of the largest are round-off and shown as 0)."""
+    K = np.array(K, dtype=np.float64)
+    K[np.abs(K) < 1e-9 * (np.max(np.abs(K)) if K.size else 0.0)] = 0.0
     zmax = float(np.max(np.abs(K))) or 1.0
     x = [labels.html(n) for n in state_names]
     y = [labels.html(n) for n in input_names]

@@ -43,6 +43,7 @@ from . import figures, labels
 from ._errata import errata_rows
 from ._load import MonteCarloRun, Run, finite_or_none, load_folder
 from ._pack import pack_figures, plotly_js_packed, sha256_source
+from .criteria import check
 from .mathml import inline_markdown, to_mathml
 from .vehicle import derived_quantities, parameter_rows
 from .viewer import MAX_FRAMES, viewer_figure
@@ -109,7 +110,7 @@ def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams 
         "version": _version(),
         "params_origin": origin,
     }
-    page["vehicle"] = _vehicle_section(P, toml_text)
+    page["vehicle"] = _vehicle_section(P, toml_text, runs)
     page["model"] = _model_section()
     design_lin, design_an, lin_origin = _design_linear(runs, P)
     page["linear"] = _linear_section(design_lin, design_an, lin_origin, ctx)
@@ -277,8 +278,29 @@ def _params_from_summary(d: Mapping) -> VehicleParams | None:
 
 
 # ------------------------------------------------------------------------------ sections
-def _vehicle_section(P: VehicleParams, toml_text: str | None) -> dict:
+#: Actuator-model parameters recorded in summary.json's settings (unit, meaning).
+_ACTUATOR = {"kind": ("", "actuator model (ideal: the command is the input; realistic: the lags below)"),
+             "tau_up": ("s", "rotor time constant while speeding up"),
+             "tau_down": ("s", "rotor time constant while slowing down"),
+             "tau_servo": ("s", "tilt servo time constant"),
+             "tilt_rate_max": ("rad/s", "largest tilt rate of a servo"),
+             "saturate": ("", "commands clipped to ±omega_max and ±alpha_max")}
+
+
+def _actuator_rows(runs: Sequence[Run]) -> list[dict]:
+    """The actuator model of the first flight that records one (``settings.actuators``)."""
+    for r in runs:
+        act = (r.summary.get("settings") or {}).get("actuators") if isinstance(r.summary.get("settings"), Mapping) else None
+        if isinstance(act, Mapping):
+            return [{"name": k, "value": act[k], "unit": u, "description": d,
+                     "source": f"actuator model of {r.path / 'summary.json'} (settings.actuators)"}
+                    for k, (u, d) in _ACTUATOR.items() if k in act and isinstance(act[k], (str, int, float, bool))]
+    return []
+
+
+def _vehicle_section(P: VehicleParams, toml_text: str | None, runs: Sequence[Run] = ()) -> dict:
     rows, notes = parameter_rows(P, toml_text=toml_text)
+    rows = list(rows) + _actuator_rows(runs)
     deg = {"alpha_max": math.degrees(P.alpha_max)}
     return {"rows": rows, "notes": " ".join(notes), "derived": derived_quantities(P), "deg": deg}
 
@@ -366,6 +388,7 @@ def _linear_section(lin: Mapping | None, an: Mapping | None, origin: str, ctx: _
     eig = (an or {}).get("eigenvalues")
     if eig is None:
         eig = [[z.real, z.imag] for z in np.linalg.eigvals(A)]
+    eig = [[z.real, z.imag] for z in _sorted_complex(eig)]
     ctrb = []
     for g, c in ((an or {}).get("controllability") or {}).items():
         ctrb.append({"group": g, "inputs": c.get("inputs") or [], "rank": c.get("rank"), "n": c.get("n"),
@@ -387,6 +410,26 @@ def _linear_section(lin: Mapping | None, an: Mapping | None, origin: str, ctx: _
     }
 
 
+def _sorted_complex(values) -> list[complex]:
+    """Slowest first: by real part, largest first, then by imaginary part (conjugates together,
+    the positive one first)."""
+    return sorted((_as_complex(v) for v in values), key=lambda z: (-round(z.real, 9), -abs(z.imag), -z.imag))
+
+
+def _modes(poles: Sequence[complex]) -> list[dict]:
+    """Closed-loop modes of continuous-time poles ``s``: one row per real pole or conjugate pair,
+    with damping ratio ζ = −Re s / |s|, natural frequency ω_n = |s| (rad/s) and time constant
+    τ = −1 / Re s (s; ``None`` when Re s ≥ 0)."""
+    rows = []
+    for z in _sorted_complex(poles):
+        if not (math.isfinite(z.real) and math.isfinite(z.imag)) or z.imag < 0:
+            continue  # the negative member of a conjugate pair is the same mode
+        wn = abs(z)
+        rows.append({"pole": complex_str(z) + (" (pair)" if z.imag > 0 else ""), "zeta": -z.real / wn if wn else None,
+                     "wn": wn, "hz": wn / (2 * math.pi), "tau": -1.0 / z.real if z.real < 0 else None})
+    return rows
+
+
 def _controller_section(lqr: Mapping, lin: Mapping | None, ctx: _Context, *, origin: str) -> dict:
     try:
         K = np.asarray(lqr["K"], dtype=np.float64)
@@ -403,10 +446,12 @@ def _controller_section(lqr: Mapping, lin: Mapping | None, ctx: _Context, *, ori
         z = np.array([_as_complex(p) for p in poles])
         with np.errstate(divide="ignore", invalid="ignore"):
             s = np.log(z.astype(complex)) / float(dt)
-        cont = [complex_str(v) for v in s]
+        cont = [complex_str(v) for v in _sorted_complex(s)]
         series = [("closed-loop poles, s = ln(z)/dt", [[v.real, v.imag] for v in s if np.isfinite(v)])]
+        modes = _modes(s)
     else:
         series = [("closed-loop poles", poles)]
+        modes = _modes(poles)
     if lin is not None and lin.get("A") is not None and list(lin.get("state_names", [])) == sn:
         series.append(("open-loop eigenvalues", [[z.real, z.imag] for z in np.linalg.eigvals(np.asarray(lin["A"], float))]))
     extras = []
@@ -422,13 +467,46 @@ def _controller_section(lqr: Mapping, lin: Mapping | None, ctx: _Context, *, ori
         "origin": origin, "missing": False, "shape": K.shape, "states": sn, "inputs": inn,
         "gains_fig": ctx.add(figures.gains_figure(K, sn, inn)),
         "poles_fig": ctx.add(figures.poles_figure(series)),
-        "poles": [complex_str(_as_complex(p)) for p in poles], "continuous_poles": cont,
+        "poles": [complex_str(z) for z in _sorted_complex(poles)], "continuous_poles": cont, "modes": modes,
         "discrete": discrete, "dt": dt, "convention": lqr.get("convention"), "integral": lqr.get("integral") or [],
         "weights": extras,
     }
 
 
-_KNOWN_SUMMARY = {"scenario", "description", "controller", "status", "message", "metrics", "events", "params"}
+_KNOWN_SUMMARY = {"scenario", "description", "controller", "status", "message", "metrics", "events", "params",
+                  "linear_vs_nonlinear_max_error"}
+_SETTING_UNITS = {"t_final": "s", "dt": "s", "controller_dt": "s", "omega_max": "rad/s", "alpha_max": "rad",
+                  "tilt_rate_max": "rad/s", "tau_up": "s", "tau_down": "s", "tau_servo": "s"}
+
+
+def _settings_rows(s: Mapping, *, max_rows: int = 200) -> list[dict]:
+    """The summary's other entries as (key, value, unit) rows: nested objects flattened to dotted
+    keys (``settings.actuators.tau_up``), lists of numbers joined, angles also in degrees."""
+    rows: list[dict] = []
+
+    def add(key: str, v: Any) -> None:
+        if len(rows) >= max_rows:
+            return
+        if isinstance(v, Mapping):
+            if not v:
+                rows.append({"key": key, "value": "—", "unit": ""})
+            for k, w in v.items():
+                add(f"{key}.{k}", w)
+            return
+        leaf = key.rsplit(".", 1)[-1]
+        unit = _SETTING_UNITS.get(leaf) or (_metric_unit(key.split(".")[0]) if "." in key else _metric_unit(leaf))
+        if isinstance(v, (list, tuple)):
+            text = ", ".join(_num(w) if not isinstance(w, str) else w for w in v[:24]) + (" …" if len(v) > 24 else "")
+        else:
+            text = _num(v) if not isinstance(v, str) else v
+        if unit == "rad" and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+            text += f" ({math.degrees(v):.4g}°)"
+        rows.append({"key": key, "value": text, "unit": unit})
+
+    for key, v in s.items():
+        if key not in _KNOWN_SUMMARY:
+            add(str(key), v)
+    return rows
 
 
 def _flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, ctx: _Context, max_frames: int) -> dict:
@@ -448,14 +526,10 @@ def _flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, 
                             extra={"frames": viewer.frames, "times": [round(float(t), 6) for t in viewer.times],
                                    "info": viewer.info})
     metrics = [{"name": n, "value": v, "unit": _metric_unit(n)} for n, v in run.metrics().items()]
-    extra = []
-    for key, v in s.items():
-        if key in _KNOWN_SUMMARY:
-            continue
-        if isinstance(v, (str, int, float, bool)) or v is None:
-            extra.append({"key": key, "value": _num(v) if not isinstance(v, str) else v, "json": False})
-        else:
-            extra.append({"key": key, "value": json.dumps(v, indent=1, default=str)[:4000], "json": True})
+    extra = _settings_rows(s)
+    lvn_err = finite_or_none(s.get("linear_vs_nonlinear_max_error"))
+    criteria = check(str(s.get("scenario", run.name)), run.metrics(), s.get("status") if isinstance(s.get("status"), str)
+                     else None)
     own_lin = run.linear if (run.linear is not None and design_lin is not None and dict(run.linear) != dict(design_lin)) else None
     own_lqr = run.lqr if (run.lqr is not None and design_lqr is not None and dict(run.lqr) != dict(design_lqr)) else None
     t = run.t
@@ -465,7 +539,9 @@ def _flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, 
         "description": s.get("description") if isinstance(s.get("description"), str) else None,
         "ok": str(s.get("status", "")).lower() in ("completed", "ok", "success", "converged"),
         "duration": float(t[-1] - t[0]), "samples": len(t), "note": note,
-        "metrics": metrics, "events": run.events(), "extra": extra,
+        "metrics": metrics, "events": run.events(), "extra": extra, "criteria": criteria,
+        "passed": None if not criteria else all(c["ok"] for c in criteria),
+        "lvn_max_error": lvn_err, "lvn_perturbation": _perturbation_text(),
         "viewer": viewer_id, "viewer_frames": 0 if viewer is None else len(viewer.times),
         "viewer_scale": None if viewer is None else viewer.scale,
         "thrust_scale": None if viewer is None else viewer.thrust_scale,
@@ -482,6 +558,13 @@ def _flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, 
                                                ("linear_vs_nonlinear.csv", run.linear_vs_nonlinear is not None),
                                                ("summary.json", bool(run.summary))) if not present],
     }
+
+
+def _perturbation_text() -> str:
+    from .run_folder import PERTURBATION
+
+    return Markup(", ").join(Markup(f"{labels.html(n)} = ") + (f"{math.degrees(v):g}°" if n in ("phi", "theta", "psi") else f"{v:g} m")
+                             for n, v in PERTURBATION.items())
 
 
 _UNIT_SUFFIX = (("_deg", "deg"), ("_rad", "rad"), ("_mps", "m/s"), ("_m", "m"), ("_s", "s"), ("_Ns", "N s"),

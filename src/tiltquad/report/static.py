@@ -49,9 +49,15 @@ def states_plot(run: Run, axes) -> None:
                 ax.plot(t, tr[f"{n}_ref"], color=_C[2], lw=1.0, ls="--", label="reference")
             ax.set_ylabel(f"{labels.tex(n)} [{labels.tex_text(labels.unit(n, tr.units))}]")
             ax.grid(True, alpha=0.3)
-    for ax in axes[-1]:
-        ax.set_xlabel("t [s]")
+    _time_axes([ax for row in axes for ax in row])
     axes[0][0].legend(loc="best", fontsize=8)
+
+
+def _time_axes(axes) -> None:
+    """``t [s]`` and tick labels on every time axis (shared axes hide them above the last row)."""
+    for ax in axes:
+        ax.set_xlabel("t [s]")
+        ax.tick_params(labelbottom=True)
 
 
 def inputs_plot(run: Run, axes, params: VehicleParams | None = None) -> None:
@@ -60,10 +66,12 @@ def inputs_plot(run: Run, axes, params: VehicleParams | None = None) -> None:
     t = tr["t"]
     for k, n in enumerate(INPUT_NAMES):
         ax = axes[k // 4][k % 4]
-        if f"{n}_cmd" in tr:
-            ax.plot(t, tr[f"{n}_cmd"], color=_C[1], lw=1.0, ls="--", label="commanded")
+        # Actual: wide, light, underneath; commanded: thin, dashed, on top (both stay visible
+        # where they coincide).
         if n in tr:
-            ax.plot(t, tr[n], color=_C[0], lw=1.2, label="actual")
+            ax.plot(t, tr[n], color=_C[0], lw=2.4, alpha=0.55, label="actual", zorder=2)
+        if f"{n}_cmd" in tr:
+            ax.plot(t, tr[f"{n}_cmd"], color=_C[1], lw=1.0, ls=(0, (4, 2)), label="commanded", zorder=3)
         if params is not None:
             lim = params.omega_max if k < 4 else params.alpha_max
             peak = max((float(np.nanmax(np.abs(tr[c]))) for c in (n, f"{n}_cmd") if c in tr), default=0.0)
@@ -72,8 +80,7 @@ def inputs_plot(run: Run, axes, params: VehicleParams | None = None) -> None:
                     ax.axhline(y, color="#c00", lw=0.8, ls=":")
         ax.set_ylabel(f"{labels.tex(n)} [{labels.tex_text(labels.unit(n, tr.units))}]")
         ax.grid(True, alpha=0.3)
-    for ax in axes[-1]:
-        ax.set_xlabel("t [s]")
+    _time_axes([ax for row in axes for ax in row])
     axes[0][0].legend(loc="best", fontsize=8)
 
 
@@ -97,7 +104,7 @@ def path3d_plot(run: Run, ax, params: VehicleParams, *, snapshots: int = 6) -> N
             ax.plot(*np.stack([hub, pose.tips[f, r]]).T, color="#ff7f0e", lw=1.3)
     ax.set_xlabel("$x_E$ [m]")
     ax.set_ylabel("$y_E$ [m]")
-    ax.set_zlabel("$z_E$ [m]")
+    ax.set_zlabel("$z_E$ [m] (up)", labelpad=6)
     pts = X[:, 9:12] if ref is None else np.vstack([X[:, 9:12], ref[:, 9:12]])
     pts = np.vstack([pts, pose.tips.reshape(-1, 3), pose.discs.reshape(-1, 3)])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -106,10 +113,11 @@ def path3d_plot(run: Run, ax, params: VehicleParams, *, snapshots: int = 6) -> N
     ax.set_xlim(c[0] - half[0], c[0] + half[0])
     ax.set_ylim(c[1] - half[1], c[1] + half[1])
     ax.set_zlim(c[2] - half[2], c[2] + half[2])
-    ax.set_box_aspect(tuple(half / half.max()))  # equal scales
+    # Equal scales; zoomed out a little so the z label is not cut off.
+    ax.set_box_aspect(tuple(half / half.max()), zoom=0.86)
     ax.legend(loc="upper left", fontsize=8)
-    if scale > 1:
-        ax.set_title(f"vehicle magnified ×{scale:.3g}", fontsize=9)
+    ax.set_title(f"{labels.tex_text(run.name)}: 3D path" + (f" (vehicle magnified ×{scale:.3g})" if scale > 1 else ""),
+                 fontsize=9)
 
 
 def _snapshot_indices(pos: np.ndarray, n: int) -> np.ndarray:
@@ -131,14 +139,33 @@ def linear_vs_nonlinear_plot(table: Table, axes_flat) -> list[str]:
         ax.plot(t, table[f"{n}_linear"], color=_C[1], lw=1.0, ls="--", label="linear")
         ax.set_ylabel(f"{labels.tex(n)} [{labels.tex_text(labels.unit(n, table.units) or labels.unit(n))}]")
         ax.grid(True, alpha=0.3)
+    _time_axes(list(axes_flat)[:len(names)])
     if names:
         axes_flat[0].legend(loc="best", fontsize=8)
     return names
 
 
+def clean_gains(K) -> np.ndarray:
+    """K with entries below 1e-9 of its largest set to 0 (round-off of the Riccati solution, e.g.
+    1e-13 where the structure gives an exact 0)."""
+    K = np.array(K, dtype=np.float64)
+    K[np.abs(K) < 1e-9 * (np.max(np.abs(K)) if K.size else 0.0)] = 0.0
+    return K
+
+
+def gain_blocks(input_names: Sequence[str]) -> list[list[int]]:
+    """Row indices of K per input kind (rotor speeds, tilts, other), each drawn on its own scale."""
+    kinds: dict[str, list[int]] = {}
+    for k, n in enumerate(input_names):
+        kinds.setdefault("Omega" if str(n).startswith("Omega") else "alpha" if str(n).startswith("alpha") else "",
+                         []).append(k)
+    return list(kinds.values())
+
+
 def gains_plot(K, state_names: Sequence[str], input_names: Sequence[str], ax) -> None:
-    """Draw the gain matrix as a heat map (diverging about zero) with names and values."""
-    K = np.asarray(K, dtype=np.float64)
+    """Draw (a block of) the gain matrix as a heat map, diverging about zero on its own scale,
+    with names and values (round-off zeroed, see :func:`clean_gains`)."""
+    K = clean_gains(K)
     vmax = float(np.max(np.abs(K))) or 1.0
     im = ax.imshow(K, cmap="RdBu_r", vmin=-vmax, vmax=vmax, aspect="auto")
     ax.set_xticks(range(len(state_names)), [labels.tex(n) for n in state_names])
@@ -232,9 +259,13 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
                 K = np.asarray(run.lqr["K"], dtype=np.float64)
                 sn = list(run.lqr.get("state_names") or [f"x{k + 1}" for k in range(K.shape[1])])
                 inn = list(run.lqr.get("input_names") or [f"u{k + 1}" for k in range(K.shape[0])])
-                fig, ax = plt.subplots(figsize=(1.0 + 0.62 * K.shape[1], 1.2 + 0.4 * K.shape[0]), constrained_layout=True)
-                gains_plot(K, sn, inn, ax)
-                ax.set_title(f"{labels.tex_text(run.name)}: gains K")
+                K = clean_gains(K)
+                blocks = gain_blocks(inn)
+                fig, axs = plt.subplots(len(blocks), 1, squeeze=False, constrained_layout=True,
+                                        figsize=(1.0 + 0.62 * K.shape[1], 1.0 + 0.45 * K.shape[0] + 0.5 * len(blocks)))
+                for ax, rows in zip(axs[:, 0], blocks):
+                    gains_plot(K[rows], sn, [inn[r] for r in rows], ax)
+                fig.suptitle(f"{labels.tex_text(run.name)}: gains K (each block on its own colour scale)")
                 written += _save(fig, folder / f"{prefix}gains", formats, dpi)
                 plt.close(fig)
     return written

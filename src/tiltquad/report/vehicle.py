@@ -149,10 +149,10 @@ def derived_quantities(params: VehicleParams) -> list[Derived]:
     pitch, why_p = max_tilted_hover(P, "pitch")
     roll, why_r = max_tilted_hover(P, "roll")
     return [
-        Derived(name="hover rotor speed |Omega_h|", value=P.hover_speed, unit="rad/s",
-                formula=f"sqrt(m g / (4 kp)); {100 * P.hover_speed / P.omega_max:.1f} % of omega_max"),
+        Derived(name="hover rotor speed |Ωₕ|", value=P.hover_speed, unit="rad/s",
+                formula=f"√(m g / (4 kₚ)); {100 * P.hover_speed / P.omega_max:.1f} % of Ω_max"),
         Derived(name="hover thrust per rotor", value=P.m * P.g / 4, unit="N", formula="m g / 4"),
-        Derived(name="thrust-to-weight", value=P.thrust_to_weight, unit="-", formula="4 kp omega_max^2 / (m g)"),
+        Derived(name="thrust-to-weight", value=P.thrust_to_weight, unit="-", formula="4 kₚ Ω_max² / (m g)"),
         Derived(name="maximum tilted-hover pitch", value=math.degrees(pitch), unit="deg",
                 formula="bisection on trim(attitude=(0, theta, 0)); beyond it: " + (why_p or "none")),
         Derived(name="maximum tilted-hover roll", value=math.degrees(roll), unit="deg",

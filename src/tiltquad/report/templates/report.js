@@ -198,13 +198,20 @@
   var queue = [];
   function next() {
     var el = queue.shift();
-    if (!el) { renderAll().then(function () { document.body.dataset.ready = "true"; }); return; }
+    if (!el) {
+      renderAll().then(function () {
+        document.body.dataset.readyMs = String(Math.round(performance.now()));
+        document.body.dataset.ready = "true";
+      });
+      return;
+    }
     render(el).then(function () { setTimeout(next, 0); });
   }
   function start() {
     // Interactive once plotly is loaded and the figures in view are drawn; the rest follow.
     visible = items.filter(near);
-    Promise.all(visible.map(render)).then(function () {
+    Promise.all([loaded].concat(visible.map(render))).then(function () {
+      document.body.dataset.interactiveMs = String(Math.round(performance.now()));
       document.body.dataset.interactive = "true";
       queue = items.filter(function (el) { return visible.indexOf(el) < 0; });
       setTimeout(next, 0);
