@@ -15,7 +15,6 @@ The linear model is ``δẋ = A δx + B δu``, ``y = C δx + D δu`` about ``(x0
 
 from __future__ import annotations
 
-import enum
 import json
 import os
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ import numpy as np
 from ._generated import model_jacobian
 from ._io import atomic_write_bytes, atomic_write_text
 from ._check import instance, real_array
+from ._choice import Choice
 from .errors import InputError, LinearizationError, shown
 from .params import VehicleParams
 from .state import INPUT_NAMES, SEED_INDEX, SEED_STATE_NAMES, STATE_NAMES
@@ -51,8 +51,10 @@ _C12, _D12 = _constant(np.eye(12)), _constant(np.zeros((12, 8)))
 _C10, _D10 = _constant(np.eye(10)), _constant(np.zeros((10, 8)))
 
 
-class Layout(str, enum.Enum):
+class Layout(Choice):
     """State layout of a linear model."""
+
+    __label__ = "state layout"
 
     SEED = "seed"  #: the 10 states of eq. 19, ``p q φ θ u v w xE yE zE``
     FULL = "full"  #: all 12 states, ``p q r φ θ ψ u v w xE yE zE``
@@ -101,7 +103,7 @@ class LinearModel:
             object.__setattr__(self, name, a)
         try:
             object.__setattr__(self, "states", Layout(self.states))
-        except ValueError:
+        except (ValueError, TypeError):
             raise InputError(f"LinearModel.states = {shown(self.states)}: expected one of 'seed', 'full'") from None
         if not isinstance(self.metadata, dict):
             raise InputError(f"LinearModel.metadata = {shown(self.metadata)}: must be a dict")
@@ -237,7 +239,7 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
                          f"got {type(op).__name__}")
     try:
         layout = states if isinstance(states, Layout) else Layout(states)
-    except ValueError:
+    except (ValueError, TypeError):  # an unhashable value is a TypeError
         raise LinearizationError(f"states={shown(states)}: expected one of 'seed', 'full'") from None
     A, B = model_jacobian()(op.x, op.u, params)
     meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}

@@ -63,7 +63,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import StrEnum
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -99,8 +98,10 @@ class Objective(Choice):
     MIN_TILT = "min-tilt"
 
 
-class TrimStatus(StrEnum):
+class TrimStatus(Choice):
     """How a trim point was reached (failure raises :class:`~tiltquad.errors.TrimError`)."""
+
+    __label__ = "trim status"
 
     #: The objective's unconstrained optimum, inside every actuator limit.
     CONVERGED = "converged"
@@ -154,7 +155,7 @@ class OperatingPoint:
         object.__setattr__(self, "objective", Objective(self.objective))
         try:
             object.__setattr__(self, "status", TrimStatus(self.status))
-        except ValueError:
+        except (ValueError, TypeError):
             raise InputError(f"OperatingPoint.status = {shown(self.status)}: unknown; choices: "
                              + ", ".join(repr(s.value) for s in TrimStatus)) from None
         if not isinstance(self.message, str):

@@ -111,11 +111,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import StrEnum
 from functools import cached_property
 
 import numpy as np
 
+from .._choice import Choice
 from .._virtual import inputs, limits, nearest, pair_set, z_of
 from .._check import instance, nonnegative, positive, real_array, real_number, real_vector
 from ..errors import InputError, shown
@@ -136,8 +136,10 @@ _TOL = 1e-13
 _ACTIVE = 1e-9
 
 
-class Limit(StrEnum):
+class Limit(Choice):
     """An actuator limit a rotor sits on after allocation."""
+
+    __label__ = "actuator limit"
 
     #: ``|Ω_i| = omega_max`` (thrust ``kp omega_max²``).
     OMEGA_MAX = "omega_max"
