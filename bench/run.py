@@ -17,7 +17,8 @@ OUT = Path("out/bench")
 def _run(script: str, *args: str) -> dict:
     subprocess.run([sys.executable, str(HERE / script), *args], check=True)
     name = {"bench_linear.py": "linear", "bench_kernel.py": "kernel", "bench_batch.py": "batch",
-            "bench_peers.py": "peers", "bench_envelope.py": "envelope"}[script]
+            "bench_peers.py": "peers", "bench_envelope.py": "envelope",
+            "bench_report.py": "report"}[script]
     return json.loads((OUT / f"{name}.json").read_text())
 
 
@@ -70,6 +71,7 @@ def main() -> int:
         "batch": _run("bench_batch.py"),
         "peers": _run("bench_peers.py", *(["--quick"] if quick else [])),
         "envelope": _run("bench_envelope.py"),
+        "report": _run("bench_report.py"),
     }
     results["ratios"] = ratios(results)
     OUT.mkdir(parents=True, exist_ok=True)
