@@ -91,33 +91,20 @@ from .._check import instance, positive, real_array
 from ..errors import InputError, shown
 from ..linearize import Layout, LinearModel, linearize
 from ..params import VehicleParams
-from ..state import ALPHA, EULER, INPUT_NAMES, OMEGA, PSI, SEED_INDEX, STATE_NAMES, YAW_RATE, seed_to_full
+from ..state import EULER, INPUT_NAMES, PSI, SEED_INDEX, STATE_NAMES, YAW_RATE, seed_to_full
 from .base import Setpoint, angle_error
+from .riccati import solve, zoh
+from .weights import (DEFAULT_INTEGRAL_TIME, DEFAULT_MAX_DEVIATION, DEFAULT_TILT_DEVIATION, SPEED_HEADROOM_FRACTION,
+                      bryson, check_weight, default_input_deviation, deviation_table)
 
 __all__ = [
     "DEFAULT_MAX_DEVIATION", "DEFAULT_INTEGRAL_TIME", "DEFAULT_TILT_DEVIATION", "SPEED_HEADROOM_FRACTION",
     "LQRDesign", "LQRController", "lqr", "design_default", "default_input_deviation", "yaw_direction",
 ]
 
-_DEG = math.pi / 180.0
-
-#: Bryson maximum deviations of the full state, SI units (rad/s, rad, m/s, m); see the module doc.
-DEFAULT_MAX_DEVIATION: Mapping[str, float] = MappingProxyType({
-    "p": 0.5, "q": 0.5, "r": 0.5,
-    "phi": 1.5 * _DEG, "theta": 1.5 * _DEG, "psi": 10.0 * _DEG,
-    "u": 1.0, "v": 1.0, "w": 1.0,
-    "xE": 0.75, "yE": 0.75, "zE": 0.75,
-})
-#: Integrator time T_I, s: the default maximum deviation of ``int_<name>`` is ``x_max · T_I``.
-DEFAULT_INTEGRAL_TIME: float = 1.0
-#: Fraction of the rotor-speed headroom ``min(omega_max - |Ω0|, |Ω0|)`` used as ``Ω`` deviation.
-SPEED_HEADROOM_FRACTION: float = 0.125
-#: Largest default tilt deviation, rad (20°), further capped by ``alpha_max - |α0|``.
-DEFAULT_TILT_DEVIATION: float = 20.0 * _DEG
-
 _IR, _IPSI = YAW_RATE, PSI  # gain_matrix's names for state.YAW_RATE and state.PSI
-_SYM_RTOL = 1e-10   # |M - Mᵀ| / max(1, |M|) accepted as symmetric
-_PSD_RTOL = 1e-10   # smallest eigenvalue >= -tol·max(1, |M|) accepted as semidefinite
+_zoh = zoh  # robustness.py imports this name; it can import riccati.zoh
+
 
 
 def _frozen(a) -> np.ndarray:
@@ -235,114 +222,6 @@ class LQRDesign:
         }
 
 
-# ------------------------------------------------------------------------------ weights
-def default_input_deviation(u0, *, omega_max: float, alpha_max: float) -> np.ndarray:
-    """Bryson maximum input deviations at an operating input.
-
-    Parameters
-    ----------
-    u0 : (8,) array
-        Operating input ``Ω1..Ω4`` (signed, rad/s), ``α1..α4`` (rad).
-    omega_max, alpha_max : float
-        Actuator limits, rad/s and rad.
-
-    Returns
-    -------
-    (8,) array
-        ``SPEED_HEADROOM_FRACTION · min(omega_max - |Ω0_i|, |Ω0_i|)`` rad/s for the speeds and
-        ``min(DEFAULT_TILT_DEVIATION, alpha_max - |α0_i|)`` rad for the tilts.
-
-    Raises
-    ------
-    InputError
-        If a rotor is stopped or at its speed limit, or a tilt at its limit, at ``u0`` (no
-        headroom to base a default on: give ``R`` or ``max_deviation`` explicitly).
-    """
-    u0 = real_array(u0, "u0", 8)
-    speed = np.abs(u0[OMEGA])
-    head = np.minimum(omega_max - speed, speed)
-    tilt = np.minimum(DEFAULT_TILT_DEVIATION, alpha_max - np.abs(u0[ALPHA]))
-    dev = np.concatenate([SPEED_HEADROOM_FRACTION * head, tilt])
-    bad = [i for i in range(8) if not dev[i] > 0.0]
-    if bad:
-        i = bad[0]
-        raise InputError(f"no actuator headroom for a default weight on {INPUT_NAMES[i]} = {u0[i]!r} "
-                         f"(omega_max={omega_max!r}, alpha_max={alpha_max!r}); give R or max_deviation")
-    return dev
-
-
-def _deviation_table(lin: LinearModel, integral: tuple[str, ...], params: VehicleParams | None,
-                     overrides: Mapping[str, float] | None, *, Q_given: bool,
-                     R: np.ndarray | None) -> dict[str, float]:
-    """Bryson maximum deviations by name: full states, the model's states, integrators, inputs.
-
-    With ``R`` given the input entries are ``1/sqrt(diag R)`` (what the yaw loop then uses).
-    Names without a default (a hand-made model's) are simply absent.
-    """
-    overrides = {} if overrides is None else overrides
-    if not isinstance(overrides, Mapping):
-        raise InputError(f"max_deviation={shown(overrides)}: expected a mapping of name -> maximum deviation")
-    int_names = ["int_" + n for n in integral]
-    known = list(dict.fromkeys([*DEFAULT_MAX_DEVIATION, *lin.state_names, *int_names, *lin.input_names]))
-    for name, value in overrides.items():
-        if name not in known:
-            raise InputError(f"max_deviation: unknown name {shown(name)}; known: {', '.join(known)}")
-        try:
-            positive(value, "max_deviation")
-        except InputError:
-            raise InputError(f"max_deviation[{name!r}] = {shown(value)}: must be a finite number > 0") from None
-        if Q_given and (name in lin.state_names or name in int_names):
-            raise InputError(f"max_deviation[{name!r}] has no effect: Q is given explicitly")
-        if R is not None and name in lin.input_names:
-            raise InputError(f"max_deviation[{name!r}] has no effect: R is given explicitly")
-    table: dict[str, float] = dict(DEFAULT_MAX_DEVIATION)
-    table.update({k: float(v) for k, v in overrides.items() if k not in lin.input_names and k not in int_names})
-    for name, key in zip(integral, int_names):
-        if key in overrides:
-            table[key] = float(overrides[key])
-        elif name in table:  # follows the state's (possibly overridden) deviation
-            table[key] = table[name] * DEFAULT_INTEGRAL_TIME
-    if R is not None:
-        table.update(zip(lin.input_names, (1.0 / np.sqrt(np.diag(R))).tolist()))
-        return table
-    if tuple(lin.input_names) == INPUT_NAMES and not all(n in overrides for n in INPUT_NAMES):
-        limits = params if params is not None else VehicleParams.default()
-        table.update(zip(INPUT_NAMES, default_input_deviation(
-            lin.u0, omega_max=limits.omega_max, alpha_max=limits.alpha_max).tolist()))
-    table.update({k: float(v) for k, v in overrides.items() if k in lin.input_names})
-    return table
-
-
-def _bryson(table: Mapping[str, float], names: Sequence[str], weight: str) -> np.ndarray:
-    missing = [s for s in names if s not in table]
-    if missing:
-        raise InputError(f"no default maximum deviation for {missing[0]!r}; give {weight} or max_deviation")
-    return np.diag([1.0 / table[s] ** 2 for s in names])
-
-
-def _check_weight(M, n: int, name: str, *, definite: bool) -> np.ndarray:
-    try:
-        M = np.array(real_array(M, name, finite=False))  # a private copy; complex is refused
-    except InputError:
-        raise InputError(f"{name} must be a real ({n}, {n}) matrix, got {shown(M)}") from None
-    if M.shape != (n, n):
-        raise InputError(f"{name} has shape {M.shape}, expected ({n}, {n})")
-    if not np.all(np.isfinite(M)):
-        raise InputError(f"{name} has non-finite entries")
-    scale = max(1.0, float(np.abs(M).max()))
-    asym = float(np.abs(M - M.T).max())
-    if asym > _SYM_RTOL * scale:
-        raise InputError(f"{name} is not symmetric (max |{name} - {name}ᵀ| = {asym:.3g})")
-    M = 0.5 * (M + M.T)
-    lam = float(np.linalg.eigvalsh(M).min())
-    if definite:
-        if not lam > _PSD_RTOL * scale:
-            raise InputError(f"{name} is not positive definite (smallest eigenvalue {lam:.3g})")
-    elif lam < -_PSD_RTOL * scale:
-        raise InputError(f"{name} is not positive semidefinite (smallest eigenvalue {lam:.3g})")
-    return M
-
-
 def _check_dt(dt) -> float | None:
     if dt is None:
         return None
@@ -368,50 +247,6 @@ def _check_integral(integral, state_names: tuple[str, ...]) -> tuple[str, ...]:
     if dup:
         raise InputError(f"integral: {dup[0]!r} is named twice")
     return names
-
-
-# ------------------------------------------------------------------------------ Riccati
-def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretization: ``expm([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]``."""
-    import scipy.linalg as sla  # deferred: keeps `import tiltquad` light
-
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = sla.expm(M * dt)
-    return E[:n, :n], E[:n, n:]
-
-
-def _solve(A, B, Q, R, discrete: bool, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(K, S, poles) of the regulator, or InputError if there is no stabilizing solution."""
-    import scipy.linalg as sla  # deferred: keeps `import tiltquad` light
-
-    hint = (f"no stabilizing Riccati solution for {what}: (A, B) must be stabilizable and (Q, A) "
-            "have no unobservable mode on the stability boundary")
-    try:
-        with np.errstate(all="ignore"):
-            if discrete:
-                S = sla.solve_discrete_are(A, B, Q, R)
-                K = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
-            else:
-                S = sla.solve_continuous_are(A, B, Q, R)
-                K = np.linalg.solve(R, B.T @ S)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise InputError(f"{hint} ({exc})") from None
-    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(K))):
-        raise InputError(hint)
-    S = 0.5 * (S + S.T)
-    poles = np.linalg.eigvals(A - B @ K)
-    if discrete:
-        stable = bool(np.all(np.abs(poles) < 1.0))
-        poles = poles[np.lexsort((-poles.imag, -np.abs(poles)))]
-    else:
-        stable = bool(np.all(poles.real < 0.0))
-        poles = poles[np.lexsort((-poles.imag, -poles.real))]
-    if not stable:
-        worst = poles[0]
-        raise InputError(f"{hint} (closed-loop pole {worst.real:.4g}{worst.imag:+.4g}j is not stable)")
-    return K, S, poles
 
 
 # ------------------------------------------------------------------------------ public design API
@@ -478,14 +313,14 @@ def lqr(
     names = lin.state_names + tuple("int_" + s for s in integral)
     Q_given, R_given = Q is not None, R is not None
     if Q_given:
-        Q = _check_weight(Q, n_d, "Q", definite=False)
+        Q = check_weight(Q, n_d, "Q", definite=False)
     if R_given:
-        R = _check_weight(R, m, "R", definite=True)
-    table = _deviation_table(lin, integral, params, max_deviation, Q_given=Q_given, R=R)
+        R = check_weight(R, m, "R", definite=True)
+    table = deviation_table(lin, integral, params, max_deviation, Q_given=Q_given, R=R)
     if not Q_given:
-        Q = _bryson(table, names, "Q")
+        Q = bryson(table, names, "Q")
     if not R_given:
-        R = _bryson(table, lin.input_names, "R")
+        R = bryson(table, lin.input_names, "R")
 
     C_int = np.zeros((n_int, n))
     for k, s in enumerate(integral):
@@ -494,12 +329,12 @@ def lqr(
         A = np.block([[lin.A, np.zeros((n, n_int))], [C_int, np.zeros((n_int, n_int))]])
         B = np.vstack([lin.B, np.zeros((n_int, m))])
     else:
-        Ad, Bd = _zoh(lin.A, lin.B, dt)
+        Ad, Bd = zoh(lin.A, lin.B, dt)
         # Exactly the controller's update z_{k+1} = z_k + dt (x_k - x_ref).
         A = np.block([[Ad, np.zeros((n, n_int))], [dt * C_int, np.eye(n_int)]])
         B = np.vstack([Bd, np.zeros((n_int, m))])
     what = f"the {lin.states.value} model" + (f" with integrators on {', '.join(integral)}" if integral else "")
-    K, S, poles = _solve(A, B, Q, R, dt is not None, what)
+    K, S, poles = solve(A, B, Q, R, dt is not None, what)
     return LQRDesign(K=K, S=S, poles=poles, A=A, B=B, Q=Q, R=R, state_names=names,
                      input_names=lin.input_names, x0=lin.x0, u0=lin.u0, states=lin.states,
                      integral=integral, dt=dt, max_deviation=table, linear_model=lin)
@@ -650,8 +485,8 @@ class LQRController:
         Q_y = np.diag([1.0 / design.max_deviation["r"] ** 2, 1.0 / design.max_deviation["psi"] ** 2])
         R_y = np.array([[1.0 / v_max**2]])
         if design.dt is not None:
-            A_y, B_y = _zoh(A_y, B_y, design.dt)
-        K_y, _, _ = _solve(A_y, B_y, Q_y, R_y, design.dt is not None, "the yaw (r, psi) subsystem")
+            A_y, B_y = zoh(A_y, B_y, design.dt)
+        K_y, _, _ = solve(A_y, B_y, Q_y, R_y, design.dt is not None, "the yaw (r, psi) subsystem")
         return d, K_y[0].copy()
 
     def gain_matrix(self) -> tuple[np.ndarray, np.ndarray]:
