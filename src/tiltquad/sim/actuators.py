@@ -47,7 +47,7 @@ from .._check import flag, nonnegative, positive
 from .._choice import Choice
 from ..errors import InputError
 from ..params import VehicleParams
-from ..state import SPIN_SIGNS
+from ..state import ALPHA, OMEGA, SPIN_SIGNS
 
 __all__ = ["ActuatorModel", "Actuators", "DEFAULT_TAU_SERVO"]
 
@@ -175,10 +175,10 @@ class Actuators:
             return u, [False] * 8
         wmax, amax = self.omega_max, self.alpha_max
         c = []
-        for s, w in zip(SPIN_SIGNS, u[:4]):
+        for s, w in zip(SPIN_SIGNS, u[OMEGA]):
             sw = s * w
             c.append(0.0 if sw < 0.0 else (s * wmax if sw > wmax else w))
-        for a in u[4:]:
+        for a in u[ALPHA]:
             c.append(-amax if a < -amax else (amax if a > amax else a))
         return c, [ci != ui for ci, ui in zip(c, u)]
 
