@@ -1,0 +1,252 @@
+"""Disk margins (tiltquad.robustness.margins) and the certified region of attraction."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import tiltquad as tq
+from tiltquad import robustness as rb
+from tiltquad.errors import InputError
+
+P = tq.VehicleParams.default()
+OP = tq.hover(P)
+XYZ = ("xE", "yE", "zE")
+
+
+@pytest.fixture(scope="module")
+def lqi():
+    return tq.design_default(P, OP, states="seed", integral=XYZ)
+
+
+@pytest.fixture(scope="module")
+def lqi_discrete():
+    return tq.design_default(P, OP, states="full", integral=XYZ, dt=0.002)
+
+
+def siso(A, B, C, dt=None) -> rb.LoopModel:
+    A = np.atleast_2d(A)
+    return rb.LoopModel(A=A, B=np.reshape(B, (len(A), 1)), C=np.reshape(C, (1, len(A))), dt=dt, channel_names=("u",),
+                        state_names=tuple(f"s{i}" for i in range(len(A))))
+
+
+def closed_loop_eigs(lm: rb.LoopModel, gains) -> np.ndarray:
+    """Eigenvalues of the loop closed with channel gains f_i (c = f u_cmd): A - B diag(f) C."""
+    return np.linalg.eigvals(lm.A - (lm.B * np.asarray(gains)) @ lm.C)
+
+
+def is_stable(lm, gains) -> bool:
+    e = closed_loop_eigs(lm, gains)
+    return bool(np.all(e.real < 0)) if lm.dt is None else bool(np.all(np.abs(e) < 1))
+
+
+# ------------------------------------------------------------------------------ closed forms
+@pytest.mark.parametrize("k", [0.2, 0.5, 0.8])
+def test_disk_of_an_allpass_loop_closed_form(k):
+    # L = k (1 - s)/(1 + s): |L| = k, phase 0 -> -180 deg; S - 1/2 = (1 - L)/(2 (1 + L)) peaks at
+    # w -> inf: alpha = 2 (1 - k)/(1 + k), gain interval [k, 1/k], cos PM = 2k / (1 + k^2).
+    w = np.logspace(-2, 7, 3000)
+    L = k * (1 - 1j * w) / (1 + 1j * w)
+    alpha = 1 / np.abs(1 / (1 + L) - 0.5).max()
+    assert alpha == pytest.approx(2 * (1 - k) / (1 + k), rel=1e-9)
+    g0, g1, ph = rb._disk(alpha, 0.0)
+    assert (g0, g1) == (pytest.approx(k, rel=1e-9), pytest.approx(1 / k, rel=1e-9))
+    assert ph == pytest.approx(math.degrees(math.acos(2 * k / (1 + k * k))), rel=1e-8)
+
+
+@pytest.mark.parametrize("k", [0.5, 2.0, 10.0])
+def test_siso_first_order_loop_closed_form(k):
+    # L = k / (s + 1). Skew -1 (T-based): |T| = k / |jw + 1 + k| peaks at w -> 0: alpha = (1 + k)/k,
+    # gains up to 1 + alpha; skew 0: |S - 1/2| -> 1/2 as w -> inf: alpha = 2.
+    lm = siso([[-1.0]], [1.0], [k])
+    m = rb.loop_margins(lm, skew=-1.0)
+    assert m.omega == pytest.approx(1e-3)               # the grid's lowest frequency
+    assert m.alpha == pytest.approx(abs(1e-3j + 1 + k) / k, rel=1e-12)  # (1 + k)/k to 1e-7
+    assert m.loop_alpha[0] == pytest.approx(m.alpha, rel=1e-12)
+    assert m.gain[0] == 0.0 and m.gain[1] == pytest.approx(1 + m.alpha, rel=1e-12)
+    m0 = rb.loop_margins(lm, skew=0.0)
+    assert m0.alpha == pytest.approx(2.0, rel=1e-6)
+
+
+def test_integrator_loop_has_disk_margin_two_at_every_frequency():
+    # L = wc / s: S - 1/2 = (s - wc) / (2 (s + wc)), |.| = 1/2 for all w: alpha = 2, [0, inf), 90 deg.
+    m = rb.loop_margins(siso([[0.0]], [1.0], [3.0]), omega=np.logspace(-2, 3, 50))
+    np.testing.assert_allclose(m.alpha_curve, 2.0, rtol=1e-12)
+    assert m.gain[0] < 1e-12 and m.gain[1] > 1e12 and m.phase_deg == pytest.approx(90.0)
+
+
+def test_one_step_delay_loop_closed_form():
+    # L(z) = k / z (a pure one-sample delay): |L| = k, phase -w dt; S - 1/2 = (1 - L)/(2 (1 + L))
+    # peaks at the Nyquist frequency (L = -k): alpha = 2 (1 - k)/(1 + k), gain interval [k, 1/k].
+    k, dt = 0.5, 0.01
+    lm = siso([[0.0]], [1.0], [k], dt=dt)  # x_{k+1} = u_k, y = k x: L = k / z
+    m = rb.loop_margins(lm)
+    assert m.alpha == pytest.approx(2 * (1 - k) / (1 + k), rel=1e-9)
+    assert m.omega == pytest.approx(math.pi / dt, rel=1e-9)
+    assert m.gain == (pytest.approx(k), pytest.approx(1 / k))
+
+
+# ------------------------------------------------------------------------------ python-control
+def _pc(L, w, skew):
+    control = pytest.importorskip("control")
+    return control.disk_margins(L, w, skew=skew)
+
+
+def test_loop_at_a_time_matches_python_control_siso(lqi):
+    pytest.importorskip("control")
+    lm = rb.loop_model(lqi, P)
+    w = np.logspace(-1, 3, 300)
+    m = rb.margins(lqi, P, omega=w)
+    for i in (0, 4):  # a rotor and a tilt channel, the other seven loops closed
+        others = [j for j in range(8) if j != i]
+        A_i = lm.A - lm.B[:, others] @ lm.C[others]
+        L_i = siso(A_i, lm.B[:, i], lm.C[i]).to_statespace()
+        DM, DGM, DPM = _pc(L_i, w, 0.0)
+        assert m.loop_alpha[i] == pytest.approx(DM, abs=1e-6)
+        g0, g1 = m.loop_gain[i]
+        assert 20 * math.log10(min(1 / g0, g1)) == pytest.approx(DGM, abs=1e-6)
+        assert m.loop_phase_deg[i] == pytest.approx(DPM, abs=1e-6)
+
+
+# (The 12-channel output loop is left out: slycot's ab13md did not finish 60 frequencies in 60 s.)
+@pytest.mark.parametrize("case,skew", [("seed-lqi", 0.0), ("seed-lqi", 0.5), ("seed-lqi", -1.0), ("full-lqi-dt", 0.0)])
+def test_simultaneous_margin_matches_python_control_mimo(lqi, lqi_discrete, case, skew):
+    pytest.importorskip("slycot")
+    design = lqi_discrete if case == "full-lqi-dt" else lqi
+    at = "input"
+    w = np.logspace(-1, 3, 160)
+    if case == "full-lqi-dt":
+        w = w[w <= math.pi / 0.002]
+    m = rb.margins(design, P, at=at, skew=skew, omega=w)
+    DM, DGM, DPM = _pc(rb.loop_model(design, P, at=at).to_statespace(), w, skew)
+    assert m.alpha == pytest.approx(DM, abs=1e-6)
+    g0, g1 = m.gain
+    assert 20 * math.log10(min(1 / g0, g1)) == pytest.approx(DGM, abs=1e-5)
+    assert m.phase_deg == pytest.approx(DPM, abs=1e-5)
+
+
+# ------------------------------------------------------------------------------ consistency
+@pytest.mark.parametrize("states,dt,integral,at", [
+    ("seed", None, XYZ, "input"), ("full", None, None, "input"), ("seed", 0.002, None, "input"),
+    ("seed", None, XYZ, "output"),
+])
+def test_simultaneous_margin_below_every_loop_at_a_time(states, dt, integral, at):
+    d = tq.design_default(P, OP, states=states, dt=dt, integral=integral)
+    m = rb.margins(d, P, at=at)
+    assert m.stable
+    assert m.alpha <= m.loop_alpha.min() + 1e-12
+    assert m.alpha <= m.alpha_upper * (1 + 1e-9)
+    assert np.all(m.alpha_curve >= m.alpha * (1 - 1e-12))
+    assert len(repr(m)) < 400 and "array" not in repr(m)
+
+
+def test_continuous_lqr_with_ideal_actuators_has_kalmans_guaranteed_margin():
+    # Return-difference inequality with diagonal R: ||R^1/2 S R^-1/2|| <= 1, i.e. the S-disk (skew 1)
+    # margin is >= 1 simultaneously: gains [1/2, inf) and 60 deg in every channel at once.
+    for integral in (None, XYZ):
+        d = tq.design_default(P, OP, states="full", integral=integral)
+        m = rb.margins(d, P, skew=1.0, actuators="ideal")
+        assert m.alpha >= 1.0 - 1e-9
+        assert m.gain[0] <= 0.5 + 1e-9 and m.gain[1] > 1e12 and m.phase_deg >= 60.0 - 1e-6
+
+
+@pytest.mark.parametrize("which", ["continuous", "discrete"])
+def test_gains_inside_the_interval_keep_the_linear_loop_stable_and_the_disk_boundary_is_tight(lqi, lqi_discrete,
+                                                                                               which):
+    design = lqi if which == "continuous" else lqi_discrete
+    lm = rb.loop_model(design, P)
+    m = rb.margins(design, P)
+    g0, g1 = m.gain
+    # Every uniform real gain inside the certified interval, and random per-channel disk gains.
+    for k in np.linspace(g0 * (1 + 1e-6), g1 * (1 - 1e-6), 41):
+        assert is_stable(lm, np.full(8, k)), k
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        delta = m.alpha * (1 - 1e-6) * rng.random(8) * np.exp(2j * np.pi * rng.random(8))
+        assert is_stable(lm, rb.disk_gain(delta, m.skew))
+    # Just outside: the worst diagonal disk perturbation (mu lower bound, here equal to the upper
+    # bound) destabilises at 1 + 1e-4 of its size, not at 1 - 1e-4; the pole crosses at m.omega.
+    assert m.alpha_upper == pytest.approx(m.alpha, rel=1e-6)
+    delta = rb.worst_perturbation(m, design, P)
+    assert np.abs(delta) == pytest.approx(np.full(8, m.alpha_upper), rel=1e-9)
+    assert is_stable(lm, rb.disk_gain(delta * (1 - 1e-4), 0.0))
+    assert not is_stable(lm, rb.disk_gain(delta * (1 + 1e-4), 0.0))
+    e = closed_loop_eigs(lm, rb.disk_gain(delta, 0.0))
+    s = e if lm.dt is None else np.log(e) / lm.dt
+    assert np.min(np.abs(s - 1j * m.omega)) < 1e-4 * m.omega
+    # The uniform *real* gain margin is wider than the disk interval (the disk is conservative
+    # for a common real gain): find where a common gain k first destabilises.
+    lo, hi = g1, 100.0
+    assert is_stable(lm, np.full(8, lo))
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if is_stable(lm, np.full(8, mid)) else (lo, mid)
+    assert lo > g1
+
+
+def test_loop_at_a_time_boundary_is_exact(lqi):
+    lm = rb.loop_model(lqi, P)
+    m = rb.margins(lqi, P)
+    i = int(np.argmin(m.loop_alpha))
+    S = np.linalg.inv(np.eye(8) + lm.frequency_response([m.loop_omega[i]])[0])
+    delta = 1.0 / (S[i, i] - 0.5)       # det(I - Delta M) = 1 - delta (S_ii - 1/2) = 0
+    assert abs(delta) == pytest.approx(m.loop_alpha[i], rel=1e-9)
+    for scale, stable in ((1 - 1e-4, True), (1 + 1e-4, False)):
+        f = np.ones(8, dtype=complex)
+        f[i] = rb.disk_gain(delta * scale, 0.0)
+        assert is_stable(lm, f) is stable
+
+
+def test_default_lqi_input_margin_covers_half_to_double(lqi, lqi_discrete):
+    m = rb.margins(lqi, P)
+    assert m.gain[0] <= 0.5 and m.gain[1] >= 2.0          # [0.4996, 2.002]: just
+    md = rb.margins(lqi_discrete, P)                      # sample-and-hold at 500 Hz costs it:
+    assert 0.5 < md.gain[0] < 0.53 and 1.9 < md.gain[1] < 2.0   # [0.518, 1.93]
+
+
+def test_bad_options_raise_one_line(lqi, lqi_discrete):
+    with pytest.raises(InputError, match="sideways"):
+        rb.margins(lqi, P, at="sideways")
+    with pytest.raises(InputError, match="skew"):
+        rb.margins(lqi, P, skew=float("nan"))
+    with pytest.raises(InputError, match="Nyquist"):
+        rb.margins(lqi_discrete, P, omega=[1.0, 2000.0])
+    with pytest.raises(InputError, match="omega"):
+        rb.margins(lqi, P, omega=[-1.0])
+    with pytest.raises(InputError, match="LQRDesign"):
+        rb.margins("lqr", P)
+
+
+# ------------------------------------------------------------------------------ region of attraction
+def test_full_design_lyapunov_matrix_is_the_riccati_solution():
+    for dt in (None, 0.002):
+        d = tq.design_default(P, OP, states="full", integral=XYZ, dt=dt)
+        cl = rb._ClosedLoop(tq.LQRController(d, P), P, 2)
+        np.testing.assert_allclose(cl.P, d.S, rtol=1e-8, atol=1e-10 * np.abs(d.S).max())
+
+
+def test_certified_region_contains_no_failing_flight(lqi):
+    ctrl = tq.LQRController(lqi, P)
+    R = rb.certified_region(ctrl, P, n_samples=2**12, n_probes=1024, seed=0)
+    assert 0.0 < R.c < R.c_sampled
+    assert R.worst_rate < 0.0 and R.remainder_max + R.safety * R.lipschitz * R.gap < R.decay_rate
+    assert len(repr(R)) < 400
+    # Extents agree with the ellipsoid: the point reaching extents[s] has V = c.
+    Pinv = np.linalg.inv(R.P)
+    i = R.state_names.index("phi")
+    xi = Pinv[:, i] * math.sqrt(R.c / Pinv[i, i])
+    assert xi[i] == pytest.approx(R.extents["phi"]) and xi @ R.P @ xi == pytest.approx(R.c)
+    # 200 initial states on the boundary V = c (integrators at 0, as the simulator starts them).
+    rng = np.random.default_rng(11)
+    P12 = R.P[:12, :12]
+    fails = []
+    for _ in range(200):
+        x = rng.normal(size=12)
+        x *= math.sqrt(R.c / (x @ P12 @ x))
+        tr = tq.simulate(P, ctrl, x0=x, t_final=0.4, dt=0.002, actuators="ideal")
+        xi_end = np.concatenate([tr.x[-1], tr.z[-1]])
+        if tr.status is not tq.SimStatus.COMPLETED or not xi_end @ R.P @ xi_end < R.c:
+            fails.append(x)
+    assert not fails
