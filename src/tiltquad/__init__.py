@@ -22,6 +22,7 @@ from .montecarlo import MonteCarloResult, Uncertainty, load_uncertainty, monteca
 from .linearize import Layout, LinearModel, linearize
 from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
+from .robustness import LoopModel, Margins, Region, certified_region, loop_margins, loop_model, margins
 from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
                   SimStatus, Trajectory, simulate, simulate_batch)
 from .sim.scenarios import ControllerKind, Scenario, run_scenario
@@ -43,6 +44,7 @@ __all__ = [
     "Scenario", "ControllerKind", "run_scenario",
     "wrench_set", "WrenchSet", "hover_envelope", "HoverEnvelope", "failed_hover", "failure_table", "FailureCase",
     "RelaxedHover",
+    "margins", "Margins", "loop_margins", "loop_model", "LoopModel", "certified_region", "Region",
     "montecarlo", "MonteCarloResult", "Uncertainty", "load_uncertainty",
     "TiltquadError", "InputError", "UncertaintyError", "MonteCarloError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
 ]
