@@ -25,10 +25,13 @@ from tiltquad.sim.progress import Progress
 
 # the module itself, even once `tiltquad.montecarlo` is also exported as the function
 mc = importlib.import_module("tiltquad.montecarlo")
+# these campaigns fly lqr on purpose (their tables are lqr's): its documented warning about the
+# steady wind of uncertainty-default is tested in test_montecarlo_defaults.py
+pytestmark = pytest.mark.filterwarnings("ignore::tiltquad.montecarlo.campaign.NoIntegralActionWarning")
 
 P = tq.VehicleParams.default()
 # short flights keep every campaign well under a second with the loop engine
-FAST = dict(uncertainty=None, seed=7, t_final=0.2, plots=False)
+FAST = dict(uncertainty=None, seed=7, t_final=0.2, plots=False, controller="lqr")  # the tables below are lqr's
 
 
 def same_table(a, b) -> bool:

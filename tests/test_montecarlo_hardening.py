@@ -26,10 +26,14 @@ from tiltquad.cli import montecarlo_command
 from tiltquad.montecarlo import MonteCarloError, UncertaintyError, campaign, executors, store
 
 mc = importlib.import_module("tiltquad.montecarlo")
+# these campaigns fly lqr on purpose (their tables are lqr's): its documented warning about the
+# steady wind of uncertainty-default is tested in test_montecarlo_defaults.py
+pytestmark = pytest.mark.filterwarnings("ignore::tiltquad.montecarlo.campaign.NoIntegralActionWarning")
 
-FAST = dict(uncertainty=None, seed=7, t_final=0.2, plots=False, engine="loop")
+FAST = dict(uncertainty=None, seed=7, t_final=0.2, plots=False, engine="loop", controller="lqr")
 # the same campaign as a command line
-CLI = ["montecarlo", "hover-recovery", "--n", "4", "--seed", "7", "--t-final", "0.2", "--engine", "loop", "--no-plots"]
+CLI = ["montecarlo", "hover-recovery", "--n", "4", "--seed", "7", "--t-final", "0.2", "--engine", "loop", "--no-plots",
+       "--controller", "lqr"]
 
 
 def run_cli(capsys, *args):

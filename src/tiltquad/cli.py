@@ -435,8 +435,10 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
 @click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
               help="Uncertainty TOML file (default: the shipped uncertainty-default preset).")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--controller", type=click.Choice([k.value for k in ControllerKind]), default="lqr", show_default=True,
-              help="Designed once for the nominal vehicle.")
+@click.option("--controller", type=click.Choice([k.value for k in ControllerKind]), default="lqi", show_default=True,
+              help="Designed once for the nominal vehicle. lqi has integral action and holds the reference in "
+                   "the sampled steady wind and on heavier or weaker vehicles; lqr and allocation do not (a warning "
+                   "says why such a campaign fails).")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
               help="Nominal vehicle TOML file (default: the hummingbird-tilt preset).")
 @click.option("--workers", type=int, default=1, show_default=True,

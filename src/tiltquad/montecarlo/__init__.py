@@ -5,6 +5,15 @@ closed-loop flights of a named :class:`~tiltquad.sim.scenarios.Scenario`, each o
 initial state and a constant wind drawn from an uncertainty file, and measures every flight with
 :func:`tiltquad.sim.scenarios.metrics`. The command line is ``tiltquad montecarlo``.
 
+Defaults (the same for the function and the command line)
+    ``uncertainty``: the shipped ``uncertainty-default`` (a steady wind up to 2 m/s, +-5 % mass,
+    +-10 % thrust coefficient, ...); ``controller``: ``lqi``, the LQR with integral action on
+    the position, which holds the reference in that wind (100 % success on every scenario). A
+    controller without integral action (``lqr``, ``allocation``) under a steady wind or a
+    thrust/weight error warns why its campaign fails (:class:`NoIntegralActionWarning`, one line,
+    also in ``summary["warnings"]``). The summary ranks the sampled inputs by their effect on the
+    final position error (``summary["drivers"]``, :func:`~tiltquad.montecarlo.stats.drivers`).
+
 One module per concern:
 
 - :mod:`~tiltquad.montecarlo.uncertainty`: the strict uncertainty file (``uncertainty-default``,
@@ -26,11 +35,11 @@ Exit status of ``tiltquad montecarlo``
 from __future__ import annotations
 
 from ..errors import MonteCarloError, UncertaintyError
-from .campaign import Engine
+from .campaign import DEFAULT_CONTROLLER, Engine, NoIntegralActionWarning, steady_error_warning
 from .entry import CHUNK_SIZE_MAX, CHUNKS_MAX, N_MAX, WORKERS_MAX, MonteCarloResult, montecarlo
 from .executors import CONNECT_TIMEOUT_S
 from .sampling import BLOCK, DistKind, Samples, draw_samples
-from .stats import METRIC_NAMES, SUCCESS_TOL, render_summary, success_mask, summarize, wilson_interval
+from .stats import METRIC_NAMES, SUCCESS_TOL, drivers, render_summary, success_mask, summarize, wilson_interval
 from .store import MonteCarloWarning
 from .uncertainty import Distribution, Uncertainty, load_uncertainty
 
@@ -38,5 +47,6 @@ __all__ = [
     "montecarlo", "MonteCarloResult", "Uncertainty", "Distribution", "DistKind", "load_uncertainty",
     "draw_samples", "Samples", "Engine", "summarize", "success_mask", "wilson_interval", "render_summary",
     "UncertaintyError", "MonteCarloError", "MonteCarloWarning", "SUCCESS_TOL", "BLOCK", "METRIC_NAMES", "N_MAX",
-    "CHUNK_SIZE_MAX", "CHUNKS_MAX", "WORKERS_MAX", "CONNECT_TIMEOUT_S",
+    "CHUNK_SIZE_MAX", "CHUNKS_MAX", "WORKERS_MAX", "CONNECT_TIMEOUT_S", "DEFAULT_CONTROLLER", "NoIntegralActionWarning",
+    "steady_error_warning", "drivers",
 ]

@@ -22,6 +22,16 @@ Engines
     :func:`~tiltquad.sim.scenarios.metrics` (slow, the reference for cross-checks; the only
     engine for the ``allocation`` controller). The two agree to rounding (~1e-12), not bitwise,
     so the engine is part of the run: resuming with another engine is an error.
+
+Controllers without integral action
+    ``lqr`` and ``allocation`` have no integral action: a steady disturbance, i.e. a sampled
+    constant wind or an error of the hover thrust balance (``params.m``, ``params.g``,
+    ``params.kp``), leaves every flight a steady position error of decimetres, and nearly every
+    flight fails the 5 cm criterion (``uncertainty-default`` with ``lqr``, 500 flights: 0.4 %
+    success on every scenario but ``square``, 7.6 %). :func:`steady_error_warning` gives the one-line reason, which
+    :func:`~tiltquad.montecarlo.montecarlo` warns (:class:`NoIntegralActionWarning`) and records
+    in the summary's ``warnings``. The default controller, ``lqi``, integrates the position error
+    and succeeds on every flight of that uncertainty.
 """
 
 from __future__ import annotations
@@ -39,10 +49,53 @@ from .._version import __version__
 from ..params import VehicleParams
 from .sampling import Samples, draw_samples
 from .stats import METRIC_NAMES
-from .store import FORMAT, chunk_bytes
+from .store import FORMAT, MonteCarloWarning, chunk_bytes
 from .uncertainty import Uncertainty
 
-__all__ = ["Engine", "Run", "Task", "run_chunk", "setup", "batch_available"]
+__all__ = ["Engine", "Run", "Task", "run_chunk", "setup", "batch_available", "steady_error_warning",
+           "NoIntegralActionWarning", "DEFAULT_CONTROLLER", "STEADY_PARAMS"]
+
+#: The controller of a campaign unless the caller picks one: LQR with integral action on the
+#: position, designed for the steady wind and the vehicle errors of an uncertainty.
+DEFAULT_CONTROLLER = "lqi"
+#: Vehicle parameters whose error shifts the hover thrust balance (weight against thrust).
+STEADY_PARAMS = ("m", "g", "kp")
+_NO_INTEGRAL = ("lqr", "allocation")
+
+
+class NoIntegralActionWarning(MonteCarloWarning):
+    """The campaign's controller has no integral action and its uncertainty a steady disturbance."""
+
+
+def steady_error_warning(controller: str, uncertainty: Uncertainty) -> str | None:
+    """Why a campaign of ``controller`` will fail on ``uncertainty``, in one line, or ``None``.
+
+    Parameters
+    ----------
+    controller : str
+        A :class:`~tiltquad.sim.scenarios.ControllerKind` value.
+    uncertainty : Uncertainty
+
+    Returns
+    -------
+    str or None
+        Set when the controller has no integral action (``lqr``, ``allocation``) and the
+        uncertainty samples a constant wind or one of :data:`STEADY_PARAMS`.
+    """
+    if controller not in _NO_INTEGRAL:
+        return None
+    causes = []
+    if uncertainty.has_wind:
+        keys = (["wind.disc"] if uncertainty.wind_disc is not None else []) + [f"wind.{k}" for k, _ in uncertainty.wind]
+        causes.append(f"a steady wind ({', '.join(keys)})")
+    keys = [f"params.{k}" for k, _ in uncertainty.params if k in STEADY_PARAMS]
+    if keys:
+        causes.append(f"a thrust/weight error ({', '.join(keys)})")
+    if not causes:
+        return None
+    return (f"controller {controller!r} has no integral action, but the uncertainty has {' and '.join(causes)}: "
+            "every flight keeps a steady position error and many will fail the success criterion; "
+            f"controller {DEFAULT_CONTROLLER!r} (the default) is designed for it")
 
 
 class Engine(Choice):

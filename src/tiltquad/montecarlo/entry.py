@@ -16,6 +16,7 @@ import contextlib
 import math
 import os
 import time
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,8 @@ from .._io import atomic_write_text
 from ..errors import InputError, shown
 from ..params import VehicleParams
 from ..sim.progress import Progress
-from .campaign import Engine, Run, Task, batch_available, run_chunk, setup
+from .campaign import (DEFAULT_CONTROLLER, Engine, NoIntegralActionWarning, Run, Task, batch_available, run_chunk,
+                       setup, steady_error_warning)
 from .executors import connect, run_dask, run_processes, scheduler_address
 from .sampling import draw_samples
 from .stats import SUCCESS_TOL, summarize
@@ -57,7 +59,9 @@ class MonteCarloResult:
         NaN if completed), the metrics of :func:`tiltquad.sim.scenarios.metrics` (NaN for
         ``None``) and ``success``.
     summary : dict
-        :func:`summarize` of the table plus the run (JSON-compatible).
+        :func:`summarize` of the table (with ``drivers``, the inputs ranked by their effect on the
+        final position error) plus ``run``, ``timing`` and ``warnings`` (JSON-compatible; written
+        as ``summary.json``).
     run : dict
         The manifest's "run" section.
     out_dir : Path or None
@@ -106,6 +110,7 @@ class _Plan:
     resume: bool
     force: bool
     n_worst: int
+    warnings: tuple[str, ...]
 
 
 def _resolve_uncertainty(uncertainty) -> tuple[Uncertainty, str | None]:
@@ -124,9 +129,9 @@ def montecarlo(
     scenario: str,
     *,
     n: int,
-    uncertainty: Uncertainty | str | os.PathLike | Mapping[str, Any] | None,
+    uncertainty: Uncertainty | str | os.PathLike | Mapping[str, Any] | None = None,
     seed: int = 0,
-    controller: str = "lqr",
+    controller: str = DEFAULT_CONTROLLER,
     params: VehicleParams | None = None,
     out_dir: str | os.PathLike | None = None,
     chunk_size: int | None = None,
@@ -157,12 +162,18 @@ def montecarlo(
         Number of flights (samples ``0 .. n-1``), at most :data:`N_MAX` (10^9; the parent
         holds the per-sample table, ~300 bytes a flight).
     uncertainty : path, mapping, Uncertainty or None
-        The uncertainty file (:mod:`tiltquad.montecarlo.uncertainty`); ``None``: the shipped
-        ``uncertainty-default``.
+        The uncertainty file (:mod:`tiltquad.montecarlo.uncertainty`); ``None`` (the default, as
+        ``tiltquad montecarlo`` without ``--uncertainty``): the shipped ``uncertainty-default``.
     seed : int >= 0
         With the uncertainty, fixes every sample (independently of chunking and workers).
-    controller : "lqr", "lqi" or "allocation"
-        Designed once for the nominal vehicle (digital at ``controller_dt``).
+    controller : "lqi", "lqr" or "allocation"
+        Designed once for the nominal vehicle (digital at ``controller_dt``). The default,
+        ``"lqi"`` (as the command line), has integral action on the position: it holds the
+        reference in a steady wind and on a vehicle heavier or weaker than the nominal one.
+        ``"lqr"`` and ``"allocation"`` do not: with an uncertainty that samples a wind or the
+        thrust balance (``m``, ``g``, ``kp``) the campaign warns
+        (:class:`~tiltquad.montecarlo.campaign.NoIntegralActionWarning`, one line, also in the
+        summary's ``warnings``) that its flights keep a steady error.
     params : VehicleParams, optional
         The nominal vehicle (default preset).
     out_dir : path, optional
@@ -210,6 +221,9 @@ def montecarlo(
     Returns
     -------
     MonteCarloResult
+        Its ``summary`` holds, besides :func:`~tiltquad.montecarlo.stats.summarize`'s keys
+        (``drivers`` among them), ``run``, ``timing`` and ``warnings`` (list of str: the one-line
+        warnings of this campaign, e.g. no integral action under a steady wind; ``[]`` if none).
 
     Raises
     ------
@@ -279,8 +293,9 @@ def _plan(scenario, *, n, uncertainty, seed, controller, params, out_dir, chunk_
     _check_grid(run)
     spec, _ = setup(run)
     draw_samples(unc, P, spec.x0, seed=seed, start=0, stop=min(n, 64))
+    why = steady_error_warning(kind, unc)
     return _Plan(run=run, out=out, uncertainty_file=unc_file, tol=float(tol), workers=workers, scheduler=scheduler,
-                 address=address, resume=resume, force=force, n_worst=n_worst)
+                 address=address, resume=resume, force=force, n_worst=n_worst, warnings=() if why is None else (why,))
 
 
 def _engine(engine, kind: str) -> Engine:
@@ -317,6 +332,8 @@ def _execute(plan: _Plan, t_start: float, *, progress: bool, csv: bool, plots: b
         if folder is not None:
             stack.callback(folder.close)
             folder.open(plan.resume, plan.force)  # takes the folder's lock first
+        for why in plan.warnings:  # the campaign starts now (an error above is the only line): why it will fail
+            warnings.warn(why, NoIntegralActionWarning, stacklevel=3)
         done = set(folder.chunks if folder else ())
         n_todo = run.n_chunks - len(done)
         flown_before = sum(run.chunk_range(c)[1] - run.chunk_range(c)[0] for c in done)
@@ -328,6 +345,7 @@ def _execute(plan: _Plan, t_start: float, *, progress: bool, csv: bool, plots: b
         elapsed = time.perf_counter() - t_start
         flights_now = run.n - flown_before
         summary["run"] = {k: v for k, v in run.to_dict().items() if k not in ("columns",)}
+        summary["warnings"] = list(plan.warnings)
         summary["timing"] = {"elapsed_s": elapsed, "flights_flown": flights_now,
                              "flights_per_s": flights_now / elapsed if elapsed > 0 and flights_now else None,
                              "chunks_computed": n_todo, "chunks_reused": len(done), "backends": backends,

@@ -6,6 +6,15 @@ Success (:data:`SUCCESS_TOL`)
     below the scenario's tolerance: 5 cm for every scenario except ``square``, 25 cm (its reference
     reaches the last corner at 8 s of 10, and the nominal LQR flight still lags by ~12 cm at the
     end). ``success_tol`` overrides it. The rate is given with Wilson's 95 % score interval.
+
+What drives the error (:func:`drivers`)
+    For each sampled input column, and ``wind_speed`` (the norm of the sampled wind, whose
+    components are signed), Spearman's rank correlation (``scipy.stats.spearmanr``) of the final
+    position error with the value (``rho``: monotonic effects) and with its distance from the
+    median (``rho_abs``: effects that grow either way, as a mass error of either sign does), and
+    the success rates of the lower and upper halves (split at the median). A flight that did not
+    complete counts as the largest error. Ranked by ``max(|rho|, |rho_abs|)``. A screening of
+    single variables (no interactions), not a proof of cause.
 """
 
 from __future__ import annotations
@@ -17,7 +26,10 @@ from typing import Any
 import numpy as np
 
 __all__ = ["SUCCESS_TOL", "METRIC_NAMES", "wilson_interval", "success_mask", "summarize", "render_summary",
-           "table_columns"]
+           "table_columns", "drivers", "INPUT_PREFIXES"]
+
+#: Prefixes of the sampled input columns of a result table.
+INPUT_PREFIXES = ("param_", "dx0_", "wind_")
 
 #: Per-scenario success tolerance on ``final_position_error_m``, m (see the module docstring).
 SUCCESS_TOL: Mapping[str, float] = {
@@ -65,6 +77,54 @@ def _nan_none(v: float) -> float | None:
     return None if not math.isfinite(v) else float(v)
 
 
+def drivers(table, success_tol: float) -> dict[str, Any]:
+    """What drives the final position error of a result table (see the module docstring).
+
+    Parameters
+    ----------
+    table : pyarrow.Table or mapping of columns
+    success_tol : float, m
+
+    Returns
+    -------
+    dict
+        ``method`` (text), ``target`` (``"final_position_error_m"``) and ``ranking``: one entry
+        per varying input, strongest first, ``{"variable", "rho", "rho_abs", "score",
+        "success_rate_low", "success_rate_high", "n_low", "n_high"}`` (``None`` where undefined).
+        Empty when fewer than 3 flights or all errors are equal.
+    """
+    from scipy.stats import rankdata, spearmanr
+
+    cols = table_columns(table)
+    ok = success_mask(cols, success_tol)
+    err = np.asarray(cols["final_position_error_m"], dtype=np.float64)
+    e = rankdata(np.where(np.isfinite(err), err, np.inf))  # a flight that stopped: the largest error
+    xs = {c: np.asarray(a, dtype=np.float64) for c, a in cols.items() if c.startswith(INPUT_PREFIXES)}
+    if all(f"wind_{k}" in xs for k in "xyz"):
+        xs["wind_speed"] = np.sqrt(xs["wind_x"] ** 2 + xs["wind_y"] ** 2 + xs["wind_z"] ** 2)
+    ranking = []
+    if err.size >= 3 and np.ptp(e) > 0:
+        for name, x in xs.items():
+            if not (np.all(np.isfinite(x)) and np.ptp(x) > 0):
+                continue
+            med = np.median(x)
+            dist = np.abs(x - med)
+            rho = float(spearmanr(x, e).statistic)
+            rho_abs = float(spearmanr(dist, e).statistic) if np.ptp(dist) > 0 else math.nan
+            low = x <= med
+            finite = [abs(v) for v in (rho, rho_abs) if math.isfinite(v)]
+            score = max(finite) if finite else math.nan
+            ranking.append({"variable": name, "rho": _nan_none(rho), "rho_abs": _nan_none(rho_abs),
+                            "score": _nan_none(score),
+                            "success_rate_low": float(ok[low].mean()) if low.any() else None,
+                            "success_rate_high": float(ok[~low].mean()) if (~low).any() else None,
+                            "n_low": int(low.sum()), "n_high": int((~low).sum())})
+        ranking.sort(key=lambda r: (-(r["score"] if r["score"] is not None else -1.0), r["variable"]))
+    return {"method": "Spearman rank correlation of final_position_error_m with each sampled input (rho) and with "
+                      "its distance from the median (rho_abs); success rates of the halves below/above the median",
+            "target": "final_position_error_m", "ranking": ranking}
+
+
 def summarize(table, *, scenario: str, success_tol: float | None = None, n_worst: int = 10) -> dict[str, Any]:
     """Statistics of a result table (a ``pyarrow.Table`` or a mapping of columns).
 
@@ -73,7 +133,8 @@ def summarize(table, *, scenario: str, success_tol: float | None = None, n_worst
     ``percentiles`` (per metric: ``p5``, ``p50``, ``p95``, ``mean``, ``min``, ``max`` over the
     finite values, and ``n_finite``); ``inputs`` (the same for every sampled input column);
     ``worst`` (the ``n_worst`` samples with the largest final position error, flights that did
-    not complete first: every column of their rows); ``redraws`` (total).
+    not complete first: every column of their rows); ``redraws`` (total); ``drivers``
+    (:func:`drivers`: the inputs ranked by their effect on the final position error).
     """
     cols = table_columns(table)
     tol = SUCCESS_TOL[scenario] if success_tol is None else float(success_tol)
@@ -93,7 +154,7 @@ def summarize(table, *, scenario: str, success_tol: float | None = None, n_worst
         return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "mean": float(f.mean()),
                 "min": float(f.min()), "max": float(f.max()), "n_finite": int(f.size)}
 
-    inputs = [c for c in cols if c.startswith(("param_", "dx0_", "wind_"))]
+    inputs = [c for c in cols if c.startswith(INPUT_PREFIXES)]
     err = np.asarray(cols["final_position_error_m"], dtype=np.float64)
     bad = np.where(np.isnan(err), np.inf, err)
     order = np.lexsort((-bad, status == "completed"))[:n_worst]  # not completed first, then largest error
@@ -121,6 +182,7 @@ def summarize(table, *, scenario: str, success_tol: float | None = None, n_worst
         "inputs": {c: stats(cols[c]) for c in inputs},
         "redraws": int(np.sum(cols["redraws"])) if "redraws" in cols else 0,
         "worst": worst,
+        "drivers": drivers(cols, tol),
     }
 
 
@@ -140,12 +202,23 @@ def render_summary(s: Mapping[str, Any]) -> str:
     lines.append(f"success: {sc['k']}/{s['n']} = {100 * sc['rate']:.2f} % (95 % CI {100 * lo:.2f}-{100 * hi:.2f} %, "
                  f"Wilson); criterion: {sc['criterion']}")
     lines.append("status: " + ", ".join(f"{k} {v}" for k, v in s["status"].items()))
+    lines += [f"warning: {w}" for w in s.get("warnings", ())]
     rows = [(m, "-" if p["p5"] is None else p["p5"], "-" if p["p50"] is None else p["p50"],
-             "-" if p["p95"] is None else p["p95"]) for m, p in s["percentiles"].items()]
-    lines += ["", text_table(rows, header=("metric", "p5", "p50", "p95"))]
+             "-" if p["p95"] is None else p["p95"], f"{p.get('n_finite', '?')}/{s['n']}")
+            for m, p in s["percentiles"].items()]
+    lines += ["", text_table(rows, header=("metric", "p5", "p50", "p95", "finite"))]
+    top = (s.get("drivers") or {}).get("ranking", [])[:5]
+    if top:
+        def dash(v, fmt, scale=1.0):
+            return "-" if v is None else format(scale * v, fmt)
+
+        rows = [(r["variable"], dash(r["rho"], "+.2f"), dash(r["rho_abs"], "+.2f"),
+                 dash(r["success_rate_low"], ".1f", 100.0), dash(r["success_rate_high"], ".1f", 100.0)) for r in top]
+        lines += ["", "what drives final_position_error_m (Spearman rank correlation; success % in the lower/upper "
+                      "half of each input):",
+                  text_table(rows, header=("input", "rho", "rho |x - median|", "success low %", "success high %"))]
     if s["worst"]:
-        keys = ["sample", "status", "final_position_error_m"] + [k for k in s["worst"][0]
-                                                                  if k.startswith(("param_", "dx0_", "wind_"))]
+        keys = ["sample", "status", "final_position_error_m"] + [k for k in s["worst"][0] if k.startswith(INPUT_PREFIXES)]
         rows = [tuple("-" if w.get(k) is None else w.get(k) for k in keys) for w in s["worst"]]
         lines += ["", "worst samples:", text_table(rows, header=keys)]
     return "\n".join(lines)

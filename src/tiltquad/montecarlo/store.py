@@ -54,7 +54,8 @@ __all__ = ["Folder", "MonteCarloWarning", "FORMAT", "chunk_bytes", "read_manifes
 
 
 class MonteCarloWarning(UserWarning):
-    """A damaged chunk of this run is being recomputed, or the chunks were flown by different backends."""
+    """A damaged chunk of this run is being recomputed, the chunks were flown by different backends,
+    or (:class:`~tiltquad.montecarlo.campaign.NoIntegralActionWarning`) the campaign will fail by design."""
 
 
 #: The format of the manifest and of its "run" section.
