@@ -17,7 +17,7 @@ The loop is broken at the 8 actuator commands (``at="input"``) or at the 12 meas
   another motor lag (e.g. the slower ``tau_down``) pass an :class:`~tiltquad.sim.Actuators`
   with ``tau_up = tau_down`` set to it. ``actuators="ideal"``: no lag;
 * controller: the whole law of :class:`~tiltquad.control.lqr.LQRController` as one gain on the
-  full state and the integrators (:func:`tiltquad.sim.batch.full_gain_matrix`: the design's
+  full state and the integrators (:meth:`tiltquad.LQRController.gain_matrix`: the design's
   ``K`` and, for seed designs, the yaw loop along the yaw direction), with LQI integrators
   ``ż = x_I - x_ref,I``;
 * discrete designs (``design.dt``): sample-and-hold. Plant and actuator states are discretised
@@ -72,7 +72,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._choice import Choice
-from .control.lqr import LQRController, LQRDesign, _zoh
+from .control.lqr import LQRController, LQRDesign
+from .control.riccati import zoh
 from .errors import InputError
 from .params import VehicleParams
 from .sim.actuators import ActuatorModel, Actuators
@@ -192,12 +193,10 @@ def _controller(obj, params: VehicleParams) -> LQRController:
 def _plant(ctrl: LQRController, params: VehicleParams):
     """Full Jacobians at the design's operating point, the full gain, the integrator selector."""
     from ._generated import model_jacobian
-    from .sim.batch import full_gain_matrix
-
     d = ctrl.design
     x0 = seed_to_full(d.x0) if len(d.x0) == 10 else np.asarray(d.x0, dtype=np.float64)
     A, B = model_jacobian()(x0, d.u0, params)
-    K, int_idx = full_gain_matrix(ctrl)
+    K, int_idx = ctrl.gain_matrix()
     C_I = np.zeros((len(int_idx), 12))
     C_I[np.arange(len(int_idx)), int_idx] = 1.0
     return x0, np.asarray(A), np.asarray(B), K, C_I
@@ -251,7 +250,7 @@ def loop_model(design_or_controller, params: VehicleParams, *, at: LoopAt | str 
     dt = ctrl.design.dt
     n_p = Ap.shape[0]
     if dt is not None:
-        Ap, Bp = _zoh(Ap, Bp, dt)
+        Ap, Bp = zoh(Ap, Bp, dt)
         Zi, Ci = np.eye(n_i), dt * C_I   # z_{k+1} = z_k + dt e_I
     else:
         Zi, Ci = np.zeros((n_i, n_i)), C_I
@@ -717,7 +716,7 @@ class _ClosedLoop:
             Acl = np.block([[A - B @ self.K[:, :12], -B @ self.K[:, 12:]], [C_I, np.zeros((n_i, n_i))]])
             P = sla.solve_continuous_lyapunov(Acl.T, -Qcl)
         else:
-            Ad, Bd = _zoh(A, B, d.dt)
+            Ad, Bd = zoh(A, B, d.dt)
             Acl = np.block([[Ad - Bd @ self.K[:, :12], -Bd @ self.K[:, 12:]], [d.dt * C_I, np.eye(n_i)]])
             P = sla.solve_discrete_lyapunov(Acl.T, Qcl)
         self.P = 0.5 * (P + P.T)
