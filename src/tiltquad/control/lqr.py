@@ -103,7 +103,6 @@ __all__ = [
 ]
 
 _IR, _IPSI = YAW_RATE, PSI  # gain_matrix's names for state.YAW_RATE and state.PSI
-_zoh = zoh  # robustness.py imports this name; it can import riccati.zoh
 
 
 
