@@ -23,15 +23,7 @@ IGNORED_WARNINGS: tuple[str, ...] = ()
 
 #: Tests (node id prefixes) that emit warnings of our own on purpose, with the filters they get,
 #: until their owners assert the warning with ``pytest.warns`` (then the entry goes).
-WARNING_EXCEPTIONS: dict[str, tuple[str, ...]] = {
-    # its sha256() helper reads with open(path).read() and leaves the file to the garbage collector
-    "tests/test_cache_security.py": ("ignore::ResourceWarning", "ignore::pytest.PytestUnraisableExceptionWarning"),
-    # the rebuild of a broken cache entry warns, as it should; the test does not assert it
-    "tests/test_codegen.py::test_broken_cache_entry_is_rebuilt": (
-        "ignore:.*does not match its recorded SHA-256:RuntimeWarning",),
-    # the CLI's warning line is what the test reads from stderr
-    "tests/test_runfolders.py::test_params_warns_in_one_line_when_the_vehicle_cannot_hover": ("default::UserWarning",),
-}
+WARNING_EXCEPTIONS: dict[str, tuple[str, ...]] = {}
 
 #: Test node ids (prefixes) that compute with inf/nan on purpose and run with numpy's defaults.
 NUMPY_ERRORS_ALLOWED: tuple[str, ...] = ()

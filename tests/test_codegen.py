@@ -305,7 +305,8 @@ def test_broken_cache_entry_is_rebuilt(cold, cache, tmp_path):
     shutil.copytree(cache, copy)
     (copy / k.path.name / "tiltquad_kernel.so").write_bytes(b"not a library")
     before = toolchain.compile_count()
-    fresh = loader.load_kernel(cache=copy, reload=True)
+    with pytest.warns(RuntimeWarning, match="does not match its recorded SHA-256"):
+        fresh = loader.load_kernel(cache=copy, reload=True)
     assert fresh.backend is Backend.C and fresh.compiled
     assert toolchain.compile_count() == before + 1
     x = np.zeros((2, 12))
