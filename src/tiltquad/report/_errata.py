@@ -2,8 +2,7 @@
 
 Kept as data so that the report (and anything else) can show the table without the docs folder,
 which an installed package does not have. ``tests/test_report.py`` checks that these rows equal the
-table in docs/model.md, so the two cannot drift apart. If ``tiltquad.errata`` exists (the proposed
-library-wide home of this data), :func:`errata_rows` reads it instead.
+table in docs/model.md, so the two cannot drift apart.
 """
 
 from __future__ import annotations
@@ -106,17 +105,5 @@ ERRATA: tuple[Erratum, ...] = (
 
 
 def errata_rows() -> tuple[Erratum, ...]:
-    """The errata rows: ``tiltquad.errata.ERRATA`` when that module exists, else this copy."""
-    try:
-        from .. import errata  # type: ignore[attr-defined]
-    except ImportError:
-        return ERRATA
-    rows = []
-    for row in errata.ERRATA:
-        if isinstance(row, dict):  # mappings by field name, objects by attribute, else positional
-            rows.append(Erratum(*(str(row[k]) for k in Erratum._fields)))
-        elif all(hasattr(row, k) for k in Erratum._fields):
-            rows.append(Erratum(*(str(getattr(row, k)) for k in Erratum._fields)))
-        else:
-            rows.append(Erratum(*(str(v) for v in tuple(row)[:4])))
-    return tuple(rows)
+    """The errata rows (:data:`ERRATA`)."""
+    return ERRATA
