@@ -56,6 +56,40 @@ def test_batched_equals_scalar_bitwise():
     assert np.array_equal(grid.reshape(n, 12), tq.dynamics(x, u, P))
 
 
+def test_single_point_twin_is_bitwise_the_numpy_path():
+    """One (12,)/(8,) point goes to the scalar twin (sim/_scalar.py); a (1, 12)/(1, 8) batch goes
+    through numpy. They agree bitwise, with and without wind, signed zeros included."""
+    rng = np.random.default_rng(5)
+    n = 300
+    x, u = random_states(rng, n, angle=1.5, vel=50.0), random_inputs(rng, n)
+    x[::3, 6:9] = -0.0  # v - R^T 0 would turn a -0.0 into +0.0: still air must not subtract
+    u[::4, 4:8] = 0.0
+    wind = rng.normal(0, 5, (n, 3))
+    for i in range(n):
+        assert model._single(x[i], u[i], None, P) is not None  # the fast path is taken
+        single, batch = tq.dynamics(x[i], u[i], P), tq.dynamics(x[i][None], u[i][None], P)[0]
+        assert np.array_equal(np.signbit(single), np.signbit(batch)) and np.array_equal(single, batch)
+        assert np.array_equal(tq.dynamics(x[i], u[i], P, wind=wind[i]),
+                              tq.dynamics(x[i][None], u[i][None], P, wind=wind[i][None])[0])
+    out = tq.dynamics(x[0], u[0], P)
+    assert out.shape == (12,) and out.dtype == np.float64
+    # anything else takes the general path, with the same result
+    assert model._single(x[0].tolist(), u[0], None, P) is None
+    assert model._single(x[0], u[0], wind[0].tolist(), P) is None
+    assert np.array_equal(tq.dynamics(x[0].tolist(), u[0].tolist(), P), out)
+    bad = x[0].copy()
+    bad[4] = np.inf
+    assert model._single(bad, u[0], None, P) is None
+    with pytest.raises(tq.InputError, match="^x must be finite"):
+        tq.dynamics(bad, u[0], P)
+    with pytest.raises(tq.InputError, match="^wind must be finite"):
+        tq.dynamics(x[0], u[0], P, wind=np.array([0.0, np.nan, 0.0]))
+    # a changed vehicle gets its own twin (the cache is by identity)
+    P2 = P.replace(m=2 * P.m)
+    assert not np.array_equal(tq.dynamics(x[0], u[0], P2), out)
+    assert np.array_equal(tq.dynamics(x[0], u[0], P2), tq.dynamics(x[0][None], u[0][None], P2)[0])
+
+
 def test_bad_shapes_raise():
     with pytest.raises(ValueError, match=r"\(\.\.\., 12\)"):
         tq.dynamics(np.zeros(10), np.zeros(8), P)
@@ -241,5 +275,5 @@ def test_named_state_layouts_match_the_names():
         ["r", "phi", "theta", "psi", "zE"]
     assert state.INPUT_NAMES[state.OMEGA] == ("Omega1", "Omega2", "Omega3", "Omega4")
     assert state.INPUT_NAMES[state.ALPHA] == ("alpha1", "alpha2", "alpha3", "alpha4")
-    assert (state.N_STATES, state.N_SEED_STATES, state.N_INPUTS) == (len(names), len(state.SEED_STATE_NAMES), 8)
+    assert (state.N_STATES, state.N_REDUCED_STATES, state.N_INPUTS) == (len(names), len(state.REDUCED_STATE_NAMES), 8)
     assert (state.BODY.stop, state.ACTUAL.start, state.ACTUAL.stop) == (12, 12, 20)

@@ -14,12 +14,16 @@ records each difference and the test that shows it.
 
 Every function broadcasts over leading batch axes. Rotor sums are written out term by term and
 vector algebra component by component, so a batched call is bitwise equal to a loop of scalar
-calls (no reduction whose order depends on the batch size).
+calls (no reduction whose order depends on the batch size). A single point of :func:`dynamics`
+(float64 arrays of shapes (12,), (8,) and (3,)) is handed to the scalar twin
+:mod:`tiltquad.sim._scalar` (~4 µs instead of ~120 µs); it writes the same operations in the same
+order on Python floats, so the two paths agree bitwise (``tests/test_model.py``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -37,6 +41,9 @@ __all__ = [
 # cos γi and sin γi for γi = 0, π/2, π, 3π/2, exactly (cos(π/2) in floating point is 6e-17).
 COS_GAMMA = (1.0, 0.0, -1.0, 0.0)
 SIN_GAMMA = (0.0, 1.0, 0.0, -1.0)
+
+
+_F64 = np.dtype(np.float64)
 
 
 def _f64(a) -> np.ndarray:
@@ -327,6 +334,44 @@ def _wrench(x, u, wind, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     return F, M
 
 
+_twins: dict[tuple[int, bool], tuple[VehicleParams, Callable]] = {}
+
+
+def _twin(params: VehicleParams, still_air: bool) -> Callable:
+    """The scalar twin (:func:`tiltquad.sim._scalar.body_rhs`) of ``params``, cached by identity
+    (VehicleParams is frozen; the cache keeps a reference, so an id is never reused while cached)."""
+    hit = _twins.get((id(params), still_air))
+    if hit is not None and hit[0] is params:
+        return hit[1]
+    from .sim._scalar import body_rhs  # here: tiltquad.sim imports this module
+    if len(_twins) >= 16:
+        _twins.clear()
+    f = body_rhs(params, still_air=still_air)
+    _twins[(id(params), still_air)] = (params, f)
+    return f
+
+
+def _single(x, u, wind, params) -> list[float] | None:
+    """``dynamics`` of one point on Python floats, or None if the arguments are not exactly float64
+    arrays of shapes (12,), (8,), (3,) (or None), finite, with ``params`` a VehicleParams: the
+    general path then validates (and raises) as usual."""
+    if (type(x) is not np.ndarray or type(u) is not np.ndarray or x.shape != (12,) or u.shape != (8,)
+            or x.dtype is not _F64 or u.dtype is not _F64 or type(params) is not VehicleParams):
+        return None
+    xl, ul = x.tolist(), u.tolist()
+    # a NaN or an infinity makes the sum non-finite (and so may an overflow: the general path decides)
+    if not math.isfinite(sum(xl) + sum(ul)):
+        return None
+    if wind is None:
+        return _twin(params, True)(xl, ul, 0.0, 0.0, 0.0)
+    if type(wind) is not np.ndarray or wind.shape != (3,) or wind.dtype is not _F64:
+        return None
+    wx, wy, wz = wind.tolist()
+    if not math.isfinite(wx + wy + wz):
+        return None
+    return _twin(params, False)(xl, ul, wx, wy, wz)
+
+
 def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
     """Right-hand side ``ẋ = f(x, u)`` of the full 12-state model, shape (..., 12), float64.
 
@@ -345,13 +390,17 @@ def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
     Translation (eqs. 1–2): ``m (v̇ + ω × v) = F``. Rotation (eq. 6, Euler's equations):
     ``J ω̇ + ω × (J ω) = M``. Kinematics: eq. 16 for the Euler rates, eq. 17 ``ṗ_E = R v``.
     Leading axes of ``x``, ``u`` and ``wind`` broadcast against each other; all must be real
-    and finite.
+    and finite. One point given as float64 arrays (12,), (8,) and (3,) is evaluated by the scalar
+    twin :mod:`tiltquad.sim._scalar` (~4 µs), bitwise equal to this numpy path (~120 µs).
 
     Raises
     ------
     InputError
         As :func:`body_wrench`.
     """
+    one = _single(x, u, wind, params)
+    if one is not None:
+        return np.array(one)
     x, u, wind = _broadcast(x, u, wind, params)
     F, M = _wrench(x, u, wind, params)
     omega, euler, vel = x[..., RATES], x[..., EULER], x[..., VELOCITY]

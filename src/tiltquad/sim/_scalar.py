@@ -1,11 +1,13 @@
 """A scalar twin of :func:`tiltquad.model.dynamics` for the simulator's inner loop.
 
-``model.dynamics`` is the source of truth; it is written for broadcasting numpy arrays and costs
-~120 µs for one point (array overhead). The simulator evaluates one point at a time, four times
-per RK4 step, so this module writes the same expressions out on Python floats with the
-:mod:`math` functions (~10 µs). The operations are those of ``model.py``, in the same order and
-with the same association, so the two agree bitwise wherever ``math`` and numpy's ``sin``/``cos``
-round alike, and to rounding otherwise (``tests/test_sim.py`` proves equality to 1e-12).
+``model.dynamics`` is the source of truth; its numpy path is written for broadcasting arrays and
+costs ~120 µs for one point (array overhead). The simulator evaluates one point at a time, four
+times per RK4 step, and ``model.dynamics`` itself hands single points here, so this module writes
+the same expressions out on Python floats with the :mod:`math` functions (~2.5 µs). The
+operations are those of ``model.py``, in the same order and with the same association, so the two
+agree bitwise wherever ``math`` and numpy's ``sin``/``cos`` round alike (they do on the machines
+we test: ``tests/test_model.py`` asserts a batched numpy call equal to looped single calls), and
+to rounding otherwise (``tests/test_sim.py`` proves equality to 1e-12).
 
 Non-finite input gives non-finite output or, in the few places where :mod:`math` raises instead
 of returning ``inf``/``nan`` (``sin(inf)``, division by an exact zero), :class:`ArithmeticError`
@@ -24,12 +26,16 @@ __all__ = ["body_rhs"]
 BodyRhs = Callable[[Sequence[float], Sequence[float], float, float, float], list[float]]
 
 
-def body_rhs(params: VehicleParams) -> BodyRhs:
+def body_rhs(params: VehicleParams, *, still_air: bool = False) -> BodyRhs:
     """Compile ``f(x, u, wx, wy, wz) -> xdot`` (12 floats) for one vehicle.
 
     Parameters
     ----------
     params : VehicleParams
+    still_air : bool
+        Ignore ``wx, wy, wz`` and take the body velocity itself as the air-relative one, as
+        ``model.dynamics`` does with ``wind=None`` (bitwise: ``v - Rᵀ 0`` can differ from ``v``
+        in the sign of a zero).
 
     Returns
     -------
@@ -56,9 +62,12 @@ def body_rhs(params: VehicleParams) -> BodyRhs:
         R10, R11, R12 = ss * ct, ss * st * sp + cs * cp, ss * st * cp - cs * sp
         R20, R21, R22 = -st, ct * sp, ct * cp
         # Air-relative body velocity v - Rᵀ w (model._matTvec).
-        ur = vu - (R00 * wx + R10 * wy + R20 * wz)
-        vr = vv - (R01 * wx + R11 * wy + R21 * wz)
-        wr = vw - (R02 * wx + R12 * wy + R22 * wz)
+        if still_air:
+            ur, vr, wr = vu, vv, vw
+        else:
+            ur = vu - (R00 * wx + R10 * wy + R20 * wz)
+            vr = vv - (R01 * wx + R11 * wy + R21 * wz)
+            wr = vw - (R02 * wx + R12 * wy + R22 * wz)
         sa1, sa2, sa3, sa4 = sin(a1), sin(a2), sin(a3), sin(a4)
         ca1, ca2, ca3, ca4 = cos(a1), cos(a2), cos(a3), cos(a4)
         # Thrusts kp Ω² (eq. 3).
