@@ -66,11 +66,11 @@ def test_trim_json(capsys):
 
 
 def test_linearize_formats(capsys, tmp_path):
-    code, out, _ = run(capsys, "linearize", "--states", "seed", "--format", "table")
+    code, out, _ = run(capsys, "linearize", "--states", "reduced", "--format", "table")
     assert code == 0 and "A =" in out and "alpha4" in out and "zE" in out
     code, out, _ = run(capsys, "linearize", "--format", "json")
     d = json.loads(out)
-    assert d["state_names"] == list(tq.SEED_STATE_NAMES) and len(d["B"][0]) == 8
+    assert d["state_names"] == list(tq.state.REDUCED_STATE_NAMES) and len(d["B"][0]) == 8
     code, _, err = run(capsys, "linearize", "--states", "full", "--attitude-deg", "0,10,0",
                        "--format", "mat", "-o", str(tmp_path / "a.mat"))
     assert code == 0 and (tmp_path / "a.mat").stat().st_size > 0
@@ -143,3 +143,51 @@ def test_report_from_folder(capsys, tmp_path):
     assert "gust" in html and "<math" in html
     code, _, err = run(capsys, "report", "--from", str(tmp_path / "empty"), "-o", str(tmp_path / "rep2"))
     assert code == 2 and "neither a trajectory.csv" in err and err.count("\n") == 1
+
+
+def test_a_saved_design_flies_again_and_weights_come_from_the_cli(capsys, tmp_path):
+    first = tmp_path / "first"
+    code, out, err = run(capsys, "simulate", "hover-recovery", "--controller", "lqi", "-o", str(first), "--no-plots",
+                         "--format", "json")
+    assert code == 0, err
+    again = tmp_path / "again"
+    code, out2, err = run(capsys, "simulate", "hover-recovery", "--design", str(first / "lqr.json"),
+                          "-o", str(again), "--no-plots", "--format", "json", "--record-every", "10")
+    assert code == 0, err
+    a, b = json.loads(out), json.loads(out2)
+    assert b["controller"] == "lqi"
+    assert b["metrics"]["final_position_error_m"] == pytest.approx(a["metrics"]["final_position_error_m"], rel=1e-9)
+    assert json.loads((again / "lqr.json").read_text())["K"] == json.loads((first / "lqr.json").read_text())["K"]
+    assert len((again / "trajectory.csv").read_text().splitlines()) == 602  # header + every 10th of 6000 steps + t=0
+    tuned = tmp_path / "tuned"
+    code, out3, err = run(capsys, "simulate", "hover-recovery", "--controller", "lqi", "--max-deviation",
+                          "xE=0.1,yE=0.1,zE=0.1", "-o", str(tuned), "--no-plots", "--format", "json")
+    assert code == 0, err
+    assert json.loads((tuned / "lqr.json").read_text())["max_deviation"]["xE"] == 0.1
+    assert json.loads(out3)["metrics"]["final_position_error_m"] != a["metrics"]["final_position_error_m"]
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--max-deviation", "xE=x"], "--max-deviation 'xE=x': expected NAME=VALUE"),
+    (["--max-deviation", "bogus=1"], "max_deviation: unknown name 'bogus'"),
+    (["--max-deviation", "xE=0.2", "--design", "lqr.json"], "give either --design or --max-deviation"),
+    (["--design", "missing.json"], "missing.json: cannot read result file"),
+    (["--record-every", "0"], "record_every"),
+])
+def test_design_options_errors_one_line(capsys, tmp_path, args, fragment):
+    code, _, err = run(capsys, "simulate", "hover-recovery", "-o", str(tmp_path / "x"), "--no-plots", *args)
+    assert code == 2 and err.count("\n") == 1 and fragment in err, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_design_for_another_vehicle_is_refused(capsys, tmp_path):
+    first = tmp_path / "first"
+    assert run(capsys, "simulate", "hover-recovery", "-o", str(first), "--no-plots")[0] == 0
+    data = P.to_dict()
+    data["m"] = 0.8
+    heavy = tmp_path / "heavy.toml"
+    heavy.write_text("\n".join(f"{k} = {v!r}" for k, v in data.items()))
+    code, _, err = run(capsys, "simulate", "hover-recovery", "--design", str(first / "lqr.json"), "--params",
+                       str(heavy), "-o", str(tmp_path / "x"), "--no-plots")
+    assert code == 2 and "its gains differ from this vehicle's redesign" in err and err.count("\n") == 1
+    assert not (tmp_path / "x").exists()

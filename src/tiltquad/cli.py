@@ -88,8 +88,19 @@ def _emit(text: str | bytes, output: str | None) -> None:
 
 format_option = click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True,
                              help="table for people; json for programs (SI units, names with every vector).")
-states_option = click.option("--states", type=click.Choice(["seed", "full"]), default="seed", show_default=True,
-                             help="seed: the source's 10 states of eq. 19 (no r, psi); full: all 12 states.")
+class _StatesChoice(click.Choice):
+    """``reduced`` or ``full``; the deprecated ``seed`` (DESIGN §4) still reads as ``reduced``, with a note."""
+
+    def convert(self, value, param, ctx):
+        if value == "seed":
+            click.echo("warning: --states seed is deprecated; use --states reduced (the same 10 states)", err=True)
+            value = "reduced"
+        return super().convert(value, param, ctx)
+
+
+states_option = click.option("--states", type=_StatesChoice(["reduced", "full"]), default="reduced", show_default=True,
+                             help="reduced: the 10 states of the source document's eq. 19 (the full state "
+                                  "without r, psi); full: all 12 states.")
 controller_option = click.option("--controller", type=click.Choice(["lqr", "lqi", "allocation"]), default="lqr",
                                  show_default=True,
                                  help="lqr: LQR at hover with a yaw loop; lqi: the same with integral action on "
@@ -145,7 +156,8 @@ def render_params(P: VehicleParams, fmt: str) -> str:
 @click.option("--format", "fmt", type=click.Choice(["text", "latex"]), default="text", show_default=True,
               help="Plain text (Unicode) or LaTeX.")
 def equations_cmd(fmt: str) -> None:
-    """Print the model's equations 1-18 as implemented, numbered like the seed document."""
+    """Print the model's equations 1-18 as implemented, numbered like the source document (a
+    Portuguese text deriving the nonlinear model, eqs. 1-18, and its linearization, eqs. 19-20)."""
     click.echo(render_equations(fmt))
 
 
@@ -184,13 +196,13 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
     op = hover(P)
     click.echo("\n== Level hover operating point (closed form) ==")
     click.echo(render_op(op, "table"))
-    lin = linearize(P, op, states="seed")
-    click.echo("\n== Linear model at hover, seed states (eq. 19) and inputs (eq. 20) ==")
+    lin = linearize(P, op, states="reduced")
+    click.echo("\n== Linear model at hover, reduced states (eq. 19) and inputs (eq. 20) ==")
     click.echo(render_linear(lin, "table"))
     click.echo("\n== Controllability and observability ==")
     click.echo(render_analysis(analyze(lin), "table"))
-    click.echo("\n== LQR at hover (seed states, digital at 500 Hz) ==")
-    click.echo(render_lqr(design_default(P, op, states="seed", dt=2e-3), "table"))
+    click.echo("\n== LQR at hover (reduced states, digital at 500 Hz) ==")
+    click.echo(render_lqr(design_default(P, op, states="reduced", dt=2e-3), "table"))
     folders = []
     for name, target in zip(flights, targets):
         click.echo(f"\n== Flight: {name} (nonlinear model, realistic actuators) ==")
@@ -347,9 +359,17 @@ def render_lqr(design, fmt: str) -> str:
               help="Folder for trajectory.csv, summary.json and plots (default out/SCENARIO).")
 @format_option
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@click.option("--max-deviation", default=None, metavar="NAME=VALUE,...",
+              help="LQR/LQI tuning: Bryson maximum deviations of states or inputs, SI units "
+                   "(e.g. xE=0.2,phi=0.1,Omega1=150); the others keep their defaults.")
+@click.option("--design", "design_file", type=click.Path(dir_okay=False), default=None, metavar="LQR.JSON",
+              help="Fly a saved design again (the lqr.json of a run folder): its layout, integral states, "
+                   "period and weights are redesigned for this vehicle and must give the saved gains.")
+@click.option("--record-every", type=int, default=1, show_default=True,
+              help="Keep every N-th integration step in the trajectory files.")
 @force_option
 def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots,
-                 force) -> None:
+                 max_deviation, design_file, record_every, force) -> None:
     """Fly a named SCENARIO on the nonlinear model and write its outputs (exit 1 if it ends early)."""
     from ._rundir import check_target
     from .report.run_folder import write_run
@@ -357,13 +377,68 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
 
     name = Scenario(scenario)
     P = _params(params_file)
+    weights = _weights(max_deviation)
+    saved = None
+    if design_file is not None:
+        if max_deviation is not None:
+            raise _Fail("--design carries its own weights; give either --design or --max-deviation")
+        saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
     target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
     result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
-                          tilt_deg=tilt_deg, progress=True)
+                          tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every)
+    if saved is not None:
+        _check_same_gains(design_file, saved, result.controller_object.design)
     folder = write_run(result, P, target, plots=not no_plots, force=force)
     click.echo(render_metrics(result, fmt))
     click.echo(f"wrote {folder}", err=True)
     _exit_on_early_end(result)
+
+
+def _weights(text: str | None) -> dict[str, float] | None:
+    """``"xE=0.2,phi=0.1"`` -> ``{"xE": 0.2, "phi": 0.1}`` (names and values checked by the design)."""
+    if text is None:
+        return None
+    out = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not name.strip() or not math.isfinite(number):
+            raise _Fail(f"--max-deviation {item!r}: expected NAME=VALUE with a finite number, e.g. xE=0.2")
+        out[name.strip()] = number
+    return out
+
+
+def _saved_design(path: str, controller_dt: float):
+    """Settings of a saved ``lqr.json``: (the file's data, controller kind, period, weights)."""
+    from .report._load import read_design
+
+    d = read_design(path)
+    if d.get("states") not in (None, "reduced", "seed"):
+        raise _Fail(f"--design {path}: states {d.get('states')!r}: the scenarios fly designs of the reduced layout")
+    integral = tuple(d.get("integral") or ())
+    if integral not in ((), ("xE", "yE", "zE")):
+        raise _Fail(f"--design {path}: integral {list(integral)!r}: the scenarios fly LQR or LQI on xE, yE, zE")
+    kind = "lqi" if integral else "lqr"
+    dt = d.get("dt")
+    if dt is None:
+        raise _Fail(f"--design {path}: a continuous design; the scenarios fly digital controllers (dt)")
+    return d, kind, float(dt), dict(d.get("max_deviation") or {}) or None
+
+
+def _check_same_gains(path: str, saved: dict, design) -> None:
+    """The redesign must reproduce the saved gains (same vehicle, same settings)."""
+    import numpy as np
+
+    K = np.asarray(saved["K"], dtype=np.float64)
+    if K.shape != design.K.shape:
+        raise _Fail(f"--design {path}: K has shape {K.shape}, the redesign {design.K.shape}")
+    err = float(np.max(np.abs(K - design.K)) / max(float(np.max(np.abs(design.K))), 1e-300))
+    if err > 1e-9:
+        raise _Fail(f"--design {path}: its gains differ from this vehicle's redesign by {err:.3g} (relative); "
+                    "was it designed for another vehicle (--params)?")
 
 
 def _exit_on_early_end(result) -> None:

@@ -223,6 +223,11 @@ def _read_json(path: Path, check=None) -> dict:
     return check(path, data) if check is not None else data
 
 
+def read_design(path: str | Path) -> dict:
+    """A saved design file (``lqr.json`` of a run folder), read and checked like the report reads it."""
+    return _read_json(Path(path), _schema.check_lqr)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Run:
     """Everything one simulation folder holds; optional parts are ``None`` when absent.

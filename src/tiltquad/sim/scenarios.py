@@ -23,7 +23,7 @@ reference is smooth; the input feedforward is the trim of the setpoint's attitud
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -159,11 +159,13 @@ def scenario(name: Scenario | str, params: VehicleParams, *, tilt_deg: float = 1
                         x0=x0, t_final=10.0, reference=lambda t: level, wind=gust, holds=((8.0, 10.0, level),))
 
 
-def make_controller(kind: ControllerKind | str, params: VehicleParams, *, dt: float | None = None) -> Controller:
+def make_controller(kind: ControllerKind | str, params: VehicleParams, *, dt: float | None = None,
+                    max_deviation: Mapping[str, float] | None = None) -> Controller:
     """A controller by name, designed at the level hover of ``params``.
 
     ``dt`` (s) designs the LQR family for a digital controller at ``1/dt`` Hz (ZOH
-    discretization); ``None`` designs in continuous time.
+    discretization); ``None`` designs in continuous time. ``max_deviation`` overrides Bryson's
+    maximum deviations of the LQR family (:func:`tiltquad.lqr`; names of states and inputs, SI).
     """
     from ..control.allocation import AllocationController
     from ..control.lqr import LQRController, design_default
@@ -172,23 +174,26 @@ def make_controller(kind: ControllerKind | str, params: VehicleParams, *, dt: fl
     if kind is ControllerKind.ALLOCATION:
         return AllocationController(params)
     integral = ("xE", "yE", "zE") if kind is ControllerKind.LQI else None
-    design = design_default(params, hover(params), states="seed", integral=integral, dt=dt)
+    design = design_default(params, hover(params), states="seed", integral=integral, dt=dt,
+                            max_deviation=max_deviation)
     return LQRController(design, params)
 
 
 def run_scenario(name: Scenario | str, params: VehicleParams, *, controller: ControllerKind | str = "lqr",
                  actuators="realistic", dt: float = 1e-3, controller_dt: float = 2e-3,
-                 integrator="rk4", tilt_deg: float = 10.0, progress: bool = False) -> ScenarioResult:
+                 integrator="rk4", tilt_deg: float = 10.0, progress: bool = False,
+                 max_deviation: Mapping[str, float] | None = None, record_every: int = 1) -> ScenarioResult:
     """Fly a scenario on the nonlinear model and measure it.
 
     Defaults: RK4 at 1 kHz, a digital controller at 500 Hz designed for that rate, realistic
-    actuators (rotor lag, tilt-rate limit, saturation).
+    actuators (rotor lag, tilt-rate limit, saturation). ``max_deviation`` tunes the LQR family
+    (:func:`make_controller`); ``record_every`` keeps every k-th step in the trajectory.
     """
     spec = scenario(name, params, tilt_deg=tilt_deg)
-    ctrl = make_controller(controller, params, dt=controller_dt)
+    ctrl = make_controller(controller, params, dt=controller_dt, max_deviation=max_deviation)
     traj = simulate(params, ctrl, x0=spec.x0, t_final=spec.t_final, dt=dt, reference=spec.reference,
                     wind=spec.wind, actuators=actuators, integrator=integrator, controller_dt=controller_dt,
-                    progress=progress)
+                    progress=progress, record_every=record_every)
     return ScenarioResult(spec=spec, controller=str(ControllerKind(controller).value), trajectory=traj,
                           metrics=metrics(traj, spec, params), controller_object=ctrl)
 
