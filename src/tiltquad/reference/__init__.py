@@ -1,0 +1,17 @@
+"""Pose references: position and attitude trajectories, and their feedforward by inverse dynamics.
+
+* :mod:`~tiltquad.reference.curves` — minimum-snap splines through timed waypoints, harmonics,
+  circles and lemniscates, with exact derivatives;
+* :mod:`~tiltquad.reference.pose` — :class:`PoseTrajectory`: position and Euler-angle curves,
+  sampled into states, body rates and body angular accelerations (eq. 16 kinematics);
+* :mod:`~tiltquad.reference.feedforward` — the inputs that fly it exactly
+  (:func:`feedforward`), a simulator reference (:class:`TrajectoryReference`) and a
+  feasibility check (:func:`feasibility`).
+"""
+
+from .curves import Harmonic, PiecewisePolynomial, circle, lemniscate, min_snap
+from .feedforward import TrajectoryReference, feasibility, feedforward, lead_command
+from .pose import MAX_PITCH, PoseSample, PoseTrajectory
+
+__all__ = ["Harmonic", "PiecewisePolynomial", "circle", "lemniscate", "min_snap", "PoseTrajectory", "PoseSample",
+           "MAX_PITCH", "feedforward", "lead_command", "TrajectoryReference", "feasibility"]

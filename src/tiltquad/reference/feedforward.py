@@ -1,0 +1,173 @@
+"""Feedforward by inverse dynamics: the inputs that make the model fly a pose trajectory exactly.
+
+For a :class:`~tiltquad.reference.pose.PoseSample` the body must feel (eqs. 1–2 and 6)
+
+    F = m (v̇_B + ω × v_B)            M = J ω̇ + ω × (J ω)
+
+of which the rotors' thrust and drag torque (the allocatable part, :mod:`tiltquad.control.allocation`)
+supply ``F - F_D - F_G`` and ``M - M_G``: drag ``F_D`` on the air-relative velocity
+``v_B - Rᵀ w`` (``w`` the wind), gravity ``F_G`` and the gyroscopic moment ``M_G``. The
+motion-dependent part is read from :func:`tiltquad.model.body_wrench` itself (total wrench
+minus the allocatable terms), so the feedforward inverts exactly the model the simulator flies.
+``M_G`` depends on the rotor speeds and tilts, i.e. on the answer: a fixed-point iteration
+(allocate, recompute ``M_G``, allocate again) converges in a few steps because the rotors'
+momentum is small (``JM Ω`` against ``J ω̇``); it stops when the input changes by less than
+1e-13 relative. The result satisfies ``tiltquad.dynamics(x_ref, u_ff) = ẋ_ref`` to rounding
+whenever the allocation is exact (not saturated).
+
+Actuator lag
+------------
+:func:`lead_command` turns the wanted *actual* input ``u_ff(t)`` into the command that first-order
+actuators (:mod:`tiltquad.sim.actuators`) track: ``c = u + τ u̇``, with ``τ = tau_up`` for a
+rotor that speeds up, ``tau_down`` when it slows down, ``tau_servo`` for a tilt (the tilt-rate
+limit is not inverted: :func:`tiltquad.reference.feasibility` reports where the trajectory
+exceeds it). ``u̇`` is a central difference of the feedforward (step 1e-4 s).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._check import instance
+from ..control.allocation import Allocation, allocate
+from ..control.base import Setpoint
+from ..model import body_wrench, rotor_drag_moment, thrust_force, thrust_moment
+from ..params import VehicleParams
+from ..state import ALPHA, OMEGA
+from .pose import PoseSample, PoseTrajectory
+
+__all__ = ["feedforward", "lead_command", "TrajectoryReference", "MAX_ITERATIONS"]
+
+#: Most fixed-point iterations on the gyroscopic moment.
+MAX_ITERATIONS = 30
+_DIFF_STEP = 1e-4
+
+
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights=None) -> Allocation:
+    """The allocation whose input ``u`` (8,) makes the model follow ``sample`` exactly.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    sample : PoseSample
+    wind : (3,) array, optional
+        Inertial air velocity at ``sample.t``, m/s; default still air.
+    weights : (8,) array, optional
+        Allocation weights (:func:`tiltquad.control.allocation.allocate`).
+
+    Returns
+    -------
+    Allocation
+        ``saturated`` is set when the trajectory asks for more than the actuators can give (then
+        the model does not follow it exactly).
+    """
+    instance(params, VehicleParams, "params")
+    instance(sample, PoseSample, "sample")
+    P = params
+    x = sample.state()
+    w, wd, vb = sample.omega, sample.omega_dot, sample.velocity_body
+    J = np.array([P.Jxx, P.Jyy, P.Jzz])
+    F_need = P.m * (sample.velocity_body_dot + _cross(w, vb))
+    M_need = J * wd + _cross(w, J * w)
+    u = np.zeros(8)
+    u[OMEGA] = np.multiply((1.0, -1.0, 1.0, -1.0), min(P.hover_speed, P.omega_max))
+    alloc = None
+    for _ in range(MAX_ITERATIONS):
+        F, M = body_wrench(x, u, P, wind=wind)
+        F_rest = F - thrust_force(u[OMEGA], u[ALPHA], P)
+        M_rest = M - thrust_moment(u[OMEGA], u[ALPHA], P) - rotor_drag_moment(u[OMEGA], u[ALPHA], P)
+        alloc = allocate(F_need - F_rest, M_need - M_rest, P, weights=weights, idle_alpha=u[ALPHA])
+        change = np.max(np.abs(alloc.u - u))
+        u = np.array(alloc.u)
+        if change <= 1e-13 * max(1.0, np.max(np.abs(u))):
+            break
+    return alloc
+
+
+def lead_command(params: VehicleParams, u: np.ndarray, u_dot: np.ndarray, *, tau_servo: float) -> np.ndarray:
+    """Command ``c = u + τ u̇`` that first-order actuators turn into ``u`` (module docstring)."""
+    c = np.array(u, dtype=np.float64)
+    for i in range(4):
+        up = abs(u[i] + 1e-9 * u_dot[i]) > abs(u[i])
+        c[i] += (params.tau_up if up else params.tau_down) * u_dot[i]
+    c[ALPHA] += tau_servo * np.asarray(u_dot)[ALPHA]
+    return c
+
+
+class TrajectoryReference:
+    """A :data:`~tiltquad.control.base.Reference` for :func:`tiltquad.simulate`: t -> Setpoint.
+
+    ``Setpoint.x`` is the reference state ``[ω, η, v_B, p]`` and ``Setpoint.u`` the feedforward
+    input, lead-compensated for actuator lag when ``lead`` (realistic actuators).
+
+    Parameters
+    ----------
+    params : VehicleParams
+    trajectory : PoseTrajectory
+    lead : bool
+        Add ``τ u̇`` (:func:`lead_command`); use with realistic actuators.
+    tau_servo : float, s
+        Servo time constant the lead assumes (default :data:`tiltquad.sim.actuators.DEFAULT_TAU_SERVO`).
+    locked_tilts : bool
+        Feedforward for a standard quadcopter (tilts locked at 0): the tilts of ``u`` are set to
+        0 and each rotor keeps the axial share ``Z_i`` of its thrust. Not exact: such a vehicle
+        cannot produce a horizontal body force.
+    """
+
+    def __init__(self, params: VehicleParams, trajectory: PoseTrajectory, *, lead: bool = False,
+                 tau_servo: float | None = None, locked_tilts: bool = False) -> None:
+        from ..sim.actuators import DEFAULT_TAU_SERVO
+
+        instance(params, VehicleParams, "params")
+        instance(trajectory, PoseTrajectory, "trajectory")
+        self.params, self.trajectory, self.lead = params, trajectory, bool(lead)
+        self.tau_servo = DEFAULT_TAU_SERVO if tau_servo is None else float(tau_servo)
+        self.locked_tilts = bool(locked_tilts)
+
+    def inputs(self, t: float) -> np.ndarray:
+        """Feedforward actual input at ``t`` (8,)."""
+        u = np.array(feedforward(self.params, self.trajectory.sample(t)).u)
+        if self.locked_tilts:
+            T = self.params.kp * u[OMEGA] ** 2 * np.cos(u[ALPHA])
+            u[OMEGA] = np.sign(u[OMEGA]) * np.sqrt(T / self.params.kp)
+            u[ALPHA] = 0.0
+        return u
+
+    def __call__(self, t: float) -> Setpoint:
+        s = self.trajectory.sample(t)
+        u = self.inputs(t)
+        if self.lead:
+            h = _DIFF_STEP
+            u_dot = (self.inputs(t + h) - self.inputs(t - h)) / (2.0 * h)
+            u = lead_command(self.params, u, u_dot, tau_servo=self.tau_servo)
+        return Setpoint(x=s.state(), u=u)
+
+
+def feasibility(params: VehicleParams, trajectory: PoseTrajectory, *, step: float = 0.01) -> dict:
+    """Where the trajectory's feedforward leaves the actuators' limits.
+
+    Samples every ``step`` s; returns ``feasible`` (bool), ``saturated_times`` (s, list),
+    ``first_message`` (the allocation's explanation at the first saturated sample, or ``""``),
+    ``peak_speed_fraction`` (largest ``|Ω| / omega_max``), ``peak_tilt_deg`` and
+    ``peak_tilt_rate`` (rad/s, finite differences, against ``tilt_rate_max``).
+    """
+    n = max(1, int(math.ceil(trajectory.duration / step)))
+    times = np.linspace(0.0, trajectory.duration, n + 1)
+    sat, msg, us = [], "", []
+    for t in times:
+        a = feedforward(params, trajectory.sample(float(t)))
+        us.append(np.array(a.u))
+        if a.saturated:
+            sat.append(float(t))
+            msg = msg or a.message
+    U = np.array(us)
+    rate = np.abs(np.diff(U[:, ALPHA], axis=0)).max() / (times[1] - times[0]) if n else 0.0
+    return {"feasible": not sat and rate <= params.tilt_rate_max, "saturated_times": sat, "first_message": msg,
+            "peak_speed_fraction": float(np.abs(U[:, OMEGA]).max() / params.omega_max),
+            "peak_tilt_deg": float(np.degrees(np.abs(U[:, ALPHA]).max())), "peak_tilt_rate": float(rate)}

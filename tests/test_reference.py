@@ -1,0 +1,185 @@
+"""Pose references (tiltquad.reference): minimum snap, closed forms, kinematics, feedforward."""
+
+import math
+
+import numpy as np
+import pytest
+
+import tiltquad as tq
+from tiltquad.errors import InputError
+from tiltquad.reference import (Harmonic, PoseTrajectory, TrajectoryReference, circle, feasibility, feedforward,
+                                lemniscate, min_snap)
+
+P = tq.VehicleParams.default()
+TIMES = np.array([0.0, 1.0, 2.5, 3.2, 5.0])
+WAYPOINTS = np.array([[0.0, 0.0, 1.0], [1.0, 0.5, 1.2], [0.3, 2.0, 0.8], [-1.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
+
+
+def test_min_snap_continuous_to_the_sixth_derivative_at_interior_waypoints():
+    c = min_snap(TIMES, WAYPOINTS)
+    for k, t in enumerate(TIMES):
+        d = c.derivatives(t, 6)
+        assert np.allclose(d[0], WAYPOINTS[k], rtol=0, atol=1e-9)
+    for t in TIMES[1:-1]:
+        # Evaluate each side's polynomial exactly at the knot.
+        k = int(np.searchsorted(TIMES, t)) - 1
+        h0, h1 = TIMES[k + 1] - TIMES[k], TIMES[k + 2] - TIMES[k + 1]
+        from tiltquad.reference.curves import _basis
+        for d in range(7):
+            left = _basis(1.0, d) @ c.coeffs[k] / h0**d
+            right = _basis(0.0, d) @ c.coeffs[k + 1] / h1**d
+            scale = max(1.0, np.abs(left).max())
+            assert np.abs(left - right).max() <= 1e-9 * scale, (t, d)
+
+
+def test_min_snap_boundary_conditions_and_rest_to_rest_closed_form():
+    start = np.array([[0.5, 0.0, -0.2], [0.1, 0.2, 0.0], [0.0, 0.0, 0.3]])
+    end = np.array([[0.0, -0.4, 0.0], [0.0, 0.0, 0.1], [-0.2, 0.0, 0.0]])
+    c = min_snap(TIMES, WAYPOINTS, start=start, end=end)
+    assert np.allclose(c.derivatives(TIMES[0], 3)[1:], start, atol=1e-9)
+    assert np.allclose(c.derivatives(TIMES[-1], 3)[1:], end, atol=1e-9)
+    # One segment from rest to rest: p0 + (p1 - p0)(35 s^4 - 84 s^5 + 70 s^6 - 20 s^7).
+    T, p0, p1 = 2.0, np.array([1.0, -2.0, 0.5]), np.array([3.0, 1.0, 0.5])
+    c1 = min_snap([0.0, T], [p0, p1])
+    for t in np.linspace(0.0, T, 9):
+        s = t / T
+        f = 35 * s**4 - 84 * s**5 + 70 * s**6 - 20 * s**7
+        df = (140 * s**3 - 420 * s**4 + 420 * s**5 - 140 * s**6) / T
+        d4f = (840 - 10080 * s + 25200 * s**2 - 16800 * s**3) / T**4
+        d = c1.derivatives(t, 4)
+        assert np.allclose(d[0], p0 + f * (p1 - p0), atol=1e-12)
+        assert np.allclose(d[1], df * (p1 - p0), atol=1e-12)
+        assert np.allclose(d[4], d4f * (p1 - p0), atol=1e-9)
+    # Rest: holds the end values outside its span.
+    assert np.array_equal(c1.derivatives(T + 1.0, 2), np.array([p1, np.zeros(3), np.zeros(3)]))
+
+
+def test_min_snap_has_less_snap_than_another_interpolant():
+    # The optimum: perturbing the coefficients along a direction that keeps every constraint
+    # (interpolation, boundary, continuity) can only raise the integral of |snap|^2.
+    c = min_snap(TIMES[:3], WAYPOINTS[:3, :1])
+    ts = np.linspace(0.0, TIMES[2], 2001)
+
+    def cost(curve):
+        return np.trapezoid([curve.derivatives(t, 4)[4, 0] ** 2 for t in ts], ts)
+
+    # The bump t^5 (1 - t)^5 on segment 0 (0..1 s) vanishes with 4 derivatives at both ends, so
+    # it keeps every interpolation, boundary and C^4 continuity condition.
+    from tiltquad.reference.curves import PiecewisePolynomial
+    bump = np.polynomial.Polynomial([0, 0, 0, 0, 0, 1, -5, 10, -10, 5, -1])
+    base = cost(c)
+    for eps in (1e-2, -1e-2):
+        class Bumped:
+            @staticmethod
+            def derivatives(t, order=4, eps=eps):
+                d = c.derivatives(t, order)
+                if 0.0 < t < 1.0:
+                    for k in range(order + 1):
+                        d[k, 0] += eps * bump.deriv(k)(t)
+                return d
+        assert cost(Bumped) > base * (1 + 1e-9)
+    assert isinstance(c, PiecewisePolynomial)
+
+
+def test_min_snap_rejects_bad_input_in_one_line():
+    for times, w, text in (([0.0, 0.0], [[0.0], [1.0]], "strictly increasing"),
+                           ([0.0, 1.0], [[0.0], [1.0], [2.0]], "shape"),
+                           ([0.0, math.nan], [[0.0], [1.0]], "times")):
+        with pytest.raises(InputError, match=text) as e:
+            min_snap(times, w)
+        assert "\n" not in str(e.value)
+
+
+def test_circle_and_lemniscate_derivatives_match_the_closed_forms():
+    r, v = 1.5, 2.0
+    c = circle(center=(1.0, 2.0, 3.0), radius=r, speed=v, phase=0.3)
+    w = v / r
+    for t in (0.0, 0.7, 3.1):
+        d = c.derivatives(t, 4)
+        a = w * t + 0.3
+        assert np.allclose(d[0], [1 + r * math.cos(a), 2 + r * math.sin(a), 3.0], atol=1e-12)
+        assert np.allclose(d[1], [-r * w * math.sin(a), r * w * math.cos(a), 0.0], atol=1e-12)
+        assert np.allclose(d[2], [-r * w**2 * math.cos(a), -r * w**2 * math.sin(a), 0.0], atol=1e-12)
+        assert np.allclose(d[4], [r * w**4 * math.cos(a), r * w**4 * math.sin(a), 0.0], atol=1e-12)
+        assert math.isclose(np.linalg.norm(d[1]), v, rel_tol=1e-12)
+    lem = lemniscate(size=2.0, period=8.0)
+    w = 2 * math.pi / 8.0
+    d = lem.derivatives(1.0, 3)
+    assert np.allclose(d[0], [2 * math.sin(w), math.sin(2 * w), 1.0], atol=1e-12)
+    assert np.allclose(d[3], [-2 * w**3 * math.cos(w), -8 * w**3 * math.cos(2 * w), 0.0], atol=1e-12)
+
+
+def _trajectory():
+    pos = min_snap(TIMES, WAYPOINTS)
+    att = min_snap([0.0, 2.0, 5.0], np.radians([[0.0, 0.0, 0.0], [15.0, -25.0, 90.0], [-5.0, 30.0, 200.0]]))
+    return PoseTrajectory(pos, att)
+
+
+def test_body_rates_and_accelerations_match_finite_differences_of_the_attitude():
+    tr = _trajectory()
+    h = 1e-5
+    for t in (0.4, 1.7, 3.9):
+        s = tr.sample(t)
+        R0, Rp, Rm = (tr.sample(t + d).rotation for d in (0.0, h, -h))
+        # Ṙ = R [ω]×  ->  [ω]× = Rᵀ Ṙ
+        S = R0.T @ (Rp - Rm) / (2 * h)
+        assert np.allclose([S[2, 1], S[0, 2], S[1, 0]], s.omega, rtol=1e-7, atol=1e-8)
+        w_dot = (tr.sample(t + h).omega - tr.sample(t - h).omega) / (2 * h)
+        assert np.allclose(w_dot, s.omega_dot, rtol=1e-6, atol=1e-7)
+        vb_dot = (tr.sample(t + h).velocity_body - tr.sample(t - h).velocity_body) / (2 * h)
+        assert np.allclose(vb_dot, s.velocity_body_dot, rtol=1e-6, atol=1e-7)
+
+
+def test_feedforward_makes_the_model_follow_the_trajectory_exactly():
+    tr = _trajectory()
+    worst = 0.0
+    for t in np.linspace(0.0, tr.duration, 41):
+        s = tr.sample(float(t))
+        a = feedforward(P, s)
+        assert not a.saturated, (t, a.message)
+        xdot = tq.dynamics(s.state(), a.u, P)
+        worst = max(worst, float(np.abs(xdot - s.state_derivative()).max()))
+    assert worst <= 1e-9
+    # With wind too (drag on the air-relative velocity).
+    s = tr.sample(1.3)
+    wind = np.array([2.0, -1.0, 0.3])
+    a = feedforward(P, s, wind=wind)
+    assert np.abs(tq.dynamics(s.state(), a.u, P, wind=wind) - s.state_derivative()).max() <= 1e-9
+
+
+def test_feedforward_integrates_to_the_trajectory_with_ideal_inputs():
+    tr = PoseTrajectory(circle(radius=1.0, speed=1.0),
+                        Harmonic(offset=0.0, rate=(0, 0, 1.0), amplitude=(0, math.radians(20), 0),
+                                 omega=(0, 1.0, 0), phase=0.0), duration=1.0)
+    x = tr.sample(0.0).state()
+    dt = 2e-3
+
+    def f(t, x):
+        return tq.dynamics(x, feedforward(P, tr.sample(t)).u, P)
+
+    for k in range(50):  # RK4 with the feedforward evaluated at the stage times
+        t = k * dt
+        k1 = f(t, x)
+        k2 = f(t + dt / 2, x + dt / 2 * k1)
+        k3 = f(t + dt / 2, x + dt / 2 * k2)
+        k4 = f(t + dt, x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    assert np.abs(x - tr.sample(50 * dt).state()).max() <= 1e-9
+
+
+def test_reference_and_feasibility():
+    tr = _trajectory()
+    ref = TrajectoryReference(P, tr, lead=True)
+    sp = ref(1.0)
+    assert np.allclose(sp.x, tr.sample(1.0).state())
+    rep = feasibility(P, tr, step=0.05)
+    assert rep["feasible"] and rep["saturated_times"] == [] and 0.3 < rep["peak_speed_fraction"] < 1.0
+    # Hovering pitched 80 deg is refused at construction (Euler singularity).
+    with pytest.raises(InputError, match="theta"):
+        PoseTrajectory(circle(), Harmonic(offset=(0.0, math.radians(85), 0.0), rate=0, amplitude=0, omega=0,
+                                          phase=0), duration=1.0)
+    # A violent manoeuvre saturates, and the report says when.
+    fast = PoseTrajectory(circle(radius=0.5, speed=6.0), Harmonic(offset=(0.0, 0.0, 0.0), rate=0, amplitude=0, omega=0, phase=0),
+                          duration=0.5)
+    rep = feasibility(P, fast, step=0.05)
+    assert not rep["feasible"] and rep["saturated_times"][0] == 0.0 and "saturated" in rep["first_message"]
