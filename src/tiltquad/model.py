@@ -372,7 +372,8 @@ def _single(x, u, wind, params) -> list[float] | None:
     return _twin(params, False)(xl, ul, wx, wy, wz)
 
 
-def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
+def dynamics(x, u, params: VehicleParams, *, wind=None, fidelity="quasi-static", u_rate=None,
+             alpha_accel=None) -> np.ndarray:
     """Right-hand side ``ẋ = f(x, u)`` of the full 12-state model, shape (..., 12), float64.
 
     Parameters
@@ -384,6 +385,15 @@ def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
     params : VehicleParams
     wind : array (..., 3), optional
         Inertial air velocity, m/s; the drag acts on the air-relative velocity.
+    fidelity : {"quasi-static", "full"}
+        ``"quasi-static"`` (default): the seed's model below, ``Ω̇ = α̇ = 0`` in the moment
+        balance (``u_rate`` and ``alpha_accel`` are not used). ``"full"``: adds the motor reaction
+        and tilt gyroscopic torques, the tilting assemblies' own inertia and ``J(α)``
+        (:func:`tiltquad.fidelity.dynamics_full`, docs/model.md "Full fidelity").
+    u_rate : array (..., 8), optional
+        ``Ω̇1..Ω̇4`` (rad/s²) and ``α̇1..α̇4`` (rad/s); required by ``"full"``.
+    alpha_accel : array (..., 4), optional
+        ``α̈1..α̈4`` (rad/s²); required by ``"full"``.
 
     Notes
     -----
@@ -396,8 +406,12 @@ def dynamics(x, u, params: VehicleParams, *, wind=None) -> np.ndarray:
     Raises
     ------
     InputError
-        As :func:`body_wrench`.
+        As :func:`body_wrench`; an unknown ``fidelity``; ``"full"`` without the rates.
     """
+    if fidelity != "quasi-static":
+        from .fidelity import Fidelity, dynamics_full
+        if Fidelity(fidelity) is Fidelity.FULL:
+            return dynamics_full(x, u, params, u_rate=u_rate, alpha_accel=alpha_accel, wind=wind)
     one = _single(x, u, wind, params)
     if one is not None:
         return np.array(one)

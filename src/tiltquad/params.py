@@ -27,7 +27,7 @@ __all__ = ["VehicleParams", "load_params", "PARAM_UNITS", "PARAM_DESCRIPTIONS", 
 #: Unit of every field, SI.
 PARAM_UNITS: dict[str, str] = {
     "m": "kg", "g": "m/s^2", "l": "m", "kp": "N/(rad/s)^2", "b": "N m/(rad/s)^2",
-    "Jxx": "kg m^2", "Jyy": "kg m^2", "Jzz": "kg m^2", "JM": "kg m^2",
+    "Jxx": "kg m^2", "Jyy": "kg m^2", "Jzz": "kg m^2", "JM": "kg m^2", "JM_t": "kg m^2",
     "kdx": "kg/s", "kdy": "kg/s", "kdz": "kg/s",
     "omega_max": "rad/s", "alpha_max": "rad", "tilt_rate_max": "rad/s",
     "tau_up": "s", "tau_down": "s",
@@ -37,8 +37,10 @@ PARAM_UNITS: dict[str, str] = {
 PARAM_DESCRIPTIONS: dict[str, str] = {
     "m": "mass", "g": "gravitational acceleration", "l": "arm length (CG to rotor hub)",
     "kp": "thrust coefficient, T = kp Omega^2", "b": "rotor drag-torque coefficient, Q = b Omega^2",
-    "Jxx": "body inertia about x_B", "Jyy": "body inertia about y_B", "Jzz": "body inertia about z_B",
+    "Jxx": "whole-vehicle inertia about x_B at zero tilt", "Jyy": "whole-vehicle inertia about y_B at zero tilt",
+    "Jzz": "whole-vehicle inertia about z_B at zero tilt",
     "JM": "rotor inertia about its spin axis",
+    "JM_t": "rotor + tilt link inertia about a diameter through the hub (full fidelity)",
     "kdx": "linear drag coefficient along x_B", "kdy": "linear drag coefficient along y_B",
     "kdz": "linear drag coefficient along z_B",
     "omega_max": "largest rotor speed |Omega|", "alpha_max": "largest tilt |alpha|",
@@ -50,7 +52,10 @@ PARAM_DESCRIPTIONS: dict[str, str] = {
 PRESETS: tuple[str, ...] = ("hummingbird-tilt",)
 
 _POSITIVE = ("m", "l", "kp", "Jxx", "Jyy", "Jzz", "omega_max", "tilt_rate_max", "tau_up", "tau_down")
-_NONNEGATIVE = ("g", "b", "JM", "kdx", "kdy", "kdz")
+_NONNEGATIVE = ("g", "b", "JM", "JM_t", "kdx", "kdy", "kdz")
+
+#: Keys a parameter file may leave out (their defaults are documented on :class:`VehicleParams`).
+_OPTIONAL = ("JM_t",)
 
 #: Accepted range ``(low, high)`` of every field, inclusive, SI units: wide enough for any
 #: multirotor from a 1 g micro drone to a 10 t cargo vehicle, narrow enough that no derived
@@ -60,7 +65,7 @@ _NONNEGATIVE = ("g", "b", "JM", "kdx", "kdy", "kdz")
 PARAM_RANGES: dict[str, tuple[float, float]] = {
     "m": (1e-3, 1e4), "g": (0.0, 100.0), "l": (1e-3, 100.0),
     "kp": (1e-12, 1.0), "b": (0.0, 1.0),
-    "Jxx": (1e-9, 1e5), "Jyy": (1e-9, 1e5), "Jzz": (1e-9, 1e5), "JM": (0.0, 1e3),
+    "Jxx": (1e-9, 1e5), "Jyy": (1e-9, 1e5), "Jzz": (1e-9, 1e5), "JM": (0.0, 1e3), "JM_t": (0.0, 1e3),
     "kdx": (0.0, 1e5), "kdy": (0.0, 1e5), "kdz": (0.0, 1e5),
     "omega_max": (1e-3, 1e5), "alpha_max": (0.0, math.pi), "tilt_rate_max": (1e-6, 1e4),
     "tau_up": (1e-6, 100.0), "tau_down": (1e-6, 100.0),
@@ -84,10 +89,17 @@ class VehicleParams:
     b : float
         Rotor drag-torque coefficient, N m/(rad/s)² (≥ 0).
     Jxx, Jyy, Jzz : float
-        Principal moments of inertia of the body about x_B, y_B, z_B, kg m² (> 0, triangle
-        inequalities hold).
+        Principal moments of inertia of the whole vehicle (body, tilt links and rotors) about
+        x_B, y_B, z_B at zero tilt (all ``αi = 0``), kg m² (> 0, triangle inequalities hold).
     JM : float
         Moment of inertia of one rotor about its spin axis, kg m² (≥ 0).
+    JM_t : float
+        Moment of inertia of one tilting assembly (rotor and tilt link, centre of mass on the
+        tilt hinge at the hub) about a diameter through the hub, kg m² (≥ 0); used only by the
+        ``"full"`` fidelity (docs/model.md, "Full fidelity"). Optional: default ``JM / 2``, the
+        perpendicular-axis theorem for a planar rotor (a thin lamina has ``I_diam = I_spin / 2``;
+        for a two-blade propeller this is its average over the blade azimuth) with the link's
+        own inertia neglected.
     kdx, kdy, kdz : float
         Linear drag coefficients along the body axes, kg/s (≥ 0), eq. 4.
     omega_max : float
@@ -112,6 +124,7 @@ class VehicleParams:
     Jyy: float
     Jzz: float
     JM: float
+    JM_t: float | None = None
     kdx: float
     kdy: float
     kdz: float
@@ -122,6 +135,8 @@ class VehicleParams:
     tau_down: float
 
     def __post_init__(self) -> None:
+        if self.JM_t is None and isinstance(self.JM, (int, float)) and not isinstance(self.JM, bool):
+            object.__setattr__(self, "JM_t", self.JM / 2.0)  # default, see the class docstring
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -180,7 +195,7 @@ class VehicleParams:
         unknown = [k for k in data if k not in names]
         if unknown:
             raise ParamsError(f"{source}: unknown key {shown(unknown[0])} = {shown(data[unknown[0]])}")
-        missing = [k for k in names if k not in data]
+        missing = [k for k in names if k not in data and k not in _OPTIONAL]
         if missing:
             raise ParamsError(f"{source}: missing key '{missing[0]}' ({PARAM_DESCRIPTIONS[missing[0]]}, {PARAM_UNITS[missing[0]]})")
         try:

@@ -36,7 +36,7 @@ from .state import MODEL_PARAM_NAMES, SEED_INDEX, SPIN_SIGNS
 __all__ = [
     "MODEL_PARAM_NAMES", "Format", "Symbols", "HoverLinearModel",
     "symbols", "terms", "seed_printed", "rhs", "jacobians", "dynamics_function",
-    "jacobian_function", "hover_linear_model", "equations", "hover_linear_model_text",
+    "jacobian_function", "full_terms", "rhs_full", "full_dynamics_function", "hover_linear_model", "equations", "hover_linear_model_text",
 ]
 
 # cos γi and sin γi for γi = 0, π/2, π, 3π/2, exactly.
@@ -72,6 +72,12 @@ class Symbols:
         Inertial air velocity ``v_wx v_wy v_wz``, m/s.
     rotation : ImmutableMatrix (3, 3)
         Generic entries ``R_11 … R_33`` standing for ``R_B^I`` where eq. 17 is printed with it.
+    u_rate : tuple of 8 Symbol
+        ``Ω̇1..Ω̇4 α̇1..α̇4``, the input rates of the ``"full"`` fidelity (rad/s², rad/s).
+    alpha_accel : tuple of 4 Symbol
+        ``α̈1..α̈4``, rad/s² (``"full"`` fidelity).
+    JM_t : Symbol
+        The tilting assembly's inertia about a diameter through the hub, kg m² (``"full"``).
     """
 
     state: tuple[sp.Symbol, ...]
@@ -80,6 +86,18 @@ class Symbols:
     params: tuple[sp.Symbol, ...]
     wind: tuple[sp.Symbol, ...]
     rotation: sp.ImmutableMatrix
+    u_rate: tuple[sp.Symbol, ...] = ()
+    alpha_accel: tuple[sp.Symbol, ...] = ()
+    JM_t: sp.Symbol | None = None
+
+    @property
+    def full_params(self) -> tuple[sp.Symbol, ...]:
+        """:attr:`params` then ``JM_t``: the parameters of the ``"full"`` fidelity."""
+        return self.params + (self.JM_t,)
+
+    def full_param_values(self, params: VehicleParams) -> dict[sp.Symbol, float]:
+        """:meth:`param_values` plus ``JM_t``."""
+        return self.param_values(params) | {self.JM_t: params.JM_t}
 
     def param_values(self, params: VehicleParams) -> dict[sp.Symbol, float]:
         """``{parameter symbol: value}`` for substituting a vehicle into an expression."""
@@ -96,8 +114,11 @@ def symbols() -> Symbols:
     g, b, JM, kdx, kdy, kdz = sp.symbols("g b J_M k_dx k_dy k_dz", nonnegative=True)
     wind = sp.symbols("v_wx v_wy v_wz", real=True)
     rotation = sp.ImmutableMatrix(3, 3, sp.symbols("R_11:14 R_21:24 R_31:34", real=True))
+    u_rate = sp.symbols("Omegadot_1:5", real=True) + sp.symbols("alphadot_1:5", real=True)
+    alpha_accel = sp.symbols("alphaddot_1:5", real=True)
     return Symbols(state=state, state_dot=state_dot, inputs=inputs,
-                   params=(m, g, l, kp, b, Jxx, Jyy, Jzz, JM, kdx, kdy, kdz), wind=wind, rotation=rotation)
+                   params=(m, g, l, kp, b, Jxx, Jyy, Jzz, JM, kdx, kdy, kdz), wind=wind, rotation=rotation,
+                   u_rate=u_rate, alpha_accel=alpha_accel, JM_t=sp.Symbol("J_Mt", nonnegative=True))
 
 
 # ---------------------------------------------------------------------------- building blocks
@@ -261,6 +282,108 @@ def jacobians() -> tuple[sp.ImmutableMatrix, sp.ImmutableMatrix]:
     no_sign = {sp.sign(Om): sp.Abs(Om) / Om for Om in S.inputs[:4]}  # Ω · |Ω|/Ω cancels to |Ω|
     return (sp.ImmutableMatrix(f.jacobian(S.state)),
             sp.ImmutableMatrix(f.jacobian(S.inputs).xreplace(no_sign)))
+
+
+# ---------------------------------------------------------------------------- "full" fidelity
+def _about_axis(t, a) -> sp.Matrix:
+    """Rotation by angle ``a`` about the unit axis ``t`` (3, 1), Rodrigues' formula."""
+    K = sp.Matrix([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return sp.eye(3) + sp.sin(a) * K + (1 - sp.cos(a)) * K * K
+
+
+@functools.lru_cache(maxsize=None)
+def full_terms() -> dict[str, sp.ImmutableMatrix]:
+    """The ``"full"`` fidelity derived from the angular momentum about the CG (docs/model.md,
+    "Full fidelity: rotor and tilt reaction torques").
+
+    Bodies: the airframe; four tilting assemblies i (rotor and tilt link as one rigid body, its
+    centre of mass on the tilt hinge at the hub ``r_i``, inertia ``J_a = diag(JM_t, JM_t, JM)``
+    in its own frame, spin axis its z), turned from the body by ``R_i(αi)`` about the tilt axis
+    ``t_i = e_z × [cos γi, sin γi, 0] = [-sin γi, cos γi, 0]`` (so ``n_i = R_i e_z``); and the
+    four rotors spinning at ``Ωi`` about ``n_i`` relative to their assembly (axisymmetric). ``J``
+    is the whole vehicle's inertia at ``α = 0``; the hubs, hence the CG, do not move with ``α``.
+
+    Returns
+    -------
+    dict
+        * ``"tilt_axes"``: the four ``t_i`` side by side (3, 4).
+        * ``"axes"``: ``n_i = R_i(αi) e_z`` side by side (3, 4).
+        * ``"J_alpha"``: ``J(α) = J + Σ (R_i J_a R_iᵀ - J_a)`` (3, 3), kg m².
+        * ``"H"``: total angular momentum about the CG in body axes (3, 1), kg m²/s:
+          ``J(α) ω + Σ R_i J_a R_iᵀ t_i α̇i + Σ JM Ωi n_i``.
+        * ``"H_dot"``: its body-frame time derivative by the chain rule in ``ω, Ω, α, α̇``
+          (3, 1), with ``ω̇`` as :attr:`Symbols.state_dot` ``[0:3]``.
+        * ``"M_ext"``: the external moment about the CG, ``M_T + M_F`` (eqs. 7, 15) (3, 1), N m.
+        * ``"balance"``: ``H_dot + ω × H - M_ext`` (3, 1), zero on the motion.
+    """
+    S = symbols()
+    T = terms()
+    p, q, r = S.state[:3]
+    Omega, alpha = sp.Matrix(S.inputs[:4]), sp.Matrix(S.inputs[4:])
+    Omega_dot, alpha_dot = sp.Matrix(S.u_rate[:4]), sp.Matrix(S.u_rate[4:])
+    alpha_ddot = sp.Matrix(S.alpha_accel)
+    Jxx, Jyy, Jzz, JM = S.params[5:9]
+    omega, omega_dot = sp.Matrix([p, q, r]), sp.Matrix(S.state_dot[0:3])
+    J, Ja = sp.diag(Jxx, Jyy, Jzz), sp.diag(S.JM_t, S.JM_t, JM)
+    ez = sp.Matrix([0, 0, 1])
+    tilt = [sp.Matrix([-s, c, 0]) for c, s in zip(_COS_GAMMA, _SIN_GAMMA)]
+    rots = [_about_axis(t, a) for t, a in zip(tilt, alpha)]
+    axes = [Ri * ez for Ri in rots]
+    Ja_body = [(Ri * Ja * Ri.T).applyfunc(sp.trigsimp) for Ri in rots]
+    J_alpha = J + sum((Jai - Ja for Jai in Ja_body), sp.zeros(3, 3))
+    H = (J_alpha * omega + sum((Jai * t * ad for Jai, t, ad in zip(Ja_body, tilt, alpha_dot)), sp.zeros(3, 1))
+         + sum((JM * Om * ni for Om, ni in zip(Omega, axes)), sp.zeros(3, 1)))
+    H_dot = (H.jacobian(omega) * omega_dot + H.jacobian(Omega) * Omega_dot
+             + H.jacobian(alpha) * alpha_dot + H.jacobian(alpha_dot) * alpha_ddot)
+    M_ext = T["7"] + T["15"]
+    out = {"tilt_axes": sp.Matrix.hstack(*tilt), "axes": sp.Matrix.hstack(*axes), "J_alpha": J_alpha,
+           "H": H, "H_dot": H_dot, "M_ext": M_ext, "balance": H_dot + omega.cross(H) - M_ext}
+    return {k: sp.ImmutableMatrix(e) for k, e in out.items()}
+
+
+@functools.lru_cache(maxsize=None)
+def rhs_full() -> sp.ImmutableMatrix:
+    """The right-hand side of the ``"full"`` fidelity, shape (12, 1), in the symbols of
+    :attr:`Symbols.state`, ``inputs``, ``u_rate``, ``alpha_accel``, ``full_params`` and ``wind``.
+
+    As :func:`rhs` except the body rates: ``"balance"`` of :func:`full_terms` solved for ``ω̇``
+    (linear in it, with the matrix ``J(α)``). The translation and the kinematics are unchanged
+    (the CG does not move with the tilts).
+    """
+    S = symbols()
+    omega_dot = _solve_linear(full_terms()["balance"], S.state_dot[0:3])
+    return sp.ImmutableMatrix(sp.Matrix.vstack(omega_dot, rhs()[3:, :]))
+
+
+@functools.lru_cache(maxsize=None)
+def full_dynamics_function():
+    """Compile :func:`rhs_full` to numpy (``sympy.lambdify``, ``cse=True``).
+
+    Returns
+    -------
+    callable
+        ``f(x, u, params, wind=None, *, u_rate, alpha_accel) -> xdot``: ``x`` (..., 12), ``u``
+        (..., 8), ``u_rate`` (..., 8) = ``Ω̇1..4`` (rad/s²), ``α̇1..4`` (rad/s), ``alpha_accel``
+        (..., 4) rad/s², ``wind`` (..., 3) m/s; returns (..., 12). Equal to
+        ``tiltquad.model.dynamics(..., fidelity="full")`` to rounding.
+    """
+    S = symbols()
+    f = sp.lambdify((S.state, S.inputs, S.u_rate, S.alpha_accel, S.full_params, S.wind), list(rhs_full()),
+                    modules="numpy", cse=True)
+
+    def dynamics(x, u, params: VehicleParams, wind=None, *, u_rate, alpha_accel) -> np.ndarray:
+        x, u = _as_last(x, 12, "x"), _as_last(u, 8, "u")
+        ur, aa = _as_last(u_rate, 8, "u_rate"), _as_last(alpha_accel, 4, "alpha_accel")
+        wind = np.zeros(3) if wind is None else _as_last(wind, 3, "wind")
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], ur.shape[:-1], aa.shape[:-1], wind.shape[:-1])
+        rows = f(*(np.moveaxis(a, -1, 0) for a in (x, u, ur, aa)), _get_params(params) + (params.JM_t,),
+                 np.moveaxis(wind, -1, 0))
+        out = np.empty(shape + (12,))
+        for i, row in enumerate(rows):
+            out[..., i] = row
+        return out
+
+    return dynamics
 
 
 def _as_last(a, n: int, name: str) -> np.ndarray:
