@@ -146,6 +146,35 @@ def test_equals_simulate_on_random_vehicles(kernel, kind, act, wind, reference):
     print(f"max difference / scale: {worst:.2e}")
 
 
+@pytest.mark.parametrize("backend", ["c", "numpy"])
+def test_actuators_start_at_the_operating_point_or_u0_like_simulate(kernel, backend):
+    """Default: each vehicle's actuators start at its reference input (hover), saturated; with u0
+    ((8,) shared or (N, 8)), at u0 saturated; and lag from there, as tq.simulate."""
+    rng = np.random.default_rng(11)
+    n, T, dt = 3, 0.05, 1e-3
+    vehicles = random_vehicles(rng, n)
+    ctrls = [controller(p, "lqr") for p in vehicles]
+    x0 = random_x0(rng, n)
+    x0[:, 3:5] = 0.3  # a large first command: the actuators must lag towards it
+    u0_rows = np.array([tq.hover(p).u for p in vehicles]) + rng.uniform(-30, 30, (n, 8)) * np.r_[[1.0] * 4, [0.01] * 4]
+    u0_rows[0] = [2000.0, 100.0, 400.0, -400.0, 0.1, 0.0, 2.0, -0.3]  # saturated: Omega1, Omega2, alpha3
+    for u0 in (None, u0_rows[1], u0_rows):
+        res = B.simulate_batch(vehicles, ctrls, x0=x0, t_final=T, dt=dt, u0=u0, record_every=1, backend=backend)
+        for i in range(n):
+            tr = tq.simulate(vehicles[i], ctrls[i], x0=x0[i], t_final=T, dt=dt,
+                             u0=None if u0 is None else np.atleast_2d(u0)[min(i, len(np.atleast_2d(u0)) - 1)])
+            start = tq.hover(vehicles[i]).u if u0 is None else Actuators.realistic(vehicles[i]).saturate_command(
+                np.atleast_2d(u0)[min(i, len(np.atleast_2d(u0)) - 1)])[0]
+            np.testing.assert_array_equal(res.u[i, 0], start)
+            np.testing.assert_array_equal(tr.u[0], start)
+            assert not np.array_equal(res.u[i, 1], res.u_cmd[i, 0])  # lagging, not at the command
+            for name in ("x", "u", "u_cmd"):
+                assert_close(getattr(res, name)[i], getattr(tr, name), name)
+    np.testing.assert_array_equal(
+        B.simulate_batch(vehicles, ctrls, x0=x0, t_final=T, dt=dt, u0=u0_rows, backend=backend).final_state[0],
+        res.final_state[0])
+
+
 def test_trajectory_of_one_vehicle(kernel):
     ctrl = controller(P0, "lqi", 2e-3)
     x0 = random_x0(np.random.default_rng(7), 2)
@@ -361,6 +390,10 @@ def test_shared_and_broadcast_inputs(kernel):
     (dict(x0=np.zeros(12), n_threads=0), "n_threads"),
     (dict(x0=np.zeros((1000, 12)), record_every=1, max_memory=10**6), r"bytes .* > max_memory"),
     (dict(x0=np.zeros(12), reference="hover"), "reference must be"),
+    (dict(x0=np.zeros(12), u0=np.zeros(7)), r"u0 must have shape"),
+    (dict(x0=np.zeros((3, 12)), u0=np.zeros((2, 8))), "inconsistent numbers of vehicles"),
+    (dict(x0=np.zeros(12), u0=np.full(8, np.inf)), "u0 must be finite"),
+    (dict(x0=np.zeros(12), u0=np.zeros(8), actuators="ideal"), "u0 .* realistic actuators only"),
 ])
 def test_bad_inputs_raise_one_line_input_errors(kernel, kwargs, match):
     kw = dict(t_final=0.01, dt=1e-3)

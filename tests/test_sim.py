@@ -227,11 +227,31 @@ def test_tilt_servo_never_exceeds_its_rate_limit():
     np.testing.assert_allclose(tr.u[-1, 4:6], [0.5, -0.5], atol=1e-3)
 
 
-def test_actuator_states_start_at_the_first_command_by_default():
+def test_actuator_states_start_at_the_operating_point_by_default():
+    """Realistic actuators start at the reference's input at t = 0 (the trim input), not at the
+    first command, and lag from there; an explicit u0 (saturated) overrides it."""
+    dt = 1e-3
     cmd = hover_u(dOmega=(50, 0, 0, 0), alpha=(0.2, 0, 0, 0))
-    tr = simulate(P, Schedule(cmd, OP.u, 0.05), x0=OP.x, t_final=0.01, dt=1e-3)
-    np.testing.assert_array_equal(tr.u[0], cmd)
-    np.testing.assert_array_equal(tr.u, np.broadcast_to(cmd, tr.u.shape))
+    tr = simulate(P, Schedule(cmd, OP.u, 0.05), x0=OP.x, t_final=0.01, dt=dt)
+    np.testing.assert_array_equal(tr.u[0], OP.u)  # the default reference: hover
+    np.testing.assert_array_equal(tr.u_cmd[0], cmd)
+    w1 = tr.u[:, 0]
+    assert np.all(np.diff(w1) > 0) and w1[-1] < cmd[0]  # rotor 1 lags up from hover towards the command
+    tau = Actuators.realistic(P).tau_servo  # 0.2 rad below the rate limit: a first-order lag from 0
+    np.testing.assert_allclose(tr.u[:, 4], 0.2 * (1.0 - np.exp(-tr.t / tau)), rtol=1e-6, atol=1e-12)
+    np.testing.assert_array_equal(tr.u[:, 1:4], np.broadcast_to(OP.u[1:4], (11, 3)))  # unchanged commands: at rest
+    # another reference: its input at t = 0
+    u_ref = hover_u(dOmega=(10, -10, 10, -10))
+    ref = tq.Setpoint(x=OP.x, u=u_ref)
+    np.testing.assert_array_equal(simulate(P, Schedule(cmd, OP.u, 0.05), x0=OP.x, t_final=0.002, dt=dt,
+                                           reference=ref).u[0], u_ref)
+    # an explicit u0, saturated
+    u0 = np.array([2000.0, 100.0, 400.0, -400.0, 0.1, 0.0, 2.0, -0.3])
+    tr0 = simulate(P, Schedule(cmd, OP.u, 0.05), x0=OP.x, t_final=0.002, dt=dt, u0=u0)
+    np.testing.assert_array_equal(tr0.u[0], [P.omega_max, 0.0, 400.0, -400.0, 0.1, 0.0, P.alpha_max, -0.3])
+    # a run that starts at the trim point with its trim command starts in equilibrium
+    eq = simulate(P, Constant(OP.u), x0=OP.x, t_final=0.01, dt=dt)
+    np.testing.assert_array_equal(eq.u, np.broadcast_to(OP.u, eq.u.shape))
 
 
 @pytest.mark.parametrize("kind", ["ideal", "realistic"])

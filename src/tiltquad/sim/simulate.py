@@ -17,9 +17,10 @@ At an update step k
        sample k with that command.
     2. ``c = actuators.saturate_command(u_cmd)`` (held until the next update); an actuator whose
        command is clipped for the first time adds a ``saturation`` event at ``t_k``.
-    3. At k = 0 with realistic actuators, ``a_0 = u0`` saturated (if given), else ``a_0 = c``:
-       the actuators start at the first command, so a run that starts at a trim point starts in
-       equilibrium.
+    3. At k = 0 with realistic actuators, ``a_0 = u0`` saturated (if given), else
+       ``a_0 = ref.u`` saturated: the actuators start at the operating point of the reference at
+       ``t_0`` (a scenario's trim input) and lag from there towards the first command, as a vehicle
+       flying at that point would (a run that starts at a trim point starts in equilibrium).
     4. ``z <- z_next``.
 
 Every step k -> k+1
@@ -209,8 +210,9 @@ def simulate(
     rtol, atol : float
         Tolerances of the adaptive integrators (unused by ``rk4``).
     u0 : 8 floats, optional
-        Initial actual actuator values (realistic actuators only; saturated); default: the
-        saturated first command.
+        Initial actual actuator values ``Ω1..Ω4`` (rad/s), ``α1..α4`` (rad) (realistic actuators
+        only; saturated); default: the input of the reference at ``t = 0``, ``reference(0).u``
+        saturated (the operating point: for a scenario, its trim input).
     record_every : int
         Keep every n-th sample (and always the last); at most :data:`MAX_SAMPLES` = 10^6 samples.
     progress : bool
@@ -455,7 +457,7 @@ class _Run:
         c_new, self.clipped = p.act.saturate_command(u_cmd)
         self.c[:] = c_new
         if k == 0 and p.realistic:
-            a0 = self.c if p.u0 is None else p.act.saturate_command(p.u0)[0]
+            a0 = p.act.saturate_command(ref_now.u if p.u0 is None else p.u0)[0]
             self.y = self.y[BODY] + list(a0)
         if not (np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(z_next))):
             self.record(t, ref_now, self.z)

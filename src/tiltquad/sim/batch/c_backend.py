@@ -150,7 +150,7 @@ def run_c(kern: Kernel, P: Problem):
     args.n_holds, args.os_mode = P.hold_k.shape[0], P.os_mode
     args.nthreads = P.nthreads
     args.int_idx = ptr(np.ascontiguousarray(P.int_idx, dtype=np.int64)) if nz else None
-    for name, a in (("x0", P.x0), ("prm", P.prm), ("act", P.act), ("gain", P.gain), ("wc", P.wc)):
+    for name, a in (("x0", P.y0), ("prm", P.prm), ("act", P.act), ("gain", P.gain), ("wc", P.wc)):
         arr, ks, vs = _rows(a)
         short = {"x0": "x0", "prm": "p", "act": "a", "gain": "g", "wc": "wc"}[name]
         setattr(args, name, ptr(arr))

@@ -168,7 +168,7 @@ typedef struct {
     double dt, cdt, band;
     int realistic, ground, nz, n_holds, os_mode, nthreads;
     const long *int_idx;
-    const double *x0; long x0k, x0i;
+    const double *x0; long x0k, x0i;  /* (N|1, 20): x0 and the initial actuator values */
     const double *prm; long pk, pi;
     const double *act; long ak, ai;
     const double *gain; long gk, gi;
@@ -245,8 +245,7 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     double HP[TQB_MAXH * B] TQ_ALIGN, HA[TQB_MAXH * B] TQ_ALIGN;
     static const double zero9[9] = {0.0};
 
-    tq_load(Y, A->x0, 12, A->x0k, A->x0i, i0, nb);
-    for (int k = 12 * B; k < TQB_NY * B; k++) Y[k] = 0.0;
+    tq_load(Y, A->x0, TQB_NY, A->x0k, A->x0i, i0, nb);  /* x0 and the initial actuator values */
     tq_load(PRM, A->prm, TQ_NP, A->pk, A->pi, i0, nb);
     tq_load(ACT, A->act, TQB_NACT, A->ak, A->ai, i0, nb);
     tq_load(G, A->gain, 8 * ncol, A->gk, A->gi, i0, nb);
@@ -449,7 +448,6 @@ def _update() -> str:
         f"{I}const long run = RUN[j] != 0.0;",
         f"{I}const double wmax = ACT[A_WMAX * B + j], amax = ACT[A_AMAX * B + j];",
         f"{I}const long sat = ACT[A_SAT * B + j] != 0.0;",
-        f"{I}const long first = run & (k == 0) & real;",
         f"{I}double u[8], c[8];",
         lane_copy("u", "UN", 8, I),
     ]
@@ -468,7 +466,6 @@ def _update() -> str:
         out.append(f"{I}UC[{i} * B + j] = run ? u[{i}] : UC[{i} * B + j];")
         out.append(f"{I}C[{i} * B + j] = run ? c[{i}] : C[{i} * B + j];")
         out.append(f"{I}CL[{i} * B + j] = run ? (c[{i}] != u[{i}] ? 1.0 : 0.0) : CL[{i} * B + j];")
-        out.append(f"{I}Y[{12 + i} * B + j] = first ? c[{i}] : Y[{12 + i} * B + j];")
     out += [
         f"{I}const long div = run & bad;",
         f"{I}COMMIT[j] = (run & !bad) ? 1.0 : 0.0;",

@@ -37,8 +37,7 @@ class _Loop:
         self.P, self.rhs = P, numpy_rhs()
         n, nz = P.n, P.nz
         bc = lambda a: np.broadcast_to(a, (n, a.shape[-1])).T.copy()  # noqa: E731  (rows, N)
-        self.Y = np.zeros((c_loop.NY, n))
-        self.Y[:12] = bc(P.x0)
+        self.Y = bc(P.y0)  # x0 and the initial actuator values
         self.prm, act, gain, self.wc = bc(P.prm), bc(P.act), bc(P.gain), bc(P.wc)
         self.gain = gain.reshape(8, 12 + nz, n)
         self.wmax, self.amax, self.tup, self.tdown, self.tserv, self.rmax = act[:6]  # tup, tdown, tserv: reciprocals
@@ -81,8 +80,6 @@ class _Loop:
         bad = ~(np.all(np.abs(UN) <= _FMAX, axis=0) & np.all(np.abs(ZN) <= _FMAX, axis=0))
         run = self.RUN.copy()
         self.UC[:, run], self.C[:, run], self.CL[:, run] = UN[:, run], cnew[:, run], (cnew != UN)[:, run]
-        if k == 0 and P.realistic:
-            self.Y[12:20, run] = cnew[:, run]
         commit = run & ~bad
         div = run & bad
         self.ST[div], self.EV[div], self.FIN[div], self.RUN[div] = 1.0, float(k), True, False

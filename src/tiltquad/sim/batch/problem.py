@@ -14,7 +14,9 @@ callable ``t -> (3,)`` shared by all vehicles (sampled at the RK4 stage times in
 ``reference`` None (each vehicle's level hover at the origin, as ``tq.simulate``), a
 :class:`Setpoint`, or a callable ``t -> Setpoint`` shared by all vehicles (sampled at every
 sample time into a table); ``actuators`` "ideal" / "realistic" (built from each vehicle's
-parameters) or one :class:`Actuators` for all.
+parameters) or one :class:`Actuators` for all; ``u0`` None (realistic actuators start at the
+reference's input at t = 0, saturated, as ``tq.simulate``), (8,) or (N, 8) initial actuator values
+(realistic actuators only; saturated).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from ...control.base import Setpoint
 from ...control.lqr import LQRController
 from ...errors import InputError
 from ...params import VehicleParams
+from ...state import SPIN_SIGNS
 from ...trim import hover
 from ..actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators
 from ..events import COS_THETA_MIN
@@ -62,6 +65,7 @@ class Problem:
     ground: bool
     int_idx: np.ndarray          # (nz,) int64
     x0: np.ndarray               # (N|1, 12)
+    y0: np.ndarray               # (N|1, 20)  x0 and the initial actuator values (zeros if ideal)
     prm: np.ndarray              # (N|1, 12)  tiltquad.state.MODEL_PARAM_NAMES
     act: np.ndarray              # (N|1, 7)   c_loop.ACT
     gain: np.ndarray             # (N|1, 8 * (12 + nz))  K_full row-major
@@ -86,13 +90,16 @@ class Problem:
 
 
 def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind, actuators, ground, scenario,
-         record_every, max_memory, n_threads) -> Problem:
+         record_every, max_memory, n_threads, u0=None) -> Problem:
     """Check and pack the arguments of :func:`tiltquad.simulate_batch` (see its docstring)."""
     plist = _params(params)
     clist = _controllers(controller)
     sizes = {"params": len(plist), "controller": len(clist)}
     x0m = vehicle_rows(x0, 12, "x0", None, finite=True, empty=False)
     sizes["x0"] = x0m.shape[0]
+    u0m = None if u0 is None else vehicle_rows(u0, 8, "u0", None, finite=True, empty=False)
+    if u0m is not None:
+        sizes["u0"] = u0m.shape[0]
     steady, wind_fn = _split_wind(wind, None)
     sizes["wind"] = steady.shape[0]
     ns = {v for v in sizes.values() if v > 1}  # one row / one object is shared by all vehicles
@@ -114,6 +121,8 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     prm = _per_vehicle_rows(prm, pidx, n)
     act_rows, realistic = _actuator_rows(actuators, puniq)
     act = _per_vehicle_rows(act_rows, pidx, n)
+    if u0m is not None and not realistic:
+        raise InputError("u0 (initial actuator values) applies to realistic actuators only")
     bad = np.nonzero(np.abs(np.cos(x0m[:, 4])) < COS_THETA_MIN)[0]
     if bad.size:
         raise InputError(f"x0 theta = {x0m[bad[0], 4]!r} rad (vehicle {bad[0]}): |cos theta| < {COS_THETA_MIN} "
@@ -126,11 +135,12 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     # shared tables
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
     ref = _reference_table(reference, puniq, pidx, n, t_grid)
+    y0 = _initial_state(x0m, ref[0, :, 12:20] if u0m is None else u0m, act, realistic)
     wt = _wind_table(wind_fn, n_steps, dt) if wind_fn is not None else None
     hold_k, hold_sp, os_mode, os_vec = _scenario_windows(scenario, t_grid, ref[0, 0])
     rec_every, n_rec, t_rec = _recording(record_every, n, n_steps, dt, int(ints.size), max_memory)
     return Problem(n=n, n_steps=n_steps, m=M, dt=dt, cdt=cdt, realistic=realistic, ground=ground, int_idx=ints,
-                   x0=x0m, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt, hold_k=hold_k, hold_sp=hold_sp,
+                   x0=x0m, y0=y0, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt, hold_k=hold_k, hold_sp=hold_sp,
                    os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec, nthreads=nthreads, t_final=t_final,
                    t_rec=t_rec, z_names=tuple(z_names), scenario=scenario)
 
@@ -165,6 +175,25 @@ def _reference_table(reference, puniq, pidx, n: int, t_grid: np.ndarray) -> np.n
     if callable(reference):
         return _sample_reference(reference, t_grid)[:, None, :]
     raise InputError(f"reference must be a Setpoint or a callable t -> Setpoint, got {type(reference).__name__}")
+
+
+def _initial_state(x0: np.ndarray, u: np.ndarray, act: np.ndarray, realistic: bool) -> np.ndarray:
+    """(N|1, 20): ``x0`` (N|1, 12) and the initial actuator values, ``u`` (N|1, 8) saturated by the
+    ``act`` rows (N|1, c_loop.ACT) as :meth:`Actuators.saturate_command` (zeros if ideal)."""
+    if realistic:
+        k = max(u.shape[0], act.shape[0])
+        u, act = np.broadcast_to(u, (k, 8)), np.broadcast_to(act, (k, act.shape[1]))
+        spin = np.array(SPIN_SIGNS)
+        w, al = u[:, :4], u[:, 4:]
+        wmax, amax = act[:, 0:1], act[:, 1:2]
+        sw = spin * w
+        cw = np.where(sw < 0.0, 0.0, np.where(sw > wmax, spin * wmax, w))
+        ca = np.where(al < -amax, -amax, np.where(al > amax, amax, al))
+        a = np.where(act[:, 6:7] != 0.0, np.concatenate([cw, ca], axis=1), u)
+    else:
+        a = np.zeros((1, 8))
+    k = max(x0.shape[0], a.shape[0])
+    return np.concatenate([np.broadcast_to(x0, (k, 12)), np.broadcast_to(a, (k, 8))], axis=1)
 
 
 def _recording(record_every, n: int, n_steps: int, dt: float, nz: int, max_memory: int):

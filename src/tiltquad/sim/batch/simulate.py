@@ -54,6 +54,7 @@ def simulate_batch(
     wind=None,
     actuators: Actuators | ActuatorModel | str = ActuatorModel.REALISTIC,
     ground: bool = False,
+    u0=None,
     scenario: ScenarioSpec | None = None,
     record_every: int | None = None,
     max_memory: int = DEFAULT_MAX_MEMORY,
@@ -85,6 +86,10 @@ def simulate_batch(
         ``Actuators.realistic``); an :class:`Actuators` is shared.
     ground : bool
         Stop a vehicle with status ``ground`` when ``zE < 0``.
+    u0 : array (8,) or (N, 8), optional
+        Initial actual actuator values ``Ω1..Ω4`` (rad/s), ``α1..α4`` (rad) (realistic actuators
+        only; saturated); default: the reference's input at ``t = 0`` saturated (each vehicle's
+        hover input with the default reference), as :func:`tiltquad.simulate`.
     scenario : ScenarioSpec, optional
         Reduce this scenario's overshoot and hold-window metrics on the fly (for
         :meth:`BatchResult.metrics`); it sets nothing else of the run.
@@ -110,7 +115,7 @@ def simulate_batch(
 
     Notes
     -----
-    Of ``tq.simulate``'s options, the adaptive integrators, ``u0``, ``progress`` and controllers
+    Of ``tq.simulate``'s options, the adaptive integrators, ``progress`` and controllers
     other than :class:`~tiltquad.control.lqr.LQRController` are not available here; the events of
     a run are its terminal status and time (no per-actuator saturation events, the saturation
     times are kept). Callable winds and references are sampled in Python (~3 and ~1 calls per
@@ -119,7 +124,7 @@ def simulate_batch(
     t_start = time.perf_counter()
     P = pack(params, controller, x0=x0, t_final=t_final, dt=dt, controller_dt=controller_dt, reference=reference,
              wind=wind, actuators=actuators, ground=ground, scenario=scenario, record_every=record_every,
-             max_memory=max_memory, n_threads=n_threads)
+             max_memory=max_memory, n_threads=n_threads, u0=u0)
     n_loaded = loads()
     loaded = load_batch_kernel(backend=backend)
     fresh = loads() > n_loaded  # this call loaded (and maybe compiled) the kernel
