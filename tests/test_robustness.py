@@ -250,3 +250,39 @@ def test_certified_region_contains_no_failing_flight(lqi):
         if tr.status is not tq.SimStatus.COMPLETED or not xi_end @ R.P @ xi_end < R.c:
             fails.append(x)
     assert not fails
+
+
+# ------------------------------------------------------------------------------ worst case
+def test_worst_disk_margin_is_no_better_than_the_worst_monte_carlo_sample():
+    from tiltquad.montecarlo.sampling import draw_samples
+    from tiltquad.sim.scenarios import make_controller
+
+    ctrl = make_controller("lqi", P)
+    from tiltquad.montecarlo.uncertainty import Uncertainty
+
+    U = Uncertainty.preset("default")
+    w = rb.worst_case(ctrl, P, U, n_samples=12, n_seeds=5, maxiter=2, n_omega=80, seed=3)
+    assert w.names == tuple(f"param_{k}" for k, _ in U.params)         # only the vehicle matters
+    assert w.value <= w.start_value == pytest.approx(w.sample_values.min(), rel=0, abs=0)
+    assert np.all(np.array(list(w.vertex.values())) >= w.lower) and np.all(np.array(list(w.vertex.values())) <= w.upper)
+    # The worst sample's margin, recomputed independently: the fixed gains on the perturbed hover.
+    s = draw_samples(U, P, tq.hover(P).x, seed=3, start=0, stop=12)
+    k = int(np.argmin(w.sample_values))
+    Pk = s.params[k]
+    m = rb.margins(ctrl, Pk, omega=np.logspace(-3, 4, 80), actuators=tq.Actuators.realistic(Pk),
+                   operating_point=tq.hover(Pk))
+    assert m.alpha == pytest.approx(w.start_value, rel=1e-12)
+    assert w.margins is not None and w.margins.alpha <= m.alpha + 1e-3 and 0.5 < w.margins.alpha < 0.7
+    assert "differential evolution" in w.method
+
+
+def test_worst_final_error_is_no_better_than_the_worst_monte_carlo_sample():
+    from tiltquad.sim.scenarios import make_controller
+
+    w = rb.worst_case(make_controller("lqi", P), P, metric="final_error", n_samples=24, n_seeds=6, maxiter=3,
+                      seed=1, n_threads=1)
+    assert w.value >= w.start_value == np.nanmax(w.sample_values) > 0.0
+    assert {"dx0_phi", "wind_x", "wind_y", "param_m"} <= set(w.names)
+    assert math.hypot(w.vertex["wind_x"], w.vertex["wind_y"]) <= 2.0 * (1 + 1e-12) or "wind_x" in w.at_bounds
+    with pytest.raises(InputError, match="metric"):
+        rb.worst_case(make_controller("lqi", P), P, metric="nope")

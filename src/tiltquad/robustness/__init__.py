@@ -11,6 +11,7 @@
 from .loop import LoopAt, LoopModel, loop_model
 from .margins import Margins, _disk, disk_gain, loop_margins, margins, worst_perturbation
 from .region import Region, _ClosedLoop, certified_region
+from .worst_case import WorstCase, WorstMetric, worst_case
 
 __all__ = ["LoopAt", "LoopModel", "Margins", "Region", "loop_model", "loop_margins", "margins", "worst_perturbation",
-           "disk_gain", "certified_region"]
+           "disk_gain", "certified_region", "WorstCase", "WorstMetric", "worst_case"]

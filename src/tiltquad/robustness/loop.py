@@ -122,12 +122,16 @@ def _controller(obj, params: VehicleParams) -> LQRController:
     raise InputError(f"expected an LQRDesign or LQRController, got {type(obj).__name__}")
 
 
-def _plant(ctrl: LQRController, params: VehicleParams):
-    """Full Jacobians at the design's operating point, the full gain, the integrator selector."""
+def _plant(ctrl: LQRController, params: VehicleParams, operating_point=None):
+    """Full Jacobians at the design's (or the given) operating point, the full gain, the integrator selector."""
     from .._generated import model_jacobian
     d = ctrl.design
-    x0 = seed_to_full(d.x0) if len(d.x0) == 10 else np.asarray(d.x0, dtype=np.float64)
-    A, B = model_jacobian()(x0, d.u0, params)
+    if operating_point is None:
+        x0 = seed_to_full(d.x0) if len(d.x0) == 10 else np.asarray(d.x0, dtype=np.float64)
+        u0 = d.u0
+    else:
+        x0, u0 = np.asarray(operating_point.x, dtype=np.float64), np.asarray(operating_point.u, dtype=np.float64)
+    A, B = model_jacobian()(x0, u0, params)
     K, int_idx = ctrl.gain_matrix()
     C_I = np.zeros((len(int_idx), 12))
     C_I[np.arange(len(int_idx)), int_idx] = 1.0
@@ -146,7 +150,8 @@ def _actuator_model(actuators, params: VehicleParams) -> tuple[np.ndarray | None
 
 
 def loop_model(design_or_controller, params: VehicleParams, *, at: LoopAt | str = LoopAt.INPUT,
-               actuators: Actuators | ActuatorModel | str = ActuatorModel.REALISTIC) -> LoopModel:
+               actuators: Actuators | ActuatorModel | str = ActuatorModel.REALISTIC,
+               operating_point=None) -> LoopModel:
     """The linear loop of an LQR/LQI design broken at the actuator inputs or the measured states.
 
     Parameters
@@ -158,6 +163,9 @@ def loop_model(design_or_controller, params: VehicleParams, *, at: LoopAt | str 
     at : {"input", "output"}
     actuators : "realistic" (default), "ideal" or Actuators
         See the module docstring (mean rotor time constant, first-order servo).
+    operating_point : OperatingPoint, optional
+        Linearise the plant here instead of at the design's ``(x0, u0)`` (e.g. the hover of a
+        perturbed vehicle, :func:`tiltquad.robustness.worst_case`); the gains stay the controller's.
 
     Returns
     -------
@@ -166,7 +174,7 @@ def loop_model(design_or_controller, params: VehicleParams, *, at: LoopAt | str 
     """
     ctrl = _controller(design_or_controller, params)
     at = LoopAt(at)
-    _, A, B, K, C_I = _plant(ctrl, params)
+    _, A, B, K, C_I = _plant(ctrl, params, operating_point)
     tau, desc = _actuator_model(actuators, params)
     n_i = C_I.shape[0]
     if tau is None:  # plant states x, input c

@@ -284,7 +284,8 @@ def _check_omega(omega, dt: float | None) -> np.ndarray | None:
 
 
 def margins(design_or_controller, params: VehicleParams, *, at: LoopAt | str = LoopAt.INPUT, skew: float = 0.0,
-            omega=None, actuators: Actuators | ActuatorModel | str = ActuatorModel.REALISTIC) -> Margins:
+            omega=None, actuators: Actuators | ActuatorModel | str = ActuatorModel.REALISTIC,
+            operating_point=None) -> Margins:
     """Disk margins, loop-at-a-time and simultaneous, at the actuator inputs or measured states.
 
     Parameters
@@ -301,6 +302,8 @@ def margins(design_or_controller, params: VehicleParams, *, at: LoopAt | str = L
         Frequency grid, rad/s (> 0; discrete: ≤ π/dt). Default: 1,200 log-spaced points with
         the worst case refined between grid points (see the module docstring).
     actuators : "realistic" (default), "ideal" or Actuators
+    operating_point : OperatingPoint, optional
+        Linearise the plant there (default: the design's operating point); see :func:`loop_model`.
 
     Returns
     -------
@@ -311,7 +314,8 @@ def margins(design_or_controller, params: VehicleParams, *, at: LoopAt | str = L
     InputError
         Bad design/controller, params, ``at``, ``skew`` or ``omega`` (one line).
     """
-    return loop_margins(loop_model(design_or_controller, params, at=at, actuators=actuators), skew=skew, omega=omega)
+    lm = loop_model(design_or_controller, params, at=at, actuators=actuators, operating_point=operating_point)
+    return loop_margins(lm, skew=skew, omega=omega)
 
 
 def loop_margins(lm: LoopModel, *, skew: float = 0.0, omega=None) -> Margins:
