@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
 
 from tiltquad import model
 from tiltquad.envelope import failed_hover, hover_envelope, wrench_set
@@ -26,30 +25,67 @@ def _rotor_wrench(u):
     return np.concatenate([F, M], axis=-1)
 
 
-def _brute_support(d, failed, stuck, rng, starts=7):
-    """max d·w over the inputs: the wrench is a sum over rotors, so each rotor's two inputs are
-    maximised separately (multi-start L-BFGS-B on body_wrench with the other rotors at rest)."""
-    total = 0.0
+def _rotor_values(D, i, z, a):
+    """d·w of rotor i alone at speed fraction z and tilt a (arrays (n,)), via model.body_wrench."""
+    u = np.zeros((len(z), 8))
+    u[:, i] = SPIN_SIGNS[i] * z * P.omega_max
+    u[:, 4 + i] = a
+    return np.einsum("nj,nj->n", D, _rotor_wrench(u))
+
+
+def _golden(fun, lo, hi, iters=48):
+    """Vectorised golden-section maximisation of fun (n,) -> (n,) on [lo, hi] (n,); the argmax."""
+    r = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo.copy(), hi.copy()
+    c, d = b - r * (b - a), a + r * (b - a)
+    fc, fd = fun(c), fun(d)
+    for _ in range(iters):
+        left = fc >= fd
+        b = np.where(left, d, b)
+        a = np.where(left, a, c)
+        d_new = np.where(left, c, a + r * (b - a))
+        c_new = np.where(left, b - r * (b - a), d)
+        fd_new = np.where(left, fc, np.nan)
+        fc_new = np.where(left, np.nan, fd)
+        c, d = c_new, d_new
+        fc = np.where(left, fun(c), fc_new)
+        fd = np.where(left, fd_new, fun(d))
+    return 0.5 * (a + b)
+
+
+def _brute_support(D, failed, stuck):
+    """max d·w over the inputs, for directions D (n, 6), without the closed form: the wrench is a
+    sum over rotors, so each rotor's (speed fraction, tilt) is maximised separately — a dense
+    grid on model.body_wrench, then two rounds of golden-section refinement of each coordinate
+    around the best grid point, keeping the best of the refined point, the grid point, the box
+    corners and zero."""
+    n = D.shape[0]
+    total = np.zeros(n)
     for i in range(4):
         if i + 1 in failed:
             continue
         a_lo, a_hi = (-P.alpha_max, P.alpha_max)
-        if stuck and i + 1 in stuck:
+        if i + 1 in stuck:
             a_lo = a_hi = stuck[i + 1]
-
-        def f(z):
-            u = np.zeros(8)
-            u[i] = SPIN_SIGNS[i] * z[0] * P.omega_max
-            u[4 + i] = z[1]
-            return -float(d @ _rotor_wrench(u))
-
-        best = 0.0
-        for a0 in np.linspace(a_lo, a_hi, starts) + rng.uniform(-0.05, 0.05, starts) * (a_hi - a_lo):
-            z0 = [0.9, min(max(a0, a_lo), a_hi)]
-            r = minimize(f, z0, method="L-BFGS-B", bounds=[(0.0, 1.0), (a_lo, a_hi)],
-                         options={"ftol": 1e-16, "gtol": 1e-13, "maxiter": 500})
-            best = max(best, -r.fun)
-        total += best
+        zs = np.linspace(0.0, 1.0, 9)
+        al = np.linspace(a_lo, a_hi, 361 if a_hi > a_lo else 1)
+        Z, A = (g.ravel() for g in np.meshgrid(zs, al, indexing="ij"))
+        u = np.zeros((len(Z), 8))
+        u[:, i] = SPIN_SIGNS[i] * Z * P.omega_max
+        u[:, 4 + i] = A
+        vals = D @ _rotor_wrench(u).T                          # (n, grid)
+        k = np.argmax(vals, axis=1)
+        z, a = Z[k], A[k]
+        best = vals[np.arange(n), k]
+        da = (al[1] - al[0]) if len(al) > 1 else 0.0
+        for _ in range(2):
+            if da > 0:
+                a = _golden(lambda x: _rotor_values(D, i, z, x), np.maximum(a - da, a_lo), np.minimum(a + da, a_hi))
+            z = _golden(lambda x: _rotor_values(D, i, x, a), np.maximum(z - 0.125, 0.0), np.minimum(z + 0.125, 1.0))
+        cands = [_rotor_values(D, i, z, a), best] + [_rotor_values(D, i, np.full(n, zc), np.full(n, ac))
+                                                     for zc in (0.0, 1.0) for ac in (a_lo, a_hi)]
+        cands += [_rotor_values(D, i, np.ones(n), a), _rotor_values(D, i, z, np.clip(a, a_lo, a_hi))]
+        total += np.max(cands, axis=0)
     return total
 
 
@@ -57,10 +93,10 @@ def _brute_support(d, failed, stuck, rng, starts=7):
 def test_support_matches_brute_force(failed, stuck):
     ws = wrench_set(P, failed_rotors=failed, stuck_tilts=stuck)
     rng = np.random.default_rng(11)
-    D = rng.standard_normal((40, 6)) / ws.scale
+    D = rng.standard_normal((1000, 6)) / ws.scale
     h = ws.support(D)
-    assert h.shape == (40,)
-    brute = np.array([_brute_support(d, failed, stuck or {}, rng) for d in D])
+    assert h.shape == (1000,)
+    brute = _brute_support(D, failed, stuck or {})
     np.testing.assert_allclose(h, brute, rtol=1e-9, atol=1e-12 * np.abs(h).max())
 
 
@@ -110,13 +146,13 @@ def test_margin_is_the_inscribed_ball(failed, att):
 
 
 def test_nominal_largest_hover_pitch_and_roll_closed_form():
-    env = hover_envelope(P, step_deg=1.0)
+    env = hover_envelope(P, step_deg=3.0)   # the edges are bisected (1e-12 rad) on any grid
     expected = math.atan(P.l * P.kp / (2.0 * P.b))
     assert math.degrees(expected) == pytest.approx(79.34, abs=0.005)
     assert abs(env.max_pitch - expected) <= 1e-9
     assert abs(env.max_roll - expected) <= 1e-9
     assert env.pitch_range[0] == pytest.approx(-expected, abs=1e-9)
-    assert env.feasible[90, 90] and env.margin[90, 90] > 0
+    assert env.phi[30] == 0.0 and env.feasible[30, 30] and env.margin[30, 30] > 0
     assert env.hover_dim == 2
     assert env.best_attitude == (0.0, 0.0)
 
