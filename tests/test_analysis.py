@@ -11,7 +11,7 @@ import tiltquad as tq
 P = tq.VehicleParams.default()
 
 
-def hover_model(params=P, states="seed"):
+def hover_model(params=P, states="reduced"):
     return tq.linearize(params, tq.hover(params), states=states)
 
 

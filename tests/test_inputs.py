@@ -234,8 +234,8 @@ def test_linearize_needs_an_operating_point():
             tq.linearize(P, bad)
         assert one_line(exc).startswith(f"op must be an OperatingPoint (from tiltquad.trim or tiltquad.hover), "
                                         f"got {type(bad).__name__}")
-    with pytest.raises(tq.LinearizationError, match=r"states=\['seed'\]"):
-        tq.linearize(P, OP, states=["seed"])
+    with pytest.raises(tq.LinearizationError, match=r"states=\['reduced'\]"):
+        tq.linearize(P, OP, states=["reduced"])
 
 
 COMPLEX_X = OP.x + 1e-3j

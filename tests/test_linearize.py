@@ -52,14 +52,14 @@ def test_exact_jacobians_match_finite_differences(name):
     np.testing.assert_array_equal(lin.x0, op.x)
 
 
-def test_seed_is_the_subblock_at_level_hover():
+def test_reduced_is_the_subblock_at_level_hover():
     op = tq.hover(P)
-    full, seed = tq.linearize(P, op, states="full"), tq.linearize(P, op, states="seed")
-    idx = [tq.STATE_NAMES.index(n) for n in tq.SEED_STATE_NAMES]
-    assert seed.state_names == tq.SEED_STATE_NAMES == ("p", "q", "phi", "theta", "u", "v", "w", "xE", "yE", "zE")
-    np.testing.assert_array_equal(seed.A, full.A[np.ix_(idx, idx)])
-    np.testing.assert_array_equal(seed.B, full.B[idx])
-    np.testing.assert_array_equal(seed.x0, op.x[idx])
+    full, red = tq.linearize(P, op, states="full"), tq.linearize(P, op, states="reduced")
+    idx = [tq.STATE_NAMES.index(n) for n in tq.state.REDUCED_STATE_NAMES]
+    assert red.state_names == tq.state.REDUCED_STATE_NAMES == ("p", "q", "phi", "theta", "u", "v", "w", "xE", "yE", "zE")
+    np.testing.assert_array_equal(red.A, full.A[np.ix_(idx, idx)])
+    np.testing.assert_array_equal(red.B, full.B[idx])
+    np.testing.assert_array_equal(red.x0, op.x[idx])
     # the dropped rows/columns are a decoupled block: r, psi feed nothing else
     assert np.all(full.A[np.ix_(idx, [2, 5])] == 0.0)
 
@@ -69,10 +69,10 @@ def test_seed_is_the_subblock_at_level_hover():
     ("20 deg rolled hover", "d(theta_dot)/d(r)"),
     ("3 m/s forward", "d(yE_dot)/d(psi)"),
 ])
-def test_seed_layout_refused_where_r_psi_couple(name, fragment):
+def test_reduced_layout_refused_where_r_psi_couple(name, fragment):
     op = tq.trim(P, **POINTS[name])
     with pytest.raises(tq.LinearizationError, match="states='full'") as err:
-        tq.linearize(P, op, states="seed")
+        tq.linearize(P, op, states="reduced")
     assert fragment in str(err.value)
 
 
@@ -80,9 +80,9 @@ def test_symbolic_hover_model_evaluates_to_numeric():
     hv = symbolic.hover_linear_model()
     S = symbolic.symbols()
     vals = S.param_values(P)
-    seed = tq.linearize(P, tq.hover(P), states="seed")
-    np.testing.assert_allclose(np.array(hv.A_seed.subs(vals), dtype=float), seed.A, rtol=1e-12, atol=0)
-    np.testing.assert_allclose(np.array(hv.B_seed.subs(vals), dtype=float), seed.B, rtol=1e-12, atol=0)
+    red = tq.linearize(P, tq.hover(P), states="reduced")
+    np.testing.assert_allclose(np.array(hv.A_seed.subs(vals), dtype=float), red.A, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(np.array(hv.B_seed.subs(vals), dtype=float), red.B, rtol=1e-12, atol=0)
 
 
 def test_linear_system_returns_its_own_matrices():
@@ -162,3 +162,38 @@ def test_generated_jacobian_cache(tmp_path):
         assert r["A"] == runs[0]["A"] and r["B"] == runs[0]["B"]
     ref = tq.linearize(P, tq.trim(P, attitude=(0.1, 0.2, 0.0)), states="full")
     np.testing.assert_array_equal(np.array(runs[0]["A"]), ref.A)
+
+
+def test_seed_is_a_deprecated_alias_of_reduced():
+    """DESIGN §4: the old name of the 10-state layout still works, with one DeprecationWarning per call."""
+    op = tq.hover(P)
+    red = tq.linearize(P, op, states="reduced")
+    with pytest.warns(DeprecationWarning, match="states='reduced'") as rec:
+        old = tq.linearize(P, op, states="seed")
+    assert len(rec) == 1 and rec[0].filename == __file__  # attributed to the caller, not to tiltquad
+    assert old.states is tq.Layout.REDUCED and old.state_names == red.state_names
+    np.testing.assert_array_equal(old.A, red.A)
+    np.testing.assert_array_equal(old.B, red.B)
+    with pytest.warns(DeprecationWarning) as rec:
+        d = tq.design_default(P, op, states="seed")
+    assert len(rec) == 1 and d.states is tq.Layout.REDUCED
+    from tiltquad import state
+    for old_name, new_name in [("SEED_STATE_NAMES", "REDUCED_STATE_NAMES"), ("SEED_INDEX", "REDUCED_INDEX"),
+                               ("N_SEED_STATES", "N_REDUCED_STATES"), ("seed_to_full", "reduced_to_full")]:
+        with pytest.warns(DeprecationWarning, match=new_name):
+            assert getattr(state, old_name) is getattr(state, new_name)
+    with pytest.raises(AttributeError):
+        state.NO_SUCH_NAME
+
+
+def test_cli_states_seed_still_reads_as_reduced(capsys):
+    from tiltquad.cli import main
+
+    assert main(["linearize", "--states", "reduced", "--format", "json"]) == 0
+    new = capsys.readouterr()
+    assert main(["linearize", "--states", "seed", "--format", "json"]) == 0
+    old = capsys.readouterr()
+    assert old.out == new.out and json.loads(old.out)["states"] == "reduced"
+    assert old.err.strip() == "warning: --states seed is deprecated; use --states reduced (the same 10 states)"
+    assert main(["linearize", "--help"]) == 0
+    assert "seed" not in capsys.readouterr().out

@@ -17,7 +17,7 @@ from tiltquad.control.lqr import (
     default_input_deviation, design_default, lqr, yaw_direction,
 )
 from tiltquad.errors import InputError
-from tiltquad.state import SEED_INDEX, STATE_NAMES
+from tiltquad.state import REDUCED_INDEX, STATE_NAMES
 
 P = tq.VehicleParams.default()
 OP = tq.hover(P)
@@ -26,8 +26,8 @@ DEG = math.pi / 180
 
 
 @pytest.fixture(scope="module")
-def lin_seed():
-    return tq.linearize(P, OP, states="seed")
+def lin_reduced():
+    return tq.linearize(P, OP, states="reduced")
 
 
 @pytest.fixture(scope="module")
@@ -66,18 +66,18 @@ def independent_design_model(lin, integral, dt):
 
 
 CASES = {
-    "hover seed": dict(states="seed"),
+    "hover reduced": dict(states="reduced"),
     "hover full": dict(states="full"),
-    "LQI seed on position": dict(states="seed", integral=POS),
+    "LQI reduced on position": dict(states="reduced", integral=POS),
     "LQI full on position": dict(states="full", integral=POS),
-    "discrete seed 100 Hz": dict(states="seed", dt=0.01),
+    "discrete reduced 100 Hz": dict(states="reduced", dt=0.01),
     "discrete LQI full 100 Hz": dict(states="full", integral=POS, dt=0.01),
 }
 
 
 @pytest.fixture(scope="module")
-def designs(lin_seed, lin_full):
-    lins = {"seed": lin_seed, "full": lin_full}
+def designs(lin_reduced, lin_full):
+    lins = {"reduced": lin_reduced, "full": lin_full}
     out = {}
     for name, kw in CASES.items():
         kw = dict(kw)
@@ -118,10 +118,10 @@ def test_scalar_lqi_is_the_double_integrator_closed_form():
     np.testing.assert_allclose(d.K[0], [math.sqrt(qv / r + 2 * math.sqrt(qp / r)), math.sqrt(qp / r)], rtol=1e-12)
 
 
-def test_discrete_gain_tends_to_continuous_gain(lin_seed):
+def test_discrete_gain_tends_to_continuous_gain(lin_reduced):
     """Same Q, R per sample: the discrete gain converges to the continuous one at first order in dt."""
-    Kc = lqr(lin_seed, params=P).K
-    err = [np.abs(lqr(lin_seed, params=P, dt=dt).K - Kc).max() / np.abs(Kc).max() for dt in (1e-3, 1e-4)]
+    Kc = lqr(lin_reduced, params=P).K
+    err = [np.abs(lqr(lin_reduced, params=P, dt=dt).K - Kc).max() / np.abs(Kc).max() for dt in (1e-3, 1e-4)]
     assert err[1] < 5e-3
     assert 0.07 < err[1] / err[0] < 0.14
 
@@ -152,8 +152,8 @@ def test_closed_loop_poles_stable_and_independent(designs, case):
     assert len(d.poles) == len(d.state_names)
 
 
-def test_default_hover_seed_design_is_well_damped(designs):
-    _, _, d = designs["hover seed"]
+def test_default_hover_reduced_design_is_well_damped(designs):
+    _, _, d = designs["hover reduced"]
     cp = d.continuous_poles()
     zeta = -cp.real / np.abs(cp)
     assert zeta.min() > 0.8                         # well damped
@@ -163,27 +163,27 @@ def test_default_hover_seed_design_is_well_damped(designs):
 
 
 def test_discrete_poles_match_continuous_at_fast_sampling(designs):
-    pc = designs["hover seed"][2].poles
-    pd = designs["discrete seed 100 Hz"][2].continuous_poles()
+    pc = designs["hover reduced"][2].poles
+    pd = designs["discrete reduced 100 Hz"][2].continuous_poles()
     for p in pc:
         assert np.abs(pd - p).min() < 0.02 * abs(p)
 
 
 def test_linear_closed_loop_decays(designs):
-    for case in ("hover seed", "hover full", "LQI seed on position"):
+    for case in ("hover reduced", "hover full", "LQI reduced on position"):
         _, _, d = designs[case]
         Phi = sla.expm((d.A - d.B @ d.K) * 8.0)
         assert np.linalg.norm(Phi, 2) < 0.05, case
-    _, _, d = designs["discrete seed 100 Hz"]
+    _, _, d = designs["discrete reduced 100 Hz"]
     Phi = np.linalg.matrix_power(d.A - d.B @ d.K, 800)
     assert np.linalg.norm(Phi, 2) < 0.05
 
 
 # ------------------------------------------------------------------------------ Bryson defaults
-def test_bryson_defaults(lin_seed):
-    d = lqr(lin_seed, params=P, integral=("zE",))
+def test_bryson_defaults(lin_reduced):
+    d = lqr(lin_reduced, params=P, integral=("zE",))
     q = np.diag(d.Q)
-    for i, s in enumerate(lin_seed.state_names):
+    for i, s in enumerate(lin_reduced.state_names):
         assert q[i] == pytest.approx(1 / DEFAULT_MAX_DEVIATION[s] ** 2, rel=1e-15)
     assert q[-1] == pytest.approx(1 / (DEFAULT_MAX_DEVIATION["zE"] * DEFAULT_INTEGRAL_TIME) ** 2, rel=1e-15)
     np.testing.assert_array_equal(d.Q, np.diag(q))
@@ -195,25 +195,25 @@ def test_bryson_defaults(lin_seed):
     assert d.max_deviation["int_zE"] == pytest.approx(DEFAULT_MAX_DEVIATION["zE"] * DEFAULT_INTEGRAL_TIME)
 
 
-def test_max_deviation_overrides(lin_seed):
-    d = lqr(lin_seed, params=P, integral=("xE",), max_deviation={"xE": 2.0, "alpha1": 0.1, "psi": 0.5})
-    i = lin_seed.state_names.index("xE")
+def test_max_deviation_overrides(lin_reduced):
+    d = lqr(lin_reduced, params=P, integral=("xE",), max_deviation={"xE": 2.0, "alpha1": 0.1, "psi": 0.5})
+    i = lin_reduced.state_names.index("xE")
     assert d.Q[i, i] == pytest.approx(1 / 4.0)
     assert d.Q[-1, -1] == pytest.approx(1 / (2.0 * DEFAULT_INTEGRAL_TIME) ** 2)   # follows xE
     assert d.R[4, 4] == pytest.approx(100.0)
     assert d.max_deviation["psi"] == 0.5                                        # for the yaw loop
-    d2 = lqr(lin_seed, params=P, integral=("xE",), max_deviation={"int_xE": 0.3})
+    d2 = lqr(lin_reduced, params=P, integral=("xE",), max_deviation={"int_xE": 0.3})
     assert d2.Q[-1, -1] == pytest.approx(1 / 0.09)
 
 
-def test_explicit_R_sets_the_recorded_input_deviations(lin_seed):
+def test_explicit_R_sets_the_recorded_input_deviations(lin_reduced):
     R = np.diag([1e-3] * 4 + [4.0] * 4)
-    d = lqr(lin_seed, R=R)
+    d = lqr(lin_reduced, R=R)
     np.testing.assert_allclose([d.max_deviation[n] for n in tq.INPUT_NAMES], 1 / np.sqrt(np.diag(R)))
 
 
 def test_design_is_frozen_and_read_only(designs):
-    _, _, d = designs["hover seed"]
+    _, _, d = designs["hover reduced"]
     with pytest.raises(dataclasses.FrozenInstanceError):
         d.K = None
     for name in ("K", "S", "poles", "A", "B", "Q", "R", "x0", "u0"):
@@ -259,9 +259,9 @@ def test_design_default_matches_lqr(lin_full):
     (dict(Q=np.eye(10), max_deviation={"xE": 1.0}), r"max_deviation\['xE'\] has no effect: Q is given"),
     (dict(R=np.eye(8), max_deviation={"Omega1": 1.0}), r"max_deviation\['Omega1'\] has no effect: R is given"),
 ])
-def test_bad_arguments_raise(lin_seed, kw, match):
+def test_bad_arguments_raise(lin_reduced, kw, match):
     with pytest.raises(InputError, match=match) as info:
-        lqr(lin_seed, **kw)
+        lqr(lin_reduced, **kw)
     assert "\n" not in str(info.value)
 
 
@@ -289,8 +289,8 @@ def test_not_a_linear_model():
 def test_yaw_direction_at_hover(lin_full):
     B = lin_full.B
     d = yaw_direction(B)
-    B_seed = B[list(SEED_INDEX)]
-    assert np.abs(B_seed @ d).max() <= 1e-12 * np.abs(B_seed).max() * np.abs(d).max()
+    B_red = B[list(REDUCED_INDEX)]
+    assert np.abs(B_red @ d).max() <= 1e-12 * np.abs(B_red).max() * np.abs(d).max()
     assert B[STATE_NAMES.index("r")] @ d == pytest.approx(1.0, rel=1e-12)
     expected = -(P.Jzz / (8 * P.b * P.hover_speed)) * np.array([1, 1, 1, 1, 0, 0, 0, 0])
     np.testing.assert_allclose(d, expected, rtol=1e-9, atol=1e-12 * np.abs(expected).max())
@@ -303,8 +303,8 @@ def test_yaw_direction_at_tilted_hover():
     op = tq.trim(P, attitude=(0.0, 10 * DEG, 0.0))
     B = tq.linearize(P, op, states="full").B
     d = yaw_direction(B)
-    B_seed = B[list(SEED_INDEX)]
-    assert np.abs(B_seed @ d).max() <= 1e-12 * np.abs(B_seed).max() * np.abs(d).max()
+    B_red = B[list(REDUCED_INDEX)]
+    assert np.abs(B_red @ d).max() <= 1e-12 * np.abs(B_red).max() * np.abs(d).max()
     assert B[STATE_NAMES.index("r")] @ d == pytest.approx(1.0, rel=1e-12)
 
 
@@ -317,11 +317,11 @@ def test_yaw_direction_impossible_without_drag_torque():
 
 # ------------------------------------------------------------------------------ controller
 def test_controller_protocol(designs):
-    c = LQRController(designs["LQI seed on position"][2], P)
+    c = LQRController(designs["LQI reduced on position"][2], P)
     assert isinstance(c, Controller)
     assert c.state_names == ("int_xE", "int_yE", "int_zE")
     np.testing.assert_array_equal(c.initial_state(), np.zeros(3))
-    assert LQRController(designs["hover seed"][2], P).state_names == ()
+    assert LQRController(designs["hover reduced"][2], P).state_names == ()
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -338,7 +338,7 @@ def test_command_at_reference_is_feedforward(designs, case):
 
 
 def test_yaw_error_commands_along_yaw_direction_only(designs):
-    d = designs["hover seed"][2]
+    d = designs["hover reduced"][2]
     c = LQRController(d, P)
     ref = Setpoint(x=OP.x, u=OP.u)
     x = np.array(OP.x)
@@ -349,13 +349,13 @@ def test_yaw_error_commands_along_yaw_direction_only(designs):
     np.testing.assert_allclose(du, v * c.yaw_direction, rtol=1e-12, atol=1e-15)
     # A positive yaw error asks for a negative yaw acceleration: d < 0, so all signed speeds rise.
     assert v < 0 and np.all(du[:4] > 0) and np.abs(du[4:]).max() < 1e-12 * np.abs(du).max()
-    # ... and it does not disturb the seed states' derivatives to first order.
+    # ... and it does not disturb the reduced states' derivatives to first order.
     B_full = tq.linearize(P, OP, states="full").B
-    assert np.abs(B_full[list(SEED_INDEX)] @ du).max() < 1e-12 * np.abs(B_full).max() * np.abs(du).max()
+    assert np.abs(B_full[list(REDUCED_INDEX)] @ du).max() < 1e-12 * np.abs(B_full).max() * np.abs(du).max()
 
 
 def test_yaw_loop_is_stable_and_gains_override(designs, lin_full):
-    for case in ("hover seed", "discrete seed 100 Hz"):
+    for case in ("hover reduced", "discrete reduced 100 Hz"):
         d = designs[case][2]
         c = LQRController(d, P)
         A = lin_full.A[np.ix_([2, 5], [2, 5])] - np.outer([1.0, 0.0], c.yaw_gains)
@@ -367,12 +367,12 @@ def test_yaw_loop_is_stable_and_gains_override(designs, lin_full):
             Ad = sla.expm(M * d.dt)
             Acl = Ad[:2, :2] - np.outer(Ad[:2, 2], c.yaw_gains)
             assert np.abs(np.linalg.eigvals(Acl)).max() < 1
-    c = LQRController(designs["hover seed"][2], P, yaw_gains=(1.0, 2.0))
+    c = LQRController(designs["hover reduced"][2], P, yaw_gains=(1.0, 2.0))
     np.testing.assert_array_equal(c.yaw_gains, [1.0, 2.0])
-    with pytest.raises(InputError, match="seed"):
+    with pytest.raises(InputError, match="reduced"):
         LQRController(designs["hover full"][2], P, yaw_gains=(1.0, 2.0))
     with pytest.raises(InputError, match="yaw_gains"):
-        LQRController(designs["hover seed"][2], P, yaw_gains=(1.0,))
+        LQRController(designs["hover reduced"][2], P, yaw_gains=(1.0,))
     assert LQRController(designs["hover full"][2], P).yaw_direction is None
 
 
@@ -417,7 +417,7 @@ def test_integrators_and_batch(designs):
         np.testing.assert_allclose(u, OP.u - d.K @ np.concatenate([e, Z[k]]), rtol=1e-12, atol=1e-9)
 
 
-@pytest.mark.parametrize("case", ["discrete seed 100 Hz", "discrete LQI full 100 Hz"])
+@pytest.mark.parametrize("case", ["discrete reduced 100 Hz", "discrete LQI full 100 Hz"])
 def test_discrete_controller_closed_loop_equals_design(designs, case):
     """Run the controller on the ZOH-discretized linear plant: the sampled closed loop is exactly
     the design's ``A - B K`` (including the integrators' update)."""
@@ -442,22 +442,22 @@ def test_discrete_controller_closed_loop_equals_design(designs, case):
 
 
 def test_controller_rejects_bad_calls(designs):
-    c = LQRController(designs["discrete seed 100 Hz"][2], P)
+    c = LQRController(designs["discrete reduced 100 Hz"][2], P)
     ref = Setpoint(x=OP.x, u=OP.u)
     with pytest.raises(InputError, match="differs from the discrete design's dt=0.01"):
         c(0.0, OP.x, np.zeros(0), ref, 0.02)
     with pytest.raises(InputError, match="12 numbers"):
         c(0.0, OP.x[:10], np.zeros(0), ref, 0.01)
-    c2 = LQRController(designs["LQI seed on position"][2], P)
+    c2 = LQRController(designs["LQI reduced on position"][2], P)
     with pytest.raises(InputError, match="z must have 3 entries"):
         c2(0.0, OP.x, np.zeros(2), ref, 0.01)
     with pytest.raises(InputError, match="LinearModel|named states"):
         LQRController(lqr(scalar_model(), Q=[[1.0]], R=[[1.0]]), P)
 
 
-def test_seed_design_regulates_yaw_on_the_linear_full_model(designs, lin_full):
-    """Seed LQR + yaw loop on the 12-state linear model: every state decays, including r and ψ."""
-    d = designs["hover seed"][2]
+def test_reduced_design_regulates_yaw_on_the_linear_full_model(designs, lin_full):
+    """Reduced-state LQR + yaw loop on the 12-state linear model: every state decays, including r and ψ."""
+    d = designs["hover reduced"][2]
     c = LQRController(d, P)
     # The combined law u = u0 - K_full δx is linear: read its gain column by column.
     ref = Setpoint(x=OP.x, u=OP.u)

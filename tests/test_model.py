@@ -275,5 +275,5 @@ def test_named_state_layouts_match_the_names():
         ["r", "phi", "theta", "psi", "zE"]
     assert state.INPUT_NAMES[state.OMEGA] == ("Omega1", "Omega2", "Omega3", "Omega4")
     assert state.INPUT_NAMES[state.ALPHA] == ("alpha1", "alpha2", "alpha3", "alpha4")
-    assert (state.N_STATES, state.N_SEED_STATES, state.N_INPUTS) == (len(names), len(state.SEED_STATE_NAMES), 8)
+    assert (state.N_STATES, state.N_REDUCED_STATES, state.N_INPUTS) == (len(names), len(state.REDUCED_STATE_NAMES), 8)
     assert (state.BODY.stop, state.ACTUAL.start, state.ACTUAL.stop) == (12, 12, 20)

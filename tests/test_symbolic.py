@@ -9,7 +9,7 @@ import sympy as sp
 
 import tiltquad as tq
 from tiltquad import symbolic
-from tiltquad.state import SEED_INDEX, SPIN_SIGNS
+from tiltquad.state import REDUCED_INDEX, SPIN_SIGNS
 
 EXPECTED_LABELS = ["1", "2", "3", "4", "5", "6", "7", "8", "9-11",
                    "12", "13", "14", "15", "16", "17", "18"]
@@ -264,7 +264,7 @@ def test_hover_linear_model_equals_numeric_jacobian(S, jac, P_default):
     B_sym = np.array(H.B.xreplace(values).evalf(17), dtype=float)
     np.testing.assert_allclose(A_sym, A_num, rtol=1e-12, atol=0)
     np.testing.assert_allclose(B_sym, B_num, rtol=1e-12, atol=0)
-    seed = list(SEED_INDEX)
+    seed = list(REDUCED_INDEX)
     assert H.A_seed == H.A[seed, seed] and H.A_seed.shape == (10, 10)
     assert H.B_seed == H.B[seed, :] and H.B_seed.shape == (10, 8)
     assert float(H.Omega_hover.xreplace(values)) == pytest.approx(P_default.hover_speed, rel=1e-15)

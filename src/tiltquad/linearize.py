@@ -28,17 +28,17 @@ from ._check import instance, real_array
 from ._choice import Choice
 from .errors import InputError, LinearizationError, shown
 from .params import VehicleParams
-from .state import INPUT_NAMES, SEED_INDEX, SEED_STATE_NAMES, STATE_NAMES
+from .state import INPUT_NAMES, REDUCED_INDEX, REDUCED_STATE_NAMES, STATE_NAMES, warn_deprecated
 from .trim import OperatingPoint
 
 __all__ = ["Layout", "LinearModel", "linearize"]
 
 # |entry| (relative to the largest entry of A) above which a dropped (r, ψ) column counts as
-# coupling into the seed states.
+# coupling into the reduced states.
 _COUPLING_TOL = 1e-12
-_SEED = np.array(SEED_INDEX)
-_SEED_IX = np.ix_(_SEED, _SEED)
-_FEED_IX = np.ix_(_SEED, np.array([2, 5]))
+_REDUCED = np.array(REDUCED_INDEX)
+_REDUCED_IX = np.ix_(_REDUCED, _REDUCED)
+_FEED_IX = np.ix_(_REDUCED, np.array([2, 5]))
 
 
 def _constant(a: np.ndarray) -> np.ndarray:
@@ -55,9 +55,16 @@ class Layout(Choice):
     """State layout of a linear model."""
 
     __label__ = "state layout"
+    __aliases__ = {"seed": "reduced"}  # deprecated name of REDUCED (DESIGN §4)
 
-    SEED = "seed"  #: the 10 states of eq. 19, ``p q φ θ u v w xE yE zE``
+    REDUCED = "reduced"  #: the 10 states of eq. 19, ``p q φ θ u v w xE yE zE`` (no ``r``, ``ψ``)
     FULL = "full"  #: all 12 states, ``p q r φ θ ψ u v w xE yE zE``
+
+    @classmethod
+    def _missing_(cls, value: object):
+        if isinstance(value, str) and value in cls.__aliases__:
+            warn_deprecated(f"states={value!r} is deprecated; use states='reduced' (the same 10 states of eq. 19)")
+        return super()._missing_(value)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -70,7 +77,7 @@ class LinearModel:
         SI units: derivatives of the state rates with respect to states and inputs.
     state_names, input_names, output_names : tuple of str
     x0 : (n,) array, u0 : (8,) array
-        The operating point in this model's layout (``x0`` in the seed or full order).
+        The operating point in this model's layout (``x0`` in the reduced or full order).
     states : Layout
     """
 
@@ -104,7 +111,7 @@ class LinearModel:
         try:
             object.__setattr__(self, "states", Layout(self.states))
         except (ValueError, TypeError):
-            raise InputError(f"LinearModel.states = {shown(self.states)}: expected one of 'seed', 'full'") from None
+            raise InputError(f"LinearModel.states = {shown(self.states)}: expected one of 'reduced', 'full'") from None
         if not isinstance(self.metadata, dict):
             raise InputError(f"LinearModel.metadata = {shown(self.metadata)}: must be a dict")
 
@@ -209,7 +216,7 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a if not a.flags.writeable else np.array(a, dtype=np.float64)
 
 
-def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str = Layout.SEED) -> LinearModel:
+def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str = Layout.REDUCED) -> LinearModel:
     """Exact Jacobians of :func:`tiltquad.dynamics` at an operating point.
 
     Parameters
@@ -217,8 +224,8 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     params : VehicleParams
     op : OperatingPoint
         From :func:`tiltquad.trim` (``x`` (12,), ``u`` (8,)).
-    states : {"seed", "full"}
-        ``"seed"``: the 10 states of eq. 19 in that order, valid only where the dropped (r, ψ)
+    states : {"reduced", "full"}
+        ``"reduced"``: the 10 states of eq. 19 (the full state without r and ψ) in that order, valid only where the dropped (r, ψ)
         subsystem does not feed the other ten states at ``op``; ``"full"``: all 12 states.
 
     Returns
@@ -231,7 +238,7 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     InputError
         If ``params`` is not a :class:`VehicleParams` or ``op`` not an :class:`OperatingPoint`.
     LinearizationError
-        For an unknown ``states``, or for ``states="seed"`` when r or ψ feed the seed states (the message lists the entries).
+        For an unknown ``states``, or for ``states="reduced"`` when r or ψ feed the reduced states (the message lists the entries).
     """
     instance(params, VehicleParams, "params")
     if not isinstance(op, OperatingPoint):
@@ -240,22 +247,22 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     try:
         layout = states if isinstance(states, Layout) else Layout(states)
     except (ValueError, TypeError):  # an unhashable value is a TypeError
-        raise LinearizationError(f"states={shown(states)}: expected one of 'seed', 'full'") from None
+        raise LinearizationError(f"states={shown(states)}: expected one of 'reduced', 'full'") from None
     A, B = model_jacobian()(op.x, op.u, params)
     meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}
     if layout is Layout.FULL:
         return LinearModel._trusted(A=A, B=B, C=_C12, D=_D12, state_names=STATE_NAMES,
                                     input_names=INPUT_NAMES, output_names=STATE_NAMES, x0=_frozen(op.x),
                                     u0=_frozen(op.u), states=layout, metadata=meta)
-    feed = A[_FEED_IX]  # how r and psi enter the seed states' rates
+    feed = A[_FEED_IX]  # how r and psi enter the reduced states' rates
     big = np.abs(feed) > _COUPLING_TOL * max(1.0, float(np.abs(A).max()))
-    coupling = [f"d({SEED_STATE_NAMES[i]}_dot)/d({('r', 'psi')[j]}) = {feed[i, j]:.4g}"
+    coupling = [f"d({REDUCED_STATE_NAMES[i]}_dot)/d({('r', 'psi')[j]}) = {feed[i, j]:.4g}"
                 for i, j in zip(*np.nonzero(big))] if big.any() else []
     if coupling:
         raise LinearizationError(
-            "the seed's 10-state model does not hold here: r and psi feed the other states ("
+            "the reduced 10-state model (eq. 19) does not hold here: r and psi feed the other states ("
             + ", ".join(coupling) + "); use states='full'")
-    return LinearModel._trusted(A=A[_SEED_IX], B=B[_SEED], C=_C10, D=_D10,
-                                state_names=SEED_STATE_NAMES, input_names=INPUT_NAMES,
-                                output_names=SEED_STATE_NAMES, x0=op.x[_SEED], u0=_frozen(op.u), states=layout,
+    return LinearModel._trusted(A=A[_REDUCED_IX], B=B[_REDUCED], C=_C10, D=_D10,
+                                state_names=REDUCED_STATE_NAMES, input_names=INPUT_NAMES,
+                                output_names=REDUCED_STATE_NAMES, x0=op.x[_REDUCED], u0=_frozen(op.u), states=layout,
                                 metadata=meta)

@@ -1,36 +1,45 @@
-"""State and input layouts (DESIGN.md §1): names, units, index slices, seed <-> full maps.
+"""State and input layouts (DESIGN.md §1): names, units, index slices, reduced <-> full maps.
 
 Full state (12): ``p q r φ θ ψ u v w xE yE zE`` — body rates (rad/s), Z-Y-X Euler angles (rad),
 body-frame velocity (m/s), inertial position (m, z up).
 
-Seed state (10, eq. 19): ``p q φ θ u v w xE yE zE`` — the full state without ``r`` and ``ψ``.
+Reduced state (10, eq. 19 of the source document): ``p q φ θ u v w xE yE zE`` — the full state
+without ``r`` and ``ψ``, the layout the source document linearizes for control design.
+
+The source document is a Portuguese text deriving the nonlinear model (eqs. 1–18) and its
+linearization for control design (eqs. 19–20); equation numbers in tiltquad cite it.
 
 Input (8, eq. 20): ``Ω1 Ω2 Ω3 Ω4 α1 α2 α3 α4`` — signed rotor speeds (rad/s) and tilts (rad).
 """
 
 from __future__ import annotations
 
+import enum
+import os
+import sys
+import warnings
+
 import numpy as np
 
 __all__ = [
-    "STATE_NAMES", "SEED_STATE_NAMES", "INPUT_NAMES", "STATE_UNITS", "INPUT_UNITS",
-    "SEED_INDEX", "SPIN_SIGNS", "MODEL_PARAM_NAMES", "seed_to_full", "full_to_seed",
+    "STATE_NAMES", "REDUCED_STATE_NAMES", "INPUT_NAMES", "STATE_UNITS", "INPUT_UNITS",
+    "REDUCED_INDEX", "SPIN_SIGNS", "MODEL_PARAM_NAMES", "reduced_to_full", "full_to_reduced",
     "RATES", "EULER", "VELOCITY", "POSITION", "YAW_RATE", "PHI", "THETA", "PSI", "ZE", "OMEGA", "ALPHA",
-    "N_STATES", "N_SEED_STATES", "N_INPUTS", "BODY", "ACTUAL",
+    "N_STATES", "N_REDUCED_STATES", "N_INPUTS", "BODY", "ACTUAL",
 ]
 
 #: Full 12-state names, in order (ASCII, for files and programs).
 STATE_NAMES: tuple[str, ...] = ("p", "q", "r", "phi", "theta", "psi", "u", "v", "w", "xE", "yE", "zE")
-#: Seed 10-state names of eq. 19, in order.
-SEED_STATE_NAMES: tuple[str, ...] = ("p", "q", "phi", "theta", "u", "v", "w", "xE", "yE", "zE")
+#: Reduced 10-state names of eq. 19 (no ``r``, ``psi``), in order.
+REDUCED_STATE_NAMES: tuple[str, ...] = ("p", "q", "phi", "theta", "u", "v", "w", "xE", "yE", "zE")
 #: Input names of eq. 20, in order.
 INPUT_NAMES: tuple[str, ...] = ("Omega1", "Omega2", "Omega3", "Omega4", "alpha1", "alpha2", "alpha3", "alpha4")
 
 STATE_UNITS: tuple[str, ...] = ("rad/s",) * 3 + ("rad",) * 3 + ("m/s",) * 3 + ("m",) * 3
 INPUT_UNITS: tuple[str, ...] = ("rad/s",) * 4 + ("rad",) * 4
 
-#: Indices of the seed states inside the full state vector.
-SEED_INDEX: tuple[int, ...] = tuple(STATE_NAMES.index(n) for n in SEED_STATE_NAMES)
+#: Indices of the reduced states inside the full state vector.
+REDUCED_INDEX: tuple[int, ...] = tuple(STATE_NAMES.index(n) for n in REDUCED_STATE_NAMES)
 
 #: The :class:`~tiltquad.params.VehicleParams` fields that enter the model equations, in the order
 #: the symbolic twin and the generated code take them.
@@ -54,24 +63,55 @@ YAW_RATE, PHI, THETA, PSI, ZE = 2, 3, 4, 5, 11
 OMEGA = slice(0, 4)
 #: Tilts ``α1..α4`` (rad) in the input.
 ALPHA = slice(4, 8)
-#: Sizes of the full state, the seed state and the input.
-N_STATES, N_SEED_STATES, N_INPUTS = 12, 10, 8
+#: Sizes of the full state, the reduced state and the input.
+N_STATES, N_REDUCED_STATES, N_INPUTS = 12, 10, 8
 #: The simulator's augmented state ``y = [x, a]``: the body state, then (realistic actuators)
 #: the actual actuator values ``a = [Ω, α]``.
 BODY = slice(0, 12)
 ACTUAL = slice(12, 20)
 
-def full_to_seed(x: np.ndarray) -> np.ndarray:
-    """Seed state (..., 10) from a full state (..., 12)."""
+def full_to_reduced(x: np.ndarray) -> np.ndarray:
+    """Reduced state (..., 10) from a full state (..., 12)."""
     x = np.asarray(x, dtype=np.float64)
-    return x[..., list(SEED_INDEX)]
+    return x[..., list(REDUCED_INDEX)]
 
 
-def seed_to_full(x_seed: np.ndarray, r: float | np.ndarray = 0.0, psi: float | np.ndarray = 0.0) -> np.ndarray:
-    """Full state (..., 12) from a seed state (..., 10), with the given yaw rate and yaw."""
-    x_seed = np.asarray(x_seed, dtype=np.float64)
-    out = np.empty(x_seed.shape[:-1] + (N_STATES,))
-    out[..., list(SEED_INDEX)] = x_seed
+def reduced_to_full(x_reduced: np.ndarray, r: float | np.ndarray = 0.0, psi: float | np.ndarray = 0.0) -> np.ndarray:
+    """Full state (..., 12) from a reduced state (..., 10), with the given yaw rate and yaw."""
+    x_reduced = np.asarray(x_reduced, dtype=np.float64)
+    out = np.empty(x_reduced.shape[:-1] + (N_STATES,))
+    out[..., list(REDUCED_INDEX)] = x_reduced
     out[..., YAW_RATE] = r
     out[..., PSI] = psi
     return out
+
+
+# Frames skipped when attributing a deprecation: tiltquad's own, and the enum machinery's
+# (``Layout("seed")`` reaches ``Layout._missing_`` through it).
+_INTERNAL = (os.path.dirname(os.path.abspath(__file__)) + os.sep, os.path.abspath(enum.__file__))
+
+
+def warn_deprecated(message: str) -> None:
+    """A :class:`DeprecationWarning` attributed to the first caller outside tiltquad."""
+    level, frame = 2, sys._getframe(1)
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(_INTERNAL):
+        level, frame = level + 1, frame.f_back
+    warnings.warn(message, DeprecationWarning, stacklevel=level)
+
+
+#: Names deprecated by the rename of the "seed" layout to "reduced" (DESIGN §4): old -> new.
+_DEPRECATED = {"SEED_STATE_NAMES": "REDUCED_STATE_NAMES", "SEED_INDEX": "REDUCED_INDEX",
+               "N_SEED_STATES": "N_REDUCED_STATES", "seed_to_full": "reduced_to_full",
+               "full_to_seed": "full_to_reduced"}
+
+
+def __getattr__(name: str):
+    if name in _DEPRECATED:
+        new = _DEPRECATED[name]
+        # Transitional: tiltquad's own modules (e.g. tiltquad/__init__'s re-export) do not warn
+        # while they move to the new names; users do.
+        caller = sys._getframe(1).f_globals.get("__name__", "")
+        if caller != "tiltquad" and not caller.startswith("tiltquad."):
+            warn_deprecated(f"tiltquad.state.{name} is deprecated; use {new}")
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -45,7 +45,7 @@ alpha_i        20°          ``min(20°, alpha_max - |α0_i|)``: ``sin`` and ``c
                             tilt stay within 2 % and 6 % of their linearization
 =============  ===========  ============================================================
 
-With these the default level-hover seed design (default vehicle) is well damped (every mode
+With these the default level-hover reduced design (default vehicle) is well damped (every mode
 ζ ≥ 0.85), its fastest pole is at ~22 rad/s and its slowest at ``-1.03 ± 0.63j`` rad/s (the
 vertical channel). LQI adds integrator modes near ``-0.86 ± 0.80j``. Note that LQI necessarily
 overshoots a *step* of the reference: the integrator state must return to its trim value, so
@@ -60,19 +60,19 @@ controller updates ``z_{k+1} = z_k + dt (x_{i,k} - x_ref,i)`` (forward Euler, th
 sampled with the state), and the design model is exactly that,
 ``[[Ad, 0], [dt C_I, I]]``, ``[[Bd], [0]]``, so the sampled closed loop *is* the design.
 
-Yaw in seed designs
--------------------
-The seed's 10-state model has no ``r`` and ``ψ``. :class:`LQRController` regulates them with a
+Yaw in reduced designs
+----------------------
+The reduced 10-state model (eq. 19) has no ``r`` and ``ψ``. :class:`LQRController` regulates them with a
 separate loop on the decoupled ``(r, ψ)`` subsystem of the full model at the same operating
 point, acting along the *yaw direction* ``d`` (:func:`yaw_direction`): the input direction that
-changes ``ṙ`` by 1 rad/s² and none of the ten seed states' derivatives,
-``B_seed d = 0``, ``B_r d = 1`` (the least-norm such ``d`` after scaling each input by its
+changes ``ṙ`` by 1 rad/s² and none of the ten reduced states' derivatives,
+``B_red d = 0``, ``B_r d = 1`` (the least-norm such ``d`` after scaling each input by its
 maximum deviation). At level hover it is ``d = -(Jzz / (8 b Ω_h)) (1, 1, 1, 1, 0, 0, 0, 0)``
 (≈ -24.8 rad/s per rad/s² for the default vehicle): equal changes of the *signed* speeds raise
 ``|Ω|`` on the counter-clockwise rotors 1, 3 and lower it on 2, 4, so the yaw drag torque
 changes while the total thrust (``δT = 2 kp Ω_h Σ s_i δΩ_i = 0``), roll and pitch moments do
 not, to first order; the tilt "squeeze" modes, which do not move ``ṙ`` either, get no share.
-To second order the thrust grows by ``4 kp δΩ²``, which the seed loop sees as a ``zE`` error
+To second order the thrust grows by ``4 kp δΩ²``, which the reduced-state loop sees as a ``zE`` error
 (a 30° yaw step moves the default vehicle ~6 cm vertically). Its gains come from a 2-state LQR on
 ``(ṙ, ψ̇) = A_yaw (r, ψ) + B_yaw v`` (Bryson with ``r``, ``ψ`` from the table and
 ``v_max = min_j u_max,j / |d_j|``), discrete when the design is.
@@ -91,7 +91,7 @@ from .._check import instance, positive, real_array
 from ..errors import InputError, shown
 from ..linearize import Layout, LinearModel, linearize
 from ..params import VehicleParams
-from ..state import EULER, INPUT_NAMES, PSI, SEED_INDEX, STATE_NAMES, YAW_RATE, seed_to_full
+from ..state import EULER, INPUT_NAMES, PSI, REDUCED_INDEX, STATE_NAMES, YAW_RATE, reduced_to_full
 from .base import Setpoint, angle_error
 from .riccati import solve, zoh
 from .weights import (DEFAULT_INTEGRAL_TIME, DEFAULT_MAX_DEVIATION, DEFAULT_TILT_DEVIATION, SPEED_HEADROOM_FRACTION,
@@ -139,7 +139,7 @@ class LQRDesign:
     x0 : (n,) array, u0 : (m,) array
         The operating point, in the model's layout.
     states : Layout
-        ``seed`` (10 states) or ``full`` (12).
+        ``reduced`` (10 states) or ``full`` (12).
     integral : tuple of str
         The integrated state names (``()`` for plain LQR).
     dt : float or None
@@ -147,7 +147,7 @@ class LQRDesign:
     max_deviation : Mapping[str, float]
         The Bryson maximum deviations in effect for every full-state, integrator and input
         name (the default table with the overrides applied); weights given explicitly as ``Q``
-        or ``R`` take precedence over them. The seed designs' yaw loop reads ``r`` and ``psi``.
+        or ``R`` take precedence over them. The reduced designs' yaw loop reads ``r`` and ``psi``.
     linear_model : LinearModel
     """
 
@@ -264,7 +264,7 @@ def lqr(
     Parameters
     ----------
     linear_model : LinearModel
-        From :func:`tiltquad.linearize`; ``n`` = 10 (seed) or 12 (full) states, ``m`` = 8 inputs.
+        From :func:`tiltquad.linearize`; ``n`` = 10 (reduced) or 12 (full) states, ``m`` = 8 inputs.
     Q : (n_d, n_d) array_like, optional
         State weight for ``[x; z]`` (``n_d = n + len(integral)``), symmetric positive
         semidefinite. Default: Bryson, ``diag(1 / x_max²)``.
@@ -281,7 +281,7 @@ def lqr(
         defaults, by state (any of the 12 full names), integrator (``int_<name>``) or input
         name, SI units. An overridden state also scales its integrator's default. Naming a
         state or integrator of the model when ``Q`` is given, or an input when ``R`` is given,
-        raises (it would have no effect); ``r`` and ``psi`` of a seed model set its yaw loop.
+        raises (it would have no effect); ``r`` and ``psi`` of a reduced model set its yaw loop.
         With ``R`` given, the recorded input deviations are ``1/sqrt(diag R)``.
     params : VehicleParams, optional
         Supplies ``omega_max`` and ``alpha_max`` for the default input deviations; default: the
@@ -343,7 +343,7 @@ def design_default(
     params: VehicleParams,
     op,
     *,
-    states: Layout | str = Layout.SEED,
+    states: Layout | str = Layout.REDUCED,
     integral: Sequence[str] | None = None,
     dt: float | None = None,
     max_deviation: Mapping[str, float] | None = None,
@@ -355,7 +355,7 @@ def design_default(
     params : VehicleParams
     op : OperatingPoint
         From :func:`tiltquad.trim` or :func:`tiltquad.hover`.
-    states : {"seed", "full"}
+    states : {"reduced", "full"}
     integral, dt, max_deviation
         As in :func:`lqr`.
     """
@@ -364,7 +364,7 @@ def design_default(
 
 
 def yaw_direction(B_full, *, input_scale=None) -> np.ndarray:
-    """The input direction that drives yaw alone: ``B_seed d = 0`` and ``B_r d = 1``.
+    """The input direction that drives yaw alone: ``B_red d = 0`` and ``B_r d = 1``.
 
     Parameters
     ----------
@@ -382,8 +382,8 @@ def yaw_direction(B_full, *, input_scale=None) -> np.ndarray:
     Raises
     ------
     InputError
-        If no input direction changes ``ṙ`` without changing a seed state's derivative (the
-        seed rows of ``B`` span the ``r`` row), e.g. with ``b = 0`` at hover.
+        If no input direction changes ``ṙ`` without changing a reduced state's derivative (the
+        reduced-state rows of ``B`` span the ``r`` row), e.g. with ``b = 0`` at hover.
     """
     B_full = real_array(B_full, "B_full")
     if B_full.shape != (12, 8):
@@ -391,15 +391,15 @@ def yaw_direction(B_full, *, input_scale=None) -> np.ndarray:
     w = np.ones(8) if input_scale is None else real_array(input_scale, "input_scale", finite=False)
     if w.shape != (8,) or not np.all(np.isfinite(w)) or not np.all(w > 0):
         raise InputError(f"input_scale must be 8 finite numbers > 0, got {shown(input_scale)}")
-    M = np.vstack([B_full[list(SEED_INDEX)], B_full[YAW_RATE]])
+    M = np.vstack([B_full[list(REDUCED_INDEX)], B_full[YAW_RATE]])
     e = np.zeros(11)
     e[-1] = 1.0
     d = w * (np.linalg.pinv(M * w) @ e)
-    # Fails when the r row lies in the span of the seed rows: then pinv returns a compromise.
+    # Fails when the r row lies in the span of the reduced-state rows: then pinv returns a compromise.
     if not np.all(np.isfinite(d)) or abs(B_full[YAW_RATE] @ d - 1.0) > 1e-9 or \
             np.abs(M[:-1] @ d).max() > 1e-9 * max(1.0, np.abs(M[:-1] * w).max() * np.abs(d / w).max()):
         raise InputError("no input direction changes the yaw acceleration without disturbing the "
-                         "seed states here; use a full (12-state) design")
+                         "reduced states here; use a full (12-state) design")
     return d
 
 
@@ -411,10 +411,10 @@ class LQRController:
     ----------
     design : LQRDesign
     params : VehicleParams
-        The vehicle; used for the yaw loop of seed designs (full linear model at the operating
+        The vehicle; used for the yaw loop of reduced designs (full linear model at the operating
         point ``x0`` with ``r = ψ = 0``; the body dynamics do not depend on ``ψ``).
     yaw_gains : (2,) array_like, optional
-        Seed designs only: ``(k_r, k_ψ)`` of the yaw loop ``v = -(k_r (r - r_ref) + k_ψ (ψ - ψ_ref))``
+        Reduced designs only: ``(k_r, k_ψ)`` of the yaw loop ``v = -(k_r (r - r_ref) + k_ψ (ψ - ψ_ref))``
         (``v`` the yaw acceleration, rad/s², commanded along :func:`yaw_direction`). Default: LQR on
         the ``(r, ψ)`` subsystem, Bryson weights (see the module docstring), discrete for a
         discrete design.
@@ -425,7 +425,7 @@ class LQRController:
     state_names : tuple of str
         The integrators' names (``int_<name>``), ``()`` without integral action.
     yaw_direction : (8,) array or None
-        ``d`` for seed designs, ``None`` for full designs.
+        ``d`` for reduced designs, ``None`` for full designs.
     yaw_gains : (2,) array or None
         ``(k_r, k_ψ)``, ``None`` for full designs.
 
@@ -455,7 +455,7 @@ class LQRController:
         self._Kz = design.K[:, n:]
         self.yaw_direction: np.ndarray | None = None
         self.yaw_gains: np.ndarray | None = None
-        if design.states is Layout.SEED:
+        if design.states is Layout.REDUCED:
             self.yaw_direction, gains = self._yaw_loop(design, params)
             if yaw_gains is not None:
                 try:
@@ -466,13 +466,13 @@ class LQRController:
             gains.setflags(write=False)
             self.yaw_gains = gains
         elif yaw_gains is not None:
-            raise InputError("yaw_gains apply to seed (10-state) designs only; a full design regulates yaw itself")
+            raise InputError("yaw_gains apply to reduced (10-state) designs only; a full design regulates yaw itself")
 
     @staticmethod
     def _yaw_loop(design: LQRDesign, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
         from .._generated import model_jacobian
 
-        x_full = seed_to_full(design.x0)
+        x_full = reduced_to_full(design.x0)
         A, B = model_jacobian()(x_full, design.u0, params)
         u_dev = np.array([design.max_deviation[s] for s in design.input_names])
         d = yaw_direction(B, input_scale=u_dev)
@@ -491,13 +491,13 @@ class LQRController:
     def gain_matrix(self) -> tuple[np.ndarray, np.ndarray]:
         """This law as one matrix on the full 12-state error (what a batched or compiled loop runs).
 
-        The controller commands ``u = ref.u - K [e_layout; z]`` plus, for seed designs, the yaw loop
+        The controller commands ``u = ref.u - K [e_layout; z]`` plus, for reduced designs, the yaw loop
         ``v d`` with ``v = -(k_r e_r + k_ψ e_ψ)``; all of it is linear in the full error
         ``e = x - ref.x`` (Euler angles wrapped to (-π, π]) and the integrators ``z``::
 
             u = ref.u - K_full [e; z]          z_next = z + dt_c e[int_index]
 
-        with ``K_full[:, layout] = K_x``, ``K_full[:, 12:] = K_z`` and, for seed designs,
+        with ``K_full[:, layout] = K_x``, ``K_full[:, 12:] = K_z`` and, for reduced designs,
         ``K_full[:, r] = k_r d`` and ``K_full[:, ψ] = k_ψ d`` (``d`` the yaw direction).
 
         Returns
@@ -539,7 +539,7 @@ class LQRController:
         Returns
         -------
         u_cmd : (..., 8) array
-            ``ref.u - K [e; z]`` (+ the yaw loop along ``d`` for seed designs), unsaturated.
+            ``ref.u - K [e; z]`` (+ the yaw loop along ``d`` for reduced designs), unsaturated.
         z_next : (..., n_int) array
             ``z + dt e_I``.
         """

@@ -1,4 +1,4 @@
-"""The errata of the seed document as data: one row per printed equation (docs/model.md, section 3).
+"""The errata of the source document as data: one row per printed equation (docs/model.md, section 3).
 
 Kept as data so that the report (and anything else) can show the table without the docs folder,
 which an installed package does not have. ``tests/test_report.py`` checks that these rows equal the
@@ -62,7 +62,7 @@ ERRATA: tuple[Erratum, ...] = (
     Erratum(
         eq='8–11',
         used='yes (structure)',
-        finding=r"$H = 0$ under the seed's $\dot\Omega = \dot\alpha = 0$",
+        finding=r"$H = 0$ under the source's $\dot\Omega = \dot\alpha = 0$",
         tests='`test_symbolic.py::test_eqs9_to_11_and_8` (assumption; see section 4)',
     ),
     Erratum(
@@ -74,7 +74,7 @@ ERRATA: tuple[Erratum, ...] = (
     Erratum(
         eq='15',
         used='yes, generalized',
-        finding="correct for the seed's spin directions; tiltquad's form holds for any sign",
+        finding="correct for the source's spin directions; tiltquad's form holds for any sign",
         tests='`test_errata.py::test_eq15_printed_matches_for_seed_spins`; `test_symbolic.py::test_eq15_rotor_drag_holds_for_the_seed_spins`',
     ),
     Erratum(
@@ -98,8 +98,8 @@ ERRATA: tuple[Erratum, ...] = (
     Erratum(
         eq='19, 20',
         used='yes',
-        finding=r"seed state = full state without $r, \psi$; an exact block only at the level hover",
-        tests='`test_linearize.py::test_seed_is_the_subblock_at_level_hover`; `test_linearize.py::test_seed_layout_refused_where_r_psi_couple`',
+        finding=r"reduced state = full state without $r, \psi$; an exact block only at the level hover",
+        tests='`test_linearize.py::test_reduced_is_the_subblock_at_level_hover`; `test_linearize.py::test_reduced_layout_refused_where_r_psi_couple`',
     ),
 )
 

@@ -38,7 +38,7 @@ from .._format import complex_str
 from .._io import atomic_write_text
 from ..errors import InputError, TiltquadError
 from ..params import PARAM_UNITS, VehicleParams
-from ..state import INPUT_UNITS, SEED_STATE_NAMES, STATE_NAMES, STATE_UNITS
+from ..state import INPUT_UNITS, REDUCED_STATE_NAMES, STATE_NAMES, STATE_UNITS
 from . import figures, labels
 from ._errata import errata_rows
 from ._load import MonteCarloRun, Run, finite_or_none, load_folder
@@ -338,11 +338,11 @@ def _design_linear(runs: Sequence[Run], P: VehicleParams):
     from ..errors import TiltquadError
 
     try:
-        lin = linearize(P, hover(P), states="seed")
+        lin = linearize(P, hover(P), states="reduced")
     except TiltquadError as exc:
         return None, None, f"no linear model: {exc}"
     return (lin.to_dict(), analyze(lin).to_dict(),
-            "computed for this report: level hover of the vehicle above, seed states (no run folder held linear.json)")
+            "computed for this report: level hover of the vehicle above, reduced states of eq. 19 (no run folder held linear.json)")
 
 
 def _analyze_dict(lin: Mapping) -> dict | None:
@@ -376,12 +376,12 @@ def _linear_section(lin: Mapping | None, an: Mapping | None, origin: str, ctx: _
     u0 = list(lin.get("u0") or [])
     order_note = ""
     if sorted(sn) == sorted(STATE_NAMES) and A.shape == (12, 12):
-        # Shown in the seed's order (eq. 19) with the two extra states last.
-        perm = [sn.index(n) for n in SEED_STATE_NAMES + ("r", "psi")]
+        # Shown in the reduced order of eq. 19 with the two extra states last.
+        perm = [sn.index(n) for n in REDUCED_STATE_NAMES + ("r", "psi")]
         A, B = A[np.ix_(perm, perm)], B[perm]
         x0 = [x0[k] for k in perm] if len(x0) == 12 else x0
         sn = [sn[k] for k in perm]
-        order_note = "full 12-state model, rows and columns in the seed's order (eq. 19) with r and ψ last"
+        order_note = "full 12-state model, rows and columns in the reduced order of eq. 19 with r and ψ last"
     def op_rows(names, values):
         return [{"name": n, "value": float(v), "unit": _UNITS.get(n, ""),
                  "deg": math.degrees(v) if _UNITS.get(n) == "rad" else None} for n, v in zip(names, values)]

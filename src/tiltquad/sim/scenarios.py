@@ -174,7 +174,7 @@ def make_controller(kind: ControllerKind | str, params: VehicleParams, *, dt: fl
     if kind is ControllerKind.ALLOCATION:
         return AllocationController(params)
     integral = ("xE", "yE", "zE") if kind is ControllerKind.LQI else None
-    design = design_default(params, hover(params), states="seed", integral=integral, dt=dt,
+    design = design_default(params, hover(params), states="reduced", integral=integral, dt=dt,
                             max_deviation=max_deviation)
     return LQRController(design, params)
 
@@ -182,18 +182,21 @@ def make_controller(kind: ControllerKind | str, params: VehicleParams, *, dt: fl
 def run_scenario(name: Scenario | str, params: VehicleParams, *, controller: ControllerKind | str = "lqr",
                  actuators="realistic", dt: float = 1e-3, controller_dt: float = 2e-3,
                  integrator="rk4", tilt_deg: float = 10.0, progress: bool = False,
-                 max_deviation: Mapping[str, float] | None = None, record_every: int = 1) -> ScenarioResult:
+                 max_deviation: Mapping[str, float] | None = None, record_every: int = 1,
+                 fidelity: str = "quasi-static") -> ScenarioResult:
     """Fly a scenario on the nonlinear model and measure it.
 
     Defaults: RK4 at 1 kHz, a digital controller at 500 Hz designed for that rate, realistic
     actuators (rotor lag, tilt-rate limit, saturation). ``max_deviation`` tunes the LQR family
-    (:func:`make_controller`); ``record_every`` keeps every k-th step in the trajectory.
+    (:func:`make_controller`); ``record_every`` keeps every k-th step in the trajectory;
+    ``fidelity`` is the model's (:func:`simulate`: ``"full"`` flies realistic actuators with
+    the second-order tilt servo).
     """
     spec = scenario(name, params, tilt_deg=tilt_deg)
     ctrl = make_controller(controller, params, dt=controller_dt, max_deviation=max_deviation)
     traj = simulate(params, ctrl, x0=spec.x0, t_final=spec.t_final, dt=dt, reference=spec.reference,
                     wind=spec.wind, actuators=actuators, integrator=integrator, controller_dt=controller_dt,
-                    progress=progress, record_every=record_every)
+                    progress=progress, record_every=record_every, fidelity=fidelity)
     return ScenarioResult(spec=spec, controller=str(ControllerKind(controller).value), trajectory=traj,
                           metrics=metrics(traj, spec, params), controller_object=ctrl)
 
