@@ -18,7 +18,7 @@ XYZ = ("xE", "yE", "zE")
 
 @pytest.fixture(scope="module")
 def lqi():
-    return tq.design_default(P, OP, states="reduced", integral=XYZ)
+    return tq.design_default(P, OP, states="seed", integral=XYZ)
 
 
 @pytest.fixture(scope="module")
@@ -129,8 +129,8 @@ def test_simultaneous_margin_matches_python_control_mimo(lqi, lqi_discrete, case
 
 # ------------------------------------------------------------------------------ consistency
 @pytest.mark.parametrize("states,dt,integral,at", [
-    ("reduced", None, XYZ, "input"), ("full", None, None, "input"), ("reduced", 0.002, None, "input"),
-    ("reduced", None, XYZ, "output"),
+    ("seed", None, XYZ, "input"), ("full", None, None, "input"), ("seed", 0.002, None, "input"),
+    ("seed", None, XYZ, "output"),
 ])
 def test_simultaneous_margin_below_every_loop_at_a_time(states, dt, integral, at):
     d = tq.design_default(P, OP, states=states, dt=dt, integral=integral)
@@ -286,3 +286,38 @@ def test_worst_final_error_is_no_better_than_the_worst_monte_carlo_sample():
     assert math.hypot(w.vertex["wind_x"], w.vertex["wind_y"]) <= 2.0 * (1 + 1e-12) or "wind_x" in w.at_bounds
     with pytest.raises(InputError, match="metric"):
         rb.worst_case(make_controller("lqi", P), P, metric="nope")
+
+
+# ------------------------------------------------------------------------------ sampled region
+def test_certified_region_contains_no_sampled_initial_state_that_fails():
+    from tiltquad.sim.scenarios import make_controller
+
+    ctrl = make_controller("lqi", P)
+    R = rb.certified_region(ctrl, P, n_samples=2**10, n_probes=256, tol=0.1)
+    assert R.c > 0
+    # A box circumscribing the certified ellipsoid (its extents), integrators at 0.
+    spans = {s: R.extents[s] for s in tq.STATE_NAMES}
+    S = rb.sampled_region(ctrl, P, n=2500, n_axis=20, map_size=15, spans=spans, t_final=1.0, n_threads=1)
+    Pxx = R.P[:12, :12]
+    V = np.einsum("ni,ij,nj->n", S.offsets, Pxx, S.offsets)
+    inside = V <= R.c
+    assert inside.sum() >= 200 and (~inside).sum() >= 200
+    assert S.recovered[inside].all()
+    # Summaries: every axis sweep inside the certified axis offset recovered.
+    for s in tq.STATE_NAMES:
+        lo, hi = S.axis_reach[s]
+        assert -lo >= R.axis_offsets[s] * (1 - 1e-9) - spans[s] / 20 and hi >= R.axis_offsets[s] - spans[s] / 20
+    assert S.maps["phi-theta"]["recovered"].shape == (15, 15) and S.n_flights == 2500
+
+
+def test_sampled_region_finds_the_edge_of_recovery():
+    from tiltquad.sim.scenarios import make_controller
+
+    S = rb.sampled_region(make_controller("lqi", P), P, n=1200, n_axis=10, map_size=11, t_final=3.0, seed=2,
+                          n_threads=1, spans={"p": 60.0})
+    lo, hi = S.axis_reach["p"]
+    assert 0 < hi < 60.0 and -60.0 < lo < 0         # a 60 rad/s roll rate is not recovered in 3 s...
+    assert S.axis_reach["phi"] == (pytest.approx(-math.pi / 2), pytest.approx(math.pi / 2))  # ...90 deg of roll is
+    assert 0.0 < S.fraction < 1.0 and not S.recovered.all()
+    with pytest.raises(InputError, match="spans"):
+        rb.sampled_region(make_controller("lqi", P), P, n=2000, spans={"nope": 1.0})
