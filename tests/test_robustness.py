@@ -18,7 +18,7 @@ XYZ = ("xE", "yE", "zE")
 
 @pytest.fixture(scope="module")
 def lqi():
-    return tq.design_default(P, OP, states="seed", integral=XYZ)
+    return tq.design_default(P, OP, states="reduced", integral=XYZ)
 
 
 @pytest.fixture(scope="module")
@@ -129,8 +129,8 @@ def test_simultaneous_margin_matches_python_control_mimo(lqi, lqi_discrete, case
 
 # ------------------------------------------------------------------------------ consistency
 @pytest.mark.parametrize("states,dt,integral,at", [
-    ("seed", None, XYZ, "input"), ("full", None, None, "input"), ("seed", 0.002, None, "input"),
-    ("seed", None, XYZ, "output"),
+    ("reduced", None, XYZ, "input"), ("full", None, None, "input"), ("reduced", 0.002, None, "input"),
+    ("reduced", None, XYZ, "output"),
 ])
 def test_simultaneous_margin_below_every_loop_at_a_time(states, dt, integral, at):
     d = tq.design_default(P, OP, states=states, dt=dt, integral=integral)

@@ -14,7 +14,7 @@ from ..control.riccati import zoh
 from ..errors import InputError
 from ..params import VehicleParams
 from ..sim.actuators import ActuatorModel, Actuators
-from ..state import INPUT_NAMES, STATE_NAMES, seed_to_full
+from ..state import INPUT_NAMES, STATE_NAMES, reduced_to_full
 
 __all__ = ["LoopAt", "LoopModel", "loop_model"]
 
@@ -127,7 +127,7 @@ def _plant(ctrl: LQRController, params: VehicleParams, operating_point=None):
     from .._generated import model_jacobian
     d = ctrl.design
     if operating_point is None:
-        x0 = seed_to_full(d.x0) if len(d.x0) == 10 else np.asarray(d.x0, dtype=np.float64)
+        x0 = reduced_to_full(d.x0) if len(d.x0) == 10 else np.asarray(d.x0, dtype=np.float64)
         u0 = d.u0
     else:
         x0, u0 = np.asarray(operating_point.x, dtype=np.float64), np.asarray(operating_point.u, dtype=np.float64)
