@@ -21,7 +21,7 @@ Actuator lag
 actuators (:mod:`tiltquad.sim.actuators`) track: ``c = u + τ u̇``, with ``τ = tau_up`` for a
 rotor that speeds up, ``tau_down`` when it slows down, ``tau_servo`` for a tilt (the tilt-rate
 limit is not inverted: :func:`tiltquad.reference.feasibility` reports where the trajectory
-exceeds it). ``u̇`` is a central difference of the feedforward (step 1e-4 s).
+exceeds it). ``u̇`` is a central difference of the feedforward (step ``lead_step``, default 2 ms).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from .._check import instance
+from .._check import instance, positive, real_array
 from ..control.allocation import Allocation, allocate
 from ..control.base import Setpoint
 from ..model import body_wrench, rotor_drag_moment, thrust_force, thrust_moment
@@ -42,14 +42,15 @@ __all__ = ["feedforward", "lead_command", "TrajectoryReference", "MAX_ITERATIONS
 
 #: Most fixed-point iterations on the gyroscopic moment.
 MAX_ITERATIONS = 30
-_DIFF_STEP = 1e-4
+_TOL = 1e-10
 
 
 def _cross(a, b):
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights=None) -> Allocation:
+def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights=None, guess=None,
+                tol: float = 1e-13) -> Allocation:
     """The allocation whose input ``u`` (8,) makes the model follow ``sample`` exactly.
 
     Parameters
@@ -60,6 +61,11 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
         Inertial air velocity at ``sample.t``, m/s; default still air.
     weights : (8,) array, optional
         Allocation weights (:func:`tiltquad.control.allocation.allocate`).
+    guess : (8,) array, optional
+        Starting input of the fixed-point iteration (e.g. the feedforward a moment earlier);
+        default level hover. Changes the result only within ``tol``.
+    tol : float
+        Stop when an iteration changes the input by at most ``tol`` relative (default 1e-13).
 
     Returns
     -------
@@ -75,8 +81,11 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
     J = np.array([P.Jxx, P.Jyy, P.Jzz])
     F_need = P.m * (sample.velocity_body_dot + _cross(w, vb))
     M_need = J * wd + _cross(w, J * w)
-    u = np.zeros(8)
-    u[OMEGA] = np.multiply((1.0, -1.0, 1.0, -1.0), min(P.hover_speed, P.omega_max))
+    if guess is None:
+        u = np.zeros(8)
+        u[OMEGA] = np.multiply((1.0, -1.0, 1.0, -1.0), min(P.hover_speed, P.omega_max))
+    else:
+        u = np.array(real_array(guess, "guess", 8))
     alloc = None
     for _ in range(MAX_ITERATIONS):
         F, M = body_wrench(x, u, P, wind=wind)
@@ -85,7 +94,7 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
         alloc = allocate(F_need - F_rest, M_need - M_rest, P, weights=weights, idle_alpha=u[ALPHA])
         change = np.max(np.abs(alloc.u - u))
         u = np.array(alloc.u)
-        if change <= 1e-13 * max(1.0, np.max(np.abs(u))):
+        if change <= tol * max(1.0, np.max(np.abs(u))):
             break
     return alloc
 
@@ -121,18 +130,32 @@ class TrajectoryReference:
     """
 
     def __init__(self, params: VehicleParams, trajectory: PoseTrajectory, *, lead: bool = False,
-                 tau_servo: float | None = None, locked_tilts: bool = False) -> None:
+                 tau_servo: float | None = None, locked_tilts: bool = False, lead_step: float = 2e-3) -> None:
         from ..sim.actuators import DEFAULT_TAU_SERVO
 
         instance(params, VehicleParams, "params")
         instance(trajectory, PoseTrajectory, "trajectory")
         self.params, self.trajectory, self.lead = params, trajectory, bool(lead)
-        self.tau_servo = DEFAULT_TAU_SERVO if tau_servo is None else float(tau_servo)
+        self.tau_servo = DEFAULT_TAU_SERVO if tau_servo is None else positive(tau_servo, "tau_servo")
         self.locked_tilts = bool(locked_tilts)
+        self.lead_step = positive(lead_step, "lead_step")
+        # Memo of recent feedforwards by time (ns) and the warm start of the fixed point: both
+        # change results only within the fixed point's tolerance _TOL.
+        self._memo: dict[int, np.ndarray] = {}
 
     def inputs(self, t: float) -> np.ndarray:
-        """Feedforward actual input at ``t`` (8,)."""
-        u = np.array(feedforward(self.params, self.trajectory.sample(t)).u)
+        """Feedforward actual input at ``t`` (8,), to a relative 1e-10."""
+        key = round(t * 1e9)
+        if key in self._memo:
+            return self._memo[key].copy()
+        guess = None
+        if self._memo:
+            last = self._memo[next(reversed(self._memo))]
+            guess = last
+        u = np.array(feedforward(self.params, self.trajectory.sample(t), guess=guess, tol=_TOL).u)
+        if len(self._memo) >= 8:
+            self._memo.pop(next(iter(self._memo)))
+        self._memo[key] = u.copy()
         if self.locked_tilts:
             T = self.params.kp * u[OMEGA] ** 2 * np.cos(u[ALPHA])
             u[OMEGA] = np.sign(u[OMEGA]) * np.sqrt(T / self.params.kp)
@@ -140,10 +163,12 @@ class TrajectoryReference:
         return u
 
     def __call__(self, t: float) -> Setpoint:
+        """The reference at ``t``: ``lead_step`` (s) is the central-difference step of ``u̇``
+        (default the usual controller period, so that neighbouring updates share evaluations)."""
         s = self.trajectory.sample(t)
         u = self.inputs(t)
         if self.lead:
-            h = _DIFF_STEP
+            h = self.lead_step
             u_dot = (self.inputs(t + h) - self.inputs(t - h)) / (2.0 * h)
             u = lead_command(self.params, u, u_dot, tau_servo=self.tau_servo)
         return Setpoint(x=s.state(), u=u)

@@ -1,0 +1,232 @@
+"""Gains scheduled over the tilted-hover trim manifold, and a trajectory-tracking controller.
+
+:class:`GainSchedule` holds full-state (12-state) LQR / LQI designs
+(:func:`tiltquad.control.lqr.design_default`, Bryson weights) at the tilted hovers
+``trim(attitude=(φ_i, θ_j, 0))`` of a rectangular grid, and interpolates every gain entry (and
+the trim input) with a tensor-product cubic spline (:class:`scipy.interpolate.CubicSpline`,
+not-a-knot; linear for a 2-point axis): twice continuously differentiable, and equal to the
+point design at the nodes. Outside the grid the attitude is clamped to its edge.
+A 1×1 grid is a single design (constant gains). Saved as ``.npz`` (no pickles), validated on
+load (shapes, finiteness, increasing grid, version, names).
+
+:class:`TrackingController` flies a :class:`~tiltquad.reference.TrajectoryReference`: the
+reference's feedforward ``ref.u`` plus scheduled feedback on the error state,
+
+    u = ref.u - K(φ_ref, θ_ref) [e; Rz(ψ_ref)ᵀ z]        e = x - ref.x  (angles wrapped)
+
+where the position error entries of ``e`` are rotated into the reference's yaw frame,
+``Rz(ψ_ref)ᵀ (p - p_ref)`` (the designs are at ψ = 0 and only the position kinematics depend on
+ψ), and the integrators ``z`` (LQI) accumulate the *inertial* position error
+``z ← z + dt (p - p_ref)``, rotated likewise when applied, so a constant inertial bias is held
+while the yaw turns.
+
+The *locked-tilt* schedule (:meth:`GainSchedule.locked_tilt`) is the same design method for a
+standard quadcopter: the level-hover design model with the tilt inputs removed (LQR on the four
+rotor speeds, the same Q and R), tilt gains zero.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from .._check import instance, real_array
+from .._io import atomic_write_bytes, read_bytes
+from ..errors import InputError
+from ..params import VehicleParams
+from ..state import ALPHA, EULER, N_INPUTS, N_STATES, OMEGA, POSITION
+from ..trim import hover, trim
+from .base import Setpoint, angle_error
+from .lqr import design_default
+from .riccati import solve
+
+__all__ = ["GainSchedule", "TrackingController", "SCHEDULE_VERSION"]
+
+SCHEDULE_VERSION = 1
+_MAX_NODES = 64
+_MAX_BYTES = 16 * 2**20
+_INTEGRAL_CHOICES = ((), ("xE", "yE", "zE"))
+
+
+class GainSchedule:
+    """LQR gains over a grid of tilted-hover attitudes (module docstring).
+
+    Parameters
+    ----------
+    phi, theta : (n_φ,), (n_θ,) arrays, rad — strictly increasing grid axes (|θ| < 80°)
+    K : (n_φ, n_θ, 8, 12 + n_int) array — gains ``u = u0 - K [x - x0; z]`` at the nodes
+    u0 : (n_φ, n_θ, 8) array — trim inputs at the nodes
+    integral : () or ("xE", "yE", "zE")
+    dt : float or None — the designs' sample time (s), None for continuous designs
+    locked_tilts : bool — designed with the tilts locked at 0
+    """
+
+    def __init__(self, *, phi, theta, K, u0, integral=(), dt=None, locked_tilts=False) -> None:
+        phi, theta = real_array(phi, "phi"), real_array(theta, "theta")
+        for name, ax in (("phi", phi), ("theta", theta)):
+            if ax.ndim != 1 or not 1 <= ax.size <= _MAX_NODES or not np.all(np.diff(ax) > 0):
+                raise InputError(f"schedule grid {name} must be 1 to {_MAX_NODES} increasing angles, got {ax.tolist()!r:.80}")
+        if np.abs(theta).max() >= math.radians(80.0) or np.abs(phi).max() >= math.radians(80.0):
+            raise InputError("schedule grid angles must stay below 80 deg")
+        integral = tuple(integral)
+        if integral not in _INTEGRAL_CHOICES:
+            raise InputError(f"integral = {integral!r:.80}: must be () or ('xE', 'yE', 'zE')")
+        n_d = N_STATES + len(integral)
+        K, u0 = real_array(K, "K"), real_array(u0, "u0")
+        if K.shape != (phi.size, theta.size, N_INPUTS, n_d):
+            raise InputError(f"K must have shape {(phi.size, theta.size, N_INPUTS, n_d)}, got {K.shape}")
+        if u0.shape != (phi.size, theta.size, N_INPUTS):
+            raise InputError(f"u0 must have shape {(phi.size, theta.size, N_INPUTS)}, got {u0.shape}")
+        if dt is not None and not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise InputError(f"dt = {dt!r:.80}: must be None or a positive number of seconds")
+        self.phi, self.theta, self.K, self.u0 = phi.copy(), theta.copy(), K.copy(), u0.copy()
+        for a in (self.phi, self.theta, self.K, self.u0):
+            a.setflags(write=False)
+        self.integral, self.dt, self.locked_tilts = integral, None if dt is None else float(dt), bool(locked_tilts)
+        # Tensor-product spline: along θ once (precomputed), along φ per query.
+        self._data = np.concatenate([self.K.reshape(phi.size, theta.size, -1), self.u0], axis=2)
+        self._along_theta = CubicSpline(theta, self._data, axis=1) if theta.size > 1 else None
+
+    def __repr__(self) -> str:
+        return (f"GainSchedule({self.phi.size}x{self.theta.size} nodes, phi {np.degrees(self.phi[[0, -1]]).round(3).tolist()} deg, "
+                f"theta {np.degrees(self.theta[[0, -1]]).round(3).tolist()} deg, integral={self.integral!r})")
+
+    @classmethod
+    def build(cls, params: VehicleParams, phi, theta, *, integral=(), dt=None, max_deviation=None) -> "GainSchedule":
+        """Design at every node ``trim(params, attitude=(φ_i, θ_j, 0))`` (full layout, Bryson)."""
+        instance(params, VehicleParams, "params")
+        phi, theta = np.atleast_1d(real_array(phi, "phi")), np.atleast_1d(real_array(theta, "theta"))
+        integral = tuple(integral or ())
+        K = np.empty((phi.size, theta.size, N_INPUTS, N_STATES + len(integral)))
+        u0 = np.empty((phi.size, theta.size, N_INPUTS))
+        for i, ph in enumerate(phi):
+            for j, th in enumerate(theta):
+                op = trim(params, attitude=(float(ph), float(th), 0.0))
+                d = design_default(params, op, states="full", integral=integral or None, dt=dt,
+                                   max_deviation=max_deviation)
+                K[i, j], u0[i, j] = d.K, d.u0
+        return cls(phi=phi, theta=theta, K=K, u0=u0, integral=integral, dt=dt)
+
+    @classmethod
+    def locked_tilt(cls, params: VehicleParams, *, integral=(), dt=None, max_deviation=None) -> "GainSchedule":
+        """One level-hover design for the vehicle with its tilts locked at 0 (module docstring)."""
+        instance(params, VehicleParams, "params")
+        integral = tuple(integral or ())
+        d = design_default(params, hover(params), states="full", integral=integral or None, dt=dt,
+                           max_deviation=max_deviation)
+        K4, _, _ = solve(d.A, d.B[:, OMEGA], d.Q, d.R[OMEGA, OMEGA], d.dt is not None,
+                         "the locked-tilt (rotor speeds only) model")
+        K = np.zeros((1, 1) + d.K.shape)
+        K[0, 0][OMEGA] = K4
+        return cls(phi=[0.0], theta=[0.0], K=K, u0=np.array(d.u0)[None, None], integral=integral, dt=dt,
+                   locked_tilts=True)
+
+    def _at(self, phi: float, theta: float) -> np.ndarray:
+        th = min(max(theta, self.theta[0]), self.theta[-1])
+        ph = min(max(phi, self.phi[0]), self.phi[-1])
+        col = self._along_theta(th) if self._along_theta is not None else self._data[:, 0]
+        return CubicSpline(self.phi, col, axis=0)(ph) if self.phi.size > 1 else col[0]
+
+    def gains(self, phi: float, theta: float) -> np.ndarray:
+        """Interpolated gain ``K`` (8, 12 + n_int) at the attitude ``(φ, θ)`` (rad)."""
+        return self._at(float(phi), float(theta))[: self.K[0, 0].size].reshape(self.K.shape[2:])
+
+    def trim_input(self, phi: float, theta: float) -> np.ndarray:
+        """Interpolated trim input ``u0`` (8,) at ``(φ, θ)`` (rad)."""
+        return self._at(float(phi), float(theta))[self.K[0, 0].size:]
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write an ``.npz`` (atomic; no pickled objects)."""
+        buf = io.BytesIO()
+        np.savez(buf, version=np.array(SCHEDULE_VERSION), phi=self.phi, theta=self.theta, K=self.K, u0=self.u0,
+                 integral=np.array(list(self.integral) or [""], dtype="U8"),
+                 dt=np.array(np.nan if self.dt is None else self.dt), locked_tilts=np.array(self.locked_tilts))
+        return atomic_write_bytes(path, buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "GainSchedule":
+        """Read a file written by :meth:`save`; anything else raises a one-line InputError."""
+        data = read_bytes(path, "gain schedule", InputError, limit=_MAX_BYTES)
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                f = {k: z[k] for k in z.files}
+        except Exception as e:  # noqa: BLE001 - any parse failure of an untrusted file
+            raise InputError(f"{os.fspath(path)!s:.80}: not a gain schedule file ({type(e).__name__})") from None
+        need = {"version", "phi", "theta", "K", "u0", "integral", "dt", "locked_tilts"}
+        if set(f) != need:
+            raise InputError(f"{os.fspath(path)!s:.80}: gain schedule keys {sorted(f)!r:.80} differ from {sorted(need)!r}")
+        if f["version"].shape != () or int(f["version"]) != SCHEDULE_VERSION:
+            raise InputError(f"{os.fspath(path)!s:.80}: gain schedule version {f['version']!r:.40} is not {SCHEDULE_VERSION}")
+        if f["integral"].dtype.kind != "U" or f["dt"].shape != () or f["locked_tilts"].dtype != np.bool_:
+            raise InputError(f"{os.fspath(path)!s:.80}: malformed gain schedule metadata")
+        integral = tuple(s for s in f["integral"].tolist() if s)
+        dt = float(f["dt"])
+        for k in ("phi", "theta", "K", "u0"):
+            if f[k].dtype != np.float64:
+                raise InputError(f"{os.fspath(path)!s:.80}: gain schedule {k} must be float64, got {f[k].dtype}")
+        try:
+            return cls(phi=f["phi"], theta=f["theta"], K=f["K"], u0=f["u0"], integral=integral,
+                       dt=None if math.isnan(dt) else dt, locked_tilts=bool(f["locked_tilts"]))
+        except InputError as e:
+            raise InputError(f"{os.fspath(path)!s:.80}: {e}") from None
+
+
+def _yaw_frame(v: np.ndarray, psi: float) -> np.ndarray:
+    """``Rz(ψ)ᵀ v`` for (..., 3) inertial vectors."""
+    c, s = math.cos(psi), math.sin(psi)
+    out = np.array(v, dtype=np.float64)
+    out[..., 0] = c * v[..., 0] + s * v[..., 1]
+    out[..., 1] = -s * v[..., 0] + c * v[..., 1]
+    return out
+
+
+class TrackingController:
+    """Feedforward plus scheduled LQR feedback (module docstring); a :class:`~tiltquad.control.base.Controller`.
+
+    Parameters
+    ----------
+    schedule : GainSchedule
+        A discrete schedule must be run at its own ``dt``.
+    """
+
+    def __init__(self, schedule: GainSchedule) -> None:
+        instance(schedule, GainSchedule, "schedule")
+        self.schedule = schedule
+        self.state_names: tuple[str, ...] = tuple("int_" + s for s in schedule.integral)
+        self._z = len(self.state_names)
+
+    def __repr__(self) -> str:
+        return f"TrackingController({self.schedule!r})"
+
+    def initial_state(self) -> np.ndarray:
+        """Integrators at t = 0: zeros."""
+        return np.zeros(self._z)
+
+    def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """``u = ref.u - K(φ_ref, θ_ref) [e; Rz(ψ_ref)ᵀ z]`` (8,) and ``z + dt (p - p_ref)``."""
+        x = real_array(x, "x", N_STATES, finite=False)
+        z = real_array(z, "z", self._z, finite=False)
+        instance(ref, Setpoint, "ref")
+        sd = self.schedule.dt
+        if sd is not None and not math.isclose(dt, sd, rel_tol=1e-9):
+            raise InputError(f"controller period dt={dt!r} differs from the schedule's dt={sd!r}")
+        phi, theta, psi = ref.x[EULER]
+        e = x - ref.x
+        e[EULER] = angle_error(x[EULER], ref.x[EULER])
+        ep = e[POSITION].copy()
+        e[POSITION] = _yaw_frame(ep, psi)
+        K = self.schedule.gains(phi, theta)
+        u = ref.u - K[:, :N_STATES] @ e
+        if self._z:
+            u = u - K[:, N_STATES:] @ _yaw_frame(z, psi)
+        if self.schedule.locked_tilts:
+            u[ALPHA] = 0.0
+        return u, z + dt * ep if self._z else z.copy()
+
+
