@@ -321,3 +321,39 @@ def test_sampled_region_finds_the_edge_of_recovery():
     assert 0.0 < S.fraction < 1.0 and not S.recovered.all()
     with pytest.raises(InputError, match="spans"):
         rb.sampled_region(make_controller("lqi", P), P, n=2000, spans={"nope": 1.0})
+
+
+# ------------------------------------------------------------------------------ gain flights
+@pytest.mark.parametrize("dt", [None, 0.002])
+def test_gain_inside_the_certified_interval_never_destabilises_the_flights(dt):
+    from tiltquad.sim.scenarios import make_controller
+
+    ctrl = make_controller("lqi", P, dt=dt)
+    G = rb.gain_flights(ctrl, P, n=120, t_final=8.0, n_threads=1)
+    m = rb.margins(ctrl, P)
+    assert G.certified == m.gain and G.k[0] == m.gain[0] and G.k[-1] == min(m.gain[1], 10.0)
+    assert G.converged.all() and G.n_converged == 120
+    # The real equal-gain interval of the linear loop contains the disk interval (the disk is conservative).
+    lo, hi = G.linear
+    assert lo < m.gain[0] and hi > m.gain[1]
+    assert G.linear_outside["stable_below"] is False
+    assert (G.linear_outside["stable_above"] is False) if math.isfinite(hi) else hi == math.inf
+
+
+def test_scaled_gain_controller_scales_the_batch_law():
+    from tiltquad.robustness.flights import _ScaledGain
+    from tiltquad.sim.scenarios import make_controller
+
+    ctrl = make_controller("lqi", P)
+    K, idx = ctrl.gain_matrix()
+    K3, idx3 = _ScaledGain(ctrl, 3.0).gain_matrix()
+    np.testing.assert_array_equal(K3, 3.0 * K)
+    np.testing.assert_array_equal(idx3, idx)
+    x0 = OP.x + np.array([0, 0, 0, 0.05, 0, 0, 0, 0, 0, 0.1, 0, 0])
+    r = tq.simulate_batch(P, [ctrl, _ScaledGain(ctrl, 1.0), _ScaledGain(ctrl, 0.01)], x0=x0, t_final=8.0, dt=2e-3,
+                          actuators="ideal", n_threads=1)
+    assert np.array_equal(r.final_state[0], r.final_state[1])     # k = 1: the controller itself
+    assert r.final_position_error[0] < 0.01 and not (r.final_position_error[2] < 0.05)  # below the linear interval
+    lm = rb.loop_model(ctrl, P, actuators="ideal")
+    lo, _ = rb.linear_gain_interval(lm)
+    assert 0.01 < lo < 0.5

@@ -11,9 +11,10 @@
 from .loop import LoopAt, LoopModel, loop_model
 from .margins import Margins, _disk, disk_gain, loop_margins, margins, worst_perturbation
 from .region import Region, _ClosedLoop, certified_region
+from .flights import GainFlights, gain_flights, linear_gain_interval
 from .sampled import SampledRegion, sampled_region
 from .worst_case import WorstCase, WorstMetric, worst_case
 
 __all__ = ["LoopAt", "LoopModel", "Margins", "Region", "loop_model", "loop_margins", "margins", "worst_perturbation",
            "disk_gain", "certified_region", "WorstCase", "WorstMetric", "worst_case",
-           "SampledRegion", "sampled_region"]
+           "SampledRegion", "sampled_region", "GainFlights", "gain_flights", "linear_gain_interval"]
