@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._display import num, summary_html, summary_repr
 from .errors import InputError
 from .linearize import LinearModel
 
@@ -99,6 +100,17 @@ class Analysis:
     eigenvalues: np.ndarray
     controllability: dict[str, Controllability]
     observability: Observability
+
+    def _summary(self) -> list[tuple[str, str]]:
+        eig = np.asarray(self.eigenvalues)
+        ctrb = ", ".join(f"{k} {c.rank}/{c.n}" for k, c in self.controllability.items())
+        return [("states", str(len(self.state_names))),
+                ("max Re(eig)", f"{num(eig.real.max()) if eig.size else '-'} 1/s"),
+                ("controllability rank", ctrb),
+                ("observability rank", f"{self.observability.rank}/{self.observability.n}")]
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
 
     def to_dict(self) -> dict:
         return {"state_names": list(self.state_names),

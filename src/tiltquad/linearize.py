@@ -26,12 +26,13 @@ from ._generated import model_jacobian
 from ._io import atomic_write_bytes, atomic_write_text
 from ._check import instance, real_array
 from ._choice import Choice
+from ._display import num, summary_html, summary_repr
 from .errors import InputError, LinearizationError, shown
 from .params import VehicleParams
 from .state import INPUT_NAMES, REDUCED_INDEX, REDUCED_STATE_NAMES, STATE_NAMES, warn_deprecated
 from .trim import OperatingPoint
 
-__all__ = ["Layout", "LinearModel", "linearize"]
+__all__ = ["Layout", "LinearModel", "linearize", "to_nlsys"]
 
 # |entry| (relative to the largest entry of A) above which a dropped (r, ψ) column counts as
 # coupling into the reduced states.
@@ -93,6 +94,18 @@ class LinearModel:
     states: Layout = Layout.FULL
     metadata: dict = field(default_factory=dict, compare=False)
 
+    def _summary(self) -> list[tuple[str, str]]:
+        eig = np.linalg.eigvals(self.A) if self.A.size else np.zeros(0)
+        out = [("states", f"{self.states.value} ({len(self.state_names)}: {' '.join(self.state_names)})"),
+               ("inputs", str(len(self.input_names))), ("outputs", str(len(self.output_names))),
+               ("max Re(eig A)", f"{num(eig.real.max()) if eig.size else '-'} 1/s")]
+        if "residual" in self.metadata:
+            out.append(("trim residual", num(self.metadata["residual"], 3)))
+        return out
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
+
     def __post_init__(self) -> None:
         for name in ("state_names", "input_names", "output_names"):
             names = getattr(self, name)
@@ -132,12 +145,25 @@ class LinearModel:
         return self
 
     # ------------------------------------------------------------------ exports
-    def to_statespace(self):
-        """A python-control ``StateSpace`` with the state, input and output names."""
+    def to_statespace(self, name: str | None = None):
+        """A python-control ``StateSpace`` with the state, input and output names.
+
+        Parameters
+        ----------
+        name : str, optional
+            The system's name (python-control picks ``sys[k]`` when omitted).
+
+        Notes
+        -----
+        The model is in deviations from its operating point (``x0``, ``u0``), as returned by
+        :func:`linearize`.
+        """
         import control
 
+        if name is not None and not isinstance(name, str):
+            raise InputError(f"LinearModel.to_statespace: name must be a string, got {shown(name)}")
         return control.ss(self.A, self.B, self.C, self.D, states=list(self.state_names),
-                          inputs=list(self.input_names), outputs=list(self.output_names))
+                          inputs=list(self.input_names), outputs=list(self.output_names), name=name)
 
     def to_dict(self) -> dict:
         """JSON-ready dictionary (row-major nested lists, SI units)."""
@@ -266,3 +292,39 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
                                 state_names=REDUCED_STATE_NAMES, input_names=INPUT_NAMES,
                                 output_names=REDUCED_STATE_NAMES, x0=op.x[_REDUCED], u0=_frozen(op.u), states=layout,
                                 metadata=meta)
+
+
+def to_nlsys(params: VehicleParams, *, name: str | None = None, wind=None):
+    """The nonlinear model as a python-control ``NonlinearIOSystem`` (``control.nlsys``).
+
+    State ``p q r φ θ ψ u v w xE yE zE`` (12, :data:`~tiltquad.state.STATE_NAMES`), input
+    ``Ω1..Ω4 α1..α4`` (8, :data:`~tiltquad.state.INPUT_NAMES`), output the full state; the update
+    function is :func:`tiltquad.dynamics` (the model's eqs. 1–18, SI units), so
+    ``control.linearize(sys, op.x, op.u)`` approximates :func:`linearize` (``states="full"``).
+
+    Parameters
+    ----------
+    params : VehicleParams
+    name : str, optional
+        The system's name.
+    wind : (3,) array_like, optional
+        Constant wind velocity in the inertial frame, m/s (still air when omitted).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+    """
+    import control
+
+    from .model import dynamics
+
+    instance(params, VehicleParams, "params")
+    if name is not None and not isinstance(name, str):
+        raise InputError(f"to_nlsys: name must be a string, got {shown(name)}")
+    w = None if wind is None else np.array(real_array(wind, "wind", 3))
+
+    def update(t, x, u, _params):
+        return dynamics(np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64), params, wind=w)
+
+    return control.nlsys(update, None, states=list(STATE_NAMES), inputs=list(INPUT_NAMES),
+                         outputs=list(STATE_NAMES), name=name)

@@ -69,6 +69,7 @@ from typing import Any
 import numpy as np
 
 from ._choice import Choice
+from ._display import num, span, summary_html, summary_repr
 from ._virtual import inputs, least_norm, limits, nearest, pair_set
 from ._check import instance, real_array, real_number, real_vector
 from .errors import InputError, TrimError, TrimInputError, shown
@@ -142,6 +143,17 @@ class OperatingPoint:
     message: str
     attitude: tuple[float, float, float]
     velocity: tuple[float, float, float]
+
+    def _summary(self) -> list[tuple[str, str]]:
+        deg = ", ".join(num(math.degrees(a), 4) for a in self.x[EULER])
+        return [("status", self.status.value), ("residual", num(self.residual, 3)),
+                ("attitude", f"({deg}) deg"), ("velocity", f"({', '.join(num(v, 4) for v in self.velocity)}) m/s"),
+                ("|Omega|", span(np.abs(self.u[OMEGA]), "rad/s")),
+                ("alpha", span(np.degrees(self.u[ALPHA]), "deg")),
+                ("objective", f"{self.objective.value} {num(self.objective_value)}")]
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
 
     def __post_init__(self) -> None:
         for name, size in (("x", 12), ("u", 8)):

@@ -88,6 +88,7 @@ from types import MappingProxyType
 import numpy as np
 
 from .._check import instance, positive, real_array
+from .._display import num, summary_html, summary_repr
 from ..errors import InputError, shown
 from ..linearize import Layout, LinearModel, linearize
 from ..params import VehicleParams
@@ -201,6 +202,18 @@ class LQRDesign:
     def slowest_pole(self) -> complex:
         """The least damped-in-time closed-loop pole (largest real part / modulus)."""
         return complex(self.poles[0])
+
+    def _summary(self) -> list[tuple[str, str]]:
+        p = self.continuous_poles()
+        slow, fast = p[np.argmax(p.real)], p[np.argmin(p.real)]
+        return [("states", f"{self.states.value} ({len(self.linear_model.state_names)})"),
+                ("integral", " ".join(self.integral) or "none"),
+                ("dt", "continuous" if self.dt is None else f"{num(self.dt)} s"),
+                ("K", f"{self.K.shape[0]}x{self.K.shape[1]}"),
+                ("slowest pole", f"{num(slow)} rad/s"), ("fastest pole", f"{num(fast)} rad/s")]
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
 
     def continuous_poles(self) -> np.ndarray:
         """Closed-loop poles in rad/s: ``poles`` or, for a discrete design, ``log(z) / dt``."""
@@ -467,6 +480,17 @@ class LQRController:
             self.yaw_gains = gains
         elif yaw_gains is not None:
             raise InputError("yaw_gains apply to reduced (10-state) designs only; a full design regulates yaw itself")
+
+    def _summary(self) -> list[tuple[str, str]]:
+        d = self.design
+        kind = ("LQI" if d.integral else "LQR") + (" continuous" if d.dt is None else f" digital, dt {num(d.dt)} s")
+        yaw = "none (full design)" if self.yaw_gains is None else (
+            f"k_r {num(self.yaw_gains[0])}, k_psi {num(self.yaw_gains[1])}")
+        return [("design", f"{kind}, {d.states.value} states"), ("integral", " ".join(d.integral) or "none"),
+                ("yaw loop", yaw), ("vehicle m", f"{num(self.params.m)} kg")]
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
 
     @staticmethod
     def _yaw_loop(design: LQRDesign, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:

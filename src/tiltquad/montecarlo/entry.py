@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from .._check import flag, instance, integer
+from .._display import num, summary_html, summary_repr
 from .._io import atomic_write_text
 from ..errors import InputError, shown
 from ..params import VehicleParams
@@ -80,6 +81,21 @@ class MonteCarloResult:
     chunks_computed: int
     chunks_reused: int
     elapsed_s: float
+
+    def _summary(self) -> list[tuple[str, str]]:
+        run = self.run
+        out = [("scenario", str(run.get("scenario", "?"))), ("controller", str(run.get("controller", "?"))),
+               ("n", str(self.n)), ("seed", str(run.get("seed", "?"))),
+               ("success", f"{100 * self.success_rate:.1f} %")]
+        warnings_ = self.summary.get("warnings") or []
+        if warnings_:
+            out.append(("warnings", str(len(warnings_))))
+        out += [("out_dir", str(self.out_dir) if self.out_dir is not None else "none"),
+                ("elapsed", f"{num(self.elapsed_s, 3)} s")]
+        return out
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
 
     def column(self, name: str) -> np.ndarray:
         """One column as a numpy array."""

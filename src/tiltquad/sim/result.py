@@ -8,13 +8,14 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .._display import num, summary_html, summary_repr
 from .._io import atomic_write_bytes, atomic_write_text
 from ..errors import InputError
-from ..state import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
+from ..state import EULER, INPUT_NAMES, INPUT_UNITS, POSITION, STATE_NAMES, STATE_UNITS
 from .events import Event, SimStatus
 
 __all__ = ["Trajectory"]
@@ -107,6 +108,21 @@ class Trajectory:
         object.__setattr__(self, "units", MappingProxyType(dict(self.units)))
         object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
 
+    def _summary(self) -> list[tuple[str, str]]:
+        out = [("status", self.status.value), ("samples", str(self.n_samples))]
+        if self.n_samples:
+            err = np.linalg.norm(self.x[:, POSITION] - self.reference[:, POSITION], axis=1)
+            tilt = np.degrees(np.abs(self.x[:, EULER][:, :2]).max())
+            out += [("t", f"{num(self.t[0])}..{num(self.t[-1])} s"),
+                    ("final position error", f"{num(err[-1])} m"), ("peak position error", f"{num(err.max())} m"),
+                    ("max |phi|, |theta|", f"{num(tilt)} deg")]
+        saturated = [n for n, s in zip(self.input_names, self.saturation_time) if s > 0]
+        out += [("saturated", " ".join(saturated) or "none"), ("events", str(len(self.events)))]
+        return out
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
+
     # ------------------------------------------------------------------ conveniences
     @property
     def n_samples(self) -> int:
@@ -133,7 +149,107 @@ class Trajectory:
         """The CSV body as an array (N, 41), columns as :meth:`columns`."""
         return np.column_stack([self.t, self.x, self.u_cmd, self.u, self.reference])
 
+    def column_names(self) -> list[str]:
+        """:meth:`columns` without the units: ``t``, ``p`` … ``zE``, ``Omega1_cmd`` …, ``Omega1`` …, ``p_ref`` …."""
+        return (["t"] + list(self.state_names) + [f"{s}_cmd" for s in self.input_names] + list(self.input_names)
+                + [f"{s}_ref" for s in self.state_names])
+
+    def column_units(self) -> dict[str, str]:
+        """``{column: unit}`` for :meth:`column_names` (SI: s, rad/s, rad, m/s, m)."""
+        u = self.units
+        return {c: u[c.removesuffix("_cmd").removesuffix("_ref")] for c in self.column_names()}
+
+    def to_pandas(self):
+        """The CSV's table as a ``pandas.DataFrame`` (N rows, columns :meth:`column_names`), with
+        ``df.attrs["units"]`` = :meth:`column_units` and ``df.attrs["status"]``.
+
+        Raises
+        ------
+        InputError
+            If pandas is not installed.
+        """
+        try:
+            import pandas as pd
+        except ImportError:
+            raise InputError("Trajectory.to_pandas needs pandas: pip install pandas") from None
+        df = pd.DataFrame(np.array(self.table()), columns=self.column_names())
+        df.attrs["units"] = self.column_units()
+        df.attrs["status"] = self.status.value
+        return df
+
+    def series(self, name: str) -> tuple[np.ndarray, str]:
+        """One column of :meth:`column_names` for display: ``(values (N,), unit)``, angles in degrees.
+
+        Raises
+        ------
+        InputError
+            For an unknown column name.
+        """
+        names = self.column_names()
+        if name not in names:
+            raise InputError(f"unknown trajectory column {name!r}; columns: {', '.join(names)}")
+        values, unit = self.table()[:, names.index(name)], self.column_units()[name]
+        if unit == "rad":
+            return np.degrees(values), "deg"
+        return values, unit
+
+    def plot(self, names: Sequence[str] = ("xE", "yE", "zE"), *, ax=None, reference: bool = True):
+        """Plot columns of :meth:`column_names` against ``t`` (angles in degrees) on one axis.
+
+        Parameters
+        ----------
+        names : sequence of str
+            Columns to draw (default the position ``xE yE zE``).
+        ax : matplotlib Axes, optional
+            Where to draw; a new figure when omitted.
+        reference : bool
+            Also draw each state's reference (``<name>_ref``), dashed, when it exists.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure of ``ax``.
+        """
+        if isinstance(names, str):
+            names = (names,)
+        data = [(n, *self.series(n)) for n in names]  # compute (and validate) before drawing
+        if ax is None:
+            import matplotlib.pyplot as plt
+
+            _, ax = plt.subplots(figsize=(7, 3.5), layout="constrained")
+        for name, values, unit in data:
+            (line,) = ax.plot(self.t, values, label=f"{name} [{unit}]")
+            if reference and f"{name}_ref" in self.column_names():
+                ax.plot(self.t, self.series(f"{name}_ref")[0], "--", color=line.get_color(), lw=1,
+                        label=f"{name}_ref")
+        ax.set_xlabel("t [s]")
+        ax.legend(loc="best", fontsize="small")
+        ax.grid(True, alpha=0.3)
+        return ax.figure
+
     # ------------------------------------------------------------------ files
+    def save_mat(self, path: str | os.PathLike) -> Path:
+        """Write every array, the names, units and status to a MATLAB ``.mat`` file (v5), atomically.
+
+        Variables: ``t`` (N, 1), ``x`` (N, 12), ``u_cmd``, ``u`` (N, 8), ``reference`` (N, 12),
+        ``z`` (N, k), ``saturation_time`` (8, 1), ``state_names``, ``input_names``, ``z_names``,
+        ``columns`` (:meth:`column_names`), ``units`` (one per column), ``status``, ``message``.
+        """
+        import scipy.io
+
+        cols = self.column_names()
+        units = self.column_units()
+        buf = io.BytesIO()
+        scipy.io.savemat(buf, {
+            **{k: np.asarray(getattr(self, k)) for k in _ARRAYS},
+            "state_names": np.array(self.state_names, dtype=object),
+            "input_names": np.array(self.input_names, dtype=object),
+            "z_names": np.array(self.z_names, dtype=object),
+            "columns": np.array(cols, dtype=object), "units": np.array([units[c] for c in cols], dtype=object),
+            "status": self.status.value, "message": self.message,
+        }, do_compression=True, oned_as="column")
+        return atomic_write_bytes(path, buf.getvalue())
+
     def to_csv(self, path: str | os.PathLike) -> Path:
         """Write :meth:`columns` and :meth:`table` as CSV (``%.17g``: floats round-trip), atomically.
 

@@ -90,6 +90,27 @@ class ScenarioResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     controller_object: Controller | None = field(default=None, compare=False, repr=False)
 
+    def _summary(self) -> list[tuple[str, str]]:
+        from .._display import num
+
+        m = self.metrics
+        out = [("scenario", str(getattr(self.spec.name, "value", self.spec.name))), ("controller", self.controller),
+               ("status", str(m.get("status", self.trajectory.status.value)))]
+        for key, label in (("final_position_error_m", "final position error [m]"),
+                           ("settling_time_s", "settling time [s]"), ("overshoot_m", "overshoot [m]"),
+                           ("saturated_fraction", "saturated fraction")):
+            if key in m:
+                out.append((label, num(m[key])))
+        return out
+
+    def __repr__(self) -> str:
+        from .._display import summary_repr
+        return summary_repr(self)
+
+    def _repr_html_(self) -> str:
+        from .._display import summary_html
+        return summary_html(self)
+
 
 def _min_jerk(s: float) -> tuple[float, float]:
     """Minimum-jerk profile on s in [0, 1]: position fraction and its derivative (per unit s)."""

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..._choice import Choice
+from ..._display import num, summary_html, summary_repr
 from ...errors import InputError
 from ..events import Event, EventKind, SimStatus
 from ..result import Trajectory
@@ -150,10 +151,16 @@ class BatchResult:
             if isinstance(v, np.ndarray):
                 object.__setattr__(self, f.name, _readonly(v, v.dtype))
 
-    def __repr__(self) -> str:
+    def _summary(self) -> list[tuple[str, str]]:
         counts = ", ".join(f"{s.value} {c}" for s, c in self.counts().items() if c)
-        return (f"BatchResult(n={self.n}, t_final={self.t_final:g} s, dt={self.dt:g} s, {self.actuators}, "
-                f"{counts}, backend={self.backend!r}, {self.wall_seconds:.3g} s)")
+        return [("n", str(self.n)), ("t_final", f"{self.t_final:g} s"), ("dt", f"{self.dt:g} s"),
+                ("actuators", str(self.actuators)), ("status", counts),
+                ("final position error", f"max {num(np.max(self.final_position_error))} m" if self.n else "-"),
+                ("recorded", "no" if self.t is None else f"{len(self.t)} samples"),
+                ("backend", self.backend), ("wall", f"{self.wall_seconds:.3g} s")]
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
 
     def counts(self) -> dict[BatchStatus, int]:
         """Number of vehicles per status."""
