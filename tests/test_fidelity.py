@@ -171,3 +171,82 @@ def test_free_space_angular_momentum_is_conserved_to_rk4_order():
     assert drift[-1] < 1e-9
     qs, L0 = momentum_drift(Q, "quasi-static", steps[-1])
     assert qs > 0.3 * L0 and qs > 1e-3
+
+
+# ---------------------------------------------------------------------------- actuators, simulate
+class Schedule:
+    """Open loop: the hover input, then at t = t_step rotor 1 and the tilts 1 and 3 step."""
+
+    state_names = ()
+
+    def __init__(self, u0, du, t_step=0.02):
+        self.u0, self.du, self.t_step = np.asarray(u0, float), np.asarray(du, float), t_step
+
+    def initial_state(self):
+        return np.zeros(0)
+
+    def __call__(self, t, x, z, ref, dt):
+        return (self.u0 + (self.du if t >= self.t_step else 0.0)), z
+
+
+def test_scalar_twin_equals_numpy_full():
+    rng = np.random.default_rng(21)
+    f = fd.scalar_rhs(P)
+    x, u, ur, aa, w = random_point(rng, 20)
+    ref = tq.dynamics(x, u, P, wind=w, fidelity="full", u_rate=ur, alpha_accel=aa)
+    got = np.array([f(*(a.tolist() for a in (x[k], u[k], ur[k], aa[k])), *w[k]) for k in range(20)])
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-13 * np.abs(ref).max())
+
+
+def test_second_order_servo_step_overshoot_and_rate_limit():
+    """Small step: overshoot exp(-ζπ/√(1-ζ²)) ≈ 1.5 % (ζ = 0.8); large step: the tilt rate
+    approaches but never exceeds tilt_rate_max; α̈ stays finite (≤ 2ζω_n · 2 rate_max)."""
+    act = tq.Actuators.realistic(P, servo="second-order")
+    assert act.n_states == 12 and act.servo_omega_n == 50.0 and act.servo_zeta == 0.8
+    dt, z, wn = 1e-4, act.servo_zeta, act.servo_omega_n
+    for step in (0.02, 1.0):
+        a = [0.0] * 12
+        c = [0.0] * 4 + [step, 0.0, 0.0, 0.0]
+        peak, max_rate, max_acc = 0.0, 0.0, 0.0
+        for _ in range(int(0.5 / dt)):
+            r = act.rates(a, c)
+            max_acc = max(max_acc, abs(r[8]))
+            a = [ai + dt * ri for ai, ri in zip(a, r)]  # explicit Euler is enough at this step
+            peak, max_rate = max(peak, a[4]), max(max_rate, a[8])
+        assert a[4] == pytest.approx(step, rel=1e-3)
+        if step < 0.1:
+            assert (peak - step) / step == pytest.approx(math.exp(-z * math.pi / math.sqrt(1 - z * z)), abs=2e-3)
+        else:
+            assert 0.99 * P.tilt_rate_max < max_rate <= P.tilt_rate_max
+        assert max_acc <= 2 * z * wn * 2 * P.tilt_rate_max
+
+
+def test_simulate_full_hover_is_an_equilibrium_and_needs_second_order_servos():
+    op = tq.hover(P)
+    ctrl = Schedule(op.u, np.zeros(8))
+    tr = tq.simulate(P, ctrl, x0=op.x, t_final=0.1, dt=1e-3, fidelity="full")
+    assert tr.status.value == "completed" and tr.settings["fidelity"] == "full"
+    assert np.abs(tr.x).max() < 1e-12
+    assert tr.settings["actuators"]["servo"] == "second-order"
+    for bad in ("ideal", tq.Actuators.realistic(P)):
+        with pytest.raises(tq.InputError, match=r"fidelity 'full' needs .* second-order servo"):
+            tq.simulate(P, ctrl, x0=op.x, t_final=0.1, dt=1e-3, fidelity="full", actuators=bad)
+
+
+def test_simulate_full_feels_the_reaction_torques():
+    """Open loop from hover: rotor 1 steps up and rotors 1 and 3 (same spin) tilt their axes
+    towards +x, as a translation along x commands (α1 = -α3). The quasi-static model with the
+    same second-order servos sees only the thrust change; "full" adds the spin-up reaction about
+    z and the gyroscopic roll torque 2 JM Ω α̇ of the two tilting rotors."""
+    op = tq.hover(P)
+    du = np.zeros(8)
+    du[0], du[4], du[6] = 100.0, 0.3, -0.3
+    ctrl = Schedule(op.u, du)
+    act = tq.Actuators.realistic(P, servo="second-order")
+    runs = {f: tq.simulate(P, ctrl, x0=op.x, t_final=0.1, dt=1e-3, actuators=act, fidelity=f)
+            for f in ("quasi-static", "full")}
+    qs, full = runs["quasi-static"], runs["full"]
+    np.testing.assert_array_equal(qs.u, full.u)  # same actuator trajectories
+    d_att = np.degrees(np.abs(full.x[:, 3:6] - qs.x[:, 3:6]).max(axis=0))
+    assert d_att[0] > 2.0   # roll, degrees after 0.1 s
+    assert full.x[-1, 2] < qs.x[-1, 2] - 0.1  # rotor 1 (CCW) spinning up yaws the body clockwise

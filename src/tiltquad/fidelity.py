@@ -35,7 +35,7 @@ from .params import VehicleParams
 from .state import ALPHA, EULER, OMEGA, RATES, VELOCITY
 
 __all__ = ["Fidelity", "tilt_axes", "inertia", "angular_momentum", "inertial_angular_momentum",
-           "dynamics_full"]
+           "dynamics_full", "scalar_rhs"]
 
 
 class Fidelity(Choice):
@@ -193,3 +193,68 @@ def dynamics_full(x, u, params: VehicleParams, *, u_rate, alpha_accel, wind=None
     eta_dot = euler_rates(x[..., EULER], omega)
     pos_dot = np.einsum("...ij,...j->...i", rotation_matrix(x[..., EULER]), vel)
     return np.concatenate([omega_dot, eta_dot, vdot, pos_dot], axis=-1)
+
+
+def scalar_rhs(params: VehicleParams):
+    """:func:`dynamics_full` of one point on Python floats, for the simulator's inner loop.
+
+    Returns ``f(x, u, u_rate, alpha_accel, wx, wy, wz) -> xdot`` (12 floats), sequences of 12, 8,
+    8 and 4 floats and the inertial air velocity (m/s). It starts from the quasi-static scalar
+    twin :func:`tiltquad.sim._scalar.body_rhs` (``J ω̇_qs = M - ω × J ω``) and solves
+    ``J(α) ω̇ = J ω̇_qs - ω × (ΔJ ω + k) - J̇ ω - Σ (...)`` with ``ΔJ = J(α) - J``; equal to
+    :func:`dynamics_full` to rounding (``tests/test_fidelity.py``).
+    """
+    from math import cos, sin
+
+    from .sim._scalar import body_rhs
+
+    body = body_rhs(params)
+    Jx, Jy, Jz, JM, JMt = params.Jxx, params.Jyy, params.Jzz, params.JM, params.JM_t
+    d = JM - JMt
+    cg, sg = COS_GAMMA, SIN_GAMMA
+
+    def f(x, u, u_rate, alpha_accel, wx, wy, wz) -> list[float]:
+        xd = body(x, u, wx, wy, wz)
+        p, q, r = x[0], x[1], x[2]
+        tx, ty, tz = Jx * xd[0], Jy * xd[1], Jz * xd[2]   # J ω̇_qs
+        # ΔJ = d Σ (n nᵀ - e_z e_zᵀ): xx, yy, zz, xz, yz (xy = 0)
+        axx = ayy = azz = axz = ayz = 0.0
+        kx = ky = 0.0
+        for i in range(4):
+            a, ad, add = u[4 + i], u_rate[4 + i], alpha_accel[i]
+            Om, Omd = u[i], u_rate[i]
+            s, c = sin(a), cos(a)
+            n0, n1, n2 = cg[i] * s, sg[i] * s, c
+            m0, m1, m2 = cg[i] * c, sg[i] * c, -s             # ∂n/∂α
+            t0, t1 = -sg[i], cg[i]                            # tilt axis (z = 0)
+            axx += n0 * n0
+            ayy += n1 * n1
+            azz += n2 * n2 - 1.0
+            axz += n0 * n2
+            ayz += n1 * n2
+            kx += JMt * ad * t0
+            ky += JMt * ad * t1
+            nw, mw = n0 * p + n1 * q + n2 * r, m0 * p + m1 * q + m2 * r
+            g = d * ad
+            tx -= g * (m0 * nw + n0 * mw) + JMt * add * t0 + JM * Omd * n0 + JM * Om * ad * m0
+            ty -= g * (m1 * nw + n1 * mw) + JMt * add * t1 + JM * Omd * n1 + JM * Om * ad * m1
+            tz -= g * (m2 * nw + n2 * mw) + JM * Omd * n2 + JM * Om * ad * m2
+        axx, ayy, azz, axz, ayz = d * axx, d * ayy, d * azz, d * axz, d * ayz
+        # - ω × (ΔJ ω + k)
+        hx = axx * p + axz * r + kx
+        hy = ayy * q + ayz * r + ky
+        hz = axz * p + ayz * q + azz * r
+        tx -= q * hz - r * hy
+        ty -= r * hx - p * hz
+        tz -= p * hy - q * hx
+        # solve [[A, 0, E], [0, B, F], [E, F, C]] ω̇ = τ
+        A, B, C, E, F = Jx + axx, Jy + ayy, Jz + azz, axz, ayz
+        i00, i11, i22 = B * C - F * F, A * C - E * E, A * B
+        i01, i02, i12 = E * F, -B * E, -A * F
+        det = A * i00 + E * i02
+        xd[0] = (i00 * tx + i01 * ty + i02 * tz) / det
+        xd[1] = (i01 * tx + i11 * ty + i12 * tz) / det
+        xd[2] = (i02 * tx + i12 * ty + i22 * tz) / det
+        return xd
+
+    return f

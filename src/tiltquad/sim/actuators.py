@@ -23,6 +23,17 @@ Two kinds (:class:`ActuatorModel`):
 
       A tilt step larger than ``tilt_rate_max * tau_servo`` (0.2 rad with the defaults) moves at
       the rate limit, then settles exponentially.
+    * or (``servo="second-order"``, needed by the ``"full"`` fidelity, whose moment balance uses
+      ``α̈``) a second-order tilt servo, a position loop around a rate loop, with four more
+      states, the tilt rates ``α̇1..α̇4``::
+
+          dα_i/dt  = α̇_i
+          dα̇_i/dt = 2 ζ ω_n (clip(ω_n / (2 ζ) (c_{4+i} - α_i), ±tilt_rate_max) - α̇_i)
+
+      Unclipped this is ``α̈ = ω_n² (c - α) - 2 ζ ω_n α̇``, natural frequency ``servo_omega_n``
+      and damping ``servo_zeta``; a large step approaches the rate limit with the rate loop's
+      time constant ``1 / (2 ζ ω_n)`` and never exceeds it. ``α̈`` stays finite (at most
+      ``2 ζ ω_n · 2 tilt_rate_max``).
 
 Saturation (both kinds, unless ``saturate=False``) acts on the command before the actuator
 dynamics: ``|Ω_i| <= omega_max`` with the spin sign kept (rotors 1, 3 have ``Ω >= 0``, rotors 2, 4
@@ -32,8 +43,9 @@ spends clipped. The tilt-rate limit is part of the servo dynamics, not a saturat
 and is not counted.
 
 The time derivative of the rotors' angular momentum (the ``H`` of eqs. 8–11, non-zero when
-``Ω`` or ``α`` change) is not added to the body's moment balance: :func:`tiltquad.model.dynamics`
-keeps the seed's assumption (docs/model.md, eqs. 8–11).
+``Ω`` or ``α`` change) enters the body's moment balance only with ``fidelity="full"``
+(:mod:`tiltquad.fidelity`), which takes ``Ω̇``, ``α̇`` and ``α̈`` from these rates; the default
+``"quasi-static"`` keeps the seed's assumption (docs/model.md, eqs. 8–11).
 """
 
 from __future__ import annotations
@@ -49,12 +61,24 @@ from ..errors import InputError
 from ..params import VehicleParams
 from ..state import ALPHA, OMEGA, SPIN_SIGNS
 
-__all__ = ["ActuatorModel", "Actuators", "DEFAULT_TAU_SERVO"]
+__all__ = ["ActuatorModel", "ServoModel", "Actuators", "DEFAULT_TAU_SERVO", "DEFAULT_SERVO_OMEGA_N",
+           "DEFAULT_SERVO_ZETA", "TILT_RATE"]
 
 #: Default tilt-servo time constant, s. Hobby-grade digital servos settle a small step in a few
 #: tens of milliseconds; 20 ms keeps the servo well inside a 1 kHz simulation step and faster than
 #: the rotors' 25 ms spin-down, so the rate limit (10 rad/s) dominates for steps above 0.2 rad.
 DEFAULT_TAU_SERVO = 0.02
+#: Default natural frequency of the second-order tilt servo, rad/s, and its damping ratio. Hobby
+#: servos are commonly modelled with ω_n ≈ 30–60 rad/s and ζ ≈ 0.7–1 (issue 13's brief; a
+#: second-order fit is the usual model of an RC servo's step response, e.g. the MG995
+#: identification of Santana, Maximo and Góes, COBEM 2021); no measurement of this vehicle's
+#: servo exists, so the defaults sit in that range: ω_n = 50 rad/s, ζ = 0.8 (about 1.5 %
+#: overshoot; the small-step response is close to the 20 ms first-order servo's).
+DEFAULT_SERVO_OMEGA_N = 50.0
+DEFAULT_SERVO_ZETA = 0.8
+#: The tilt rates ``α̇1..α̇4`` (rad/s) in the simulator's augmented state ``y = [x, Ω, α, α̇]``
+#: (second-order servo), after :data:`tiltquad.state.ACTUAL`.
+TILT_RATE = slice(20, 24)
 
 
 class ActuatorModel(Choice):
@@ -64,8 +88,19 @@ class ActuatorModel(Choice):
 
     #: Actual input = saturated command, no lag (the seed's ``Ω̇ = α̇ = 0``).
     IDEAL = "ideal"
-    #: First-order rotors (tau_up / tau_down) and rate-limited first-order tilt servos.
+    #: First-order rotors (tau_up / tau_down) and rate-limited tilt servos (first or second order).
     REALISTIC = "realistic"
+
+
+class ServoModel(Choice):
+    """Order of the realistic tilt servo (see the module docstring)."""
+
+    __label__ = "servo model"
+
+    #: ``α̇ = clip((c - α) / tau_servo, ±tilt_rate_max)``: 4 states.
+    FIRST_ORDER = "first-order"
+    #: Position loop around a rate loop (``servo_omega_n``, ``servo_zeta``): 8 states, finite ``α̈``.
+    SECOND_ORDER = "second-order"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,7 +121,13 @@ class Actuators:
     tilt_rate_max : float
         Tilt servo rate limit, rad/s (> 0, ``inf`` for none; unused by ``ideal``).
     tau_servo : float
-        Tilt servo time constant, s (> 0 for ``realistic``; unused by ``ideal``).
+        Tilt servo time constant, s (> 0 for ``realistic``; first-order servo only).
+    servo : ServoModel
+        ``"first-order"`` (default) or ``"second-order"`` tilt servo (``realistic`` only).
+    servo_omega_n : float
+        Natural frequency of the second-order servo, rad/s (> 0).
+    servo_zeta : float
+        Damping ratio of the second-order servo (> 0).
     saturate : bool
         Saturate commands to the limits and spin signs (default). ``False`` passes commands
         through unchanged (e.g. to compare with an unconstrained linear model).
@@ -100,14 +141,19 @@ class Actuators:
     tilt_rate_max: float = math.inf
     tau_servo: float = DEFAULT_TAU_SERVO
     saturate: bool = True
+    servo: ServoModel = ServoModel.FIRST_ORDER
+    servo_omega_n: float = DEFAULT_SERVO_OMEGA_N
+    servo_zeta: float = DEFAULT_SERVO_ZETA
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kind", ActuatorModel(self.kind))
+        object.__setattr__(self, "servo", ServoModel(self.servo))
         realistic = self.kind is ActuatorModel.REALISTIC
         for name, strict, allow_inf in (
             ("omega_max", True, True), ("alpha_max", True, True),
             ("tau_up", realistic, False), ("tau_down", realistic, False),
             ("tilt_rate_max", True, True), ("tau_servo", realistic, False),
+            ("servo_omega_n", True, False), ("servo_zeta", True, False),
         ):
             check = positive if strict else nonnegative
             object.__setattr__(self, name, check(getattr(self, name), f"Actuators.{name}", finite=not allow_inf))
@@ -122,22 +168,29 @@ class Actuators:
 
     @classmethod
     def realistic(cls, params: VehicleParams, *, tau_servo: float = DEFAULT_TAU_SERVO,
-                  saturate: bool = True) -> "Actuators":
+                  saturate: bool = True, servo: "ServoModel | str" = ServoModel.FIRST_ORDER,
+                  servo_omega_n: float = DEFAULT_SERVO_OMEGA_N,
+                  servo_zeta: float = DEFAULT_SERVO_ZETA) -> "Actuators":
         """Motor lag ``tau_up``/``tau_down``, tilt rate limit and limits from ``params``; servo
-        time constant ``tau_servo`` (s, default :data:`DEFAULT_TAU_SERVO`)."""
+        time constant ``tau_servo`` (s, default :data:`DEFAULT_TAU_SERVO`), or with
+        ``servo="second-order"`` its natural frequency and damping (defaults
+        :data:`DEFAULT_SERVO_OMEGA_N`, :data:`DEFAULT_SERVO_ZETA`)."""
         return cls(kind=ActuatorModel.REALISTIC, omega_max=params.omega_max, alpha_max=params.alpha_max,
                    tau_up=params.tau_up, tau_down=params.tau_down, tilt_rate_max=params.tilt_rate_max,
-                   tau_servo=tau_servo, saturate=saturate)
+                   tau_servo=tau_servo, saturate=saturate, servo=servo, servo_omega_n=servo_omega_n,
+                   servo_zeta=servo_zeta)
 
     @classmethod
-    def resolve(cls, spec: "Actuators | ActuatorModel | str", params: VehicleParams) -> "Actuators":
-        """An :class:`Actuators` as is, or the named model built from ``params``."""
+    def resolve(cls, spec: "Actuators | ActuatorModel | str", params: VehicleParams, *,
+                servo: "ServoModel | str" = ServoModel.FIRST_ORDER) -> "Actuators":
+        """An :class:`Actuators` as is, or the named model built from ``params`` (a realistic one
+        with the given ``servo`` order)."""
         if isinstance(spec, Actuators):
             return spec
         if not isinstance(spec, str):
             raise InputError(f"actuators must be an Actuators or one of 'ideal', 'realistic', got {spec!r}")
         kind = ActuatorModel(spec)
-        return cls.ideal(params) if kind is ActuatorModel.IDEAL else cls.realistic(params)
+        return cls.ideal(params) if kind is ActuatorModel.IDEAL else cls.realistic(params, servo=servo)
 
     def replace(self, **changes: Any) -> "Actuators":
         """A copy with some fields changed (validated again)."""
@@ -147,13 +200,17 @@ class Actuators:
         """Fields as plain values (``kind`` as its string), SI units."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["kind"] = self.kind.value
+        d["servo"] = self.servo.value
         return d
 
     # ------------------------------------------------------------------ behaviour
     @property
     def n_states(self) -> int:
-        """Number of integrated actuator states: 0 (``ideal``) or 8 (``realistic``)."""
-        return 8 if self.kind is ActuatorModel.REALISTIC else 0
+        """Number of integrated actuator states: 0 (``ideal``), 8 (``realistic``: ``Ω, α``) or 12
+        (``realistic`` with the second-order servo: ``Ω, α, α̇``)."""
+        if self.kind is not ActuatorModel.REALISTIC:
+            return 0
+        return 12 if self.servo is ServoModel.SECOND_ORDER else 8
 
     def saturate_command(self, u_cmd) -> tuple[list[float], list[bool]]:
         """Saturated command and which entries were clipped.
@@ -187,16 +244,29 @@ class Actuators:
 
         Parameters
         ----------
-        a : 8 floats
-            Actual ``Ω1..Ω4`` (rad/s) and ``α1..α4`` (rad).
+        a : 8 floats (12 with the second-order servo)
+            Actual ``Ω1..Ω4`` (rad/s) and ``α1..α4`` (rad) (and ``α̇1..α̇4``, rad/s).
         c : 8 floats
             Saturated command.
+
+        Returns
+        -------
+        list of 8 floats ``Ω̇, α̇`` (12 with the second-order servo: ``Ω̇, α̇, α̈``)
         """
         up, down, ts, rmax = self.tau_up, self.tau_down, self.tau_servo, self.tilt_rate_max
         out = []
         for i in range(4):
             ci, ai = c[i], a[i]
             out.append((ci - ai) / (up if abs(ci) > abs(ai) else down))
+        if self.servo is ServoModel.SECOND_ORDER:
+            two_zw, kp = 2.0 * self.servo_zeta * self.servo_omega_n, self.servo_omega_n / (2.0 * self.servo_zeta)
+            rate = a[8:12]
+            out += list(rate)
+            for i in range(4):
+                d = kp * (c[4 + i] - a[4 + i])
+                d = -rmax if d < -rmax else (rmax if d > rmax else d)
+                out.append(two_zw * (d - rate[i]))
+            return out
         for i in range(4, 8):
             d = (c[i] - a[i]) / ts
             out.append(-rmax if d < -rmax else (rmax if d > rmax else d))

@@ -69,7 +69,8 @@ from ..params import VehicleParams
 from ..state import ACTUAL, BODY, INPUT_NAMES, N_INPUTS, N_STATES, STATE_NAMES, THETA, ZE
 from ..trim import hover
 from ._scalar import body_rhs
-from .actuators import ActuatorModel, Actuators
+from ..fidelity import Fidelity, scalar_rhs
+from .actuators import TILT_RATE, ActuatorModel, Actuators, ServoModel
 from .events import COS_THETA_MIN, DIVERGENCE_BOUND, MAX_RHS_EVALUATIONS, Event, EventKind, SimStatus
 from .integrators import Integrator, rk4_step, solve_interval
 from .progress import Progress
@@ -150,7 +151,8 @@ def _names(values, names) -> str:
     return ", ".join(n for v, n in zip(values, names) if not math.isfinite(v))
 
 
-_Y_NAMES = STATE_NAMES + tuple(f"{n} (actual)" for n in INPUT_NAMES)
+_Y_NAMES = (STATE_NAMES + tuple(f"{n} (actual)" for n in INPUT_NAMES)
+            + tuple(f"alpha_dot{i} (actual)" for i in range(1, 5)))  # [TILT_RATE]: second-order servo
 
 
 def _divergence(y) -> str:
@@ -182,6 +184,7 @@ def simulate(
     u0=None,
     record_every: int = 1,
     progress: bool = False,
+    fidelity: Fidelity | str = Fidelity.QUASI_STATIC,
 ) -> Trajectory:
     """Fly ``controller`` on the nonlinear model from ``x0`` for ``t_final`` seconds.
 
@@ -217,6 +220,11 @@ def simulate(
         Keep every n-th sample (and always the last); at most :data:`MAX_SAMPLES` = 10^6 samples.
     progress : bool
         Show a progress line on stderr if it is a terminal and the run lasts more than a second.
+    fidelity : {"quasi-static", "full"}
+        The model's moment balance (:func:`tiltquad.model.dynamics`). ``"full"`` adds the rotor
+        and tilt reaction torques with the rates of the actuator states, so it needs realistic
+        actuators with the second-order servo (``actuators="realistic"`` builds them then; the
+        state is ``y = [x, Ω, α, α̇]``, 24 values).
 
     Returns
     -------
@@ -231,7 +239,7 @@ def simulate(
     """
     plan = _plan(params, controller, x0=x0, t_final=t_final, dt=dt, reference=reference, wind=wind,
                  actuators=actuators, integrator=integrator, controller_dt=controller_dt, ground=ground,
-                 rtol=rtol, atol=atol, u0=u0, record_every=record_every, progress=progress)
+                 rtol=rtol, atol=atol, u0=u0, record_every=record_every, progress=progress, fidelity=fidelity)
     run = _Run(plan)
     bar = Progress(plan.t_final, enabled=plan.progress)
     try:
@@ -267,6 +275,7 @@ class _Plan:
     wind: Callable[[float], np.ndarray] | None
     z_names: tuple[str, ...]
     z0: np.ndarray
+    fidelity: Fidelity = Fidelity.QUASI_STATIC
 
     @property
     def realistic(self) -> bool:
@@ -274,7 +283,7 @@ class _Plan:
 
 
 def _plan(params, controller, *, x0, t_final, dt, reference, wind, actuators, integrator, controller_dt,
-          ground, rtol, atol, u0, record_every, progress) -> _Plan:
+          ground, rtol, atol, u0, record_every, progress, fidelity=Fidelity.QUASI_STATIC) -> _Plan:
     """Check every argument of :func:`simulate` (in this order: the first bad one is named)."""
     instance(params, VehicleParams, "params")
     if not isinstance(controller, Controller):
@@ -282,7 +291,12 @@ def _plan(params, controller, *, x0, t_final, dt, reference, wind, actuators, in
                          "(state_names, initial_state(), __call__)")
     x0 = real_array(x0, "x0", N_STATES)
     t_final, dt, n_steps, cdt, M = time_grid(t_final, dt, controller_dt)
-    act = Actuators.resolve(actuators, params)
+    fidelity = Fidelity(fidelity)
+    full = fidelity is Fidelity.FULL
+    act = Actuators.resolve(actuators, params, servo=ServoModel.SECOND_ORDER if full else ServoModel.FIRST_ORDER)
+    if full and (act.kind is not ActuatorModel.REALISTIC or act.servo is not ServoModel.SECOND_ORDER):
+        raise InputError(f"fidelity 'full' needs the tilt accelerations: realistic actuators with the second-order "
+                         f"servo (got {act.kind.value} actuators, {act.servo.value} servo)")
     if not isinstance(integrator, str):
         raise InputError(f"integrator must be one of 'rk4', 'rk45', 'dop853', 'adaptive', got {shown(integrator)}")
     method = Integrator(integrator)
@@ -306,7 +320,7 @@ def _plan(params, controller, *, x0, t_final, dt, reference, wind, actuators, in
     return _Plan(params=params, controller=controller, x0=x0, t_final=t_final, dt=dt, n_steps=n_steps, cdt=cdt,
                  M=M, act=act, method=method, ground=ground, progress=progress, rtol=rtol, atol=atol,
                  record_every=record_every, u0=u0, reference=ref_fn, ref_const=ref_const, wind=wind_fn,
-                 z_names=z_names, z0=z0)
+                 z_names=z_names, z0=z0, fidelity=fidelity)
 
 
 # ---------------------------------------------------------------------------------- right-hand side
@@ -324,13 +338,22 @@ def _rhs(plan: _Plan, c: list[float]) -> Callable[[float, list[float]], list[flo
         wx, wy, wz = np.asarray(wind_fn(t), dtype=np.float64).tolist()
         return wx, wy, wz
 
-    if plan.realistic:
+    if plan.fidelity is Fidelity.FULL:
+        rates, full = plan.act.rates, scalar_rhs(plan.params)
+        u_rate, accel = slice(0, 8), slice(8, 12)  # of the rates: Ω̇, α̇, then α̈
+
+        def f(t: float, y) -> list[float]:
+            wx, wy, wz = air(t)
+            a = y[ACTUAL.start:]
+            r = rates(a, c)
+            return full(y, a, r[u_rate], r[accel], wx, wy, wz) + r
+    elif plan.realistic:
         rates = plan.act.rates
 
         def f(t: float, y) -> list[float]:
             wx, wy, wz = air(t)
-            a = y[ACTUAL]
-            return body(y, a, wx, wy, wz) + rates(a, c)
+            a = y[ACTUAL.start:]
+            return body(y, a[:8], wx, wy, wz) + rates(a, c)
     else:
         def f(t: float, y) -> list[float]:
             wx, wy, wz = air(t)
@@ -458,7 +481,8 @@ class _Run:
         self.c[:] = c_new
         if k == 0 and p.realistic:
             a0 = p.act.saturate_command(ref_now.u if p.u0 is None else p.u0)[0]
-            self.y = self.y[BODY] + list(a0)
+            rest = [0.0] * (TILT_RATE.stop - TILT_RATE.start) if p.act.servo is ServoModel.SECOND_ORDER else []
+            self.y = self.y[BODY] + list(a0) + rest  # the servos start at rest
         if not (np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(z_next))):
             self.record(t, ref_now, self.z)
             which = "command" if not np.all(np.isfinite(u_cmd)) else "internal state"
@@ -558,7 +582,7 @@ class _Run:
             "t_final": p.t_final, "dt": p.dt, "controller_dt": p.cdt, "integrator": p.method.value,
             "actuators": p.act.to_dict(), "ground": p.ground, "record_every": p.record_every,
             "rtol": p.rtol, "atol": p.atol, "wind": repr(p.wind) if p.wind is not None else None,
-            "controller": type(p.controller).__name__,
+            "controller": type(p.controller).__name__, "fidelity": p.fidelity.value,
         }
         n_z = len(p.z_names)
         return Trajectory(
