@@ -232,3 +232,34 @@ def test_slices_are_on_the_boundary():
     M = ws.moment_slice(20, n_arc=64)
     assert M.shape == (20, 3)
     assert ws.contains(np.concatenate([np.tile([0, 0, P.m * P.g], (20, 1)), M], axis=1), tol=1e-7).all()
+
+
+def test_symmetry_maps_the_four_single_failures_consistently():
+    """Rotor 1's failure solved once; the mirror/rotation images are valid hovers of rotors 2-4
+    (residual recomputed on the model) with the margins recomputed in their own wrench sets equal."""
+    cases = [failed_hover(P, (k,)) for k in range(1, 5)]
+    assert [c.symmetry.split(" by ")[-1] if c.symmetry else "" for c in cases] == ["", "sigma", "C2", "sigma'"]
+    for c in cases:
+        assert c.strict is not None and c.relaxed is not None
+        assert c.strict.residual <= 1e-9 and c.relaxed.residual <= 1e-9
+        assert math.isclose(c.strict_margin, cases[0].strict_margin, rel_tol=1e-9)
+        assert math.isclose(c.relaxed_margin, cases[0].relaxed_margin, rel_tol=1e-9)
+        k = c.failed_rotors[0]
+        assert c.strict.u[k - 1] == 0.0 and c.relaxed.u[k - 1] == 0.0
+        assert abs(c.relaxed.spin_rate) <= math.radians(2000.0) * (1 + 1e-12)
+    # the mirrors reverse the spin, the half-turn keeps it
+    assert cases[2].relaxed.spin_rate == pytest.approx(cases[0].relaxed.spin_rate, rel=1e-12)
+    assert cases[1].relaxed.spin_rate == pytest.approx(-cases[0].relaxed.spin_rate, rel=1e-12)
+    # the two adjacent double-failure orbits are different cases, the opposite pairs one
+    assert failed_hover(P, (3, 4)).symmetry.startswith("mapped from rotors 1 and 2 failed")
+    assert failed_hover(P, (2, 3)).symmetry.startswith("mapped from rotors 1 and 4 failed")
+
+
+def test_relaxed_family_is_reported_over_the_spin_rate():
+    r = failed_hover(P, (1,)).relaxed
+    fam = r.family
+    assert fam.shape[1] == 2 and len(fam) >= 6 and np.all(np.diff(fam[:, 0]) > 0)
+    assert np.abs(fam[:, 0]).max() == pytest.approx(200.0)        # scanned beyond the gyro range
+    inside = fam[np.abs(fam[:, 0]) <= r.max_rate * (1 + 1e-9)]
+    assert r.margin >= inside[:, 1].max() - 1e-12                  # the best within the bound
+    assert r.max_rate == pytest.approx(math.radians(2000.0))

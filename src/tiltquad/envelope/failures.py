@@ -12,46 +12,14 @@ from ..model import dynamics
 from ..params import VehicleParams
 from ..state import SPIN_SIGNS
 from ..trim import RESIDUAL_TOL, Objective, OperatingPoint, TrimStatus
+from ..errors import InputError
 from ._common import _FAILED, _FREE, _STUCK
 from .hover import _best_strict, _hover_basis
+from .relaxed import GYRO_RANGE, RelaxedHover, relaxed_point
+from .symmetry import map_inputs, map_state, representative
 from .wrench import WrenchSet, wrench_set
 
 __all__ = ["RelaxedHover", "FailureCase", "failed_hover", "failure_table"]
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
-class RelaxedHover:
-    """A relaxed hover: constant body rates about the vertical thrust axis (Mueller & D'Andrea).
-
-    Attributes
-    ----------
-    x : ndarray (12,)
-        State at ψ = 0: rates ``ω = spin_rate * axis``, attitude, zero velocity and position.
-    u : ndarray (8,)
-        Inputs; failed rotors 0, stuck tilts at their value.
-    spin_rate : float
-        Rate about the axis, rad/s (signed).
-    axis : ndarray (3,)
-        Unit spin axis in the body frame (equal to the thrust direction; vertical in the
-        inertial frame).
-    residual : float
-        ``max |ẋ|`` over the rates, velocity and position derivatives (the Euler angles turn).
-    margin : float
-        Wrench margin of the rotor wrench in the same metric as :meth:`WrenchSet.margin`.
-    """
-
-    x: np.ndarray
-    u: np.ndarray
-    spin_rate: float
-    axis: np.ndarray
-    residual: float
-    margin: float
-
-    def __post_init__(self) -> None:
-        for name in ("x", "u", "axis"):
-            a = np.array(getattr(self, name), dtype=np.float64)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -70,6 +38,10 @@ class FailureCase:
     relaxed_margin : float
     message : str
         One line: what was found, or why nothing was.
+    relaxed_note : str
+        Why no relaxed hover was found ("" if one was).
+    symmetry : str
+        "" if solved directly, else which case it was mapped from and by which group element.
     """
 
     failed_rotors: tuple[int, ...]
@@ -79,6 +51,8 @@ class FailureCase:
     relaxed: RelaxedHover | None
     relaxed_margin: float
     message: str
+    relaxed_note: str = ""
+    symmetry: str = ""
 
     @property
     def kind(self) -> str:
@@ -89,13 +63,14 @@ class FailureCase:
     def to_dict(self) -> dict:
         """JSON-ready summary (SI units)."""
         d = {"failed_rotors": list(self.failed_rotors), "stuck_tilts": dict(self.stuck_tilts),
-             "kind": self.kind, "message": self.message,
+             "kind": self.kind, "message": self.message, "symmetry": self.symmetry,
              "strict_margin": None if self.strict is None else self.strict_margin,
              "relaxed_margin": None if self.relaxed is None else self.relaxed_margin}
         if self.strict is not None:
             d["strict"] = self.strict.to_dict()
         if self.relaxed is not None:
             d["relaxed"] = {"spin_rate": self.relaxed.spin_rate, "axis": self.relaxed.axis.tolist(),
+                            "max_rate": self.relaxed.max_rate, "family": self.relaxed.family.tolist(),
                             "u": self.relaxed.u.tolist(), "x": self.relaxed.x.tolist(),
                             "residual": self.relaxed.residual}
         return d
@@ -157,118 +132,11 @@ def _case_label(ws: WrenchSet) -> str:
     return ", ".join(parts) or "no failure"
 
 
-def _relaxed_point(ws: WrenchSet, *, n_starts: int = 8):
-    """A relaxed hover by SLSQP on :func:`tiltquad.model.dynamics` (multi-start), or (None, why)."""
-    from scipy.optimize import minimize
-
-    P = ws.params
-    work = [i for i in range(4) if ws._kinds[i] != _FAILED]
-    free = [i for i in work if ws._kinds[i] == _FREE]
-    if not work:
-        return None, "no rotor left"
-    spins = {SPIN_SIGNS[i] for i in work}
-    if len(work) == 2 and abs(work[0] - work[1]) == 2 and len(spins) == 1:
-        return None, (f"rotors {work[0] + 1} and {work[1] + 1} spin the same way: their drag torque along "
-                      "the thrust is -(b/kp) s |F|^2 != 0 and the model has no aerodynamic damping of "
-                      "body rotation to balance it")
-    nW, nF = len(work), len(free)
-
-    def unpack(z):
-        u = np.zeros(8)
-        for k, i in enumerate(work):
-            u[i] = SPIN_SIGNS[i] * z[k] * P.omega_max
-        for k, i in enumerate(free):
-            u[4 + i] = z[nW + k]
-        for i in work:
-            if ws._kinds[i] == _STUCK:
-                u[4 + i] = ws._tilt0[i]
-        phi, theta, rate = z[nW + nF], z[nW + nF + 1], z[nW + nF + 2]
-        axis = np.array([-math.sin(theta), math.cos(theta) * math.sin(phi), math.cos(theta) * math.cos(phi)])
-        x = np.zeros(12)
-        x[0:3] = rate * axis
-        x[3], x[4] = phi, theta
-        return x, u, rate, axis
-
-    sc = np.array([1.0 / P.Jxx, 1.0 / P.Jyy, 1.0 / P.Jzz, 1 / P.g if P.g else 1, 1 / P.g if P.g else 1, 1 / P.g if P.g else 1])
-
-    def eqs(z):
-        x, u, _, _ = unpack(z)
-        xd = dynamics(x, u, P)
-        return np.concatenate([xd[0:3], xd[6:9]]) / sc
-
-    bounds = [(0.0, 1.0)] * nW + [(-P.alpha_max, P.alpha_max)] * nF + [(-math.pi, math.pi), (-0.5 * math.pi, 0.5 * math.pi), (-200.0, 200.0)]
-    rng = np.random.default_rng(7)
-    best = None
-    for s in range(n_starts):
-        z0 = np.concatenate([rng.uniform(0.3, 0.9, nW), rng.uniform(-1, 1, nF) * min(P.alpha_max, 1.2),
-                             [rng.uniform(-math.pi, math.pi), rng.uniform(-1.2, 1.2),
-                              (1 if s % 2 else -1) * rng.uniform(2.0, 60.0)]])
-        res = minimize(lambda z: float(np.sum(z[:nW] ** 4)), z0, method="SLSQP", bounds=bounds,
-                       constraints=[{"type": "eq", "fun": eqs}], options={"maxiter": 300, "ftol": 1e-14})
-        z = res.x
-        if np.max(np.abs(eqs(z))) > 1e-7:
-            continue
-        z = _newton_polish(eqs, z, bounds)
-        x, u, rate, axis = unpack(z)
-        xd = dynamics(x, u, P)
-        residual = float(max(np.abs(xd[0:3]).max(), np.abs(xd[6:12]).max()))
-        if residual > RESIDUAL_TOL or abs(rate) < 1e-3:
-            continue
-        if np.any(np.abs(u[:4]) > P.omega_max * (1 + 1e-12)) or np.any(np.abs(u[4:]) > P.alpha_max * (1 + 1e-12)):
-            continue
-        T = P.kp * u[:4] ** 2
-        f = np.stack([T * np.sin(u[4:]), T * np.cos(u[4:])], -1)
-        w = sum(ws._G[i] @ f[i] for i in work)
-        m = float(ws.margin(w))
-        if best is None or m > best[1]:
-            best = (RelaxedHover(x=x, u=u, spin_rate=rate, axis=axis, residual=residual, margin=m), m)
-    if best is None:
-        return None, f"no constant-rate equilibrium found from {n_starts} starts (SLSQP on the model)"
-    return best[0], ""
+_CACHE: dict = {}
+_CACHE_SIZE = 64
 
 
-def _newton_polish(eqs, z, bounds, steps: int = 8):
-    """Least-norm Gauss-Newton steps on the equality residual (finite-difference Jacobian)."""
-    lo = np.array([b[0] for b in bounds])
-    hi = np.array([b[1] for b in bounds])
-    for _ in range(steps):
-        r = eqs(z)
-        if np.max(np.abs(r)) < 1e-13:
-            break
-        J = np.empty((r.size, z.size))
-        for k in range(z.size):
-            h = 1e-7 * max(1.0, abs(z[k]))
-            zp, zm = z.copy(), z.copy()
-            zp[k] += h
-            zm[k] -= h
-            J[:, k] = (eqs(zp) - eqs(zm)) / (2 * h)
-        z = np.clip(z - np.linalg.lstsq(J, r, rcond=None)[0], lo, hi)
-    return z
-
-
-def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck_tilts=None) -> FailureCase:
-    """Hover after rotor failures or stuck servos: the largest-margin strict hover, and a relaxed
-    (spinning) hover, each where one exists.
-
-    Parameters
-    ----------
-    params : VehicleParams
-    failed_rotors : iterable of int
-        Stopped rotors, numbers 1..4 (their inputs are zero).
-    stuck_tilts : mapping int -> float, optional
-        Frozen servos: rotor number -> tilt, rad.
-
-    Returns
-    -------
-    FailureCase
-        ``strict`` is an :class:`~tiltquad.trim.OperatingPoint` (model residual <= 1e-9, every
-        input within its limits), ``relaxed`` a :class:`RelaxedHover`; ``message`` says which
-        exist and, if neither, why.
-    """
-    ws = wrench_set(params, failed_rotors=failed_rotors, stuck_tilts=stuck_tilts)
-    strict, sm = _strict_point(ws)
-    relaxed, why = _relaxed_point(ws)
-    label = _case_label(ws)
+def _message(ws: WrenchSet, strict, sm, relaxed, why: str) -> str:
     parts = []
     if strict is not None:
         phi, theta = strict.attitude[0], strict.attitude[1]
@@ -282,10 +150,101 @@ def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck
         parts.append(f"relaxed hover spinning at {relaxed.spin_rate:.2f} rad/s, margin {relaxed.margin:.4f}")
     else:
         parts.append(f"no relaxed hover ({why})")
+    return f"{_case_label(ws)}: " + "; ".join(parts)
+
+
+def _solve_case(ws: WrenchSet, max_rate: float) -> FailureCase:
+    strict, sm = _strict_point(ws)
+    relaxed, why = relaxed_point(ws, max_rate=max_rate)
     return FailureCase(failed_rotors=ws.failed_rotors, stuck_tilts=ws.stuck_tilts, strict=strict,
                        strict_margin=sm, relaxed=relaxed,
                        relaxed_margin=math.nan if relaxed is None else relaxed.margin,
-                       message=f"{label}: " + "; ".join(parts))
+                       message=_message(ws, strict, sm, relaxed, why), relaxed_note=why)
+
+
+def _mapped(rep: FailureCase, ws: WrenchSet, g: int) -> FailureCase:
+    """The representative's solutions mapped by group element g onto the case of ``ws``; the
+    residuals and margins are recomputed in the mapped case (a check of the symmetry)."""
+    from dataclasses import replace
+
+    from .symmetry import GROUP
+
+    P = ws.params
+    strict, sm = None, math.nan
+    if rep.strict is not None:
+        x, u = map_state(rep.strict.x, g), map_inputs(rep.strict.u, g)
+        residual = float(np.max(np.abs(dynamics(x, u, P))))
+        if residual <= RESIDUAL_TOL:
+            sm = float(ws.margin(ws.hover_wrench(x[3], x[4])))
+            strict = replace(rep.strict, x=x, u=u, residual=residual, attitude=(float(x[3]), float(x[4]), 0.0),
+                             message=rep.strict.message.replace(_case_label(wrench_set(
+                                 P, failed_rotors=rep.failed_rotors, stuck_tilts=dict(rep.stuck_tilts))),
+                                 _case_label(ws)))
+    relaxed = None
+    r = rep.relaxed
+    if r is not None:
+        S = GROUP[g][1]
+        det = round(float(np.linalg.det(S)))
+        x, u = map_state(r.x, g), map_inputs(r.u, g)
+        xd = dynamics(x, u, P)
+        residual = float(max(np.abs(xd[0:3]).max(), np.abs(xd[6:12]).max()))
+        if residual <= RESIDUAL_TOL:
+            T = P.kp * u[:4] ** 2
+            f = np.stack([T * np.sin(u[4:]), T * np.cos(u[4:])], -1)
+            w = sum(ws._G[i] @ f[i] for i in range(4) if ws._kinds[i] != _FAILED)
+            fam = np.array(r.family) * np.array([det, 1.0])
+            relaxed = replace(r, x=x, u=u, spin_rate=det * r.spin_rate, axis=S @ r.axis, residual=residual,
+                              margin=float(ws.margin(w)), family=fam[np.argsort(fam[:, 0])])
+    why = rep.relaxed_note if relaxed is None else ""
+    return FailureCase(failed_rotors=ws.failed_rotors, stuck_tilts=ws.stuck_tilts, strict=strict,
+                       strict_margin=sm, relaxed=relaxed,
+                       relaxed_margin=math.nan if relaxed is None else relaxed.margin,
+                       message=_message(ws, strict, sm, relaxed, why), relaxed_note=why,
+                       symmetry=f"mapped from {_case_label(wrench_set(P, failed_rotors=rep.failed_rotors, stuck_tilts=dict(rep.stuck_tilts)))} by {GROUP[g][0]}")
+
+
+def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck_tilts=None, *,
+                 max_spin_rate: float = GYRO_RANGE) -> FailureCase:
+    """Hover after rotor failures or stuck servos: the largest-margin strict hover, and a relaxed
+    (spinning) hover, each where one exists.
+
+    The case is solved once per symmetry orbit (:mod:`tiltquad.envelope.symmetry`: rotor 1's
+    failure stands for all four) and mapped; results are cached per (params, orbit, rate bound).
+
+    Parameters
+    ----------
+    params : VehicleParams
+    failed_rotors : iterable of int
+        Stopped rotors, numbers 1..4 (their inputs are zero).
+    stuck_tilts : mapping int -> float, optional
+        Frozen servos: rotor number -> tilt, rad.
+    max_spin_rate : float
+        Bound on the relaxed hover's spin rate, rad/s (default 2000 °/s, a MEMS gyroscope's
+        full scale; see :mod:`tiltquad.envelope.relaxed`).
+
+    Returns
+    -------
+    FailureCase
+        ``strict`` is an :class:`~tiltquad.trim.OperatingPoint` (model residual <= 1e-9, every
+        input within its limits), ``relaxed`` a :class:`RelaxedHover`; ``message`` says which
+        exist and, if neither, why.
+    """
+    ws = wrench_set(params, failed_rotors=failed_rotors, stuck_tilts=stuck_tilts)
+    try:
+        rate = float(max_spin_rate)
+    except (TypeError, ValueError):
+        rate = math.nan
+    if not (math.isfinite(rate) and rate > 0.0):
+        raise InputError(f"max_spin_rate = {max_spin_rate!r:.80}: must be a positive number (rad/s)")
+    g, f_rep, s_rep = representative(ws.failed_rotors, ws.stuck_tilts)
+    key = (params, f_rep, s_rep, rate)
+    rep = _CACHE.get(key)
+    if rep is None:
+        rep = _solve_case(wrench_set(params, failed_rotors=f_rep, stuck_tilts=dict(s_rep)), rate)
+        while len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = rep
+    return rep if g == 0 else _mapped(rep, ws, g)
 
 
 def failure_table(params: VehicleParams) -> list[FailureCase]:
