@@ -184,6 +184,8 @@ def test_seed_is_a_deprecated_alias_of_reduced():
             assert getattr(state, old_name) is getattr(state, new_name)
     with pytest.raises(AttributeError):
         state.NO_SUCH_NAME
+    with pytest.raises(tq.InputError, match=r"^unknown state layout 'bad'; choices: 'reduced', 'full'$"):
+        tq.Layout("bad")  # the deprecated alias is accepted, not advertised
 
 
 def test_cli_states_seed_still_reads_as_reduced(capsys):

@@ -65,7 +65,8 @@ class Layout(Choice):
     def _missing_(cls, value: object):
         if isinstance(value, str) and value in cls.__aliases__:
             warn_deprecated(f"states={value!r} is deprecated; use states='reduced' (the same 10 states of eq. 19)")
-        return super()._missing_(value)
+            return cls(cls.__aliases__[value])
+        raise InputError(f"unknown state layout {shown(value)}; choices: 'reduced', 'full'")  # aliases unlisted
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -251,8 +252,9 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     op : OperatingPoint
         From :func:`tiltquad.trim` (``x`` (12,), ``u`` (8,)).
     states : {"reduced", "full"}
-        ``"reduced"``: the 10 states of eq. 19 (the full state without r and ψ) in that order, valid only where the dropped (r, ψ)
-        subsystem does not feed the other ten states at ``op``; ``"full"``: all 12 states.
+        ``"reduced"``: the 10 states of eq. 19 (the full state without r and ψ) in that order,
+        valid only where the dropped (r, ψ) subsystem does not feed the other ten states at
+        ``op``; ``"full"``: all 12 states.
 
     Returns
     -------
@@ -264,7 +266,8 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     InputError
         If ``params`` is not a :class:`VehicleParams` or ``op`` not an :class:`OperatingPoint`.
     LinearizationError
-        For an unknown ``states``, or for ``states="reduced"`` when r or ψ feed the reduced states (the message lists the entries).
+        For an unknown ``states``, or for ``states="reduced"`` when r or ψ feed the reduced states
+        (the message lists the entries).
     """
     instance(params, VehicleParams, "params")
     if not isinstance(op, OperatingPoint):

@@ -150,7 +150,8 @@ class Trajectory:
         return np.column_stack([self.t, self.x, self.u_cmd, self.u, self.reference])
 
     def column_names(self) -> list[str]:
-        """:meth:`columns` without the units: ``t``, ``p`` … ``zE``, ``Omega1_cmd`` …, ``Omega1`` …, ``p_ref`` …."""
+        """:meth:`columns` without the units: ``t``, ``p`` … ``zE``, ``Omega1_cmd`` …, ``Omega1`` …,
+        ``p_ref`` …."""
         return (["t"] + list(self.state_names) + [f"{s}_cmd" for s in self.input_names] + list(self.input_names)
                 + [f"{s}_ref" for s in self.state_names])
 
