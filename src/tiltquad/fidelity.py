@@ -32,10 +32,10 @@ from ._choice import Choice
 from .errors import InputError
 from .model import COS_GAMMA, SIN_GAMMA, body_wrench, euler_rates, rotation_matrix, rotor_axes
 from .params import VehicleParams
-from .state import ALPHA, EULER, OMEGA, RATES, VELOCITY
+from .state import ALPHA, EULER, OMEGA, POSITION, RATES, VELOCITY
 
 __all__ = ["Fidelity", "tilt_axes", "inertia", "angular_momentum", "inertial_angular_momentum",
-           "dynamics_full", "scalar_rhs"]
+           "dynamics_full", "scalar_rhs", "compare_scenario"]
 
 
 class Fidelity(Choice):
@@ -258,3 +258,30 @@ def scalar_rhs(params: VehicleParams):
         return xd
 
     return f
+
+
+def compare_scenario(name, params: VehicleParams, *, controller: str = "lqr", **options) -> dict:
+    """Fly scenario ``name`` twice with the same realistic actuators (second-order tilt servos),
+    quasi-static and full, and measure how far apart the two flights are.
+
+    Returns
+    -------
+    dict
+        ``"peak_position_difference_m"``: ``max_t |p_full(t) - p_qs(t)|``;
+        ``"peak_attitude_difference_deg"``: ``max_t max |η_full(t) - η_qs(t)|`` (wrapped);
+        ``"quasi-static"`` and ``"full"``: each flight's :class:`~tiltquad.sim.scenarios.ScenarioResult`.
+        ``options`` go to :func:`~tiltquad.sim.scenarios.run_scenario` (e.g. ``tilt_deg``).
+    """
+    from .sim.actuators import Actuators, ServoModel
+    from .sim.scenarios import run_scenario
+
+    act = Actuators.realistic(params, servo=ServoModel.SECOND_ORDER)
+    runs = {f.value: run_scenario(name, params, controller=controller, actuators=act, fidelity=f.value, **options)
+            for f in Fidelity}
+    a, b = runs["quasi-static"].trajectory, runs["full"].trajectory
+    n = min(len(a.t), len(b.t))
+    dp = np.linalg.norm(b.x[:n, POSITION] - a.x[:n, POSITION], axis=1)
+    de = b.x[:n, EULER] - a.x[:n, EULER]
+    de = np.abs(de - 2.0 * np.pi * np.round(de / (2.0 * np.pi)))
+    return {"peak_position_difference_m": float(dp.max()), "peak_attitude_difference_deg": float(np.degrees(de.max())),
+            **runs}
