@@ -75,37 +75,8 @@ Degenerate cases
   ``[0, Tmax]`` when that is possible.
 * A rotor with zero thrust has an undefined tilt: it gets ``idle_alpha`` (default 0; the
   controller passes its previous tilt so that the servo does not move needlessly).
-
-Allocation controller
----------------------
-:class:`AllocationController` commands position and attitude *independently* (the point of
-thrust vectoring):
-
-* **Position** (inertial frame): ``a_des = -k_p e_p - k_d e_v - k_i ∫e_p`` with ``e_p`` the
-  position error and ``e_v = R v_B - R_d v_ref`` the inertial velocity error; the gains place
-  the poles of each axis at ``(s + λ)(s² + 2ζωs + ω²)``: ``k_p = ω² + 2ζωλ``,
-  ``k_d = 2ζω + λ``, ``k_i = λω²`` (``λ = integral_pole``; 0, the default, is PD and the
-  controller keeps no integrator). The integrator only runs while the allocation is not
-  saturated (conditional integration, against wind-up). The rotors must produce
-  ``F_B = Rᵀ m (a_des + g e_z) - F_drag(v_B)`` (``model.drag_force`` on the current body
-  velocity, still air assumed), rotated with the *current* attitude ``R``.
-* **Attitude**: the desired attitude is the reference's ``(φ, θ, ψ)``, whatever the force.
-  Error on SO(3) (Lee, Leok & McClamroch 2010): ``e_R = ½ vee(R_dᵀ R - Rᵀ R_d)``,
-  ``e_ω = ω - Rᵀ R_d ω_d`` (``ω_d`` the reference body rates); ``e_R ≈`` the small rotation
-  angle, so each body axis has natural frequency ω and damping ζ near the reference
-  (``|e_R| = sin`` of the error angle: the restoring action weakens beyond 90°).
-  ``α_des = -ω² e_R - 2ζω e_ω`` per axis and ``M = J α_des + ω × (J ω) - M_G(ω, u_prev)``:
-  Euler's equation inverted, with the gyroscopic moment of the *previous command* ``u_prev``
-  (kept in the controller state ``z``) compensated.
-* **Default gains** (:class:`AllocationGains`): roll/pitch ω = 10 rad/s, ζ = 0.9 (4× slower
-  than the motors, 1/tau_down = 40 rad/s); yaw ω = 4 rad/s, ζ = 0.9 (the yaw moment comes only
-  from the drag torques, ``c = 0.016 m``: at hover this meets yaw errors up to 34° without
-  saturating, where a 10 rad/s loop would saturate at 5°);
-  position ω = 2.5 rad/s, ζ = 1 (critically damped, 1 m step settles to 2 cm in 2.3 s;
-  4× slower than the attitude loop).
-
-``ref.u`` (the trim input) is not used: the allocation computes the feedforward exactly.
 """
+
 
 from __future__ import annotations
 
@@ -115,17 +86,18 @@ from functools import cached_property
 
 import numpy as np
 
-from .._choice import Choice
-from .._virtual import inputs, limits, nearest, pair_set, z_of
-from .._check import instance, nonnegative, positive, real_array, real_number, real_vector
-from ..errors import InputError, shown
-from ..model import (drag_force, gyroscopic_moment, rotation_rows, rotor_drag_moment, thrust_force,
-                     thrust_moment)
-from ..params import VehicleParams
-from ..state import ALPHA, EULER, INPUT_NAMES, N_INPUTS, N_STATES, OMEGA, POSITION, RATES, SPIN_SIGNS, VELOCITY
-from .base import Setpoint
+from ..._choice import Choice
+from ..._virtual import inputs, limits, nearest, pair_set, z_of
+from ..._check import instance, positive, real_array, real_number, real_vector
+from ...errors import InputError, shown
+from ...model import rotor_drag_moment, thrust_force, thrust_moment
+from ...params import VehicleParams
+from ...sim.actuators import DEFAULT_TAU_SERVO
+from ...state import ALPHA, OMEGA
+from .. import allocators as _inc
+from ..allocators import Method, Priority
 
-__all__ = ["Limit", "Allocation", "allocate", "AllocationGains", "AllocationController"]
+__all__ = ["Limit", "AllocationStatus", "Method", "Priority", "Allocation", "allocate"]
 
 _HALF_PI = 0.5 * math.pi
 # Opposite rotor pairs (0-based): rotors 1 and 3 tilt along x_B, rotors 2 and 4 along y_B.
@@ -147,6 +119,23 @@ class Limit(Choice):
     ALPHA_MAX = "alpha_max"
     #: ``Ω_i = 0``: the rotor is stopped and its spin sign forbids reversing it.
     STOPPED = "stopped (spin sign)"
+    #: The rotor speed is as far as the motor lag lets it move in ``dt`` (incremental methods).
+    OMEGA_REACH = "rotor speed reach in dt"
+    #: The tilt is as far as the servo (rate limit, lag) moves in ``dt`` (incremental methods).
+    TILT_REACH = "tilt reach in dt"
+
+
+_LIMIT_NAMES = {"omega_max": Limit.OMEGA_MAX, "alpha_max": Limit.ALPHA_MAX, "stopped": Limit.STOPPED,
+                "omega_reach": Limit.OMEGA_REACH, "tilt_reach": Limit.TILT_REACH}
+
+
+class AllocationStatus(Choice):
+    """Outcome of :func:`allocate`."""
+
+    __label__ = "allocation status"
+    EXACT = "exact"                        #: the request is met (on the nonlinear model)
+    SATURATED = "saturated"                #: the request is out of reach: see ``unallocated``
+    ITERATION_LIMIT = "iteration limit"    #: an incremental method stopped at its iteration bound
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -169,8 +158,15 @@ class Allocation:
         One human-readable line: exact, or which priority levels were reduced and how much.
     params : VehicleParams
         The vehicle the allocation is for.
+    method : Method
+        The method that produced it (``exact`` by default).
+    iterations : int
+        Linearisations (incremental methods; 0 for ``exact``).
+    status : AllocationStatus
+        ``exact``, ``saturated`` (``saturated`` true) or ``iteration limit``.
 
-    ``force`` and ``moment`` (the achieved values) are evaluated on first access on the
+    ``wrench`` (6,) is ``(force, moment)``; ``unallocated`` (6,) the request minus it (never
+    silent: non-zero exactly when the request was not met). ``force`` and ``moment`` (the achieved values) are evaluated on first access on the
     nonlinear model functions, so that :func:`allocate` stays cheap inside a control loop.
     """
 
@@ -183,8 +179,13 @@ class Allocation:
     active_limits: tuple[tuple[Limit, ...], ...]
     message: str
     params: VehicleParams
+    method: Method = Method.EXACT
+    iterations: int = 0
+    status: AllocationStatus | None = None
 
     def __post_init__(self) -> None:
+        if self.status is None:
+            object.__setattr__(self, "status", AllocationStatus.SATURATED if self.saturated else AllocationStatus.EXACT)
         for name, size in (("u", 8), ("X", 4), ("Z", 4), ("force_requested", 3), ("moment_requested", 3)):
             a = np.array(real_array(getattr(self, name), f"Allocation.{name}", size, finite=False))
             a.setflags(write=False)
@@ -205,6 +206,20 @@ class Allocation:
         a.setflags(write=False)
         return a
 
+    @cached_property
+    def wrench(self) -> np.ndarray:
+        """Achieved ``(force, moment)`` (6,), N and N m, on the nonlinear model."""
+        a = np.concatenate([self.force, self.moment])
+        a.setflags(write=False)
+        return a
+
+    @cached_property
+    def unallocated(self) -> np.ndarray:
+        """Requested minus achieved wrench (6,), N and N m."""
+        a = np.concatenate([self.force_requested, self.moment_requested]) - self.wrench
+        a.setflags(write=False)
+        return a
+
     @property
     def Omega(self) -> np.ndarray:
         """Signed rotor speeds, rad/s (4,)."""
@@ -217,7 +232,9 @@ class Allocation:
 
 
 # ---------------------------------------------------------------------------------- allocate
-def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=None) -> Allocation:
+def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=None, u_now=None,
+             dt=None, method=None, priority="weighted", tau_servo=DEFAULT_TAU_SERVO,
+             max_iterations: int = 8) -> Allocation:
     """Rotor speeds and tilts producing a body force and moment, within the actuator limits.
 
     Parameters
@@ -232,13 +249,29 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         Positive weights of ``X1..X4, Z1..Z4`` in the least-squares cost (default all 1).
     idle_alpha : array (4,), optional
         Tilts, rad, given to rotors with zero thrust (their tilt is undefined); default 0.
+    u_now : array (8,), optional
+        The actual inputs now (rad/s, rad): the linearisation point of the incremental methods.
+    dt : float, optional
+        Time, s, the incremental methods may use to move the actuators (servo rate and lag,
+        motor lag); ``None``: only the angle and speed limits bound them.
+    method : Method or str, optional
+        ``"exact"`` (default without ``u_now``), ``"wls"`` (default with it), ``"pinv-clip"``,
+        ``"sequential-desaturation"``: see :mod:`tiltquad.control.allocators`. Only ``exact``
+        uses ``weights`` and ``idle_alpha``.
+    priority : Priority or str
+        ``"weighted"`` or ``"strict"`` (incremental methods).
+    tau_servo : float
+        Tilt servo time constant, s (the reach in ``dt``).
+    max_iterations : int
+        Bound on the linearisations of the incremental methods (≥ 1).
 
     Returns
     -------
     Allocation
-        Exact when feasible; otherwise reduced by priority (roll/pitch moment kept first, then
-        vertical force, then yaw moment, then horizontal force), ``saturated`` set. See the
-        module docstring.
+        ``exact``: exact when feasible; otherwise reduced by priority (roll/pitch moment kept
+        first, then vertical force, then yaw moment, then horizontal force), ``saturated`` set
+        (module docstring). Incremental methods: the inputs the actuators are to reach within
+        ``dt``; ``saturated`` when ``unallocated`` is not zero (1e-9 relative).
 
     Raises
     ------
@@ -249,6 +282,10 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     instance(params, VehicleParams, "params")
     fx, fy, fz = real_vector(force, "force", 3)
     mx, my, mz = real_vector(moment, "moment", 3)
+    method = Method.EXACT if method is None and u_now is None else Method(method or "wls")
+    if method is not Method.EXACT:
+        return _incremental(method, (fx, fy, fz, mx, my, mz), params, u_now, dt, priority, tau_servo,
+                            max_iterations)
     w = _DEFAULT_WEIGHTS if weights is None else _weights(weights)
     idle = (0.0, 0.0, 0.0, 0.0) if idle_alpha is None else real_vector(idle_alpha, "idle_alpha", 4)
     P = params
@@ -289,6 +326,42 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
 
 
 _DEFAULT_WEIGHTS = (1.0,) * 8
+
+
+def _incremental(method, w, P, u_now, dt, priority, tau_servo, max_iterations) -> Allocation:
+    """:func:`allocate` for the methods of :mod:`tiltquad.control.allocators`."""
+    if u_now is None:
+        raise InputError(f"method {method.value!r} needs u_now (the actual inputs)")
+    u_now = real_vector(u_now, "u_now", 8)
+    if dt is not None:
+        dt = positive(real_number(dt, "dt"), "dt")
+    tau_servo = positive(real_number(tau_servo, "tau_servo"), "tau_servo")
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
+        raise InputError(f"max_iterations = {shown(max_iterations)}: must be an int >= 1")
+    priority = Priority(priority)
+    w_des = np.array(w, dtype=float)
+    u, its, converged, names = _inc.allocate_incremental(method, w_des, u_now, P, dt, priority,
+                                                         tau_servo, max_iterations)
+    X = P.kp * u[OMEGA] ** 2 * np.sin(u[ALPHA])
+    Z = P.kp * u[OMEGA] ** 2 * np.cos(u[ALPHA])
+    active = tuple(tuple(_LIMIT_NAMES[n] for n in r) for r in names)
+    a = Allocation(u=u, X=X, Z=Z, force_requested=w_des[:3], moment_requested=w_des[3:], saturated=False,
+                   active_limits=active, message="", params=P, method=method, iterations=its)
+    err = np.abs(a.unallocated)
+    scale = 1e-9 * max(P.m * P.g, float(np.max(np.abs(w_des[:3]))))
+    saturated = bool(np.any(err[:3] > scale) or np.any(err[3:] > scale * P.l))
+    status = (AllocationStatus.SATURATED if saturated else AllocationStatus.EXACT) if converged \
+        else AllocationStatus.ITERATION_LIMIT
+    message = f"{method.value}: {status.value}, {its} linearisations"
+    if saturated:
+        message += ", unallocated " + ", ".join(f"{v:.3g}" for v in a.unallocated)
+    if any(active):
+        message += "; active limits: " + ", ".join(
+            f"rotor {k + 1} {lim_.value}" for k, r in enumerate(active) for lim_ in r)
+    object.__setattr__(a, "saturated", saturated)
+    object.__setattr__(a, "status", status)
+    object.__setattr__(a, "message", message)
+    return a
 
 
 def _weights(weights) -> tuple[float, ...]:
@@ -392,167 +465,3 @@ def _active(u, T, Tm: float, A: float) -> tuple[tuple[Limit, ...], ...]:
             act.append(Limit.STOPPED)
         active.append(tuple(act))
     return tuple(active)
-
-
-# ---------------------------------------------------------------------------------- controller
-@dataclass(frozen=True, kw_only=True)
-class AllocationGains:
-    """Gains of :class:`AllocationController` as natural frequencies (rad/s) and damping ratios.
-
-    Attributes
-    ----------
-    attitude_omega, attitude_zeta : float
-        Roll and pitch loops (body x and y): default 10 rad/s, 0.9.
-    yaw_omega, yaw_zeta : float
-        Yaw loop (body z): default 4 rad/s, 0.9 (the yaw moment is weak: drag torques only).
-    position_omega, position_zeta : float
-        Each inertial position axis: default 2.5 rad/s, 1.0.
-    integral_pole : float
-        ``λ`` ≥ 0, rad/s: the position poles are ``(s + λ)(s² + 2ζωs + ω²)``. 0 (default): no
-        integral action and no integrator states.
-    """
-
-    attitude_omega: float = 10.0
-    attitude_zeta: float = 0.9
-    yaw_omega: float = 4.0
-    yaw_zeta: float = 0.9
-    position_omega: float = 2.5
-    position_zeta: float = 1.0
-    integral_pole: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("attitude_omega", "attitude_zeta", "yaw_omega", "yaw_zeta",
-                     "position_omega", "position_zeta", "integral_pole"):
-            value, label = getattr(self, name), f"AllocationGains.{name}"
-            try:
-                value = real_number(value, label)
-            except InputError:
-                raise InputError(f"{label} = {shown(value)}: must be a finite real number") from None
-            check = nonnegative if name == "integral_pole" else positive
-            object.__setattr__(self, name, check(value, label))
-
-    @property
-    def position_gains(self) -> tuple[float, float, float]:
-        """``(k_p, k_d, k_i)`` of each position axis (1/s², 1/s, 1/s³)."""
-        w, z, lam = self.position_omega, self.position_zeta, self.integral_pole
-        return w * w + 2.0 * z * w * lam, 2.0 * z * w + lam, lam * w * w
-
-
-_INTEGRAL_NAMES = ("int_xE", "int_yE", "int_zE")
-# Layout of the controller state z: the previous command, then the position integrators.
-_U_PREV = slice(0, N_INPUTS)
-_INTEGRATORS = slice(N_INPUTS, N_INPUTS + 3)
-
-
-class AllocationController:
-    """Position and attitude commanded independently, through exact allocation.
-
-    Implements :class:`~tiltquad.control.base.Controller`. The internal state ``z`` is the
-    previous command ``u_prev`` (8, for the gyroscopic compensation and the tilt of a stopped
-    rotor), followed by the three position integrators when ``gains.integral_pole > 0``.
-    See the module docstring for the laws and the default gains.
-
-    Parameters
-    ----------
-    params : VehicleParams
-        The vehicle model the controller inverts.
-    gains : AllocationGains, optional
-    weights : array (8,), optional
-        Allocation weights (see :func:`allocate`).
-    """
-
-    def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None) -> None:
-        instance(params, VehicleParams, "params")
-        if gains is None:
-            gains = AllocationGains()
-        if not isinstance(gains, AllocationGains):
-            raise InputError(f"gains = {shown(gains)}: must be an AllocationGains")
-        self.params = params
-        self.gains = gains
-        self.weights = None if weights is None else _weights(weights)
-        self.integral = gains.integral_pole > 0.0
-        self.state_names: tuple[str, ...] = tuple(f"{n}_prev" for n in INPUT_NAMES) + (
-            _INTEGRAL_NAMES if self.integral else ())
-
-    def __repr__(self) -> str:
-        return f"AllocationController(gains={self.gains!r})"
-
-    def initial_state(self) -> np.ndarray:
-        """``u_prev`` = the level-hover command (speed capped at omega_max), integrators 0."""
-        w = min(self.params.hover_speed, self.params.omega_max)
-        z = np.zeros(len(self.state_names))
-        z[_U_PREV][OMEGA] = np.multiply(SPIN_SIGNS, w)
-        return z
-
-    def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Command ``u_cmd`` (8,) and the next internal state; see :meth:`step`."""
-        alloc, z_next = self.step(t, x, z, ref, dt)
-        return np.array(alloc.u), z_next
-
-    def step(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[Allocation, np.ndarray]:
-        """Like ``__call__`` but returns the whole :class:`Allocation` (saturation, limits).
-
-        Parameters
-        ----------
-        t : float, s (unused: the laws are time-invariant)
-        x : (12,) measured full state
-        z : (8,) or (11,) internal state (``initial_state()`` at t = 0)
-        ref : Setpoint — ``ref.x`` position, attitude, body velocity and rates wanted
-        dt : float, s — controller period (integrates the position error)
-        """
-        P, G = self.params, self.gains
-        x = real_array(x, "x", finite=False)
-        z = real_array(z, "z", finite=False)
-        instance(ref, Setpoint, "ref")
-        if x.shape != (N_STATES,):
-            raise InputError(f"x must have shape (12,), got {x.shape}")
-        if z.shape != (len(self.state_names),):
-            raise InputError(f"z must have shape ({len(self.state_names)},), got {z.shape}")
-        xs, rs = x.tolist(), ref.x.tolist()
-        omega, vb = xs[RATES], xs[VELOCITY]
-        R = rotation_rows(*xs[EULER])
-        Rd = rotation_rows(*rs[EULER])
-
-        # Position loop, inertial frame -> thrust force in the body frame.
-        kp, kd, ki = G.position_gains
-        vI = _mv(R, vb)
-        vrI = _mv(Rd, rs[VELOCITY])
-        ep = [a - b for a, b in zip(xs[POSITION], rs[POSITION])]
-        zi = z[_INTEGRATORS].tolist() if self.integral else (0.0, 0.0, 0.0)
-        a_des = [-kp * ep[i] - kd * (vI[i] - vrI[i]) - ki * zi[i] for i in range(3)]
-        FI = [P.m * a_des[0], P.m * a_des[1], P.m * (a_des[2] + P.g)]
-        FD = drag_force(vb, P).tolist()
-        FB = [v - d for v, d in zip(_mtv(R, FI), FD)]
-
-        # Attitude loop on SO(3): e_R = vee(E - Eᵀ)/2 with E = R_dᵀ R.
-        E = [[Rd[0][i] * R[0][j] + Rd[1][i] * R[1][j] + Rd[2][i] * R[2][j] for j in range(3)]
-             for i in range(3)]
-        eR = (0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1]))
-        wd = _mtv(E, rs[RATES])  # Rᵀ R_d ω_d = Eᵀ ω_d
-        ew = [omega[i] - wd[i] for i in range(3)]
-        wn = (G.attitude_omega, G.attitude_omega, G.yaw_omega)
-        ze = (G.attitude_zeta, G.attitude_zeta, G.yaw_zeta)
-        acc = [-wn[i] * wn[i] * eR[i] - 2.0 * ze[i] * wn[i] * ew[i] for i in range(3)]
-        J = (P.Jxx, P.Jyy, P.Jzz)
-        Jw = [J[i] * omega[i] for i in range(3)]
-        u_prev = z[_U_PREV]
-        gyro = gyroscopic_moment(omega, u_prev[OMEGA], u_prev[ALPHA], P).tolist()
-        p, q, r = omega
-        wxJw = (q * Jw[2] - r * Jw[1], r * Jw[0] - p * Jw[2], p * Jw[1] - q * Jw[0])
-        M = [J[i] * acc[i] + wxJw[i] - gyro[i] for i in range(3)]
-
-        alloc = allocate(FB, M, P, weights=self.weights, idle_alpha=u_prev[ALPHA])
-        z_next = np.empty_like(z)
-        z_next[_U_PREV] = alloc.u
-        if self.integral:
-            zi = z[_INTEGRATORS]
-            z_next[_INTEGRATORS] = zi if alloc.saturated else zi + dt * np.asarray(ep)
-        return alloc, z_next
-
-
-def _mv(R, v):
-    return [R[i][0] * v[0] + R[i][1] * v[1] + R[i][2] * v[2] for i in range(3)]
-
-
-def _mtv(R, v):
-    return [R[0][i] * v[0] + R[1][i] * v[1] + R[2][i] * v[2] for i in range(3)]

@@ -1,0 +1,433 @@
+"""Incremental allocation within the actuators' limits: angle, speed, servo rate and motor lag.
+
+:func:`tiltquad.control.allocation.allocate` dispatches here for every method but ``"exact"``.
+
+Variables
+---------
+Per rotor the normalised thrust ``τ_i = Ω_i² / omega_max²`` (in [0, 1]) and the tilt ``α_i``:
+``y = (τ1..τ4, α1..α4)``. In ``y`` every actuator limit is a box, and the allocated wrench (thrust
+force, thrust moment and rotor drag moment, the part :func:`allocate` allocates) is
+``w(y) = V v(y)`` with ``v = Tm (τ sin α, τ cos α)`` the virtual inputs (``Tm = kp omega_max²``)
+and ``V`` the constant 6×8 map of :mod:`tiltquad.control.allocation`: smooth, with the Jacobian
+``B(y) = V ∂v/∂y`` in closed form.
+
+The box (:func:`reach_box`) is the angle and speed limits and, when ``dt`` is given, what the
+actuators reach from ``u_now`` within ``dt`` (commands at the limits):
+
+* rotor speed, first order (``tau_up`` / ``tau_down``):
+  ``|Ω_now| e^{-dt/tau_down} <= |Ω| <= omega_max - (omega_max - |Ω_now|) e^{-dt/tau_up}``;
+* tilt, first order ``tau_servo`` with the rate limit ``tilt_rate_max``: the closed-form
+  response to a constant command ``±alpha_max`` (:func:`servo_response`).
+
+Methods
+-------
+``wls``
+    Sequential QP: linearise at the current iterate, minimise
+    ``|S (w(y_k) + B_k (y - y_k) - w_des)|² + γ |y - y_ref|² + μ |y - y_k|²`` over the box by a primal active-set
+    method (Härkegård 2002, the WLS of aircraft allocation: at most 8 variables, bounds only),
+    accept the step only if it lowers the *nonlinear* cost (else damp and retry), re-linearise;
+    at most ``max_iterations`` linearisations. ``S`` = the priority weights over the wrench
+    scales, ``y_ref`` = the least-norm virtual inputs of the demand (the minimum-thrust
+    split), ``γ`` = :data:`REGULARISATION`, ``μ`` = :data:`PROXIMAL`.
+``pinv-clip``
+    ``y ← clip(y + B⁺ (w_des - w(y)))``, re-linearised the same number of times (so that inside
+    the limits it converges to the exact answer, like ``wls``).
+``sequential-desaturation``
+    PX4's ``ControlAllocationSequentialDesaturation``, from its published description: the
+    pseudo-inverse step, then, axis by axis from the lowest priority (lateral force, vertical
+    force, yaw, roll, pitch), the actuators are moved along that axis' pseudo-inverse column by
+    the gain that brings the most saturated ones back to their bounds (a second pass with half
+    the gain), then clipped; re-linearised like ``pinv-clip``.
+
+Priorities
+----------
+``weighted`` (default): ``S = diag(1, 1, 10, 100, 100, 10)`` over ``(m g, m g, m g, m g l, m g l,
+m g l)``. ``strict``: moments first, then vertical force, then lateral force, each level weighted
+:data:`STRICT_RATIO` times more than the next and the subproblems solved by SVD least squares:
+the lexicographic order up to ``1/STRICT_RATIO²`` of the lower level's residual (1e-8).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg.lapack import dgels as _dgels
+
+from .._choice import Choice
+from .._virtual import least_norm
+from ..params import VehicleParams
+from ..state import SPIN_SIGNS
+
+__all__ = ["Method", "Priority", "REGULARISATION", "STRICT_RATIO", "reach_box", "servo_response",
+           "servo_command", "rotor_command", "wrench_map", "solve", "priority_weights"]
+
+#: Weight of the preference toward the reference input, relative to the weighted wrench error.
+REGULARISATION = 1e-10
+#: Weight ``μ`` of the proximal term ``|y - y_k|²`` of each linearised QP (Levenberg-Marquardt
+#: damping, keeps the step where the linearisation holds): initial, smallest, largest. ×10 after
+#: a step that does not lower the nonlinear cost, ×0.1 after one that does.
+PROXIMAL = (1e-4, 1e-10, 1e6)
+#: Weight ratio between consecutive strict priority levels.
+STRICT_RATIO = 1e4
+_SIGNS = np.asarray(SPIN_SIGNS, dtype=float)
+# Squared weighted wrench error under which the request counts as met (rounding floor).
+_FLOOR = 1e-22
+
+
+class Method(Choice):
+    """Allocation method of :func:`~tiltquad.control.allocation.allocate`."""
+
+    __label__ = "allocation method"
+    EXACT = "exact"
+    WLS = "wls"
+    PINV_CLIP = "pinv-clip"
+    SEQUENTIAL_DESATURATION = "sequential-desaturation"
+
+
+class Priority(Choice):
+    """How wrench components are traded when the demand is out of reach."""
+
+    __label__ = "allocation priority"
+    WEIGHTED = "weighted"
+    STRICT = "strict"
+
+
+def priority_weights(priority: Priority, params: VehicleParams) -> np.ndarray:
+    """Per-component weights ``S`` (6,) of ``(F_x, F_y, F_z, M_x, M_y, M_z)``, 1/N and 1/(N m)."""
+    f, m = params.m * params.g, params.m * params.g * params.l
+    if priority is Priority.STRICT:
+        r = STRICT_RATIO
+        return np.array([1.0 / f, 1.0 / f, r / f, r * r / m, r * r / m, r * r / m])
+    return np.array([1.0 / f, 1.0 / f, 10.0 / f, 100.0 / m, 100.0 / m, 10.0 / m])
+
+
+def wrench_matrix(params: VehicleParams) -> np.ndarray:
+    """The constant 6×8 map ``V``: virtual inputs ``(X1..X4, Z1..Z4)`` (N) → wrench (N, N m)."""
+    c, l = params.b / params.kp, params.l
+    return np.array([
+        [1, 0, -1, 0, 0, 0, 0, 0],
+        [0, 1, 0, -1, 0, 0, 0, 0],
+        [0, 0, 0, 0, 1, 1, 1, 1],
+        [-c, 0, c, 0, 0, l, 0, -l],
+        [0, c, 0, -c, -l, 0, l, 0],
+        [0, 0, 0, 0, -c, c, -c, c],
+    ], dtype=float)
+
+
+def wrench_map(y: np.ndarray, V: np.ndarray, Tm: float, jacobian: bool = True):
+    """``w(y)`` (6,) and, if asked, ``B(y) = ∂w/∂y`` (6, 8) for ``y = (τ, α)`` (8,)."""
+    tau, al = y[:4], y[4:]
+    sa, ca = np.sin(al), np.cos(al)
+    VX, VZ = V[:, :4], V[:, 4:]
+    w = Tm * (VX @ (tau * sa) + VZ @ (tau * ca))
+    if not jacobian:
+        return w, None
+    B = np.empty((6, 8))
+    B[:, :4] = Tm * (VX * sa + VZ * ca)
+    B[:, 4:] = Tm * (VX * (tau * ca) - VZ * (tau * sa))
+    return w, B
+
+
+# ------------------------------------------------------------------------ actuator reach
+def servo_response(a: float, c: float, dt: float, ts: float, rmax: float) -> float:
+    """Tilt after ``dt`` (s) from ``a`` under the constant command ``c`` (rad): first order ``ts``
+    (s) with the rate limit ``rmax`` (rad/s), in closed form (``sim.actuators`` dynamics)."""
+    e = c - a
+    band = rmax * ts
+    if abs(e) <= band:
+        return c - e * math.exp(-dt / ts)
+    t1 = (abs(e) - band) / rmax  # time at the rate limit
+    s = 1.0 if e > 0.0 else -1.0
+    if t1 >= dt:
+        return a + s * rmax * dt
+    return c - s * band * math.exp(-(dt - t1) / ts)
+
+
+def servo_command(a: float, target: float, dt: float, ts: float, rmax: float, amax: float) -> float:
+    """The constant command (rad, within ``±amax``) that takes the servo from ``a`` to ``target``
+    in ``dt``; the nearest reachable end when ``target`` is out of reach."""
+    d = target - a
+    if d == 0.0:
+        return a
+    s = 1.0 if d > 0.0 else -1.0
+    band, k = rmax * ts, 1.0 - math.exp(-dt / ts)
+    if abs(d) <= band * k:
+        c = a + d / k
+    else:  # the response is increasing in |c - a|: bisect on it over the rate-limited range
+        lo, hi = band, band + rmax * dt
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if abs(servo_response(a, a + s * mid, dt, ts, rmax) - a) < abs(d):
+                lo = mid
+            else:
+                hi = mid
+        c = a + s * hi
+    return max(-amax, min(c, amax))
+
+
+def rotor_command(w_now: float, w_target: float, dt: float, up: float, down: float, wmax: float) -> float:
+    """Speed magnitude command (rad/s, in [0, wmax]) that takes ``|Ω|`` from ``w_now`` to
+    ``w_target`` in ``dt`` through the first-order motor (``up``/``down`` time constants, s)."""
+    tau = up if w_target > w_now else down
+    c = w_now + (w_target - w_now) / (1.0 - math.exp(-dt / tau))
+    return max(0.0, min(c, wmax))
+
+
+def reach_box(u_now, params: VehicleParams, dt: float | None, tau_servo: float):
+    """Lower and upper bounds (8,), (8,) on ``y = (τ, α)``: the limits, and the reach in ``dt``.
+
+    ``u_now`` (8,) is the actual input (rad/s, rad); ``dt = None`` gives the absolute limits.
+    """
+    wmax, A = params.omega_max, params.alpha_max
+    w0 = np.minimum(np.abs(np.asarray(u_now[:4], float)), wmax)
+    a0 = np.clip(np.asarray(u_now[4:], float), -A, A)
+    lo, hi = np.zeros(8), np.ones(8)
+    lo[4:], hi[4:] = -A, A
+    if dt is None:
+        return lo, hi
+    w_lo = w0 * math.exp(-dt / params.tau_down)
+    w_hi = wmax - (wmax - w0) * math.exp(-dt / params.tau_up)
+    lo[:4], hi[:4] = (w_lo / wmax) ** 2, np.minimum((w_hi / wmax) ** 2, 1.0)
+    r = params.tilt_rate_max
+    for i in range(4):
+        lo[4 + i] = max(-A, servo_response(a0[i], -A, dt, tau_servo, r))
+        hi[4 + i] = min(A, servo_response(a0[i], A, dt, tau_servo, r))
+    return lo, hi
+
+
+# ------------------------------------------------------------------------ solvers
+def _bvls(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray,
+          max_iter: int = 40) -> tuple[np.ndarray, int]:
+    """``min |A x - b|²`` over ``lo <= x <= hi`` by a primal active set, from the feasible ``x``.
+
+    Returns the solution and the number of active-set iterations. The equality subproblem on
+    the free variables is solved by QR least squares on ``A`` (LAPACK ``dgels``; never the
+    normal equations: ``AᵀA`` squares a condition number of up to ~1e8 here). ``A`` must have
+    full column rank on every free set (the regularisation rows see to it).
+    """
+    n = x.size
+    lo_l, hi_l = lo.tolist(), hi.tolist()
+    xs = x.tolist()
+    state = [(-1 if v <= l_ else (1 if v >= h_ else 0)) for v, l_, h_ in zip(xs, lo_l, hi_l)]
+    for it in range(1, max_iter + 1):
+        free = [i for i in range(n) if state[i] == 0]
+        p = [0.0] * n
+        if free:
+            Af = A[:, free]
+            sol = _dgels(Af, b - A @ x)[1].tolist()
+            for j, i in enumerate(free):
+                p[i] = sol[j]
+        t_min, k = 1.0, -1
+        for i in free:
+            pi = p[i]
+            if pi > 0.0:
+                ti = (hi_l[i] - xs[i]) / pi
+            elif pi < 0.0:
+                ti = (lo_l[i] - xs[i]) / pi
+            else:
+                continue
+            if ti < t_min:
+                t_min, k = ti, i
+        if k >= 0:  # blocked: move to the bound and fix it
+            xs = [min(max(v + t_min * pi, l_), h_) for v, pi, l_, h_ in zip(xs, p, lo_l, hi_l)]
+            state[k] = 1 if p[k] > 0.0 else -1
+            xs[k] = hi_l[k] if p[k] > 0.0 else lo_l[k]
+            x = np.array(xs)
+            continue
+        xs = [min(max(v + pi, l_), h_) for v, pi, l_, h_ in zip(xs, p, lo_l, hi_l)]
+        x = np.array(xs)
+        g = (A.T @ (A @ x - b)).tolist()  # optimal on the free set: multipliers of the fixed ones
+        lam_min, k = 0.0, -1
+        for i in range(n):
+            if state[i] != 0 and lo_l[i] < hi_l[i]:
+                lam = g[i] if state[i] < 0 else -g[i]
+                if lam < lam_min:
+                    lam_min, k = lam, i
+        if k < 0 or lam_min >= -1e-12 * (1.0 + max(abs(v) for v in g)):
+            return x, it
+        state[k] = 0
+    return x, max_iter
+
+
+def _desaturation_gain(d: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """PX4's ``computeDesaturationGain``: the gain along ``d`` that unsaturates ``u``."""
+    k_min = k_max = 0.0
+    for di, ui, li, hi_ in zip(d.tolist(), u.tolist(), lo.tolist(), hi.tolist()):
+        if abs(di) < 1e-12:
+            continue
+        for bound in ((li,) if ui < li else ()) + ((hi_,) if ui > hi_ else ()):
+            k = (bound - ui) / di
+            k_min, k_max = min(k_min, k), max(k_max, k)
+    return k_min + k_max
+
+
+# Lowest priority first: F_x, F_y, F_z, M_z, M_x, M_y.
+_DESAT_ORDER = (0, 1, 2, 5, 3, 4)
+
+
+def _desaturate(y, P, e, lo, hi):
+    u = y + P @ e
+    for axis in _DESAT_ORDER:
+        d = P[:, axis]
+        u = u + _desaturation_gain(d, u, lo, hi) * d
+        u = u + 0.5 * _desaturation_gain(d, u, lo, hi) * d
+    return np.clip(u, lo, hi)
+
+
+def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+          params: VehicleParams, priority: Priority, max_iterations: int):
+    """The allocation in ``y``: ``(y, iterations, converged)`` from the feasible start ``y0``."""
+    V = wrench_matrix(params)
+    Tm = params.kp * params.omega_max ** 2
+    S = priority_weights(priority, params)
+    y = np.clip(y0, lo, hi)
+    if method is not Method.WLS:
+        for k in range(1, max_iterations + 1):
+            w, B = wrench_map(y, V, Tm)
+            P = np.linalg.pinv(B)
+            e = w_des - w
+            y_new = (np.clip(y + P @ e, lo, hi) if method is Method.PINV_CLIP
+                     else _desaturate(y, P, e, lo, hi))
+            step = np.max(np.abs(y_new - y))
+            y = y_new
+            if step <= 1e-12:
+                return y, k, True
+        return y, max_iterations, False
+
+    X, Z = least_norm(w_des[:3], w_des[3:], params.b / params.kp, params.l)
+    ref = np.empty(8)
+    ref[:4] = np.hypot(X, Z) / Tm
+    ref[4:] = np.arctan2(X, Z)
+    ref = np.clip(ref, lo, hi)
+    g = math.sqrt(REGULARISATION)
+
+    def cost(yy, w):  # (wrench part, reference part)
+        r = S * (w - w_des)
+        q = yy - ref
+        return float(r @ r), float(q @ q)
+
+    w, B = wrench_map(y, V, Tm)
+    J = cost(y, w)
+    A = np.empty((22, 8))
+    A[6:14] = g * np.eye(8)
+    b = np.empty(22)
+    b[6:14] = g * ref
+    mu, pull = PROXIMAL[0], True
+    for k in range(1, max_iterations + 1):
+        A[:6] = S[:, None] * B
+        b[:6] = S * (w_des - w) + A[:6] @ y
+        if not pull:  # the regularisation rows keep the rank but no longer pull toward the reference
+            b[6:14] = g * y
+        sm = math.sqrt(mu)
+        A[14:] = sm * np.eye(8)
+        b[14:] = sm * y
+        y_try, _ = _bvls(A, b, lo, hi, y.copy())
+        w_try, _ = wrench_map(y_try, V, Tm, jacobian=False)
+        J_try = cost(y_try, w_try)
+        # The wrench error comes first: a step toward the reference may not raise it (beyond the
+        # rounding floor), whatever the regularisation would trade.
+        if not (J_try[0] < J[0] or (J_try[0] <= max(J[0], _FLOOR) and J_try[1] < J[1])):
+            # the linearisation does not hold that far: damp more (Levenberg-Marquardt), and stop
+            # pulling toward the reference (its nullspace moves are what the linearisation misses)
+            mu *= 10.0
+            pull = False
+            if mu > PROXIMAL[2]:
+                return y, k, True
+            continue
+        moved = float(np.max(np.abs(y_try - y)))
+        y, w, J, J_prev = y_try, w_try, J_try, J
+        mu = max(0.1 * mu, PROXIMAL[1])
+        if J[0] <= _FLOOR and not pull:
+            return y, k, True
+        total, total_prev = J[0] + REGULARISATION * J[1], J_prev[0] + REGULARISATION * J_prev[1]
+        if moved <= 1e-11 or total_prev - total <= 1e-12 * total_prev:
+            return y, k, True
+        _, B = wrench_map(y, V, Tm)
+    return y, max_iterations, False
+
+
+def inputs_of(y: np.ndarray, params: VehicleParams) -> np.ndarray:
+    """``u = (Ω, α)`` (8,) of ``y = (τ, α)``: ``Ω_i = s_i omega_max sqrt(τ_i)``."""
+    u = np.empty(8)
+    u[:4] = _SIGNS * params.omega_max * np.sqrt(np.clip(y[:4], 0.0, 1.0))
+    u[4:] = y[4:]
+    return u
+
+
+def y_of(u, params: VehicleParams) -> np.ndarray:
+    """``y = (τ, α)`` (8,) of ``u = (Ω, α)`` (8,)."""
+    u = np.asarray(u, float)
+    y = np.empty(8)
+    y[:4] = (u[:4] / params.omega_max) ** 2
+    y[4:] = u[4:]
+    return y
+
+
+def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: VehicleParams, dt: float | None,
+                         priority: Priority, tau_servo: float, max_iterations: int):
+    """Solve one incremental allocation: ``(u, iterations, converged, active)``.
+
+    ``active`` is, per rotor, a tuple of the limit names it ends on among ``"omega_max"``,
+    ``"alpha_max"``, ``"stopped"``, ``"omega_reach"`` and ``"tilt_reach"``.
+    """
+    lo, hi = reach_box(u_now, params, dt, tau_servo)
+    y, iterations, converged = solve(method, w_des, y_of(u_now, params), lo, hi, params, priority,
+                                     max_iterations)
+    tol = 1e-9
+    active = []
+    for i in range(4):
+        names = []
+        t, a = y[i], y[4 + i]
+        if t >= 1.0 - tol:
+            names.append("omega_max")
+        elif t <= tol and lo[i] <= tol:
+            names.append("stopped")
+        elif t >= hi[i] - tol or t <= lo[i] + tol:
+            names.append("omega_reach")
+        if t > tol:
+            if abs(a) >= params.alpha_max * (1.0 - tol):
+                names.append("alpha_max")
+            elif a >= hi[4 + i] - tol or a <= lo[4 + i] + tol:
+                names.append("tilt_reach")
+        active.append(tuple(names))
+    return inputs_of(y, params), iterations, converged, tuple(active)
+
+
+def weighted_error(u, w_des, params: VehicleParams, priority: Priority | str = "weighted") -> float:
+    """``|S (w(u) - w_des)|``: the priority-weighted wrench error of inputs ``u`` (8,)."""
+    V, Tm = wrench_matrix(params), params.kp * params.omega_max ** 2
+    w, _ = wrench_map(y_of(u, params), V, Tm, jacobian=False)
+    return float(np.linalg.norm(priority_weights(Priority(priority), params) * (w - np.asarray(w_des, float))))
+
+
+def best_achievable(w_des, u_now, params: VehicleParams, dt: float | None, *, tau_servo: float,
+                    priority: Priority | str = "weighted", starts=(), n_random: int = 6, seed: int = 0):
+    """The smallest weighted wrench error over the same box, found offline (for tests, bench).
+
+    ``scipy.optimize.least_squares`` (bounded trust region) on ``S (w(y) - w_des)`` from
+    ``u_now``, the given ``starts`` (inputs, (8,) each) and ``n_random`` uniform points of the
+    box. Returns ``(error, u)``.
+    """
+    from scipy.optimize import least_squares
+
+    priority = Priority(priority)
+    V, Tm = wrench_matrix(params), params.kp * params.omega_max ** 2
+    S = priority_weights(priority, params)
+    w_des = np.asarray(w_des, float)
+    lo, hi = reach_box(u_now, params, dt, tau_servo)
+    rng = np.random.default_rng(seed)
+    y0s = [np.clip(y_of(u, params), lo, hi) for u in (u_now, *starts)]
+    y0s += [rng.uniform(lo, hi) for _ in range(n_random)]
+    fun = lambda y: S * (wrench_map(y, V, Tm, jacobian=False)[0] - w_des)
+    jac = lambda y: S[:, None] * wrench_map(y, V, Tm)[1]
+    best, best_y = math.inf, None
+    for y0 in y0s:
+        span = hi - lo
+        y0 = np.clip(y0, lo + 1e-12 * span, hi - 1e-12 * span) if np.all(span > 0) else y0
+        r = least_squares(fun, y0, jac=jac, bounds=(lo, hi + 1e-300), method="trf",
+                          xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
+        e = float(np.linalg.norm(r.fun))
+        if e < best:
+            best, best_y = e, np.clip(r.x, lo, hi)
+    return best, inputs_of(best_y, params)

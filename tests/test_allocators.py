@@ -1,0 +1,153 @@
+"""Incremental allocation within the actuators' limits (tiltquad.control.allocators): bounds and
+reach, optimality against an offline multi-start least-squares optimum, the baselines, strict
+priorities, and the actuator-command inversion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tiltquad.control import allocators as A
+from tiltquad.control.allocation import Allocation, AllocationStatus, allocate
+from tiltquad.errors import InputError
+from tiltquad.params import VehicleParams
+from tiltquad.sim.actuators import Actuators
+from tiltquad.state import SPIN_SIGNS
+from tiltquad.trim import hover
+
+P = VehicleParams.default()
+TS = 0.02  # tilt servo time constant, s (the simulator's default)
+METHODS = ("wls", "pinv-clip", "sequential-desaturation")
+V, TM = A.wrench_matrix(P), P.kp * P.omega_max**2
+
+
+def wrench_of(u):
+    return A.wrench_map(A.y_of(u, P), V, TM, jacobian=False)[0]
+
+
+def random_case(rng, k):
+    """A random current input and a demand: reachable in dt for even k, anywhere for odd k."""
+    lo, hi = A.reach_box(np.zeros(8), P, None, TS)
+    u_now = A.inputs_of(rng.uniform(lo, hi), P)
+    dt = (0.002, 0.02)[k % 3 == 0]
+    blo, bhi = A.reach_box(u_now, P, dt, TS)
+    target = rng.uniform(blo, bhi) if k % 2 == 0 else rng.uniform(lo, hi)
+    return u_now, dt, wrench_of(A.inputs_of(target, P)), (blo, bhi)
+
+
+def in_box(u, box, tol=1e-15):
+    y = A.y_of(u, P)
+    return bool(np.all(y >= box[0] - tol) and np.all(y <= box[1] + tol))
+
+
+def test_reach_box_is_what_the_simulated_actuators_reach():
+    # Commands at the limits for dt, integrated finely with sim.actuators' own rates.
+    act = Actuators.realistic(P, tau_servo=TS)
+    u_now = np.array([300.0, -500.0, 700.0, -838.0, 0.3, -1.0, 1.5, 0.0])
+    dt = 0.01
+    lo, hi = A.reach_box(u_now, P, dt, TS)
+    for sign in (-1.0, 1.0):
+        c = [s * (P.omega_max if sign > 0 else 0.0) for s in SPIN_SIGNS] + [sign * P.alpha_max] * 4
+        a = list(u_now)
+        n = 20000
+        for _ in range(n):  # RK4 of the actuator ODE
+            k1 = act.rates(a, c)
+            k2 = act.rates([ai + 0.5 * dt / n * ki for ai, ki in zip(a, k1)], c)
+            k3 = act.rates([ai + 0.5 * dt / n * ki for ai, ki in zip(a, k2)], c)
+            k4 = act.rates([ai + dt / n * ki for ai, ki in zip(a, k3)], c)
+            a = [ai + dt / n / 6 * (p + 2 * q + 2 * r + s) for ai, p, q, r, s in zip(a, k1, k2, k3, k4)]
+        y = A.y_of(a, P)
+        np.testing.assert_allclose(y, hi if sign > 0 else lo, rtol=0, atol=1e-7)
+
+
+def test_actuator_command_inversion_reaches_the_target():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        a, dt = rng.uniform(-1.5, 1.5), rng.choice([0.002, 0.01, 0.05])
+        lo = A.servo_response(a, -P.alpha_max, dt, TS, P.tilt_rate_max)
+        hi = A.servo_response(a, P.alpha_max, dt, TS, P.tilt_rate_max)
+        target = rng.uniform(max(lo, -P.alpha_max), min(hi, P.alpha_max))
+        c = A.servo_command(a, target, dt, TS, P.tilt_rate_max, P.alpha_max)
+        assert abs(c) <= P.alpha_max
+        assert A.servo_response(a, c, dt, TS, P.tilt_rate_max) == pytest.approx(target, abs=1e-12)
+        w0 = rng.uniform(0.0, P.omega_max)
+        w_lo, w_hi = w0 * math.exp(-dt / P.tau_down), P.omega_max - (P.omega_max - w0) * math.exp(-dt / P.tau_up)
+        wt = rng.uniform(w_lo, w_hi)
+        c = A.rotor_command(w0, wt, dt, P.tau_up, P.tau_down, P.omega_max)
+        tau = P.tau_up if c > w0 else P.tau_down
+        assert 0.0 <= c <= P.omega_max
+        assert c + (w0 - c) * math.exp(-dt / tau) == pytest.approx(wt, rel=1e-12)
+
+
+def test_random_demands_bounds_optimality_and_baselines():
+    """Targets of issue 14 on a small sample (the bench runs 10^5): every method within the reach
+    box; wls within 1 % of the offline optimum (+1e-9 absolute: the rounding floor) on every
+    demand here; never worse than a baseline; reachable demands reproduced to 1e-9."""
+    rng = np.random.default_rng(14)
+    n_ok, n = 0, 24
+    for k in range(n):
+        u_now, dt, w, box = random_case(rng, k)
+        err = {}
+        for m in METHODS:
+            a = allocate(w[:3], w[3:], P, u_now=u_now, dt=dt, method=m)
+            assert in_box(a.u, box), (k, m)
+            err[m] = A.weighted_error(a.u, w, P)
+        best, _ = A.best_achievable(w, u_now, P, dt, tau_servo=TS, n_random=2, seed=k)
+        best = min(best, *err.values())
+        n_ok += err["wls"] <= 1.01 * best + 1e-9
+        assert err["wls"] <= err["pinv-clip"] + 1e-9 and err["wls"] <= err["sequential-desaturation"] + 1e-9, k
+        if k % 2 == 0:  # reachable
+            assert err["wls"] < 1e-9, k
+    assert n_ok == n
+
+
+@pytest.mark.parametrize("method", METHODS + ("exact",))
+def test_inside_the_limits_every_method_reproduces_the_wrench(method):
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        u_now = A.inputs_of(np.concatenate([rng.uniform(0.2, 0.6, 4), rng.uniform(-0.5, 0.5, 4)]), P)
+        u_t = A.inputs_of(A.y_of(u_now, P) + rng.uniform(-0.01, 0.01, 8), P)
+        w = wrench_of(u_t)
+        a = allocate(w[:3], w[3:], P, u_now=None if method == "exact" else u_now, method=method)
+        assert a.status is AllocationStatus.EXACT and not a.saturated, a.message
+        np.testing.assert_allclose(a.wrench, w, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(a.unallocated, 0.0, atol=1e-10)
+
+
+def test_saturation_is_reported_with_the_unallocated_wrench():
+    u = np.array(hover(P).u)
+    a = allocate([5.0, 0.0, P.m * P.g], [0.0, 0.0, 0.0], P, u_now=u, dt=0.002)
+    assert isinstance(a, Allocation) and a.method is A.Method.WLS
+    assert a.saturated and a.status is AllocationStatus.SATURATED
+    assert "unallocated" in a.message and "tilt reach in dt" in a.message
+    np.testing.assert_allclose(a.unallocated, np.r_[5.0, 0, P.m * P.g, 0, 0, 0] - a.wrench, atol=1e-12)
+    assert 4.8 < a.unallocated[0] < 5.0  # 2 ms of servo travel gives ~0.07 N
+    assert a.iterations >= 1
+
+
+def test_strict_priority_lateral_demand_never_costs_moment_accuracy():
+    rng = np.random.default_rng(8)
+    u = np.array(hover(P).u)
+    for _ in range(10):
+        M = rng.normal(0.0, [0.05, 0.05, 0.005])
+        F = np.r_[rng.normal(0.0, 40.0, 2), P.m * P.g]  # far beyond the lateral reach
+        a = allocate(F, M, P, u_now=u, dt=0.01, priority="strict")
+        m_only = allocate(np.r_[0.0, 0.0, P.m * P.g], M, P, u_now=u, dt=0.01, priority="strict")
+        assert np.linalg.norm(m_only.unallocated[3:]) < 1e-9  # the moments alone are reachable
+        assert np.linalg.norm(a.unallocated[3:]) < 1e-7, a.message
+        assert abs(a.unallocated[2]) < 1e-4
+        assert np.linalg.norm(a.unallocated[:2]) > 1.0
+        w = allocate(F, M, P, u_now=u, dt=0.01)  # weighted: the trade is visible
+        assert np.linalg.norm(w.unallocated[:2]) <= np.linalg.norm(a.unallocated[:2]) + 1e-9
+
+
+def test_bad_arguments_raise_one_line_errors():
+    u = np.array(hover(P).u)
+    for kwargs, text in (({"method": "wls"}, "needs u_now"), ({"u_now": u, "method": "magic"}, "allocation method"),
+                         ({"u_now": u, "dt": -1.0}, "dt"), ({"u_now": u, "priority": "loud"}, "priority"),
+                         ({"u_now": u, "max_iterations": 0}, "max_iterations"), ({"u_now": u[:7]}, "u_now")):
+        with pytest.raises(InputError, match=text) as e:
+            allocate([0.0, 0.0, 6.0], np.zeros(3), P, **kwargs)
+        assert "\n" not in str(e.value)
