@@ -50,7 +50,7 @@ def _cross(a, b):
 
 
 def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights=None, guess=None,
-                tol: float = 1e-13) -> Allocation:
+                tol: float = 1e-13, locked_tilts: bool = False) -> Allocation:
     """The allocation whose input ``u`` (8,) makes the model follow ``sample`` exactly.
 
     Parameters
@@ -66,6 +66,11 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
         default level hover. Changes the result only within ``tol``.
     tol : float
         Stop when an iteration changes the input by at most ``tol`` relative (default 1e-13).
+    locked_tilts : bool
+        A standard quadcopter (tilts locked at 0): the horizontal body force is dropped from the
+        request (it cannot be produced), so the allocation keeps every tilt at 0 and meets the
+        vertical force and the moments exactly; the trajectory is then not flown exactly unless
+        its attitude makes the horizontal force vanish (:func:`~tiltquad.reference.pose.quadcopter_trajectory`).
 
     Returns
     -------
@@ -91,7 +96,10 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
         F, M = body_wrench(x, u, P, wind=wind)
         F_rest = F - thrust_force(u[OMEGA], u[ALPHA], P)
         M_rest = M - thrust_moment(u[OMEGA], u[ALPHA], P) - rotor_drag_moment(u[OMEGA], u[ALPHA], P)
-        alloc = allocate(F_need - F_rest, M_need - M_rest, P, weights=weights, idle_alpha=u[ALPHA])
+        F_alloc = F_need - F_rest
+        if locked_tilts:
+            F_alloc[:2] = 0.0
+        alloc = allocate(F_alloc, M_need - M_rest, P, weights=weights, idle_alpha=u[ALPHA])
         change = np.max(np.abs(alloc.u - u))
         u = np.array(alloc.u)
         if change <= tol * max(1.0, np.max(np.abs(u))):
@@ -124,9 +132,7 @@ class TrajectoryReference:
     tau_servo : float, s
         Servo time constant the lead assumes (default :data:`tiltquad.sim.actuators.DEFAULT_TAU_SERVO`).
     locked_tilts : bool
-        Feedforward for a standard quadcopter (tilts locked at 0): the tilts of ``u`` are set to
-        0 and each rotor keeps the axial share ``Z_i`` of its thrust. Not exact: such a vehicle
-        cannot produce a horizontal body force.
+        Feedforward for a standard quadcopter (tilts locked at 0): see :func:`feedforward`.
     """
 
     def __init__(self, params: VehicleParams, trajectory: PoseTrajectory, *, lead: bool = False,
@@ -146,21 +152,15 @@ class TrajectoryReference:
     def inputs(self, t: float) -> np.ndarray:
         """Feedforward actual input at ``t`` (8,), to a relative 1e-10."""
         key = round(t * 1e9)
-        if key in self._memo:
-            return self._memo[key].copy()
-        guess = None
-        if self._memo:
-            last = self._memo[next(reversed(self._memo))]
-            guess = last
-        u = np.array(feedforward(self.params, self.trajectory.sample(t), guess=guess, tol=_TOL).u)
-        if len(self._memo) >= 8:
-            self._memo.pop(next(iter(self._memo)))
-        self._memo[key] = u.copy()
-        if self.locked_tilts:
-            T = self.params.kp * u[OMEGA] ** 2 * np.cos(u[ALPHA])
-            u[OMEGA] = np.sign(u[OMEGA]) * np.sqrt(T / self.params.kp)
-            u[ALPHA] = 0.0
-        return u
+        u = self._memo.get(key)
+        if u is None:
+            guess = self._memo[next(reversed(self._memo))] if self._memo else None
+            u = np.array(feedforward(self.params, self.trajectory.sample(t), guess=guess, tol=_TOL,
+                                     locked_tilts=self.locked_tilts).u)
+            if len(self._memo) >= 8:
+                self._memo.pop(next(iter(self._memo)))
+            self._memo[key] = u
+        return u.copy()
 
     def __call__(self, t: float) -> Setpoint:
         """The reference at ``t``: ``lead_step`` (s) is the central-difference step of ``u̇``

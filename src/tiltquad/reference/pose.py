@@ -32,7 +32,7 @@ from ..errors import InputError
 from ..model import euler_rate_matrix, rotation_matrix
 from ..state import EULER, N_STATES, POSITION, RATES, VELOCITY
 
-__all__ = ["PoseTrajectory", "PoseSample", "MAX_PITCH"]
+__all__ = ["PoseTrajectory", "PoseSample", "MAX_PITCH", "FlatAttitude", "quadcopter_trajectory"]
 
 #: Largest ``|θ|`` a pose trajectory may reach, rad (80°).
 MAX_PITCH = math.radians(80.0)
@@ -156,3 +156,53 @@ class PoseTrajectory:
         for a in arrays.values():
             a.setflags(write=False)
         return PoseSample(t=float(t), **arrays)
+
+
+class FlatAttitude:
+    """The attitude a standard quadcopter (tilts locked at 0) must take to follow a position curve.
+
+    Its thrust is along ``z_B``, so ``z_B ∥ m (p̈ + g e_z) - R F_D(Rᵀ ṗ)`` (weight and drag
+    balanced; the drag depends on ``R``, so four fixed-point passes from ``R`` = the drag-free
+    attitude), with the heading of ``yaw`` (a curve whose third component is ``ψ``):
+    ``y_B ∝ z_B × (cos ψ, sin ψ, 0)``, ``x_B = y_B × z_B`` (differential flatness). The Euler
+    angles follow; their first and second derivatives are central differences (step 1 ms), for
+    the reference and feedforward of the locked-tilt comparison.
+    """
+
+    dim = 3
+
+    def __init__(self, position, yaw, params) -> None:
+        self.position, self.yaw, self.params = position, yaw, params
+        self.t0, self.t1 = position.t0, position.t1
+
+    def _euler(self, t: float) -> np.ndarray:
+        P = self.params
+        d = self.position.derivatives(t, 2)
+        psi = self.yaw.derivatives(t, 0)[0][2]
+        heading = np.array([math.cos(psi), math.sin(psi), 0.0])
+        k = np.array([P.kdx, P.kdy, P.kdz])
+        R = None
+        for _ in range(5):
+            f = P.m * (d[2] + np.array([0.0, 0.0, P.g]))
+            if R is not None:
+                f = f + R @ (k * (R.T @ d[1]))  # minus the drag force R F_D, F_D = -k v_B
+            zb = f / np.linalg.norm(f)
+            yb = _cross(zb, heading)
+            yb = yb / np.linalg.norm(yb)
+            R = np.column_stack([_cross(yb, zb), yb, zb])
+        return np.array([math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0]))), psi])
+
+    def derivatives(self, t, order: int = 2) -> np.ndarray:
+        """``η`` and central-difference ``η̇``, ``η̈`` (order ≤ 2), shape (order + 1, 3)."""
+        if order > 2:
+            raise InputError(f"order = {order!r}: a flat attitude gives at most 2 derivatives")
+        h = 1e-3
+        e0, ep, em = self._euler(t), self._euler(t + h), self._euler(t - h)
+        out = [e0, (ep - em) / (2 * h), (ep - 2 * e0 + em) / (h * h)]
+        return np.array(out[: order + 1])
+
+
+def quadcopter_trajectory(trajectory: PoseTrajectory, params) -> PoseTrajectory:
+    """The same position and heading with the attitude of a standard quadcopter (:class:`FlatAttitude`)."""
+    return PoseTrajectory(trajectory.position, FlatAttitude(trajectory.position, trajectory.attitude, params),
+                          duration=trajectory.duration)

@@ -19,15 +19,20 @@ import math
 
 import numpy as np
 
+from ..errors import InputError
 from ..params import VehicleParams
+from ..state import ALPHA, EULER, OMEGA, POSITION
 from .curves import Harmonic, circle, min_snap
-from .pose import PoseTrajectory
+from .pose import PoseTrajectory, quadcopter_trajectory
 
-__all__ = ["pose_circle", "pose_inspect", "pose_schedule", "SCHEDULE_PHI_DEG", "SCHEDULE_THETA_DEG"]
+__all__ = ["pose_circle", "pose_inspect", "pose_schedule", "pose_metrics", "run_pose", "POSE_SCENARIOS",
+           "SCHEDULE_PHI_DEG", "SCHEDULE_THETA_DEG"]
 
 SCHEDULE_PHI_DEG = (-20.0, -10.0, 0.0, 10.0, 20.0)
 SCHEDULE_THETA_DEG = tuple(float(v) for v in range(-40, 41, 10))
 _CACHE: dict = {}
+#: The full-pose scenario names.
+POSE_SCENARIOS = ("pose-circle", "pose-inspect")
 
 
 def pose_circle() -> tuple[PoseTrajectory, float]:
@@ -60,3 +65,77 @@ def pose_schedule(params: VehicleParams, *, dt: float | None = 2e-3, integral=()
         if len(_CACHE) > 8:
             _CACHE.pop(next(iter(_CACHE)))
     return _CACHE[key]
+
+
+def pose_metrics(traj, trajectory: PoseTrajectory, params: VehicleParams) -> dict:
+    """Tracking measures of a flight against the *pose* trajectory (not ``traj.reference``).
+
+    rms_position_error_m, max_position_error_m
+        ``|p - p_ref|`` over the recorded samples.
+    rms_attitude_error_deg, max_attitude_error_deg
+        The rotation angle between the flown and the reference attitude,
+        ``2 asin(‖R - R_ref‖_F / √8)`` (on SO(3), independent of the Euler angles).
+    saturated_fraction
+        Largest fraction of the flight any one actuator's command was clipped.
+    bounds_violated
+        Whether an actual actuator value left ``|Ω| <= omega_max`` or ``|α| <= alpha_max`` (the
+        simulator saturates commands, so this checks the model, not the controller).
+    tilt_rate_limited_fraction
+        Fraction of samples at which some tilt moved at its rate limit (±0.1 %).
+    status
+    """
+    from ..model import rotation_matrix
+
+    t, x = traj.t, traj.x
+    ref = [trajectory.sample(float(tk)) for tk in t]
+    ep = np.linalg.norm(x[:, POSITION] - np.array([r.position for r in ref]), axis=1)
+    R = rotation_matrix(x[:, EULER])
+    Rr = np.array([r.rotation for r in ref])
+    ang = 2.0 * np.arcsin(np.clip(np.linalg.norm(R - Rr, axis=(1, 2)) / math.sqrt(8.0), 0.0, 1.0))
+    u = traj.u
+    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    rates = np.abs(np.diff(u[:, ALPHA], axis=0)) / np.diff(t)[:, None] if len(t) > 1 else np.zeros((0, 4))
+    eps = 1e-9
+    return {
+        "rms_position_error_m": float(np.sqrt(np.mean(ep**2))),
+        "max_position_error_m": float(ep.max()),
+        "rms_attitude_error_deg": float(np.degrees(np.sqrt(np.mean(ang**2)))),
+        "max_attitude_error_deg": float(np.degrees(ang.max())),
+        "saturated_fraction": float(np.max(traj.saturation_time) / duration) if duration > 0 else 0.0,
+        "bounds_violated": bool(np.any(np.abs(u[:, OMEGA]) > params.omega_max * (1 + eps))
+                                or np.any(np.abs(u[:, ALPHA]) > params.alpha_max * (1 + eps))),
+        "tilt_rate_limited_fraction": float(np.mean(np.any(rates >= 0.999 * params.tilt_rate_max, axis=1)))
+        if len(rates) else 0.0,
+        "peak_tilt_deg": float(np.degrees(np.abs(u[:, ALPHA]).max())),
+        "status": str(getattr(traj.status, "value", traj.status)),
+    }
+
+
+def run_pose(name: str, params: VehicleParams, *, locked_tilts: bool = False, integral=(),
+             actuators: str = "realistic", fidelity: str = "quasi-static", dt: float = 1e-3,
+             controller_dt: float = 2e-3, record_every: int = 2):
+    """Fly a full-pose scenario; returns ``(trajectory, metrics)`` (:func:`pose_metrics`).
+
+    The tilt-rotor vehicle flies the pose with :class:`~tiltquad.control.schedule.TrackingController`
+    on :func:`pose_schedule` and the exact feedforward (lead-compensated for realistic
+    actuators). ``locked_tilts`` flies the same position and heading as a standard quadcopter
+    (tilts locked at 0, :meth:`GainSchedule.locked_tilt`) with the attitude its thrust direction
+    dictates (:func:`~tiltquad.reference.pose.quadcopter_trajectory`); its metrics are still
+    measured against the pose, so its attitude error is what it cannot hold.
+    """
+    from ..control.schedule import TrackingController
+    from ..sim.simulate import simulate
+    from .feedforward import TrajectoryReference
+
+    builders = {"pose-circle": pose_circle, "pose-inspect": pose_inspect}
+    if name not in builders:
+        raise InputError(f"pose scenario {str(name)!r:.80} is not one of {', '.join(POSE_SCENARIOS)}")
+    trajectory, t_final = builders[name]()
+    flown = quadcopter_trajectory(trajectory, params) if locked_tilts else trajectory
+    ref = TrajectoryReference(params, flown, lead=actuators != "ideal", locked_tilts=locked_tilts,
+                              lead_step=controller_dt)
+    ctrl = TrackingController(pose_schedule(params, dt=controller_dt, integral=integral, locked_tilts=locked_tilts))
+    options = {} if fidelity == "quasi-static" else {"fidelity": fidelity}
+    traj = simulate(params, ctrl, x0=ref(0.0).x, t_final=t_final, dt=dt, reference=ref, actuators=actuators,
+                    controller_dt=controller_dt, record_every=record_every, **options)
+    return traj, pose_metrics(traj, trajectory, params)
