@@ -90,10 +90,10 @@ def assert_close(a, ref, name="", over=None):
 
 
 # ---------------------------------------------------------------------------------- K_full
-@pytest.mark.parametrize("layout,integral", [("seed", None), ("seed", ("xE", "yE", "zE")), ("full", ("zE",))])
+@pytest.mark.parametrize("layout,integral", [("reduced", None), ("reduced", ("xE", "yE", "zE")), ("full", ("zE",))])
 def test_full_gain_matrix_reproduces_the_controller(layout, integral):
     rng = np.random.default_rng(0)
-    op = tq.hover(P0) if layout == "seed" else tq.trim(P0, attitude=(0.05, -0.1, 0.2))
+    op = tq.hover(P0) if layout == "reduced" else tq.trim(P0, attitude=(0.05, -0.1, 0.2))
     ctrl = LQRController(design_default(P0, op, states=layout, integral=integral, dt=2e-3), P0)
     K, idx = B.full_gain_matrix(ctrl)
     assert K.shape == (8, 12 + len(ctrl.state_names)) and list(idx) == [tq.STATE_NAMES.index(s) for s in (integral or ())]
