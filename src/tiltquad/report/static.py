@@ -2,12 +2,18 @@
 
 Compute and display are separate: every ``*_plot`` function takes recorded data and an ``ax`` (or
 axes) and draws; :func:`build_static` reads the folders and writes the files.
+
+The figures have fixed margins (:data:`_MARGINS`) instead of matplotlib's constrained layout, which
+lays every text out once more before drawing (a third of the time of ``tiltquad simulate``'s
+plots); the Agg backend is selected without probing for an interactive one.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+import threading
+import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +32,25 @@ FORMATS = ("png", "svg")
 _C = ("#1f77b4", "#ff7f0e", "#555555")
 
 
+#: subplots_adjust margins per figure (fractions of the figure), wide enough for the tick labels,
+#: the axis labels and the suptitle at the figure sizes below.
+_MARGINS = {
+    "grid43": dict(left=0.085, right=0.985, bottom=0.06, top=0.935, wspace=0.42, hspace=0.36),
+    "grid24": dict(left=0.06, right=0.99, bottom=0.11, top=0.89, wspace=0.38, hspace=0.34),
+    "path3d": dict(left=0.0, right=0.98, bottom=0.0, top=0.94),
+}
+
+
 def _plt():
+    import sys
+
     import matplotlib
 
-    if matplotlib.get_backend().lower() != "agg":
+    # rcParams["backend"] reads (and get_backend() resolves, probing for GUI toolkits) the
+    # configured backend; set Agg unless pyplot is already running on it.
+    if "matplotlib.pyplot" not in sys.modules:
+        matplotlib.use("Agg", force=True)
+    elif matplotlib.get_backend().lower() != "agg":
         matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
@@ -188,6 +209,65 @@ def _save(fig, base: Path, formats: Sequence[str], dpi: float) -> list[Path]:
     return out
 
 
+class _Job:
+    """One figure: ``draw(fig)`` on a new figure made by ``make()``, saved as ``base`` in ``formats``."""
+
+    def __init__(self, plt, make, draw, base: Path, formats: Sequence[str], dpi: float) -> None:
+        self.plt, self.make, self.draw, self.base, self.formats, self.dpi = plt, make, draw, base, formats, dpi
+        self.paths = [base.with_suffix("." + fmt) for fmt in formats]
+
+    def __call__(self) -> list[Path]:
+        fig = self.make()
+        try:
+            self.draw(fig)
+            return _save(fig, self.base, self.formats, self.dpi)
+        finally:
+            self.plt.close(fig)
+
+
+def _fork_safe() -> bool:
+    """In the main thread, with no other Python thread but tqdm's idle monitor (the progress bar of
+    a simulation just run; the child never touches tqdm), so no lock is held across the fork."""
+    main = threading.main_thread()
+    return threading.current_thread() is main and all(
+        t is main or type(t).__name__ == "TMonitor" for t in threading.enumerate())
+
+
+def _run_jobs(jobs: list[_Job]) -> list[Path]:
+    """Run the figure jobs, every other one in a forked child process when that is safe (POSIX,
+    two or more CPUs, :func:`_fork_safe`), the rest here; the files written, in job order.
+
+    A figure is drawn in pure Python in matplotlib (~0.2-0.5 s each), so two processes halve the
+    wall time. A child that fails leaves its jobs to be redone here (so an error is raised here,
+    with its traceback); the files are the same whichever process writes them.
+    """
+    if len(jobs) < 2 or not hasattr(os, "fork") or (os.cpu_count() or 1) < 2 or not _fork_safe():
+        return [p for job in jobs for p in job()]
+    theirs = set(range(1, len(jobs), 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # Python >= 3.12 on tqdm's monitor thread
+        pid = os.fork()
+    if pid == 0:  # the child: its jobs, then exit without running the parent's cleanup
+        code = 1
+        try:
+            for k in sorted(theirs):
+                jobs[k]()
+            code = 0
+        finally:
+            os._exit(code)
+    out: dict[int, list[Path]] = {}
+    try:
+        for k in range(len(jobs)):
+            if k not in theirs:
+                out[k] = jobs[k]()
+    finally:
+        _, status = os.waitpid(pid, 0)
+    for k in sorted(theirs):
+        # the child's files (the paths a job returns do not depend on the process), or redone here
+        out[k] = jobs[k]() if status != 0 else list(jobs[k].paths)
+    return [p for k in range(len(jobs)) for p in out[k]]
+
+
 def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
                  params: VehicleParams | None = None, formats: Sequence[str] = FORMATS,
                  dpi: float = 150, subfolders: bool = True) -> list[Path]:
@@ -198,7 +278,8 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
 
     Per folder: ``states``, ``inputs`` (commanded vs actual) and ``path3d``, plus
     ``linear_vs_nonlinear`` and ``gains`` when those files are present; each as every format in
-    ``formats`` (default PNG and SVG; PDF too), PNG at ``dpi``.
+    ``formats`` (default PNG and SVG; PDF too), PNG at ``dpi``. The figures are drawn in two
+    processes where that is safe (:func:`_run_jobs`).
 
     Returns
     -------
@@ -212,7 +293,7 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
         if fmt not in ("png", "svg", "pdf"):
             raise ValueError(f"unknown figure format {fmt!r}; expected png, svg or pdf")
     out_dir = Path(out_dir)
-    written: list[Path] = []
+    jobs: list[_Job] = []
     used: set[str] = set()
     style = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.fonttype": "none"}
     with plt.rc_context(style):
@@ -231,41 +312,61 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
             else:
                 folder, prefix = out_dir, ("" if len(dirs) == 1 else f"{name}-")
             folder.mkdir(parents=True, exist_ok=True)
-            fig, axes = plt.subplots(4, 3, figsize=(10, 9), sharex=True, constrained_layout=True)
-            states_plot(run, axes)
-            fig.suptitle(f"{labels.tex_text(run.name)}: states")
-            written += _save(fig, folder / f"{prefix}states", formats, dpi)
-            plt.close(fig)
-            fig, axes = plt.subplots(2, 4, figsize=(12, 5), sharex=True, constrained_layout=True)
-            inputs_plot(run, axes, P)
-            fig.suptitle(f"{labels.tex_text(run.name)}: inputs, commanded (dashed) vs actual")
-            written += _save(fig, folder / f"{prefix}inputs", formats, dpi)
-            plt.close(fig)
-            if run.states() is not None and run.inputs() is not None:
-                fig = plt.figure(figsize=(7, 6.5), constrained_layout=True)
-                ax = fig.add_subplot(projection="3d")
-                path3d_plot(run, ax, P, snapshots=5)
-                written += _save(fig, folder / f"{prefix}path3d", formats, dpi)
-                plt.close(fig)
-            if run.linear_vs_nonlinear is not None:
-                fig, axes = plt.subplots(4, 3, figsize=(10, 9), sharex=True, constrained_layout=True)
-                names = linear_vs_nonlinear_plot(run.linear_vs_nonlinear, axes.ravel())
-                for ax in axes.ravel()[len(names):]:
-                    ax.set_visible(False)
-                fig.suptitle(f"{labels.tex_text(run.name)}: linear vs nonlinear")
-                written += _save(fig, folder / f"{prefix}linear_vs_nonlinear", formats, dpi)
-                plt.close(fig)
-            if run.lqr is not None and "K" in run.lqr:
-                K = np.asarray(run.lqr["K"], dtype=np.float64)
-                sn = list(run.lqr.get("state_names") or [f"x{k + 1}" for k in range(K.shape[1])])
-                inn = list(run.lqr.get("input_names") or [f"u{k + 1}" for k in range(K.shape[0])])
-                K = clean_gains(K)
-                blocks = gain_blocks(inn)
-                fig, axs = plt.subplots(len(blocks), 1, squeeze=False, constrained_layout=True,
-                                        figsize=(1.0 + 0.62 * K.shape[1], 1.0 + 0.45 * K.shape[0] + 0.5 * len(blocks)))
-                for ax, rows in zip(axs[:, 0], blocks):
-                    gains_plot(K[rows], sn, [inn[r] for r in rows], ax)
-                fig.suptitle(f"{labels.tex_text(run.name)}: gains K (each block on its own colour scale)")
-                written += _save(fig, folder / f"{prefix}gains", formats, dpi)
-                plt.close(fig)
-    return written
+            jobs += [_Job(plt, make, draw, folder / f"{prefix}{stem}", formats, dpi)
+                     for stem, make, draw in _figures(plt, run, P)]
+        return _run_jobs(jobs)
+
+
+def _figures(plt, run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]:
+    """(file stem, make a figure, draw on it) for each figure of ``run``."""
+    title = labels.tex_text(run.name)
+
+    def grid(rows, cols, size, margins):
+        return lambda: plt.subplots(rows, cols, figsize=size, sharex=True, gridspec_kw=_MARGINS[margins])[0]
+
+    def states(fig):
+        states_plot(run, np.reshape(fig.axes, (4, 3)))
+        fig.suptitle(f"{title}: states")
+
+    def inputs(fig):
+        inputs_plot(run, np.reshape(fig.axes, (2, 4)), P)
+        fig.suptitle(f"{title}: inputs, commanded (dashed) vs actual")
+
+    def path3d_figure():
+        fig = plt.figure(figsize=(7, 6.5))
+        fig.subplots_adjust(**_MARGINS["path3d"])
+        fig.add_subplot(projection="3d")
+        return fig
+
+    def linear(fig):
+        axes = fig.axes
+        names = linear_vs_nonlinear_plot(run.linear_vs_nonlinear, axes)
+        for ax in axes[len(names):]:
+            ax.set_visible(False)
+        fig.suptitle(f"{title}: linear vs nonlinear")
+
+    out = [("states", grid(4, 3, (10, 9), "grid43"), states), ("inputs", grid(2, 4, (12, 5), "grid24"), inputs)]
+    if run.states() is not None and run.inputs() is not None:
+        out.append(("path3d", path3d_figure, lambda fig: path3d_plot(run, fig.axes[0], P, snapshots=5)))
+    if run.linear_vs_nonlinear is not None:
+        out.append(("linear_vs_nonlinear", grid(4, 3, (10, 9), "grid43"), linear))
+    if run.lqr is not None and "K" in run.lqr:
+        K = clean_gains(np.asarray(run.lqr["K"], dtype=np.float64))
+        sn = list(run.lqr.get("state_names") or [f"x{k + 1}" for k in range(K.shape[1])])
+        inn = list(run.lqr.get("input_names") or [f"u{k + 1}" for k in range(K.shape[0])])
+        blocks = gain_blocks(inn)
+        w, h = 1.0 + 0.62 * K.shape[1], 1.0 + 0.45 * K.shape[0] + 0.5 * len(blocks)
+
+        def gains_figure():
+            # margins in inches: tick labels left and below, the suptitle above
+            return plt.subplots(len(blocks), 1, squeeze=False, figsize=(w, h), gridspec_kw=dict(
+                left=0.55 / w, right=1.0 - 0.1 / w, bottom=0.4 / h, top=1.0 - 0.4 / h,
+                hspace=0.9 / h * len(blocks)))[0]
+
+        def gains(fig):
+            for ax, rows in zip(list(fig.axes), blocks):
+                gains_plot(K[rows], sn, [inn[r] for r in rows], ax)
+            fig.suptitle(f"{title}: gains K (each block on its own colour scale)")
+
+        out.append(("gains", gains_figure, gains))
+    return out
