@@ -183,3 +183,22 @@ def test_reference_and_feasibility():
                           duration=0.5)
     rep = feasibility(P, fast, step=0.05)
     assert not rep["feasible"] and rep["saturated_times"][0] == 0.0 and "saturated" in rep["first_message"]
+
+
+def test_quadcopter_trajectory_is_flown_with_tilts_locked_and_pose_scenarios_are_named():
+    from tiltquad.reference.pose import quadcopter_trajectory
+    from tiltquad.reference.scenarios import pose_inspect
+
+    tr, _ = pose_inspect()
+    q = quadcopter_trajectory(tr, P)
+    for t in (3.0, 4.2, 6.0):
+        s = q.sample(t)
+        a = feedforward(P, s, locked_tilts=True)
+        assert not a.saturated and np.all(a.u[4:] == 0.0)
+        # Exact up to the central differences of the flat attitude's rates.
+        assert np.abs(tq.dynamics(s.state(), a.u, P) - s.state_derivative()).max() < 1e-4
+        # It cannot hold the pose's 30 deg pitch: its pitch is the thrust direction's.
+        assert abs(math.degrees(s.euler[1])) < 5.0 and math.degrees(tr.sample(t).euler[1]) > 29.9
+    with pytest.raises(InputError, match="pose scenario") as e:
+        tq.sim.scenarios.run_pose_scenario("pose-square", P)
+    assert "\n" not in str(e.value)
