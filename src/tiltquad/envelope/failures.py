@@ -153,9 +153,9 @@ def _message(ws: WrenchSet, strict, sm, relaxed, why: str) -> str:
     return f"{_case_label(ws)}: " + "; ".join(parts)
 
 
-def _solve_case(ws: WrenchSet, max_rate: float) -> FailureCase:
+def _solve_case(ws: WrenchSet, max_rate: float, search_relaxed: bool = True) -> FailureCase:
     strict, sm = _strict_point(ws)
-    relaxed, why = relaxed_point(ws, max_rate=max_rate)
+    relaxed, why = relaxed_point(ws, max_rate=max_rate) if search_relaxed else (None, "not searched")
     return FailureCase(failed_rotors=ws.failed_rotors, stuck_tilts=ws.stuck_tilts, strict=strict,
                        strict_margin=sm, relaxed=relaxed,
                        relaxed_margin=math.nan if relaxed is None else relaxed.margin,
@@ -204,7 +204,7 @@ def _mapped(rep: FailureCase, ws: WrenchSet, g: int) -> FailureCase:
 
 
 def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck_tilts=None, *,
-                 max_spin_rate: float = GYRO_RANGE) -> FailureCase:
+                 max_spin_rate: float = GYRO_RANGE, relaxed: bool = True) -> FailureCase:
     """Hover after rotor failures or stuck servos: the largest-margin strict hover, and a relaxed
     (spinning) hover, each where one exists.
 
@@ -221,6 +221,8 @@ def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck
     max_spin_rate : float
         Bound on the relaxed hover's spin rate, rad/s (default 2000 °/s, a MEMS gyroscope's
         full scale; see :mod:`tiltquad.envelope.relaxed`).
+    relaxed : bool
+        Search for a relaxed hover (the slow part); False leaves ``relaxed`` None, "not searched".
 
     Returns
     -------
@@ -237,10 +239,10 @@ def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck
     if not (math.isfinite(rate) and rate > 0.0):
         raise InputError(f"max_spin_rate = {max_spin_rate!r:.80}: must be a positive number (rad/s)")
     g, f_rep, s_rep = representative(ws.failed_rotors, ws.stuck_tilts)
-    key = (params, f_rep, s_rep, rate)
+    key = (params, f_rep, s_rep, rate, bool(relaxed))
     rep = _CACHE.get(key)
     if rep is None:
-        rep = _solve_case(wrench_set(params, failed_rotors=f_rep, stuck_tilts=dict(s_rep)), rate)
+        rep = _solve_case(wrench_set(params, failed_rotors=f_rep, stuck_tilts=dict(s_rep)), rate, bool(relaxed))
         while len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
         _CACHE[key] = rep

@@ -17,6 +17,8 @@ At an update step k
        sample k with that command.
     2. ``c = actuators.saturate_command(u_cmd)`` (held until the next update); an actuator whose
        command is clipped for the first time adds a ``saturation`` event at ``t_k``.
+       Active ``faults`` then override entries of ``c`` (:func:`tiltquad.sim.faults.apply_faults`,
+       after step 3 at k = 0): a failed rotor's speed 0, a stuck servo's tilt at its fault step.
     3. At k = 0 with realistic actuators, ``a_0 = u0`` saturated (if given), else
        ``a_0 = ref.u`` saturated: the actuators start at the operating point of the reference at
        ``t_0`` (a scenario's trim input) and lag from there towards the first command, as a vehicle
@@ -185,6 +187,7 @@ def simulate(
     record_every: int = 1,
     progress: bool = False,
     fidelity: Fidelity | str = Fidelity.QUASI_STATIC,
+    faults=None,
 ) -> Trajectory:
     """Fly ``controller`` on the nonlinear model from ``x0`` for ``t_final`` seconds.
 
@@ -225,6 +228,10 @@ def simulate(
         and tilt reaction torques with the rates of the actuator states, so it needs realistic
         actuators with the second-order servo (``actuators="realistic"`` builds them then; the
         state is ``y = [x, Ω, α, α̇]``, 24 values).
+    faults : list of RotorFailure / ServoStuck, optional
+        Actuator faults (:mod:`tiltquad.sim.faults`): from its time (a multiple of the controller
+        period) a failed rotor is commanded 0 (it spins down with the motor lag) and a stuck
+        servo its actual tilt at that time; the recorded raw command is the controller's.
 
     Returns
     -------
@@ -239,7 +246,8 @@ def simulate(
     """
     plan = _plan(params, controller, x0=x0, t_final=t_final, dt=dt, reference=reference, wind=wind,
                  actuators=actuators, integrator=integrator, controller_dt=controller_dt, ground=ground,
-                 rtol=rtol, atol=atol, u0=u0, record_every=record_every, progress=progress, fidelity=fidelity)
+                 rtol=rtol, atol=atol, u0=u0, record_every=record_every, progress=progress, fidelity=fidelity,
+                 faults=faults)
     run = _Run(plan)
     bar = Progress(plan.t_final, enabled=plan.progress)
     try:
@@ -276,6 +284,7 @@ class _Plan:
     z_names: tuple[str, ...]
     z0: np.ndarray
     fidelity: Fidelity = Fidelity.QUASI_STATIC
+    faults: tuple = ()         # ((fault, step), ...) from sim.faults.check_faults
 
     @property
     def realistic(self) -> bool:
@@ -283,7 +292,7 @@ class _Plan:
 
 
 def _plan(params, controller, *, x0, t_final, dt, reference, wind, actuators, integrator, controller_dt,
-          ground, rtol, atol, u0, record_every, progress, fidelity=Fidelity.QUASI_STATIC) -> _Plan:
+          ground, rtol, atol, u0, record_every, progress, fidelity=Fidelity.QUASI_STATIC, faults=None) -> _Plan:
     """Check every argument of :func:`simulate` (in this order: the first bad one is named)."""
     instance(params, VehicleParams, "params")
     if not isinstance(controller, Controller):
@@ -320,7 +329,17 @@ def _plan(params, controller, *, x0, t_final, dt, reference, wind, actuators, in
     return _Plan(params=params, controller=controller, x0=x0, t_final=t_final, dt=dt, n_steps=n_steps, cdt=cdt,
                  M=M, act=act, method=method, ground=ground, progress=progress, rtol=rtol, atol=atol,
                  record_every=record_every, u0=u0, reference=ref_fn, ref_const=ref_const, wind=wind_fn,
-                 z_names=z_names, z0=z0, fidelity=fidelity)
+                 z_names=z_names, z0=z0, fidelity=fidelity, faults=_faults(faults, dt, M, act, fidelity))
+
+
+def _faults(faults, dt: float, M: int, act: Actuators, fidelity: Fidelity) -> tuple:
+    """Validated faults (:func:`tiltquad.sim.faults.check_faults`); first-order servos only."""
+    from .faults import check_faults
+
+    out = check_faults(faults, dt, M)
+    if out and act.servo is ServoModel.SECOND_ORDER:
+        raise InputError("faults need the first-order tilt servo (a stuck second-order servo would keep its rate)")
+    return out
 
 
 # ---------------------------------------------------------------------------------- right-hand side
@@ -396,6 +415,7 @@ class _Run:
     def __init__(self, plan: _Plan) -> None:
         self.plan = plan
         self.c: list[float] = [0.0] * N_INPUTS  # held saturated command, overwritten in place at each update
+        self.frozen: dict = {}    # stuck servos' tilts (sim.faults.apply_faults)
         self.f = _rhs(plan, self.c)
         self.guarded = _Guarded(self.f)
         self.y: list[float] = plan.x0.tolist()
@@ -483,6 +503,9 @@ class _Run:
             a0 = p.act.saturate_command(ref_now.u if p.u0 is None else p.u0)[0]
             rest = [0.0] * (TILT_RATE.stop - TILT_RATE.start) if p.act.servo is ServoModel.SECOND_ORDER else []
             self.y = self.y[BODY] + list(a0) + rest  # the servos start at rest
+        if p.faults:
+            from .faults import apply_faults
+            apply_faults(p.faults, k, self.c, self.y[ACTUAL] if p.realistic else None, self.frozen)
         if not (np.all(np.isfinite(u_cmd)) and np.all(np.isfinite(z_next))):
             self.record(t, ref_now, self.z)
             which = "command" if not np.all(np.isfinite(u_cmd)) else "internal state"

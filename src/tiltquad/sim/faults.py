@@ -1,0 +1,236 @@
+"""Actuator faults in the simulator and the controller that flies through them (issue 12, item 4).
+
+Faults
+------
+:class:`RotorFailure` (rotor ``k`` stops at time ``t``) and :class:`ServoStuck` (servo ``k``
+freezes at time ``t`` at the tilt it has then). :func:`tiltquad.simulate` applies them to the
+*held saturated command* at every controller update from the fault's step on, so the actuator
+models do the physics:
+
+* a stopped rotor is commanded ``Ω = 0``: with realistic actuators its speed decays with the
+  motor's spin-down time constant ``tau_down``; with ideal ones it stops at once;
+* a stuck servo is commanded its own actual tilt at the fault time (realistic actuators: the
+  first-order, rate-limited servo then stays exactly there; ideal: the last command).
+
+The raw controller command is recorded unchanged (``Trajectory.u_cmd``); the actual values show
+the fault. A fault time must lie on the controller grid (a multiple of ``controller_dt``).
+
+Reconfiguration
+---------------
+:func:`recovery_controller` returns a :class:`ReconfiguringController`: the nominal controller
+until ``t + detection_delay`` (default 20 ms), then an LQR designed at the post-failure hover
+from :func:`tiltquad.envelope.failed_hover` (the strict hover: a relaxed, spinning hover needs a
+controller in a rotating frame, which this module does not build) with the lost actuator dropped
+from the allocation (its Bryson deviation made negligible, its command forced to the fault's
+value), and a reference that moves to that hover at the same position.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.base import Controller, Setpoint
+from ..errors import InputError
+from ..params import VehicleParams
+from ..state import ALPHA, EULER, INPUT_NAMES, POSITION
+
+__all__ = ["RotorFailure", "ServoStuck", "Fault", "check_faults", "apply_faults", "ReconfiguringController",
+           "recovery_controller", "DETECTION_DELAY"]
+
+#: Default time between a fault and the controller's reconfiguration, s.
+DETECTION_DELAY = 0.02
+
+
+def _rotor(k) -> int:
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= int(k) <= 4:
+        raise InputError(f"fault rotor {repr(k)[:80]}: must be an integer 1..4")
+    return int(k)
+
+
+def _time(t) -> float:
+    try:
+        v = float(t)
+    except (TypeError, ValueError):
+        raise InputError(f"fault time {repr(t)[:80]}: must be a number of seconds") from None
+    if not (math.isfinite(v) and v >= 0.0):
+        raise InputError(f"fault time {v!r} s: must be finite and >= 0")
+    return v
+
+
+@dataclass(frozen=True)
+class RotorFailure:
+    """Rotor ``rotor`` (1..4) stops at ``time`` (s)."""
+
+    rotor: int
+    time: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rotor", _rotor(self.rotor))
+        object.__setattr__(self, "time", _time(self.time))
+
+
+@dataclass(frozen=True)
+class ServoStuck:
+    """Servo ``rotor`` (1..4) freezes at ``time`` (s) at its tilt at that time."""
+
+    rotor: int
+    time: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rotor", _rotor(self.rotor))
+        object.__setattr__(self, "time", _time(self.time))
+
+
+Fault = RotorFailure | ServoStuck
+
+
+def check_faults(faults, dt: float, M: int) -> tuple[tuple[Fault, int], ...]:
+    """Validated ``(fault, step)`` pairs; each fault's step a multiple of ``M`` (controller grid)."""
+    if faults is None:
+        return ()
+    if isinstance(faults, (RotorFailure, ServoStuck)):
+        faults = [faults]
+    try:
+        items = list(faults)
+    except TypeError:
+        raise InputError(f"faults = {repr(faults)[:80]}: must be a list of RotorFailure / ServoStuck") from None
+    out = []
+    for f in items:
+        if not isinstance(f, (RotorFailure, ServoStuck)):
+            raise InputError(f"fault {repr(f)[:80]}: must be a RotorFailure or a ServoStuck")
+        k = round(f.time / dt)
+        if abs(k * dt - f.time) > 1e-9 * max(1.0, f.time) or k % M:
+            raise InputError(f"fault time {f.time!r} s: must be a multiple of the controller period {M * dt!r} s")
+        out.append((f, k))
+    return tuple(out)
+
+
+def apply_faults(faults: tuple[tuple[Fault, int], ...], k: int, c: list[float], actual: Sequence[float] | None,
+                 frozen: dict) -> None:
+    """Override the held command ``c`` (8, in place) at update step ``k`` for the active faults.
+
+    ``actual`` holds the actuator values ``a`` (8) at step k (None for ideal actuators: the
+    command before this update, in ``frozen``, is used); ``frozen`` remembers stuck tilts."""
+    for f, kf in faults:
+        if k < kf:
+            continue
+        i = f.rotor - 1
+        if isinstance(f, RotorFailure):
+            c[i] = 0.0
+        else:
+            j = ALPHA.start + i
+            if j not in frozen:
+                frozen[j] = float(actual[j]) if actual is not None else float(frozen.get(("prev", j), c[j]))
+            c[j] = frozen[j]
+
+
+class ReconfiguringController(Controller):
+    """``nominal`` before ``t_switch``, ``recovery`` from then on (state: both, concatenated).
+
+    The recovery's command entries in ``forced`` (index -> value) are overridden: the lost
+    actuator is dropped from the allocation."""
+
+    def __init__(self, nominal: Controller, recovery: Controller, t_switch: float, forced: dict[int, float]):
+        self.nominal, self.recovery, self.t_switch = nominal, recovery, float(t_switch)
+        self.forced = dict(forced)
+        self._n1 = len(tuple(nominal.state_names))
+        self.state_names = tuple("nominal." + s for s in nominal.state_names) + tuple(
+            "recovery." + s for s in recovery.state_names)
+
+    def initial_state(self) -> np.ndarray:
+        return np.concatenate([np.asarray(self.nominal.initial_state(), float).reshape(-1),
+                               np.asarray(self.recovery.initial_state(), float).reshape(-1)])
+
+    def __call__(self, t, x, z, ref, dt):
+        z1, z2 = z[..., :self._n1], z[..., self._n1:]
+        if t < self.t_switch - 1e-12:
+            u, z1n = self.nominal(t, x, z1, ref, dt)
+            return u, np.concatenate([np.asarray(z1n, float), z2], axis=-1)
+        u, z2n = self.recovery(t, x, z2, ref, dt)
+        u = np.array(u, dtype=np.float64)
+        for i, v in self.forced.items():
+            u[..., i] = v
+        return u, np.concatenate([z1, np.asarray(z2n, float)], axis=-1)
+
+
+def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iterable[Fault], *,
+                        position, detection_delay: float = DETECTION_DELAY, dt: float | None = None,
+                        level: Setpoint, actual_tilts: dict[int, float] | None = None, transition: float = 0.5):
+    """``(controller, reference, case)`` for flying through ``faults`` (module docstring).
+
+    Parameters
+    ----------
+    params : VehicleParams
+    nominal : Controller
+        Flies until the fault is detected.
+    faults : RotorFailure / ServoStuck, one or more
+        Their earliest time plus ``detection_delay`` is the switch time.
+    position : 3 floats, m
+        The hover point to hold after the failure.
+    detection_delay : float, s
+    dt : float, optional
+        Controller period of the recovery LQR (digital design), s.
+    level : Setpoint
+        The reference before the switch.
+    actual_tilts : mapping rotor -> tilt (rad), optional
+        The stuck servos' tilts (default: the level hover's tilt of that rotor).
+    transition : float, s
+        The reference attitude moves from the level one to the post-failure hover's along a
+        minimum-jerk profile over this time after the switch.
+
+    Returns
+    -------
+    (ReconfiguringController, callable t -> Setpoint, FailureCase)
+    """
+    from ..control.lqr import LQRController, design_default
+    from ..envelope import failed_hover
+
+    faults = list(faults)
+    if not faults:
+        raise InputError("recovery_controller needs at least one fault")
+    delay = _time(detection_delay)
+    failed = tuple(sorted({f.rotor for f in faults if isinstance(f, RotorFailure)}))
+    stuck = {f.rotor: float((actual_tilts or {}).get(f.rotor, level.u[ALPHA.start + f.rotor - 1]))
+             for f in faults if isinstance(f, ServoStuck)}
+    case = failed_hover(params, failed, stuck or None, relaxed=False)
+    if case.strict is None:
+        raise InputError(f"no strict hover after {case.message[:80]}: recovery needs one")
+    op = case.strict
+    forced = {i - 1: 0.0 for i in failed}
+    forced.update({ALPHA.start + k - 1: a for k, a in stuck.items()})
+    from ..control.weights import DEFAULT_TILT_DEVIATION, SPEED_HEADROOM_FRACTION
+
+    u_op = np.asarray(op.u, dtype=np.float64)
+    dev = {}
+    for i, name in enumerate(INPUT_NAMES):   # Bryson input deviations; ~0 for the lost actuator
+        if i in forced:
+            dev[name] = 1e-6
+        elif i < ALPHA.start:
+            head = min(params.omega_max - abs(u_op[i]), abs(u_op[i]))
+            dev[name] = max(SPEED_HEADROOM_FRACTION * head, 1e-3 * params.omega_max)
+        else:
+            dev[name] = DEFAULT_TILT_DEVIATION
+    design = design_default(params, op, states="full", integral=("xE", "yE", "zE"), dt=dt, max_deviation=dev)
+    ctrl = LQRController(design, params)
+    x_ref = np.array(op.x, dtype=np.float64)
+    x_ref[POSITION] = np.asarray(position, dtype=np.float64)
+    after = Setpoint(x=x_ref, u=np.array(op.u, dtype=np.float64))
+    t_switch = min(f.time for f in faults) + delay
+    e0, e1 = np.asarray(level.x[EULER], dtype=np.float64), np.asarray(op.x[EULER], dtype=np.float64)
+
+    def reference(t: float) -> Setpoint:
+        if t < t_switch - 1e-12:
+            return level
+        if t >= t_switch + transition:
+            return after
+        s = (t - t_switch) / transition              # minimum-jerk move of the attitude
+        f = s**3 * (10 - 15 * s + 6 * s * s)
+        x = after.x.copy()
+        x[EULER] = e0 + f * (e1 - e0)
+        return Setpoint(x=x, u=after.u)
+
+    return ReconfiguringController(nominal, ctrl, t_switch, forced), reference, case
