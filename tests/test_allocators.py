@@ -19,6 +19,7 @@ from tiltquad.trim import hover
 
 P = VehicleParams.default()
 TS = 0.02  # tilt servo time constant, s (the simulator's default)
+ACT = Actuators.realistic(P, tau_servo=TS)
 METHODS = ("wls", "pinv-clip", "sequential-desaturation")
 V, TM = A.wrench_matrix(P), P.kp * P.omega_max**2
 
@@ -29,10 +30,10 @@ def wrench_of(u):
 
 def random_case(rng, k):
     """A random current input and a demand: reachable in dt for even k, anywhere for odd k."""
-    lo, hi = A.reach_box(np.zeros(8), P, None, TS)
+    lo, hi = A.reach_box(np.zeros(8), P, None, ACT)
     u_now = A.inputs_of(rng.uniform(lo, hi), P)
     dt = (0.002, 0.02)[k % 3 == 0]
-    blo, bhi = A.reach_box(u_now, P, dt, TS)
+    blo, bhi = A.reach_box(u_now, P, dt, ACT)
     target = rng.uniform(blo, bhi) if k % 2 == 0 else rng.uniform(lo, hi)
     return u_now, dt, wrench_of(A.inputs_of(target, P)), (blo, bhi)
 
@@ -47,7 +48,7 @@ def test_reach_box_is_what_the_simulated_actuators_reach():
     act = Actuators.realistic(P, tau_servo=TS)
     u_now = np.array([300.0, -500.0, 700.0, -838.0, 0.3, -1.0, 1.5, 0.0])
     dt = 0.01
-    lo, hi = A.reach_box(u_now, P, dt, TS)
+    lo, hi = A.reach_box(u_now, P, dt, ACT)
     for sign in (-1.0, 1.0):
         c = [s * (P.omega_max if sign > 0 else 0.0) for s in SPIN_SIGNS] + [sign * P.alpha_max] * 4
         a = list(u_now)
@@ -94,7 +95,7 @@ def test_random_demands_bounds_optimality_and_baselines():
             a = allocate(w[:3], w[3:], P, u_now=u_now, dt=dt, method=m)
             assert in_box(a.u, box), (k, m)
             err[m] = A.weighted_error(a.u, w, P)
-        best, _ = A.best_achievable(w, u_now, P, dt, tau_servo=TS, n_random=2, seed=k)
+        best, _ = A.best_achievable(w, u_now, P, dt, act=ACT, n_random=2, seed=k)
         best = min(best, *err.values())
         n_ok += err["wls"] <= 1.01 * best + 1e-9
         assert err["wls"] <= err["pinv-clip"] + 1e-9 and err["wls"] <= err["sequential-desaturation"] + 1e-9, k

@@ -17,7 +17,10 @@ actuators reach from ``u_now`` within ``dt`` (commands at the limits):
 * rotor speed, first order (``tau_up`` / ``tau_down``):
   ``|Ω_now| e^{-dt/tau_down} <= |Ω| <= omega_max - (omega_max - |Ω_now|) e^{-dt/tau_up}``;
 * tilt, first order ``tau_servo`` with the rate limit ``tilt_rate_max``: the closed-form
-  response to a constant command ``±alpha_max`` (:func:`servo_response`).
+  response to a constant command ``±alpha_max`` (:func:`servo_response`);
+
+the time constants and the rate from an :class:`~tiltquad.sim.actuators.Actuators` (the
+``sim.actuators`` dynamics, ``realistic``).
 
 Methods
 -------
@@ -36,8 +39,9 @@ Methods
     PX4's ``ControlAllocationSequentialDesaturation``, from its published description: the
     pseudo-inverse step, then, axis by axis from the lowest priority (lateral force, vertical
     force, yaw, roll, pitch), the actuators are moved along that axis' pseudo-inverse column by
-    the gain that brings the most saturated ones back to their bounds (a second pass with half
-    the gain), then clipped; re-linearised like ``pinv-clip``.
+    the gain that brings the most saturated ones back to their angle and speed limits (a second
+    pass with half the gain), then the slew-rate limit (PX4 applies it after the allocation:
+    here the clip to the reach in ``dt``); re-linearised like ``pinv-clip``.
 
 Priorities
 ----------
@@ -57,6 +61,7 @@ from scipy.linalg.lapack import dgels as _dgels
 from .._choice import Choice
 from .._virtual import least_norm
 from ..params import VehicleParams
+from ..sim.actuators import Actuators
 from ..state import SPIN_SIGNS
 
 __all__ = ["Method", "Priority", "REGULARISATION", "STRICT_RATIO", "reach_box", "servo_response",
@@ -174,25 +179,30 @@ def rotor_command(w_now: float, w_target: float, dt: float, up: float, down: flo
     return max(0.0, min(c, wmax))
 
 
-def reach_box(u_now, params: VehicleParams, dt: float | None, tau_servo: float):
+def reach_box(u_now, params: VehicleParams, dt: float | None, act=None):
     """Lower and upper bounds (8,), (8,) on ``y = (τ, α)``: the limits, and the reach in ``dt``.
 
-    ``u_now`` (8,) is the actual input (rad/s, rad); ``dt = None`` gives the absolute limits.
+    ``u_now`` (8,) is the actual input (rad/s, rad); ``dt = None`` gives the absolute limits
+    (``params.omega_max``, ``params.alpha_max``). ``act`` (a :class:`~tiltquad.sim.actuators.
+    Actuators`; default ``Actuators.realistic(params)``) gives ``tau_up``, ``tau_down``,
+    ``tau_servo`` and ``tilt_rate_max``.
     """
     wmax, A = params.omega_max, params.alpha_max
-    w0 = np.minimum(np.abs(np.asarray(u_now[:4], float)), wmax)
-    a0 = np.clip(np.asarray(u_now[4:], float), -A, A)
     lo, hi = np.zeros(8), np.ones(8)
     lo[4:], hi[4:] = -A, A
     if dt is None:
         return lo, hi
-    w_lo = w0 * math.exp(-dt / params.tau_down)
-    w_hi = wmax - (wmax - w0) * math.exp(-dt / params.tau_up)
+    if act is None:
+        act = Actuators.realistic(params)
+    w0 = np.minimum(np.abs(np.asarray(u_now[:4], float)), wmax)
+    a0 = np.clip(np.asarray(u_now[4:], float), -A, A)
+    w_lo = w0 * math.exp(-dt / act.tau_down)
+    w_hi = wmax - (wmax - w0) * math.exp(-dt / act.tau_up)
     lo[:4], hi[:4] = (w_lo / wmax) ** 2, np.minimum((w_hi / wmax) ** 2, 1.0)
-    r = params.tilt_rate_max
+    r, ts = act.tilt_rate_max, act.tau_servo
     for i in range(4):
-        lo[4 + i] = max(-A, servo_response(a0[i], -A, dt, tau_servo, r))
-        hi[4 + i] = min(A, servo_response(a0[i], A, dt, tau_servo, r))
+        lo[4 + i] = max(-A, servo_response(a0[i], -A, dt, ts, r))
+        hi[4 + i] = min(A, servo_response(a0[i], A, dt, ts, r))
     return lo, hi
 
 
@@ -266,29 +276,32 @@ def _desaturation_gain(d: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndar
 _DESAT_ORDER = (0, 1, 2, 5, 3, 4)
 
 
-def _desaturate(y, P, e, lo, hi):
+def _desaturate(y, P, e, lo, hi, lo_abs, hi_abs):
+    """PX4's order: desaturate against the actuator limits, then the slew-rate limit (the box)."""
     u = y + P @ e
     for axis in _DESAT_ORDER:
         d = P[:, axis]
-        u = u + _desaturation_gain(d, u, lo, hi) * d
-        u = u + 0.5 * _desaturation_gain(d, u, lo, hi) * d
+        u = u + _desaturation_gain(d, u, lo_abs, hi_abs) * d
+        u = u + 0.5 * _desaturation_gain(d, u, lo_abs, hi_abs) * d
     return np.clip(u, lo, hi)
 
 
 def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
           params: VehicleParams, priority: Priority, max_iterations: int):
-    """The allocation in ``y``: ``(y, iterations, converged)`` from the feasible start ``y0``."""
+    """The allocation in ``y``: ``(y, iterations, converged)`` from the feasible start ``y0``
+    within the box ``[lo, hi]`` (:func:`reach_box`)."""
     V = wrench_matrix(params)
     Tm = params.kp * params.omega_max ** 2
     S = priority_weights(priority, params)
     y = np.clip(y0, lo, hi)
     if method is not Method.WLS:
+        lo_abs, hi_abs = reach_box(None, params, None)
         for k in range(1, max_iterations + 1):
             w, B = wrench_map(y, V, Tm)
             P = np.linalg.pinv(B)
             e = w_des - w
             y_new = (np.clip(y + P @ e, lo, hi) if method is Method.PINV_CLIP
-                     else _desaturate(y, P, e, lo, hi))
+                     else _desaturate(y, P, e, lo, hi, lo_abs, hi_abs))
             step = np.max(np.abs(y_new - y))
             y = y_new
             if step <= 1e-12:
@@ -365,13 +378,13 @@ def y_of(u, params: VehicleParams) -> np.ndarray:
 
 
 def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: VehicleParams, dt: float | None,
-                         priority: Priority, tau_servo: float, max_iterations: int):
+                         priority: Priority, act, max_iterations: int):
     """Solve one incremental allocation: ``(u, iterations, converged, active)``.
 
     ``active`` is, per rotor, a tuple of the limit names it ends on among ``"omega_max"``,
     ``"alpha_max"``, ``"stopped"``, ``"omega_reach"`` and ``"tilt_reach"``.
     """
-    lo, hi = reach_box(u_now, params, dt, tau_servo)
+    lo, hi = reach_box(u_now, params, dt, act)
     y, iterations, converged = solve(method, w_des, y_of(u_now, params), lo, hi, params, priority,
                                      max_iterations)
     tol = 1e-9
@@ -401,7 +414,7 @@ def weighted_error(u, w_des, params: VehicleParams, priority: Priority | str = "
     return float(np.linalg.norm(priority_weights(Priority(priority), params) * (w - np.asarray(w_des, float))))
 
 
-def best_achievable(w_des, u_now, params: VehicleParams, dt: float | None, *, tau_servo: float,
+def best_achievable(w_des, u_now, params: VehicleParams, dt: float | None, *, act=None,
                     priority: Priority | str = "weighted", starts=(), n_random: int = 6, seed: int = 0):
     """The smallest weighted wrench error over the same box, found offline (for tests, bench).
 
@@ -415,7 +428,7 @@ def best_achievable(w_des, u_now, params: VehicleParams, dt: float | None, *, ta
     V, Tm = wrench_matrix(params), params.kp * params.omega_max ** 2
     S = priority_weights(priority, params)
     w_des = np.asarray(w_des, float)
-    lo, hi = reach_box(u_now, params, dt, tau_servo)
+    lo, hi = reach_box(u_now, params, dt, act)
     rng = np.random.default_rng(seed)
     y0s = [np.clip(y_of(u, params), lo, hi) for u in (u_now, *starts)]
     y0s += [rng.uniform(lo, hi) for _ in range(n_random)]

@@ -29,18 +29,35 @@ thrust vectoring):
   4× slower than the attitude loop).
 
 ``ref.u`` (the trim input) is not used: the allocation computes the feedforward exactly.
+
+Allocator
+---------
+``allocator="exact"`` (default) allocates with :func:`allocate` and leaves the limits to the
+actuators (the simulator clips; the servos follow at their rate). The incremental allocators
+(``"wls"``, ``"pinv-clip"``, ``"sequential-desaturation"``) allocate around the controller's
+*estimate* of the actual inputs, bounded by what the modelled ``actuators`` reach in the
+controller period: with ``realistic`` actuators the controller keeps that estimate in ``z``
+(its actuator model propagated under its own commands, in closed form) and commands the input
+that takes the actuators to the allocated one at the end of the period (the inverse of the
+motor lag and of the rate-limited servo, within the limits); with ``ideal`` ones the estimate
+is the previous command and only the angle and speed limits bound the step.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from ..._check import instance, nonnegative, positive, real_array, real_number
 from ...errors import InputError, shown
 from ...model import drag_force, gyroscopic_moment, rotation_rows
 from ...params import VehicleParams
 from ...state import ALPHA, EULER, INPUT_NAMES, N_INPUTS, N_STATES, OMEGA, POSITION, RATES, SPIN_SIGNS, VELOCITY
+from ...sim.actuators import ActuatorModel, Actuators
+from .. import allocators as _inc
+from ..allocators import Method, Priority
 from ..base import Setpoint
 from .exact import Allocation, _weights, allocate
 
@@ -111,10 +128,18 @@ class AllocationController:
         The vehicle model the controller inverts.
     gains : AllocationGains, optional
     weights : array (8,), optional
-        Allocation weights (see :func:`allocate`).
+        Allocation weights (see :func:`allocate`; ``exact`` only).
+    allocator : Method or str
+        ``"exact"`` (default), ``"wls"``, ``"pinv-clip"`` or ``"sequential-desaturation"``.
+    priority : Priority or str
+        Priority of the incremental allocators (``"weighted"`` or ``"strict"``).
+    actuators : Actuators or "realistic" / "ideal"
+        The actuator model the incremental allocators plan with (default ``"realistic"``, the
+        simulator's default; pass the simulator's own :class:`Actuators` when it differs).
     """
 
-    def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None) -> None:
+    def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None,
+                 allocator="exact", priority="weighted", actuators="realistic") -> None:
         instance(params, VehicleParams, "params")
         if gains is None:
             gains = AllocationGains()
@@ -124,11 +149,14 @@ class AllocationController:
         self.gains = gains
         self.weights = None if weights is None else _weights(weights)
         self.integral = gains.integral_pole > 0.0
+        self.allocator = Method(allocator)
+        self.priority = Priority(priority)
+        self.actuators = Actuators.resolve(actuators, params)
         self.state_names: tuple[str, ...] = tuple(f"{n}_prev" for n in INPUT_NAMES) + (
             _INTEGRAL_NAMES if self.integral else ())
 
     def __repr__(self) -> str:
-        return f"AllocationController(gains={self.gains!r})"
+        return f"AllocationController(gains={self.gains!r}, allocator={self.allocator.value!r})"
 
     def initial_state(self) -> np.ndarray:
         """``u_prev`` = the level-hover command (speed capped at omega_max), integrators 0."""
@@ -139,8 +167,8 @@ class AllocationController:
 
     def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Command ``u_cmd`` (8,) and the next internal state; see :meth:`step`."""
-        alloc, z_next = self.step(t, x, z, ref, dt)
-        return np.array(alloc.u), z_next
+        _, u_cmd, z_next = self._step(t, x, z, ref, dt)
+        return u_cmd, z_next
 
     def step(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[Allocation, np.ndarray]:
         """Like ``__call__`` but returns the whole :class:`Allocation` (saturation, limits).
@@ -152,7 +180,14 @@ class AllocationController:
         z : (8,) or (11,) internal state (``initial_state()`` at t = 0)
         ref : Setpoint — ``ref.x`` position, attitude, body velocity and rates wanted
         dt : float, s — controller period (integrates the position error)
+
+        ``z_next`` starts with the next ``u_prev``: the command (``exact``), or the estimated
+        actual input at ``t + dt`` (incremental allocators).
         """
+        alloc, _, z_next = self._step(t, x, z, ref, dt)
+        return alloc, z_next
+
+    def _step(self, t, x, z, ref, dt):
         P, G = self.params, self.gains
         x = real_array(x, "x", finite=False)
         z = real_array(z, "z", finite=False)
@@ -194,13 +229,38 @@ class AllocationController:
         wxJw = (q * Jw[2] - r * Jw[1], r * Jw[0] - p * Jw[2], p * Jw[1] - q * Jw[0])
         M = [J[i] * acc[i] + wxJw[i] - gyro[i] for i in range(3)]
 
-        alloc = allocate(FB, M, P, weights=self.weights, idle_alpha=u_prev[ALPHA])
         z_next = np.empty_like(z)
-        z_next[_U_PREV] = alloc.u
+        if self.allocator is Method.EXACT:
+            alloc = allocate(FB, M, P, weights=self.weights, idle_alpha=u_prev[ALPHA])
+            u_cmd = np.array(alloc.u)
+            z_next[_U_PREV] = alloc.u
+        else:
+            alloc, u_cmd, z_next[_U_PREV] = self._incremental(FB, M, u_prev, dt)
         if self.integral:
             zi = z[_INTEGRATORS]
             z_next[_INTEGRATORS] = zi if alloc.saturated else zi + dt * np.asarray(ep)
-        return alloc, z_next
+        return alloc, u_cmd, z_next
+
+    def _incremental(self, FB, M, u_now, dt):
+        """Allocation, command and estimated actual input at ``t + dt`` (module docstring)."""
+        P, act = self.params, self.actuators
+        if act.kind is ActuatorModel.IDEAL:
+            alloc = allocate(FB, M, P, u_now=u_now, method=self.allocator, priority=self.priority)
+            return alloc, np.array(alloc.u), alloc.u
+        alloc = allocate(FB, M, P, u_now=u_now, dt=dt, method=self.allocator, priority=self.priority,
+                         actuators=act)
+        target, now = alloc.u.tolist(), u_now.tolist()
+        cmd, est = [0.0] * 8, [0.0] * 8
+        wmax, A, r = act.omega_max, act.alpha_max, act.tilt_rate_max
+        for i in range(4):
+            s, w0 = SPIN_SIGNS[i], min(abs(now[i]), wmax)
+            c = _inc.rotor_command(w0, abs(target[i]), dt, act.tau_up, act.tau_down, wmax)
+            tau = act.tau_up if c > w0 else act.tau_down
+            cmd[i], est[i] = s * c, s * (c + (w0 - c) * math.exp(-dt / tau))
+            a0 = min(max(now[4 + i], -A), A)
+            cmd[4 + i] = _inc.servo_command(a0, target[4 + i], dt, act.tau_servo, r, A)
+            est[4 + i] = _inc.servo_response(a0, cmd[4 + i], dt, act.tau_servo, r)
+        return alloc, np.array(cmd), est
 
 
 def _mv(R, v):

@@ -92,7 +92,7 @@ from ..._check import instance, positive, real_array, real_number, real_vector
 from ...errors import InputError, shown
 from ...model import rotor_drag_moment, thrust_force, thrust_moment
 from ...params import VehicleParams
-from ...sim.actuators import DEFAULT_TAU_SERVO
+from ...sim.actuators import ActuatorModel, Actuators
 from ...state import ALPHA, OMEGA
 from .. import allocators as _inc
 from ..allocators import Method, Priority
@@ -233,7 +233,7 @@ class Allocation:
 
 # ---------------------------------------------------------------------------------- allocate
 def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=None, u_now=None,
-             dt=None, method=None, priority="weighted", tau_servo=DEFAULT_TAU_SERVO,
+             dt=None, method=None, priority="weighted", actuators=None,
              max_iterations: int = 8) -> Allocation:
     """Rotor speeds and tilts producing a body force and moment, within the actuator limits.
 
@@ -260,8 +260,9 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         uses ``weights`` and ``idle_alpha``.
     priority : Priority or str
         ``"weighted"`` or ``"strict"`` (incremental methods).
-    tau_servo : float
-        Tilt servo time constant, s (the reach in ``dt``).
+    actuators : Actuators, optional
+        The actuator dynamics behind the reach in ``dt`` (``tau_up``, ``tau_down``,
+        ``tau_servo``, ``tilt_rate_max``); default ``Actuators.realistic(params)``.
     max_iterations : int
         Bound on the linearisations of the incremental methods (≥ 1).
 
@@ -284,7 +285,7 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     mx, my, mz = real_vector(moment, "moment", 3)
     method = Method.EXACT if method is None and u_now is None else Method(method or "wls")
     if method is not Method.EXACT:
-        return _incremental(method, (fx, fy, fz, mx, my, mz), params, u_now, dt, priority, tau_servo,
+        return _incremental(method, (fx, fy, fz, mx, my, mz), params, u_now, dt, priority, actuators,
                             max_iterations)
     w = _DEFAULT_WEIGHTS if weights is None else _weights(weights)
     idle = (0.0, 0.0, 0.0, 0.0) if idle_alpha is None else real_vector(idle_alpha, "idle_alpha", 4)
@@ -328,20 +329,23 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
 _DEFAULT_WEIGHTS = (1.0,) * 8
 
 
-def _incremental(method, w, P, u_now, dt, priority, tau_servo, max_iterations) -> Allocation:
+def _incremental(method, w, P, u_now, dt, priority, act, max_iterations) -> Allocation:
     """:func:`allocate` for the methods of :mod:`tiltquad.control.allocators`."""
     if u_now is None:
         raise InputError(f"method {method.value!r} needs u_now (the actual inputs)")
     u_now = real_vector(u_now, "u_now", 8)
     if dt is not None:
         dt = positive(real_number(dt, "dt"), "dt")
-    tau_servo = positive(real_number(tau_servo, "tau_servo"), "tau_servo")
+    if act is None:
+        act = Actuators.realistic(P)
+    elif not isinstance(act, Actuators) or act.kind is not ActuatorModel.REALISTIC:
+        raise InputError(f"actuators = {shown(act)}: must be a realistic Actuators (its lags bound the step)")
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
         raise InputError(f"max_iterations = {shown(max_iterations)}: must be an int >= 1")
     priority = Priority(priority)
     w_des = np.array(w, dtype=float)
     u, its, converged, names = _inc.allocate_incremental(method, w_des, u_now, P, dt, priority,
-                                                         tau_servo, max_iterations)
+                                                         act, max_iterations)
     X = P.kp * u[OMEGA] ** 2 * np.sin(u[ALPHA])
     Z = P.kp * u[OMEGA] ** 2 * np.cos(u[ALPHA])
     active = tuple(tuple(_LIMIT_NAMES[n] for n in r) for r in names)
