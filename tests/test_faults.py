@@ -99,3 +99,16 @@ def test_flying_through_a_stuck_servo_meets_the_targets():
     assert np.linalg.norm(x[-1, POSITION] - [0.0, 0.0, 3.0]) <= 0.3
     assert np.degrees(np.abs(x[-1, EULER][:2] - np.array(case.strict.attitude[:2]))).max() <= 2.0
     assert np.all(tr.u[tr.t >= 1.0][:, ALPHA][:, 0] == tr.u[tr.t >= 1.0][0, ALPHA][0])
+
+
+def test_servo_stuck_scenario_reports_recovery():
+    from tiltquad.sim.faults import run_failure_scenario
+
+    r = run_failure_scenario("servo-stuck", P, rotor=2, record_every=10)
+    rec = r.metrics["recovery"]
+    assert rec["targets_met"] and not rec["ground_contact"]
+    assert rec["evaluated_at_s"] == pytest.approx(6.0)
+    assert rec["altitude_loss_m"] <= 1e-3 and rec["position_error_m"] <= 1e-2
+    assert r.spec.name == "servo-stuck" and "servo 2 freezes" in r.spec.description
+    with pytest.raises(InputError, match="unknown failure scenario 'x'"):
+        run_failure_scenario("x", P)

@@ -39,6 +39,7 @@ from ..params import VehicleParams
 from ..state import ALPHA, EULER, INPUT_NAMES, POSITION
 
 __all__ = ["RotorFailure", "ServoStuck", "Fault", "check_faults", "apply_faults", "ReconfiguringController",
+           "FAILURE_SCENARIOS", "failure_scenario", "run_failure_scenario",
            "recovery_controller", "DETECTION_DELAY"]
 
 #: Default time between a fault and the controller's reconfiguration, s.
@@ -234,3 +235,73 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
         return Setpoint(x=x, u=after.u)
 
     return ReconfiguringController(nominal, ctrl, t_switch, forced), reference, case
+
+
+# ------------------------------------------------------------------ failure scenarios
+# Out of the Scenario enum, like the allocation scenarios (the Monte Carlo tolerances, report
+# criteria and the CLI's lists iterate over Scenario).
+#: ``rotor-failure``: hover at 3 m, rotor K stops at 1 s; ``servo-stuck``: servo K freezes at 1 s.
+FAILURE_SCENARIOS = ("rotor-failure", "servo-stuck")
+
+
+def failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, t_fault: float = 1.0,
+                     altitude: float = 3.0, t_final: float = 6.0):
+    """``(ScenarioSpec, [fault])``: level hover at ``altitude`` (m), the fault at ``t_fault`` (s).
+
+    The spec's reference is the level hover (:func:`run_failure_scenario` replaces it by the
+    recovery reference); its hold window is the last second."""
+    from ..trim import hover
+    from .scenarios import ScenarioSpec
+
+    if name not in FAILURE_SCENARIOS:
+        raise InputError(f"unknown failure scenario {name!r:.80}; choices: 'rotor-failure', 'servo-stuck'")
+    k = _rotor(rotor)
+    hv = hover(params)
+    x0 = np.array(hv.x, dtype=np.float64)
+    x0[POSITION] = (0.0, 0.0, float(altitude))
+    level = Setpoint(x=x0, u=hv.u)
+    fault = RotorFailure(k, t_fault) if name == "rotor-failure" else ServoStuck(k, t_fault)
+    what = f"rotor {k} stops" if name == "rotor-failure" else f"servo {k} freezes"
+    spec = ScenarioSpec(name=name, description=f"hover at {altitude:g} m, {what} at {t_fault:g} s", x0=x0,
+                        t_final=float(t_final), reference=lambda t: level, holds=((t_final - 1.0, t_final, level),))
+    return spec, [fault]
+
+
+def run_failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, controller: str = "lqi",
+                         detection_delay: float = DETECTION_DELAY, dt: float = 1e-3, controller_dt: float = 2e-3,
+                         actuators="realistic", t_final: float = 6.0, record_every: int = 1):
+    """Fly a failure scenario with reconfiguration (:func:`recovery_controller`) and measure it.
+
+    Returns a :class:`~tiltquad.sim.scenarios.ScenarioResult` whose metrics add ``recovery``:
+    ``ground_contact``, ``altitude_loss_m`` (3 m minus the lowest altitude), ``position_error_m``
+    and ``attitude_error_deg`` (roll/pitch, against the post-failure hover) 5 s after the
+    failure (or at the run's end if it stopped earlier), ``post_failure_attitude_deg``, and
+    ``targets_met`` (no contact, loss <= 1 m, <= 0.3 m, <= 2 deg)."""
+    from .scenarios import ScenarioResult, make_controller, metrics
+    from .simulate import simulate
+
+    spec, faults = failure_scenario(name, params, rotor=rotor, t_final=t_final)
+    level = spec.reference(0.0)
+    nominal = make_controller(controller, params, dt=controller_dt)
+    ctrl, ref, case = recovery_controller(params, nominal, faults, position=spec.x0[POSITION],
+                                          detection_delay=detection_delay, dt=controller_dt, level=level)
+    traj = simulate(params, ctrl, x0=spec.x0, t_final=spec.t_final, dt=dt, controller_dt=controller_dt,
+                    reference=ref, actuators=actuators, ground=True, faults=faults, record_every=record_every)
+    spec = type(spec)(name=spec.name, description=spec.description, x0=spec.x0, t_final=spec.t_final,
+                      reference=ref, holds=((t_final - 1.0, t_final, ref(t_final)),))
+    m = metrics(traj, spec, params)
+    t_eval = faults[0].time + 5.0
+    i = int(np.argmin(np.abs(traj.t - t_eval)))
+    att = np.asarray(case.strict.attitude[:2])
+    pos_err = float(np.linalg.norm(traj.x[i, POSITION] - spec.x0[POSITION]))
+    att_err = float(np.degrees(np.abs(traj.x[i, EULER][:2] - att)).max())
+    loss = float(spec.x0[POSITION][2] - traj.x[:, POSITION][:, 2].min())
+    contact = traj.status.value == "ground"
+    m["recovery"] = {
+        "ground_contact": contact, "altitude_loss_m": loss, "evaluated_at_s": float(traj.t[i]),
+        "position_error_m": pos_err, "attitude_error_deg": att_err,
+        "post_failure_attitude_deg": np.degrees(att).tolist(), "post_failure_margin": case.strict_margin,
+        "targets_met": bool(not contact and traj.completed and loss <= 1.0 and pos_err <= 0.3 and att_err <= 2.0),
+    }
+    return ScenarioResult(spec=spec, controller=f"{controller} + reconfiguration", trajectory=traj, metrics=m,
+                          controller_object=ctrl)
