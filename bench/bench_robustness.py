@@ -31,11 +31,59 @@ def _timed(fn):
     return out, time.perf_counter() - t0
 
 
+def _second_wave(args, P, op, R) -> dict:
+    """Sampled region (and its ratio to the certified one), worst cases, gain flights, tuned weights."""
+    from tiltquad.sim.scenarios import make_controller
+
+    out: dict = {}
+    c = make_controller("lqi", P)
+    if args.sampled:
+        S, t = _timed(lambda: rb.sampled_region(c, P, n=args.sampled))
+        ratio = {s: R.axis_offsets[s] / min(-lo, hi) if min(-lo, hi) > 0 else math.inf
+                 for s, (lo, hi) in S.axis_reach.items()}
+        print(f"\nsampled region, LQI continuous, ideal actuators: {S.n_flights} flights of 3 s in {S.seconds:.1f} s "
+              f"(total {t:.1f} s); recovered fraction of the box {S.fraction:.4f}")
+        for s, (lo, hi) in S.axis_reach.items():
+            print(f"  {s:<6} sampled reach [{lo:+.4g}, {hi:+.4g}]  certified +-{R.axis_offsets[s]:.4g}  "
+                  f"ratio {ratio[s]:.3g}")
+        out["sampled"] = {**S.to_dict(), "total_seconds": t, "ratio_certified_to_sampled": ratio}
+    for dt in (None, 0.002):
+        name = "cont" if dt is None else "2ms"
+        ctrl = make_controller("lqi", P, dt=dt)
+        w, t = _timed(lambda: rb.worst_case(ctrl, P, n_samples=args.worst_samples, maxiter=20))
+        print(f"\nworst disk margin, LQI {name}: alpha {w.value:.4f} (worst of {args.worst_samples} samples "
+              f"{w.start_value:.4f}; nominal {rb.margins(ctrl, P).alpha:.4f}); gain {w.margins.gain}; {t:.1f} s\n"
+              f"  vertex {w.vertex}\n  {w.method}")
+        wf, tf = _timed(lambda: rb.worst_case(ctrl, P, metric="final_error", n_samples=args.worst_samples, maxiter=30))
+        print(f"worst final error, hover-recovery, LQI {name}: {wf.value:.4g} m (worst sample {wf.start_value:.4g} m); "
+              f"{tf:.1f} s\n  vertex {wf.vertex}")
+        G, tg = _timed(lambda: rb.gain_flights(ctrl, P, n=args.gain_flights))
+        print(f"gain flights, LQI {name}: {G.n_converged}/{G.n_flights} converged over k in "
+              f"[{G.certified[0]:.4f}, {G.certified[1]:.4f}]; linear equal-gain interval "
+              f"[{G.linear[0]:.4g}, {G.linear[1]:.4g}] (1 % outside: {G.linear_outside}); {tg:.1f} s")
+        out[f"worst_{name}"] = {"disk_margin": w.to_dict(), "final_error": wf.to_dict(), "seconds": [t, tf]}
+        out[f"gain_flights_{name}"] = {"certified": G.certified, "linear": G.linear, "converged": G.n_converged,
+                                       "n": G.n_flights, "outside": G.linear_outside}
+    D = math.pi / 180
+    tuned = {"phi": 2 * D, "theta": 2 * D}
+    out["tuned_weights"] = {"max_deviation": tuned}
+    for dt in (None, 0.002):
+        d = tq.design_default(P, op, integral=("xE", "yE", "zE"), dt=dt, max_deviation=tuned)
+        m = rb.margins(d, P)
+        print(f"tuned (phi, theta max deviation 2 deg) LQI {'cont' if dt is None else '2 ms'}: {m!r}")
+        out["tuned_weights"]["cont" if dt is None else "2ms"] = {"alpha": m.alpha, "gain": list(m.gain),
+                                                                 "phase_deg": m.phase_deg}
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("-o", "--output", default="out/bench/robustness.json")
     ap.add_argument("--region-samples", type=int, default=2**14)
     ap.add_argument("--no-python-control", action="store_true", help="skip the python-control comparison")
+    ap.add_argument("--sampled", type=int, default=10**6, help="flights of the sampled region (0: skip)")
+    ap.add_argument("--worst-samples", type=int, default=256, help="Monte Carlo samples seeding the worst case")
+    ap.add_argument("--gain-flights", type=int, default=1000)
     args = ap.parse_args(argv)
 
     P = tq.VehicleParams.default()
@@ -44,7 +92,7 @@ def main(argv=None) -> int:
     rows = []
     print(f"{'design':<22} {'alpha':>7} {'gain interval':>17} {'PM deg':>7} {'at rad/s':>8} "
           f"{'worst loop':>16} {'out alpha':>9} {'ideal':>7} {'tau_down':>8} {'s':>6}")
-    for states in ("seed", "full"):
+    for states in ("reduced", "full"):
         for dt in (None, 0.002):
             for integral in (None, ("xE", "yE", "zE")):
                 d = tq.design_default(P, op, states=states, dt=dt, integral=integral)
@@ -79,13 +127,15 @@ def main(argv=None) -> int:
         print(f"\nlargest |alpha - python-control disk_margins| on a 200-point grid: "
               f"{max(r['pc_abs_diff'] for r in rows):.2e}")
 
-    d = tq.design_default(P, op, states="seed", integral=("xE", "yE", "zE"))
+    d = tq.design_default(P, op, states="reduced", integral=("xE", "yE", "zE"))
     R, t_r = _timed(lambda: rb.certified_region(d, P, n_samples=args.region_samples))
     print(f"\ncertified region, seed LQI: {R!r} in {t_r:.1f} s ({R.n_evaluations} closed-loop evaluations)")
     print("  largest offset of each state alone inside: " + ", ".join(
         f"{s} {v * (180 / math.pi if s in ('phi', 'theta', 'psi') else 1):.3g}{' deg' if s in ('phi', 'theta', 'psi') else ''}"
         for s, v in R.axis_offsets.items()))
+    extra = _second_wave(args, P, op, R)
     out = {
+        **extra,
         "machine": {"python": sys.version.split()[0], "platform": platform.platform(), "numpy": np.__version__},
         "margins": rows,
         "region": {"c": R.c, "c_sampled": R.c_sampled, "n_samples": R.n_samples, "n_evaluations": R.n_evaluations,

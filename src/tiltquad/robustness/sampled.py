@@ -8,8 +8,9 @@ and its speed below ``speed_tol`` (the position then returns on the linear loop'
 
 The samples, in this order:
 
-* axis sweeps: each of the 12 states alone, ``n_axis`` offsets evenly spaced on ``(0, span]``
-  each side;
+* axis sweeps: each of the 12 states alone, ``n_axis`` offsets evenly spaced on ``(0, axis span]``
+  each side (:data:`DEFAULT_AXIS_SPANS`: φ, ψ ±180°, θ ±85°, rates ±40 rad/s, velocities ±20 m/s,
+  positions ±20 m);
 * pair maps: ``map_size × map_size`` grids on the planes of :data:`MAPS` (``(φ, θ)``,
   ``(θ, u)``, ``(φ, p)``, ``(xE, u)``), the other offsets 0;
 * the rest: the first points of a scrambled Sobol sequence (seeded, ``2^k ≥`` their number) filling
@@ -32,12 +33,15 @@ from ..params import VehicleParams
 from ..state import STATE_NAMES
 from .loop import _controller
 
-__all__ = ["MAPS", "DEFAULT_SPANS", "SampledRegion", "sampled_region"]
+__all__ = ["MAPS", "DEFAULT_SPANS", "DEFAULT_AXIS_SPANS", "SampledRegion", "sampled_region"]
 
 _D = math.pi / 180.0
 #: Half-widths of the sampled box, SI (rad, rad/s, m/s, m).
 DEFAULT_SPANS = {"p": 8.0, "q": 8.0, "r": 8.0, "phi": 90 * _D, "theta": 85 * _D, "psi": 90 * _D,
                  "u": 5.0, "v": 5.0, "w": 5.0, "xE": 3.0, "yE": 3.0, "zE": 3.0}
+#: Half-widths of the axis sweeps, SI (wider than the box, to find each axis's edge).
+DEFAULT_AXIS_SPANS = {"p": 40.0, "q": 40.0, "r": 40.0, "phi": 180 * _D, "theta": 85 * _D, "psi": 180 * _D,
+                      "u": 20.0, "v": 20.0, "w": 20.0, "xE": 20.0, "yE": 20.0, "zE": 20.0}
 #: The planes of the pair maps.
 MAPS = (("phi", "theta"), ("theta", "u"), ("phi", "p"), ("xE", "u"))
 
@@ -59,7 +63,7 @@ class SampledRegion:
     maps : dict of str to dict
         Per plane ``"a-b"``: ``{"a": (m,) values, "b": (m,) values, "recovered": (m, m) bool}``
         (rows: ``a``, columns: ``b``).
-    spans : dict of str to float
+    spans, axis_spans : dict of str to float
     fraction : float
         Recovered fraction of the quasi-random part of the box.
     n_flights : int
@@ -73,13 +77,14 @@ class SampledRegion:
     axis_reach: dict = field(repr=False)
     maps: dict = field(repr=False)
     spans: dict = field(repr=False)
+    axis_spans: dict = field(repr=False)
     fraction: float
     n_flights: int
     seconds: float
 
     def to_dict(self) -> dict:
         """JSON-ready summary (no per-flight arrays, maps as lists)."""
-        return {"n_flights": self.n_flights, "fraction": self.fraction, "seconds": self.seconds, "spans": self.spans,
+        return {"n_flights": self.n_flights, "fraction": self.fraction, "seconds": self.seconds, "spans": self.spans, "axis_spans": self.axis_spans,
                 "axis_reach": {k: list(v) for k, v in self.axis_reach.items()},
                 "maps": {k: {kk: np.asarray(vv).tolist() for kk, vv in v.items()} for k, v in self.maps.items()}}
 
@@ -95,7 +100,7 @@ def _reach(values: np.ndarray, ok: np.ndarray) -> float:
 
 
 def sampled_region(controller, params: VehicleParams, *, n: int = 10**6, t_final: float = 3.0, dt: float = 2e-3,
-                   spans=None, n_axis: int = 200, map_size: int = 101, seed: int = 0, actuators="ideal",
+                   spans=None, axis_spans=None, n_axis: int = 200, map_size: int = 101, seed: int = 0, actuators="ideal",
                    att_tol_deg: float = 5.0, rate_tol: float = 1.0, speed_tol: float = 1.0, chunk: int = 100_000,
                    n_threads: int | None = None) -> SampledRegion:
     """Fly ``n`` initial offsets from hover and summarise the recovered set (see the module docstring).
@@ -110,7 +115,9 @@ def sampled_region(controller, params: VehicleParams, *, n: int = 10**6, t_final
     t_final, dt : float, s
         Flight time and RK4 step.
     spans : dict of str to float, optional
-        Half-widths of the box (SI), overriding :data:`DEFAULT_SPANS` per state.
+        Half-widths of the box and the maps (SI), overriding :data:`DEFAULT_SPANS` per state.
+    axis_spans : dict of str to float, optional
+        Half-widths of the axis sweeps, overriding :data:`DEFAULT_AXIS_SPANS` per state.
     n_axis, map_size : int
     seed : int
         Scrambled Sobol seed.
@@ -133,23 +140,25 @@ def sampled_region(controller, params: VehicleParams, *, n: int = 10**6, t_final
     from ..trim import hover
 
     ctrl = _controller(controller, params)
-    sp = dict(DEFAULT_SPANS)
-    for k, v in (spans or {}).items():
-        if k not in sp:
-            raise InputError(f"spans: unknown state {k!r}; known: {', '.join(STATE_NAMES)}")
-        sp[k] = positive(v, f"spans[{k!r}]")
+    sp, ax = dict(DEFAULT_SPANS), dict(DEFAULT_AXIS_SPANS)
+    for label, table, given in (("spans", sp, spans), ("axis_spans", ax, axis_spans)):
+        for k, v in (given or {}).items():
+            if k not in table:
+                raise InputError(f"{label}: unknown state {k!r}; known: {', '.join(STATE_NAMES)}")
+            table[k] = positive(v, f"{label}[{k!r}]")
     n_axis, map_size = integer(n_axis, "n_axis", minimum=1), integer(map_size, "map_size", minimum=2)
     fixed = 24 * n_axis + len(MAPS) * map_size**2
     n = integer(n, "n", minimum=fixed + 1, maximum=10**8)
     chunk = integer(chunk, "chunk", minimum=1)
     t_final, dt = positive(t_final, "t_final"), positive(dt, "dt")
     half = np.array([sp[s] for s in STATE_NAMES])
+    half_axis = np.array([ax[s] for s in STATE_NAMES])
     blocks = []
     steps = np.arange(1, n_axis + 1) / n_axis
     for i in range(12):                               # axis sweeps: -, +
         for sign in (-1.0, 1.0):
             b = np.zeros((n_axis, 12))
-            b[:, i] = sign * half[i] * steps
+            b[:, i] = sign * half_axis[i] * steps
             blocks.append(b)
     grids = {}
     for a, b_ in MAPS:
@@ -196,5 +205,5 @@ def sampled_region(controller, params: VehicleParams, *, n: int = 10**6, t_final
         k += map_size**2
     for arr in (X, ok):
         arr.setflags(write=False)
-    return SampledRegion(offsets=X, recovered=ok, status=status.astype(str), axis_reach=reach, maps=maps, spans=sp,
+    return SampledRegion(offsets=X, recovered=ok, status=status.astype(str), axis_reach=reach, maps=maps, spans=sp, axis_spans=ax,
                          fraction=float(ok[fixed:].mean()), n_flights=n, seconds=seconds)
