@@ -297,7 +297,8 @@ def test_certified_region_contains_no_sampled_initial_state_that_fails():
     assert R.c > 0
     # A box circumscribing the certified ellipsoid (its extents), integrators at 0.
     spans = {s: R.extents[s] for s in tq.STATE_NAMES}
-    S = rb.sampled_region(ctrl, P, n=2500, n_axis=20, map_size=15, spans=spans, t_final=1.0, n_threads=1)
+    S = rb.sampled_region(ctrl, P, n=2500, n_axis=20, map_size=15, spans=spans, axis_spans=spans, t_final=1.0,
+                          n_threads=1)
     Pxx = R.P[:12, :12]
     V = np.einsum("ni,ij,nj->n", S.offsets, Pxx, S.offsets)
     inside = V <= R.c
@@ -314,7 +315,7 @@ def test_sampled_region_finds_the_edge_of_recovery():
     from tiltquad.sim.scenarios import make_controller
 
     S = rb.sampled_region(make_controller("lqi", P), P, n=1200, n_axis=10, map_size=11, t_final=3.0, seed=2,
-                          n_threads=1, spans={"p": 60.0})
+                          n_threads=1, axis_spans={"p": 60.0, "phi": math.pi / 2})
     lo, hi = S.axis_reach["p"]
     assert 0 < hi < 60.0 and -60.0 < lo < 0         # a 60 rad/s roll rate is not recovered in 3 s...
     assert S.axis_reach["phi"] == (pytest.approx(-math.pi / 2), pytest.approx(math.pi / 2))  # ...90 deg of roll is
@@ -357,3 +358,4 @@ def test_scaled_gain_controller_scales_the_batch_law():
     lm = rb.loop_model(ctrl, P, actuators="ideal")
     lo, _ = rb.linear_gain_interval(lm)
     assert 0.01 < lo < 0.5
+
