@@ -113,7 +113,7 @@ def pose_metrics(traj, trajectory: PoseTrajectory, params: VehicleParams) -> dic
 
 def run_pose(name: str, params: VehicleParams, *, locked_tilts: bool = False, integral=(),
              actuators: str = "realistic", fidelity: str = "quasi-static", dt: float = 1e-3,
-             controller_dt: float = 2e-3, record_every: int = 2):
+             controller_dt: float = 2e-3):
     """Fly a full-pose scenario; returns ``(trajectory, metrics)`` (:func:`pose_metrics`).
 
     The tilt-rotor vehicle flies the pose with :class:`~tiltquad.control.schedule.TrackingController`
@@ -123,19 +123,13 @@ def run_pose(name: str, params: VehicleParams, *, locked_tilts: bool = False, in
     dictates (:func:`~tiltquad.reference.pose.quadcopter_trajectory`); its metrics are still
     measured against the pose, so its attitude error is what it cannot hold.
     """
-    from ..control.schedule import TrackingController
-    from ..sim.simulate import simulate
-    from .feedforward import TrajectoryReference
+    from .trajectory_file import PoseScenario, fly_trajectory
 
     builders = {"pose-circle": pose_circle, "pose-inspect": pose_inspect}
     if name not in builders:
         raise InputError(f"pose scenario {str(name)!r:.80} is not one of {', '.join(POSE_SCENARIOS)}")
-    trajectory, t_final = builders[name]()
-    flown = quadcopter_trajectory(trajectory, params) if locked_tilts else trajectory
-    ref = TrajectoryReference(params, flown, lead=actuators != "ideal", locked_tilts=locked_tilts,
-                              lead_step=controller_dt)
-    ctrl = TrackingController(pose_schedule(params, dt=controller_dt, integral=integral, locked_tilts=locked_tilts))
-    options = {} if fidelity == "quasi-static" else {"fidelity": fidelity}
-    traj = simulate(params, ctrl, x0=ref(0.0).x, t_final=t_final, dt=dt, reference=ref, actuators=actuators,
-                    controller_dt=controller_dt, record_every=record_every, **options)
-    return traj, pose_metrics(traj, trajectory, params)
+    trajectory, _ = builders[name]()
+    r = fly_trajectory(trajectory, params, locked_tilts=locked_tilts, actuators=actuators, dt=dt,
+                       controller_dt=controller_dt, name=PoseScenario(name), description=f"full-pose scenario {name}",
+                       fidelity=fidelity, integral=integral)
+    return r.trajectory, r.metrics
