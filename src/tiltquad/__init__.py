@@ -19,24 +19,24 @@ from .envelope import (FailureCase, HoverEnvelope, RelaxedHover, WrenchSet, fail
 from .errors import (InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
                      TrimInputError, UncertaintyError)
 from .montecarlo import MonteCarloResult, Uncertainty, load_uncertainty, montecarlo
-from .linearize import Layout, LinearModel, linearize
+from .linearize import Layout, LinearModel, linearize, to_nlsys
 from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
 from .robustness import LoopModel, Margins, Region, certified_region, loop_margins, loop_model, margins
 from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
                   SimStatus, Trajectory, simulate, simulate_batch)
 from .sim.scenarios import ControllerKind, Scenario, run_scenario
-from .state import INPUT_NAMES, SEED_STATE_NAMES, STATE_NAMES
+from .state import INPUT_NAMES, REDUCED_STATE_NAMES, STATE_NAMES
 from .trim import Objective, OperatingPoint, TrimStatus, hover, trim
 
 from ._version import __version__
 
 __all__ = [
     "VehicleParams", "load_params",
-    "STATE_NAMES", "SEED_STATE_NAMES", "INPUT_NAMES",
+    "STATE_NAMES", "REDUCED_STATE_NAMES", "INPUT_NAMES",
     "dynamics", "body_wrench", "rotation_matrix",
     "trim", "hover", "OperatingPoint", "Objective", "TrimStatus",
-    "linearize", "LinearModel", "Layout",
+    "linearize", "LinearModel", "Layout", "to_nlsys",
     "analyze", "Analysis",
     "lqr", "design_default", "LQRDesign", "LQRController", "allocate", "AllocationController", "Setpoint",
     "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "Integrator", "SimStatus",
@@ -52,6 +52,11 @@ __all__ = [
 
 def __getattr__(name: str):
     # `tq.symbolic` without importing SymPy at `import tiltquad`.
+    if name == "SEED_STATE_NAMES":  # deprecated: the 10-state layout of eq. 19 is "reduced"
+        from .state import REDUCED_STATE_NAMES, warn_deprecated
+
+        warn_deprecated("tiltquad.SEED_STATE_NAMES is deprecated; use REDUCED_STATE_NAMES")
+        return REDUCED_STATE_NAMES
     if name == "symbolic":
         import importlib
 
