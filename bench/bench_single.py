@@ -6,10 +6,12 @@ numpy path. Both are timed with :mod:`timeit` (median of ``--repeat`` runs of ``
 and a batch of 1000 points per point for comparison.
 
 ``tiltquad simulate SCENARIO`` is run ``--cli-repeat`` times in a fresh interpreter (``python -m
-tiltquad.cli``, into a temporary folder), with its PNG plots and with ``--no-plots``; the median
-wall time and the median CPU time of the child (user + sys) are reported. The CPU time is the
-better figure on a loaded machine (the load average is printed next to it). Prints a table and
-writes out/bench/single.json.
+tiltquad.cli``, into a temporary folder), with its PNG plots and with ``--no-plots``; reported are
+the median wall time, the CPU time (user + sys) of the command with the process that draws half
+of the figures, and that of the command's own process alone: the critical path, which is the wall
+time on an idle machine with two free cores. On a loaded machine the CPU times are the better
+figures (the load average is printed next to them). Prints a table and writes
+out/bench/single.json.
 
     python bench/bench_single.py [--scenario hover-recovery] [--number 2000] [--repeat 15] [--cli-repeat 3]
 """
@@ -58,23 +60,36 @@ def dynamics_times(number: int, repeat: int) -> dict[str, float]:
     }
 
 
+# `python -m tiltquad.cli ARGS` that prints its own process's CPU seconds (not its children's) last on stderr
+_CLI = ("import resource, runpy, sys\n"
+        "sys.argv = ['tiltquad'] + sys.argv[1:]\n"
+        "try:\n    runpy.run_module('tiltquad.cli', run_name='__main__')\n"
+        "finally:\n    r = resource.getrusage(resource.RUSAGE_SELF)\n"
+        "    sys.stderr.write(f'\\nTQ_SELF_CPU {r.ru_utime + r.ru_stime!r}\\n')\n")
+
+
 def cli_times(scenario: str, repeat: int) -> dict[str, dict[str, float]]:
-    """Median wall and child CPU seconds of ``tiltquad simulate SCENARIO`` with and without plots."""
+    """Median wall, total CPU and own-process CPU seconds of ``tiltquad simulate SCENARIO`` with
+    and without plots."""
     out = {}
     with tempfile.TemporaryDirectory(prefix="tq-bench-single-") as tmp:
         for label, extra in (("with plots", []), ("--no-plots", ["--no-plots"])):
-            walls, cpus = [], []
+            walls, cpus, own = [], [], []
             for k in range(repeat):
-                cmd = [sys.executable, "-m", "tiltquad.cli", "simulate", scenario, "-o", str(Path(tmp) / f"run{k}"),
-                       "--force", *extra]
+                cmd = [sys.executable, "-c", _CLI, "simulate", scenario, "-o", str(Path(tmp) / f"run{k}"), "--force",
+                       *extra]
                 r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 t0 = time.perf_counter()
-                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                p = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
                 walls.append(time.perf_counter() - t0)
                 r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                if p.returncode != 0:
+                    sys.exit(f"{' '.join(cmd[3:])} failed ({p.returncode}):\n{p.stderr[-2000:]}")
                 cpus.append((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))
+                own.append(float(p.stderr.rsplit("TQ_SELF_CPU", 1)[1]))
             out[label] = {"wall_s": statistics.median(walls), "cpu_s": statistics.median(cpus),
-                          "wall_all_s": walls, "cpu_all_s": cpus}
+                          "critical_path_cpu_s": statistics.median(own), "wall_all_s": walls, "cpu_all_s": cpus,
+                          "critical_path_cpu_all_s": own}
     return out
 
 
@@ -92,11 +107,11 @@ def main() -> int:
     print(f"\n{'tq.dynamics, one point':<48} {'us/call':>10}")
     for name, s in dyn.items():
         print(f"{name:<48} {s * 1e6:>10.2f}")
-    print(f"\n{'tiltquad simulate ' + a.scenario:<48} {'wall [s]':>10} {'cpu [s]':>10}")
+    print(f"\n{'tiltquad simulate ' + a.scenario:<36} {'wall [s]':>10} {'cpu [s]':>10} {'critical path cpu [s]':>22}")
     for name, r in cli.items():
-        print(f"{name:<48} {r['wall_s']:>10.2f} {r['cpu_s']:>10.2f}")
-    print(f"(load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs; "
-          "cpu = user + sys of the child)")
+        print(f"{name:<36} {r['wall_s']:>10.2f} {r['cpu_s']:>10.2f} {r['critical_path_cpu_s']:>22.2f}")
+    print(f"(load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs; cpu = user + sys of "
+          "the command and its figure process; critical path = the command's own process)")
 
     result = {"dynamics_us": {k: v * 1e6 for k, v in dyn.items()}, "simulate_cli": cli, "scenario": a.scenario,
               "number": a.number, "repeat": a.repeat, "cli_repeat": a.cli_repeat, "load_average": load,
