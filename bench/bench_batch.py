@@ -133,6 +133,51 @@ def single_vehicle(P, ctrl) -> dict:
             "tq_simulate_s": sim, "speedup": sim / min(walls), "status": tr.status.value}
 
 
+def full_model_rate(n: int = 100_000, repeat: int = 5) -> dict:
+    """The "full" fidelity's model alone at N vehicles (issue 13): ``tq_dynamics_full_soa`` (C printed
+    from symbolic.rhs_full) against the quasi-static ``tq_dynamics_soa`` of the same build, random
+    points, best of ``repeat``. Four evaluations are one RK4 step's model cost, so
+    ``evaluations_per_s / 4`` bounds a "full" closed loop's vehicle-steps/s from above (the
+    closed loop with "full" is not in simulate_batch yet)."""
+    import ctypes
+    import dataclasses as dc
+
+    from tiltquad.compiled import loader, toolchain
+    from tiltquad.compiled.c_source import full_dynamics_source
+    from tiltquad.state import MODEL_PARAM_NAMES
+
+    extra, lib = full_dynamics_source(), None
+    for v in toolchain.variants(None, None):
+        try:
+            lib = loader.load_variant(dc.replace(v, extra=extra)).lib
+            break
+        except (RuntimeError, OSError):
+            continue
+    if lib is None:
+        return {"n": n, "error": "the full-fidelity kernel did not build"}
+    dp = ctypes.c_void_p
+    lib.tq_dynamics_full_soa.argtypes = [ctypes.c_long] + [dp] * 7 + [ctypes.c_int]
+    rng = np.random.default_rng(1)
+    P = tq.VehicleParams.default()
+    x = np.ascontiguousarray(rng.normal(size=(12, n)) * 0.3)
+    u = np.ascontiguousarray(np.r_[np.outer([1, -1, 1, -1], 440 + 50 * rng.random(n)), 0.3 * rng.normal(size=(4, n))])
+    ur = np.ascontiguousarray(rng.normal(size=(8, n)) * 100.0)
+    aa = np.ascontiguousarray(rng.normal(size=(4, n)) * 100.0)
+    prm = np.ascontiguousarray(np.tile([getattr(P, k) for k in MODEL_PARAM_NAMES] + [P.JM_t], (n, 1)).T)
+    out = np.empty((12, n))
+    best_full = best_qs = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        lib.tq_dynamics_full_soa(n, x.ctypes.data, u.ctypes.data, ur.ctypes.data, aa.ctypes.data,
+                                 prm.ctypes.data, None, out.ctypes.data, 0)
+        best_full = min(best_full, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        lib.tq_dynamics_soa(n, x.ctypes.data, u.ctypes.data, prm.ctypes.data, None, out.ctypes.data, 0)
+        best_qs = min(best_qs, time.perf_counter() - t0)
+    return {"n": n, "full_evaluations_per_s": n / best_full, "quasi_static_evaluations_per_s": n / best_qs,
+            "full_rk4_step_bound_per_s": n / best_full / 4}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default="out/bench/batch.json")
@@ -154,6 +199,7 @@ def main() -> None:
         rows.append(rate(P, ctrl, n, t_final, 1 if args.quick else repeat, rng, 1e-3))
     r500 = rate(P, ctrl500, 100_000, 1.0, 1 if args.quick else 3, rng, 2e-3)
     one = single_vehicle(P, ctrl)
+    full = full_model_rate(100_000, 2 if args.quick else 5)
     fl = flops_per_step(1)
     fl500 = flops_per_step(2)
     for r in rows + [r500]:
@@ -173,6 +219,10 @@ def main() -> None:
           f"FP64 peak {PEAK_FLOPS / 1e9:.0f} GFLOP/s")
     print(f"one vehicle, 10 s at 1 kHz: simulate_batch(N=1) {1e3 * one['simulate_batch_N1_s']:.2f} ms, "
           f"tq.simulate {one['tq_simulate_s']:.2f} s ({one['speedup']:.0f}x)")
+    if "error" not in full:
+        print(f"fidelity 'full', model only at N = 1e5: {full['full_evaluations_per_s'] / 1e6:.1f} M evaluations/s "
+              f"(quasi-static {full['quasi_static_evaluations_per_s'] / 1e6:.1f} M/s); /4 = "
+              f"{full['full_rk4_step_bound_per_s'] / 1e6:.1f} M RK4 vehicle-steps/s upper bound (no full closed loop yet)")
     c, w = start["cold"], start["cached"]
     print(f"start-up: cold {c['compile_seconds']:.1f} s compile ({c['process_seconds']:.1f} s process), "
           f"cached {1e3 * w['load_seconds']:.1f} ms load ({w['process_seconds']:.2f} s process incl. Python)")
@@ -183,6 +233,7 @@ def main() -> None:
         "settings": {"dt": 1e-3, "actuators": "realistic", "controller": "seed LQR (design_default, discrete)",
                      "integrator": "rk4", "block": batch.BATCH_BLOCK},
         "closed_loop": rows, "closed_loop_500hz_1e5": r500, "single_vehicle_10s": one, "startup": start,
+        "full_fidelity_model_1e5": full,
         "flops": {k: v for k, v in fl.items()}, "flops_500hz": fl500["per_step"],
         "bench_seconds": time.perf_counter() - t_start,
     }

@@ -250,3 +250,42 @@ def test_simulate_full_feels_the_reaction_torques():
     d_att = np.degrees(np.abs(full.x[:, 3:6] - qs.x[:, 3:6]).max(axis=0))
     assert d_att[0] > 2.0   # roll, degrees after 0.1 s
     assert full.x[-1, 2] < qs.x[-1, 2] - 0.1  # rotor 1 (CCW) spinning up yaws the body clockwise
+
+
+# ---------------------------------------------------------------------------- compiled
+def test_c_printed_from_the_twin_equals_numeric_full(tmp_path):
+    """tq_dynamics_full_soa (C printed from symbolic.rhs_full) == tq.dynamics(fidelity="full")."""
+    import ctypes
+    import os
+
+    import dataclasses
+
+    from tiltquad.compiled import loader, toolchain
+    from tiltquad.compiled.c_source import full_dynamics_source
+
+    if toolchain.find_compiler(os.environ.get("CC")) is None:
+        pytest.skip("no C compiler found")
+    extra = full_dynamics_source()
+    variants = [dataclasses.replace(v, extra=extra) for v in toolchain.variants(None, None)]
+    lib, errors = None, []
+    for v in variants:  # as the loader does: the first variant that builds here
+        try:
+            lib = loader.load_variant(v, cache=tmp_path).lib
+            break
+        except (RuntimeError, OSError) as exc:
+            errors.append(str(exc)[:300])
+    assert lib is not None, errors  # a compiler is there: the generated C must build
+    fn = lib.tq_dynamics_full_soa
+    dp = ctypes.c_void_p
+    fn.argtypes = [ctypes.c_long] + [dp] * 7 + [ctypes.c_int]
+    fn.restype = None
+    rng = np.random.default_rng(31)
+    n = 37  # not a multiple of the block: padded lanes
+    x, u, ur, aa, w = random_point(rng, n)
+    Q = P.replace(JM_t=2.5 * P.JM)
+    prm = np.array([getattr(Q, k) for k in tq.state.MODEL_PARAM_NAMES] + [Q.JM_t])
+    soa = [np.ascontiguousarray(a.T) for a in (x, u, ur, aa, np.tile(prm, (n, 1)), w)]
+    out = np.empty((12, n))
+    fn(n, *(a.ctypes.data for a in soa), out.ctypes.data, 1)
+    ref = tq.dynamics(x, u, Q, wind=w, fidelity="full", u_rate=ur, alpha_accel=aa)
+    np.testing.assert_allclose(out.T, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())

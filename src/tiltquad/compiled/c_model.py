@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from ..state import INPUT_NAMES, MODEL_PARAM_NAMES, STATE_NAMES
 
-__all__ = ["Trig", "CFragments", "c_fragments", "split_invariant", "NX", "NU", "NP", "NW"]
+__all__ = ["Trig", "CFragments", "c_fragments", "c_full_rhs", "split_invariant", "NX", "NU", "NP", "NW", "NP_FULL"]
 
 #: State, input, parameter and wind sizes of the generated functions.
 NX, NU, NP, NW = 12, 8, 12, 3
@@ -355,3 +355,52 @@ void tq_rk4_step(double *restrict x, const double *restrict c, const double *res
 }}
 """
 
+
+
+#: Parameters of the ``"full"`` fidelity: :data:`NP` model parameters, then ``JM_t``.
+NP_FULL = NP + 1
+
+
+@functools.lru_cache(maxsize=None)
+def c_full_rhs() -> str:
+    """The ``"full"`` fidelity's right-hand side printed from :func:`tiltquad.symbolic.rhs_full`:
+
+    ``static inline void tq_rhs_full(const double x_[12], const double u_[8], const double ur_[8],
+    const double aa_[4], const double prm_[13], const double wind_[3], double xdot[12])`` (the
+    arrays' names end in ``_``: the state has a ``u``) with
+    ``ur = Ω̇1..4, α̇1..4`` (rad/s², rad/s), ``aa = α̈1..4`` (rad/s²) and ``prm`` the
+    :data:`~tiltquad.state.MODEL_PARAM_NAMES` then ``JM_t``. One :func:`sympy.cse` over the 12
+    rows (no invariant split: its inputs change at every RK4 stage); uses ``tq_sin``/``tq_cos``
+    of the prelude.
+    """
+    import sympy as sp
+
+    from .. import symbolic
+
+    S = symbolic.symbols()
+    xs, us, ps, ws = _c_names()
+    urs = [f"Omegadot{i}" for i in range(1, 5)] + [f"alphadot{i}" for i in range(1, 5)]
+    aas = [f"alphaddot{i}" for i in range(1, 5)]
+    ps = ps + ["P_JM_t"]
+    rename = {}
+    for group, names in ((S.state, xs), (S.inputs, us), (S.u_rate, urs), (S.alpha_accel, aas),
+                         (S.full_params, ps), (S.wind, ws)):
+        rename.update({s: sp.Symbol(n, real=True) for s, n in zip(group, names)})
+    tan = {sp.tan(S.state[4]): sp.sin(S.state[4]) / sp.cos(S.state[4])}
+    f = [e.subs(tan).xreplace(rename) for e in symbolic.rhs_full()]
+    rep, red = sp.cse(f, symbols=sp.numbered_symbols("f_"), optimizations="basic")
+    pr = _Printer()
+    body = []
+    for arr, names in (("x_", xs), ("u_", us), ("ur_", urs), ("aa_", aas), ("prm_", ps), ("wind_", ws)):
+        body += [f"    const double {n} = {arr}[{k}];" for k, n in enumerate(names)]
+    body += [f"    const double {s} = {pr(e)};" for s, e in rep]
+    body += [f"    xdot[{k}] = {pr(e)};" for k, e in enumerate(red)]
+    lines = []
+    for ln in body:  # unused unpacked locals raise no warning
+        m = re.match(r"\s+const double (\w+) = (x_|u_|ur_|aa_|prm_|wind_)\[", ln)
+        lines.append(ln + (f" (void){m.group(1)};" if m else ""))
+    return ("/* The \"full\" fidelity, printed from tiltquad.symbolic.rhs_full(). */\n"
+            "static inline __attribute__((always_inline))\n"
+            "void tq_rhs_full(const double *restrict x_, const double *restrict u_, const double *restrict ur_,\n"
+            "                 const double *restrict aa_, const double *restrict prm_, const double *restrict wind_,\n"
+            "                 double *restrict xdot)\n{\n" + "\n".join(lines) + "\n}\n")

@@ -11,9 +11,9 @@ shape: ``docs/performance.md``.
 
 from __future__ import annotations
 
-from .c_model import NP, NU, NW, NX, Trig, c_fragments
+from .c_model import NP, NP_FULL, NU, NW, NX, Trig, c_fragments, c_full_rhs
 
-__all__ = ["BLOCK", "ABI_VERSION", "generate_c_source", "lane_copy"]
+__all__ = ["BLOCK", "ABI_VERSION", "generate_c_source", "full_dynamics_source", "lane_copy"]
 
 #: Vehicles per block: the SIMD loop's trip count (2 AVX-512 vectors of float64).
 BLOCK = 16
@@ -180,6 +180,40 @@ void tq_rk4_soa(long n, long steps, double dt, double *x, const double *u, const
 }
 """
 
+_DYNAMICS_FULL = r"""
+/* The "full" fidelity for n vehicles, structure of arrays: x (12 x n), u (8 x n), ur (8 x n:
+   Omega_dot, alpha_dot), aa (4 x n: alpha_ddot), prm (13 x n: the model parameters, then JM_t),
+   wind (3 x n or NULL), xdot (12 x n). */
+void tq_dynamics_full_soa(long n, const double *x, const double *u, const double *ur, const double *aa,
+                          const double *prm, const double *wind, double *xdot, int nthreads)
+{
+    const long nblk = (n + TQ_BLOCK - 1) / TQ_BLOCK;
+    #pragma omp parallel for schedule(static) num_threads(tq_team(nthreads, nblk))
+    for (long b = 0; b < nblk; b++) {
+        const long i0 = b * TQ_BLOCK;
+        const int nb = (int)(n - i0 < TQ_BLOCK ? n - i0 : TQ_BLOCK);
+        double X[TQ_NX * TQ_BLOCK] TQ_ALIGN, U[TQ_NU * TQ_BLOCK] TQ_ALIGN, R[8 * TQ_BLOCK] TQ_ALIGN;
+        double A[4 * TQ_BLOCK] TQ_ALIGN, P[TQ_NPF * TQ_BLOCK] TQ_ALIGN, W[TQ_NW * TQ_BLOCK] TQ_ALIGN;
+        double D[TQ_NX * TQ_BLOCK] TQ_ALIGN;
+        tq_load(X, x, TQ_NX, n, 1, i0, nb);
+        tq_load(U, u, TQ_NU, n, 1, i0, nb);
+        tq_load(R, ur, 8, n, 1, i0, nb);
+        tq_load(A, aa, 4, n, 1, i0, nb);
+        tq_load(P, prm, TQ_NPF, n, 1, i0, nb);
+        if (wind) tq_load(W, wind, TQ_NW, n, 1, i0, nb);
+        else for (int k = 0; k < TQ_NW * TQ_BLOCK; k++) W[k] = 0.0;
+        #pragma GCC ivdep
+        for (int j = 0; j < TQ_BLOCK; j++) {
+            double xj[TQ_NX], uj[TQ_NU], rj[8], aj[4], pj[TQ_NPF], wj[TQ_NW], dj[TQ_NX];
+__LOAD__
+            tq_rhs_full(xj, uj, rj, aj, pj, wj, dj);
+__STORE_D__
+        }
+        tq_store(xdot, D, TQ_NX, n, 1, i0, nb);
+    }
+}
+"""
+
 
 def generate_c_source(*, block: int = BLOCK, trig: Trig | str = Trig.INLINE, pre_per_step: bool = False,
                       extra: str = "") -> str:
@@ -245,3 +279,24 @@ def generate_c_source(*, block: int = BLOCK, trig: Trig | str = Trig.INLINE, pre
     helpers = _HELPERS.replace("__ABI__", ABI_VERSION)
     return "\n".join([fr.prelude, f"#define TQ_BLOCK {block}\n", fr.rhs_pre, fr.rhs_core, fr.rhs,
                       fr.rk4_step, helpers, dyn, rk4, extra])
+
+
+def full_dynamics_source() -> str:
+    """C to append to :func:`generate_c_source` (its ``extra``) for the ``"full"`` fidelity:
+    ``tq_rhs_full`` (:func:`~tiltquad.compiled.c_model.c_full_rhs`, printed from
+    :func:`tiltquad.symbolic.rhs_full`) and the exported batch evaluation::
+
+        void tq_dynamics_full_soa(long n, const double *x /* 12 n */, const double *u /* 8 n */,
+                                  const double *ur /* 8 n: Omega_dot, alpha_dot */,
+                                  const double *aa /* 4 n: alpha_ddot */,
+                                  const double *prm /* 13 n: MODEL_PARAM_NAMES, then JM_t */,
+                                  const double *wind /* 3 n or NULL */, double *xdot /* 12 n */,
+                                  int nthreads);
+    """
+    ind = " " * 12
+    load = "\n".join(lane_copy(a, B, rows, ind) for a, B, rows in
+                     (("xj", "X", NX), ("uj", "U", NU), ("rj", "R", 8), ("aj", "A", 4), ("pj", "P", NP_FULL),
+                      ("wj", "W", NW)))
+    kernel = (_DYNAMICS_FULL.replace("__LOAD__", load)
+              .replace("__STORE_D__", lane_copy("D", "dj", NX, ind, to_block=True)))
+    return f"#define TQ_NPF {NP_FULL}\n" + c_full_rhs() + kernel
