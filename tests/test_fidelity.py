@@ -289,3 +289,15 @@ def test_c_printed_from_the_twin_equals_numeric_full(tmp_path):
     fn(n, *(a.ctypes.data for a in soa), out.ctypes.data, 1)
     ref = tq.dynamics(x, u, Q, wind=w, fidelity="full", u_rate=ur, alpha_accel=aa)
     np.testing.assert_allclose(out.T, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
+def test_batch_refuses_the_second_order_servo_in_one_line():
+    """simulate_batch has no "full" closed loop yet: a second-order servo is refused, never flown as
+    a first-order one."""
+    from tiltquad.sim.scenarios import make_controller
+
+    ctrl = make_controller("lqr", P, dt=1e-3)
+    with pytest.raises(tq.InputError, match="first-order tilt servo only") as e:
+        tq.simulate_batch(P, ctrl, x0=np.zeros(12), t_final=0.01, dt=1e-3,
+                          actuators=tq.Actuators.realistic(P, servo="second-order"))
+    assert "\n" not in str(e.value)

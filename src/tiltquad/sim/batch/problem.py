@@ -33,7 +33,7 @@ from ...errors import InputError
 from ...params import VehicleParams
 from ...state import SPIN_SIGNS
 from ...trim import hover
-from ..actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators
+from ..actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators, ServoModel
 from ..events import COS_THETA_MIN
 from ..scenarios import ScenarioSpec
 from ..simulate import time_grid
@@ -253,6 +253,9 @@ def _actuator_rows(actuators, plist: list[VehicleParams]) -> tuple[np.ndarray, b
     and whether the actuators are realistic."""
     if isinstance(actuators, Actuators):
         a = actuators
+        if a.servo is ServoModel.SECOND_ORDER:
+            raise InputError("simulate_batch flies the first-order tilt servo only; the second-order servo "
+                             "(and fidelity 'full') run in tiltquad.simulate")
         rows = np.array([[a.omega_max, a.alpha_max, a.tau_up, a.tau_down, a.tau_servo, a.tilt_rate_max,
                           float(a.saturate)]])
         realistic = a.kind is ActuatorModel.REALISTIC
