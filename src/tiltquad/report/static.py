@@ -11,6 +11,7 @@ plots); the Agg backend is selected without probing for an interactive one.
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import warnings
 from collections.abc import Callable, Sequence
@@ -42,8 +43,6 @@ _MARGINS = {
 
 
 def _plt():
-    import sys
-
     import matplotlib
 
     # rcParams["backend"] reads (and get_backend() resolves, probing for GUI toolkits) the
@@ -234,14 +233,15 @@ def _fork_safe() -> bool:
 
 
 def _run_jobs(jobs: list[_Job]) -> list[Path]:
-    """Run the figure jobs, every other one in a forked child process when that is safe (POSIX,
-    two or more CPUs, :func:`_fork_safe`), the rest here; the files written, in job order.
+    """Run the figure jobs, every other one in a forked child process when that is safe (Linux:
+    macOS's Accelerate BLAS is not fork-safe; two or more CPUs; :func:`_fork_safe`), the rest
+    here; the files written, in job order.
 
     A figure is drawn in pure Python in matplotlib (~0.2-0.5 s each), so two processes halve the
     wall time. A child that fails leaves its jobs to be redone here (so an error is raised here,
     with its traceback); the files are the same whichever process writes them.
     """
-    if len(jobs) < 2 or not hasattr(os, "fork") or (os.cpu_count() or 1) < 2 or not _fork_safe():
+    if len(jobs) < 2 or not sys.platform.startswith("linux") or (os.cpu_count() or 1) < 2 or not _fork_safe():
         return [p for job in jobs for p in job()]
     theirs = set(range(1, len(jobs), 2))
     with warnings.catch_warnings():
