@@ -263,3 +263,23 @@ def test_relaxed_family_is_reported_over_the_spin_rate():
     inside = fam[np.abs(fam[:, 0]) <= r.max_rate * (1 + 1e-9)]
     assert r.margin >= inside[:, 1].max() - 1e-12                  # the best within the bound
     assert r.max_rate == pytest.approx(math.radians(2000.0))
+
+
+def test_cli_envelope_table_json_and_maps(tmp_path, capsys):
+    import json
+
+    from tiltquad.cli import main
+
+    assert main(["envelope", "--stuck-tilt", "2=0", "--format", "json", "-o", str(tmp_path),
+                 "--step-deg", "6"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 1 and rows[0]["stuck_tilts"] == {"2": 0.0} and rows[0]["kind"].startswith("strict")
+    assert rows[0]["strict_margin"] > 0.09
+    data = np.load(tmp_path / "margin_nominal.npz")
+    assert data["margin"].shape == (31, 31) and data["feasible"][15, 15]
+    assert (tmp_path / "margin_case.png").read_bytes()[:4] == b"\x89PNG"
+    header = (tmp_path / "margin_case.csv").read_text().splitlines()[0]
+    assert header == "phi_deg,theta_deg,feasible,margin"
+    assert main(["envelope", "--stuck-tilt", "9=1"]) == 2
+    err = capsys.readouterr().err
+    assert "--stuck-tilt '9=1'" in err and err.count("\n") == 1

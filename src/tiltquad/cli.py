@@ -585,6 +585,29 @@ def _saved_chunks(out: Path) -> str:
         return "no chunks"
 
 
+@cli.command("envelope", short_help="Failure table and hover margin maps (wrench-set envelope).")
+@params_option
+@click.option("--failed-rotor", "failed", type=click.IntRange(1, 4), multiple=True, metavar="K",
+              help="A stopped rotor (repeatable); with none and no --stuck-tilt, all 22 standard cases.")
+@click.option("--stuck-tilt", "stuck", multiple=True, metavar="K=DEG", help="Servo K frozen at DEG degrees (repeatable).")
+@format_option
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Write the (phi, theta) margin maps here (.npz, .csv, .png).")
+@click.option("--step-deg", type=click.FloatRange(0.1, 90.0), default=1.0, show_default=True,
+              help="Grid step of the margin maps, degrees.")
+def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
+    """Print the hover-after-failure table (strict / relaxed / none, margin, attitude, inputs) and
+    optionally write the strict-hover margin maps."""
+    from .envelope.export import cases_for, parse_stuck_tilts, render_cases, write_maps
+
+    P = _params(params_file)
+    tilts = parse_stuck_tilts(stuck)
+    click.echo(render_cases(cases_for(P, failed, tilts), P, fmt))
+    if out_dir is not None:
+        for path in write_maps(out_dir, P, failed, tilts, step_deg=step_deg):
+            click.echo(f"wrote {path}", err=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the CLI and turn user errors into one line on stderr with exit code 2."""
     previous = warnings.showwarning

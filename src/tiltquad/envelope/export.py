@@ -1,0 +1,115 @@
+"""The ``tiltquad envelope`` command's work: the failure table and the (φ, θ) margin maps on disk."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .._io import atomic_write_bytes, atomic_write_text
+from ..errors import InputError
+from ..params import VehicleParams
+from .failures import FailureCase, _case_label, failed_hover, failure_table
+from .hover import HoverEnvelope, hover_envelope
+from .wrench import wrench_set
+
+__all__ = ["parse_stuck_tilts", "cases_for", "render_cases", "write_maps"]
+
+
+def parse_stuck_tilts(items) -> dict[int, float]:
+    """``["K=DEG", ...]`` -> ``{K: rad}`` (one-line InputError naming the bad item)."""
+    out: dict[int, float] = {}
+    for item in items or ():
+        text = str(item)
+        k, sep, deg = text.partition("=")
+        try:
+            rotor, value = int(k), float(deg)
+        except ValueError:
+            rotor, value = 0, math.nan
+        if not sep or not 1 <= rotor <= 4 or not math.isfinite(value):
+            raise InputError(f"--stuck-tilt {text[:80]!r}: must be K=DEG with K in 1..4 and DEG a number")
+        out[rotor] = math.radians(value)
+    return out
+
+
+def cases_for(params: VehicleParams, failed=(), stuck=None) -> list[FailureCase]:
+    """The one case asked for, or the whole failure table (22 cases) when nothing is asked."""
+    if failed or stuck:
+        return [failed_hover(params, tuple(failed), stuck or None)]
+    return failure_table(params)
+
+
+def _row(c: FailureCase, params: VehicleParams) -> dict:
+    label = _case_label(wrench_set(params, failed_rotors=c.failed_rotors, stuck_tilts=dict(c.stuck_tilts)))
+    row = {"case": label, "kind": c.kind}
+    if c.strict is not None:
+        row["strict margin"] = f"{c.strict_margin:.4f}"
+        row["attitude (deg)"] = "{:.2f}, {:.2f}".format(*np.degrees(c.strict.attitude[:2]))
+        row["inputs |Omega| (rad/s), alpha (deg)"] = (" ".join(f"{abs(v):.0f}" for v in c.strict.u[:4]) + " / "
+                                                       + " ".join(f"{math.degrees(v):.1f}" for v in c.strict.u[4:]))
+    if c.relaxed is not None:
+        row["relaxed margin"] = f"{c.relaxed_margin:.4f}"
+        row["spin (rad/s)"] = f"{c.relaxed.spin_rate:.2f}"
+    return row
+
+
+def render_cases(cases: list[FailureCase], params: VehicleParams, fmt: str) -> str:
+    """The failure table as aligned text or JSON (SI units)."""
+    if fmt == "json":
+        return json.dumps([c.to_dict() for c in cases], indent=2, default=float)
+    rows = [_row(c, params) for c in cases]
+    cols = ["case", "kind", "strict margin", "attitude (deg)", "relaxed margin", "spin (rad/s)",
+            "inputs |Omega| (rad/s), alpha (deg)"]
+    width = {k: max(len(k), *(len(r.get(k, "")) for r in rows)) for k in cols}
+    lines = ["  ".join(k.ljust(width[k]) for k in cols), "  ".join("-" * width[k] for k in cols)]
+    lines += ["  ".join(r.get(k, "").ljust(width[k]) for k in cols) for r in rows]
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def _map_png(env: HoverEnvelope, title: str) -> bytes:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    try:
+        d = np.degrees
+        im = ax.pcolormesh(d(env.theta), d(env.phi), env.margin, shading="nearest", cmap="viridis")
+        fig.colorbar(im, ax=ax, label="margin (scaled)")
+        ax.set_xlabel("pitch θ (deg)")
+        ax.set_ylabel("roll φ (deg)")
+        ax.set_title(title, fontsize=9)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110)
+        return buf.getvalue()
+    finally:
+        plt.close(fig)
+
+
+def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_deg: float = 1.0) -> list[Path]:
+    """Write the strict-hover margin map of the nominal vehicle (and of the asked case) to
+    ``out_dir``: ``<name>.npz`` (phi, theta rad; feasible; margin), ``<name>.csv`` (phi_deg,
+    theta_deg, feasible, margin; NaN where infeasible) and ``<name>.png``. Each file atomically."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [("margin_nominal", (), None)]
+    if failed or stuck:
+        jobs.append(("margin_case", tuple(failed), stuck or None))
+    written = []
+    for name, f, s in jobs:
+        env = hover_envelope(params, failed_rotors=f, stuck_tilts=s, step_deg=step_deg)
+        buf = io.BytesIO()
+        np.savez(buf, phi=env.phi, theta=env.theta, feasible=env.feasible, margin=env.margin)
+        atomic_write_bytes(out / f"{name}.npz", buf.getvalue())
+        PH, TH = np.meshgrid(np.degrees(env.phi), np.degrees(env.theta), indexing="ij")
+        lines = ["phi_deg,theta_deg,feasible,margin"]
+        lines += [f"{p:.6g},{t:.6g},{int(ok)},{m:.9g}" for p, t, ok, m in
+                  zip(PH.ravel(), TH.ravel(), env.feasible.ravel(), env.margin.ravel())]
+        atomic_write_text(out / f"{name}.csv", "\n".join(lines) + "\n")
+        label = _case_label(wrench_set(params, failed_rotors=f, stuck_tilts=s))
+        atomic_write_bytes(out / f"{name}.png", _map_png(env, f"strict-hover margin, {label}"))
+        written += [out / f"{name}.{e}" for e in ("npz", "csv", "png")]
+    return written
