@@ -18,7 +18,8 @@ def _run(script: str, *args: str) -> dict:
     subprocess.run([sys.executable, str(HERE / script), *args], check=True)
     name = {"bench_linear.py": "linear", "bench_kernel.py": "kernel", "bench_batch.py": "batch",
             "bench_peers.py": "peers", "bench_envelope.py": "envelope",
-            "bench_report.py": "report", "bench_robustness.py": "robustness"}[script]
+            "bench_report.py": "report", "bench_robustness.py": "robustness",
+            "bench_single.py": "single"}[script]
     return json.loads((OUT / f"{name}.json").read_text())
 
 
@@ -73,6 +74,7 @@ def main() -> int:
         "envelope": _run("bench_envelope.py"),
         "report": _run("bench_report.py"),
         "robustness": _run("bench_robustness.py"),
+        "single": _run("bench_single.py"),
     }
     results["ratios"] = ratios(results)
     OUT.mkdir(parents=True, exist_ok=True)
