@@ -28,7 +28,8 @@ Methods
     Sequential QP: linearise at the current iterate, minimise
     ``|S (w(y_k) + B_k (y - y_k) - w_des)|² + γ |y - y_ref|² + μ |y - y_k|²`` over the box by a primal active-set
     method (Härkegård 2002, the WLS of aircraft allocation: at most 8 variables, bounds only),
-    accept the step only if it lowers the *nonlinear* cost (else damp and retry), re-linearise;
+    accept the step (or its half or quarter) only if it lowers the *nonlinear* cost, else damp
+    and solve again, re-linearise;
     at most ``max_iterations`` linearisations. ``S`` = the priority weights over the wrench
     scales, ``y_ref`` = the least-norm virtual inputs of the demand (the minimum-thrust
     split), ``γ`` = :data:`REGULARISATION`, ``μ`` = :data:`PROXIMAL`.
@@ -70,9 +71,10 @@ __all__ = ["Method", "Priority", "REGULARISATION", "STRICT_RATIO", "reach_box", 
 #: Weight of the preference toward the reference input, relative to the weighted wrench error.
 REGULARISATION = 1e-10
 #: Weight ``μ`` of the proximal term ``|y - y_k|²`` of each linearised QP (Levenberg-Marquardt
-#: damping, keeps the step where the linearisation holds): initial, smallest, largest. ×10 after
-#: a step that does not lower the nonlinear cost, ×0.1 after one that does.
-PROXIMAL = (1e-4, 1e-10, 1e6)
+#: damping, keeps the step where the linearisation holds): initial, smallest, largest. ×0.1
+#: after a full step that lowers the nonlinear cost; ×10 when only a halved or quartered step
+#: does, or none (then the QP is solved again).
+PROXIMAL = (1e-6, 1e-10, 1e6)
 #: Weight ratio between consecutive strict priority levels.
 STRICT_RATIO = 1e4
 _SIGNS = np.asarray(SPIN_SIGNS, dtype=float)
@@ -336,11 +338,20 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
         A[14:] = sm * np.eye(8)
         b[14:] = sm * y
         y_try, _ = _bvls(A, b, lo, hi, y.copy())
-        w_try, _ = wrench_map(y_try, V, Tm, jacobian=False)
-        J_try = cost(y_try, w_try)
-        # The wrench error comes first: a step toward the reference may not raise it (beyond the
-        # rounding floor), whatever the regularisation would trade.
-        if not (J_try[0] < J[0] or (J_try[0] <= max(J[0], _FLOOR) and J_try[1] < J[1])):
+        moved = float(np.max(np.abs(y_try - y)))
+        if moved <= 1e-10:  # the QP (nearly) stays put: a stationary point of the linearisation
+            w_try, _ = wrench_map(y_try, V, Tm, jacobian=False)
+            return (y_try if cost(y_try, w_try)[0] < J[0] else y), k, True
+        step = y_try - y
+        for t in (1.0, 0.5, 0.25):  # a short backtracking first: cheaper than a new QP
+            y_try = y + t * step if t < 1.0 else y_try  # the box is convex: still inside it
+            w_try, _ = wrench_map(y_try, V, Tm, jacobian=False)
+            J_try = cost(y_try, w_try)
+            # The wrench error comes first: a step toward the reference may not raise it (beyond
+            # the rounding floor), whatever the regularisation would trade.
+            if J_try[0] < J[0] or (J_try[0] <= max(J[0], _FLOOR) and J_try[1] < J[1]):
+                break
+        else:
             # the linearisation does not hold that far: damp more (Levenberg-Marquardt), and stop
             # pulling toward the reference (its nullspace moves are what the linearisation misses)
             mu *= 10.0
@@ -348,13 +359,14 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
             if mu > PROXIMAL[2]:
                 return y, k, True
             continue
-        moved = float(np.max(np.abs(y_try - y)))
+        if t < 1.0:
+            mu *= 10.0
         y, w, J, J_prev = y_try, w_try, J_try, J
-        mu = max(0.1 * mu, PROXIMAL[1])
+        if t == 1.0:
+            mu = max(0.1 * mu, PROXIMAL[1])
         if J[0] <= _FLOOR and not pull:
             return y, k, True
-        total, total_prev = J[0] + REGULARISATION * J[1], J_prev[0] + REGULARISATION * J_prev[1]
-        if moved <= 1e-11 or total_prev - total <= 1e-12 * total_prev:
+        if mu <= PROXIMAL[0] and J_prev[0] - J[0] <= 1e-9 * J_prev[0]:  # undamped and stalled
             return y, k, True
         _, B = wrench_map(y, V, Tm)
     return y, max_iterations, False
