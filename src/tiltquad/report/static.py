@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import os
 import sys
-import threading
-import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -224,48 +222,14 @@ class _Job:
             self.plt.close(fig)
 
 
-def _fork_safe() -> bool:
-    """In the main thread, with no other Python thread but tqdm's idle monitor (the progress bar of
-    a simulation just run; the child never touches tqdm), so no lock is held across the fork."""
-    main = threading.main_thread()
-    return threading.current_thread() is main and all(
-        t is main or type(t).__name__ == "TMonitor" for t in threading.enumerate())
-
-
 def _run_jobs(jobs: list[_Job]) -> list[Path]:
-    """Run the figure jobs, every other one in a forked child process when that is safe (Linux:
-    macOS's Accelerate BLAS is not fork-safe; two or more CPUs; :func:`_fork_safe`), the rest
-    here; the files written, in job order.
+    """Run the figure jobs in order; the files written, in job order.
 
-    A figure is drawn in pure Python in matplotlib (~0.2-0.5 s each), so two processes halve the
-    wall time. A child that fails leaves its jobs to be redone here (so an error is raised here,
-    with its traceback); the files are the same whichever process writes them.
+    (Drawing every other figure in a forked child halved the wall time on two cores, but forking
+    inside a library call is unsafe in a process with other threads — a notebook, a Dask worker,
+    the OpenMP pool of the compiled batch — so the figures are drawn here, one after the other.)
     """
-    if len(jobs) < 2 or not sys.platform.startswith("linux") or (os.cpu_count() or 1) < 2 or not _fork_safe():
-        return [p for job in jobs for p in job()]
-    theirs = set(range(1, len(jobs), 2))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # Python >= 3.12 on tqdm's monitor thread
-        pid = os.fork()
-    if pid == 0:  # the child: its jobs, then exit without running the parent's cleanup
-        code = 1
-        try:
-            for k in sorted(theirs):
-                jobs[k]()
-            code = 0
-        finally:
-            os._exit(code)
-    out: dict[int, list[Path]] = {}
-    try:
-        for k in range(len(jobs)):
-            if k not in theirs:
-                out[k] = jobs[k]()
-    finally:
-        _, status = os.waitpid(pid, 0)
-    for k in sorted(theirs):
-        # the child's files (the paths a job returns do not depend on the process), or redone here
-        out[k] = jobs[k]() if status != 0 else list(jobs[k].paths)
-    return [p for k in range(len(jobs)) for p in out[k]]
+    return [p for job in jobs for p in job()]
 
 
 def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
