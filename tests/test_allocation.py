@@ -347,3 +347,31 @@ def test_integral_action_removes_a_model_mismatch():
     _, xs, _ = fly(ctrl, np.zeros(12), ref, 8.0, h=0.005, plant=plant)
     assert abs(xs[-1, 11]) < 0.01 * sag
     assert np.max(np.abs(xs[:, 3:6])) < 1e-9  # a vertical disturbance never tilts the body
+
+
+def test_exact_allocation_reports_its_wrench_and_status():
+    """Without u_now allocate() is today's exact allocation; the new fields describe it."""
+    from tiltquad.control.allocation import AllocationStatus, Method
+
+    F, M = np.array([1.0, -0.5, MG]), np.array([0.02, 0.01, 0.003])
+    a = allocate(F, M, P)
+    assert a.method is Method.EXACT and a.iterations == 0 and a.status is AllocationStatus.EXACT
+    np.testing.assert_allclose(a.wrench, np.r_[F, M], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(a.unallocated, 0.0, atol=1e-10)
+    s = allocate([30.0, -10.0, MG], M, P)
+    assert s.saturated and s.status is AllocationStatus.SATURATED
+    np.testing.assert_array_equal(s.unallocated, np.r_[30.0, -10.0, MG, M] - s.wrench)
+    assert abs(s.unallocated[0]) > 1.0
+
+
+def test_controller_with_each_allocator_holds_hover():
+    for allocator in ("wls", "pinv-clip", "sequential-desaturation"):
+        ctrl = AllocationController(P, allocator=allocator)
+        assert allocator in repr(ctrl)
+        z = ctrl.initial_state()
+        ref = Setpoint(x=np.zeros(12), u=hover_u())
+        u, z_next = ctrl(0.0, np.zeros(12), z, ref, 0.002)
+        np.testing.assert_allclose(u, hover_u(), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(z_next[0:8], hover_u(), rtol=0, atol=1e-6)
+    with pytest.raises(InputError, match="allocation method"):
+        AllocationController(P, allocator="best")
