@@ -86,17 +86,18 @@ def timed(fn):
     return time.perf_counter() - t0, time.process_time() - c0, out
 
 
-def rate(P, ctrl, n: int, t_final: float, repeat: int, rng, cdt: float) -> dict:
+def rate(P, ctrl, n: int, t_final: float, repeat: int, rng, cdt: float, fidelity: str = "quasi-static") -> dict:
     x0 = problem(n, rng)
     best = None
     for _ in range(repeat):
         wall, cpu, res = timed(lambda: batch.simulate_batch(P, ctrl, x0=x0, t_final=t_final, dt=1e-3,
-                                                            controller_dt=cdt, actuators="realistic"))
+                                                            controller_dt=cdt, actuators="realistic",
+                                                            fidelity=fidelity))
         steps = res.vehicle_steps
         r = {"n": n, "t_final_s": t_final, "vehicle_steps": steps, "wall_s": wall, "cpu_s": cpu,
              "kernel_wall_s": res.wall_seconds, "vehicle_steps_per_s": steps / wall,
              "vehicle_steps_per_cpu_s": steps / cpu, "completed": int(res.completed.sum()),
-             "controller_hz": 1.0 / cdt}
+             "controller_hz": 1.0 / cdt, "fidelity": fidelity}
         if best is None or r["vehicle_steps_per_s"] > best["vehicle_steps_per_s"]:
             best = r
     return best
@@ -138,7 +139,7 @@ def full_model_rate(n: int = 100_000, repeat: int = 5) -> dict:
     from symbolic.rhs_full) against the quasi-static ``tq_dynamics_soa`` of the same build, random
     points, best of ``repeat``. Four evaluations are one RK4 step's model cost, so
     ``evaluations_per_s / 4`` bounds a "full" closed loop's vehicle-steps/s from above (the
-    closed loop with "full" is not in simulate_batch yet)."""
+    closed loop itself is the "full" row of main)."""
     import ctypes
     import dataclasses as dc
 
@@ -200,6 +201,7 @@ def main() -> None:
     r500 = rate(P, ctrl500, 100_000, 1.0, 1 if args.quick else 3, rng, 2e-3)
     one = single_vehicle(P, ctrl)
     full = full_model_rate(100_000, 2 if args.quick else 5)
+    r_full = rate(P, ctrl, 100_000, 0.2, 1 if args.quick else 3, rng, 1e-3, fidelity="full")
     fl = flops_per_step(1)
     fl500 = flops_per_step(2)
     for r in rows + [r500]:
@@ -222,7 +224,9 @@ def main() -> None:
     if "error" not in full:
         print(f"fidelity 'full', model only at N = 1e5: {full['full_evaluations_per_s'] / 1e6:.1f} M evaluations/s "
               f"(quasi-static {full['quasi_static_evaluations_per_s'] / 1e6:.1f} M/s); /4 = "
-              f"{full['full_rk4_step_bound_per_s'] / 1e6:.1f} M RK4 vehicle-steps/s upper bound (no full closed loop yet)")
+              f"{full['full_rk4_step_bound_per_s'] / 1e6:.1f} M RK4 vehicle-steps/s for the model alone")
+    print(f"fidelity 'full', closed loop at N = 1e5 (second-order servos, LQR at 1 kHz): "
+          f"{r_full['vehicle_steps_per_s'] / 1e6:.1f} M vehicle-steps/s ({r_full['vehicle_steps_per_cpu_s'] / 1e6:.1f} M per CPU-s)")
     c, w = start["cold"], start["cached"]
     print(f"start-up: cold {c['compile_seconds']:.1f} s compile ({c['process_seconds']:.1f} s process), "
           f"cached {1e3 * w['load_seconds']:.1f} ms load ({w['process_seconds']:.2f} s process incl. Python)")
@@ -233,7 +237,7 @@ def main() -> None:
         "settings": {"dt": 1e-3, "actuators": "realistic", "controller": "seed LQR (design_default, discrete)",
                      "integrator": "rk4", "block": batch.BATCH_BLOCK},
         "closed_loop": rows, "closed_loop_500hz_1e5": r500, "single_vehicle_10s": one, "startup": start,
-        "full_fidelity_model_1e5": full,
+        "full_fidelity_model_1e5": full, "full_fidelity_closed_loop_1e5": r_full,
         "flops": {k: v for k, v in fl.items()}, "flops_500hz": fl500["per_step"],
         "bench_seconds": time.perf_counter() - t_start,
     }

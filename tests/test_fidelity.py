@@ -291,13 +291,26 @@ def test_c_printed_from_the_twin_equals_numeric_full(tmp_path):
     np.testing.assert_allclose(out.T, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
 
 
-def test_batch_refuses_the_second_order_servo_in_one_line():
-    """simulate_batch has no "full" closed loop yet: a second-order servo is refused, never flown as
-    a first-order one."""
+def test_batch_full_equals_simulate_full_and_refuses_mixed_servos():
+    """simulate_batch(fidelity="full") (the compiled 24-state loop with tq_rhs_full printed from the
+    twin) equals tq.simulate(fidelity="full") vehicle by vehicle; a second-order servo with the
+    quasi-static batch, or "full" with first-order servos, is refused in one line."""
     from tiltquad.sim.scenarios import make_controller
 
     ctrl = make_controller("lqr", P, dt=1e-3)
-    with pytest.raises(tq.InputError, match="first-order tilt servo only") as e:
-        tq.simulate_batch(P, ctrl, x0=np.zeros(12), t_final=0.01, dt=1e-3,
-                          actuators=tq.Actuators.realistic(P, servo="second-order"))
-    assert "\n" not in str(e.value)
+    rng = np.random.default_rng(4)
+    x0 = np.zeros((3, 12))
+    x0[:, 9:12] = rng.normal(size=(3, 3)) * 0.3
+    x0[:, 3:5] = rng.normal(size=(3, 2)) * 0.2
+    b = tq.simulate_batch(P, ctrl, x0=x0, t_final=0.3, dt=1e-3, fidelity="full")
+    for i in range(3):
+        tr = tq.simulate(P, ctrl, x0=x0[i], t_final=0.3, dt=1e-3, fidelity="full")
+        qs = tq.simulate(P, ctrl, x0=x0[i], t_final=0.3, dt=1e-3)
+        np.testing.assert_allclose(b.final_state[i], tr.x[-1], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(b.final_actuators[i], tr.u[-1], rtol=1e-12, atol=1e-12)
+        assert np.abs(tr.x[-1] - qs.x[-1]).max() > 1e-4  # the fidelity matters on these flights
+    for kw in (dict(actuators=tq.Actuators.realistic(P, servo="second-order")),
+               dict(actuators=tq.Actuators.realistic(P), fidelity="full")):
+        with pytest.raises(tq.InputError, match="servo") as e:
+            tq.simulate_batch(P, ctrl, x0=np.zeros(12), t_final=0.01, dt=1e-3, **kw)
+        assert "\n" not in str(e.value)

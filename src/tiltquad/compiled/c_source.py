@@ -277,8 +277,15 @@ def generate_c_source(*, block: int = BLOCK, trig: Trig | str = Trig.INLINE, pre
     for k, v in sub.items():
         dyn, rk4 = dyn.replace(k, v), rk4.replace(k, v)
     helpers = _HELPERS.replace("__ABI__", ABI_VERSION)
+    if _FULL_MARKER in extra:  # the batch loop's "full" fidelity: the model printed now (SymPy)
+        extra = extra.replace(_FULL_MARKER, full_dynamics_source())
     return "\n".join([fr.prelude, f"#define TQ_BLOCK {block}\n", fr.rhs_pre, fr.rhs_core, fr.rhs,
                       fr.rk4_step, helpers, dyn, rk4, extra])
+
+
+#: In ``extra``, replaced by :func:`full_dynamics_source` (so a cache key, computed from the
+#: ``extra`` text, needs no SymPy); equal to :data:`tiltquad.sim.batch.c_loop.FULL_MARKER`.
+_FULL_MARKER = "/*@TQ_FULL_RHS@*/"
 
 
 def full_dynamics_source() -> str:

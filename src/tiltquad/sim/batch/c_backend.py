@@ -146,7 +146,7 @@ def run_c(kern: Kernel, P: Problem):
     args = _Args()
     args.n, args.n_steps, args.m = n, P.n_steps, P.m
     args.dt, args.cdt, args.band = P.dt, P.cdt, SETTLE_BAND
-    args.realistic, args.ground, args.nz = int(P.realistic), int(P.ground), nz
+    args.realistic, args.ground, args.nz = (2 if P.full else int(P.realistic)), int(P.ground), nz
     args.n_holds, args.os_mode = P.hold_k.shape[0], P.os_mode
     args.nthreads = P.nthreads
     args.int_idx = ptr(np.ascontiguousarray(P.int_idx, dtype=np.int64)) if nz else None
@@ -167,7 +167,7 @@ def run_c(kern: Kernel, P: Problem):
     args.hold_k0, args.hold_k1 = ptr(k0), ptr(k1)
     args.hold_sp = ptr(np.ascontiguousarray(P.hold_sp, dtype=np.float64).reshape(-1, 6))
     args.os = ptr(np.ascontiguousarray(P.os, dtype=np.float64))
-    y_out = np.empty((n, c_loop.NY))   # every output vehicle-major, (N, columns)
+    y_out = np.empty((n, c_loop.NY_FULL if P.full else c_loop.NY))   # every output vehicle-major, (N, columns)
     z_out = np.empty((n, max(nz, 1)))
     u_out = np.empty((n, 8))
     met = np.empty((n, c_loop.NMET + 2 * P.hold_k.shape[0]))

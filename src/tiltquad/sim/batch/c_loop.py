@@ -30,15 +30,19 @@ from __future__ import annotations
 from ...compiled.c_source import lane_copy
 from ..events import COS_THETA_MIN, DIVERGENCE_BOUND
 
-__all__ = ["source", "NY", "MAXZ", "MAXH", "NACT", "NMET", "MET"]
+__all__ = ["source", "NY", "NY_FULL", "MAXZ", "MAXH", "NACT", "NMET", "MET", "FULL_MARKER"]
 
-NY = 20        # body states + actuator states
+NY = 20        # body states + actuator states (quasi-static fidelity)
+NY_FULL = 24   # ... + the tilt rates of the second-order servo (fidelity "full")
 MAXZ = 12      # largest number of controller integrators
 MAXH = 8       # largest number of hold windows
-NACT = 7       # per-vehicle actuator values, in ACT order below
+NACT = 10      # per-vehicle actuator values, in ACT order below
 #: Reciprocal time constants: a multiplication instead of 32 divisions per step (+15 %; a division
 #: costs ~16 cycles per AVX-512 vector here); 1 ulp from ``tq.simulate``'s ``(c - a) / tau``.
-ACT = ("omega_max", "alpha_max", "1/tau_up", "1/tau_down", "1/tau_servo", "tilt_rate_max", "saturate")
+ACT = ("omega_max", "alpha_max", "1/tau_up", "1/tau_down", "1/tau_servo", "tilt_rate_max", "saturate",
+       "servo_kp", "servo_2zw", "JM_t")  # the last three: second-order servo omega_n/(2 zeta), 2 zeta omega_n; JM_t
+#: Marker the C generator replaces by the "full" fidelity's model (tiltquad.compiled.c_source).
+FULL_MARKER = "/*@TQ_FULL_RHS@*/"
 
 #: Columns of the metrics output ``(n, NMET + 2 * n_holds)``, vehicle-major like every output.
 MET: dict[str, int] = {}
@@ -61,7 +65,7 @@ def _lane_loop(body: list[str]) -> str:
             + "\n".join(body) + "\n            }")
 
 
-def _step_loops(realistic: bool) -> str:
+def _step_loops(realistic: bool, full: bool = False) -> str:
     """One RK4 step as four lane loops, one per stage (the exact operation order of
     :func:`tiltquad.sim.integrators.rk4_step`), then the divergence / singularity / ground checks.
 
@@ -70,9 +74,12 @@ def _step_loops(realistic: bool) -> str:
     the next stage's state and the running sum ``((k1 + 2 k2) + 2 k3)`` (ACC). Measured as fast as
     the whole step in one loop (which spills heavily), with loops a quarter of the size.
     """
-    ny = NY if realistic else 12
+    ny = NY_FULL if full else (NY if realistic else 12)
     I = " " * 16
-    if realistic:
+    if full:
+        call = "tqb_f_full(yt, c, pj, aj, w, kd);"
+        extra = [f"{I}double c[8], aj[TQB_NACT];", lane_copy("c", "C", 8, I), lane_copy("aj", "ACT", NACT, I)]
+    elif realistic:
         call = "tqb_f_real(yt, c, pj, aj, w, kd);"
         extra = [f"{I}double c[8], aj[TQB_NACT];", lane_copy("c", "C", 8, I), lane_copy("aj", "ACT", NACT, I)]
     else:
@@ -149,8 +156,9 @@ def _pre_loop() -> str:
 
 
 _TEMPLATE = r"""
+__FULL_MARKER__
 /* ======================= tiltquad.sim.batch: the closed loop (see sim/batch/c_loop.py) ======== */
-#define TQB_NY 20
+#define TQB_NY 24
 #define TQB_MAXZ __MAXZ__
 #define TQB_MAXH __MAXH__
 #define TQB_NACT __NACT__
@@ -161,7 +169,7 @@ _TEMPLATE = r"""
 #define TQB_TWO_PI 6.283185307179586
 #define TQB_PI 3.141592653589793
 #define TQB_BIG 1.7976931348623157e308
-enum { A_WMAX, A_AMAX, A_TUP, A_TDOWN, A_TSERVO, A_RMAX, A_SAT };  /* A_T*: reciprocals */
+enum { A_WMAX, A_AMAX, A_TUP, A_TDOWN, A_TSERVO, A_RMAX, A_SAT, A_SKP, A_S2ZW, A_JMT };  /* A_T*: reciprocals */
 
 typedef struct {
     long n, n_steps, m, rec_every, n_rec;
@@ -224,12 +232,29 @@ void tqb_f_real(const double *restrict y, const double *restrict c, const double
 __RATES__
 }
 
+/* Right-hand side of the 24-state system (fidelity "full"): body + rotor rates + second-order
+   servo (alpha_dot = y[20..23]); the model takes the rates (tq_rhs_full). */
+static inline __attribute__((always_inline))
+void tqb_f_full(const double *restrict y, const double *restrict c, const double *restrict prm,
+                const double *restrict act, const double *restrict w, double *restrict yd)
+{
+    double r[12], pf[TQ_NPF];
+    for (int k = 0; k < TQ_NP; k++) pf[k] = prm[k];
+    pf[TQ_NP] = act[A_JMT];
+    const double iup = act[A_TUP], idown = act[A_TDOWN], rmax = act[A_RMAX];
+    const double skp = act[A_SKP], s2zw = act[A_S2ZW];
+__RATES_FULL__
+    tq_rhs_full(y, y + 12, r, r + 8, pf, w, yd);
+    for (int k = 0; k < 12; k++) yd[12 + k] = r[k];
+}
+
 static void tqb_block(const tqb_args *restrict A, long i0, int nb)
 {
     enum { B = TQ_BLOCK };
     const int nz = A->nz, ncol = 12 + A->nz;
     /* flags as 64-bit integers: mixed with the lanes' 64-bit masks they keep the loops vectorisable */
-    const long real = A->realistic != 0, ground = A->ground != 0;
+    const long real = A->realistic != 0, ground = A->ground != 0, full = A->realistic == 2;
+    const int ny_io = full ? 24 : 20;  /* columns of x0 and y_out */
     const long os_on = A->os_mode != 0, os_ref = A->os_mode == 2;
     const long M = A->m, n_steps = A->n_steps;
     const double dt = A->dt, hh = 0.5 * dt, h = dt, h6 = dt / 6.0, cdt = A->cdt, band = A->band;
@@ -245,7 +270,8 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     double HP[TQB_MAXH * B] TQ_ALIGN, HA[TQB_MAXH * B] TQ_ALIGN;
     static const double zero9[9] = {0.0};
 
-    tq_load(Y, A->x0, TQB_NY, A->x0k, A->x0i, i0, nb);  /* x0 and the initial actuator values */
+    for (int k = 0; k < TQB_NY * B; k++) Y[k] = 0.0;
+    tq_load(Y, A->x0, ny_io, A->x0k, A->x0i, i0, nb);  /* x0 and the initial actuator values */
     tq_load(PRM, A->prm, TQ_NP, A->pk, A->pi, i0, nb);
     tq_load(ACT, A->act, TQB_NACT, A->ak, A->ai, i0, nb);
     tq_load(G, A->gain, 8 * ncol, A->gk, A->gi, i0, nb);
@@ -377,7 +403,9 @@ __SAMPLE__
         /* ------------------------------------------------ one RK4 step, t_k -> t_k+1 */
         {
             const double *wt = A->wt ? A->wt + k * A->wts : zero9;
-            if (real) {
+            if (full) {
+__STEP_FULL__
+            } else if (real) {
 __STEP_REAL__
             } else {
 __STEP_IDEAL__
@@ -392,7 +420,7 @@ __STEP_IDEAL__
        outputs cost a cache-line miss per row and block: 6 us per block at N = 1e6) */
     if (!real)  /* the actual input of ideal actuators is the held saturated command */
         for (int k = 0; k < 8 * B; k++) Y[12 * B + k] = C[k];
-    tq_store(A->y_out, Y, TQB_NY, 1, TQB_NY, i0, nb);
+    tq_store(A->y_out, Y, ny_io, 1, ny_io, i0, nb);
     if (nz) tq_store(A->z_out, Z, nz, 1, nz, i0, nb);
     tq_store(A->u_out, UC, 8, 1, 8, i0, nb);
     const long nm = TQB_NMET + 2 * A->n_holds;
@@ -438,6 +466,17 @@ def _rates() -> str:
     for i in range(4, 8):
         out.append(f"{I}{{ const double d = (c[{i}] - y[{12 + i}]) * its; "
                    f"yd[{12 + i}] = d < -rmax ? -rmax : (d > rmax ? rmax : d); }}")
+    return "\n".join(out)
+
+
+def _rates_full() -> str:
+    """Rotor rates as :func:`_rates`, then the second-order servo (Actuators.rates): r[0..11]."""
+    I = " " * 4
+    out = [f"{I}r[{i}] = (c[{i}] - y[{12 + i}]) * (fabs(c[{i}]) > fabs(y[{12 + i}]) ? iup : idown);" for i in range(4)]
+    out += [f"{I}r[{4 + i}] = y[{20 + i}];" for i in range(4)]
+    for i in range(4):
+        out.append(f"{I}{{ double d = skp * (c[{4 + i}] - y[{16 + i}]); d = d < -rmax ? -rmax : (d > rmax ? rmax : d); "
+                   f"r[{8 + i}] = s2zw * (d - y[{20 + i}]); }}")
     return "\n".join(out)
 
 
@@ -528,6 +567,7 @@ def source() -> str:
         "__MAXZ__": str(MAXZ), "__MAXH__": str(MAXH), "__NACT__": str(NACT), "__NMET__": str(NMET),
         "__RATES__": _rates(), "__UPDATE__": _update(), "__SAMPLE__": _sample(),
         "__PRE__": _pre_loop(), "__STEP_REAL__": _step_loops(True), "__STEP_IDEAL__": _step_loops(False),
+        "__STEP_FULL__": _step_loops(True, full=True), "__RATES_FULL__": _rates_full(), "__FULL_MARKER__": FULL_MARKER,
     }
     for name, row in MET.items():
         sub[f"__M_{name}__"] = str(row)

@@ -33,6 +33,7 @@ from ...errors import InputError
 from ...params import VehicleParams
 from ...state import SPIN_SIGNS
 from ...trim import hover
+from ...fidelity import Fidelity
 from ..actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators, ServoModel
 from ..events import COS_THETA_MIN
 from ..scenarios import ScenarioSpec
@@ -83,6 +84,7 @@ class Problem:
     t_rec: np.ndarray | None = None  # (n_rec,) recorded sample times, s
     z_names: tuple[str, ...] = ()
     scenario: ScenarioSpec | None = None
+    full: bool = False           # fidelity "full": y (N|1, 24) with the servos' tilt rates
 
     @property
     def nz(self) -> int:
@@ -90,7 +92,7 @@ class Problem:
 
 
 def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind, actuators, ground, scenario,
-         record_every, max_memory, n_threads, u0=None) -> Problem:
+         record_every, max_memory, n_threads, u0=None, fidelity="quasi-static") -> Problem:
     """Check and pack the arguments of :func:`tiltquad.simulate_batch` (see its docstring)."""
     plist = _params(params)
     clist = _controllers(controller)
@@ -119,7 +121,8 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     puniq, pidx = _unique(plist)
     prm = np.array([param_values(p) for p in puniq])
     prm = _per_vehicle_rows(prm, pidx, n)
-    act_rows, realistic = _actuator_rows(actuators, puniq)
+    full = Fidelity(fidelity) is Fidelity.FULL
+    act_rows, realistic = _actuator_rows(actuators, puniq, full)
     act = _per_vehicle_rows(act_rows, pidx, n)
     if u0m is not None and not realistic:
         raise InputError("u0 (initial actuator values) applies to realistic actuators only")
@@ -136,13 +139,15 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
     ref = _reference_table(reference, puniq, pidx, n, t_grid)
     y0 = _initial_state(x0m, ref[0, :, 12:20] if u0m is None else u0m, act, realistic)
+    if full:  # the servos start at rest
+        y0 = np.concatenate([y0, np.zeros((y0.shape[0], 4))], axis=1)
     wt = _wind_table(wind_fn, n_steps, dt) if wind_fn is not None else None
     hold_k, hold_sp, os_mode, os_vec = _scenario_windows(scenario, t_grid, ref[0, 0])
     rec_every, n_rec, t_rec = _recording(record_every, n, n_steps, dt, int(ints.size), max_memory)
     return Problem(n=n, n_steps=n_steps, m=M, dt=dt, cdt=cdt, realistic=realistic, ground=ground, int_idx=ints,
                    x0=x0m, y0=y0, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt, hold_k=hold_k, hold_sp=hold_sp,
                    os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec, nthreads=nthreads, t_final=t_final,
-                   t_rec=t_rec, z_names=tuple(z_names), scenario=scenario)
+                   t_rec=t_rec, z_names=tuple(z_names), scenario=scenario, full=full)
 
 
 def _gains(clist: list[LQRController], cdt: float, n: int):
@@ -248,23 +253,38 @@ def _per_vehicle_rows(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarr
     return values[index] if index.shape[0] == n else np.broadcast_to(values, (n, values.shape[1]))
 
 
-def _actuator_rows(actuators, plist: list[VehicleParams]) -> tuple[np.ndarray, bool]:
-    """Rows in :data:`c_loop.ACT` order (one shared, or one per distinct vehicle of ``plist``)
-    and whether the actuators are realistic."""
-    if isinstance(actuators, Actuators):
-        a = actuators
-        if a.servo is ServoModel.SECOND_ORDER:
-            raise InputError("simulate_batch flies the first-order tilt servo only; the second-order servo "
-                             "(and fidelity 'full') run in tiltquad.simulate")
-        rows = np.array([[a.omega_max, a.alpha_max, a.tau_up, a.tau_down, a.tau_servo, a.tilt_rate_max,
-                          float(a.saturate)]])
-        realistic = a.kind is ActuatorModel.REALISTIC
-    elif isinstance(actuators, str):
-        realistic = ActuatorModel(actuators) is ActuatorModel.REALISTIC
-        rows = np.array([[p.omega_max, p.alpha_max, p.tau_up, p.tau_down, DEFAULT_TAU_SERVO, p.tilt_rate_max, 1.0]
-                         for p in plist])
+def _actuator_rows(actuators, plist: list[VehicleParams], full: bool = False) -> tuple[np.ndarray, bool]:
+    """Rows in :data:`c_loop.ACT` order (one per distinct vehicle of ``plist``; one shared when
+    an :class:`Actuators` is given and not ``full``) and whether the actuators are realistic.
+    ``full`` (fidelity "full") needs realistic actuators with the second-order servo, which a
+    name builds; the quasi-static batch flies the first-order servo only."""
+    if isinstance(actuators, str):
+        actuators = Actuators.resolve(actuators, plist[0], servo=ServoModel.SECOND_ORDER if full else ServoModel.FIRST_ORDER)
+        per_vehicle = True
+    elif isinstance(actuators, Actuators):
+        per_vehicle = False
     else:
         raise InputError(f"actuators must be an Actuators or one of 'ideal', 'realistic', got {actuators!r}")
+    a = actuators
+    second = a.kind is ActuatorModel.REALISTIC and a.servo is ServoModel.SECOND_ORDER
+    if full and not second:
+        raise InputError(f"fidelity 'full' needs the tilt accelerations: realistic actuators with the second-order "
+                         f"servo (got {a.kind.value} actuators, {a.servo.value} servo)")
+    if second and not full:
+        raise InputError("simulate_batch flies the first-order tilt servo only with fidelity 'quasi-static'; the "
+                         "second-order servo runs with fidelity='full'")
+    realistic = a.kind is ActuatorModel.REALISTIC
+    # the servo gains exactly as Actuators.rates computes them
+    skp, s2zw = a.servo_omega_n / (2.0 * a.servo_zeta), 2.0 * a.servo_zeta * a.servo_omega_n
+    if per_vehicle:
+        rows = np.array([[p.omega_max, p.alpha_max, p.tau_up, p.tau_down, DEFAULT_TAU_SERVO, p.tilt_rate_max, 1.0,
+                          skp, s2zw, p.JM_t] for p in plist])
+    elif full:
+        rows = np.array([[a.omega_max, a.alpha_max, a.tau_up, a.tau_down, a.tau_servo, a.tilt_rate_max,
+                          float(a.saturate), skp, s2zw, p.JM_t] for p in plist])
+    else:
+        rows = np.array([[a.omega_max, a.alpha_max, a.tau_up, a.tau_down, a.tau_servo, a.tilt_rate_max,
+                          float(a.saturate), skp, s2zw, 0.0]])
     with np.errstate(divide="ignore"):
         rows[:, 2:5] = 1.0 / rows[:, 2:5] if realistic else 0.0  # reciprocal time constants
     return rows, realistic

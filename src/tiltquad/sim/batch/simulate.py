@@ -27,6 +27,7 @@ import numpy as np
 from ...compiled.kernel import Backend
 from ...control.base import Setpoint
 from ...control.lqr import LQRController
+from ...errors import InputError
 from ...params import VehicleParams
 from ..actuators import ActuatorModel, Actuators
 from ..scenarios import ScenarioSpec
@@ -60,6 +61,7 @@ def simulate_batch(
     max_memory: int = DEFAULT_MAX_MEMORY,
     n_threads: int | None = None,
     backend: str | None = None,
+    fidelity: str = "quasi-static",
 ) -> BatchResult:
     """Fly N vehicles in closed loop at once, as :func:`tiltquad.simulate` flies one.
 
@@ -101,6 +103,9 @@ def simulate_batch(
         OpenMP threads (default: all cores).
     backend : {"c", "numpy"}, optional
         See :func:`~tiltquad.sim.batch.c_backend.load_batch_kernel`.
+    fidelity : {"quasi-static", "full"}
+        As :func:`tiltquad.simulate`: ``"full"`` flies realistic actuators with the second-order
+        tilt servo and the rotor and tilt reaction torques (compiled C only).
 
     Returns
     -------
@@ -124,10 +129,12 @@ def simulate_batch(
     t_start = time.perf_counter()
     P = pack(params, controller, x0=x0, t_final=t_final, dt=dt, controller_dt=controller_dt, reference=reference,
              wind=wind, actuators=actuators, ground=ground, scenario=scenario, record_every=record_every,
-             max_memory=max_memory, n_threads=n_threads, u0=u0)
+             max_memory=max_memory, n_threads=n_threads, u0=u0, fidelity=fidelity)
     n_loaded = loads()
     loaded = load_batch_kernel(backend=backend)
     fresh = loads() > n_loaded  # this call loaded (and maybe compiled) the kernel
+    if loaded.backend is not Backend.C and P.full:
+        raise InputError(f"simulate_batch(fidelity='full') needs the compiled C kernel ({loaded.reason})")
     if loaded.backend is Backend.C:
         y, z, uc, met, rec = run_c(loaded.kernel, P)
     else:
