@@ -35,7 +35,7 @@ from ..control.allocation import Allocation, allocate
 from ..control.base import Setpoint
 from ..model import body_wrench, rotor_drag_moment, thrust_force, thrust_moment
 from ..params import VehicleParams
-from ..state import ALPHA, OMEGA
+from ..state import ALPHA, OMEGA, RATES
 from .pose import PoseSample, PoseTrajectory
 
 __all__ = ["feedforward", "lead_command", "TrajectoryReference", "MAX_ITERATIONS"]
@@ -50,7 +50,7 @@ def _cross(a, b):
 
 
 def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights=None, guess=None,
-                tol: float = 1e-13, locked_tilts: bool = False) -> Allocation:
+                tol: float = 1e-13, locked_tilts: bool = False, moment_offset=None) -> Allocation:
     """The allocation whose input ``u`` (8,) makes the model follow ``sample`` exactly.
 
     Parameters
@@ -66,6 +66,9 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
         default level hover. Changes the result only within ``tol``.
     tol : float
         Stop when an iteration changes the input by at most ``tol`` relative (default 1e-13).
+    moment_offset : (3,) array, optional
+        Added to the moment requested from the rotors, N m (the full-fidelity correction of
+        :class:`TrajectoryReference`).
     locked_tilts : bool
         A standard quadcopter (tilts locked at 0): the horizontal body force is dropped from the
         request (it cannot be produced), so the allocation keeps every tilt at 0 and meets the
@@ -86,6 +89,8 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
     J = np.array([P.Jxx, P.Jyy, P.Jzz])
     F_need = P.m * (sample.velocity_body_dot + _cross(w, vb))
     M_need = J * wd + _cross(w, J * w)
+    if moment_offset is not None:
+        M_need = M_need + real_array(moment_offset, "moment_offset", 3)
     if guess is None:
         u = np.zeros(8)
         u[OMEGA] = np.multiply((1.0, -1.0, 1.0, -1.0), min(P.hover_speed, P.omega_max))
@@ -107,13 +112,23 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
     return alloc
 
 
-def lead_command(params: VehicleParams, u: np.ndarray, u_dot: np.ndarray, *, tau_servo: float) -> np.ndarray:
-    """Command ``c = u + τ u̇`` that first-order actuators turn into ``u`` (module docstring)."""
+def lead_command(params: VehicleParams, u: np.ndarray, u_dot: np.ndarray, *, tau_servo: float,
+                 u_ddot=None, servo=None) -> np.ndarray:
+    """Command ``c`` that the actuators turn into ``u`` (module docstring).
+
+    Rotors: ``c = Ω + τ Ω̇``. Tilts: ``c = α + tau_servo α̇`` (first-order servo), or with
+    ``servo = (ω_n, ζ)`` (rad/s, -; the second-order servo, ``α̈ = ω_n² (c - α) - 2 ζ ω_n α̇``)
+    ``c = α + (2 ζ / ω_n) α̇ + α̈ / ω_n²``, which needs ``u_ddot`` (8,).
+    """
     c = np.array(u, dtype=np.float64)
     for i in range(4):
         up = abs(u[i] + 1e-9 * u_dot[i]) > abs(u[i])
         c[i] += (params.tau_up if up else params.tau_down) * u_dot[i]
-    c[ALPHA] += tau_servo * np.asarray(u_dot)[ALPHA]
+    if servo is None:
+        c[ALPHA] += tau_servo * np.asarray(u_dot)[ALPHA]
+    else:
+        wn, zeta = servo
+        c[ALPHA] += (2.0 * zeta / wn) * np.asarray(u_dot)[ALPHA] + np.asarray(u_ddot)[ALPHA] / (wn * wn)
     return c
 
 
@@ -133,10 +148,22 @@ class TrajectoryReference:
         Servo time constant the lead assumes (default :data:`tiltquad.sim.actuators.DEFAULT_TAU_SERVO`).
     locked_tilts : bool
         Feedforward for a standard quadcopter (tilts locked at 0): see :func:`feedforward`.
+    lead_step : float, s
+        Central-difference step of ``u̇`` and ``u̇̇`` (default the usual controller period, so
+        that neighbouring updates share evaluations).
+    servo : (float, float), optional
+        ``(ω_n, ζ)`` of a second-order tilt servo (``fidelity="full"``); default first order.
+    full : bool
+        Correct the feedforward for the ``"full"`` fidelity's moment balance
+        (:func:`tiltquad.fidelity.dynamics_full`: reaction torques, ``J(α)``): with the input
+        rates from the central differences, the rotor moment is raised by ``J (ω̇_ref - ω̇_full)``
+        three times. Not exact (the rates are the quasi-static feedforward's), but the residual
+        is second order in those torques.
     """
 
     def __init__(self, params: VehicleParams, trajectory: PoseTrajectory, *, lead: bool = False,
-                 tau_servo: float | None = None, locked_tilts: bool = False, lead_step: float = 2e-3) -> None:
+                 tau_servo: float | None = None, locked_tilts: bool = False, lead_step: float = 2e-3,
+                 servo=None, full: bool = False) -> None:
         from ..sim.actuators import DEFAULT_TAU_SERVO
 
         instance(params, VehicleParams, "params")
@@ -145,6 +172,8 @@ class TrajectoryReference:
         self.tau_servo = DEFAULT_TAU_SERVO if tau_servo is None else positive(tau_servo, "tau_servo")
         self.locked_tilts = bool(locked_tilts)
         self.lead_step = positive(lead_step, "lead_step")
+        self.full = bool(full)
+        self.servo = None if servo is None else (positive(servo[0], "servo omega_n"), positive(servo[1], "servo zeta"))
         # Memo of recent feedforwards by time (ns) and the warm start of the fixed point: both
         # change results only within the fixed point's tolerance _TOL.
         self._memo: dict[int, np.ndarray] = {}
@@ -163,15 +192,30 @@ class TrajectoryReference:
         return u.copy()
 
     def __call__(self, t: float) -> Setpoint:
-        """The reference at ``t``: ``lead_step`` (s) is the central-difference step of ``u̇``
-        (default the usual controller period, so that neighbouring updates share evaluations)."""
+        """The reference at ``t`` (s)."""
         s = self.trajectory.sample(t)
         u = self.inputs(t)
         if self.lead:
             h = self.lead_step
-            u_dot = (self.inputs(t + h) - self.inputs(t - h)) / (2.0 * h)
-            u = lead_command(self.params, u, u_dot, tau_servo=self.tau_servo)
+            up, um = self.inputs(t + h), self.inputs(t - h)
+            u_dot, u_ddot = (up - um) / (2.0 * h), (up - 2.0 * u + um) / (h * h)
+            if self.full:
+                u = self._full(s, u, u_dot, u_ddot)
+            u = lead_command(self.params, u, u_dot, tau_servo=self.tau_servo, u_ddot=u_ddot, servo=self.servo)
         return Setpoint(x=s.state(), u=u)
+
+    def _full(self, s: PoseSample, u, u_dot, u_ddot) -> np.ndarray:
+        from ..fidelity import dynamics_full
+
+        P = self.params
+        J = np.array([P.Jxx, P.Jyy, P.Jzz])
+        x, offset = s.state(), np.zeros(3)
+        for _ in range(3):
+            w_dot = dynamics_full(x, u, P, u_rate=u_dot, alpha_accel=u_ddot[ALPHA])[RATES]
+            offset = offset + J * (s.omega_dot - w_dot)
+            u = np.array(feedforward(P, s, guess=u, tol=_TOL, locked_tilts=self.locked_tilts,
+                                     moment_offset=offset).u)
+        return u
 
 
 def feasibility(params: VehicleParams, trajectory: PoseTrajectory, *, step: float = 0.01) -> dict:

@@ -143,8 +143,13 @@ def fly_trajectory(trajectory: PoseTrajectory, params, *, locked_tilts: bool = F
     from .scenarios import pose_metrics, pose_schedule
 
     flown = quadcopter_trajectory(trajectory, params) if locked_tilts else trajectory
+    servo = None
+    if fidelity != "quasi-static" and actuators != "ideal":  # "full" flies the second-order servo
+        from ..sim import actuators as act
+
+        servo = (act.DEFAULT_SERVO_OMEGA_N, act.DEFAULT_SERVO_ZETA)
     ref = TrajectoryReference(params, flown, lead=actuators != "ideal", locked_tilts=locked_tilts,
-                              lead_step=controller_dt)
+                              lead_step=controller_dt, servo=servo, full=servo is not None)
     ctrl = TrackingController(pose_schedule(params, dt=controller_dt, integral=integral, locked_tilts=locked_tilts))
     options = {} if fidelity == "quasi-static" else {"fidelity": fidelity}
     t_final = math.ceil(trajectory.duration / controller_dt - 1e-9) * controller_dt
