@@ -52,6 +52,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     env = envelope.hover_envelope(P, step_deg=1.0)
     t_map = time.perf_counter() - t0
+    W = ws.hover_wrench(*np.meshgrid(np.radians(np.arange(-60, 61)), np.radians(np.arange(-60, 61))))
+    W = W.reshape(-1, 6)
+    t_batch = median_time(lambda: ws.margin(W), repeat=max(1, args.repeat // 3), inner=1) / len(W)
     t0 = time.perf_counter()
     rows = envelope.failure_table(P)
     t_table = time.perf_counter() - t0
@@ -61,6 +64,7 @@ def main(argv=None) -> int:
         "one hover feasibility (contains), s": t_contains,
         "one hover margin, s": t_margin,
         "one hover feasibility + margin, s": t_contains + t_margin,
+        "hover margin per point, batched (121 x 121), s": t_batch,
         "1 deg (phi, theta) map (181 x 181), s": t_map,
         "failure table (22 cases), s": t_table,
     }
@@ -84,7 +88,21 @@ def main(argv=None) -> int:
         print(f"{label:<36} {c.kind:<15} {sm:>13} {att:>18} {rm:>14} {sp:>12}")
         table.append(c.to_dict())
 
+    from tiltquad.sim.faults import run_failure_scenario
+
+    print(f"\n{'recovery':<18} {'K':>2} {'status':<10} {'alt loss m':>10} {'pos err m':>10} {'att err deg':>11} "
+          f"{'at s':>6} {'targets':>7}")
+    recovery = []
+    for name in ("servo-stuck", "rotor-failure"):
+        for k in range(1, 5):
+            r = run_failure_scenario(name, P, rotor=k, record_every=10)
+            rec = dict(r.metrics["recovery"], scenario=name, rotor=k, status=r.trajectory.status.value)
+            recovery.append(rec)
+            print(f"{name:<18} {k:>2} {rec['status']:<10} {rec['altitude_loss_m']:>10.4g} {rec['position_error_m']:>10.4g} "
+                  f"{rec['attitude_error_deg']:>11.4g} {rec['evaluated_at_s']:>6.3f} {str(rec['targets_met']):>7}")
+
     out = {
+        "recovery": recovery,
         "machine": {"python": sys.version.split()[0], "platform": platform.platform(), "numpy": np.__version__},
         "results": results,
         "max_pitch_rad": env.max_pitch,

@@ -283,3 +283,20 @@ def test_cli_envelope_table_json_and_maps(tmp_path, capsys):
     assert main(["envelope", "--stuck-tilt", "9=1"]) == 2
     err = capsys.readouterr().err
     assert "--stuck-tilt '9=1'" in err and err.count("\n") == 1
+
+
+def test_report_has_the_envelope_section(tmp_path):
+    from tiltquad.envelope.export import cases_for, write_maps
+    from tiltquad.report.envelope_section import load_envelope
+    from tiltquad.report.html import build_report
+
+    cases = cases_for(P, (), {2: 0.0})
+    write_maps(tmp_path / "env", P, (), {2: 0.0}, step_deg=10.0, cases=cases)
+    run = load_envelope(tmp_path / "env")
+    assert len(run.doc["force_body"]) == 300 and set(run.doc["maps"]) == {"margin_nominal", "margin_case"}
+    page = build_report([tmp_path / "env"], out=tmp_path / "report.html").read_text()
+    assert "8. Envelope and failures" in page and "servo 2 stuck at 0.0 deg: strict hover" in page
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "envelope.json").write_text('{"kind": "x"}')
+    with pytest.raises(InputError, match="kind 'tiltquad envelope'"):
+        load_envelope(tmp_path / "bad")

@@ -602,9 +602,10 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
 
     P = _params(params_file)
     tilts = parse_stuck_tilts(stuck)
-    click.echo(render_cases(cases_for(P, failed, tilts), P, fmt))
+    cases = cases_for(P, failed, tilts)
+    click.echo(render_cases(cases, P, fmt))
     if out_dir is not None:
-        for path in write_maps(out_dir, P, failed, tilts, step_deg=step_deg):
+        for path in write_maps(out_dir, P, failed, tilts, step_deg=step_deg, cases=cases):
             click.echo(f"wrote {path}", err=True)
 
 

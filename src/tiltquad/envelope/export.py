@@ -89,16 +89,26 @@ def _map_png(env: HoverEnvelope, title: str) -> bytes:
         plt.close(fig)
 
 
-def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_deg: float = 1.0) -> list[Path]:
+ENVELOPE_FILE = "envelope.json"
+
+
+def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_deg: float = 1.0,
+               cases: list[FailureCase] | None = None) -> list[Path]:
     """Write the strict-hover margin map of the nominal vehicle (and of the asked case) to
     ``out_dir``: ``<name>.npz`` (phi, theta rad; feasible; margin), ``<name>.csv`` (phi_deg,
-    theta_deg, feasible, margin; NaN where infeasible) and ``<name>.png``. Each file atomically."""
+    theta_deg, feasible, margin; NaN where infeasible) and ``<name>.png``; and ``envelope.json``
+    (the report's input: the maps, the failure ``cases`` and the zero-moment force body's
+    boundary points, N). Each file atomically."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [("margin_nominal", (), None)]
     if failed or stuck:
         jobs.append(("margin_case", tuple(failed), stuck or None))
     written = []
+    doc = {"kind": "tiltquad envelope", "step_deg": float(step_deg), "maps": {},
+           "cases": [c.to_dict() for c in (cases or [])],
+           "force_body": wrench_set(params, failed_rotors=tuple(failed), stuck_tilts=stuck or None)
+           .force_slice(300).tolist()}
     for name, f, s in jobs:
         env = hover_envelope(params, failed_rotors=f, stuck_tilts=s, step_deg=step_deg)
         buf = io.BytesIO()
@@ -112,4 +122,9 @@ def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_de
         label = _case_label(wrench_set(params, failed_rotors=f, stuck_tilts=s))
         atomic_write_bytes(out / f"{name}.png", _map_png(env, f"strict-hover margin, {label}"))
         written += [out / f"{name}.{e}" for e in ("npz", "csv", "png")]
+        doc["maps"][name] = {"label": label, "phi_deg": np.degrees(env.phi).tolist(),
+                             "theta_deg": np.degrees(env.theta).tolist(),
+                             "margin": [[None if not np.isfinite(v) else float(v) for v in row] for row in env.margin]}
+    atomic_write_text(out / ENVELOPE_FILE, json.dumps(doc, default=float))
+    written.append(out / ENVELOPE_FILE)
     return written

@@ -44,6 +44,7 @@ from ._errata import errata_rows
 from ._load import MonteCarloRun, Run, finite_or_none, load_folder
 from ._pack import pack_figures, plotly_js_packed, sha256_source
 from .criteria import check
+from .envelope_section import EnvelopeRun, envelope_section, is_envelope_dir, load_envelope
 from .mathml import inline_markdown, to_mathml
 from .robustness_section import RobustnessRun, is_robustness_dir, load_robustness, robustness_section
 from .vehicle import derived_quantities, parameter_rows
@@ -90,7 +91,8 @@ def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | s
     ParamsError
         ``params`` is not a valid vehicle.
     """
-    runs = [load_robustness(d) if is_robustness_dir(d) else load_folder(d) for d in dirs]
+    runs = [load_envelope(d) if is_envelope_dir(d) else load_robustness(d) if is_robustness_dir(d) else load_folder(d)
+            for d in dirs]
     text = render_report(runs, params=params, title=title, max_frames=max_frames)
     out = Path(out)
     path = out if out.suffix.lower() in (".html", ".htm") else out / REPORT_NAME
@@ -101,6 +103,8 @@ def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams 
                   title: str | None = None, max_frames: int = MAX_FRAMES) -> str:
     """The report page for loaded runs (flights and Monte Carlo campaigns), as HTML text (see
     :func:`build_report`)."""
+    envs = [r for r in runs if isinstance(r, EnvelopeRun)]
+    runs = [r for r in runs if not isinstance(r, EnvelopeRun)]
     robs = [r for r in runs if isinstance(r, RobustnessRun)]
     mcs = [r for r in runs if isinstance(r, MonteCarloRun)]
     runs = [r for r in runs if not isinstance(r, (MonteCarloRun, RobustnessRun))]
@@ -123,6 +127,7 @@ def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams 
                        for k, r in enumerate(runs)]
     page["montecarlo"] = [_montecarlo_section(k, m, ctx) for k, m in enumerate(mcs)]
     page["robustness"] = [robustness_section(k, r, ctx.add) for k, r in enumerate(robs)]
+    page["envelope"] = [envelope_section(k, e, ctx.add) for k, e in enumerate(envs)]
     page["figures_packed"] = pack_figures(ctx.figures)
     page["n_figures"] = len(ctx.figures)
     page["plotly_template"] = _json_script(pio.templates["plotly_white"].to_plotly_json())

@@ -1,0 +1,120 @@
+"""The report's "Envelope and failures" section, read from a ``tiltquad envelope -o DIR`` folder.
+
+The folder is untrusted like every result folder: ``envelope.json`` must be a regular file of at
+most :data:`~tiltquad.report._load.MAX_JSON_BYTES`; numbers go through
+:func:`~tiltquad.report._load.finite_or_none` (anything else shows as "—"), strings are escaped
+by the template and cut to 300 characters, arrays are used only when their shapes match.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+from ._load import MAX_JSON_BYTES, finite_or_none, read_regular_file
+
+__all__ = ["ENVELOPE_FILE", "EnvelopeRun", "is_envelope_dir", "load_envelope", "envelope_section"]
+
+ENVELOPE_FILE = "envelope.json"
+_MAX_GRID = 1000
+_MAX_POINTS = 20_000
+_MAX_CASES = 200
+
+
+@dataclass(frozen=True)
+class EnvelopeRun:
+    """A loaded envelope folder."""
+
+    path: Path
+    doc: dict
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+
+def is_envelope_dir(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a folder with an ``envelope.json`` (a link counts: loading refuses it)."""
+    p = Path(path)
+    return p.is_dir() and os.path.lexists(p / ENVELOPE_FILE)
+
+
+def load_envelope(path: str | os.PathLike) -> EnvelopeRun:
+    """Read ``envelope.json``; InputError (one line naming the file) if malformed."""
+    f = Path(path) / ENVELOPE_FILE
+    try:
+        doc = json.loads(read_regular_file(f, MAX_JSON_BYTES).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"{f}: not valid UTF-8 JSON ({str(exc)[:80]})") from None
+    if not isinstance(doc, dict) or doc.get("kind") != "tiltquad envelope":
+        raise InputError(f"{f}: expected an object with kind 'tiltquad envelope' (a tiltquad envelope folder)")
+    return EnvelopeRun(path=Path(path), doc=doc)
+
+
+def _vector(v: Any, n_max: int) -> list[float | None] | None:
+    if not isinstance(v, list) or not 0 < len(v) <= n_max:
+        return None
+    return [finite_or_none(x) for x in v]
+
+
+def _map_figure(mp: Mapping):
+    import plotly.graph_objects as go
+
+    phi, theta = _vector(mp.get("phi_deg"), _MAX_GRID), _vector(mp.get("theta_deg"), _MAX_GRID)
+    z = mp.get("margin")
+    if phi is None or theta is None or not isinstance(z, list) or len(z) != len(phi):
+        return None
+    rows = [_vector(r, _MAX_GRID) for r in z]
+    if any(r is None or len(r) != len(theta) for r in rows):
+        return None
+    fig = go.Figure(go.Heatmap(x=theta, y=phi, z=rows, colorscale="Viridis", colorbar={"title": "margin"}))
+    fig.update_layout(title=f"Strict-hover margin: {str(mp.get('label', ''))[:120]}", height=420,
+                      xaxis={"title": "pitch θ [deg]"}, yaxis={"title": "roll φ [deg]"})
+    return fig
+
+
+def _body_figure(points: Any):
+    import plotly.graph_objects as go
+
+    if not isinstance(points, list) or not 4 <= len(points) <= _MAX_POINTS:
+        return None
+    pts = [_vector(p, 3) for p in points]
+    if any(p is None or len(p) != 3 or None in p for p in pts):
+        return None
+    x, y, z = zip(*pts)
+    fig = go.Figure(go.Mesh3d(x=x, y=y, z=z, alphahull=0, opacity=0.55, color="#1f77b4",
+                              hovertemplate="Fx %{x:.3g} N<br>Fy %{y:.3g} N<br>Fz %{z:.3g} N<extra></extra>"))
+    fig.update_layout(title="Forces reachable at zero moment (convex body)", height=480,
+                      scene={"xaxis_title": "Fx [N]", "yaxis_title": "Fy [N]", "zaxis_title": "Fz [N]",
+                             "aspectmode": "data"})
+    return fig
+
+
+def _case_row(c: Mapping) -> dict:
+    strict = c.get("strict") if isinstance(c.get("strict"), Mapping) else {}
+    relaxed = c.get("relaxed") if isinstance(c.get("relaxed"), Mapping) else {}
+    att = strict.get("attitude") if isinstance(strict.get("attitude"), list) else None
+    att = [finite_or_none(a) for a in att[:2]] if att and len(att) >= 2 else [None, None]
+    return {"message": str(c.get("message", ""))[:300], "kind": str(c.get("kind", ""))[:40],
+            "strict_margin": finite_or_none(c.get("strict_margin")),
+            "relaxed_margin": finite_or_none(c.get("relaxed_margin")),
+            "phi_deg": None if att[0] is None else att[0] * 57.29577951308232,
+            "theta_deg": None if att[1] is None else att[1] * 57.29577951308232,
+            "spin": finite_or_none(relaxed.get("spin_rate")), "symmetry": str(c.get("symmetry", ""))[:120]}
+
+
+def envelope_section(k: int, run: EnvelopeRun, add: Callable[[Any], str | None]) -> dict:
+    """Template data of one envelope folder; ``add`` registers a plotly figure, returns its id."""
+    d = run.doc
+    maps = d.get("maps") if isinstance(d.get("maps"), Mapping) else {}
+    figs = [add(_map_figure(mp)) for mp in list(maps.values())[:4] if isinstance(mp, Mapping)]
+    figs.append(add(_body_figure(d.get("force_body"))))
+    cases = d.get("cases") if isinstance(d.get("cases"), list) else []
+    rows = [_case_row(c) for c in cases[:_MAX_CASES] if isinstance(c, Mapping)]
+    return {"index": k, "name": run.name, "slug": f"envelope-{k + 1}", "path": str(run.path),
+            "step_deg": finite_or_none(d.get("step_deg")), "cases": rows, "figures": [f for f in figs if f]}
