@@ -315,7 +315,6 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
     ref[:4] = np.hypot(X, Z) / Tm
     ref[4:] = np.arctan2(X, Z)
     ref = np.clip(ref, lo, hi)
-    g = math.sqrt(REGULARISATION)
 
     def cost(yy, w):  # (wrench part, reference part)
         r = S * (w - w_des)
@@ -324,19 +323,19 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
 
     w, B = wrench_map(y, V, Tm)
     J = cost(y, w)
-    A = np.empty((22, 8))
-    A[6:14] = g * np.eye(8)
-    b = np.empty(22)
-    b[6:14] = g * ref
+    # γ |y - ref|² + μ |y - y_k|² = (γ + μ) |y - (γ ref + μ y_k) / (γ + μ)|² + const: one block.
+    A = np.empty((14, 8))
+    b = np.empty(14)
+    eye = np.eye(8)
     mu, pull = PROXIMAL[0], True
     for k in range(1, max_iterations + 1):
         A[:6] = S[:, None] * B
         b[:6] = S * (w_des - w) + A[:6] @ y
-        if not pull:  # the regularisation rows keep the rank but no longer pull toward the reference
-            b[6:14] = g * y
-        sm = math.sqrt(mu)
-        A[14:] = sm * np.eye(8)
-        b[14:] = sm * y
+        # The reference pulls in the first QP only (and until a step fails): the later ones polish.
+        gamma = REGULARISATION if pull else 0.0
+        sm = math.sqrt(gamma + mu)
+        A[6:] = sm * eye
+        b[6:] = (gamma * ref + mu * y) / sm
         y_try, _ = _bvls(A, b, lo, hi, y.copy())
         moved = float(np.max(np.abs(y_try - y)))
         if moved <= 1e-10:  # the QP (nearly) stays put: a stationary point of the linearisation
@@ -362,6 +361,7 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
         if t < 1.0:
             mu *= 10.0
         y, w, J, J_prev = y_try, w_try, J_try, J
+        pull = False
         if t == 1.0:
             mu = max(0.1 * mu, PROXIMAL[1])
         if J[0] <= _FLOOR and not pull:
@@ -391,7 +391,9 @@ def y_of(u, params: VehicleParams) -> np.ndarray:
 
 def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: VehicleParams, dt: float | None,
                          priority: Priority, act, max_iterations: int):
-    """Solve one incremental allocation: ``(u, iterations, converged, active)``.
+    """Solve one incremental allocation: ``(u, iterations, converged, active, wrench)``.
+
+    ``wrench`` (6,) is ``w(y)`` of the result (the model's allocated wrench, to rounding).
 
     ``active`` is, per rotor, a tuple of the limit names it ends on among ``"omega_max"``,
     ``"alpha_max"``, ``"stopped"``, ``"omega_reach"`` and ``"tilt_reach"``.
@@ -416,7 +418,8 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
             elif a >= hi[4 + i] - tol or a <= lo[4 + i] + tol:
                 names.append("tilt_reach")
         active.append(tuple(names))
-    return inputs_of(y, params), iterations, converged, tuple(active)
+    w = wrench_map(y, wrench_matrix(params), params.kp * params.omega_max ** 2, jacobian=False)[0]
+    return inputs_of(y, params), iterations, converged, tuple(active), w
 
 
 def weighted_error(u, w_des, params: VehicleParams, priority: Priority | str = "weighted") -> float:
