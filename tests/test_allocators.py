@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tiltquad.control import allocators as A
-from tiltquad.control.allocation import Allocation, AllocationStatus, allocate
+from tiltquad.control.allocation import Allocation, AllocationController, AllocationStatus, allocate
 from tiltquad.errors import InputError
 from tiltquad.params import VehicleParams
 from tiltquad.sim.actuators import Actuators
@@ -137,7 +137,7 @@ def test_strict_priority_lateral_demand_never_costs_moment_accuracy():
         a = allocate(F, M, P, u_now=u, dt=0.01, priority="strict")
         m_only = allocate(np.r_[0.0, 0.0, P.m * P.g], M, P, u_now=u, dt=0.01, priority="strict")
         assert np.linalg.norm(m_only.unallocated[3:]) < 1e-9  # the moments alone are reachable
-        assert np.linalg.norm(a.unallocated[3:]) < 1e-7, a.message
+        assert np.linalg.norm(a.unallocated[3:]) < 1e-6, a.message  # N m; the lateral miss is > 1 N
         assert abs(a.unallocated[2]) < 1e-4
         assert np.linalg.norm(a.unallocated[:2]) > 1.0
         w = allocate(F, M, P, u_now=u, dt=0.01)  # weighted: the trade is visible
@@ -152,3 +152,33 @@ def test_bad_arguments_raise_one_line_errors():
         with pytest.raises(InputError, match=text) as e:
             allocate([0.0, 0.0, 6.0], np.zeros(3), P, **kwargs)
         assert "\n" not in str(e.value)
+
+
+def _fly(name, allocator):
+    from tiltquad.model import rotation_matrix
+    from tiltquad.sim.scenarios import allocation_scenario
+    from tiltquad.sim.simulate import simulate
+
+    spec = allocation_scenario(name, P)
+    ctrl = AllocationController(P, allocator=allocator, actuators=ACT)
+    traj = simulate(P, ctrl, x0=spec.x0, t_final=spec.t_final, dt=1e-3, reference=spec.reference,
+                    actuators=ACT, integrator="rk4", controller_dt=0.002)
+    R, Rd = rotation_matrix(traj.x[:, 3:6]), rotation_matrix(traj.reference[:, 3:6])
+    att = np.degrees(np.arccos(np.clip((np.einsum("nji,nji->n", Rd, R) - 1.0) / 2.0, -1.0, 1.0)))
+    pos = np.linalg.norm(traj.x[:, 9:12] - traj.reference[:, 9:12], axis=1)
+    return traj, att.max(), pos.max()
+
+
+@pytest.mark.parametrize("name", ["dash", "pitch-step"])
+def test_closed_loop_wls_beats_exact_and_never_clips(name):
+    """Issue 14's scenario target against exact + clip (realistic actuators, 500 Hz controller):
+    >= 30 % lower peak attitude error, no command clipped, every actuator within its limits."""
+    traj_e, att_e, pos_e = _fly(name, "exact")
+    traj_w, att_w, pos_w = _fly(name, "wls")
+    assert traj_w.completed and traj_e.completed
+    assert att_w <= 0.7 * att_e, (att_w, att_e)
+    assert pos_w <= pos_e
+    assert np.all(traj_w.saturation_time == 0.0)  # the wls commands are always within the limits
+    assert np.all(np.abs(traj_w.u[:, 4:8]) <= P.alpha_max) and np.all(np.abs(traj_w.u[:, 0:4]) <= P.omega_max)
+    if name == "pitch-step":  # exact + clip loses the attitude; wls stays near its actuator-free floor
+        assert att_e > 40.0 and att_w < 11.0

@@ -33,14 +33,16 @@ from .._check import real_number
 from .._choice import Choice
 from ..control.base import Controller, Setpoint
 from ..params import VehicleParams
-from ..state import ALPHA, EULER, OMEGA, PHI, POSITION, THETA, VELOCITY
+from ..errors import InputError, shown
+from ..state import ALPHA, EULER, OMEGA, PHI, POSITION, RATES, THETA, VELOCITY
 from ..trim import hover, trim
 from .result import Trajectory
 from .simulate import simulate
 from .wind import Gust1Cosine
 
 __all__ = ["Scenario", "ControllerKind", "ScenarioSpec", "ScenarioResult", "scenario", "make_controller",
-           "run_scenario", "metrics", "SETTLE_BAND"]
+           "run_scenario", "metrics", "SETTLE_BAND", "POSE_SCENARIOS", "run_pose_scenario",
+           "ALLOCATION_SCENARIOS", "allocation_scenario"]
 
 _DEG = math.pi / 180.0
 #: Position band (m) that defines "settled".
@@ -284,3 +286,61 @@ def metrics(traj: Trajectory, spec: ScenarioSpec, params: VehicleParams) -> dict
         "saturated_fraction": float(np.max(traj.saturation_time) / duration) if duration > 0 else 0.0,
         "status": str(traj.status.value if hasattr(traj.status, "value") else traj.status),
     }
+
+
+# ------------------------------------------------------------------ full-pose scenarios (issue 15)
+# Kept out of the Scenario enum for now: Monte Carlo tolerances, report criteria and the CLI's
+# scenario lists iterate over Scenario and have no entries for them yet.
+#: Full-pose scenarios: ``pose-circle`` and ``pose-inspect`` (:mod:`tiltquad.reference.scenarios`).
+POSE_SCENARIOS = ("pose-circle", "pose-inspect")
+
+
+def run_pose_scenario(name: str, params: VehicleParams, *, locked_tilts: bool = False, actuators="realistic",
+                      fidelity: str = "quasi-static", dt: float = 1e-3, controller_dt: float = 2e-3,
+                      integral=()) -> ScenarioResult:
+    """Fly ``pose-circle`` or ``pose-inspect`` with feedforward and scheduled LQR feedback
+    (``locked_tilts``: the standard-quadcopter comparison); see :func:`tiltquad.reference.scenarios.run_pose`.
+
+    ``metrics`` holds :func:`tiltquad.reference.scenarios.pose_metrics` (errors against the pose).
+    """
+    from ..reference.scenarios import pose_circle, pose_inspect
+    from ..reference.trajectory_file import PoseScenario, fly_trajectory
+
+    name = PoseScenario(name).value
+    if name not in POSE_SCENARIOS:
+        raise InputError(f"unknown pose scenario {shown(name)}; choices: {', '.join(POSE_SCENARIOS)}")
+    trajectory, _ = {"pose-circle": pose_circle, "pose-inspect": pose_inspect}[name]()
+    return fly_trajectory(trajectory, params, locked_tilts=locked_tilts, actuators=actuators, dt=dt,
+                          controller_dt=controller_dt, name=PoseScenario(name), description=f"full-pose scenario {name}",
+                          fidelity=fidelity, integral=integral)
+
+
+# ------------------------------------------------------------------ allocation scenarios (issue 14)
+# Out of the Scenario enum like the pose scenarios above (Monte Carlo tolerances, report criteria
+# and the CLI's lists iterate over Scenario). Both make the servo rate (10 rad/s) bind.
+#: ``dash``: 2 m along y_I in 1 s, body level; ``pitch-step``: 0 to 45 deg pitch in 0.3 s, holding position.
+ALLOCATION_SCENARIOS = ("dash", "pitch-step")
+
+
+def allocation_scenario(name: str, params: VehicleParams) -> ScenarioSpec:
+    """The ``dash`` or ``pitch-step`` scenario (minimum-jerk profiles starting at t = 0.5 s)."""
+    if name not in ALLOCATION_SCENARIOS:
+        raise InputError(f"unknown allocation scenario {shown(name)}; choices: 'dash', 'pitch-step'")
+    hv = hover(params)
+    level = Setpoint(x=hv.x, u=hv.u)
+    if name == "dash":
+        d = np.array([0.0, 2.0, 0.0])
+        ref = _moving(level, [(0.5, 1.5, np.zeros(3), d)])
+        return ScenarioSpec(name=name, description="dash 2 m along y_I in 1 s holding the body level",
+                            x0=hv.x.copy(), t_final=3.0, reference=ref, holds=((2.5, 3.0, ref(3.0)),), move=d)
+    theta, t0, span = 45.0 * _DEG, 0.5, 0.3
+    op = trim(params, attitude=(0.0, theta, 0.0))
+    end = Setpoint(x=op.x, u=op.u)
+
+    def pitch(t: float) -> Setpoint:
+        f, df = _min_jerk((t - t0) / span)
+        x = hv.x.copy()
+        x[THETA], x[RATES] = f * theta, (0.0, df * theta / span, 0.0)
+        return Setpoint(x=x, u=hv.u if t < t0 else op.u)
+    return ScenarioSpec(name=name, description="pitch 0 to 45 deg in 0.3 s holding position", x0=hv.x.copy(),
+                        t_final=2.0, reference=pitch, holds=((1.5, 2.0, end),))

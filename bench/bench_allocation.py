@@ -1,0 +1,146 @@
+"""Allocation within the actuators' limits (issue 14): speed, optimality, closed loop.
+
+1. ``timing``: one ``wls`` allocation (``tq.allocate`` with ``u_now`` and ``dt``), p50 and p99, µs.
+2. ``excess``: random demands at random current inputs (half outside what the actuators reach in
+   one ``dt``): every method's excess of the priority-weighted wrench error over the best, where
+   the best is the offline multi-start ``scipy.optimize.least_squares`` optimum (on a subsample:
+   ``--n-best``; the bounds and the wls-vs-baseline comparisons run on all ``--n`` demands).
+3. ``scenarios``: ``dash`` and ``pitch-step`` flown with each allocator (realistic actuators, RK4
+   at 1 kHz, controller at 500 Hz): peak and RMS position and attitude error, time with a command
+   clipped and time with a servo at its rate limit.
+
+Usage: ``python bench/bench_allocation.py [--n 100000] [--n-best 2000] [--part timing,excess,scenarios]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from tiltquad.control import allocators as A
+from tiltquad.control.allocation import AllocationController, allocate
+from tiltquad.model import rotation_matrix
+from tiltquad.params import VehicleParams
+from tiltquad.sim.actuators import Actuators
+from tiltquad.sim.scenarios import ALLOCATION_SCENARIOS, allocation_scenario, metrics
+from tiltquad.sim.simulate import simulate
+from tiltquad.state import ALPHA, EULER, OMEGA, POSITION
+
+P = VehicleParams.default()
+TS = 0.02
+ACT = Actuators.realistic(P, tau_servo=TS)
+METHODS = ("wls", "pinv-clip", "sequential-desaturation")
+DT = 0.002
+
+
+def cases(n: int, seed: int = 14):
+    """``(u_now, w_des, box)`` per demand: reachable in DT for even k, anywhere for odd k."""
+    rng = np.random.default_rng(seed)
+    V, Tm = A.wrench_matrix(P), P.kp * P.omega_max ** 2
+    lo, hi = A.reach_box(np.zeros(8), P, None, ACT)
+    for k in range(n):
+        u_now = A.inputs_of(rng.uniform(lo, hi), P)
+        box = A.reach_box(u_now, P, DT, ACT)
+        target = rng.uniform(*box) if k % 2 == 0 else rng.uniform(lo, hi)
+        yield u_now, A.wrench_map(target, V, Tm, jacobian=False)[0], box
+
+
+def timing(n: int) -> dict:
+    ts = []
+    for u_now, w, _ in cases(n, seed=1):
+        t0 = time.perf_counter()
+        allocate(w[:3], w[3:], P, u_now=u_now, dt=DT)
+        ts.append(time.perf_counter() - t0)
+    ts = np.array(ts) * 1e6
+    return {"n": n, "p50_us": float(np.percentile(ts, 50)), "p99_us": float(np.percentile(ts, 99))}
+
+
+def excess(n: int, n_best: int) -> dict:
+    errs = {m: [] for m in METHODS}
+    violations = {m: 0 for m in METHODS}
+    best = []
+    for k, (u_now, w, box) in enumerate(cases(n)):
+        for m in METHODS:
+            a = allocate(w[:3], w[3:], P, u_now=u_now, dt=DT, method=m)
+            y = A.y_of(a.u, P)
+            violations[m] += bool(np.any(y < box[0] - 1e-15) or np.any(y > box[1] + 1e-15))
+            errs[m].append(A.weighted_error(a.u, w, P))
+        if k < n_best:
+            b, _ = A.best_achievable(w, u_now, P, DT, act=ACT, n_random=4, seed=k)
+            best.append(min(b, *(errs[m][-1] for m in METHODS)))
+    e = {m: np.array(v) for m, v in errs.items()}
+    best = np.array(best)
+    out = {"n": n, "n_best": n_best, "bound_violations": violations,
+           "wls_worse_than_pinv_clip": int(np.sum(e["wls"] > e["pinv-clip"] + 1e-9)),
+           "wls_worse_than_sequential_desaturation": int(np.sum(e["wls"] > e["sequential-desaturation"] + 1e-9))}
+    for m in METHODS:
+        x = e[m][:n_best] - best  # absolute excess over the best (weighted units)
+        rel = x / np.maximum(best, 1e-12)
+        out[m] = {"within_1pct_frac": float(np.mean(e[m][:n_best] <= 1.01 * best + 1e-9)),
+                  "excess_p50": float(np.percentile(x, 50)), "excess_p90": float(np.percentile(x, 90)),
+                  "excess_p99": float(np.percentile(x, 99)), "excess_max": float(x.max()),
+                  "rel_excess_p99_saturated": float(np.percentile(rel[best > 1e-6], 99)) if np.any(best > 1e-6) else 0.0}
+    return out
+
+
+def attitude_error(traj) -> np.ndarray:
+    R, Rd = rotation_matrix(traj.x[:, EULER]), rotation_matrix(traj.reference[:, EULER])
+    c = (np.einsum("nji,nji->n", Rd, R) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def fly(name: str, allocator: str) -> dict:
+    spec = allocation_scenario(name, P)
+    act = Actuators.realistic(P, tau_servo=TS)
+    ctrl = AllocationController(P, allocator=allocator, actuators=act)
+    traj = simulate(P, ctrl, x0=spec.x0, t_final=spec.t_final, dt=1e-3, reference=spec.reference,
+                    actuators=act, integrator="rk4", controller_dt=DT)
+    m = metrics(traj, spec, P)
+    pos = np.linalg.norm(traj.x[:, POSITION] - traj.reference[:, POSITION], axis=1)
+    att = attitude_error(traj)
+    rate = np.abs(np.diff(traj.u[:, ALPHA], axis=0)) / np.diff(traj.t)[:, None]
+    limited = np.mean(np.any(rate >= 0.99 * P.tilt_rate_max, axis=1))
+    ok = bool(np.all(np.abs(traj.u[:, ALPHA]) <= P.alpha_max + 1e-12)
+              and np.all(np.abs(traj.u[:, OMEGA]) <= P.omega_max + 1e-9))
+    return {"scenario": name, "allocator": allocator, "status": m["status"],
+            "peak_pos_m": float(pos.max()), "rms_pos_m": float(np.sqrt(np.mean(pos ** 2))),
+            "peak_att_deg": float(att.max()), "rms_att_deg": float(np.sqrt(np.mean(att ** 2))),
+            "clipped_frac": m["saturated_fraction"], "rate_limited_frac": float(limited),
+            "actuators_within_limits": ok}
+
+
+def scenarios() -> list[dict]:
+    return [fly(name, a) for name in ALLOCATION_SCENARIOS for a in ("exact",) + METHODS]
+
+
+def table(rows: list[dict]) -> str:
+    head = "| scenario | allocator | peak pos (m) | RMS pos (m) | peak att (deg) | RMS att (deg) | clipped | rate-limited | status |"
+    lines = [head, "|" + " --- |" * 9]
+    for r in rows:
+        lines.append(f"| {r['scenario']} | {r['allocator']} | {r['peak_pos_m']:.3f} | {r['rms_pos_m']:.3f} | "
+                     f"{r['peak_att_deg']:.2f} | {r['rms_att_deg']:.2f} | {r['clipped_frac']:.3f} | "
+                     f"{r['rate_limited_frac']:.3f} | {r['status']} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=100_000)
+    ap.add_argument("--n-best", type=int, default=2000)
+    ap.add_argument("--part", default="timing,excess,scenarios")
+    args = ap.parse_args()
+    parts = args.part.split(",")
+    if "timing" in parts:
+        print(json.dumps({"timing": timing(min(args.n, 20000))}))
+    if "excess" in parts:
+        print(json.dumps({"excess": excess(args.n, args.n_best)}, indent=1))
+    if "scenarios" in parts:
+        rows = scenarios()
+        print(table(rows))
+
+
+if __name__ == "__main__":
+    main()
