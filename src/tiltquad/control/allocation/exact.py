@@ -1,4 +1,5 @@
-"""Exact control allocation through the virtual inputs, and the allocation controller.
+"""Exact control allocation through the virtual inputs; :func:`allocate` also dispatches to the
+incremental methods of :mod:`tiltquad.control.allocators` (``u_now``, ``dt``, ``method``).
 
 Allocation
 ----------
