@@ -369,9 +369,11 @@ def c_full_rhs() -> str:
     const double aa_[4], const double prm_[13], const double wind_[3], double xdot[12])`` (the
     arrays' names end in ``_``: the state has a ``u``) with
     ``ur = Ω̇1..4, α̇1..4`` (rad/s², rad/s), ``aa = α̈1..4`` (rad/s²) and ``prm`` the
-    :data:`~tiltquad.state.MODEL_PARAM_NAMES` then ``JM_t``. One :func:`sympy.cse` over the 12
-    rows (no invariant split: its inputs change at every RK4 stage); uses ``tq_sin``/``tq_cos``
-    of the prelude.
+    :data:`~tiltquad.state.MODEL_PARAM_NAMES` then ``JM_t``. The body rates are printed as the
+    moment balance of :func:`tiltquad.symbolic.full_terms` at ``ω̇ = 0`` (``τ``) and the entries of
+    ``J(α)``, solved by the adjugate in C; the other nine rows are :func:`~tiltquad.symbolic.rhs_full`'s.
+    One :func:`sympy.cse` over all of them (no invariant split: the inputs change at every RK4
+    stage); uses ``tq_sin``/``tq_cos`` of the prelude.
     """
     import sympy as sp
 
@@ -387,14 +389,29 @@ def c_full_rhs() -> str:
                          (S.full_params, ps), (S.wind, ws)):
         rename.update({s: sp.Symbol(n, real=True) for s, n in zip(group, names)})
     tan = {sp.tan(S.state[4]): sp.sin(S.state[4]) / sp.cos(S.state[4])}
-    f = [e.subs(tan).xreplace(rename) for e in symbolic.rhs_full()]
+    # The body rates as J(α) ω̇ = τ, solved in C by the adjugate of J(α) = [[A, 0, E], [0, B, F],
+    # [E, F, C]] (J_xy = 0 for every tilt): fewer operations than printing rhs_full's solution.
+    T = symbolic.full_terms()
+    J = T["J_alpha"]
+    assert J[0, 1] == 0 and J[1, 0] == 0
+    tau = -T["balance"].xreplace({d: 0 for d in S.state_dot[0:3]})
+    f = list(tau) + [J[0, 0], J[1, 1], J[2, 2], J[0, 2], J[1, 2]] + list(symbolic.rhs_full()[3:, :])
+    f = [e.subs(tan).xreplace(rename) for e in f]
     rep, red = sp.cse(f, symbols=sp.numbered_symbols("f_"), optimizations="basic")
     pr = _Printer()
     body = []
     for arr, names in (("x_", xs), ("u_", us), ("ur_", urs), ("aa_", aas), ("prm_", ps), ("wind_", ws)):
         body += [f"    const double {n} = {arr}[{k}];" for k, n in enumerate(names)]
     body += [f"    const double {s} = {pr(e)};" for s, e in rep]
-    body += [f"    xdot[{k}] = {pr(e)};" for k, e in enumerate(red)]
+    names = ["tau_x", "tau_y", "tau_z", "J_A", "J_B", "J_C", "J_E", "J_F"]
+    body += [f"    const double {n} = {pr(e)};" for n, e in zip(names, red[:8])]
+    body += ["    const double i00 = J_B * J_C - J_F * J_F, i11 = J_A * J_C - J_E * J_E, i22 = J_A * J_B;",
+             "    const double i01 = J_E * J_F, i02 = -(J_B * J_E), i12 = -(J_A * J_F);",
+             "    const double idet = 1.0 / (J_A * i00 + J_E * i02);",
+             "    xdot[0] = (i00 * tau_x + i01 * tau_y + i02 * tau_z) * idet;",
+             "    xdot[1] = (i01 * tau_x + i11 * tau_y + i12 * tau_z) * idet;",
+             "    xdot[2] = (i02 * tau_x + i12 * tau_y + i22 * tau_z) * idet;"]
+    body += [f"    xdot[{3 + k}] = {pr(e)};" for k, e in enumerate(red[8:])]
     lines = []
     for ln in body:  # unused unpacked locals raise no warning
         m = re.match(r"\s+const double (\w+) = (x_|u_|ur_|aa_|prm_|wind_)\[", ln)
