@@ -3,9 +3,9 @@
 Flies each scenario with realistic actuators (RK4 at 1 kHz, controller at 500 Hz): the tilt-rotor
 vehicle with the exact feedforward and the scheduled LQR (tiltquad.control.schedule), and the same
 position and heading as a standard quadcopter (tilts locked at 0, same design method, attitude from
-differential flatness). Errors are measured against the *pose* (position and attitude). With
-``--fidelity full`` (when the installed simulator supports it) the tilt-rotor flights use the
-full-fidelity model. Prints a table, checks the targets (RMS position <= 1 cm, RMS attitude <=
+differential flatness). Errors are measured against the *pose* (position and attitude). Each is
+flown with the quasi-static model and with ``fidelity="full"`` (reaction torques, J(alpha),
+second-order tilt servos; the feedforward is corrected for it). Prints a table, checks the targets (RMS position <= 1 cm, RMS attitude <=
 0.5 deg, no bound violated, saturated <= 5 % of the time) and writes JSON (default
 out/bench/pose.json). Not part of `make test`.
 """
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import itertools
 import json
 import platform
 import sys
@@ -29,35 +30,32 @@ TARGETS = {"rms_position_error_m": 0.01, "rms_attitude_error_deg": 0.5, "saturat
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="out/bench/pose.json")
-    ap.add_argument("--fidelity", default="quasi-static", choices=["quasi-static", "full"])
     args = ap.parse_args(argv)
     P = tq.VehicleParams.default()
-    fidelity = args.fidelity
-    if fidelity == "full" and "fidelity" not in inspect.signature(tq.simulate).parameters:
-        print("this simulator has no fidelity option; flying quasi-static", file=sys.stderr)
-        fidelity = "quasi-static"
+    fidelities = ["quasi-static"]
+    if "fidelity" in inspect.signature(tq.simulate).parameters:
+        fidelities.append("full")
     rows, ok = [], True
-    for name in POSE_SCENARIOS:
-        for locked in (False, True):
-            t0 = time.perf_counter()
-            _, m = run_pose(name, P, locked_tilts=locked, fidelity="quasi-static" if locked else fidelity)
-            m.update(scenario=name, vehicle="locked tilts" if locked else "tilt-rotor",
-                     wall_s=round(time.perf_counter() - t0, 2))
-            if not locked:
-                m["targets_met"] = (m["status"] == "completed" and not m["bounds_violated"]
-                                    and all(m[k] <= v for k, v in TARGETS.items()))
-                ok &= m["targets_met"]
-            rows.append(m)
-    print(f"{'scenario':<13} {'vehicle':<13} {'RMS pos [cm]':>12} {'max pos [cm]':>12} {'RMS att [deg]':>13} "
+    for fidelity, name, locked in itertools.product(fidelities, POSE_SCENARIOS, (False, True)):
+        t0 = time.perf_counter()
+        _, m = run_pose(name, P, locked_tilts=locked, fidelity=fidelity)
+        m.update(scenario=name, vehicle="locked tilts" if locked else "tilt-rotor", fidelity=fidelity,
+                 wall_s=round(time.perf_counter() - t0, 2))
+        if not locked:
+            m["targets_met"] = (m["status"] == "completed" and not m["bounds_violated"]
+                                and all(m[k] <= v for k, v in TARGETS.items()))
+            ok &= m["targets_met"]
+        rows.append(m)
+    print(f"{'fidelity':<13} {'scenario':<13} {'vehicle':<13} {'RMS pos [cm]':>12} {'max pos [cm]':>12} {'RMS att [deg]':>13} "
           f"{'max att [deg]':>13} {'sat %':>6} {'peak tilt':>9}  targets")
     for m in rows:
-        print(f"{m['scenario']:<13} {m['vehicle']:<13} {100 * m['rms_position_error_m']:12.4f} "
+        print(f"{m['fidelity']:<13} {m['scenario']:<13} {m['vehicle']:<13} {100 * m['rms_position_error_m']:12.4f} "
               f"{100 * m['max_position_error_m']:12.4f} {m['rms_attitude_error_deg']:13.4f} "
               f"{m['max_attitude_error_deg']:13.4f} {100 * m['saturated_fraction']:6.2f} {m['peak_tilt_deg']:9.2f}  "
               f"{'' if 'targets_met' not in m else ('met' if m['targets_met'] else 'MISSED')}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"fidelity": fidelity, "targets": TARGETS, "rows": rows,
+    out.write_text(json.dumps({"fidelities": fidelities, "targets": TARGETS, "rows": rows,
                                "python": platform.python_version(), "machine": platform.machine()}, indent=2))
     return 0 if ok else 1
 

@@ -202,3 +202,69 @@ def test_quadcopter_trajectory_is_flown_with_tilts_locked_and_pose_scenarios_are
     with pytest.raises(InputError, match="pose scenario") as e:
         tq.sim.scenarios.run_pose_scenario("pose-square", P)
     assert "\n" not in str(e.value)
+
+
+_TOML = """duration = 1.0
+[[waypoint]]
+t = 0.0
+position = [0.0, 0.0, 1.0]
+[[waypoint]]
+t = 1.0
+position = [0.3, 0.0, 1.0]
+attitude_deg = [0.0, 10.0, 20.0]
+"""
+
+
+@pytest.mark.parametrize("text, message", [
+    (_TOML.replace("duration", "durtion"), "unknown key 'durtion'"),
+    (_TOML.replace("t = 1.0", "t = 0.0"), "strictly increase"),
+    (_TOML.replace("[0.3, 0.0, 1.0]", "[0.3, 1.0]"), "waypoint[1].position"),
+    (_TOML.replace("[0.0, 10.0, 20.0]", "[0.0, 85.0, 20.0]"), "pitch = 85.0"),
+    (_TOML.replace("t = 1.0", "t = true"), "waypoint[1].t"),
+    ("[[waypoint]]\nt = 0.0\nposition = [0, 0, 1]\n", "2 to 200"),
+    ("duration = [", "not valid TOML"),
+])
+def test_fly_refuses_a_bad_trajectory_file_in_one_line(tmp_path, capsys, text, message):
+    from tiltquad.cli import main
+
+    f = tmp_path / "t.toml"
+    f.write_text(text)
+    code = main(["fly", str(f), "-o", str(tmp_path / "out"), "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_fly_writes_a_run_folder(tmp_path, capsys):
+    import json
+
+    from tiltquad.cli import main
+
+    f = tmp_path / "t.toml"
+    f.write_text(_TOML)
+    code = main(["fly", str(f), "-o", str(tmp_path / "out"), "--no-plots"])
+    out = capsys.readouterr().out
+    assert code == 0 and "RMS position error" in out
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["scenario"] == "fly" and summary["controller"] == "scheduled"
+    assert summary["metrics"]["rms_position_error_m"] < 0.005 and summary["metrics"]["rms_attitude_error_deg"] < 0.1
+    assert (tmp_path / "out" / "trajectory.csv").exists() and (tmp_path / "out" / "tiltquad-run.json").exists()
+
+
+def test_full_fidelity_correction_meets_the_full_moment_balance():
+    from tiltquad.fidelity import dynamics_full
+    from tiltquad.reference.scenarios import pose_circle
+    from tiltquad.state import ALPHA, RATES
+
+    tr, _ = pose_circle()
+    ref = TrajectoryReference(P, tr, lead=True, servo=(50.0, 0.8), full=True)
+    t, h = 1.0, 2e-3
+    u, up, um = ref.inputs(t), ref.inputs(t + h), ref.inputs(t - h)
+    ud, udd = (up - um) / (2 * h), (up - 2 * u + um) / h**2
+    s = tr.sample(t)
+    before = dynamics_full(s.state(), u, P, u_rate=ud, alpha_accel=udd[ALPHA])[RATES] - s.omega_dot
+    u2 = ref._full(s, u, ud, udd)
+    after = dynamics_full(s.state(), u2, P, u_rate=ud, alpha_accel=udd[ALPHA])[RATES] - s.omega_dot
+    assert np.abs(before).max() > 0.1 and np.abs(after).max() < 1e-4
+    # Translation is the same in both models: the corrected input keeps the force.
+    assert np.allclose(tq.dynamics(s.state(), u2, P)[6:9], s.velocity_body_dot, atol=1e-9)

@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 
 import click
+import numpy as np
 
 from . import _format
 from ._io import atomic_write_bytes, atomic_write_text
@@ -189,31 +190,37 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
     out = Path(out_dir)
     flights = ("translate-level", "hover-recovery")
     targets = [check_target(out / name, "simulate", force=force) for name in flights]
-    click.echo("== Vehicle parameters (SI) ==")
-    click.echo(render_params(P, "table"))
-    click.echo("\n== Model equations as implemented (docs/model.md has the errata) ==")
-    click.echo(render_equations("text"))
+    name = params_file or "the default vehicle (hummingbird-tilt)"
+    click.echo(f"tiltquad demo: {name}: m = {P.m:g} kg, l = {P.l:g} m, thrust/weight {P.thrust_to_weight:.3g}")
     op = hover(P)
-    click.echo("\n== Level hover operating point (closed form) ==")
-    click.echo(render_op(op, "table"))
+    click.echo(f"1. trim       level hover at |Omega| = {abs(op.u[0]):.2f} rad/s, residual {op.residual:.1e} "
+               f"(`tiltquad trim`; the model's equations: `tiltquad equations`)")
     lin = linearize(P, op, states="reduced")
-    click.echo("\n== Linear model at hover, reduced states (eq. 19) and inputs (eq. 20) ==")
-    click.echo(render_linear(lin, "table"))
-    click.echo("\n== Controllability and observability ==")
-    click.echo(render_analysis(analyze(lin), "table"))
-    click.echo("\n== LQR at hover (reduced states, digital at 500 Hz) ==")
-    click.echo(render_lqr(design_default(P, op, states="reduced", dt=2e-3), "table"))
-    folders = []
-    for name, target in zip(flights, targets):
-        click.echo(f"\n== Flight: {name} (nonlinear model, realistic actuators) ==")
-        result = run_scenario(name, P, controller="lqr", progress=True)
-        click.echo(render_metrics(result, "table"))
+    an = analyze(lin)
+    groups = ", ".join(f"{c.group} {c.rank}/{c.n}" for c in an.controllability.values())
+    click.echo(f"2. linearize  exact A ({lin.A.shape[0]}x{lin.A.shape[1]}), B ({lin.B.shape[0]}x{lin.B.shape[1]}) "
+               f"at hover, reduced states; controllability rank: {groups} (`tiltquad analyze`)")
+    design = design_default(P, op, states="reduced", dt=2e-3)
+    slow = design.continuous_poles()[np.argmax(design.continuous_poles().real)]
+    click.echo(f"3. LQR        digital at 500 Hz, slowest closed-loop pole {_format.complex_str(slow)} rad/s "
+               f"(`tiltquad lqr`)")
+    click.echo("4. fly        nonlinear model, RK4 1 kHz, realistic actuators (rotor lag, tilt-rate limit):")
+    folders, rows = [], []
+    for flight, target in zip(flights, targets):
+        result = run_scenario(flight, P, controller="lqr", progress=True)
+        m = result.metrics
+        rows.append((flight, m["status"], f"{1e3 * m['final_position_error_m']:.1f}",
+                     f"{1e3 * m['peak_position_error_m']:.0f}",
+                     f"{max(m['max_abs_phi_deg'], m['max_abs_theta_deg']):.2f}",
+                     f"{100 * m['saturated_fraction']:.2f}"))
         folders.append(write_run(result, P, target, force=force))
+    click.echo(_format.table(rows, header=("scenario", "status", "final error [mm]", "peak error [mm]",
+                                           "max |phi|,|theta| [deg]", "saturated [%]")))
     from .report import build_report
 
     report = build_report(folders, params=params_file or P, out=out)
-    click.echo(f"\noutputs under {out}/: {', '.join(f.name for f in folders)}")
-    click.echo(f"report: {report}")
+    click.echo(f"5. report     {report} ({report.stat().st_size / 1e6:.1f} MB; run folders: "
+               f"{', '.join(str(f) for f in folders)})")
 
 
 @cli.command("trim", short_help="Operating point for an attitude and a velocity.")
@@ -367,9 +374,11 @@ def render_lqr(design, fmt: str) -> str:
                    "period and weights are redesigned for this vehicle and must give the saved gains.")
 @click.option("--record-every", type=int, default=1, show_default=True,
               help="Keep every N-th integration step in the trajectory files.")
+@click.option("--fidelity", type=click.Choice(["quasi-static", "full"]), default="quasi-static", show_default=True,
+              help="full: rotor and tilt reaction torques, J(alpha), second-order tilt servos (docs/model.md).")
 @force_option
 def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots,
-                 max_deviation, design_file, record_every, force) -> None:
+                 max_deviation, design_file, record_every, fidelity, force) -> None:
     """Fly a named SCENARIO on the nonlinear model and write its outputs (exit 1 if it ends early)."""
     from ._rundir import check_target
     from .report.run_folder import write_run
@@ -385,7 +394,8 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
         saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
     target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
     result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
-                          tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every)
+                          tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every,
+                          fidelity=fidelity)
     if saved is not None:
         _check_same_gains(design_file, saved, result.controller_object.design)
     folder = write_run(result, P, target, plots=not no_plots, force=force)
@@ -509,7 +519,8 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
 @click.option("--n", "n", type=int, required=True, help=f"Number of flights (at most {N_MAX:.0e}).")
 @click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
               help="Uncertainty TOML file (default: the shipped uncertainty-default preset).")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Random seed of the sampled vehicles, winds and initial offsets (same seed, same campaign).")
 @click.option("--controller", type=click.Choice([k.value for k in ControllerKind]), default="lqi", show_default=True,
               help="Designed once for the nominal vehicle. lqi has integral action and holds the reference in "
                    "the sampled steady wind and on heavier or weaker vehicles; lqr and allocation do not (a warning "
@@ -583,6 +594,88 @@ def _saved_chunks(out: Path) -> str:
         return f"{len(doc['chunks'])} of {int(doc['n_chunks'])} chunks"
     except (MonteCarloError, KeyError, TypeError, ValueError):
         return "no chunks"
+
+
+@cli.command("robustness", short_help="Disk margins, worst case and region of attraction of an LQR/LQI design.")
+@params_option
+@states_option
+@click.option("--integral", default="xE,yE,zE", show_default=True, metavar="NAMES",
+              help="Comma-separated states to integrate (LQI); 'none' for LQR.")
+@click.option("--dt", type=float, default=None, help="Design a digital controller for this period, s (ZOH).")
+@click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
+              help="Uncertainty TOML for the worst case (default: the uncertainty-default preset).")
+@click.option("--flights", type=click.IntRange(1000, 10**7), default=65_536, show_default=True,
+              help="Initial states flown for the sampled region of attraction.")
+@click.option("--worst-samples", type=click.IntRange(5, 10**6), default=128, show_default=True,
+              help="Monte Carlo samples seeding the worst-case search.")
+@click.option("--worst-generations", type=click.IntRange(0, 10**4), default=20, show_default=True,
+              help="Differential-evolution generations of the worst-case search.")
+@click.option("--certified-samples", type=click.IntRange(16, 2**24), default=4096, show_default=True,
+              help="Samples of the certified region's check.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out/robustness",
+              show_default=True, help="Output folder.")
+@click.option("--force", is_flag=True, help="Replace an earlier robustness run in the output folder.")
+def robustness_cmd(params_file, states, integral, dt, uncertainty_file, flights, worst_samples, worst_generations,
+                   certified_samples, out_dir, force) -> None:
+    """Disk margins at the actuators (per channel and simultaneous), the worst vehicle of an
+    uncertainty box, the certified and sampled regions of attraction of hover; writes
+    robustness.json, margins.txt, disk_margin.png and region_maps.png into -o DIR."""
+    from .control.lqr import design_default
+    from .montecarlo.uncertainty import load_uncertainty
+    from .robustness.run import robustness_run
+    from .trim import hover
+
+    P = _params(params_file)
+    names = None if integral.strip().lower() == "none" else tuple(n.strip() for n in integral.split(","))
+    design = design_default(P, hover(P), states=states, integral=names, dt=dt)
+    unc = None if uncertainty_file is None else load_uncertainty(uncertainty_file)
+    doc = robustness_run(design, P, out_dir, uncertainty=unc, flights=flights, worst_samples=worst_samples,
+                         worst_generations=worst_generations, certified_samples=certified_samples, force=force)
+    click.echo(Path(out_dir, "margins.txt").read_text("utf-8").rstrip())
+    w = doc["worst_case"]
+    click.echo(f"worst disk margin in the uncertainty box: {w['value']:.4g} (worst Monte Carlo sample "
+               f"{w['start_value']:.4g})")
+    click.echo(f"sampled region: {doc['sampled_region']['fraction']:.1%} of the box recovered; "
+               f"certified level c = {doc['certified_region']['c']:.4g}")
+    click.echo(f"wrote {out_dir}/", err=True)
+
+
+@cli.command("fly", short_help="Fly a pose trajectory file (waypoints with times and attitudes).")
+@click.argument("trajectory_file", metavar="TRAJECTORY.toml", type=click.Path(dir_okay=False))
+@params_option
+@click.option("--actuators", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True,
+              help="realistic: rotor lag, tilt-rate limit and saturation; ideal: inputs as commanded.")
+@click.option("--locked-tilts", is_flag=True,
+              help="Fly the same position and heading as a standard quadcopter (tilts locked at 0).")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out/fly", show_default=True,
+              help="Run folder (trajectory.csv, summary.json, plots).")
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@force_option
+def fly_cmd(trajectory_file, params_file, actuators, locked_tilts, out_dir, no_plots, force) -> None:
+    """Fly TRAJECTORY.toml (format: tiltquad.reference.trajectory_file) with the exact feedforward
+    and gains scheduled over tilted hover; write the run folder and print the tracking errors
+    (exit 1 if the flight ends early)."""
+    from ._rundir import check_target
+    from .reference.feedforward import feasibility
+    from .reference.trajectory_file import fly_trajectory, load_trajectory
+    from .report.run_folder import write_run
+
+    trajectory = load_trajectory(trajectory_file)
+    P = _params(params_file)
+    target = check_target(out_dir, "simulate", force=force)
+    if not locked_tilts:
+        feas = feasibility(P, trajectory, step=0.02)
+        if feas["saturated_times"]:
+            click.echo(f"tiltquad: warning: the trajectory needs more than the actuators give from t = "
+                       f"{feas['saturated_times'][0]:.3g} s ({feas['first_message']})", err=True)
+    result = fly_trajectory(trajectory, P, locked_tilts=locked_tilts, actuators=actuators)
+    folder = write_run(result, P, target, plots=not no_plots, force=force)
+    m = result.metrics
+    click.echo(f"status {m['status']}; RMS position error {100 * m['rms_position_error_m']:.4g} cm "
+               f"(max {100 * m['max_position_error_m']:.4g}); RMS attitude error {m['rms_attitude_error_deg']:.4g} deg "
+               f"(max {m['max_attitude_error_deg']:.4g}); saturated {100 * m['saturated_fraction']:.3g} % of the time")
+    click.echo(f"wrote {folder}", err=True)
+    _exit_on_early_end(result)
 
 
 @cli.command("envelope", short_help="Failure table and hover margin maps (wrench-set envelope).")
