@@ -367,9 +367,11 @@ def render_lqr(design, fmt: str) -> str:
                    "period and weights are redesigned for this vehicle and must give the saved gains.")
 @click.option("--record-every", type=int, default=1, show_default=True,
               help="Keep every N-th integration step in the trajectory files.")
+@click.option("--fidelity", type=click.Choice(["quasi-static", "full"]), default="quasi-static", show_default=True,
+              help="full: rotor and tilt reaction torques, J(alpha), second-order tilt servos (docs/model.md).")
 @force_option
 def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots,
-                 max_deviation, design_file, record_every, force) -> None:
+                 max_deviation, design_file, record_every, fidelity, force) -> None:
     """Fly a named SCENARIO on the nonlinear model and write its outputs (exit 1 if it ends early)."""
     from ._rundir import check_target
     from .report.run_folder import write_run
@@ -385,7 +387,8 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
         saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
     target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
     result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
-                          tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every)
+                          tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every,
+                          fidelity=fidelity)
     if saved is not None:
         _check_same_gains(design_file, saved, result.controller_object.design)
     folder = write_run(result, P, target, plots=not no_plots, force=force)
