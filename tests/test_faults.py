@@ -112,3 +112,18 @@ def test_servo_stuck_scenario_reports_recovery():
     assert r.spec.name == "servo-stuck" and "servo 2 freezes" in r.spec.description
     with pytest.raises(InputError, match="unknown failure scenario 'x'"):
         run_failure_scenario("x", P)
+
+
+def test_rotor_failure_relaxed_recovery_rotor_1():
+    """Rotor 1 stops at 1 s: the relaxed-hover LQR catches the vehicle (no ground contact, the
+    relaxed attitude within 2 deg 5 s later); the altitude and position targets are not met
+    (1.67 m lost, 1.68 m away: recorded in the report, asserted loosely here)."""
+    from tiltquad.sim.faults import run_failure_scenario
+
+    r = run_failure_scenario("rotor-failure", P, rotor=1, record_every=10)
+    rec = r.metrics["recovery"]
+    assert r.trajectory.completed and not rec["ground_contact"] and rec["hover_kind"] == "relaxed"
+    assert rec["attitude_error_deg"] <= 2.0
+    assert 1.0 < rec["altitude_loss_m"] < 2.5 and rec["position_error_m"] < 3.0
+    spin = r.trajectory.x[-1, 0:3]
+    assert np.linalg.norm(spin) == pytest.approx(20.0, rel=0.05)

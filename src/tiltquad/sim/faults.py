@@ -18,11 +18,21 @@ the fault. A fault time must lie on the controller grid (a multiple of ``control
 Reconfiguration
 ---------------
 :func:`recovery_controller` returns a :class:`ReconfiguringController`: the nominal controller
-until ``t + detection_delay`` (default 20 ms), then an LQR designed at the post-failure hover
-from :func:`tiltquad.envelope.failed_hover` (the strict hover: a relaxed, spinning hover needs a
-controller in a rotating frame, which this module does not build) with the lost actuator dropped
-from the allocation (its Bryson deviation made negligible, its command forced to the fault's
-value), and a reference that moves to that hover at the same position.
+until ``t + detection_delay`` (default 20 ms), then a controller for the post-failure hover from
+:func:`tiltquad.envelope.failed_hover`, with the lost actuator dropped from the allocation (its
+command forced to the fault's value):
+
+* ``hover_kind="strict"``: an LQI designed at the strict hover (the lost actuator's Bryson
+  deviation made negligible), the reference attitude moving to it along a minimum-jerk profile;
+* ``hover_kind="relaxed"``: :class:`RelaxedHoverLQR` about the relaxed (spinning) hover.
+
+After a *rotor* failure the only strict hover of the default vehicle is rolled (or pitched) 79.3°
+(the drag torque of the opposite rotor must be balanced by tilting); flown from level hover the
+LQI never reaches it (the vehicle tumbles in yaw and hits the ground ~1.3 s after the failure).
+The relaxed hover (spin ~20 rad/s, attitude ~(6°, 7°), margin 0.29) is reached for rotors 1 and 3
+(no ground contact, altitude loss 1.67 m, 1.68 m from the hover point and 0.14° from the relaxed
+attitude 5 s after the failure) but not for rotors 2 and 4 (ground contact at 2.24 s): the
+Euler-angle linearization is not mirror-symmetric and the basin is small.
 """
 
 from __future__ import annotations
@@ -36,10 +46,10 @@ import numpy as np
 from ..control.base import Controller, Setpoint
 from ..errors import InputError
 from ..params import VehicleParams
-from ..state import ALPHA, EULER, INPUT_NAMES, POSITION
+from ..state import ALPHA, EULER, INPUT_NAMES, POSITION, VELOCITY
 
 __all__ = ["RotorFailure", "ServoStuck", "Fault", "check_faults", "apply_faults", "ReconfiguringController",
-           "FAILURE_SCENARIOS", "failure_scenario", "run_failure_scenario",
+           "FAILURE_SCENARIOS", "failure_scenario", "run_failure_scenario", "RelaxedHoverLQR",
            "recovery_controller", "DETECTION_DELAY"]
 
 #: Default time between a fault and the controller's reconfiguration, s.
@@ -158,9 +168,63 @@ class ReconfiguringController(Controller):
         return u, np.concatenate([z1, np.asarray(z2n, float)], axis=-1)
 
 
+#: Body-frame states of the relaxed-hover regulator: p q r φ θ u v w zE (ψ, xE, yE turn with the spin).
+_RELAXED_STATES = (0, 1, 2, 3, 4, 6, 7, 8, 11)
+
+
+class RelaxedHoverLQR(Controller):
+    """Digital LQR about a relaxed (spinning) hover, on the states that do not turn with the spin.
+
+    At a relaxed hover ``(p, q, r, φ, θ, u, v, w)`` are constant and ``ψ`` grows; the body dynamics
+    and ``żE`` do not depend on ``ψ``, ``xE`` or ``yE``, so the linearization on
+    ``p q r φ θ u v w zE`` is time-invariant and an LQR (ZOH at ``dt``, Bryson weights, the lost
+    actuator's column removed) regulates it. The horizontal position, which turns with ``ψ``, is
+    held by an outer loop: a horizontal inertial velocity ``-k_p (p_I - p_ref)`` (at most 1 m/s),
+    rotated into the body frame with the measured attitude, is the body-velocity reference."""
+
+    state_names: tuple[str, ...] = ()
+
+    def __init__(self, params: VehicleParams, relaxed, lost: Sequence[int], position, *, dt: float,
+                 k_p: float = 0.3, vertical_deviation: float = 0.7) -> None:
+        from .._generated import model_jacobian
+        from ..control.riccati import solve, zoh
+
+        self.relaxed, self.k_p = relaxed, float(k_p)
+        self.keep = [i for i in range(8) if i not in set(lost)]
+        idx = list(_RELAXED_STATES)
+        A, B = model_jacobian()(np.asarray(relaxed.x), np.asarray(relaxed.u), params)
+        Ad, Bd = zoh(A[np.ix_(idx, idx)], B[np.ix_(idx, self.keep)], dt)
+        xdev = np.array([0.5, 0.5, 0.5, math.radians(5.0), math.radians(5.0), 1.0, 1.0,
+                         vertical_deviation, vertical_deviation])
+        udev = np.array([100.0 if i < ALPHA.start else math.radians(20.0) for i in self.keep])
+        self.K, _, self.poles = solve(Ad, Bd, np.diag(xdev**-2), np.diag(udev**-2), True, "the relaxed hover")
+        self.x_ref = np.array(relaxed.x, dtype=np.float64)
+        self.x_ref[POSITION] = np.asarray(position, dtype=np.float64)
+
+    def initial_state(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def __call__(self, t, x, z, ref, dt):
+        from ..model import rotation_matrix
+
+        x = np.asarray(x, dtype=np.float64)
+        target = self.x_ref.copy()
+        v = np.zeros(3)
+        v[:2] = -self.k_p * (x[POSITION][:2] - self.x_ref[POSITION][:2])
+        n = float(np.linalg.norm(v))
+        if n > 1.0:
+            v /= n
+        target[VELOCITY] = rotation_matrix(x[EULER]).T @ v
+        e = x[list(_RELAXED_STATES)] - target[list(_RELAXED_STATES)]
+        u = np.array(self.relaxed.u, dtype=np.float64)
+        u[self.keep] = u[self.keep] - self.K @ e
+        return u, z
+
+
 def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iterable[Fault], *,
                         position, detection_delay: float = DETECTION_DELAY, dt: float | None = None,
-                        level: Setpoint, actual_tilts: dict[int, float] | None = None, transition: float = 0.5):
+                        level: Setpoint, actual_tilts: dict[int, float] | None = None, transition: float = 0.5,
+                        hover_kind: str = "strict"):
     """``(controller, reference, case)`` for flying through ``faults`` (module docstring).
 
     Parameters
@@ -181,7 +245,11 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
         The stuck servos' tilts (default: the level hover's tilt of that rotor).
     transition : float, s
         The reference attitude moves from the level one to the post-failure hover's along a
-        minimum-jerk profile over this time after the switch.
+        minimum-jerk profile over this time after the switch (strict hover).
+    hover_kind : {"strict", "relaxed"}
+        Recover to the strict hover (LQI at it) or to the relaxed, spinning one
+        (:class:`RelaxedHoverLQR`; the returned reference is then the relaxed state at the hover
+        point, for the record).
 
     Returns
     -------
@@ -197,12 +265,22 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
     failed = tuple(sorted({f.rotor for f in faults if isinstance(f, RotorFailure)}))
     stuck = {f.rotor: float((actual_tilts or {}).get(f.rotor, level.u[ALPHA.start + f.rotor - 1]))
              for f in faults if isinstance(f, ServoStuck)}
-    case = failed_hover(params, failed, stuck or None, relaxed=False)
+    if hover_kind not in ("strict", "relaxed"):
+        raise InputError(f"hover_kind {hover_kind!r:.80}: must be 'strict' or 'relaxed'")
+    case = failed_hover(params, failed, stuck or None, relaxed=hover_kind == "relaxed")
+    forced = {i - 1: 0.0 for i in failed}
+    forced.update({ALPHA.start + k - 1: a for k, a in stuck.items()})
+    t_switch = min(f.time for f in faults) + delay
+    if hover_kind == "relaxed":
+        if case.relaxed is None:
+            raise InputError(f"no relaxed hover after {case.message[:80]}")
+        ctrl = RelaxedHoverLQR(params, case.relaxed, sorted(forced), position, dt=dt if dt else 2e-3)
+        spin = Setpoint(x=ctrl.x_ref, u=np.array(case.relaxed.u, dtype=np.float64))
+        return (ReconfiguringController(nominal, ctrl, t_switch, forced),
+                lambda t: level if t < t_switch - 1e-12 else spin, case)
     if case.strict is None:
         raise InputError(f"no strict hover after {case.message[:80]}: recovery needs one")
     op = case.strict
-    forced = {i - 1: 0.0 for i in failed}
-    forced.update({ALPHA.start + k - 1: a for k, a in stuck.items()})
     from ..control.weights import DEFAULT_TILT_DEVIATION, SPEED_HEADROOM_FRACTION
 
     u_op = np.asarray(op.u, dtype=np.float64)
@@ -220,7 +298,6 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
     x_ref = np.array(op.x, dtype=np.float64)
     x_ref[POSITION] = np.asarray(position, dtype=np.float64)
     after = Setpoint(x=x_ref, u=np.array(op.u, dtype=np.float64))
-    t_switch = min(f.time for f in faults) + delay
     e0, e1 = np.asarray(level.x[EULER], dtype=np.float64), np.asarray(op.x[EULER], dtype=np.float64)
 
     def reference(t: float) -> Setpoint:
@@ -269,22 +346,27 @@ def failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, t_faul
 
 def run_failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, controller: str = "lqi",
                          detection_delay: float = DETECTION_DELAY, dt: float = 1e-3, controller_dt: float = 2e-3,
-                         actuators="realistic", t_final: float = 6.0, record_every: int = 1):
+                         actuators="realistic", t_final: float = 6.0, record_every: int = 1,
+                         hover_kind: str | None = None):
     """Fly a failure scenario with reconfiguration (:func:`recovery_controller`) and measure it.
 
     Returns a :class:`~tiltquad.sim.scenarios.ScenarioResult` whose metrics add ``recovery``:
     ``ground_contact``, ``altitude_loss_m`` (3 m minus the lowest altitude), ``position_error_m``
     and ``attitude_error_deg`` (roll/pitch, against the post-failure hover) 5 s after the
     failure (or at the run's end if it stopped earlier), ``post_failure_attitude_deg``, and
-    ``targets_met`` (no contact, loss <= 1 m, <= 0.3 m, <= 2 deg)."""
+    ``targets_met`` (no contact, loss <= 1 m, <= 0.3 m, <= 2 deg). ``hover_kind`` defaults to
+    "relaxed" for a rotor failure (the strict hover, rolled 79°, is not reached from level
+    flight: see the module docstring) and "strict" for a stuck servo."""
     from .scenarios import ScenarioResult, make_controller, metrics
     from .simulate import simulate
 
     spec, faults = failure_scenario(name, params, rotor=rotor, t_final=t_final)
     level = spec.reference(0.0)
     nominal = make_controller(controller, params, dt=controller_dt)
+    kind = hover_kind or ("relaxed" if name == "rotor-failure" else "strict")
     ctrl, ref, case = recovery_controller(params, nominal, faults, position=spec.x0[POSITION],
-                                          detection_delay=detection_delay, dt=controller_dt, level=level)
+                                          detection_delay=detection_delay, dt=controller_dt, level=level,
+                                          hover_kind=kind)
     traj = simulate(params, ctrl, x0=spec.x0, t_final=spec.t_final, dt=dt, controller_dt=controller_dt,
                     reference=ref, actuators=actuators, ground=True, faults=faults, record_every=record_every)
     spec = type(spec)(name=spec.name, description=spec.description, x0=spec.x0, t_final=spec.t_final,
@@ -292,7 +374,8 @@ def run_failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, co
     m = metrics(traj, spec, params)
     t_eval = faults[0].time + 5.0
     i = int(np.argmin(np.abs(traj.t - t_eval)))
-    att = np.asarray(case.strict.attitude[:2])
+    hov = case.strict.x if kind == "strict" else case.relaxed.x
+    att = np.asarray(hov[EULER][:2])
     pos_err = float(np.linalg.norm(traj.x[i, POSITION] - spec.x0[POSITION]))
     att_err = float(np.degrees(np.abs(traj.x[i, EULER][:2] - att)).max())
     loss = float(spec.x0[POSITION][2] - traj.x[:, POSITION][:, 2].min())
@@ -300,7 +383,8 @@ def run_failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, co
     m["recovery"] = {
         "ground_contact": contact, "altitude_loss_m": loss, "evaluated_at_s": float(traj.t[i]),
         "position_error_m": pos_err, "attitude_error_deg": att_err,
-        "post_failure_attitude_deg": np.degrees(att).tolist(), "post_failure_margin": case.strict_margin,
+        "post_failure_attitude_deg": np.degrees(att).tolist(), "hover_kind": kind,
+        "post_failure_margin": case.strict_margin if kind == "strict" else case.relaxed_margin,
         "targets_met": bool(not contact and traj.completed and loss <= 1.0 and pos_err <= 0.3 and att_err <= 2.0),
     }
     return ScenarioResult(spec=spec, controller=f"{controller} + reconfiguration", trajectory=traj, metrics=m,
