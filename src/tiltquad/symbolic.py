@@ -31,7 +31,7 @@ import sympy as sp
 
 from .compiled.pycode import load_jacobian_code, model_jacobian_from
 from .params import VehicleParams
-from .state import MODEL_PARAM_NAMES, SEED_INDEX, SPIN_SIGNS
+from .state import MODEL_PARAM_NAMES, REDUCED_INDEX, SPIN_SIGNS
 
 __all__ = [
     "MODEL_PARAM_NAMES", "Format", "Symbols", "HoverLinearModel",
@@ -496,7 +496,7 @@ class HoverLinearModel:
     A, B : ImmutableMatrix (12, 12), (12, 8)
         ``∂f/∂x`` and ``∂f/∂u`` there, full state order (:data:`tiltquad.state.STATE_NAMES`).
     A_seed, B_seed : ImmutableMatrix (10, 10), (10, 8)
-        The same for the seed's state of eq. 19 (:data:`tiltquad.state.SEED_STATE_NAMES`): the
+        The same for the seed's state of eq. 19 (:data:`tiltquad.state.REDUCED_STATE_NAMES`): the
         rows and columns of ``r`` and ``ψ`` removed.
     """
 
@@ -519,7 +519,7 @@ def hover_linear_model() -> HoverLinearModel:
     u0 = sp.Matrix([int(s) * Om_h for s in SPIN_SIGNS] + [0] * 4)
     point = dict(zip(S.state + S.inputs + S.wind, list(x0) + list(u0) + [0] * 3))
     A, B = (J.xreplace(point).applyfunc(sp.simplify) for J in jacobians())
-    seed = list(SEED_INDEX)
+    seed = list(REDUCED_INDEX)
     return HoverLinearModel(Omega_hover=Om_h, x0=sp.ImmutableMatrix(x0), u0=sp.ImmutableMatrix(u0),
                             A=sp.ImmutableMatrix(A), B=sp.ImmutableMatrix(B),
                             A_seed=sp.ImmutableMatrix(A[seed, seed]), B_seed=sp.ImmutableMatrix(B[seed, :]))
