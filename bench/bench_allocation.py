@@ -49,13 +49,19 @@ def cases(n: int, seed: int = 14):
 
 
 def timing(n: int) -> dict:
-    ts = []
+    """Wall and CPU (this thread) time of one call; the CPU time is the one that does not count
+    the other processes sharing the machine."""
+    wall, cpu, its = [], [], []
     for u_now, w, _ in cases(n, seed=1):
-        t0 = time.perf_counter()
-        allocate(w[:3], w[3:], P, u_now=u_now, dt=DT)
-        ts.append(time.perf_counter() - t0)
-    ts = np.array(ts) * 1e6
-    return {"n": n, "p50_us": float(np.percentile(ts, 50)), "p99_us": float(np.percentile(ts, 99))}
+        t0, c0 = time.perf_counter(), time.thread_time()
+        a = allocate(w[:3], w[3:], P, u_now=u_now, dt=DT)
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+        its.append(a.iterations)
+    wall, cpu = np.array(wall) * 1e6, np.array(cpu) * 1e6
+    return {"n": n, "wall_p50_us": float(np.percentile(wall, 50)), "wall_p99_us": float(np.percentile(wall, 99)),
+            "cpu_p50_us": float(np.percentile(cpu, 50)), "cpu_p99_us": float(np.percentile(cpu, 99)),
+            "linearisations": np.bincount(its).tolist()}
 
 
 def excess(n: int, n_best: int) -> dict:

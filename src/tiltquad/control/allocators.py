@@ -54,6 +54,7 @@ the lexicographic order up to ``1/STRICT_RATIO²`` of the lower level's residual
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -181,6 +182,12 @@ def rotor_command(w_now: float, w_target: float, dt: float, up: float, down: flo
     return max(0.0, min(c, wmax))
 
 
+@functools.lru_cache(maxsize=16)
+def default_actuators(params: VehicleParams) -> Actuators:
+    """``Actuators.realistic(params)``, built once per vehicle (validation costs ~30 µs)."""
+    return Actuators.realistic(params)
+
+
 def reach_box(u_now, params: VehicleParams, dt: float | None, act=None):
     """Lower and upper bounds (8,), (8,) on ``y = (τ, α)``: the limits, and the reach in ``dt``.
 
@@ -195,7 +202,7 @@ def reach_box(u_now, params: VehicleParams, dt: float | None, act=None):
     if dt is None:
         return lo, hi
     if act is None:
-        act = Actuators.realistic(params)
+        act = default_actuators(params)
     w0 = np.minimum(np.abs(np.asarray(u_now[:4], float)), wmax)
     a0 = np.clip(np.asarray(u_now[4:], float), -A, A)
     w_lo = w0 * math.exp(-dt / act.tau_down)
@@ -360,6 +367,9 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
             continue
         if t < 1.0:
             mu *= 10.0
+        else:  # the linearised wrench error the QP predicted, to judge the linearisation
+            r = A[:6] @ y_try - b[:6]
+            J_pred = float(r @ r)
         y, w, J, J_prev = y_try, w_try, J_try, J
         pull = False
         if t == 1.0:
@@ -368,6 +378,8 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
             return y, k, True
         if mu <= PROXIMAL[0] and J_prev[0] - J[0] <= 1e-9 * J_prev[0]:  # undamped and stalled
             return y, k, True
+        if t == 1.0 and J[0] > 1e6 * _FLOOR and abs(J[0] - J_pred) <= 1e-6 * J[0]:
+            return y, k, True  # out of reach and the linearisation held: another QP would not move
         _, B = wrench_map(y, V, Tm)
     return y, max_iterations, False
 

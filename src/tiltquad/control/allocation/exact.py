@@ -338,7 +338,7 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations) -> Allo
     if dt is not None:
         dt = positive(real_number(dt, "dt"), "dt")
     if act is None:
-        act = Actuators.realistic(P)
+        act = _inc.default_actuators(P)
     elif not isinstance(act, Actuators) or act.kind is not ActuatorModel.REALISTIC:
         raise InputError(f"actuators = {shown(act)}: must be a realistic Actuators (its lags bound the step)")
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
