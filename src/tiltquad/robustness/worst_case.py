@@ -19,8 +19,9 @@ The search
     ``n_samples`` Monte Carlo draws (:func:`tiltquad.montecarlo.sampling.draw_samples`, seeded)
     are evaluated; the ``n_seeds`` worst form the initial population of
     ``scipy.optimize.differential_evolution`` (``best1bin``, deferred updating, one batch of
-    flights per generation, no polishing). Differential evolution keeps the best member, so the
-    result is never better than the worst sample it started from.
+    flights per generation, no polishing); then the coordinates within 10 % of the box's width from
+    a bound are moved onto it and that point is kept if it is worse. Each step keeps the best point
+    so far, so the result is never better than the worst sample it started from.
 """
 
 from __future__ import annotations
@@ -293,6 +294,17 @@ def worst_case(controller, params: VehicleParams, uncertainty=None, *, metric: W
             best_v[free], best_obj = r.x, float(r.fun)
         how += (f", then differential evolution (best1bin, {n_seeds} worst samples as the initial population, "
                 f"{r.nit} generations, {ev.count - n_samples} evaluations)")
+    # The worst points found sit near corners: try the point with every coordinate within 10 % of
+    # the box's width from a bound moved onto it.
+    frac = (best_v - lo) / np.maximum(hi - lo, 1e-300)
+    snap = np.where(frac < 0.1, lo, np.where(frac > 0.9, hi, best_v))
+    if np.any(snap != best_v):
+        o = float(_objective(ev(snap[None, :]), sign)[0])
+        if o < best_obj:
+            best_v, best_obj = snap, o
+            how += "; then the nearest corner of the near-bound coordinates (better)"
+        else:
+            how += "; the nearest corner of the near-bound coordinates was milder (kept the search's point)"
     value = sign * best_obj if abs(best_obj) < _BAD else math.inf
     m = ev.alpha(best_v)[1] if disk else None
     width = np.maximum(hi - lo, 1e-300)
