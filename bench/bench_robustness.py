@@ -38,10 +38,11 @@ def _second_wave(args, P, op, R) -> dict:
     out: dict = {}
     c = make_controller("lqi", P)
     if args.sampled:
-        S, t = _timed(lambda: rb.sampled_region(c, P, n=args.sampled))
+        S, t = _timed(lambda: rb.sampled_region(c, P, n=args.sampled, dt=args.sampled_dt))
         ratio = {s: R.axis_offsets[s] / min(-lo, hi) if min(-lo, hi) > 0 else math.inf
                  for s, (lo, hi) in S.axis_reach.items()}
-        print(f"\nsampled region, LQI continuous, ideal actuators: {S.n_flights} flights of 3 s in {S.seconds:.1f} s "
+        print(f"\nsampled region, LQI continuous, ideal actuators, dt {args.sampled_dt:g} s: {S.n_flights} flights of 3 s "
+              f"in {S.seconds:.1f} s "
               f"(total {t:.1f} s); recovered fraction of the box {S.fraction:.4f}")
         for s, (lo, hi) in S.axis_reach.items():
             print(f"  {s:<6} sampled reach [{lo:+.4g}, {hi:+.4g}]  certified +-{R.axis_offsets[s]:.4g}  "
@@ -82,6 +83,8 @@ def main(argv=None) -> int:
     ap.add_argument("--region-samples", type=int, default=2**14)
     ap.add_argument("--no-python-control", action="store_true", help="skip the python-control comparison")
     ap.add_argument("--sampled", type=int, default=10**6, help="flights of the sampled region (0: skip)")
+    ap.add_argument("--sampled-dt", type=float, default=4e-3,
+                    help="RK4 step of the sampled flights, s (4 ms: 99.85 %% of 60,000 recovered flags as at 2 ms)")
     ap.add_argument("--worst-samples", type=int, default=256, help="Monte Carlo samples seeding the worst case")
     ap.add_argument("--gain-flights", type=int, default=1000)
     args = ap.parse_args(argv)
