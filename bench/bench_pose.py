@@ -1,7 +1,8 @@
 """Benchmark: full-pose flight (issue 15) — pose-circle and pose-inspect, tilt-rotor vs locked tilts.
 
 Flies each scenario with realistic actuators (RK4 at 1 kHz, controller at 500 Hz): the tilt-rotor
-vehicle with the exact feedforward and the scheduled LQR (tiltquad.control.schedule), and the same
+vehicle with the exact feedforward and the scheduled LQR (tiltquad.control.schedule) or the
+time-varying LQR along the trajectory, and the same
 position and heading as a standard quadcopter (tilts locked at 0, same design method, attitude from
 differential flatness). Errors are measured against the *pose* (position and attitude). Each is
 flown with the quasi-static model and with ``fidelity="full"`` (reaction torques, J(alpha),
@@ -36,20 +37,21 @@ def main(argv=None) -> int:
     if "fidelity" in inspect.signature(tq.simulate).parameters:
         fidelities.append("full")
     rows, ok = [], True
-    for fidelity, name, locked in itertools.product(fidelities, POSE_SCENARIOS, (False, True)):
+    flights = (("scheduled", False), ("tvlqr", False), ("scheduled", True))
+    for fidelity, name, (controller, locked) in itertools.product(fidelities, POSE_SCENARIOS, flights):
         t0 = time.perf_counter()
-        _, m = run_pose(name, P, locked_tilts=locked, fidelity=fidelity)
-        m.update(scenario=name, vehicle="locked tilts" if locked else "tilt-rotor", fidelity=fidelity,
+        _, m = run_pose(name, P, locked_tilts=locked, fidelity=fidelity, controller=controller)
+        m.update(scenario=name, vehicle="locked tilts" if locked else f"tilt {controller}", fidelity=fidelity,
                  wall_s=round(time.perf_counter() - t0, 2))
         if not locked:
             m["targets_met"] = (m["status"] == "completed" and not m["bounds_violated"]
                                 and all(m[k] <= v for k, v in TARGETS.items()))
             ok &= m["targets_met"]
         rows.append(m)
-    print(f"{'fidelity':<13} {'scenario':<13} {'vehicle':<13} {'RMS pos [cm]':>12} {'max pos [cm]':>12} {'RMS att [deg]':>13} "
+    print(f"{'fidelity':<13} {'scenario':<13} {'vehicle':<16} {'RMS pos [cm]':>12} {'max pos [cm]':>12} {'RMS att [deg]':>13} "
           f"{'max att [deg]':>13} {'sat %':>6} {'peak tilt':>9}  targets")
     for m in rows:
-        print(f"{m['fidelity']:<13} {m['scenario']:<13} {m['vehicle']:<13} {100 * m['rms_position_error_m']:12.4f} "
+        print(f"{m['fidelity']:<13} {m['scenario']:<13} {m['vehicle']:<16} {100 * m['rms_position_error_m']:12.4f} "
               f"{100 * m['max_position_error_m']:12.4f} {m['rms_attitude_error_deg']:13.4f} "
               f"{m['max_attitude_error_deg']:13.4f} {100 * m['saturated_fraction']:6.2f} {m['peak_tilt_deg']:9.2f}  "
               f"{'' if 'targets_met' not in m else ('met' if m['targets_met'] else 'MISSED')}")

@@ -88,3 +88,27 @@ def test_locked_tilt_schedule_has_no_tilt_gains():
     s = GainSchedule.locked_tilt(P, dt=2e-3)
     K = s.gains(0.2, 0.3)
     assert np.all(K[ALPHA] == 0.0) and np.abs(K[:4]).max() > 1.0 and s.locked_tilts
+
+
+def test_time_varying_lqr_is_stationary_at_a_trim_and_tracks_a_trajectory():
+    from tiltquad.control.schedule import TimeVaryingLQR
+    from tiltquad.reference import Harmonic
+
+    # Along a constant tilted hover the terminal cost is the Riccati fixed point: every K_k is
+    # the infinite-horizon discrete design there.
+    att = (0.0, math.radians(12.0), 0.0)
+    hold = PoseTrajectory(Harmonic(offset=(0.0, 0.0, 1.0), rate=0, amplitude=0, omega=0, phase=0),
+                          Harmonic(offset=att, rate=0, amplitude=0, omega=0, phase=0), duration=0.02)
+    tv = TimeVaryingLQR(P, TrajectoryReference(P, hold), t_final=0.02, dt=2e-3)
+    d = design_default(P, tq.trim(P, attitude=att), states="full", dt=2e-3)
+    assert tv.K.shape == (11, 8, 12)
+    assert np.abs(tv.K - d.K).max() <= 1e-7 * np.abs(d.K).max()
+    # And it flies a pose trajectory (pitch and yaw while moving sideways) with realistic actuators.
+    pos = min_snap([0.0, 1.0], [[0.0, 0.0, 1.0], [0.0, 0.5, 1.0]])
+    ang = min_snap([0.0, 1.0], [[0.0, 0.0, 0.0], [0.0, math.radians(15.0), math.radians(30.0)]])
+    ref = TrajectoryReference(P, PoseTrajectory(pos, ang, duration=1.2), lead=True)
+    ctrl = TimeVaryingLQR(P, ref, t_final=1.2, dt=2e-3)
+    traj = tq.simulate(P, ctrl, x0=ref(0.0).x, t_final=1.2, dt=1e-3, reference=ref, actuators="realistic",
+                       controller_dt=2e-3, record_every=2)
+    e = np.linalg.norm(traj.x[:, POSITION] - traj.reference[:, POSITION], axis=1)
+    assert traj.completed and e.max() < 0.005

@@ -45,7 +45,7 @@ from .base import Setpoint, angle_error
 from .lqr import design_default
 from .riccati import solve
 
-__all__ = ["GainSchedule", "TrackingController", "SCHEDULE_VERSION"]
+__all__ = ["GainSchedule", "TrackingController", "TimeVaryingLQR", "SCHEDULE_VERSION"]
 
 SCHEDULE_VERSION = 1
 _MAX_NODES = 64
@@ -230,3 +230,88 @@ class TrackingController:
         return u, z + dt * ep if self._z else z.copy()
 
 
+
+
+def _zoh(A, B, dt, exact):
+    """Zero-order hold by the exponential series of ``[[A, B], [0, 0]] dt`` (12 terms) when its
+    norm is at most 0.5 (truncation below 1e-16 relative), else ``exact`` (scipy's expm)."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A * dt, B * dt
+    if np.linalg.norm(M, 1) > 0.5:
+        return exact(A, B, dt)
+    E, term = np.eye(n + m), np.eye(n + m)
+    for j in range(1, 13):
+        term = term @ M / j
+        E = E + term
+    return E[:n, :n], E[:n, n:]
+
+
+class TimeVaryingLQR:
+    """Finite-horizon discrete LQR along a trajectory: Riccati backward on its linearization.
+
+    At every controller time ``t_k = k dt`` the model is linearized exactly
+    (:func:`tiltquad._generated.model_jacobian`) about the reference state and the feedforward's
+    actual input, ``A_k, B_k``, and discretized with a zero-order hold; from the terminal cost
+    ``S_N`` (the infinite-horizon discrete design at the trim of the final attitude; ~1 ms per
+    step to design) the
+    recursion ``K_k = (R + B_kᵀ S_{k+1} B_k)⁻¹ B_kᵀ S_{k+1} A_k``,
+    ``S_k = Q + A_kᵀ S_{k+1} (A_k - B_k K_k)`` runs backward, with the Bryson ``Q``, ``R`` of
+    :func:`~tiltquad.control.lqr.design_default`. The controller is
+    ``u = ref.u - K_k (x - ref.x)`` (Euler angles wrapped; ``k = round(t / dt)``, clamped to
+    the horizon; no integrators). A :class:`~tiltquad.control.base.Controller`.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    reference : TrajectoryReference
+    t_final : float, s — the horizon
+    dt : float, s — the controller period it must run at
+    """
+
+    def __init__(self, params: VehicleParams, reference, *, t_final: float, dt: float) -> None:
+        from .._generated import model_jacobian
+        from ..reference.feedforward import TrajectoryReference
+        from .riccati import zoh
+
+        instance(params, VehicleParams, "params")
+        instance(reference, TrajectoryReference, "reference")
+        if not (isinstance(dt, (int, float)) and dt > 0 and isinstance(t_final, (int, float)) and t_final > 0):
+            raise InputError(f"t_final = {t_final!r:.40} and dt = {dt!r:.40}: must be positive numbers of seconds")
+        n = int(round(t_final / dt))
+        if not 1 <= n <= 10**6:
+            raise InputError(f"t_final / dt = {t_final / dt:.4g}: must be between 1 and 10^6 steps")
+        self.params, self.dt, self.state_names = params, float(dt), ()
+        end = reference.trajectory.sample(n * dt).euler
+        op = trim(params, attitude=(float(end[0]), float(end[1]), math.atan2(math.sin(end[2]), math.cos(end[2]))))
+        d = design_default(params, op, states="full", dt=dt)
+        Q, R, S = d.Q, d.R, np.array(d.S)
+        jac = model_jacobian()
+        K = np.empty((n + 1, N_INPUTS, N_STATES))
+        for k in range(n, -1, -1):
+            t = k * dt
+            A, B = jac(reference.trajectory.sample(t).state(), reference.inputs(t), params)
+            Ad, Bd = _zoh(A, B, dt, zoh)
+            BS = Bd.T @ S
+            K[k] = np.linalg.solve(R + BS @ Bd, BS @ Ad)
+            S = Q + Ad.T @ S @ (Ad - Bd @ K[k])
+            S = 0.5 * (S + S.T)
+        K.setflags(write=False)
+        self.K = K
+
+    def __repr__(self) -> str:
+        return f"TimeVaryingLQR({self.K.shape[0] - 1} steps of {self.dt!r} s)"
+
+    def initial_state(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """``u = ref.u - K_k (x - ref.x)`` (8,) and the empty internal state."""
+        x = real_array(x, "x", N_STATES, finite=False)
+        instance(ref, Setpoint, "ref")
+        if not math.isclose(dt, self.dt, rel_tol=1e-9):
+            raise InputError(f"controller period dt={dt!r} differs from the design's dt={self.dt!r}")
+        k = min(max(int(round(t / self.dt)), 0), self.K.shape[0] - 1)
+        e = x - ref.x
+        e[EULER] = angle_error(x[EULER], ref.x[EULER])
+        return ref.u - self.K[k] @ e, np.zeros(0)

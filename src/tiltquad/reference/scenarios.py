@@ -113,8 +113,11 @@ def pose_metrics(traj, trajectory: PoseTrajectory, params: VehicleParams) -> dic
 
 def run_pose(name: str, params: VehicleParams, *, locked_tilts: bool = False, integral=(),
              actuators: str = "realistic", fidelity: str = "quasi-static", dt: float = 1e-3,
-             controller_dt: float = 2e-3):
+             controller_dt: float = 2e-3, controller: str = "scheduled"):
     """Fly a full-pose scenario; returns ``(trajectory, metrics)`` (:func:`pose_metrics`).
+
+    ``controller="tvlqr"`` replaces the scheduled gains by the time-varying LQR along the
+    trajectory (:class:`~tiltquad.control.schedule.TimeVaryingLQR`), for comparison.
 
     The tilt-rotor vehicle flies the pose with :class:`~tiltquad.control.schedule.TrackingController`
     on :func:`pose_schedule` and the exact feedforward (lead-compensated for realistic
@@ -131,5 +134,5 @@ def run_pose(name: str, params: VehicleParams, *, locked_tilts: bool = False, in
     trajectory, _ = builders[name]()
     r = fly_trajectory(trajectory, params, locked_tilts=locked_tilts, actuators=actuators, dt=dt,
                        controller_dt=controller_dt, name=PoseScenario(name), description=f"full-pose scenario {name}",
-                       fidelity=fidelity, integral=integral)
+                       fidelity=fidelity, integral=integral, controller=controller)
     return r.trajectory, r.metrics

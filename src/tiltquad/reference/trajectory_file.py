@@ -129,12 +129,19 @@ def load_trajectory(path: str | os.PathLike) -> PoseTrajectory:
 
 def fly_trajectory(trajectory: PoseTrajectory, params, *, locked_tilts: bool = False, actuators: str = "realistic",
                    dt: float = 1e-3, controller_dt: float = 2e-3, name: PoseScenario = PoseScenario.FLY,
-                   description: str = "pose trajectory from a file", fidelity: str = "quasi-static", integral=()):
+                   description: str = "pose trajectory from a file", fidelity: str = "quasi-static", integral=(),
+                   controller: str = "scheduled"):
     """Fly ``trajectory`` (see :func:`~tiltquad.reference.scenarios.run_pose`); a ScenarioResult.
 
     The duration is rounded up to a multiple of ``controller_dt``; every controller period is
-    recorded; ``metrics`` are :func:`~tiltquad.reference.scenarios.pose_metrics`.
+    recorded; ``metrics`` are :func:`~tiltquad.reference.scenarios.pose_metrics`. ``controller``:
+    ``"scheduled"`` (:class:`~tiltquad.control.schedule.TrackingController`) or ``"tvlqr"``
+    (:class:`~tiltquad.control.schedule.TimeVaryingLQR` along the trajectory; not with
+    ``locked_tilts`` or ``integral``).
     """
+    if controller not in ("scheduled", "tvlqr") or (controller == "tvlqr" and (locked_tilts or integral)):
+        raise InputError(f"controller = {str(controller)!r:.40}: must be 'scheduled', or 'tvlqr' without "
+                         "locked tilts or integral action")
     from ..control.schedule import TrackingController
     from ..sim.scenarios import ScenarioResult, ScenarioSpec
     from ..sim.simulate import simulate
@@ -150,11 +157,17 @@ def fly_trajectory(trajectory: PoseTrajectory, params, *, locked_tilts: bool = F
         servo = (act.DEFAULT_SERVO_OMEGA_N, act.DEFAULT_SERVO_ZETA)
     ref = TrajectoryReference(params, flown, lead=actuators != "ideal", locked_tilts=locked_tilts,
                               lead_step=controller_dt, servo=servo, full=servo is not None)
-    ctrl = TrackingController(pose_schedule(params, dt=controller_dt, integral=integral, locked_tilts=locked_tilts))
-    options = {} if fidelity == "quasi-static" else {"fidelity": fidelity}
     t_final = math.ceil(trajectory.duration / controller_dt - 1e-9) * controller_dt
+    if controller == "tvlqr":
+        from ..control.schedule import TimeVaryingLQR
+
+        ctrl = TimeVaryingLQR(params, ref, t_final=t_final, dt=controller_dt)
+    else:
+        ctrl = TrackingController(pose_schedule(params, dt=controller_dt, integral=integral,
+                                                locked_tilts=locked_tilts))
+    options = {} if fidelity == "quasi-static" else {"fidelity": fidelity}
     traj = simulate(params, ctrl, x0=ref(0.0).x, t_final=t_final, dt=dt, reference=ref, actuators=actuators,
                     controller_dt=controller_dt, record_every=int(round(controller_dt / dt)), **options)
     spec = ScenarioSpec(name=name, description=description, x0=ref(0.0).x, t_final=t_final, reference=ref)
-    return ScenarioResult(spec=spec, controller="locked-tilt" if locked_tilts else "scheduled", trajectory=traj,
+    return ScenarioResult(spec=spec, controller="locked-tilt" if locked_tilts else controller, trajectory=traj,
                           metrics=pose_metrics(traj, trajectory, params), controller_object=ctrl)
