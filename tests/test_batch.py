@@ -352,8 +352,9 @@ def test_lane_loops_are_vectorised(kernel):
             end = next(k for k in range(i + 2, len(lines)) if lines[k] == " " * indent + "}")
             if end - i - 2 >= 8:
                 loops.append(i + 2)
-    # the update, the ideal pre, the sample, the hold window, 4 + 4 RK4 stages
-    assert len(loops) == 12, loops
+    # the update, the ideal pre, the sample, the hold window, 4 + 4 RK4 stages (quasi-static),
+    # 4 more RK4 stages for fidelity "full"
+    assert len(loops) == 16, loops
     for line in loops:
         assert re.search(rf"tiltquad_kernel\.c:{line}:\d+: optimized: loop vectorized", meta["vectorization"]), line
 

@@ -11,7 +11,7 @@ import tiltquad as tq
 from tiltquad.params import PARAM_UNITS
 
 P = tq.VehicleParams.default()
-KEYS = ["m", "g", "l", "kp", "b", "Jxx", "Jyy", "Jzz", "JM", "kdx", "kdy", "kdz",
+KEYS = ["m", "g", "l", "kp", "b", "Jxx", "Jyy", "Jzz", "JM", "JM_t", "kdx", "kdy", "kdz",
         "omega_max", "alpha_max", "tilt_rate_max", "tau_up", "tau_down"]
 
 

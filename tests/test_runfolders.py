@@ -102,7 +102,6 @@ def test_flight_that_ends_early_exits_1(capsys, tmp_path):
     assert (tmp_path / "r" / "summary.json").is_file()  # the results are still written
 
 
-@pytest.mark.filterwarnings("default::UserWarning")  # the CLI prints the warning; the test reads stderr
 def test_params_warns_in_one_line_when_the_vehicle_cannot_hover(capsys, tmp_path):
     data = P.to_dict()
     data["m"] = 3.0  # thrust/weight 0.816

@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 
 import click
+import numpy as np
 
 from . import _format
 from ._io import atomic_write_bytes, atomic_write_text
@@ -127,7 +128,7 @@ def params_cmd(file: str | None, fmt: str) -> None:
     """Validate and print a vehicle parameter FILE (default: the built-in preset)."""
     P = _params(file)
     for line in params_warnings(P):
-        warnings.warn(line, UserWarning, stacklevel=1)
+        _one_line("warning", line)
     click.echo(render_params(P, fmt))
 
 
@@ -189,31 +190,37 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
     out = Path(out_dir)
     flights = ("translate-level", "hover-recovery")
     targets = [check_target(out / name, "simulate", force=force) for name in flights]
-    click.echo("== Vehicle parameters (SI) ==")
-    click.echo(render_params(P, "table"))
-    click.echo("\n== Model equations as implemented (docs/model.md has the errata) ==")
-    click.echo(render_equations("text"))
+    name = params_file or "the default vehicle (hummingbird-tilt)"
+    click.echo(f"tiltquad demo: {name}: m = {P.m:g} kg, l = {P.l:g} m, thrust/weight {P.thrust_to_weight:.3g}")
     op = hover(P)
-    click.echo("\n== Level hover operating point (closed form) ==")
-    click.echo(render_op(op, "table"))
+    click.echo(f"1. trim       level hover at |Omega| = {abs(op.u[0]):.2f} rad/s, residual {op.residual:.1e} "
+               f"(`tiltquad trim`; the model's equations: `tiltquad equations`)")
     lin = linearize(P, op, states="reduced")
-    click.echo("\n== Linear model at hover, reduced states (eq. 19) and inputs (eq. 20) ==")
-    click.echo(render_linear(lin, "table"))
-    click.echo("\n== Controllability and observability ==")
-    click.echo(render_analysis(analyze(lin), "table"))
-    click.echo("\n== LQR at hover (reduced states, digital at 500 Hz) ==")
-    click.echo(render_lqr(design_default(P, op, states="reduced", dt=2e-3), "table"))
-    folders = []
-    for name, target in zip(flights, targets):
-        click.echo(f"\n== Flight: {name} (nonlinear model, realistic actuators) ==")
-        result = run_scenario(name, P, controller="lqr", progress=True)
-        click.echo(render_metrics(result, "table"))
+    an = analyze(lin)
+    groups = ", ".join(f"{c.group} {c.rank}/{c.n}" for c in an.controllability.values())
+    click.echo(f"2. linearize  exact A ({lin.A.shape[0]}x{lin.A.shape[1]}), B ({lin.B.shape[0]}x{lin.B.shape[1]}) "
+               f"at hover, reduced states; controllability rank: {groups} (`tiltquad analyze`)")
+    design = design_default(P, op, states="reduced", dt=2e-3)
+    slow = design.continuous_poles()[np.argmax(design.continuous_poles().real)]
+    click.echo(f"3. LQR        digital at 500 Hz, slowest closed-loop pole {_format.complex_str(slow)} rad/s "
+               f"(`tiltquad lqr`)")
+    click.echo("4. fly        nonlinear model, RK4 1 kHz, realistic actuators (rotor lag, tilt-rate limit):")
+    folders, rows = [], []
+    for flight, target in zip(flights, targets):
+        result = run_scenario(flight, P, controller="lqr", progress=True)
+        m = result.metrics
+        rows.append((flight, m["status"], f"{1e3 * m['final_position_error_m']:.1f}",
+                     f"{1e3 * m['peak_position_error_m']:.0f}",
+                     f"{max(m['max_abs_phi_deg'], m['max_abs_theta_deg']):.2f}",
+                     f"{100 * m['saturated_fraction']:.2f}"))
         folders.append(write_run(result, P, target, force=force))
+    click.echo(_format.table(rows, header=("scenario", "status", "final error [mm]", "peak error [mm]",
+                                           "max |phi|,|theta| [deg]", "saturated [%]")))
     from .report import build_report
 
     report = build_report(folders, params=params_file or P, out=out)
-    click.echo(f"\noutputs under {out}/: {', '.join(f.name for f in folders)}")
-    click.echo(f"report: {report}")
+    click.echo(f"5. report     {report} ({report.stat().st_size / 1e6:.1f} MB; run folders: "
+               f"{', '.join(str(f) for f in folders)})")
 
 
 @cli.command("trim", short_help="Operating point for an attitude and a velocity.")
@@ -512,7 +519,8 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
 @click.option("--n", "n", type=int, required=True, help=f"Number of flights (at most {N_MAX:.0e}).")
 @click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
               help="Uncertainty TOML file (default: the shipped uncertainty-default preset).")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Random seed of the sampled vehicles, winds and initial offsets (same seed, same campaign).")
 @click.option("--controller", type=click.Choice([k.value for k in ControllerKind]), default="lqi", show_default=True,
               help="Designed once for the nominal vehicle. lqi has integral action and holds the reference in "
                    "the sampled steady wind and on heavier or weaker vehicles; lqr and allocation do not (a warning "
@@ -586,29 +594,6 @@ def _saved_chunks(out: Path) -> str:
         return f"{len(doc['chunks'])} of {int(doc['n_chunks'])} chunks"
     except (MonteCarloError, KeyError, TypeError, ValueError):
         return "no chunks"
-
-
-@cli.command("envelope", short_help="Failure table and hover margin maps (wrench-set envelope).")
-@params_option
-@click.option("--failed-rotor", "failed", type=click.IntRange(1, 4), multiple=True, metavar="K",
-              help="A stopped rotor (repeatable); with none and no --stuck-tilt, all 22 standard cases.")
-@click.option("--stuck-tilt", "stuck", multiple=True, metavar="K=DEG", help="Servo K frozen at DEG degrees (repeatable).")
-@format_option
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Write the (phi, theta) margin maps here (.npz, .csv, .png).")
-@click.option("--step-deg", type=click.FloatRange(0.1, 90.0), default=1.0, show_default=True,
-              help="Grid step of the margin maps, degrees.")
-def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
-    """Print the hover-after-failure table (strict / relaxed / none, margin, attitude, inputs) and
-    optionally write the strict-hover margin maps."""
-    from .envelope.export import cases_for, parse_stuck_tilts, render_cases, write_maps
-
-    P = _params(params_file)
-    tilts = parse_stuck_tilts(stuck)
-    click.echo(render_cases(cases_for(P, failed, tilts), P, fmt))
-    if out_dir is not None:
-        for path in write_maps(out_dir, P, failed, tilts, step_deg=step_deg):
-            click.echo(f"wrote {path}", err=True)
 
 
 @cli.command("robustness", short_help="Disk margins, worst case and region of attraction of an LQR/LQI design.")
