@@ -19,10 +19,12 @@ from .envelope import (FailureCase, HoverEnvelope, RelaxedHover, WrenchSet, fail
 from .errors import (InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
                      TrimInputError, UncertaintyError)
 from .montecarlo import MonteCarloResult, Uncertainty, load_uncertainty, montecarlo
+from .fidelity import Fidelity
 from .linearize import Layout, LinearModel, linearize, to_nlsys
 from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
 from .robustness import LoopModel, Margins, Region, certified_region, loop_margins, loop_model, margins
+from .sim.actuators import ServoModel
 from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
                   SimStatus, Trajectory, simulate, simulate_batch)
 from .sim.scenarios import ControllerKind, Scenario, run_scenario
@@ -34,12 +36,12 @@ from ._version import __version__
 __all__ = [
     "VehicleParams", "load_params",
     "STATE_NAMES", "REDUCED_STATE_NAMES", "INPUT_NAMES",
-    "dynamics", "body_wrench", "rotation_matrix",
+    "dynamics", "body_wrench", "rotation_matrix", "Fidelity",
     "trim", "hover", "OperatingPoint", "Objective", "TrimStatus",
     "linearize", "LinearModel", "Layout", "to_nlsys",
     "analyze", "Analysis",
     "lqr", "design_default", "LQRDesign", "LQRController", "allocate", "AllocationController", "Setpoint",
-    "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "Integrator", "SimStatus",
+    "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "ServoModel", "Integrator", "SimStatus",
     "ConstantWind", "Gust1Cosine", "DrydenTurbulence",
     "Scenario", "ControllerKind", "run_scenario",
     "wrench_set", "WrenchSet", "hover_envelope", "HoverEnvelope", "failed_hover", "failure_table", "FailureCase",
