@@ -189,6 +189,11 @@ def relaxed_point(ws, *, max_rate: float = GYRO_RANGE, n_starts: int = 2, refine
     inside = [m for m in members if abs(m[1][2]) <= max_rate * (1 + 1e-12)]
     if not inside:
         why = "no constant-rate equilibrium found" + (f" with |spin| <= {max_rate:.1f} rad/s" if family else "")
+        if family:
+            r_best, m_best = max(family, key=lambda rm: rm[1])
+            rates = sorted(abs(r) for r, _ in family)
+            why += (f"; the family exists at |spin| {rates[0]:g}..{rates[-1]:g} rad/s, best margin {m_best:.4f} "
+                    f"at {r_best:g} rad/s")
         return None, why + f" (SLSQP on the model, rates +-{RATE_GRID[0]:g}..{RATE_GRID[-1]:g} rad/s scanned)"
     z0, best = max(inside, key=lambda m: m[1][5])
     if refine_iters:
