@@ -25,6 +25,7 @@ from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
 from .robustness import LoopModel, Margins, Region, certified_region, loop_margins, loop_model, margins
 from .sim.actuators import ServoModel
+from .sim.faults import RotorFailure, ServoStuck, recovery_controller, run_failure_scenario
 from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
                   SimStatus, Trajectory, simulate, simulate_batch)
 from .sim.scenarios import ControllerKind, Scenario, run_scenario
@@ -44,6 +45,7 @@ __all__ = [
     "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "ServoModel", "Integrator", "SimStatus",
     "ConstantWind", "Gust1Cosine", "DrydenTurbulence",
     "Scenario", "ControllerKind", "run_scenario",
+    "RotorFailure", "ServoStuck", "run_failure_scenario", "recovery_controller",
     "wrench_set", "WrenchSet", "hover_envelope", "HoverEnvelope", "failed_hover", "failure_table", "FailureCase",
     "RelaxedHover",
     "margins", "Margins", "loop_margins", "loop_model", "LoopModel", "certified_region", "Region",
