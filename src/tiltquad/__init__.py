@@ -23,7 +23,9 @@ from .fidelity import Fidelity
 from .linearize import Layout, LinearModel, linearize, to_nlsys
 from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
-from .robustness import LoopModel, Margins, Region, certified_region, loop_margins, loop_model, margins
+from .robustness import (GainFlights, LoopModel, Margins, Region, SampledRegion, WorstCase, WorstMetric,
+                         certified_region, gain_flights, linear_gain_interval, loop_margins, loop_model, margins,
+                         sampled_region, worst_case)
 from .sim.actuators import ServoModel
 from .sim.faults import RotorFailure, ServoStuck, recovery_controller, run_failure_scenario
 from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
@@ -49,6 +51,8 @@ __all__ = [
     "wrench_set", "WrenchSet", "hover_envelope", "HoverEnvelope", "failed_hover", "failure_table", "FailureCase",
     "RelaxedHover",
     "margins", "Margins", "loop_margins", "loop_model", "LoopModel", "certified_region", "Region",
+    "worst_case", "WorstCase", "WorstMetric", "sampled_region", "SampledRegion", "gain_flights", "GainFlights",
+    "linear_gain_interval",
     "montecarlo", "MonteCarloResult", "Uncertainty", "load_uncertainty",
     "TiltquadError", "InputError", "UncertaintyError", "MonteCarloError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
 ]
