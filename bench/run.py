@@ -15,11 +15,13 @@ OUT = Path("out/bench")
 
 
 def _run(script: str, *args: str) -> dict:
-    subprocess.run([sys.executable, str(HERE / script), *args], check=True)
+    code = subprocess.run([sys.executable, str(HERE / script), *args]).returncode
+    if code != 0:  # a benchmark that checks its targets exits 1 when one is missed; its JSON says which
+        print(f"\n{script} exited {code} (a target missed, see its table)")
     name = {"bench_linear.py": "linear", "bench_kernel.py": "kernel", "bench_batch.py": "batch",
             "bench_peers.py": "peers", "bench_envelope.py": "envelope",
             "bench_report.py": "report", "bench_robustness.py": "robustness",
-            "bench_single.py": "single"}[script]
+            "bench_single.py": "single", "bench_pose.py": "pose"}[script]
     return json.loads((OUT / f"{name}.json").read_text())
 
 
@@ -75,6 +77,7 @@ def main() -> int:
         "report": _run("bench_report.py"),
         "robustness": _run("bench_robustness.py"),
         "single": _run("bench_single.py"),
+        "pose": _run("bench_pose.py"),
     }
     results["ratios"] = ratios(results)
     OUT.mkdir(parents=True, exist_ok=True)

@@ -19,10 +19,12 @@ from .envelope import (FailureCase, HoverEnvelope, RelaxedHover, WrenchSet, fail
 from .errors import (InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
                      TrimInputError, UncertaintyError)
 from .montecarlo import MonteCarloResult, Uncertainty, load_uncertainty, montecarlo
+from .control.schedule import GainSchedule, TimeVaryingLQR, TrackingController
 from .fidelity import Fidelity
 from .linearize import Layout, LinearModel, linearize, to_nlsys
 from .model import body_wrench, dynamics, rotation_matrix
 from .params import VehicleParams, load_params
+from .reference import PoseTrajectory
 from .robustness import (GainFlights, LoopModel, Margins, Region, SampledRegion, WorstCase, WorstMetric,
                          certified_region, gain_flights, linear_gain_interval, loop_margins, loop_model, margins,
                          sampled_region, worst_case)
@@ -48,6 +50,7 @@ __all__ = [
     "ConstantWind", "Gust1Cosine", "DrydenTurbulence",
     "Scenario", "ControllerKind", "run_scenario",
     "RotorFailure", "ServoStuck", "run_failure_scenario", "recovery_controller",
+    "PoseTrajectory", "GainSchedule", "TrackingController", "TimeVaryingLQR",
     "wrench_set", "WrenchSet", "hover_envelope", "HoverEnvelope", "failed_hover", "failure_table", "FailureCase",
     "RelaxedHover",
     "margins", "Margins", "loop_margins", "loop_model", "LoopModel", "certified_region", "Region",
