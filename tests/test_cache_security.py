@@ -266,3 +266,17 @@ def test_a_tampered_jacobian_source_is_not_executed_and_is_regenerated(isolated,
 
     monkeypatch.setattr("tiltquad.symbolic.model_jacobian_code", no_sympy)
     assert _generated._cached_source() == (again, index, path2)  # now read from the cache
+
+
+def test_the_compile_notice_comes_only_when_a_build_must_be_compiled(compiler, isolated):
+    """``on_compile`` (Monte Carlo's "compiling the ... (first use, ~8 s)" line) fires before a
+    real compile and not when the cache serves the library."""
+    from tiltquad.compiled.kernel import Backend
+
+    root = isolated / "notice-cache"
+    said: list[str] = []
+    args = dict(backend=Backend.C, explicit=True, root=root, what="the test kernel", on_compile=said.append)
+    k = loader.load_compiled(("notice", str(root)), lambda: [CHEAP], reload=True, **args)
+    assert k.compiled and said == ["the test kernel"]
+    again = loader.load_compiled(("notice", str(root)), lambda: [CHEAP], reload=True, **args)
+    assert not again.compiled and said == ["the test kernel"]

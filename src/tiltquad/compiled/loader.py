@@ -107,7 +107,8 @@ def load_kernel(*, backend: Backend | str | None = None, cache: str | os.PathLik
 
 def load_compiled(memo: Hashable, chain: Callable[[], list[Variant]], *, backend: Backend, explicit: bool,
                   root: Path, bind: Binder | None = None, rebuild: bool = False, reload: bool = False,
-                  what: str = "the C kernel", origin: str = "tiltquad.compiled", stacklevel: int = 2) -> Kernel:
+                  what: str = "the C kernel", origin: str = "tiltquad.compiled", stacklevel: int = 2,
+                  on_compile: Callable[[str], None] | None = None) -> Kernel:
     """The first build of ``chain()`` that compiles, loads and binds, memoised per process under ``memo``.
 
     Parameters
@@ -130,16 +131,19 @@ def load_compiled(memo: Hashable, chain: Callable[[], list[Variant]], *, backend
         How the failure and the fallback warning name the artefact and the caller.
     stacklevel : int
         The fallback warning's stack level as seen from the caller of this function.
+    on_compile : callable, optional
+        Called with ``what`` just before a build has to be compiled (not when the cache serves
+        it), e.g. to tell a user why the first run waits.
     """
     with _load_lock:
         if not (reload or rebuild) and memo in _kernels:
             return _kernels[memo]
-        k = _load(chain, backend, explicit, root, bind, rebuild, what, origin, stacklevel + 2)
+        k = _load(chain, backend, explicit, root, bind, rebuild, what, origin, stacklevel + 2, on_compile)
         _kernels[memo] = k
         return k
 
 
-def _load(chain, backend, explicit, root, bind, rebuild, what, origin, stacklevel) -> Kernel:
+def _load(chain, backend, explicit, root, bind, rebuild, what, origin, stacklevel, on_compile=None) -> Kernel:
     t0 = time.perf_counter()
     if backend is Backend.NUMPY:
         return Kernel(backend=Backend.NUMPY, reason="numpy backend requested", load_seconds=0.0)
@@ -158,7 +162,8 @@ def _load(chain, backend, explicit, root, bind, rebuild, what, origin, stackleve
             if rebuild:
                 shutil.rmtree(root / build_key(variant, compiler), ignore_errors=True)
             try:
-                lib, folder, compiled, seconds = _load_or_build(root, variant, compiler, bind)
+                lib, folder, compiled, seconds = _load_or_build(root, variant, compiler, bind,
+                                                                (lambda: on_compile(what)) if on_compile else None)
             except (RuntimeError, OSError, AttributeError, subprocess.SubprocessError) as exc:
                 errors.append(f"{variant.trig.value} build: {first_error(exc)}")
                 continue
@@ -277,9 +282,10 @@ def _compile_into(folder: Path, variant: Variant, compiler: Compiler) -> float:
     return gen_seconds + cc_seconds
 
 
-def _load_or_build(root: Path, variant: Variant, compiler: Compiler, bind: Binder | None):
-    """Load the cached library for ``variant`` or build it (atomically). Returns
-    ``(lib, folder, compiled, seconds)``; raises RuntimeError/OSError when this variant fails."""
+def _load_or_build(root: Path, variant: Variant, compiler: Compiler, bind: Binder | None,
+                   before_build: Callable[[], None] | None = None):
+    """Load the cached library for ``variant`` or build it (atomically; ``before_build()`` first).
+    Returns ``(lib, folder, compiled, seconds)``; raises RuntimeError/OSError when this variant fails."""
     key = build_key(variant, compiler)
     final = root / key
     if (final / LIB).exists() and (final / META).exists() and not (final / FAILED).exists():
@@ -291,6 +297,8 @@ def _load_or_build(root: Path, variant: Variant, compiler: Compiler, bind: Binde
                 warnings.warn(f"tiltquad.compiled: {exc}; not loaded, discarding the entry and rebuilding",
                               RuntimeWarning, stacklevel=5)
             discard(root, key)
+    if before_build is not None:
+        before_build()
     folder, seconds = build_entry(root, key, lambda tmp: _compile_into(tmp, variant, compiler), product=LIB)
     return _bind(dlopen_verified(folder), bind), folder, True, seconds
 

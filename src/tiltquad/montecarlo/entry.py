@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import sys
 import time
 import warnings
 from collections.abc import Mapping
@@ -247,12 +248,24 @@ def montecarlo(
         One-line messages (bad file, bad option, unusable output folder, unreachable scheduler),
         all raised before anything is written when they concern the inputs.
     """
-    t_start = time.perf_counter()
     plan = _plan(scenario, n=n, uncertainty=uncertainty, seed=seed, controller=controller, params=params,
                  out_dir=out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler, resume=resume,
                  force=force, engine=engine, t_final=t_final, dt=dt, controller_dt=controller_dt, actuators=actuators,
                  tilt_deg=tilt_deg, success_tol=success_tol, n_worst=n_worst)
+    if progress:  # the header, before any wait
+        r = plan.run
+        print(f"montecarlo {r.scenario}: {r.n} flights with {r.controller}, engine {r.engine}, "
+              f"{r.n_chunks} chunks", file=sys.stderr, flush=True)
+    if plan.run.engine == Engine.BATCH.value:  # compile (first use) before the clock starts
+        from ..sim.batch.c_backend import load_batch_kernel
+
+        load_batch_kernel(on_compile=_compile_notice if progress else None)
+    t_start = time.perf_counter()  # flights/s count flying, not compiling
     return _execute(plan, t_start, progress=progress, csv=csv, plots=plots, stop_after=stop_after)
+
+
+def _compile_notice(what: str) -> None:
+    print(f"compiling {what} (first use, ~8 s; cached afterwards)", file=sys.stderr, flush=True)
 
 
 def _plan(scenario, *, n, uncertainty, seed, controller, params, out_dir, chunk_size, workers, scheduler, resume,

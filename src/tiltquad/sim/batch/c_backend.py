@@ -13,6 +13,7 @@ import ctypes
 import dataclasses
 import os
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,7 +90,8 @@ def _variants() -> list:
     return [dataclasses.replace(v, block=BATCH_BLOCK, extra=extra) for v in build_variants(None, None)]
 
 
-def load_batch_kernel(*, backend: str | None = None, reload: bool = False) -> BatchKernel:
+def load_batch_kernel(*, backend: str | None = None, reload: bool = False,
+                      on_compile: Callable[[str], None] | None = None) -> BatchKernel:
     """The compiled closed loop (the model kernel plus :mod:`tiltquad.sim.batch.c_loop`), from the
     cache, compiled now, or the numpy fallback; memoised per process.
 
@@ -101,6 +103,8 @@ def load_batch_kernel(*, backend: str | None = None, reload: bool = False) -> Ba
         given explicitly raises instead.
     reload : bool
         Look at the cache again.
+    on_compile : callable, optional
+        Called with the kernel's name just before it has to be compiled (first use, ~8 s).
     """
     kind, explicit = resolve_backend(backend)
     root = cache_dir()
@@ -109,7 +113,8 @@ def load_batch_kernel(*, backend: str | None = None, reload: bool = False) -> Ba
         if memo in _loaded and not reload:
             return _loaded[memo]
         k = load_compiled(memo, _variants, backend=kind, explicit=explicit, root=root, bind=_bind, reload=True,
-                          what="the batched C kernel", origin="tiltquad.sim.batch", stacklevel=3)
+                          what="the batched C kernel", origin="tiltquad.sim.batch", stacklevel=3,
+                          on_compile=on_compile)
         res = BatchKernel(k.backend, k if k.backend is Backend.C else None, k.reason, k.compiled,
                           k.compile_seconds, k.load_seconds)
         _loaded[memo] = res
