@@ -51,7 +51,7 @@ def test_disk_of_an_allpass_loop_closed_form(k):
     L = k * (1 - 1j * w) / (1 + 1j * w)
     alpha = 1 / np.abs(1 / (1 + L) - 0.5).max()
     assert alpha == pytest.approx(2 * (1 - k) / (1 + k), rel=1e-9)
-    g0, g1, ph = rb._disk(alpha, 0.0)
+    g0, g1, ph = rb.disk_interval(alpha, 0.0)
     assert (g0, g1) == (pytest.approx(k, rel=1e-9), pytest.approx(1 / k, rel=1e-9))
     assert ph == pytest.approx(math.degrees(math.acos(2 * k / (1 + k * k))), rel=1e-8)
 
@@ -223,7 +223,7 @@ def test_bad_options_raise_one_line(lqi, lqi_discrete):
 def test_full_design_lyapunov_matrix_is_the_riccati_solution():
     for dt in (None, 0.002):
         d = tq.design_default(P, OP, states="full", integral=XYZ, dt=dt)
-        cl = rb._ClosedLoop(tq.LQRController(d, P), P, 2)
+        cl = rb.ClosedLoop(tq.LQRController(d, P), P, 2)
         np.testing.assert_allclose(cl.P, d.S, rtol=1e-8, atol=1e-10 * np.abs(d.S).max())
 
 

@@ -7,25 +7,22 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, shown
 
-_FREE, _STUCK, _FAILED = 0, 1, 2
-_SPAN_TOL = 1e-9
-_N_DIRS = 2000
-
-
-def _short(v) -> str:
-    s = repr(v)
-    return s if len(s) <= 80 else s[:77] + "..."
+FREE, STUCK, FAILED = 0, 1, 2
+SPAN_TOL = 1e-9
+N_DIRS = 2000
 
 
-def _rotor_number(k) -> int:
+
+
+def rotor_number(k) -> int:
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= int(k) <= 4:
-        raise InputError(f"rotor number {_short(k)}: must be an integer 1..4")
+        raise InputError(f"rotor number {shown(k)}: must be an integer 1..4")
     return int(k)
 
 
-def _unit_sphere(n: int, dim: int, seed: int = 12) -> np.ndarray:
+def unit_sphere(n: int, dim: int, seed: int = 12) -> np.ndarray:
     """``n`` fixed pseudo-random unit vectors (n, dim), plus the ± coordinate axes first."""
     rng = np.random.default_rng(seed)
     y = rng.standard_normal((n, dim))
@@ -33,7 +30,7 @@ def _unit_sphere(n: int, dim: int, seed: int = 12) -> np.ndarray:
     return y / np.linalg.norm(y, axis=1, keepdims=True)
 
 
-def _decouple(N: np.ndarray, owner) -> np.ndarray | None:
+def decouple(N: np.ndarray, owner) -> np.ndarray | None:
     """A nullspace basis in which each rotor's variables depend on one coordinate, or None."""
     k = N.shape[1] if N.size else 0
     if k <= 1:
@@ -57,7 +54,7 @@ def _decouple(N: np.ndarray, owner) -> np.ndarray | None:
     return Nd
 
 
-def _fibonacci(n: int) -> np.ndarray:
+def fibonacci(n: int) -> np.ndarray:
     """``n`` near-uniform unit vectors (n, 3) on the sphere (deterministic)."""
     i = np.arange(n) + 0.5
     z = 1.0 - 2.0 * i / n
@@ -66,11 +63,11 @@ def _fibonacci(n: int) -> np.ndarray:
     return np.stack([r * np.cos(a), r * np.sin(a), z], -1)
 
 
-def _stuck_items(stuck_tilts) -> tuple[tuple[int, float], ...]:
+def stuck_items(stuck_tilts) -> tuple[tuple[int, float], ...]:
     if stuck_tilts is None:
         return ()
     if not isinstance(stuck_tilts, Mapping):
-        raise InputError(f"stuck_tilts = {_short(stuck_tilts)}: must be a mapping rotor -> tilt (rad)")
+        raise InputError(f"stuck_tilts = {shown(stuck_tilts)}: must be a mapping rotor -> tilt (rad)")
     return tuple(stuck_tilts.items())
 
 

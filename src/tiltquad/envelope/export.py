@@ -12,7 +12,7 @@ import numpy as np
 from .._io import atomic_write_bytes, atomic_write_text
 from ..errors import InputError
 from ..params import VehicleParams
-from .failures import FailureCase, _case_label, failed_hover, failure_table
+from .failures import FailureCase, case_label, failed_hover, failure_table
 from .hover import HoverEnvelope, hover_envelope
 from .wrench import wrench_set
 
@@ -43,7 +43,7 @@ def cases_for(params: VehicleParams, failed=(), stuck=None) -> list[FailureCase]
 
 
 def _row(c: FailureCase, params: VehicleParams) -> dict:
-    label = _case_label(wrench_set(params, failed_rotors=c.failed_rotors, stuck_tilts=dict(c.stuck_tilts)))
+    label = case_label(wrench_set(params, failed_rotors=c.failed_rotors, stuck_tilts=dict(c.stuck_tilts)))
     row = {"case": label, "kind": c.kind}
     if c.strict is not None:
         row["strict margin"] = f"{c.strict_margin:.4f}"
@@ -119,7 +119,7 @@ def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_de
         lines += [f"{p:.6g},{t:.6g},{int(ok)},{m:.9g}" for p, t, ok, m in
                   zip(PH.ravel(), TH.ravel(), env.feasible.ravel(), env.margin.ravel())]
         atomic_write_text(out / f"{name}.csv", "\n".join(lines) + "\n")
-        label = _case_label(wrench_set(params, failed_rotors=f, stuck_tilts=s))
+        label = case_label(wrench_set(params, failed_rotors=f, stuck_tilts=s))
         atomic_write_bytes(out / f"{name}.png", _map_png(env, f"strict-hover margin, {label}"))
         written += [out / f"{name}.{e}" for e in ("npz", "csv", "png")]
         doc["maps"][name] = {"label": label, "phi_deg": np.degrees(env.phi).tolist(),

@@ -13,8 +13,8 @@ from ..params import VehicleParams
 from ..state import SPIN_SIGNS
 from ..trim import RESIDUAL_TOL, Objective, OperatingPoint, TrimStatus
 from ..errors import InputError
-from ._common import _FAILED, _FREE, _STUCK
-from .hover import _best_strict, _hover_basis
+from ._common import FAILED, FREE, STUCK
+from .hover import best_strict, hover_basis
 from .relaxed import GYRO_RANGE, RelaxedHover, relaxed_point
 from .symmetry import map_inputs, map_state, representative
 from .wrench import WrenchSet, wrench_set
@@ -81,11 +81,11 @@ def _u_from_forces(ws: WrenchSet, f: np.ndarray) -> np.ndarray:
     P = ws.params
     u = np.zeros(8)
     for i in range(4):
-        if ws._kinds[i] == _FAILED:
+        if ws._kinds[i] == FAILED:
             continue
         T = math.hypot(f[i, 0], f[i, 1])
         u[i] = SPIN_SIGNS[i] * min(math.sqrt(T / P.kp), P.omega_max)
-        if ws._kinds[i] == _STUCK:
+        if ws._kinds[i] == STUCK:
             u[4 + i] = ws._tilt0[i]
         else:
             a = math.atan2(f[i, 0], f[i, 1]) if T > 0.0 else 0.0
@@ -94,7 +94,7 @@ def _u_from_forces(ws: WrenchSet, f: np.ndarray) -> np.ndarray:
 
 
 def _strict_point(ws: WrenchSet):
-    s = _best_strict(ws)
+    s = best_strict(ws)
     if s is None:
         return None, math.nan
     (phi, theta), m = s
@@ -110,9 +110,9 @@ def _strict_point(ws: WrenchSet):
         return None, math.nan
     P = ws.params
     value = float(sum((P.kp * w_ * w_) ** 2 for w_ in u[:4]))
-    active = [f"alpha{k + 1}" for k in range(4) if ws._kinds[k] == _FREE and abs(u[4 + k]) >= P.alpha_max * (1 - 1e-9)]
+    active = [f"alpha{k + 1}" for k in range(4) if ws._kinds[k] == FREE and abs(u[4 + k]) >= P.alpha_max * (1 - 1e-9)]
     active += [f"Omega{k + 1}" for k in range(4) if abs(u[k]) >= P.omega_max * (1 - 1e-9)]
-    desc = _case_label(ws)
+    desc = case_label(ws)
     op = OperatingPoint(
         x=x, u=u, residual=residual, objective=Objective.MIN_THRUST, objective_value=value,
         status=TrimStatus.AT_LIMIT if active else TrimStatus.CONVERGED,
@@ -122,7 +122,7 @@ def _strict_point(ws: WrenchSet):
     return op, m
 
 
-def _case_label(ws: WrenchSet) -> str:
+def case_label(ws: WrenchSet) -> str:
     parts = []
     if ws.failed_rotors:
         parts.append("rotor" + ("s " if len(ws.failed_rotors) > 1 else " ")
@@ -143,14 +143,14 @@ def _message(ws: WrenchSet, strict, sm, relaxed, why: str) -> str:
         parts.append(f"strict hover at roll {math.degrees(phi):.2f} deg, pitch {math.degrees(theta):.2f} deg, "
                      f"margin {sm:.4f}")
     else:
-        dim = _hover_basis(ws).shape[1]
+        dim = hover_basis(ws).shape[1]
         parts.append("no strict hover" + (": at zero moment the rotors can produce no net force direction"
                                            if dim == 0 else " within the limits"))
     if relaxed is not None:
         parts.append(f"relaxed hover spinning at {relaxed.spin_rate:.2f} rad/s, margin {relaxed.margin:.4f}")
     else:
         parts.append(f"no relaxed hover ({why})")
-    return f"{_case_label(ws)}: " + "; ".join(parts)
+    return f"{case_label(ws)}: " + "; ".join(parts)
 
 
 def _solve_case(ws: WrenchSet, max_rate: float, search_relaxed: bool = True) -> FailureCase:
@@ -177,9 +177,9 @@ def _mapped(rep: FailureCase, ws: WrenchSet, g: int) -> FailureCase:
         if residual <= RESIDUAL_TOL:
             sm = float(ws.margin(ws.hover_wrench(x[3], x[4])))
             strict = replace(rep.strict, x=x, u=u, residual=residual, attitude=(float(x[3]), float(x[4]), 0.0),
-                             message=rep.strict.message.replace(_case_label(wrench_set(
+                             message=rep.strict.message.replace(case_label(wrench_set(
                                  P, failed_rotors=rep.failed_rotors, stuck_tilts=dict(rep.stuck_tilts))),
-                                 _case_label(ws)))
+                                 case_label(ws)))
     relaxed = None
     r = rep.relaxed
     if r is not None:
@@ -191,7 +191,7 @@ def _mapped(rep: FailureCase, ws: WrenchSet, g: int) -> FailureCase:
         if residual <= RESIDUAL_TOL:
             T = P.kp * u[:4] ** 2
             f = np.stack([T * np.sin(u[4:]), T * np.cos(u[4:])], -1)
-            w = sum(ws._G[i] @ f[i] for i in range(4) if ws._kinds[i] != _FAILED)
+            w = sum(ws._G[i] @ f[i] for i in range(4) if ws._kinds[i] != FAILED)
             fam = np.array(r.family) * np.array([det, 1.0])
             relaxed = replace(r, x=x, u=u, spin_rate=det * r.spin_rate, axis=S @ r.axis, residual=residual,
                               margin=float(ws.margin(w)), family=fam[np.argsort(fam[:, 0])])
@@ -200,7 +200,7 @@ def _mapped(rep: FailureCase, ws: WrenchSet, g: int) -> FailureCase:
                        strict_margin=sm, relaxed=relaxed,
                        relaxed_margin=math.nan if relaxed is None else relaxed.margin,
                        message=_message(ws, strict, sm, relaxed, why), relaxed_note=why,
-                       symmetry=f"mapped from {_case_label(wrench_set(P, failed_rotors=rep.failed_rotors, stuck_tilts=dict(rep.stuck_tilts)))} by {GROUP[g][0]}")
+                       symmetry=f"mapped from {case_label(wrench_set(P, failed_rotors=rep.failed_rotors, stuck_tilts=dict(rep.stuck_tilts)))} by {GROUP[g][0]}")
 
 
 def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck_tilts=None, *,

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, shown
 from ..params import VehicleParams
-from ._common import _fibonacci, _short
+from ._common import fibonacci
 from .wrench import WrenchSet, wrench_set
 
 __all__ = ["HoverEnvelope", "hover_envelope"]
@@ -112,7 +112,7 @@ def hover_envelope(params: VehicleParams, *, failed_rotors: Iterable[int] = (), 
     try:
         step = float(step_deg)
     except (TypeError, ValueError):
-        raise InputError(f"step_deg = {_short(step_deg)}: must be a real number") from None
+        raise InputError(f"step_deg = {shown(step_deg)}: must be a real number") from None
     if not (math.isfinite(step) and 0.0 < step <= 90.0):
         raise InputError(f"step_deg = {step!r}: must be in (0, 90]")
     ws = wrench_set(params, failed_rotors=failed_rotors, stuck_tilts=stuck_tilts)
@@ -129,12 +129,12 @@ def hover_envelope(params: VehicleParams, *, failed_rotors: Iterable[int] = (), 
     i0 = n  # index of 0 in the grid
     pr = _line_range(ws, lambda t: bool(ws.contains(ws.hover_wrench(0.0, t), tol=0.0)), grid, feas[i0, :])
     rr = _line_range(ws, lambda p: bool(ws.contains(ws.hover_wrench(p, 0.0), tol=0.0)), grid, feas[:, i0])
-    dim = _hover_basis(ws).shape[1] - 1
+    dim = hover_basis(ws).shape[1] - 1
     if dim == 2 and np.isfinite(marg).any():
         k = int(np.nanargmax(marg))
         best, best_m = (float(PH.flat[k]), float(TH.flat[k])), float(marg.flat[k])
     else:
-        s = _best_strict(ws)
+        s = best_strict(ws)
         best, best_m = (s[0], float(s[1])) if s is not None else (None, math.nan)
         if best is not None:
             best = (best[0], best[1])
@@ -146,7 +146,7 @@ def hover_envelope(params: VehicleParams, *, failed_rotors: Iterable[int] = (), 
     )
 
 
-def _hover_basis(ws: WrenchSet) -> np.ndarray:
+def hover_basis(ws: WrenchSet) -> np.ndarray:
     """Orthonormal basis (3, q) of the forces F with (F, 0) in the set's span (scaled coordinates)."""
     Q = ws._Q
     C = (np.eye(6) - Q @ Q.T)[:, :3]
@@ -162,11 +162,11 @@ def _attitude_of(Fhat: np.ndarray) -> tuple[float, float]:
     return phi, theta
 
 
-def _best_strict(ws: WrenchSet):
+def best_strict(ws: WrenchSet):
     """``((φ, θ), margin)`` of the largest-margin strict hover, searched over the unit hover
     forces in the span (a point pair, a circle of 1440 or a sphere of 3,000 samples, then a
     finer local sample around the best), or None."""
-    Bf = _hover_basis(ws)
+    Bf = hover_basis(ws)
     q = Bf.shape[1]
     if q == 0:
         return None
@@ -186,7 +186,7 @@ def _best_strict(ws: WrenchSet):
         a = np.linspace(0, 2 * math.pi, 1440, endpoint=False)
         Fh = np.cos(a)[:, None] * Bf[:, 0] + np.sin(a)[:, None] * Bf[:, 1]
     else:
-        Fh = _fibonacci(3000)
+        Fh = fibonacci(3000)
     m = evaluate(Fh)
     k = int(np.argmax(m))
     if not np.isfinite(m[k]):

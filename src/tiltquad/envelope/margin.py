@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from ._common import _FAILED, _FREE, _N_DIRS, _STUCK, _unit_sphere
+from ._common import FAILED, FREE, N_DIRS, STUCK, unit_sphere
 
 __all__ = ["margin_scaled"]
 
@@ -44,11 +44,11 @@ def _kinks(ws):
     sA, cA = ws._sA, ws._cA
     for i in range(4):
         G = ws._Gs[i]
-        if ws._kinds[i] == _STUCK:
+        if ws._kinds[i] == STUCK:
             a = ws._tilt0[i]
             rows.append(G @ np.array([math.sin(a), math.cos(a)]))
             owner.append(i)
-        elif ws._kinds[i] == _FREE:
+        elif ws._kinds[i] == FREE:
             if cA > 1e-12:            # two edges through the origin
                 rows += [G @ np.array([cA, -sA]), G @ np.array([cA, sA])]
                 owner += [i, i]
@@ -70,7 +70,7 @@ def _pieces(ws, basis: np.ndarray):
     for j, o in enumerate(owner):
         per_rotor.setdefault(o, []).append(j)
     choices = [[None] + [(j,) for j in per_rotor.get(i, [])] + [("zero", i)]
-               for i in range(4) if ws._kinds[i] != _FAILED]
+               for i in range(4) if ws._kinds[i] != FAILED]
     Ys, starts, projs, seen = [], [], [], []
     n = 0
     for combo in itertools.product(*choices):
@@ -93,7 +93,7 @@ def _pieces(ws, basis: np.ndarray):
         if any(np.allclose(P6, o, atol=1e-9) for o in seen):
             continue
         seen.append(P6)
-        Y = _unit_sphere(_N_DIRS if q == basis.shape[1] else 40 * q, q, seed=12 + len(starts)) @ B6.T
+        Y = unit_sphere(N_DIRS if q == basis.shape[1] else 40 * q, q, seed=12 + len(starts)) @ B6.T
         Ys.append(Y)
         starts.append(n)
         projs.append(P6)

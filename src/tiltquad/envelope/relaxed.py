@@ -26,7 +26,7 @@ import numpy as np
 from ..model import dynamics
 from ..state import SPIN_SIGNS
 from ..trim import RESIDUAL_TOL
-from ._common import _FAILED, _FREE, _STUCK
+from ._common import FAILED, FREE, STUCK
 
 __all__ = ["RelaxedHover", "GYRO_RANGE", "RATE_GRID"]
 
@@ -82,8 +82,8 @@ class _Problem:
     def __init__(self, ws):
         P = self.P = ws.params
         self.ws = ws
-        self.work = [i for i in range(4) if ws._kinds[i] != _FAILED]
-        self.free = [i for i in self.work if ws._kinds[i] == _FREE]
+        self.work = [i for i in range(4) if ws._kinds[i] != FAILED]
+        self.free = [i for i in self.work if ws._kinds[i] == FREE]
         self.nW, self.nF = len(self.work), len(self.free)
         g = 1.0 / P.g if P.g else 1.0
         self.sc = np.array([1.0 / P.Jxx, 1.0 / P.Jyy, 1.0 / P.Jzz, g, g, g])
@@ -93,7 +93,7 @@ class _Problem:
         u = np.zeros(8)
         for k, i in enumerate(self.work):
             u[i] = SPIN_SIGNS[i] * z[k] * P.omega_max
-            if ws._kinds[i] == _STUCK:
+            if ws._kinds[i] == STUCK:
                 u[4 + i] = ws._tilt0[i]
         for k, i in enumerate(self.free):
             u[4 + i] = z[nW + k]
@@ -156,7 +156,7 @@ def relaxed_point(ws, *, max_rate: float = GYRO_RANGE, n_starts: int = 2, refine
     """The largest-margin relaxed hover with ``|spin rate| <= max_rate``, or ``(None, why)``.
 
     Returns ``(RelaxedHover | None, why)``; see the module docstring for the method."""
-    work = [i for i in range(4) if ws._kinds[i] != _FAILED]
+    work = [i for i in range(4) if ws._kinds[i] != FAILED]
     if not work:
         return None, "no rotor left"
     if len(work) == 2 and abs(work[0] - work[1]) == 2:

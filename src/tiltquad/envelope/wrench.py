@@ -8,12 +8,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, shown
 from ..model import COS_GAMMA, SIN_GAMMA
 from ..params import VehicleParams
 from ..state import SPIN_SIGNS
-from ._common import (_FAILED, _FREE, _SPAN_TOL, _STUCK, _decouple, _fibonacci, _rotor_number,
-                      _short, _stuck_items)
+from ._common import FAILED, FREE, SPAN_TOL, STUCK, decouple, fibonacci, rotor_number, stuck_items
 from .margin import margin_scaled
 
 __all__ = ["WrenchSet", "wrench_set"]
@@ -48,15 +47,15 @@ class WrenchSet:
     def __post_init__(self) -> None:
         P = self.params
         if not isinstance(P, VehicleParams):
-            raise InputError(f"params = {_short(P)}: must be a VehicleParams")
-        failed = tuple(sorted({_rotor_number(k) for k in self.failed_rotors}))
+            raise InputError(f"params = {shown(P)}: must be a VehicleParams")
+        failed = tuple(sorted({rotor_number(k) for k in self.failed_rotors}))
         stuck = {}
         for k, a in self.stuck_tilts:
-            k = _rotor_number(k)
+            k = rotor_number(k)
             try:
                 a = float(a)
             except (TypeError, ValueError):
-                raise InputError(f"stuck tilt of rotor {k} = {_short(a)}: must be a real number (rad)") from None
+                raise InputError(f"stuck tilt of rotor {k} = {shown(a)}: must be a real number (rad)") from None
             if not (math.isfinite(a) and abs(a) <= P.alpha_max * (1.0 + 1e-12)):
                 raise InputError(f"stuck tilt of rotor {k} = {a!r} rad: must be within +-alpha_max = "
                                  f"{P.alpha_max!r} rad")
@@ -70,7 +69,7 @@ class WrenchSet:
         scale = np.array([F0] * 3 + [P.l * F0] * 3)
         scale.setflags(write=False)
         set_(self, "scale", scale)
-        kinds = [_FAILED if i + 1 in failed else _STUCK if i + 1 in stuck else _FREE for i in range(4)]
+        kinds = [FAILED if i + 1 in failed else STUCK if i + 1 in stuck else FREE for i in range(4)]
         tilt0 = [stuck.get(i + 1, 0.0) for i in range(4)]
         set_(self, "_kinds", tuple(kinds))
         set_(self, "_tilt0", tuple(tilt0))
@@ -92,10 +91,10 @@ class WrenchSet:
         # The linear map of the working rotors' variables: (X, Z) for a free rotor, T for a stuck one.
         cols, owner = [], []
         for i in range(4):
-            if kinds[i] == _FREE:
+            if kinds[i] == FREE:
                 cols += [Gs[i, :, 0], Gs[i, :, 1]]
                 owner += [i, i]
-            elif kinds[i] == _STUCK:
+            elif kinds[i] == STUCK:
                 cols.append(Gs[i] @ np.array([math.sin(tilt0[i]), math.cos(tilt0[i])]))
                 owner.append(i)
         A = np.array(cols).T if cols else np.zeros((6, 0))
@@ -107,18 +106,18 @@ class WrenchSet:
         set_(self, "_Q", U[:, :r])
         set_(self, "_pinv", (Vt[:r].T / sv[:r]) @ U[:, :r].T if r else np.zeros((A.shape[1], 6)))
         N = Vt[r:].T if cols else np.zeros((0, 0))
-        set_(self, "_N", _decouple(N, owner))
-        free = [i for i in range(4) if kinds[i] == _FREE]
+        set_(self, "_N", decouple(N, owner))
+        free = [i for i in range(4) if kinds[i] == FREE]
         set_(self, "_Gf", np.concatenate([Gs[free, :, 0].T, Gs[free, :, 1].T], axis=1))  # (X1.., Z1..)
         set_(self, "_Us", np.array([Gs[i] @ np.array([math.sin(tilt0[i]), math.cos(tilt0[i])])
-                                    for i in range(4) if kinds[i] == _STUCK]).reshape(-1, 6).T)
+                                    for i in range(4) if kinds[i] == STUCK]).reshape(-1, 6).T)
 
     # ------------------------------------------------------------------ support function
     def _rotor_support(self, i: int, g: np.ndarray, point: bool):
         """σ_i(g) (...) and, if ``point``, the maximiser (..., 2) of rotor i for 2-vectors g."""
         Tm, kind = self._Tm, self._kinds[i]
         gx, gz = g[..., 0], g[..., 1]
-        if kind == _STUCK:
+        if kind == STUCK:
             a = self._tilt0[i]
             u = (math.sin(a), math.cos(a))
             val = gx * u[0] + gz * u[1]
@@ -158,7 +157,7 @@ class WrenchSet:
         h = np.zeros(ds.shape[:-1])
         p = np.zeros(ds.shape) if point else None
         for i in range(4):
-            if self._kinds[i] == _FAILED:
+            if self._kinds[i] == FAILED:
                 continue
             g = ds @ self._Gs[i]
             hi, fi = self._rotor_support(i, g, point)
@@ -193,7 +192,7 @@ class WrenchSet:
         if n == 0:
             return np.linalg.norm(ws, axis=1) <= tol, np.zeros((B, 0)), np.zeros((B, 0)), np.zeros((B, 0))
         vp = ws @ self._pinv.T
-        ok = np.linalg.norm(vp @ A.T - ws, axis=1) <= max(tol, _SPAN_TOL)
+        ok = np.linalg.norm(vp @ A.T - ws, axis=1) <= max(tol, SPAN_TOL)
         N = self._N
         k = N.shape[1]
         lo = np.full((B, k), -np.inf)
@@ -203,15 +202,15 @@ class WrenchSet:
         col = 0
         for i in range(4):
             kind = self._kinds[i]
-            if kind == _FAILED:
+            if kind == FAILED:
                 continue
-            m = 2 if kind == _FREE else 1
+            m = 2 if kind == FREE else 1
             a = vp[:, col:col + m]
             b = N[col:col + m]                                   # (m, k), one non-zero column
             j = int(np.argmax(np.abs(b).sum(axis=0))) if k else -1
             bj = b[:, j] if k and np.abs(b).sum() > 1e-14 else np.zeros(m)
             cons = []                                            # (q, r): q·(a + z b) >= r
-            if kind == _STUCK:
+            if kind == STUCK:
                 cons = [(np.array([1.0]), -tolN), (np.array([-1.0]), -Tm - tolN)]
             else:
                 if self._cA >= 0.0:   # alpha_max <= 90 deg: the two edge half-planes through 0
@@ -226,7 +225,7 @@ class WrenchSet:
                     lo[:, j] = np.maximum(lo[:, j], (r - qa) / qb)
                 else:
                     hi[:, j] = np.minimum(hi[:, j], (r - qa) / qb)
-            if kind == _FREE:   # disc |a + z b| <= Tm
+            if kind == FREE:   # disc |a + z b| <= Tm
                 R2 = (Tm + tolN) ** 2
                 bb = float(bj @ bj)
                 aa = np.einsum("ij,ij->i", a, a)
@@ -277,10 +276,10 @@ class WrenchSet:
         f = np.zeros((4, 2))
         col = 0
         for i in range(4):
-            if self._kinds[i] == _FREE:
+            if self._kinds[i] == FREE:
                 f[i] = v[col:col + 2]
                 col += 2
-            elif self._kinds[i] == _STUCK:
+            elif self._kinds[i] == STUCK:
                 T = min(max(v[col], 0.0), self._Tm)
                 f[i] = T * np.array([math.sin(self._tilt0[i]), math.cos(self._tilt0[i])])
                 col += 1
@@ -299,9 +298,9 @@ class WrenchSet:
         cols, rows = [], []
         for i in range(4):
             kind = self._kinds[i]
-            if kind == _FAILED:
+            if kind == FAILED:
                 continue
-            if kind == _STUCK:
+            if kind == STUCK:
                 a = self._tilt0[i]
                 pts = self._Tm * np.array([[math.sin(a), math.cos(a)]])
             else:
@@ -328,7 +327,7 @@ class WrenchSet:
             dirs = flat / np.where(n > 0, n, 1.0)[:, None]
             return -n, dirs, w.shape[:-1]
         Q = self._Q
-        inspan = np.linalg.norm(flat - (flat @ Q) @ Q.T, axis=1) <= _SPAN_TOL
+        inspan = np.linalg.norm(flat - (flat @ Q) @ Q.T, axis=1) <= SPAN_TOL
         for mask, basis in ((inspan, Q), (~inspan, np.eye(6))):
             if mask.any():
                 out[mask], dirs[mask] = margin_scaled(self, flat[mask], basis)
@@ -359,7 +358,7 @@ class WrenchSet:
     def _slice(self, fixed_rows, fixed_values, free_rows, n_dirs: int, n_arc: int):
         from scipy.optimize import linprog
         V, nv = self._polytope(n_arc)
-        dirs = _fibonacci(n_dirs)
+        dirs = fibonacci(n_dirs)
         pts = []
         Aeq = V[list(fixed_rows)]
         beq = np.asarray(fixed_values) / self.scale[list(fixed_rows)]
@@ -417,7 +416,7 @@ def wrench_set(params: VehicleParams, *, failed_rotors: Iterable[int] = (), stuc
     try:
         failed = tuple(failed_rotors)
     except TypeError:
-        raise InputError(f"failed_rotors = {_short(failed_rotors)}: must be a sequence of rotor numbers") from None
-    return WrenchSet(params=params, failed_rotors=failed, stuck_tilts=_stuck_items(stuck_tilts))
+        raise InputError(f"failed_rotors = {shown(failed_rotors)}: must be a sequence of rotor numbers") from None
+    return WrenchSet(params=params, failed_rotors=failed, stuck_tilts=stuck_items(stuck_tilts))
 
 

@@ -213,7 +213,7 @@ def _environment() -> jinja2.Environment:
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
     env.filters["num"] = _num
     env.filters["label"] = lambda n: Markup(labels.html(str(n)))  # escaped there unless a tiltquad name
-    env.filters["slug"] = _slug
+    env.filters["slug"] = slugify
     env.filters["cplx"] = lambda z: complex_str(_as_complex(z))
     return env
 
@@ -229,7 +229,7 @@ def _version() -> str:
         return __version__
 
 
-def _slug(s: str) -> str:
+def slugify(s: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", str(s).lower()).strip("-") or "run"
 
 
@@ -271,13 +271,13 @@ def _resolve_params(params, runs: Sequence[Run]) -> tuple[VehicleParams, str | N
     for r in runs:
         d = r.summary.get("params")
         if isinstance(d, Mapping):
-            P = _params_from_summary(d)
+            P = params_from_summary(d)
             if P is not None:
                 return P, None, f"{r.path / 'summary.json'}"
     return VehicleParams.default(), None, "default preset hummingbird-tilt"
 
 
-def _params_from_summary(d: Mapping) -> VehicleParams | None:
+def params_from_summary(d: Mapping) -> VehicleParams | None:
     names = [f.name for f in dataclasses.fields(VehicleParams)]
     try:
         return VehicleParams.from_dict({k: d[k] for k in names if k in d}, source="summary.json params")
@@ -522,7 +522,7 @@ def _flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, 
     runP = P
     note = None
     if isinstance(s.get("params"), Mapping):
-        rp = _params_from_summary(s["params"])
+        rp = params_from_summary(s["params"])
         if rp is not None and rp != P:
             runP = rp
             diff = [f"{n} = {_num(v)} {PARAM_UNITS[n]}" for n, v in rp.to_dict().items() if v != P.to_dict()[n]]
@@ -542,7 +542,7 @@ def _flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, 
     own_lqr = run.lqr if (run.lqr is not None and design_lqr is not None and dict(run.lqr) != dict(design_lqr)) else None
     t = run.t
     return {
-        "index": k, "name": run.name, "slug": f"flight-{k + 1}-{_slug(run.name)}", "path": str(run.path),
+        "index": k, "name": run.name, "slug": f"flight-{k + 1}-{slugify(run.name)}", "path": str(run.path),
         "controller": s.get("controller"), "status": s.get("status"), "message": s.get("message"),
         "description": s.get("description") if isinstance(s.get("description"), str) else None,
         "ok": str(s.get("status", "")).lower() in ("completed", "ok", "success", "converged"),
@@ -655,7 +655,7 @@ def _montecarlo_section(k: int, mc: MonteCarloRun, ctx: _Context) -> dict:
         note = "results.parquet has no final_position_error_m column"
     timing = s.get("timing") if isinstance(s.get("timing"), Mapping) else {}
     return {
-        "index": k, "name": mc.name, "slug": f"montecarlo-{k + 1}-{_slug(mc.name)}", "path": str(mc.path),
+        "index": k, "name": mc.name, "slug": f"montecarlo-{k + 1}-{slugify(mc.name)}", "path": str(mc.path),
         "format": mc.format, "n": n, "k": succ.get("k"), "rate": finite_or_none(succ.get("rate")),
         "ci": [finite_or_none(ci[0]), finite_or_none(ci[1])] if ci else None,
         "ci_method": succ.get("ci_method"), "criterion": succ.get("criterion"), "tol": tol,

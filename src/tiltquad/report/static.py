@@ -250,7 +250,7 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     list of Path
         The files written.
     """
-    from .html import _params_from_summary, _slug
+    from .html import params_from_summary, slugify
 
     plt = _plt()
     for fmt in formats:
@@ -265,9 +265,9 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
             if is_montecarlo_dir(d):
                 continue  # a Monte Carlo folder has its own plots/*.png
             run = load_run(d)
-            P = params or (_params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
+            P = params or (params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
                            else None) or VehicleParams.default()
-            name = _slug(run.name)
+            name = slugify(run.name)
             while name in used:
                 name += "-2"
             used.add(name)

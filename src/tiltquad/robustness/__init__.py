@@ -9,8 +9,8 @@
 """
 
 from .loop import LoopAt, LoopModel, loop_model
-from .margins import Margins, _disk, disk_gain, loop_margins, margins, worst_perturbation
-from .region import Region, _ClosedLoop, certified_region
+from .margins import Margins, disk_interval, disk_gain, loop_margins, margins, worst_perturbation
+from .region import Region, ClosedLoop, certified_region
 from .flights import GainFlights, gain_flights, linear_gain_interval
 from .sampled import SampledRegion, sampled_region
 from .worst_case import WorstCase, WorstMetric, worst_case

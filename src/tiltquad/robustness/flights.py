@@ -22,7 +22,7 @@ from .._check import integer, positive
 from ..control.lqr import LQRController
 from ..params import VehicleParams
 from ..state import STATE_NAMES
-from .loop import LoopModel, _controller, loop_model
+from .loop import LoopModel, as_lqr_controller, loop_model
 from .margins import margins
 
 __all__ = ["GainFlights", "gain_flights", "linear_gain_interval"]
@@ -130,7 +130,7 @@ def gain_flights(controller, params: VehicleParams, *, n: int = 1000, t_final: f
     from ..sim.batch import simulate_batch
     from ..trim import hover
 
-    ctrl = _controller(controller, params)
+    ctrl = as_lqr_controller(controller, params)
     n = integer(n, "n", minimum=2, maximum=10**7)
     t_final, dt, offset_scale = positive(t_final, "t_final"), positive(dt, "dt"), positive(offset_scale, "offset_scale")
     m = margins(ctrl, params, actuators=actuators)

@@ -112,7 +112,7 @@ class LoopModel:
                           inputs=list(self.channel_names), outputs=list(self.channel_names))
 
 
-def _controller(obj, params: VehicleParams) -> LQRController:
+def as_lqr_controller(obj, params: VehicleParams) -> LQRController:
     if not isinstance(params, VehicleParams):
         raise InputError(f"params must be VehicleParams, got {type(params).__name__}")
     if isinstance(obj, LQRController):
@@ -122,7 +122,7 @@ def _controller(obj, params: VehicleParams) -> LQRController:
     raise InputError(f"expected an LQRDesign or LQRController, got {type(obj).__name__}")
 
 
-def _plant(ctrl: LQRController, params: VehicleParams, operating_point=None):
+def full_plant(ctrl: LQRController, params: VehicleParams, operating_point=None):
     """Full Jacobians at the design's (or the given) operating point, the full gain, the integrator selector."""
     from .._generated import model_jacobian
     d = ctrl.design
@@ -172,9 +172,9 @@ def loop_model(design_or_controller, params: VehicleParams, *, at: LoopAt | str 
     LoopModel
         Input loop ``L_i = K_ctrl P`` (8 x 8), output loop ``L_o = P K_ctrl`` (12 x 12).
     """
-    ctrl = _controller(design_or_controller, params)
+    ctrl = as_lqr_controller(design_or_controller, params)
     at = LoopAt(at)
-    _, A, B, K, C_I = _plant(ctrl, params, operating_point)
+    _, A, B, K, C_I = full_plant(ctrl, params, operating_point)
     tau, desc = _actuator_model(actuators, params)
     n_i = C_I.shape[0]
     if tau is None:  # plant states x, input c

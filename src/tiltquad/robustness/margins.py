@@ -145,7 +145,7 @@ def _mu_lower(M: np.ndarray, d: np.ndarray) -> tuple[float, np.ndarray]:
     return r, np.exp(1j * (theta - np.angle(lam[k]))) / r
 
 
-def _disk(alpha, skew: float):
+def disk_interval(alpha, skew: float):
     """Gain interval (g_min, g_max) and phase margin (deg) of disk margin(s) ``alpha``."""
     a = np.asarray(alpha, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -391,9 +391,9 @@ def loop_margins(lm: LoopModel, *, skew: float = 0.0, omega=None) -> Margins:
     M_worst = Mat(w_sim)[0]
     mu_lo, _ = _mu_lower(M_worst, d_best)
     alpha = 1.0 / mu_sim
-    gmin, gmax, ph = _disk(alpha, skew)
+    gmin, gmax, ph = disk_interval(alpha, skew)
     lalpha = 1.0 / loop_mu
-    lg0, lg1, lph = _disk(lalpha, skew)
+    lg0, lg1, lph = disk_interval(lalpha, skew)
     return Margins(stable=True, alpha=alpha, alpha_upper=1.0 / max(mu_lo, 1e-300), gain=(float(gmin), float(gmax)),
                    phase_deg=float(ph), omega=w_sim, loop_alpha=lalpha, loop_gain=np.stack([lg0, lg1], axis=1),
                    loop_phase_deg=lph, loop_omega=loop_w, alpha_curve=1.0 / mu_curve, loop_alpha_curve=1.0 / diag,

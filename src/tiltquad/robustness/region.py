@@ -21,7 +21,7 @@ from ..control.riccati import zoh
 from ..errors import InputError
 from ..params import VehicleParams
 from ..state import SPIN_SIGNS, STATE_NAMES
-from .loop import _controller, _plant
+from .loop import as_lqr_controller, full_plant
 
 __all__ = ["Region", "certified_region"]
 
@@ -99,7 +99,7 @@ def _saturate(u: np.ndarray, params: VehicleParams) -> np.ndarray:
     return out
 
 
-class _ClosedLoop:
+class ClosedLoop:
     """The nonlinear closed loop on ξ = [x - x0; z] and its quadratic Lyapunov function."""
 
     def __init__(self, ctrl: LQRController, params: VehicleParams, substeps: int) -> None:
@@ -110,7 +110,7 @@ class _ClosedLoop:
         self._angle_error = angle_error
         d = ctrl.design
         self.params, self.dt, self.substeps = params, d.dt, substeps
-        self.x0, A, B, self.K, C_I = _plant(ctrl, params)
+        self.x0, A, B, self.K, C_I = full_plant(ctrl, params)
         self.u0 = np.asarray(d.u0, dtype=np.float64)
         self.int_idx = np.array([int(np.argmax(row)) for row in C_I], dtype=int)
         n_i = C_I.shape[0]
@@ -230,7 +230,7 @@ def certified_region(controller_or_design, params: VehicleParams, *, n_samples: 
     from scipy.spatial import cKDTree
     from scipy.stats import qmc
 
-    ctrl = _controller(controller_or_design, params)
+    ctrl = as_lqr_controller(controller_or_design, params)
     for name, v, lo in (("n_samples", n_samples, 16), ("n_probes", n_probes, 16), ("substeps", substeps, 1)):
         if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not lo <= v <= 2**24:
             raise InputError(f"{name}={v!r}: must be an integer in [{lo}, {2**24}]")
@@ -239,7 +239,7 @@ def certified_region(controller_or_design, params: VehicleParams, *, n_samples: 
             raise InputError(f"{name}={v!r}: must be a finite number >= {lo}")
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
         raise InputError(f"seed={seed!r}: must be an integer >= 0")
-    cl = _ClosedLoop(ctrl, params, int(substeps))
+    cl = ClosedLoop(ctrl, params, int(substeps))
     n = cl.n
     lam = cl.decay
     m = int(math.ceil(math.log2(n_samples)))

@@ -31,7 +31,7 @@ from .._check import integer, positive
 from ..errors import InputError
 from ..params import VehicleParams
 from ..state import STATE_NAMES
-from .loop import _controller
+from .loop import as_lqr_controller
 
 __all__ = ["MAPS", "DEFAULT_SPANS", "DEFAULT_AXIS_SPANS", "SampledRegion", "sampled_region"]
 
@@ -139,7 +139,7 @@ def sampled_region(controller, params: VehicleParams, *, n: int = 10**6, t_final
     from ..sim.batch import simulate_batch
     from ..trim import hover
 
-    ctrl = _controller(controller, params)
+    ctrl = as_lqr_controller(controller, params)
     sp, ax = dict(DEFAULT_SPANS), dict(DEFAULT_AXIS_SPANS)
     for label, table, given in (("spans", sp, spans), ("axis_spans", ax, axis_spans)):
         for k, v in (given or {}).items():

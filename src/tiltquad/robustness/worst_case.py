@@ -36,7 +36,7 @@ from .._choice import Choice
 from ..errors import InputError, TiltquadError
 from ..params import VehicleParams
 from ..sim.actuators import Actuators
-from .loop import _controller
+from .loop import as_lqr_controller
 from .margins import Margins, margins
 
 __all__ = ["WorstMetric", "WorstCase", "worst_case"]
@@ -250,7 +250,7 @@ def worst_case(controller, params: VehicleParams, uncertainty=None, *, metric: W
     from ..montecarlo.uncertainty import Uncertainty
     from ..sim.scenarios import scenario as make_scenario
 
-    ctrl = _controller(controller, params)
+    ctrl = as_lqr_controller(controller, params)
     if uncertainty is None:
         uncertainty = Uncertainty.preset("default")
     if not isinstance(uncertainty, Uncertainty):
