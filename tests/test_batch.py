@@ -222,7 +222,10 @@ def test_divergence_is_isolated_to_its_vehicle(kernel):
     rng = np.random.default_rng(3)
     n, bad = 7, 3
     ctrl = controller(P0, "lqr")
-    wild = LQRController(dataclasses.replace(ctrl.design, K=-20.0 * ctrl.design.K), P0)
+    # the contrived unstable loop: -20 x the LQR gain designed with 1.5 deg of roll and pitch as
+    # maximum deviations (how it blows up, and so the calm stretch compared below, depends on it)
+    base = design_default(P0, tq.hover(P0), max_deviation={"phi": np.radians(1.5), "theta": np.radians(1.5)})
+    wild = LQRController(dataclasses.replace(base, K=-20.0 * base.K), P0)
     act = Actuators.ideal(P0, saturate=False)
     x0 = random_x0(rng, n)
     ctrls = [wild if i == bad else ctrl for i in range(n)]

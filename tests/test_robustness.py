@@ -201,9 +201,10 @@ def test_loop_at_a_time_boundary_is_exact(lqi):
 
 def test_default_lqi_input_margin_covers_half_to_double(lqi, lqi_discrete):
     m = rb.margins(lqi, P)
-    assert m.gain[0] <= 0.5 and m.gain[1] >= 2.0          # [0.4996, 2.002]: just
-    md = rb.margins(lqi_discrete, P)                      # sample-and-hold at 500 Hz costs it:
-    assert 0.5 < md.gain[0] < 0.53 and 1.9 < md.gain[1] < 2.0   # [0.518, 1.93]
+    assert m.gain[0] <= 0.5 and m.gain[1] >= 2.0          # [0.459, 2.18]
+    md = rb.margins(lqi_discrete, P)                      # sample-and-hold at 500 Hz costs some:
+    assert md.gain[0] <= 0.5 and md.gain[1] >= 2.0        # [0.476, 2.10] (with 1.5 deg of roll and
+    # pitch as Bryson's maximum deviation it was [0.518, 1.93]: the default is 2 deg for this)
 
 
 def test_bad_options_raise_one_line(lqi, lqi_discrete):
@@ -272,7 +273,7 @@ def test_worst_disk_margin_is_no_better_than_the_worst_monte_carlo_sample():
     m = rb.margins(ctrl, Pk, omega=np.logspace(-3, 4, 80), actuators=tq.Actuators.realistic(Pk),
                    operating_point=tq.hover(Pk))
     assert m.alpha == pytest.approx(w.start_value, rel=1e-12)
-    assert w.margins is not None and w.margins.alpha <= m.alpha + 1e-3 and 0.5 < w.margins.alpha < 0.7
+    assert w.margins is not None and w.margins.alpha <= m.alpha + 1e-3 and 0.5 < w.margins.alpha < rb.margins(ctrl, P).alpha
     assert "differential evolution" in w.method
 
 

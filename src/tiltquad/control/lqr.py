@@ -26,9 +26,11 @@ name           x_max        reason
 p, q, r        0.5 rad/s    ~29°/s: brisk, and slow enough that the fastest closed-loop
                             poles (~22 rad/s) stay below the motors' bandwidth
                             (``1/tau_down`` = 40 rad/s) and the tilt-servo rate limit
-phi, theta     1.5°         thrust vectoring: translate with the body level (a 2 m
+phi, theta     2°           thrust vectoring: translate with the body level (a 2 m
                             repositioning step tilts the body < 1°), lateral force comes
-                            from the rotor tilts
+                            from the rotor tilts; 2° rather than 1.5° gives the 500 Hz
+                            LQI a simultaneous input disk gain margin of [0.476, 2.10]
+                            (1.5°: [0.518, 1.93], short of [0.5, 2]; tiltquad.margins)
 psi            10°          heading matters less than roll/pitch, and yaw is weakly
                             actuated (drag torque only): a tighter weight makes yaw steps
                             swing the rotor speeds by hundreds of rad/s

@@ -28,7 +28,7 @@ _DEG = math.pi / 180.0
 #: Bryson maximum deviations of the full state, SI units (rad/s, rad, m/s, m); see the module doc.
 DEFAULT_MAX_DEVIATION: Mapping[str, float] = MappingProxyType({
     "p": 0.5, "q": 0.5, "r": 0.5,
-    "phi": 1.5 * _DEG, "theta": 1.5 * _DEG, "psi": 10.0 * _DEG,
+    "phi": 2.0 * _DEG, "theta": 2.0 * _DEG, "psi": 10.0 * _DEG,
     "u": 1.0, "v": 1.0, "w": 1.0,
     "xE": 0.75, "yE": 0.75, "zE": 0.75,
 })
