@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 import time
 
 import numpy as np
@@ -139,13 +140,22 @@ def main() -> None:
     ap.add_argument("--part", default="timing,excess,scenarios")
     args = ap.parse_args()
     parts = args.part.split(",")
+    result: dict = {"n": args.n, "n_best": args.n_best}
     if "timing" in parts:
-        print(json.dumps({"timing": timing(min(args.n, 20000))}))
+        result["timing"] = timing(min(args.n, 20000))
+        print(json.dumps({"timing": result["timing"]}))
     if "excess" in parts:
-        print(json.dumps({"excess": excess(args.n, args.n_best)}, indent=1))
+        result["excess"] = excess(args.n, args.n_best)
+        print(json.dumps({"excess": result["excess"]}, indent=1))
     if "scenarios" in parts:
-        rows = scenarios()
-        print(table(rows))
+        result["scenarios"] = scenarios()
+        print(table(result["scenarios"]))
+    out = Path("out/bench")
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / "allocation.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1, default=str))
+    tmp.replace(out / "allocation.json")
+    print(f"wrote {out / 'allocation.json'}")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,8 @@ def _run(script: str, *args: str) -> dict:
     name = {"bench_linear.py": "linear", "bench_kernel.py": "kernel", "bench_batch.py": "batch",
             "bench_peers.py": "peers", "bench_envelope.py": "envelope",
             "bench_report.py": "report", "bench_robustness.py": "robustness",
-            "bench_single.py": "single", "bench_pose.py": "pose"}[script]
+            "bench_single.py": "single", "bench_pose.py": "pose",
+            "bench_allocation.py": "allocation"}[script]
     return json.loads((OUT / f"{name}.json").read_text())
 
 
@@ -78,6 +79,7 @@ def main() -> int:
         "robustness": _run("bench_robustness.py"),
         "single": _run("bench_single.py"),
         "pose": _run("bench_pose.py"),
+        "allocation": _run("bench_allocation.py", "--n", "20000", "--n-best", "300"),
     }
     results["ratios"] = ratios(results)
     OUT.mkdir(parents=True, exist_ok=True)

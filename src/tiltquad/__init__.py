@@ -19,6 +19,8 @@ from .envelope import (FailureCase, HoverEnvelope, RelaxedHover, WrenchSet, fail
 from .errors import (InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
                      TrimInputError, UncertaintyError)
 from .montecarlo import MonteCarloResult, Uncertainty, load_uncertainty, montecarlo
+from .control.allocation import AllocationStatus
+from .control.allocators import Method as AllocationMethod, Priority as AllocationPriority
 from .control.schedule import GainSchedule, TimeVaryingLQR, TrackingController
 from .fidelity import Fidelity
 from .linearize import Layout, LinearModel, linearize, to_nlsys
@@ -45,7 +47,7 @@ __all__ = [
     "trim", "hover", "OperatingPoint", "Objective", "TrimStatus",
     "linearize", "LinearModel", "Layout", "to_nlsys",
     "analyze", "Analysis",
-    "lqr", "design_default", "LQRDesign", "LQRController", "allocate", "AllocationController", "Setpoint",
+    "lqr", "design_default", "LQRDesign", "LQRController", "allocate", "AllocationController", "AllocationStatus", "AllocationMethod", "AllocationPriority", "Setpoint",
     "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "ServoModel", "Integrator", "SimStatus",
     "ConstantWind", "Gust1Cosine", "DrydenTurbulence",
     "Scenario", "ControllerKind", "run_scenario",
