@@ -52,7 +52,7 @@ from . import _schema
 
 __all__ = ["Table", "Run", "MonteCarloRun", "load_run", "load_montecarlo", "load_folder", "is_montecarlo_dir",
            "read_csv", "split_header", "read_regular_file", "MAX_JSON_BYTES", "MAX_TABLE_BYTES", "MAX_COLUMNS",
-           "MAX_RESULT_CELLS"]
+           "MAX_RESULT_CELLS", "DocumentRun", "has_result_file", "read_json_document"]
 
 TRAJECTORY = "trajectory.csv"
 SUMMARY = "summary.json"
@@ -221,6 +221,44 @@ def _read_json(path: Path, check=None) -> dict:
         raise InputError(f"{path}: expected a JSON object, got {type(data).__name__}")
     _schema.check_depth(path, data)
     return check(path, data) if check is not None else data
+
+
+@dataclass(frozen=True)
+class DocumentRun:
+    """A result folder the report reads as one JSON document (``envelope.json``, ``robustness.json``)."""
+
+    path: Path
+    doc: dict
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+
+def has_result_file(path: str | os.PathLike, name: str) -> bool:
+    """Whether ``path`` is a folder with a file ``name`` (a link counts: reading it refuses it)."""
+    p = Path(path)
+    return p.is_dir() and os.path.lexists(p / name)
+
+
+def read_json_document(path: str | Path, accept, expected: str) -> dict:
+    """The JSON object of ``path`` (regular file, at most :data:`MAX_JSON_BYTES`, UTF-8) for which
+    ``accept(doc)`` is true.
+
+    Raises
+    ------
+    InputError
+        One line naming the file: not a readable regular file, not UTF-8 JSON, not an object, or
+        not accepted (the message then says "expected " + ``expected``).
+    """
+    f = Path(path)
+    try:
+        doc = json.loads(read_regular_file(f, MAX_JSON_BYTES).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"{f}: not valid UTF-8 JSON ({str(exc)[:80]})") from None
+    if not isinstance(doc, dict) or not accept(doc):
+        raise InputError(f"{f}: expected {expected}")
+    return doc
 
 
 def read_design(path: str | Path) -> dict:

@@ -8,15 +8,12 @@ by the template and cut to 300 characters, arrays are used only when their shape
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputError
-from ._load import MAX_JSON_BYTES, finite_or_none, read_regular_file
+from ._load import DocumentRun, finite_or_none, has_result_file, read_json_document
 
 __all__ = ["ENVELOPE_FILE", "EnvelopeRun", "is_envelope_dir", "load_envelope", "envelope_section"]
 
@@ -26,33 +23,19 @@ _MAX_POINTS = 20_000
 _MAX_CASES = 200
 
 
-@dataclass(frozen=True)
-class EnvelopeRun:
-    """A loaded envelope folder."""
-
-    path: Path
-    doc: dict
-
-    @property
-    def name(self) -> str:
-        return self.path.name
+class EnvelopeRun(DocumentRun):
+    """A loaded envelope folder (``path``, ``doc``: its ``envelope.json``)."""
 
 
 def is_envelope_dir(path: str | os.PathLike) -> bool:
     """Whether ``path`` is a folder with an ``envelope.json`` (a link counts: loading refuses it)."""
-    p = Path(path)
-    return p.is_dir() and os.path.lexists(p / ENVELOPE_FILE)
+    return has_result_file(path, ENVELOPE_FILE)
 
 
 def load_envelope(path: str | os.PathLike) -> EnvelopeRun:
     """Read ``envelope.json``; InputError (one line naming the file) if malformed."""
-    f = Path(path) / ENVELOPE_FILE
-    try:
-        doc = json.loads(read_regular_file(f, MAX_JSON_BYTES).decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"{f}: not valid UTF-8 JSON ({str(exc)[:80]})") from None
-    if not isinstance(doc, dict) or doc.get("kind") != "tiltquad envelope":
-        raise InputError(f"{f}: expected an object with kind 'tiltquad envelope' (a tiltquad envelope folder)")
+    doc = read_json_document(Path(path) / ENVELOPE_FILE, lambda d: d.get("kind") == "tiltquad envelope",
+                             "an object with kind 'tiltquad envelope' (a tiltquad envelope folder)")
     return EnvelopeRun(path=Path(path), doc=doc)
 
 

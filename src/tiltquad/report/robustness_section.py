@@ -8,15 +8,12 @@ the template, arrays are used only when they are lists of numbers of matching le
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputError
-from ._load import MAX_JSON_BYTES, finite_or_none, read_regular_file
+from ._load import DocumentRun, finite_or_none, has_result_file, read_json_document
 
 __all__ = ["ROBUSTNESS_FILE", "RobustnessRun", "is_robustness_dir", "load_robustness", "robustness_section"]
 
@@ -24,33 +21,19 @@ ROBUSTNESS_FILE = "robustness.json"
 _MAX_POINTS = 200_000
 
 
-@dataclass(frozen=True)
-class RobustnessRun:
-    """A loaded robustness folder."""
-
-    path: Path
-    doc: dict
-
-    @property
-    def name(self) -> str:
-        return self.path.name
+class RobustnessRun(DocumentRun):
+    """A loaded robustness folder (``path``, ``doc``: its ``robustness.json``)."""
 
 
 def is_robustness_dir(path: str | os.PathLike) -> bool:
     """Whether ``path`` is a folder with a ``robustness.json`` (a link counts: loading refuses it)."""
-    p = Path(path)
-    return p.is_dir() and os.path.lexists(p / ROBUSTNESS_FILE)
+    return has_result_file(path, ROBUSTNESS_FILE)
 
 
 def load_robustness(path: str | os.PathLike) -> RobustnessRun:
     """Read ``robustness.json`` of a folder; InputError (one line naming the file) if malformed."""
-    f = Path(path) / ROBUSTNESS_FILE
-    try:
-        doc = json.loads(read_regular_file(f, MAX_JSON_BYTES).decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"{f}: not valid UTF-8 JSON ({str(exc)[:80]})") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("margins_input"), Mapping):
-        raise InputError(f"{f}: expected an object with a 'margins_input' object (a tiltquad robustness run)")
+    doc = read_json_document(Path(path) / ROBUSTNESS_FILE, lambda d: isinstance(d.get("margins_input"), Mapping),
+                             "an object with a 'margins_input' object (a tiltquad robustness run)")
     return RobustnessRun(path=Path(path), doc=doc)
 
 

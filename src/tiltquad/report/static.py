@@ -250,7 +250,7 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     list of Path
         The files written.
     """
-    from .html import params_from_summary, slugify
+    from .sections import params_from_summary, slugify
 
     plt = _plt()
     for fmt in formats:

@@ -92,6 +92,37 @@ class ViewerData:
         self.thrust_scale = thrust_scale
 
 
+def _scene_box(pts: np.ndarray, pose, span: float, scale: float
+               ) -> tuple[list[float], list[float], list[float], np.ndarray]:
+    """Fixed axes with equal scales (aspectmode "data"), each axis spanning what is drawn along it
+    (at least two vehicle spans: ``span`` m, drawn ``scale`` times larger), and the ground grid at the bottom.
+
+    ``pts`` (N, 3) are the finite path points (m) and ``pose`` the vehicle drawn at the frames.
+    Returns the x, y, z ranges ([lo, hi], m) and the grid as NaN-separated segments (M, 3).
+    """
+    allpts = np.concatenate([pts, pose.tips.reshape(-1, 3), pose.discs.reshape(-1, 3)])
+    allpts = allpts[np.all(np.isfinite(allpts), axis=1)]
+    lo, hi = allpts.min(axis=0), allpts.max(axis=0)
+    margin = 0.3 * span * scale
+    mid = 0.5 * (lo + hi)
+    half = np.maximum(0.5 * (hi - lo) + margin, span * scale)
+    zg = float(lo[2] - margin)
+    xr = [float(mid[0] - half[0]), float(mid[0] + half[0])]
+    yr = [float(mid[1] - half[1]), float(mid[1] + half[1])]
+    # The floor sits a little below the grid so the grid is not hidden in it.
+    zr = [zg - 0.1 * margin, float(max(hi[2] + margin, zg + 2 * half[2]))]
+    step = _nice_step(max(xr[1] - xr[0], yr[1] - yr[0]))
+    gx = np.arange(math.ceil(xr[0] / step), math.floor(xr[1] / step) + 1) * step
+    gy = np.arange(math.ceil(yr[0] / step), math.floor(yr[1] / step) + 1) * step
+    grid = np.concatenate([
+        _segments(np.column_stack([gx, np.full_like(gx, yr[0]), np.full_like(gx, zg)]),
+                  np.column_stack([gx, np.full_like(gx, yr[1]), np.full_like(gx, zg)])),
+        _segments(np.column_stack([np.full_like(gy, xr[0]), gy, np.full_like(gy, zg)]),
+                  np.column_stack([np.full_like(gy, xr[1]), gy, np.full_like(gy, zg)])),
+    ])
+    return xr, yr, zr, grid
+
+
 def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAMES) -> ViewerData | None:
     """The 3D viewer of one recorded flight, or ``None`` when the states are not in the file.
 
@@ -125,28 +156,7 @@ def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAM
     thrust_scale = P.l / (P.m * P.g / 4.0) if P.m * P.g > 0 else 1.0
     pose = vehicle_pose(X[idx], U[idx], P, scale=scale, thrust_scale=thrust_scale, n_rim=N_RIM)
 
-    # Fixed axes with equal scales (aspectmode "data"), each axis spanning what is drawn along it
-    # (at least two vehicle spans), the ground grid at the bottom.
-    allpts = np.concatenate([pts, pose.tips.reshape(-1, 3), pose.discs.reshape(-1, 3)])
-    allpts = allpts[np.all(np.isfinite(allpts), axis=1)]
-    lo, hi = allpts.min(axis=0), allpts.max(axis=0)
-    margin = 0.3 * span * scale
-    mid = 0.5 * (lo + hi)
-    half = np.maximum(0.5 * (hi - lo) + margin, span * scale)
-    zg = float(lo[2] - margin)
-    xr = [float(mid[0] - half[0]), float(mid[0] + half[0])]
-    yr = [float(mid[1] - half[1]), float(mid[1] + half[1])]
-    # The floor sits a little below the grid so the grid is not hidden in it.
-    zr = [zg - 0.1 * margin, float(max(hi[2] + margin, zg + 2 * half[2]))]
-    step = _nice_step(max(xr[1] - xr[0], yr[1] - yr[0]))
-    gx = np.arange(math.ceil(xr[0] / step), math.floor(xr[1] / step) + 1) * step
-    gy = np.arange(math.ceil(yr[0] / step), math.floor(yr[1] / step) + 1) * step
-    grid = np.concatenate([
-        _segments(np.column_stack([gx, np.full_like(gx, yr[0]), np.full_like(gx, zg)]),
-                  np.column_stack([gx, np.full_like(gx, yr[1]), np.full_like(gx, zg)])),
-        _segments(np.column_stack([np.full_like(gy, xr[0]), gy, np.full_like(gy, zg)]),
-                  np.column_stack([np.full_like(gy, xr[1]), gy, np.full_like(gy, zg)])),
-    ])
+    xr, yr, zr, grid = _scene_box(pts, pose, span, scale)
 
     di, dj, dk = _disc_triangles(N_RIM)
     disc_colors = [(_CCW if SPIN_SIGNS[r] > 0 else _CW) for r in range(4) for _ in range(N_RIM)]
