@@ -185,7 +185,7 @@ def test_simulate_bounds_recorded_samples_and_controller_period():
         fly(t_final=2000.0, dt=1e-3)
     assert one_line(exc) == ("dt = 0.001 s, t_final = 2000.0 s and record_every = 1 record 2000001 samples; "
                              "the limit is 1e+06 (raise record_every or dt)")
-    check = simulate_module._check_samples
+    check = importlib.import_module("tiltquad.sim.plan").check_samples
     check(10**6 - 1, 1, 1e-3, 1.0)        # k = 0 .. 999999: exactly 10^6 samples
     check(10**7 - 10, 10, 1e-3, 1.0)      # every 10th step: 0, 10, ..., 10^7 - 10: 10^6 samples
     with pytest.raises(tq.InputError, match="record 1000001 samples"):

@@ -186,6 +186,39 @@ def _ball(n_points: int, dim: int, radius: float, rng_or_sobol) -> np.ndarray:
     return g * (radius * U[:, dim:] ** (1.0 / dim))
 
 
+def _check_region_args(*, n_samples, n_probes, substeps, safety, tol, seed) -> None:
+    """Raise :class:`InputError` (one line naming the value) for a bad :func:`certified_region` option."""
+    for name, v, lo in (("n_samples", n_samples, 16), ("n_probes", n_probes, 16), ("substeps", substeps, 1)):
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not lo <= v <= 2**24:
+            raise InputError(f"{name}={v!r}: must be an integer in [{lo}, {2**24}]")
+    for name, v, lo in (("safety", safety, 1.0), ("tol", tol, 1e-6)):
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or not v >= lo:
+            raise InputError(f"{name}={v!r}: must be a finite number >= {lo}")
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise InputError(f"seed={seed!r}: must be an integer >= 0")
+
+
+def _first_failure(cl: ClosedLoop, seed: int) -> tuple[float, int]:
+    """Radial scan of ``|η|`` in 121 geometric steps over [1e-3, 1e3] along 2048 scrambled-Sobol
+    directions (seeded): the first radius where some direction has ``h ≥ 0`` (the last radius if
+    none), and the number of loop evaluations spent."""
+    from scipy.stats import qmc
+
+    n = cl.n
+    dirs = _ball(2048, n, 1.0, qmc.Sobol(n + 1, scramble=True, seed=seed).random_base2(11))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    radii = np.geomspace(1e-3, 1e3, 121)
+    s_fail = radii[-1]
+    evals = 0
+    for s in radii:
+        h, _ = cl.remainder(s * dirs)
+        evals += len(dirs)
+        if not np.all(h < 0.0):
+            s_fail = float(s)
+            break
+    return s_fail, evals
+
+
 def certified_region(controller_or_design, params: VehicleParams, *, n_samples: int = 2**14,
                      n_probes: int = 4096, seed: int = 0, safety: float = 1.5, substeps: int = 2,
                      tol: float = 0.02) -> Region:
@@ -231,31 +264,14 @@ def certified_region(controller_or_design, params: VehicleParams, *, n_samples: 
     from scipy.stats import qmc
 
     ctrl = as_lqr_controller(controller_or_design, params)
-    for name, v, lo in (("n_samples", n_samples, 16), ("n_probes", n_probes, 16), ("substeps", substeps, 1)):
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not lo <= v <= 2**24:
-            raise InputError(f"{name}={v!r}: must be an integer in [{lo}, {2**24}]")
-    for name, v, lo in (("safety", safety, 1.0), ("tol", tol, 1e-6)):
-        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or not v >= lo:
-            raise InputError(f"{name}={v!r}: must be a finite number >= {lo}")
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
-        raise InputError(f"seed={seed!r}: must be an integer >= 0")
+    _check_region_args(n_samples=n_samples, n_probes=n_probes, substeps=substeps, safety=safety, tol=tol, seed=seed)
     cl = ClosedLoop(ctrl, params, int(substeps))
     n = cl.n
     lam = cl.decay
     m = int(math.ceil(math.log2(n_samples)))
-    evals = 0
 
     # 1. Smallest sampled level where h >= 0 (radial scan on quasi-random directions).
-    dirs = _ball(2048, n, 1.0, qmc.Sobol(n + 1, scramble=True, seed=seed).random_base2(11))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    radii = np.geomspace(1e-3, 1e3, 121)
-    s_fail = radii[-1]
-    for s in radii:
-        h, _ = cl.remainder(s * dirs)
-        evals += len(dirs)
-        if not np.all(h < 0.0):
-            s_fail = float(s)
-            break
+    s_fail, evals = _first_failure(cl, seed)
 
     sobol = qmc.Sobol(n + 1, scramble=True, seed=seed + 1).random_base2(m)
     probes_u = np.random.default_rng(seed + 2).random((int(n_probes), n + 1))
