@@ -252,14 +252,15 @@ def montecarlo(
                  out_dir=out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler, resume=resume,
                  force=force, engine=engine, t_final=t_final, dt=dt, controller_dt=controller_dt, actuators=actuators,
                  tilt_deg=tilt_deg, success_tol=success_tol, n_worst=n_worst)
-    if progress:  # the header, before any wait
+    show = progress and sys.stderr.isatty()  # like the bar: on a terminal only (a log keeps its one error line)
+    if show:  # the header, before any wait
         r = plan.run
         print(f"montecarlo {r.scenario}: {r.n} flights with {r.controller}, engine {r.engine}, "
               f"{r.n_chunks} chunks", file=sys.stderr, flush=True)
     if plan.run.engine == Engine.BATCH.value:  # compile (first use) before the clock starts
         from ..sim.batch.c_backend import load_batch_kernel
 
-        load_batch_kernel(on_compile=_compile_notice if progress else None)
+        load_batch_kernel(on_compile=_compile_notice if show else None)
     t_start = time.perf_counter()  # flights/s count flying, not compiling
     return _execute(plan, t_start, progress=progress, csv=csv, plots=plots, stop_after=stop_after)
 

@@ -1,0 +1,332 @@
+"""Commands that fly: demo, simulate, report, montecarlo."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .. import _format
+from ..errors import InputError, MonteCarloError, shown
+from ..montecarlo import (
+    CHUNK_SIZE_MAX,
+    CHUNKS_MAX,
+    N_MAX,
+    WORKERS_MAX,
+    Engine,
+    montecarlo,
+    render_summary,
+)
+from ..montecarlo.store import read_manifest
+from ..sim.actuators import ActuatorModel
+from ..sim.scenarios import ControllerKind, Scenario
+from .common import (
+    SCENARIO_LIST,
+    Fail,
+    cli,
+    controller_option,
+    force_option,
+    format_option,
+    load_vehicle,
+    params_option,
+)
+
+
+@cli.command("demo", short_help="The main job, as `make demo` runs it.")
+@params_option
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True,
+              help="Folder for the flights' run folders and report.html.")
+@force_option
+def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
+    """The main job: params -> equations -> trim -> linearize -> analyze -> LQR -> fly -> report."""
+    from .._rundir import check_target
+    from ..analysis import analyze
+    from ..control.lqr import design_default
+    from ..linearize import linearize
+    from ..report.run_folder import write_run
+    from ..sim.scenarios import run_scenario
+    from ..trim import hover
+
+    P = load_vehicle(params_file)
+    out = Path(out_dir)
+    flights = ("translate-level", "hover-recovery")
+    targets = [check_target(out / name, "simulate", force=force) for name in flights]
+    name = params_file or "the default vehicle (hummingbird-tilt)"
+    click.echo(f"tiltquad demo: {name}: m = {P.m:g} kg, l = {P.l:g} m, thrust/weight {P.thrust_to_weight:.3g}")
+    op = hover(P)
+    click.echo(f"1. trim       level hover at |Omega| = {abs(op.u[0]):.2f} rad/s, residual {op.residual:.1e} "
+               f"(`tiltquad trim`; the model's equations: `tiltquad equations`)")
+    lin = linearize(P, op, states="reduced")
+    an = analyze(lin)
+    groups = ", ".join(f"{c.group} {c.rank}/{c.n}" for c in an.controllability.values())
+    click.echo(f"2. linearize  exact A ({lin.A.shape[0]}x{lin.A.shape[1]}), B ({lin.B.shape[0]}x{lin.B.shape[1]}) "
+               f"at hover, reduced states; controllability rank: {groups} (`tiltquad analyze`)")
+    design = design_default(P, op, states="reduced", dt=2e-3)
+    slow = design.continuous_poles()[np.argmax(design.continuous_poles().real)]
+    click.echo(f"3. LQR        digital at 500 Hz, slowest closed-loop pole {_format.complex_str(slow)} rad/s "
+               f"(`tiltquad lqr`)")
+    click.echo("4. fly        nonlinear model, RK4 1 kHz, realistic actuators (rotor lag, tilt-rate limit):")
+    folders, rows = [], []
+    for flight, target in zip(flights, targets):
+        result = run_scenario(flight, P, controller="lqr", progress=True)
+        m = result.metrics
+        rows.append((flight, m["status"], f"{1e3 * m['final_position_error_m']:.1f}",
+                     f"{1e3 * m['peak_position_error_m']:.0f}",
+                     f"{max(m['max_abs_phi_deg'], m['max_abs_theta_deg']):.2f}",
+                     f"{100 * m['saturated_fraction']:.2f}"))
+        folders.append(write_run(result, P, target, force=force))
+    click.echo(_format.table(rows, header=("scenario", "status", "final error [mm]", "peak error [mm]",
+                                           "max |phi|,|theta| [deg]", "saturated [%]")))
+    from ..report import build_report
+
+    report = build_report(folders, params=params_file or P, out=out)
+    click.echo(f"5. report     {report} ({report.stat().st_size / 1e6:.1f} MB; run folders: "
+               f"{', '.join(str(f) for f in folders)})")
+
+
+
+@cli.command("simulate", short_help="Fly a scenario on the nonlinear model.",
+             epilog=f"Scenarios: {SCENARIO_LIST}.")
+@click.argument("scenario")
+@controller_option
+@params_option
+@click.option("--actuators", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True,
+              help="realistic: rotor lag, tilt-rate limit and saturation; ideal: inputs as commanded.")
+@click.option("--tilt-deg", type=float, default=10.0, show_default=True, help="Attitude of tilted-hover, deg.")
+@click.option("--dt", type=float, default=1e-3, show_default=True, help="RK4 step, s.")
+@click.option("--controller-dt", type=float, default=2e-3, show_default=True, help="Controller period, s.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder for trajectory.csv, summary.json and plots (default out/SCENARIO).")
+@format_option
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@click.option("--max-deviation", default=None, metavar="NAME=VALUE,...",
+              help="LQR/LQI tuning: Bryson maximum deviations of states or inputs, SI units "
+                   "(e.g. xE=0.2,phi=0.1,Omega1=150); the others keep their defaults.")
+@click.option("--design", "design_file", type=click.Path(dir_okay=False), default=None, metavar="LQR.JSON",
+              help="Fly a saved design again (the lqr.json of a run folder): its layout, integral states, "
+                   "period and weights are redesigned for this vehicle and must give the saved gains.")
+@click.option("--record-every", type=int, default=1, show_default=True,
+              help="Keep every N-th integration step in the trajectory files.")
+@click.option("--fidelity", type=click.Choice(["quasi-static", "full"]), default="quasi-static", show_default=True,
+              help="full: rotor and tilt reaction torques, J(alpha), second-order tilt servos (docs/model.md).")
+@force_option
+def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots,
+                 max_deviation, design_file, record_every, fidelity, force) -> None:
+    """Fly a named SCENARIO on the nonlinear model and write its outputs (exit 1 if it ends early)."""
+    from .._rundir import check_target
+    from ..report.run_folder import write_run
+    from ..sim.scenarios import Scenario, run_scenario
+
+    name = Scenario(scenario)
+    P = load_vehicle(params_file)
+    weights = _weights(max_deviation)
+    saved = None
+    if design_file is not None:
+        if max_deviation is not None:
+            raise Fail("--design carries its own weights; give either --design or --max-deviation")
+        saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
+    target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
+    result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
+                          tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every,
+                          fidelity=fidelity)
+    if saved is not None:
+        _check_same_gains(design_file, saved, result.controller_object.design)
+    folder = write_run(result, P, target, plots=not no_plots, force=force)
+    click.echo(render_metrics(result, fmt))
+    click.echo(f"wrote {folder}", err=True)
+    exit_on_early_end(result)
+
+
+def _weights(text: str | None) -> dict[str, float] | None:
+    """``"xE=0.2,phi=0.1"`` -> ``{"xE": 0.2, "phi": 0.1}`` (names and values checked by the design)."""
+    if text is None:
+        return None
+    out = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not name.strip() or not math.isfinite(number):
+            raise Fail(f"--max-deviation {item!r}: expected NAME=VALUE with a finite number, e.g. xE=0.2")
+        out[name.strip()] = number
+    return out
+
+
+def _saved_design(path: str, controller_dt: float):
+    """Settings of a saved ``lqr.json``: (the file's data, controller kind, period, weights)."""
+    from ..report._load import read_design
+
+    d = read_design(path)
+    if d.get("states") not in (None, "reduced", "seed"):
+        raise Fail(f"--design {path}: states {d.get('states')!r}: the scenarios fly designs of the reduced layout")
+    integral = tuple(d.get("integral") or ())
+    if integral not in ((), ("xE", "yE", "zE")):
+        raise Fail(f"--design {path}: integral {list(integral)!r}: the scenarios fly LQR or LQI on xE, yE, zE")
+    kind = "lqi" if integral else "lqr"
+    dt = d.get("dt")
+    if dt is None:
+        raise Fail(f"--design {path}: a continuous design; the scenarios fly digital controllers (dt)")
+    return d, kind, float(dt), dict(d.get("max_deviation") or {}) or None
+
+
+def _check_same_gains(path: str, saved: dict, design) -> None:
+    """The redesign must reproduce the saved gains (same vehicle, same settings)."""
+    import numpy as np
+
+    K = np.asarray(saved["K"], dtype=np.float64)
+    if K.shape != design.K.shape:
+        raise Fail(f"--design {path}: K has shape {K.shape}, the redesign {design.K.shape}")
+    err = float(np.max(np.abs(K - design.K)) / max(float(np.max(np.abs(design.K))), 1e-300))
+    if err > 1e-9:
+        raise Fail(f"--design {path}: its gains differ from this vehicle's redesign by {err:.3g} (relative); "
+                    "was it designed for another vehicle (--params)?")
+
+
+def exit_on_early_end(result) -> None:
+    """Exit code 1 when the flight stopped before its final time (diverged, singular, ground, ...)."""
+    status = result.metrics["status"]
+    if status != "completed":
+        click.echo(f"tiltquad: flight {result.spec.name.value} ended early: {status} ({result.trajectory.message})",
+                   err=True)
+        raise click.exceptions.Exit(1)
+
+
+def render_metrics(result, fmt: str) -> str:
+    m = result.metrics
+    if fmt == "json":
+        return _format.to_json({"scenario": result.spec.name.value, "controller": result.controller,
+                                "status": m["status"], "message": result.trajectory.message, "metrics": m})
+    rows = [(k, "-" if v is None else v) for k, v in m.items()]
+    return (f"{result.spec.name.value} with {result.controller}: {result.spec.description}\n"
+            f"status: {m['status']} ({result.trajectory.message})\n" + _format.table(rows, header=("metric", "value")))
+
+
+@cli.command("report", short_help="One self-contained HTML page of the design and flights.")
+@click.option("--from", "from_dirs", multiple=True, type=click.Path(file_okay=False), metavar="DIR",
+              help="Rebuild from earlier `simulate` output folders (repeatable); no flying.")
+@click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
+              help=f"Fly these scenarios first (repeatable; default: translate-level and hover-recovery). "
+                   f"Scenarios: {SCENARIO_LIST}.")
+@controller_option
+@params_option
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out", show_default=True,
+              help="Folder for report.html (and the flown scenarios' run folders).")
+@click.option("--static", is_flag=True, help="Also write the figures as PNG and SVG under OUT/figures.")
+@force_option
+def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, force) -> None:
+    """Write OUT/report.html: one self-contained page (offline) with the whole design and its flights."""
+    from ..report import build_report, build_static, is_montecarlo_dir
+
+    out = Path(out_dir)
+    P = load_vehicle(params_file)
+    if from_dirs:
+        if scenarios:
+            raise Fail("--from rebuilds from files; give either --from or --scenario")
+        folders = [Path(d) for d in from_dirs]
+        for d in folders:
+            if not (d / "trajectory.csv").is_file() and not is_montecarlo_dir(d):
+                raise Fail(f"--from {str(d)!r}: neither a trajectory.csv nor a Monte Carlo manifest.json there "
+                            "(write one with `tiltquad simulate -o DIR` or `tiltquad montecarlo -o DIR`)")
+    else:
+        from .._rundir import check_target
+        from ..report.run_folder import write_run
+        from ..sim.scenarios import Scenario, run_scenario
+
+        names = [Scenario(s) for s in (scenarios or ("translate-level", "hover-recovery"))]
+        targets = [check_target(out / name.value, "simulate", force=force) for name in names]
+        folders = []
+        for name, target in zip(names, targets):
+            result = run_scenario(name, P, controller=controller, progress=True)
+            folders.append(write_run(result, P, target, force=force))
+    path = build_report(folders, params=params_file or P, out=out)
+    if static:
+        build_static(folders, out / "figures")
+    click.echo(str(path))
+
+
+@cli.command("montecarlo", short_help="Fly N flights of a scenario on uncertain vehicles.",
+             epilog=f"Scenarios: {SCENARIO_LIST}.")
+@click.argument("scenario")
+@click.option("--n", "n", type=int, required=True, help=f"Number of flights (at most {N_MAX:.0e}).")
+@click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
+              help="Uncertainty TOML file (default: the shipped uncertainty-default preset).")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Random seed of the sampled vehicles, winds and initial offsets (same seed, same campaign).")
+@click.option("--controller", type=click.Choice([k.value for k in ControllerKind]), default="lqi", show_default=True,
+              help="Designed once for the nominal vehicle. lqi has integral action and holds the reference in "
+                   "the sampled steady wind and on heavier or weaker vehicles; lqr and allocation do not (a warning "
+                   "says why such a campaign fails).")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
+              help="Nominal vehicle TOML file (default: the hummingbird-tilt preset).")
+@click.option("--workers", type=int, default=1, show_default=True,
+              help=f"Local worker processes (at most {WORKERS_MAX}).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Run the chunks on this Dask scheduler (tcp://HOST:PORT).")
+@click.option("--chunk-size", type=int, default=None,
+              help=f"Flights per chunk (default 8192; 16 with --engine loop; at most {CHUNK_SIZE_MAX:.0e} "
+                   f"and {CHUNKS_MAX} chunks).")
+@click.option("--resume", is_flag=True, help="Continue the run in -o DIR, reusing its complete chunks.")
+@force_option
+@click.option("--require", "require", type=float, default=None, metavar="RATE",
+              help="Exit with status 1 if the success rate is below RATE (in [0, 1]).")
+@click.option("--csv", "csv_", is_flag=True, help="Also write results.csv.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Output folder (default out/montecarlo-SCENARIO).")
+@click.option("--engine", type=click.Choice([e.value for e in Engine]), default="auto", show_default=True)
+@click.option("--t-final", type=float, default=None, help="Override the scenario's duration, s.")
+@click.option("--dt", type=float, default=1e-3, show_default=True, help="RK4 step, s.")
+@click.option("--controller-dt", type=float, default=2e-3, show_default=True, help="Controller period, s.")
+@click.option("--actuators", type=click.Choice([a.value for a in ActuatorModel]), default="realistic",
+              show_default=True)
+@click.option("--tilt-deg", type=float, default=10.0, show_default=True, help="Attitude of tilted-hover, deg.")
+@click.option("--success-tol", type=float, default=None, help="Success: final position error below this, m.")
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@format_option
+def montecarlo_command(scenario, n, uncertainty_file, seed, controller, params_file, workers, scheduler, chunk_size,
+                       resume, force, require, csv_, out_dir, engine, t_final, dt, controller_dt, actuators, tilt_deg,
+                       success_tol, no_plots, fmt) -> None:
+    """Fly N closed-loop flights of SCENARIO on uncertain vehicles (nominal-vehicle controller);
+    write the per-sample table, summary.json and plots.
+
+    Exit status: 0 the campaign finished (and met --require); 1 it finished, but its success
+    rate is below --require (the results are written); 2 bad input, an unusable output folder
+    or an unreachable scheduler (one line on stderr, nothing written); 130 interrupted (the
+    chunks so far are kept: continue with --resume).
+    """
+    name = Scenario(scenario).value
+    if require is not None and not 0.0 <= require <= 1.0:  # also refuses NaN
+        raise InputError(f"--require {shown(require)}: must be a success rate in [0, 1]")
+    P = load_vehicle(params_file)
+    out = Path(out_dir or f"out/montecarlo-{name}")
+    try:
+        res = montecarlo(name, n=n, uncertainty=uncertainty_file, seed=seed, controller=controller, params=P,
+                         out_dir=out, chunk_size=chunk_size, workers=workers, scheduler=scheduler, resume=resume,
+                         force=force, progress=True, engine=engine, t_final=t_final, dt=dt, controller_dt=controller_dt,
+                         actuators=actuators, tilt_deg=tilt_deg, success_tol=success_tol, csv=csv_,
+                         plots=not no_plots)
+    except KeyboardInterrupt:
+        saved = _saved_chunks(out)
+        click.echo(f"interrupted: {saved} saved in {out}; continue with --resume", err=True)
+        raise
+    if fmt == "json":
+        click.echo(_format.to_json({"summary": res.summary, "files": {k: str(v) for k, v in res.files.items()}}))
+    else:
+        click.echo(render_summary(res.summary))
+    click.echo(f"wrote {out}/ ({', '.join(sorted(p.name for p in res.files.values()))})", err=True)
+    if require is not None and res.success_rate < require:
+        click.echo(f"tiltquad: success rate {res.success_rate:.4f} is below the required {require:g}", err=True)
+        raise click.exceptions.Exit(1)
+
+
+def _saved_chunks(out: Path) -> str:
+    """How many chunks an interrupted campaign left in ``out`` (for the message)."""
+    try:
+        doc = read_manifest(out / "manifest.json")
+        return f"{len(doc['chunks'])} of {int(doc['n_chunks'])} chunks"
+    except (MonteCarloError, KeyError, TypeError, ValueError):
+        return "no chunks"
+

@@ -1,0 +1,124 @@
+"""Commands of the vehicle studies: robustness, fly (pose trajectories), envelope."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .common import (
+    cli,
+    force_option,
+    format_option,
+    load_vehicle,
+    params_option,
+    states_option,
+)
+from .flights import exit_on_early_end
+
+
+@cli.command("robustness", short_help="Disk margins, worst case and region of attraction of an LQR/LQI design.")
+@params_option
+@states_option
+@click.option("--integral", default="xE,yE,zE", show_default=True, metavar="NAMES",
+              help="Comma-separated states to integrate (LQI); 'none' for LQR.")
+@click.option("--dt", type=float, default=None, help="Design a digital controller for this period, s (ZOH).")
+@click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
+              help="Uncertainty TOML for the worst case (default: the uncertainty-default preset).")
+@click.option("--flights", type=click.IntRange(1000, 10**7), default=65_536, show_default=True,
+              help="Initial states flown for the sampled region of attraction.")
+@click.option("--worst-samples", type=click.IntRange(5, 10**6), default=128, show_default=True,
+              help="Monte Carlo samples seeding the worst-case search.")
+@click.option("--worst-generations", type=click.IntRange(0, 10**4), default=20, show_default=True,
+              help="Differential-evolution generations of the worst-case search.")
+@click.option("--certified-samples", type=click.IntRange(16, 2**24), default=4096, show_default=True,
+              help="Samples of the certified region's check.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out/robustness",
+              show_default=True, help="Output folder.")
+@click.option("--force", is_flag=True, help="Replace an earlier robustness run in the output folder.")
+def robustness_cmd(params_file, states, integral, dt, uncertainty_file, flights, worst_samples, worst_generations,
+                   certified_samples, out_dir, force) -> None:
+    """Disk margins at the actuators (per channel and simultaneous), the worst vehicle of an
+    uncertainty box, the certified and sampled regions of attraction of hover; writes
+    robustness.json, margins.txt, disk_margin.png and region_maps.png into -o DIR."""
+    from ..control.lqr import design_default
+    from ..montecarlo.uncertainty import load_uncertainty
+    from ..robustness.run import robustness_run
+    from ..trim import hover
+
+    P = load_vehicle(params_file)
+    names = None if integral.strip().lower() == "none" else tuple(n.strip() for n in integral.split(","))
+    design = design_default(P, hover(P), states=states, integral=names, dt=dt)
+    unc = None if uncertainty_file is None else load_uncertainty(uncertainty_file)
+    doc = robustness_run(design, P, out_dir, uncertainty=unc, flights=flights, worst_samples=worst_samples,
+                         worst_generations=worst_generations, certified_samples=certified_samples, force=force)
+    click.echo(Path(out_dir, "margins.txt").read_text("utf-8").rstrip())
+    w = doc["worst_case"]
+    click.echo(f"worst disk margin in the uncertainty box: {w['value']:.4g} (worst Monte Carlo sample "
+               f"{w['start_value']:.4g})")
+    click.echo(f"sampled region: {doc['sampled_region']['fraction']:.1%} of the box recovered; "
+               f"certified level c = {doc['certified_region']['c']:.4g}")
+    click.echo(f"wrote {out_dir}/", err=True)
+
+
+@cli.command("fly", short_help="Fly a pose trajectory file (waypoints with times and attitudes).")
+@click.argument("trajectory_file", metavar="TRAJECTORY.toml", type=click.Path(dir_okay=False))
+@params_option
+@click.option("--actuators", type=click.Choice(["realistic", "ideal"]), default="realistic", show_default=True,
+              help="realistic: rotor lag, tilt-rate limit and saturation; ideal: inputs as commanded.")
+@click.option("--locked-tilts", is_flag=True,
+              help="Fly the same position and heading as a standard quadcopter (tilts locked at 0).")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="out/fly", show_default=True,
+              help="Run folder (trajectory.csv, summary.json, plots).")
+@click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
+@force_option
+def fly_cmd(trajectory_file, params_file, actuators, locked_tilts, out_dir, no_plots, force) -> None:
+    """Fly TRAJECTORY.toml (format: tiltquad.reference.trajectory_file) with the exact feedforward
+    and gains scheduled over tilted hover; write the run folder and print the tracking errors
+    (exit 1 if the flight ends early)."""
+    from .._rundir import check_target
+    from ..reference.feedforward import feasibility
+    from ..reference.trajectory_file import fly_trajectory, load_trajectory
+    from ..report.run_folder import write_run
+
+    trajectory = load_trajectory(trajectory_file)
+    P = load_vehicle(params_file)
+    target = check_target(out_dir, "simulate", force=force)
+    if not locked_tilts:
+        feas = feasibility(P, trajectory, step=0.02)
+        if feas["saturated_times"]:
+            click.echo(f"tiltquad: warning: the trajectory needs more than the actuators give from t = "
+                       f"{feas['saturated_times'][0]:.3g} s ({feas['first_message']})", err=True)
+    result = fly_trajectory(trajectory, P, locked_tilts=locked_tilts, actuators=actuators)
+    folder = write_run(result, P, target, plots=not no_plots, force=force)
+    m = result.metrics
+    click.echo(f"status {m['status']}; RMS position error {100 * m['rms_position_error_m']:.4g} cm "
+               f"(max {100 * m['max_position_error_m']:.4g}); RMS attitude error {m['rms_attitude_error_deg']:.4g} deg "
+               f"(max {m['max_attitude_error_deg']:.4g}); saturated {100 * m['saturated_fraction']:.3g} % of the time")
+    click.echo(f"wrote {folder}", err=True)
+    exit_on_early_end(result)
+
+
+@cli.command("envelope", short_help="Failure table and hover margin maps (wrench-set envelope).")
+@params_option
+@click.option("--failed-rotor", "failed", type=click.IntRange(1, 4), multiple=True, metavar="K",
+              help="A stopped rotor (repeatable); with none and no --stuck-tilt, all 22 standard cases.")
+@click.option("--stuck-tilt", "stuck", multiple=True, metavar="K=DEG", help="Servo K frozen at DEG degrees (repeatable).")
+@format_option
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Write the (phi, theta) margin maps here (.npz, .csv, .png).")
+@click.option("--step-deg", type=click.FloatRange(0.1, 90.0), default=1.0, show_default=True,
+              help="Grid step of the margin maps, degrees.")
+def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
+    """Print the hover-after-failure table (strict / relaxed / none, margin, attitude, inputs) and
+    optionally write the strict-hover margin maps."""
+    from ..envelope.export import cases_for, parse_stuck_tilts, render_cases, write_maps
+
+    P = load_vehicle(params_file)
+    tilts = parse_stuck_tilts(stuck)
+    cases = cases_for(P, failed, tilts)
+    click.echo(render_cases(cases, P, fmt))
+    if out_dir is not None:
+        for path in write_maps(out_dir, P, failed, tilts, step_deg=step_deg, cases=cases):
+            click.echo(f"wrote {path}", err=True)
+
