@@ -604,7 +604,7 @@ def test_payload_round_trip_shares_identical_arrays_and_prefixes():
 
 
 def test_modes_sorted_slowest_first_with_damping_and_time_constant():
-    from tiltquad.report.html import _modes, _sorted_complex
+    from tiltquad.report.sections import mode_rows as _modes, sorted_complex as _sorted_complex
 
     z = _sorted_complex([-5.0, [-1.0, -2.0], [-1.0, 2.0], -0.5])
     assert z == [-0.5, complex(-1, 2), complex(-1, -2), -5.0]

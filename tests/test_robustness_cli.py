@@ -85,3 +85,6 @@ def test_report_refuses_a_malformed_robustness_json(tmp_path):
     (folder / "robustness.json").write_text("{not json")
     with pytest.raises(tq.errors.InputError, match="not valid UTF-8 JSON"):
         build_report([folder], out=tmp_path / "rep")
+    (folder / "robustness.json").write_text("[" * 100_000 + "]" * 100_000)  # nested past Python's recursion limit
+    with pytest.raises(tq.errors.InputError, match="not valid UTF-8 JSON"):
+        build_report([folder], out=tmp_path / "rep")

@@ -254,7 +254,7 @@ def read_json_document(path: str | Path, accept, expected: str) -> dict:
     f = Path(path)
     try:
         doc = json.loads(read_regular_file(f, MAX_JSON_BYTES).decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise InputError(f"{f}: not valid UTF-8 JSON ({str(exc)[:80]})") from None
     if not isinstance(doc, dict) or not accept(doc):
         raise InputError(f"{f}: expected {expected}")

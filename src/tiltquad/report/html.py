@@ -42,7 +42,6 @@ from .mathml import inline_markdown, to_mathml
 from .robustness_section import RobustnessRun, is_robustness_dir, load_robustness, robustness_section
 from .sections import (Context, analyze_dict, as_complex, controller_section, flight_section, linear_section,
                        montecarlo_section, num, params_from_summary, slugify)
-from .sections import mode_rows as _modes, sorted_complex as _sorted_complex  # noqa: F401 - names tests import from here
 from .vehicle import derived_quantities, parameter_rows
 from .viewer import MAX_FRAMES
 
