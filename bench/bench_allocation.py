@@ -25,7 +25,7 @@ from tiltquad.control import allocators as A
 from tiltquad.control.allocation import AllocationController, allocate
 from tiltquad.model import rotation_matrix
 from tiltquad.params import VehicleParams
-from tiltquad.sim.actuators import Actuators
+from tiltquad.actuators import Actuators
 from tiltquad.sim.scenarios import ALLOCATION_SCENARIOS, allocation_scenario, metrics
 from tiltquad.sim.simulate import simulate
 from tiltquad.state import ALPHA, EULER, OMEGA, POSITION

@@ -1,7 +1,7 @@
 """Single calls: ``tq.dynamics`` on one point, and the wall time of ``tiltquad simulate SCENARIO``.
 
 ``tq.dynamics(x, u, params)`` for one point (float64 arrays (12,), (8,), optionally wind (3,)) goes
-to the scalar twin (``tiltquad.sim._scalar``); the same point as a (1, 12) batch goes through the
+to the scalar twin (``tiltquad._scalar``); the same point as a (1, 12) batch goes through the
 numpy path. Both are timed with :mod:`timeit` (median of ``--repeat`` runs of ``--number`` calls),
 and a batch of 1000 points per point for comparison.
 

@@ -13,7 +13,7 @@ from tiltquad.control import allocators as A
 from tiltquad.control.allocation import Allocation, AllocationController, AllocationStatus, allocate
 from tiltquad.errors import InputError
 from tiltquad.params import VehicleParams
-from tiltquad.sim.actuators import Actuators
+from tiltquad.actuators import Actuators
 from tiltquad.state import SPIN_SIGNS
 from tiltquad.trim import hover
 
@@ -44,7 +44,7 @@ def in_box(u, box, tol=1e-15):
 
 
 def test_reach_box_is_what_the_simulated_actuators_reach():
-    # Commands at the limits for dt, integrated finely with sim.actuators' own rates.
+    # Commands at the limits for dt, integrated finely with tiltquad.actuators' own rates.
     act = Actuators.realistic(P, tau_servo=TS)
     u_now = np.array([300.0, -500.0, 700.0, -838.0, 0.3, -1.0, 1.5, 0.0])
     dt = 0.01

@@ -16,7 +16,7 @@ from tiltquad.sim import (
     COS_THETA_MIN, ActuatorModel, Actuators, ConstantWind, DrydenTurbulence, EventKind, Gust1Cosine,
     Integrator, Progress, SimStatus, Trajectory, WindSum, simulate,
 )
-from tiltquad.sim._scalar import body_rhs
+from tiltquad._scalar import body_rhs
 
 from helpers import loglog_slope, rk4
 

@@ -30,7 +30,7 @@ from .reference import PoseTrajectory
 from .robustness import (GainFlights, LoopModel, Margins, Region, SampledRegion, WorstCase, WorstMetric,
                          certified_region, gain_flights, linear_gain_interval, loop_margins, loop_model, margins,
                          sampled_region, worst_case)
-from .sim.actuators import ServoModel
+from .actuators import ServoModel
 from .sim.faults import RotorFailure, ServoStuck, recovery_controller, run_failure_scenario
 from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
                   SimStatus, Trajectory, simulate, simulate_batch)

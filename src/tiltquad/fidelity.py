@@ -200,13 +200,13 @@ def scalar_rhs(params: VehicleParams):
 
     Returns ``f(x, u, u_rate, alpha_accel, wx, wy, wz) -> xdot`` (12 floats), sequences of 12, 8,
     8 and 4 floats and the inertial air velocity (m/s). It starts from the quasi-static scalar
-    twin :func:`tiltquad.sim._scalar.body_rhs` (``J ω̇_qs = M - ω × J ω``) and solves
+    twin :func:`tiltquad._scalar.body_rhs` (``J ω̇_qs = M - ω × J ω``) and solves
     ``J(α) ω̇ = J ω̇_qs - ω × (ΔJ ω + k) - J̇ ω - Σ (...)`` with ``ΔJ = J(α) - J``; equal to
     :func:`dynamics_full` to rounding (``tests/test_fidelity.py``).
     """
     from math import cos, sin
 
-    from .sim._scalar import body_rhs
+    from ._scalar import body_rhs
 
     body = body_rhs(params)
     Jx, Jy, Jz, JM, JMt = params.Jxx, params.Jyy, params.Jzz, params.JM, params.JM_t
@@ -272,7 +272,7 @@ def compare_scenario(name, params: VehicleParams, *, controller: str = "lqr", **
         ``"quasi-static"`` and ``"full"``: each flight's :class:`~tiltquad.sim.scenarios.ScenarioResult`.
         ``options`` go to :func:`~tiltquad.sim.scenarios.run_scenario` (e.g. ``tilt_deg``).
     """
-    from .sim.actuators import Actuators, ServoModel
+    from .actuators import Actuators, ServoModel
     from .sim.scenarios import run_scenario
 
     act = Actuators.realistic(params, servo=ServoModel.SECOND_ORDER)

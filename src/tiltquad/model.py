@@ -16,7 +16,7 @@ Every function broadcasts over leading batch axes. Rotor sums are written out te
 vector algebra component by component, so a batched call is bitwise equal to a loop of scalar
 calls (no reduction whose order depends on the batch size). A single point of :func:`dynamics`
 (float64 arrays of shapes (12,), (8,) and (3,)) is handed to the scalar twin
-:mod:`tiltquad.sim._scalar` (~4 µs instead of ~120 µs); it writes the same operations in the same
+:mod:`tiltquad._scalar` (~4 µs instead of ~120 µs); it writes the same operations in the same
 order on Python floats, so the two paths agree bitwise (``tests/test_model.py``).
 """
 
@@ -338,12 +338,12 @@ _twins: dict[tuple[int, bool], tuple[VehicleParams, Callable]] = {}
 
 
 def _twin(params: VehicleParams, still_air: bool) -> Callable:
-    """The scalar twin (:func:`tiltquad.sim._scalar.body_rhs`) of ``params``, cached by identity
+    """The scalar twin (:func:`tiltquad._scalar.body_rhs`) of ``params``, cached by identity
     (VehicleParams is frozen; the cache keeps a reference, so an id is never reused while cached)."""
     hit = _twins.get((id(params), still_air))
     if hit is not None and hit[0] is params:
         return hit[1]
-    from .sim._scalar import body_rhs  # here: tiltquad.sim imports this module
+    from ._scalar import body_rhs
     if len(_twins) >= 16:
         _twins.clear()
     f = body_rhs(params, still_air=still_air)
@@ -401,7 +401,7 @@ def dynamics(x, u, params: VehicleParams, *, wind=None, fidelity="quasi-static",
     ``J ω̇ + ω × (J ω) = M``. Kinematics: eq. 16 for the Euler rates, eq. 17 ``ṗ_E = R v``.
     Leading axes of ``x``, ``u`` and ``wind`` broadcast against each other; all must be real
     and finite. One point given as float64 arrays (12,), (8,) and (3,) is evaluated by the scalar
-    twin :mod:`tiltquad.sim._scalar` (~4 µs), bitwise equal to this numpy path (~120 µs).
+    twin :mod:`tiltquad._scalar` (~4 µs), bitwise equal to this numpy path (~120 µs).
 
     Raises
     ------

@@ -20,7 +20,7 @@ from ..montecarlo import (
     render_summary,
 )
 from ..montecarlo.store import read_manifest
-from ..sim.actuators import ActuatorModel
+from ..actuators import ActuatorModel
 from ..sim.scenarios import ControllerKind, Scenario
 from .common import (
     SCENARIO_LIST,

@@ -19,8 +19,8 @@ actuators reach from ``u_now`` within ``dt`` (commands at the limits):
 * tilt, first order ``tau_servo`` with the rate limit ``tilt_rate_max``: the closed-form
   response to a constant command ``±alpha_max`` (:func:`servo_response`);
 
-the time constants and the rate from an :class:`~tiltquad.sim.actuators.Actuators` (the
-``sim.actuators`` dynamics, ``realistic``).
+the time constants and the rate from an :class:`~tiltquad.actuators.Actuators` (the
+``tiltquad.actuators`` dynamics, ``realistic``).
 
 Methods
 -------
@@ -63,7 +63,7 @@ from scipy.linalg.lapack import dgels as _dgels
 from .._choice import Choice
 from .._virtual import least_norm
 from ..params import VehicleParams
-from ..sim.actuators import Actuators
+from ..actuators import Actuators
 from ..state import SPIN_SIGNS
 
 __all__ = ["Method", "Priority", "REGULARISATION", "STRICT_RATIO", "reach_box", "servo_response",
@@ -140,7 +140,7 @@ def wrench_map(y: np.ndarray, V: np.ndarray, Tm: float, jacobian: bool = True):
 # ------------------------------------------------------------------------ actuator reach
 def servo_response(a: float, c: float, dt: float, ts: float, rmax: float) -> float:
     """Tilt after ``dt`` (s) from ``a`` under the constant command ``c`` (rad): first order ``ts``
-    (s) with the rate limit ``rmax`` (rad/s), in closed form (``sim.actuators`` dynamics)."""
+    (s) with the rate limit ``rmax`` (rad/s), in closed form (``tiltquad.actuators`` dynamics)."""
     e = c - a
     band = rmax * ts
     if abs(e) <= band:
@@ -192,7 +192,7 @@ def reach_box(u_now, params: VehicleParams, dt: float | None, act=None):
     """Lower and upper bounds (8,), (8,) on ``y = (τ, α)``: the limits, and the reach in ``dt``.
 
     ``u_now`` (8,) is the actual input (rad/s, rad); ``dt = None`` gives the absolute limits
-    (``params.omega_max``, ``params.alpha_max``). ``act`` (a :class:`~tiltquad.sim.actuators.
+    (``params.omega_max``, ``params.alpha_max``). ``act`` (a :class:`~tiltquad.actuators.
     Actuators`; default ``Actuators.realistic(params)``) gives ``tau_up``, ``tau_down``,
     ``tau_servo`` and ``tilt_rate_max``.
     """

@@ -252,17 +252,21 @@ def montecarlo(
                  out_dir=out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler, resume=resume,
                  force=force, engine=engine, t_final=t_final, dt=dt, controller_dt=controller_dt, actuators=actuators,
                  tilt_deg=tilt_deg, success_tol=success_tol, n_worst=n_worst)
-    show = progress and sys.stderr.isatty()  # like the bar: on a terminal only (a log keeps its one error line)
-    if show:  # the header, before any wait
-        r = plan.run
+    _prepare(plan.run, show=progress and sys.stderr.isatty())
+    t_start = time.perf_counter()  # flights/s count flying, not compiling
+    return _execute(plan, t_start, progress=progress, csv=csv, plots=plots, stop_after=stop_after)
+
+
+def _prepare(r: Run, *, show: bool) -> None:
+    """The header (on a terminal only, like the bar: a log keeps its one error line), and the
+    batch kernel compiled now on first use, before the clock starts."""
+    if show:
         print(f"montecarlo {r.scenario}: {r.n} flights with {r.controller}, engine {r.engine}, "
               f"{r.n_chunks} chunks", file=sys.stderr, flush=True)
-    if plan.run.engine == Engine.BATCH.value:  # compile (first use) before the clock starts
+    if r.engine == Engine.BATCH.value:
         from ..sim.batch.c_backend import load_batch_kernel
 
         load_batch_kernel(on_compile=_compile_notice if show else None)
-    t_start = time.perf_counter()  # flights/s count flying, not compiling
-    return _execute(plan, t_start, progress=progress, csv=csv, plots=plots, stop_after=stop_after)
 
 
 def _compile_notice(what: str) -> None:
@@ -272,7 +276,7 @@ def _compile_notice(what: str) -> None:
 def _plan(scenario, *, n, uncertainty, seed, controller, params, out_dir, chunk_size, workers, scheduler, resume,
           force, engine, t_final, dt, controller_dt, actuators, tilt_deg, success_tol, n_worst) -> _Plan:
     """Every check, in this order, before anything is created (see :func:`montecarlo`)."""
-    from ..sim.actuators import ActuatorModel
+    from ..actuators import ActuatorModel
     from ..sim.scenarios import ControllerKind, Scenario, scenario as make_spec
 
     name = Scenario(scenario).value

@@ -18,7 +18,7 @@ whenever the allocation is exact (not saturated).
 Actuator lag
 ------------
 :func:`lead_command` turns the wanted *actual* input ``u_ff(t)`` into the command that first-order
-actuators (:mod:`tiltquad.sim.actuators`) track: ``c = u + τ u̇``, with ``τ = tau_up`` for a
+actuators (:mod:`tiltquad.actuators`) track: ``c = u + τ u̇``, with ``τ = tau_up`` for a
 rotor that speeds up, ``tau_down`` when it slows down, ``tau_servo`` for a tilt (the tilt-rate
 limit is not inverted: :func:`tiltquad.reference.feasibility` reports where the trajectory
 exceeds it). ``u̇`` is a central difference of the feedforward (step ``lead_step``, default 2 ms).
@@ -145,7 +145,7 @@ class TrajectoryReference:
     lead : bool
         Add ``τ u̇`` (:func:`lead_command`); use with realistic actuators.
     tau_servo : float, s
-        Servo time constant the lead assumes (default :data:`tiltquad.sim.actuators.DEFAULT_TAU_SERVO`).
+        Servo time constant the lead assumes (default :data:`tiltquad.actuators.DEFAULT_TAU_SERVO`).
     locked_tilts : bool
         Feedforward for a standard quadcopter (tilts locked at 0): see :func:`feedforward`.
     lead_step : float, s
@@ -164,7 +164,7 @@ class TrajectoryReference:
     def __init__(self, params: VehicleParams, trajectory: PoseTrajectory, *, lead: bool = False,
                  tau_servo: float | None = None, locked_tilts: bool = False, lead_step: float = 2e-3,
                  servo=None, full: bool = False) -> None:
-        from ..sim.actuators import DEFAULT_TAU_SERVO
+        from ..actuators import DEFAULT_TAU_SERVO
 
         instance(params, VehicleParams, "params")
         instance(trajectory, PoseTrajectory, "trajectory")

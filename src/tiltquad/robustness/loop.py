@@ -13,7 +13,7 @@ from ..control.lqr import LQRController, LQRDesign
 from ..control.riccati import zoh
 from ..errors import InputError
 from ..params import VehicleParams
-from ..sim.actuators import ActuatorModel, Actuators
+from ..actuators import ActuatorModel, Actuators
 from ..state import INPUT_NAMES, STATE_NAMES, reduced_to_full
 
 __all__ = ["LoopAt", "LoopModel", "loop_model"]

@@ -63,7 +63,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..params import VehicleParams
-from ..sim.actuators import ActuatorModel, Actuators
+from ..actuators import ActuatorModel, Actuators
 from .loop import LoopAt, LoopModel, loop_model
 
 __all__ = ["Margins", "loop_margins", "margins", "worst_perturbation", "disk_gain"]

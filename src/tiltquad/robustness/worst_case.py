@@ -35,7 +35,7 @@ from .._check import integer, positive
 from .._choice import Choice
 from ..errors import InputError, TiltquadError
 from ..params import VehicleParams
-from ..sim.actuators import Actuators
+from ..actuators import Actuators
 from .loop import as_lqr_controller
 from .margins import Margins, margins
 

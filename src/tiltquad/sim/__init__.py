@@ -5,7 +5,7 @@
 """
 
 from .batch import BatchResult, BatchStatus, full_gain_matrix, simulate_batch
-from .actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators
+from ..actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators
 from .events import COS_THETA_MIN, DIVERGENCE_BOUND, MAX_RHS_EVALUATIONS, Event, EventKind, SimStatus
 from .integrators import Integrator, rk4_step
 from .progress import Progress

@@ -17,7 +17,7 @@ from ..fidelity import Fidelity
 from ..params import VehicleParams
 from ..state import N_INPUTS, N_STATES, THETA, ZE
 from ..trim import hover
-from .actuators import ActuatorModel, Actuators, ServoModel
+from ..actuators import ActuatorModel, Actuators, ServoModel
 from .events import COS_THETA_MIN
 from .integrators import Integrator
 from .wind import ConstantWind

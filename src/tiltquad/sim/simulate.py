@@ -68,9 +68,9 @@ from .._check import MAX_STEPS, MIN_DT, real_array, steps_of, time_grid
 from ..errors import InputError
 from ..params import VehicleParams
 from ..state import ACTUAL, BODY, INPUT_NAMES, N_INPUTS, STATE_NAMES, THETA, ZE
-from ._scalar import body_rhs
+from .._scalar import body_rhs
 from ..fidelity import Fidelity, scalar_rhs
-from .actuators import TILT_RATE, ActuatorModel, Actuators, ServoModel
+from ..actuators import TILT_RATE, ActuatorModel, Actuators, ServoModel
 from .events import COS_THETA_MIN, DIVERGENCE_BOUND, MAX_RHS_EVALUATIONS, Event, EventKind, SimStatus
 from .integrators import Integrator, rk4_step, solve_interval
 from .plan import MAX_SAMPLES, Plan, make_plan

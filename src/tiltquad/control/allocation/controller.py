@@ -55,11 +55,11 @@ from ...errors import InputError, shown
 from ...model import drag_force, gyroscopic_moment, rotation_rows
 from ...params import VehicleParams
 from ...state import ALPHA, EULER, INPUT_NAMES, N_INPUTS, N_STATES, OMEGA, POSITION, RATES, SPIN_SIGNS, VELOCITY
-from ...sim.actuators import ActuatorModel, Actuators
+from ...actuators import ActuatorModel, Actuators
 from .. import allocators as _inc
 from ..allocators import Method, Priority
 from ..base import Setpoint
-from .exact import Allocation, _weights, allocate
+from .exact import Allocation, check_weights, allocate
 
 __all__ = ["AllocationGains", "AllocationController"]
 
@@ -147,7 +147,7 @@ class AllocationController:
             raise InputError(f"gains = {shown(gains)}: must be an AllocationGains")
         self.params = params
         self.gains = gains
-        self.weights = None if weights is None else _weights(weights)
+        self.weights = None if weights is None else check_weights(weights)
         self.integral = gains.integral_pole > 0.0
         self.allocator = Method(allocator)
         self.priority = Priority(priority)

@@ -93,7 +93,7 @@ from ..._check import instance, positive, real_array, real_number, real_vector
 from ...errors import InputError, shown
 from ...model import rotor_drag_moment, thrust_force, thrust_moment
 from ...params import VehicleParams
-from ...sim.actuators import ActuatorModel, Actuators
+from ...actuators import ActuatorModel, Actuators
 from ...state import ALPHA, OMEGA
 from .. import allocators as _inc
 from ..allocators import Method, Priority
@@ -288,7 +288,7 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     if method is not Method.EXACT:
         return _incremental(method, (fx, fy, fz, mx, my, mz), params, u_now, dt, priority, actuators,
                             max_iterations)
-    w = _DEFAULT_WEIGHTS if weights is None else _weights(weights)
+    w = _DEFAULT_WEIGHTS if weights is None else check_weights(weights)
     idle = (0.0, 0.0, 0.0, 0.0) if idle_alpha is None else real_vector(idle_alpha, "idle_alpha", 4)
     P = params
     c, l = P.b / P.kp, P.l
@@ -369,7 +369,7 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations) -> Allo
     return a
 
 
-def _weights(weights) -> tuple[float, ...]:
+def check_weights(weights) -> tuple[float, ...]:
     w = tuple(real_vector(weights, "weights", 8))
     if not all(v > 0.0 for v in w):
         raise InputError(f"weights = {list(w)!r}: must all be > 0 (X1..X4, Z1..Z4)")

@@ -34,7 +34,7 @@ from ...params import VehicleParams
 from ...state import SPIN_SIGNS
 from ...trim import hover
 from ...fidelity import Fidelity
-from ..actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators, ServoModel
+from ...actuators import DEFAULT_TAU_SERVO, ActuatorModel, Actuators, ServoModel
 from ..events import COS_THETA_MIN
 from ..scenarios import ScenarioSpec
 from ..simulate import time_grid

@@ -29,7 +29,7 @@ from ...control.base import Setpoint
 from ...control.lqr import LQRController
 from ...errors import InputError
 from ...params import VehicleParams
-from ..actuators import ActuatorModel, Actuators
+from ...actuators import ActuatorModel, Actuators
 from ..scenarios import ScenarioSpec
 from . import c_loop
 from .c_backend import load_batch_kernel, loads, run_c

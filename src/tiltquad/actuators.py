@@ -55,11 +55,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from .._check import flag, nonnegative, positive
-from .._choice import Choice
-from ..errors import InputError
-from ..params import VehicleParams
-from ..state import ALPHA, OMEGA, SPIN_SIGNS
+from ._check import flag, nonnegative, positive
+from ._choice import Choice
+from .errors import InputError
+from .params import VehicleParams
+from .state import ALPHA, OMEGA, SPIN_SIGNS
 
 __all__ = ["ActuatorModel", "ServoModel", "Actuators", "DEFAULT_TAU_SERVO", "DEFAULT_SERVO_OMEGA_N",
            "DEFAULT_SERVO_ZETA", "TILT_RATE"]

@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from math import cos, sin
 
-from ..params import VehicleParams
+from .params import VehicleParams
 
 __all__ = ["body_rhs"]
 
