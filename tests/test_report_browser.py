@@ -280,3 +280,12 @@ def test_the_policy_blocks_a_script_or_handler_that_slipped_through(chromium, pa
         assert o.page.locator(".tq-plot[data-drawn=true]").count() == o.page.locator(".tq-plot").count() > 5
     finally:
         o.close()
+
+
+def test_no_equation_is_cut_at_the_page_width(browser_page):
+    """Every equation fits its box (eq. 18's 3x3 products go on two lines instead of overflowing)."""
+    page, _, _, _ = browser_page
+    wide = page.evaluate("""() => [...document.querySelectorAll('.eq')]
+        .filter(e => e.scrollWidth > e.clientWidth + 1).map(e => e.id)""")
+    assert wide == []
+    assert page.locator("#eq-18 math").count() == 2

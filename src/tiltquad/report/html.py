@@ -254,7 +254,11 @@ def _equations_mathml() -> tuple[tuple[str, str, Markup], ...]:
 
     out = []
     for number, eq_title, latex in symbolic.equations("latex"):
-        out.append((number, eq_title, Markup(to_mathml(latex, display=True))))
+        # equations printed side by side (",\qquad") get a line each, so wide ones (the 3x3
+        # products of eq. 18) are not cut at the page width
+        parts = latex.split(r",\qquad ")
+        lines = [to_mathml(part + ("," if k < len(parts) - 1 else ""), display=True) for k, part in enumerate(parts)]
+        out.append((number, eq_title, Markup("".join(lines))))
     return tuple(out)
 
 
