@@ -10,6 +10,7 @@ from __future__ import annotations
 import random
 from importlib import resources
 
+import numpy as np
 import pytest
 
 import tiltquad as tq
@@ -153,3 +154,37 @@ def test_fuzz_cli_params(capsys, tmp_path):
             assert err.count("\n") == 1 and err.startswith("tiltquad: error: "), (err[:300], data[:200])
         codes.append(code)
     assert codes.count(2) >= 100 and codes.count(0) >= 2
+
+
+def test_fuzz_monte_carlo_manifests(tmp_path):
+    """Random bytes and mutations of a valid manifest: resuming into the folder gives the campaign's
+    table or one TiltquadError line, nothing else (and never a half-adopted folder)."""
+    import shutil
+    import warnings
+
+    from tiltquad.montecarlo.store import MonteCarloWarning
+
+    kw = dict(n=4, chunk_size=2, seed=1, t_final=0.2, progress=False, plots=False)
+    good = tmp_path / "good"
+    ref = tq.montecarlo("hover-recovery", out_dir=good, **kw)
+    manifest = (good / "manifest.json").read_bytes()
+    outcomes = []
+    for k, data in enumerate(cases(39, [manifest], 40)):
+        folder = tmp_path / f"case{k}"
+        shutil.copytree(good, folder)
+        (folder / "manifest.json").write_bytes(data)
+        try:
+            with warnings.catch_warnings():  # a checksum that no longer matches: recomputed, with a warning
+                warnings.simplefilter("ignore", MonteCarloWarning)
+                res = tq.montecarlo("hover-recovery", out_dir=folder, resume=True, **kw)
+        except tq.TiltquadError as exc:
+            assert "\n" not in str(exc) and str(exc), (data[:200], str(exc)[:300])
+            outcomes.append("error")
+            continue
+        except Exception as exc:  # noqa: BLE001 - the assertion is the point
+            pytest.fail(f"{type(exc).__name__}: {str(exc)[:200]} for manifest {data[:300]!r}")
+        assert res.table.column_names == ref.table.column_names  # the same flights, whatever the manifest said
+        for name in ref.table.column_names:
+            np.testing.assert_array_equal(res.table[name].to_numpy(), ref.table[name].to_numpy(), err_msg=name)
+        outcomes.append("ok")
+    assert outcomes.count("error") >= 20
