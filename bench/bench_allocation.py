@@ -29,6 +29,7 @@ from tiltquad.actuators import Actuators
 from tiltquad.sim.scenarios import ALLOCATION_SCENARIOS, allocation_scenario, metrics
 from tiltquad.sim.simulate import simulate
 from tiltquad.state import ALPHA, EULER, OMEGA, POSITION
+from tiltquad._io import atomic_write_text  # temporary file + rename
 
 P = VehicleParams.default()
 TS = 0.02
@@ -151,10 +152,7 @@ def main() -> None:
         result["scenarios"] = scenarios()
         print(table(result["scenarios"]))
     out = Path("out/bench")
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "allocation.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1, default=str))
-    tmp.replace(out / "allocation.json")
+    atomic_write_text(out / "allocation.json", json.dumps(result, indent=1, default=str))
     print(f"wrote {out / 'allocation.json'}")
 
 

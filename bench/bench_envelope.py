@@ -12,7 +12,6 @@ import argparse
 import json
 import math
 import platform
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -22,18 +21,8 @@ import numpy as np
 import tiltquad as tq
 from tiltquad import envelope
 from tiltquad.envelope.failures import _case_label
-
-
-def median_time(fn, *, repeat: int, inner: int) -> float:
-    """Median over `repeat` batches of the mean time of `inner` calls, seconds."""
-    fn()
-    samples = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            fn()
-        samples.append((time.perf_counter() - t0) / inner)
-    return statistics.median(samples)
+from _timing import median_time
+from tiltquad._io import atomic_write_text  # temporary file + rename
 
 
 def main(argv=None) -> int:
@@ -109,10 +98,7 @@ def main(argv=None) -> int:
         "failure_table": table,
     }
     path = Path(args.output)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=2, default=str))
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(out, indent=2, default=str))
     print(f"\nwrote {path}")
     return 0
 

@@ -12,7 +12,6 @@ import argparse
 import json
 import math
 import platform
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -22,18 +21,8 @@ import numpy as np
 
 import tiltquad as tq
 from tiltquad import symbolic
-
-
-def median_time(fn, *, repeat: int, inner: int) -> float:
-    """Median over `repeat` batches of the mean time of `inner` calls, seconds."""
-    fn()
-    samples = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            fn()
-        samples.append((time.perf_counter() - t0) / inner)
-    return statistics.median(samples)
+from _timing import median_time
+from tiltquad._io import atomic_write_text  # temporary file + rename
 
 
 def main(argv=None) -> int:
@@ -66,7 +55,7 @@ def main(argv=None) -> int:
 
     rows = [
         ("tiltquad linearize (exact, full, level hover)", lambda: tq.linearize(P, op_hover, states="full"), 2000),
-        ("tiltquad linearize (exact, seed, level hover)", lambda: tq.linearize(P, op_hover, states="seed"), 2000),
+        ("tiltquad linearize (exact, reduced, level hover)", lambda: tq.linearize(P, op_hover, states="reduced"), 2000),
         ("tiltquad linearize (exact, full, 10 deg pitch)", lambda: tq.linearize(P, op_pitch, states="full"), 2000),
         ("symbolic.jacobian_function alone", lambda: symbolic.jacobian_function()(op_pitch.x, op_pitch.u, P), 2000),
         ("python-control linearize (finite differences)", lambda: sys_.linearize(op_pitch.x, op_pitch.u), 200),
@@ -108,10 +97,7 @@ def main(argv=None) -> int:
         "tq_trim_residual": op_pitch.residual,
     }
     path = Path(args.output)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=2))
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(out, indent=2))
     print(f"\nwrote {path}")
     return 0
 

@@ -25,6 +25,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from tiltquad._io import atomic_write_text  # temporary file + rename
 
 OUT = Path("out/bench")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -129,10 +130,7 @@ def main() -> int:
           f"page errors: {sum(len(r['errors']) for r in runs)}")
     result = {"report": str(path), "bytes": size, "median": med, "runs": runs,
               "targets": {"total_bytes_max": 3_000_000, "interactive_s_max": 3.0}}
-    OUT.mkdir(parents=True, exist_ok=True)
-    tmp = OUT / "report.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(OUT / "report.json")
+    atomic_write_text(OUT / "report.json", json.dumps(result, indent=2))
     return 0
 
 

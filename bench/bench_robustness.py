@@ -23,6 +23,7 @@ import numpy as np
 
 import tiltquad as tq
 from tiltquad import robustness as rb
+from tiltquad._io import atomic_write_text  # temporary file + rename
 
 
 def _timed(fn):
@@ -147,10 +148,7 @@ def main(argv=None) -> int:
                    "extents": R.extents, "seconds": t_r},
     }
     path = Path(args.output)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=2, default=str))
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(out, indent=2, default=str))
     print(f"\nwrote {path}")
     return 0
 

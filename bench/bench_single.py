@@ -31,6 +31,7 @@ import timeit
 from pathlib import Path
 
 import numpy as np
+from tiltquad._io import atomic_write_text  # temporary file + rename
 
 OUT = Path("out/bench")
 
@@ -116,10 +117,7 @@ def main() -> int:
     result = {"dynamics_us": {k: v * 1e6 for k, v in dyn.items()}, "simulate_cli": cli, "scenario": a.scenario,
               "number": a.number, "repeat": a.repeat, "cli_repeat": a.cli_repeat, "load_average": load,
               "cpus": os.cpu_count()}
-    OUT.mkdir(parents=True, exist_ok=True)
-    tmp = OUT / "single.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(OUT / "single.json")
+    atomic_write_text(OUT / "single.json", json.dumps(result, indent=2))
     print(f"wrote {OUT / 'single.json'}")
     return 0
 

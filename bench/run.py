@@ -9,6 +9,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from tiltquad._io import atomic_write_text  # temporary file + rename
 
 HERE = Path(__file__).resolve().parent
 OUT = Path("out/bench")
@@ -82,10 +83,7 @@ def main() -> int:
         "allocation": _run("bench_allocation.py", "--n", "20000", "--n-best", "300"),
     }
     results["ratios"] = ratios(results)
-    OUT.mkdir(parents=True, exist_ok=True)
-    tmp = OUT / "summary.json.tmp"
-    tmp.write_text(json.dumps(results, indent=2, default=str))
-    tmp.replace(OUT / "summary.json")
+    atomic_write_text(OUT / "summary.json", json.dumps(results, indent=2, default=str))
     print(f"\nall results: {OUT / 'summary.json'}")
     return 0
 
