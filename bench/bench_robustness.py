@@ -1,11 +1,11 @@
 """Benchmark and table: disk margins of the default designs and the certified region of attraction.
 
-For the default vehicle at level hover, the eight default designs (seed / full layout,
+For the default vehicle at level hover, the eight default designs (reduced / full layout,
 continuous / dt = 2 ms, LQR / LQI on xE, yE, zE): the simultaneous and worst loop-at-a-time input
 disk margins (realistic actuators, skew 0), the output margin, the same with ideal actuators and
 with the slower rotor time constant (tau_down), the time each call takes, and the agreement with
 python-control's ``disk_margins`` on the same grid; then :func:`tiltquad.robustness.certified_region`
-of the seed LQI. Prints a table and writes JSON (default out/bench/robustness.json). Not part of
+of the reduced LQI. Prints a table and writes JSON (default out/bench/robustness.json). Not part of
 `make test`.
 """
 
@@ -133,7 +133,7 @@ def main(argv=None) -> int:
 
     d = tq.design_default(P, op, states="reduced", integral=("xE", "yE", "zE"))
     R, t_r = _timed(lambda: rb.certified_region(d, P, n_samples=args.region_samples))
-    print(f"\ncertified region, seed LQI: {R!r} in {t_r:.1f} s ({R.n_evaluations} closed-loop evaluations)")
+    print(f"\ncertified region, reduced LQI: {R!r} in {t_r:.1f} s ({R.n_evaluations} closed-loop evaluations)")
     print("  largest offset of each state alone inside: " + ", ".join(
         f"{s} {v * (180 / math.pi if s in ('phi', 'theta', 'psi') else 1):.3g}{' deg' if s in ('phi', 'theta', 'psi') else ''}"
         for s, v in R.axis_offsets.items()))
