@@ -108,10 +108,6 @@ _DEPRECATED = {"SEED_STATE_NAMES": "REDUCED_STATE_NAMES", "SEED_INDEX": "REDUCED
 def __getattr__(name: str):
     if name in _DEPRECATED:
         new = _DEPRECATED[name]
-        # Transitional: tiltquad's own modules (e.g. tiltquad/__init__'s re-export) do not warn
-        # while they move to the new names; users do.
-        caller = sys._getframe(1).f_globals.get("__name__", "")
-        if caller != "tiltquad" and not caller.startswith("tiltquad."):
-            warn_deprecated(f"tiltquad.state.{name} is deprecated; use {new}")
+        warn_deprecated(f"tiltquad.state.{name} is deprecated; use {new}")
         return globals()[new]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
