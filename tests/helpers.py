@@ -1,4 +1,5 @@
-"""Small numerical helpers shared by the tests (kept independent of the library's integrators)."""
+"""Small helpers shared by the tests: numerics kept independent of the library's integrators, and
+the command line run in-process."""
 
 from __future__ import annotations
 
@@ -43,3 +44,12 @@ def Rz(a):
 def loglog_slope(steps, errors) -> float:
     """Least-squares slope of log(error) against log(step)."""
     return float(np.polyfit(np.log(steps), np.log(errors), 1)[0])
+
+
+def run_cli(capsys, *args) -> tuple[int, str, str]:
+    """``tiltquad ARGS`` in this process: (exit code, stdout, stderr)."""
+    from tiltquad.cli import main
+
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err

@@ -9,15 +9,11 @@ import sys
 import pytest
 
 import tiltquad as tq
-from tiltquad.cli import main
+from helpers import run_cli as run
 
 P = tq.VehicleParams.default()
 
 
-def run(capsys, *args):
-    code = main(list(args))
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_params_json_and_toml_round_trip(capsys, tmp_path):

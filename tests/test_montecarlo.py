@@ -19,7 +19,7 @@ import pytest
 import tomli_w
 
 import tiltquad as tq
-from tiltquad.cli import montecarlo_command
+from helpers import run_cli
 from tiltquad.montecarlo import MonteCarloError, MonteCarloWarning, UncertaintyError
 from tiltquad.sim.progress import Progress
 
@@ -614,14 +614,6 @@ def test_summary_of_a_known_table():
 
 
 # ============================================================================ command line
-def run_cli(capsys, *args):
-    from tiltquad.cli import cli, main
-
-    if "montecarlo" not in cli.commands:  # until cli.py registers it
-        cli.add_command(montecarlo_command)
-    code = main(list(args))
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_cli_json_and_table(capsys, tmp_path):

@@ -15,6 +15,7 @@ import pytest
 
 import tiltquad as tq
 from tiltquad.cli import montecarlo_command
+from helpers import run_cli
 from tiltquad.montecarlo import NoIntegralActionWarning, steady_error_warning
 
 mc = importlib.import_module("tiltquad.montecarlo")  # the module, not the function tq.montecarlo
@@ -26,14 +27,6 @@ WIND_ONLY = {"params": {"Jxx": {"dist": "uniform", "rel": 0.1}, "kdx": {"dist": 
              "wind": {"disc": {"radius": 2.0}}}
 
 
-def run_cli(capsys, *args):
-    from tiltquad.cli import cli, main
-
-    if "montecarlo" not in cli.commands:
-        cli.add_command(montecarlo_command)
-    code = main(list(args))
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)

@@ -23,6 +23,7 @@ import pytest
 import tiltquad as tq
 from tiltquad import _rundir
 from tiltquad.cli import montecarlo_command
+from helpers import run_cli
 from tiltquad.montecarlo import MonteCarloError, UncertaintyError, campaign, executors, store
 
 mc = importlib.import_module("tiltquad.montecarlo")
@@ -36,14 +37,6 @@ CLI = ["montecarlo", "hover-recovery", "--n", "4", "--seed", "7", "--t-final", "
        "--controller", "lqr"]
 
 
-def run_cli(capsys, *args):
-    from tiltquad.cli import cli, main
-
-    if "montecarlo" not in cli.commands:
-        cli.add_command(montecarlo_command)
-    code = main(list(args))
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def one_line(err: str) -> bool:

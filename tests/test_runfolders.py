@@ -10,16 +10,12 @@ import pytest
 
 import tiltquad as tq
 from tiltquad import _rundir
-from tiltquad.cli import main
+from helpers import run_cli as run
 from tiltquad.errors import InputError
 
 P = tq.VehicleParams.default()
 
 
-def run(capsys, *args):
-    code = main(list(args))
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_simulate_refuses_a_users_folder_and_leaves_it_untouched(capsys, tmp_path):
