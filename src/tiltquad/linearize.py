@@ -11,6 +11,23 @@ print as the symbolic hover model. The generated code is cached on disk
 
 The linear model is ``δẋ = A δx + B δu``, ``y = C δx + D δu`` about ``(x0, u0)``, with ``C = I``
 (every state is an output) and ``D = 0``. States, inputs and outputs are named (SI units).
+
+``fidelity="full"`` linearizes the ``"full"`` model (:mod:`tiltquad.fidelity`) together with the
+realistic actuators that give it its input rates (:mod:`tiltquad.actuators`, second-order tilt
+servo): the state is ``z = [x, Ω, α, α̇]`` (12 + 4 + 4 + 4 = 24; the actual rotor speeds, tilts
+and tilt rates, :data:`ACTUATOR_STATE_NAMES`) and the input the commands ``c``
+(:data:`COMMAND_NAMES`). With ``f(x, u, u_rate, α̈)`` the full right-hand side, the motor
+``Ω̇ = (c_Ω - Ω) / τ`` and the servo ``α̈ = ω_n² (c_α - α) - 2 ζ ω_n α̇``, the chain rule gives,
+from the exact Jacobians of the symbolic twin (:func:`tiltquad.symbolic.full_jacobian_code`)::
+
+    ∂ẋ/∂x = f_x        ∂ẋ/∂Ω = f_Ω - f_Ω̇ / τ     ∂ẋ/∂α = f_α - ω_n² f_α̈
+    ∂ẋ/∂α̇ = f_α̇ - 2 ζ ω_n f_α̈       ∂ẋ/∂c_Ω = f_Ω̇ / τ      ∂ẋ/∂c_α = ω_n² f_α̈
+
+At a trim point the command equals the actual input, so the servo's rate limit is inactive
+(slope 1). The motor's time constant switches with the sign of the change (``tau_up`` speeding
+up, ``tau_down`` slowing down) and has no derivative there: as in
+:mod:`tiltquad.robustness.margins`, the linear model takes the **mean** ``τ = (tau_up +
+tau_down) / 2``; pass actuators with ``tau_up = tau_down`` for another value.
 """
 
 from __future__ import annotations
@@ -28,18 +45,24 @@ from ._check import instance, real_array
 from ._choice import Choice
 from ._display import num, summary_html, summary_repr
 from .errors import InputError, LinearizationError, shown
+from .fidelity import Fidelity
 from .params import VehicleParams
-from .state import INPUT_NAMES, REDUCED_INDEX, REDUCED_STATE_NAMES, STATE_NAMES, warn_deprecated
+from .state import INPUT_NAMES, MODEL_PARAM_NAMES, REDUCED_INDEX, REDUCED_STATE_NAMES, STATE_NAMES, warn_deprecated
 from .trim import OperatingPoint
 
-__all__ = ["Layout", "LinearModel", "linearize", "to_nlsys"]
+__all__ = ["Layout", "LinearModel", "linearize", "to_nlsys", "ACTUATOR_STATE_NAMES", "COMMAND_NAMES"]
+
+#: The actuator states of a ``fidelity="full"`` linear model, after the 12 (or 10) body states:
+#: actual rotor speeds (rad/s), tilts (rad) and tilt rates (rad/s).
+ACTUATOR_STATE_NAMES: tuple[str, ...] = (INPUT_NAMES + tuple(f"alpha_dot{i}" for i in range(1, 5)))
+#: The inputs of a ``fidelity="full"`` linear model: the actuator commands (rad/s, rad).
+COMMAND_NAMES: tuple[str, ...] = tuple(f"{n}_cmd" for n in INPUT_NAMES)
 
 # |entry| (relative to the largest entry of A) above which a dropped (r, ψ) column counts as
 # coupling into the reduced states.
 _COUPLING_TOL = 1e-12
 _REDUCED = np.array(REDUCED_INDEX)
 _REDUCED_IX = np.ix_(_REDUCED, _REDUCED)
-_FEED_IX = np.ix_(_REDUCED, np.array([2, 5]))
 
 
 def _constant(a: np.ndarray) -> np.ndarray:
@@ -97,11 +120,16 @@ class LinearModel:
 
     def _summary(self) -> list[tuple[str, str]]:
         eig = np.linalg.eigvals(self.A) if self.A.size else np.zeros(0)
-        out = [("states", f"{self.states.value} ({len(self.state_names)}: {' '.join(self.state_names)})"),
+        names = self.state_names
+        if names[-len(ACTUATOR_STATE_NAMES):] == ACTUATOR_STATE_NAMES:  # fidelity "full": body + actuators
+            names = names[:-len(ACTUATOR_STATE_NAMES)] + ("+ Omega1..4 alpha1..4 alpha_dot1..4",)
+        out = [("states", f"{self.states.value} ({len(self.state_names)}: {' '.join(names)})"),
                ("inputs", str(len(self.input_names))), ("outputs", str(len(self.output_names))),
                ("max Re(eig A)", f"{num(eig.real.max()) if eig.size else '-'} 1/s")]
         if "residual" in self.metadata:
             out.append(("trim residual", num(self.metadata["residual"], 3)))
+        if "fidelity" in self.metadata:
+            out.append(("fidelity", str(self.metadata["fidelity"])))
         return out
 
     __repr__ = summary_repr
@@ -233,6 +261,10 @@ _LATEX = {"phi": r"\phi", "theta": r"\theta", "psi": r"\psi", "xE": "x_E", "yE":
 
 
 def _latex_name(name: str) -> str:
+    if name.endswith("_cmd"):
+        return _latex_name(name[:-4]) + "^{\\mathrm{cmd}}"
+    if name.startswith("alpha_dot"):
+        return "\\dot{\\alpha}_{" + name[-1] + "}"
     if name.startswith("Omega") or name.startswith("alpha"):
         return "\\" + name[:-1] + "_{" + name[-1] + "}"
     return _LATEX.get(name, name)
@@ -243,7 +275,8 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a if not a.flags.writeable else np.array(a, dtype=np.float64)
 
 
-def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str = Layout.REDUCED) -> LinearModel:
+def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str = Layout.REDUCED,
+              fidelity: Fidelity | str = Fidelity.QUASI_STATIC, actuators=None) -> LinearModel:
     """Exact Jacobians of :func:`tiltquad.dynamics` at an operating point.
 
     Parameters
@@ -255,16 +288,29 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
         ``"reduced"``: the 10 states of eq. 19 (the full state without r and ψ) in that order,
         valid only where the dropped (r, ψ) subsystem does not feed the other ten states at
         ``op``; ``"full"``: all 12 states.
+    fidelity : {"quasi-static", "full"}
+        ``"quasi-static"`` (default): today's model, inputs ``Ω, α`` (8). ``"full"``: the full
+        model with its actuators (module docstring): the 12 (or 10) body states, then the 12
+        actuator states :data:`ACTUATOR_STATE_NAMES` (24 or 22 states), inputs the commands
+        :data:`COMMAND_NAMES`; ``x0 = [op.x, op.u, 0]``, ``u0 = op.u``.
+    actuators : Actuators, optional
+        ``fidelity="full"`` only: realistic actuators with the second-order servo (default
+        ``Actuators.realistic(params, servo="second-order")``); rotor lag the mean of
+        ``tau_up`` and ``tau_down``, servo ``servo_omega_n``, ``servo_zeta``.
 
     Returns
     -------
     LinearModel
-        ``C = I``, ``D = 0``; ``A`` and ``B`` exact to rounding.
+        ``C = I``, ``D = 0``; ``A`` and ``B`` exact to rounding. ``metadata["residual"]``: the
+        trim residual on the model linearized (for ``"full"``, ``max |ż - ż_required|`` of the
+        24-state model at ``x0, u0``; ``ż_required`` is zero but the position rates, ``v_I``).
 
     Raises
     ------
     InputError
-        If ``params`` is not a :class:`VehicleParams` or ``op`` not an :class:`OperatingPoint`.
+        If ``params`` is not a :class:`VehicleParams` or ``op`` not an :class:`OperatingPoint`,
+        for an unknown ``fidelity``, or for ``actuators`` that are not realistic with the
+        second-order servo (or given with ``"quasi-static"``).
     LinearizationError
         For an unknown ``states``, or for ``states="reduced"`` when r or ψ feed the reduced states
         (the message lists the entries).
@@ -277,24 +323,93 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
         layout = states if isinstance(states, Layout) else Layout(states)
     except (ValueError, TypeError):  # an unhashable value is a TypeError
         raise LinearizationError(f"states={shown(states)}: expected one of 'reduced', 'full'") from None
+    if Fidelity(fidelity) is Fidelity.FULL:
+        return _linearize_full(params, op, layout, actuators)
+    if actuators is not None:
+        raise InputError("linearize: actuators are used by fidelity='full' only (the quasi-static model has none)")
     A, B = model_jacobian()(op.x, op.u, params)
     meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}
     if layout is Layout.FULL:
         return LinearModel._trusted(A=A, B=B, C=_C12, D=_D12, state_names=STATE_NAMES,
                                     input_names=INPUT_NAMES, output_names=STATE_NAMES, x0=_frozen(op.x),
                                     u0=_frozen(op.u), states=layout, metadata=meta)
-    feed = A[_FEED_IX]  # how r and psi enter the reduced states' rates
-    big = np.abs(feed) > _COUPLING_TOL * max(1.0, float(np.abs(A).max()))
-    coupling = [f"d({REDUCED_STATE_NAMES[i]}_dot)/d({('r', 'psi')[j]}) = {feed[i, j]:.4g}"
-                for i, j in zip(*np.nonzero(big))] if big.any() else []
-    if coupling:
-        raise LinearizationError(
-            "the reduced 10-state model (eq. 19) does not hold here: r and psi feed the other states ("
-            + ", ".join(coupling) + "); use states='full'")
+    _check_reduced(A, STATE_NAMES, "the reduced 10-state model (eq. 19)")
     return LinearModel._trusted(A=A[_REDUCED_IX], B=B[_REDUCED], C=_C10, D=_D10,
                                 state_names=REDUCED_STATE_NAMES, input_names=INPUT_NAMES,
                                 output_names=REDUCED_STATE_NAMES, x0=op.x[_REDUCED], u0=_frozen(op.u), states=layout,
                                 metadata=meta)
+
+
+def _check_reduced(A: np.ndarray, names, what: str) -> None:
+    """LinearizationError listing where ``r`` or ``ψ`` (columns 2, 5) feed the rate of another state."""
+    rows = [i for i in range(len(names)) if i not in (2, 5)]
+    feed = A[np.ix_(rows, [2, 5])]  # how r and psi enter the other states' rates
+    big = np.abs(feed) > _COUPLING_TOL * max(1.0, float(np.abs(A).max()))
+    if big.any():
+        coupling = [f"d({names[rows[i]]}_dot)/d({('r', 'psi')[j]}) = {feed[i, j]:.4g}" for i, j in zip(*np.nonzero(big))]
+        raise LinearizationError(f"{what} does not hold here: r and psi feed the other states ("
+                                 + ", ".join(coupling) + "); use states='full'")
+
+
+def _full_actuators(actuators, params: VehicleParams):
+    """The realistic second-order actuators ``fidelity="full"`` is linearized with."""
+    from .actuators import ActuatorModel, Actuators, ServoModel
+
+    act = Actuators.resolve("realistic" if actuators is None else actuators, params, servo=ServoModel.SECOND_ORDER)
+    if act.kind is not ActuatorModel.REALISTIC or act.servo is not ServoModel.SECOND_ORDER:
+        raise InputError(f"linearize(fidelity='full') needs realistic actuators with the second-order tilt servo, got "
+                         f"{act.kind.value} actuators with the {act.servo.value} servo")
+    return act
+
+
+def _full_rhs(params: VehicleParams, act, z, c) -> np.ndarray:
+    """``ż`` (24,) of the full model with its actuators at state ``z = [x, Ω, α, α̇]`` (24,) and
+    command ``c`` (8,), the nonlinear laws of :meth:`Actuators.rates` (saturation included)."""
+    from .model import dynamics
+
+    z = np.asarray(z, dtype=np.float64)
+    cmd, _ = act.saturate_command(c)
+    rates = np.array(act.rates(z[12:].tolist(), cmd))
+    body = dynamics(z[:12], z[12:20], params, fidelity="full", u_rate=rates[:8], alpha_accel=rates[8:])
+    return np.concatenate([body, rates])
+
+
+def _linearize_full(params: VehicleParams, op: OperatingPoint, layout: Layout, actuators) -> LinearModel:
+    """:func:`linearize` with ``fidelity="full"``: the chain rule of the module docstring."""
+    from ._generated import full_model_jacobian
+
+    act = _full_actuators(actuators, params)
+    tau, wn, zeta = 0.5 * (act.tau_up + act.tau_down), act.servo_omega_n, act.servo_zeta
+    pvals = [getattr(params, k) for k in MODEL_PARAM_NAMES] + [params.JM_t]
+    Ax, Bw = full_model_jacobian()(op.x.tolist(), op.u.tolist() + [0.0] * 12, pvals, [0.0, 0.0, 0.0])
+    f_u, f_rate, f_acc = Bw[:, :8], Bw[:, 8:16], Bw[:, 16:20]  # ∂f/∂[Ω α], ∂f/∂[Ω̇ α̇], ∂f/∂α̈
+    A, B, i4 = np.zeros((24, 24)), np.zeros((24, 8)), np.eye(4)
+    A[:12, :12] = Ax
+    A[:12, 12:16] = f_u[:, :4] - f_rate[:, :4] / tau
+    A[:12, 16:20] = f_u[:, 4:] - wn * wn * f_acc
+    A[:12, 20:24] = f_rate[:, 4:] - 2.0 * zeta * wn * f_acc
+    A[12:16, 12:16] = -i4 / tau
+    A[16:20, 20:24] = i4
+    A[20:24, 16:20] = -wn * wn * i4
+    A[20:24, 20:24] = -2.0 * zeta * wn * i4
+    B[:12, :4] = f_rate[:, :4] / tau
+    B[:12, 4:] = wn * wn * f_acc
+    B[12:16, :4] = i4 / tau
+    B[20:24, 4:] = wn * wn * i4
+    z0 = np.concatenate([op.x, op.u, np.zeros(4)])
+    required = np.zeros(24)
+    required[9:12] = op.velocity
+    residual = float(np.abs(_full_rhs(params, act, z0, op.u) - required).max())
+    meta = {"residual": residual, "status": str(op.status.value), "fidelity": Fidelity.FULL.value,
+            "rotor_tau_s": tau, "servo_omega_n": wn, "servo_zeta": zeta}
+    names = STATE_NAMES + ACTUATOR_STATE_NAMES
+    if layout is Layout.REDUCED:
+        _check_reduced(A, names, "the reduced model (eq. 19 with the actuator states)")
+        keep = [i for i in range(24) if i not in (2, 5)]
+        A, B, z0, names = A[np.ix_(keep, keep)], B[keep], z0[keep], tuple(names[i] for i in keep)
+    n = len(names)
+    return LinearModel(A=A, B=B, C=np.eye(n), D=np.zeros((n, 8)), state_names=names, input_names=COMMAND_NAMES,
+                       output_names=names, x0=z0, u0=op.u, states=layout, metadata=meta)
 
 
 def to_nlsys(params: VehicleParams, *, name: str | None = None, wind=None):

@@ -37,7 +37,8 @@ from .state import MODEL_PARAM_NAMES, REDUCED_INDEX, SPIN_SIGNS
 __all__ = [
     "MODEL_PARAM_NAMES", "Format", "Symbols", "HoverLinearModel",
     "symbols", "terms", "seed_printed", "rhs", "jacobians", "dynamics_function",
-    "jacobian_function", "full_terms", "rhs_full", "full_dynamics_function", "hover_linear_model",
+    "jacobian_function", "full_terms", "rhs_full", "full_dynamics_function", "full_jacobian_code",
+    "hover_linear_model",
     "equations", "hover_linear_model_text",  # noqa: F822 (module __getattr__, from symbolic_render)
 ]
 
@@ -464,6 +465,17 @@ def model_jacobian_code() -> tuple[str, list[int]]:
     """:func:`jacobian_code` of the model (:func:`jacobians`), arguments ``(x, u, params, wind)``."""
     S = symbols()
     return jacobian_code(jacobians(), S.state, S.inputs, (S.params, S.wind))
+
+
+def full_jacobian_code() -> tuple[str, list[int]]:
+    """:func:`jacobian_code` of :func:`rhs_full`: ``∂f/∂x`` (12, 12) and ``∂f/∂w`` (12, 20) with
+    ``w = [u, u_rate, alpha_accel]``; arguments ``(x, w, full_params, wind)`` (cached on disk as
+    :func:`tiltquad._generated.full_model_jacobian`; ``2 |Ω|`` for ``∂(Ω |Ω|)/∂Ω`` as in
+    :func:`jacobians`)."""
+    S = symbols()
+    f, w = rhs_full(), list(S.inputs) + list(S.u_rate) + list(S.alpha_accel)
+    no_sign = {sp.sign(Om): sp.Abs(Om) / Om for Om in S.inputs[:4]}
+    return jacobian_code((f.jacobian(S.state), f.jacobian(w).xreplace(no_sign)), S.state, w, (S.full_params, S.wind))
 
 
 @functools.lru_cache(maxsize=None)
