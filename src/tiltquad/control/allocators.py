@@ -197,22 +197,22 @@ def reach_box(u_now, params: VehicleParams, dt: float | None, act=None):
     ``tau_servo`` and ``tilt_rate_max``.
     """
     wmax, A = params.omega_max, params.alpha_max
-    lo, hi = np.zeros(8), np.ones(8)
-    lo[4:], hi[4:] = -A, A
     if dt is None:
-        return lo, hi
+        return np.array([0.0] * 4 + [-A] * 4), np.array([1.0] * 4 + [A] * 4)
     if act is None:
         act = default_actuators(params)
-    w0 = np.minimum(np.abs(np.asarray(u_now[:4], float)), wmax)
-    a0 = np.clip(np.asarray(u_now[4:], float), -A, A)
-    w_lo = w0 * math.exp(-dt / act.tau_down)
-    w_hi = wmax - (wmax - w0) * math.exp(-dt / act.tau_up)
-    lo[:4], hi[:4] = (w_lo / wmax) ** 2, np.minimum((w_hi / wmax) ** 2, 1.0)
+    un = np.asarray(u_now, float).tolist()
+    kd, ku = math.exp(-dt / act.tau_down), math.exp(-dt / act.tau_up)
     r, ts = act.tilt_rate_max, act.tau_servo
+    lo, hi = [0.0] * 8, [0.0] * 8
     for i in range(4):
-        lo[4 + i] = max(-A, servo_response(a0[i], -A, dt, ts, r))
-        hi[4 + i] = min(A, servo_response(a0[i], A, dt, ts, r))
-    return lo, hi
+        w0 = min(abs(un[i]), wmax)
+        lo[i] = (w0 * kd / wmax) ** 2
+        hi[i] = min(((wmax - (wmax - w0) * ku) / wmax) ** 2, 1.0)
+        a0 = min(max(un[4 + i], -A), A)
+        lo[4 + i] = max(-A, servo_response(a0, -A, dt, ts, r))
+        hi[4 + i] = min(A, servo_response(a0, A, dt, ts, r))
+    return np.array(lo), np.array(hi)
 
 
 # ------------------------------------------------------------------------ solvers
@@ -220,10 +220,14 @@ def _bvls(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.nd
           max_iter: int = 40) -> tuple[np.ndarray, int]:
     """``min |A x - b|²`` over ``lo <= x <= hi`` by a primal active set, from the feasible ``x``.
 
-    Returns the solution and the number of active-set iterations. The equality subproblem on
+    The first step, if it leaves the box, is projected onto it and the clipped variables fixed
+    (a guess of the active set; the multipliers then release the wrong ones), the later ones stop
+    at the first bound. Returns the solution and the number of active-set iterations. The
+    equality subproblem on
     the free variables is solved by QR least squares on ``A`` (LAPACK ``dgels``; never the
     normal equations: ``AᵀA`` squares a condition number of up to ~1e8 here). ``A`` must have
-    full column rank on every free set (the regularisation rows see to it).
+    full column rank on every free set (the regularisation rows see to it); Fortran order
+    (``A[:, free]`` is then handed to ``dgels`` without a copy).
     """
     n = x.size
     lo_l, hi_l = lo.tolist(), hi.tolist()
@@ -233,8 +237,8 @@ def _bvls(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.nd
         free = [i for i in range(n) if state[i] == 0]
         p = [0.0] * n
         if free:
-            Af = A[:, free]
-            sol = _dgels(Af, b - A @ x)[1].tolist()
+            Af = A[:, free] if len(free) < n else A.copy(order="F")
+            sol = _dgels(Af, b - A @ x, overwrite_a=1, overwrite_b=1)[1].tolist()
             for j, i in enumerate(free):
                 p[i] = sol[j]
         t_min, k = 1.0, -1
@@ -248,6 +252,15 @@ def _bvls(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.nd
                 continue
             if ti < t_min:
                 t_min, k = ti, i
+        if k >= 0 and it == 1:  # the first step leaves the box: project it, fix what it clips
+            xs = [v + pi for v, pi in zip(xs, p)]
+            for i in free:
+                if xs[i] >= hi_l[i]:
+                    xs[i], state[i] = hi_l[i], 1
+                elif xs[i] <= lo_l[i]:
+                    xs[i], state[i] = lo_l[i], -1
+            x = np.array(xs)
+            continue
         if k >= 0:  # blocked: move to the bound and fix it
             xs = [min(max(v + t_min * pi, l_), h_) for v, pi, l_, h_ in zip(xs, p, lo_l, hi_l)]
             state[k] = 1 if p[k] > 0.0 else -1
@@ -256,6 +269,8 @@ def _bvls(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.nd
             continue
         xs = [min(max(v + pi, l_), h_) for v, pi, l_, h_ in zip(xs, p, lo_l, hi_l)]
         x = np.array(xs)
+        if len(free) == n:
+            return x, it
         g = (A.T @ (A @ x - b)).tolist()  # optimal on the free set: multipliers of the fixed ones
         lam_min, k = 0.0, -1
         for i in range(n):
@@ -295,14 +310,37 @@ def _desaturate(y, P, e, lo, hi, lo_abs, hi_abs):
     return np.clip(u, lo, hi)
 
 
+@functools.lru_cache(maxsize=32)
+def _constants(params: VehicleParams, priority: Priority):
+    """``(V, Tm, S, Tm V_X, Tm V_Z)`` of a vehicle and priority, computed once."""
+    V = wrench_matrix(params)
+    Tm = params.kp * params.omega_max ** 2
+    return V, Tm, priority_weights(priority, params), Tm * V[:, :4], Tm * V[:, 4:]
+
+
+def _wrench(y: np.ndarray, VX: np.ndarray, VZ: np.ndarray) -> np.ndarray:
+    """``w(y)`` (6,) with ``VX = Tm V_X``, ``VZ = Tm V_Z`` (:func:`wrench_map`, fewer operations)."""
+    tau, al = y[:4], y[4:]
+    return VX @ (tau * np.sin(al)) + VZ @ (tau * np.cos(al))
+
+
+def _wrench_jac(y: np.ndarray, VX: np.ndarray, VZ: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``w(y)`` (6,), and ``B(y)`` (6, 8) written into ``B``."""
+    tau, al = y[:4], y[4:]
+    sa, ca = np.sin(al), np.cos(al)
+    Bt = B[:, :4]
+    np.multiply(VX, sa, out=Bt)
+    Bt += VZ * ca
+    B[:, 4:] = (VX * ca - VZ * sa) * tau
+    return Bt @ tau
+
+
 def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
           params: VehicleParams, priority: Priority, max_iterations: int):
     """The allocation in ``y``: ``(y, iterations, converged)`` from the feasible start ``y0``
     within the box ``[lo, hi]`` (:func:`reach_box`)."""
-    V = wrench_matrix(params)
-    Tm = params.kp * params.omega_max ** 2
-    S = priority_weights(priority, params)
-    y = np.clip(y0, lo, hi)
+    V, Tm, S, VX, VZ = _constants(params, priority)
+    y = np.minimum(np.maximum(y0, lo), hi)
     if method is not Method.WLS:
         lo_abs, hi_abs = reach_box(None, params, None)
         for k in range(1, max_iterations + 1):
@@ -316,42 +354,51 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
             if step <= 1e-12:
                 return y, k, True
         return y, max_iterations, False
+    return _wls(w_des, y, lo, hi, params, S, VX, VZ, max_iterations)
 
+
+def _wls(w_des, y, lo, hi, params, S, VX, VZ, max_iterations):
+    """The sequential QP of ``wls`` (module docstring) from the feasible ``y``."""
+    Tm = params.kp * params.omega_max ** 2
     X, Z = least_norm(w_des[:3], w_des[3:], params.b / params.kp, params.l)
     ref = np.empty(8)
     ref[:4] = np.hypot(X, Z) / Tm
     ref[4:] = np.arctan2(X, Z)
-    ref = np.clip(ref, lo, hi)
+    ref = np.minimum(np.maximum(ref, lo), hi)
 
     def cost(yy, w):  # (wrench part, reference part)
         r = S * (w - w_des)
         q = yy - ref
         return float(r @ r), float(q @ q)
 
-    w, B = wrench_map(y, V, Tm)
+    B = np.empty((6, 8))
+    w = _wrench_jac(y, VX, VZ, B)
     J = cost(y, w)
     # γ |y - ref|² + μ |y - y_k|² = (γ + μ) |y - (γ ref + μ y_k) / (γ + μ)|² + const: one block.
-    A = np.empty((14, 8))
+    # Fortran order: the active-set solver hands column subsets to LAPACK without a copy.
+    A = np.zeros((14, 8), order="F")
     b = np.empty(14)
-    eye = np.eye(8)
+    diag = (np.arange(6, 14), np.arange(8))
+    Sc = S[:, None]
     mu, pull = PROXIMAL[0], True
     for k in range(1, max_iterations + 1):
-        A[:6] = S[:, None] * B
-        b[:6] = S * (w_des - w) + A[:6] @ y
+        As = A[:6]
+        np.multiply(Sc, B, out=As)
+        b[:6] = S * (w_des - w) + As @ y
         # The reference pulls in the first QP only (and until a step fails): the later ones polish.
         gamma = REGULARISATION if pull else 0.0
         sm = math.sqrt(gamma + mu)
-        A[6:] = sm * eye
+        A[diag] = sm
         b[6:] = (gamma * ref + mu * y) / sm
-        y_try, _ = _bvls(A, b, lo, hi, y.copy())
-        moved = float(np.max(np.abs(y_try - y)))
-        if moved <= 1e-10:  # the QP (nearly) stays put: a stationary point of the linearisation
-            w_try, _ = wrench_map(y_try, V, Tm, jacobian=False)
-            return (y_try if cost(y_try, w_try)[0] < J[0] else y), k, True
+        y_try, _ = _bvls(A, b, lo, hi, y)
         step = y_try - y
+        moved = float(abs(step).max())
+        if moved <= 1e-10:  # the QP (nearly) stays put: a stationary point of the linearisation
+            w_try = _wrench(y_try, VX, VZ)
+            return (y_try if cost(y_try, w_try)[0] < J[0] else y), k, True
         for t in (1.0, 0.5, 0.25):  # a short backtracking first: cheaper than a new QP
             y_try = y + t * step if t < 1.0 else y_try  # the box is convex: still inside it
-            w_try, _ = wrench_map(y_try, V, Tm, jacobian=False)
+            w_try = _wrench(y_try, VX, VZ)
             J_try = cost(y_try, w_try)
             # The wrench error comes first: a step toward the reference may not raise it (beyond
             # the rounding floor), whatever the regularisation would trade.
@@ -368,19 +415,19 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
         if t < 1.0:
             mu *= 10.0
         else:  # the linearised wrench error the QP predicted, to judge the linearisation
-            r = A[:6] @ y_try - b[:6]
+            r = As @ y_try - b[:6]
             J_pred = float(r @ r)
         y, w, J, J_prev = y_try, w_try, J_try, J
         pull = False
         if t == 1.0:
             mu = max(0.1 * mu, PROXIMAL[1])
-        if J[0] <= _FLOOR and not pull:
+        if J[0] <= _FLOOR:
             return y, k, True
         if mu <= PROXIMAL[0] and J_prev[0] - J[0] <= 1e-9 * J_prev[0]:  # undamped and stalled
             return y, k, True
         if t == 1.0 and J[0] > 1e6 * _FLOOR and abs(J[0] - J_pred) <= 1e-6 * J[0]:
             return y, k, True  # out of reach and the linearisation held: another QP would not move
-        _, B = wrench_map(y, V, Tm)
+        w = _wrench_jac(y, VX, VZ, B)
     return y, max_iterations, False
 
 
@@ -403,9 +450,10 @@ def y_of(u, params: VehicleParams) -> np.ndarray:
 
 def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: VehicleParams, dt: float | None,
                          priority: Priority, act, max_iterations: int):
-    """Solve one incremental allocation: ``(u, iterations, converged, active, wrench)``.
+    """Solve one incremental allocation: ``(u, iterations, converged, active, wrench, X, Z)``.
 
-    ``wrench`` (6,) is ``w(y)`` of the result (the model's allocated wrench, to rounding).
+    ``wrench`` (6,) is ``w(y)`` of the result (the model's allocated wrench, to rounding);
+    ``X``, ``Z`` (4,) its virtual inputs, N.
 
     ``active`` is, per rotor, a tuple of the limit names it ends on among ``"omega_max"``,
     ``"alpha_max"``, ``"stopped"``, ``"omega_reach"`` and ``"tilt_reach"``.
@@ -415,23 +463,27 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
                                      max_iterations)
     tol = 1e-9
     active = []
+    ys, los, his, amax = y.tolist(), lo.tolist(), hi.tolist(), params.alpha_max
     for i in range(4):
         names = []
-        t, a = y[i], y[4 + i]
+        t, a = ys[i], ys[4 + i]
         if t >= 1.0 - tol:
             names.append("omega_max")
-        elif t <= tol and lo[i] <= tol:
+        elif t <= tol and los[i] <= tol:
             names.append("stopped")
-        elif t >= hi[i] - tol or t <= lo[i] + tol:
+        elif t >= his[i] - tol or t <= los[i] + tol:
             names.append("omega_reach")
         if t > tol:
-            if abs(a) >= params.alpha_max * (1.0 - tol):
+            if abs(a) >= amax * (1.0 - tol):
                 names.append("alpha_max")
-            elif a >= hi[4 + i] - tol or a <= lo[4 + i] + tol:
+            elif a >= his[4 + i] - tol or a <= los[4 + i] + tol:
                 names.append("tilt_reach")
         active.append(tuple(names))
-    w = wrench_map(y, wrench_matrix(params), params.kp * params.omega_max ** 2, jacobian=False)[0]
-    return inputs_of(y, params), iterations, converged, tuple(active), w
+    _, Tm, _, VX, VZ = _constants(params, priority)
+    tau, al = y[:4], y[4:]
+    X, Z = Tm * tau * np.sin(al), Tm * tau * np.cos(al)
+    w = VX @ (tau * np.sin(al)) + VZ @ (tau * np.cos(al))
+    return inputs_of(y, params), iterations, converged, tuple(active), w, X, Z
 
 
 def weighted_error(u, w_des, params: VehicleParams, priority: Priority | str = "weighted") -> float:

@@ -345,21 +345,20 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations) -> Allo
         raise InputError(f"max_iterations = {shown(max_iterations)}: must be an int >= 1")
     priority = Priority(priority)
     w_des = np.array(w, dtype=float)
-    u, its, converged, names, w_got = _inc.allocate_incremental(method, w_des, u_now, P, dt, priority,
-                                                         act, max_iterations)
-    X = P.kp * u[OMEGA] ** 2 * np.sin(u[ALPHA])
-    Z = P.kp * u[OMEGA] ** 2 * np.cos(u[ALPHA])
+    u, its, converged, names, w_got, X, Z = _inc.allocate_incremental(method, w_des, u_now, P, dt, priority,
+                                                                      act, max_iterations)
     active = tuple(tuple(_LIMIT_NAMES[n] for n in r) for r in names)
     a = Allocation(u=u, X=X, Z=Z, force_requested=w_des[:3], moment_requested=w_des[3:], saturated=False,
                    active_limits=active, message="", params=P, method=method, iterations=its)
-    err = np.abs(w_des - w_got)  # the model's value to rounding; ``a.unallocated`` evaluates the model
-    scale = 1e-9 * max(P.m * P.g, float(np.max(np.abs(w_des[:3]))))
-    saturated = bool(np.any(err[:3] > scale) or np.any(err[3:] > scale * P.l))
+    # the model's value to rounding; ``a.unallocated`` evaluates the model
+    miss = [r - g for r, g in zip(w, w_got.tolist())]
+    scale = 1e-9 * max(P.m * P.g, abs(w[0]), abs(w[1]), abs(w[2]))
+    saturated = max(abs(v) for v in miss[:3]) > scale or max(abs(v) for v in miss[3:]) > scale * P.l
     status = (AllocationStatus.SATURATED if saturated else AllocationStatus.EXACT) if converged \
         else AllocationStatus.ITERATION_LIMIT
     message = f"{method.value}: {status.value}, {its} linearisations"
     if saturated:
-        message += ", unallocated " + ", ".join(f"{v:.3g}" for v in (w_des - w_got).tolist())
+        message += ", unallocated " + ", ".join(f"{v:.3g}" for v in miss)
     if any(active):
         message += "; active limits: " + ", ".join(
             f"rotor {k + 1} {lim_.value}" for k, r in enumerate(active) for lim_ in r)
