@@ -36,6 +36,7 @@ _NEWTON_ITERS = 25
 _GRAD_TOL = 1e-12
 _MAX_STEP = 0.3    # rad on the sphere
 _DAMPED_ITERS = 2   # after these, a row whose full Newton step fails stops
+_STEPS = 0.5 ** np.arange(5.0)   # the line search's step fractions
 
 
 def _kinks(ws):
@@ -105,7 +106,7 @@ def _pieces(ws, basis: np.ndarray):
 
 
 def _derivs(ws, D: np.ndarray):
-    """Support ``h`` (B,), gradient (B, 6) and Hessian (B, 6, 6) at scaled directions D (B, 6).
+    """Gradient (B, 6) and Hessian (B, 6, 6) of the support ``h`` at scaled directions D (B, 6).
 
     All free rotors at once: a rotor whose ``g = G_iᵀ d`` lies inside its sector's cone has the
     support point ``Tm g/|g|`` and the Hessian ``Tm/|g| (G g⊥)(G g⊥)ᵀ``; on an edge ray ``u`` the
@@ -117,22 +118,23 @@ def _derivs(ws, D: np.ndarray):
     g = D @ Gf
     gx, gz = g[:, :n], g[:, n:]
     norm = np.sqrt(gx * gx + gz * gz)
-    edge = np.abs(gx) * sA + gz * cA
     inside = (gz >= norm * cA) & (norm > 0.0)
     nz = np.where(inside, norm, 1.0)
-    on_edge = ~inside & (edge > 0.0)
+    on_edge = ~inside & (np.abs(gx) * sA + gz * cA > 0.0)
     px = np.where(inside, gx / nz, np.where(on_edge, np.where(gx >= 0.0, sA, -sA), 0.0))
     pz = np.where(inside, gz / nz, np.where(on_edge, cA, 0.0))
-    h = Tm * np.where(inside, norm, np.maximum(edge, 0.0)).sum(axis=1)
     grad = Tm * (px @ GX.T + pz @ GZ.T)
     V = (-gz / nz)[:, :, None] * GX.T[None] + (gx / nz)[:, :, None] * GZ.T[None]      # (B, n, 6)
     c = np.where(inside, Tm / nz, 0.0)
     H = np.einsum("bn,bni,bnj->bij", c, V, V)
     if Us.shape[1]:
-        val = D @ Us
-        h = h + Tm * np.maximum(val, 0.0).sum(axis=1)
-        grad = grad + Tm * (val > 0.0) @ Us.T
-    return h, grad, H
+        grad = grad + Tm * (D @ Us > 0.0) @ Us.T
+    return grad, H
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(x, axis=-1)`` (the same arithmetic) without its per-call overhead."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
 
 
 def _newton(ws, d: np.ndarray, w: np.ndarray, Pj: np.ndarray, iters: int, k: int):
@@ -151,10 +153,10 @@ def _newton(ws, d: np.ndarray, w: np.ndarray, Pj: np.ndarray, iters: int, k: int
         if act.size == 0:
             break
         da, wa, Pa, fa = d[act], w[act], Pj[act], f[act]
-        _, grad, H = _derivs(ws, da)
+        grad, H = _derivs(ws, da)
         e = np.einsum("bij,bj->bi", Pa, grad - wa)
         r = e - np.einsum("bi,bi->b", da, e)[:, None] * da
-        rn = np.linalg.norm(r, axis=1)
+        rn = _norm(r)
         go = rn > _GRAD_TOL
         Pt = Pa - da[:, :, None] * da[:, None, :]
         Hr = Pt @ H @ Pt - fa[:, None, None] * Pt
@@ -162,23 +164,19 @@ def _newton(ws, d: np.ndarray, w: np.ndarray, Pj: np.ndarray, iters: int, k: int
         v = np.einsum("bij,bj->bi", Pt, v)
         bad = ~(np.einsum("bi,bi->b", v, r) < 0.0) | ~np.isfinite(v).all(axis=1)
         v[bad] = -r[bad]
-        vn = np.linalg.norm(v, axis=1)
+        vn = _norm(v)
         v *= (np.minimum(vn, _MAX_STEP) / np.maximum(vn, 1e-300))[:, None]   # a trust region
-        t = np.ones(len(act))
-        todo = go.copy()
-        moved = np.zeros(len(act), dtype=bool)
-        for _ls in range(5):
-            dn = da + t[:, None] * v
-            dn /= np.linalg.norm(dn, axis=1, keepdims=True)
-            fn = ws._support_scaled(dn) - np.einsum("bi,bi->b", dn, wa)
-            ok = todo & (fn < fa - 1e-14 * (1.0 + np.abs(fa)))
-            da[ok], fa[ok] = dn[ok], fn[ok]
-            moved |= ok
-            full = moved.copy() if _ls == 0 else full
-            todo &= ~ok
-            if not todo.any():
-                break
-            t = 0.5 * t
+        # The backtracking steps 1, 1/2, ..., 1/16 of all rows in one batch; each row takes the
+        # first step that decreases φ (the sequential search's choice: the same values).
+        dn = da[None] + _STEPS[:, None, None] * v[None]                 # (5, b, 6)
+        dn /= _norm(dn)[..., None]
+        fn = ws._support_scaled(dn.reshape(-1, 6)).reshape(dn.shape[:2]) - np.einsum("sbi,bi->sb", dn, wa)
+        ok = go[None] & (fn < (fa - 1e-14 * (1.0 + np.abs(fa)))[None])
+        moved = ok.any(axis=0)
+        full = ok[0]
+        first = np.argmax(ok, axis=0)
+        rows_m = np.nonzero(moved)[0]
+        da[rows_m], fa[rows_m] = dn[first[rows_m], rows_m], fn[first[rows_m], rows_m]
         d[act], f[act] = da, fa
         keep = moved if it < _DAMPED_ITERS else full
         lead = np.zeros(len(f), dtype=bool)
@@ -193,6 +191,7 @@ def margin_scaled(ws, W: np.ndarray, basis: np.ndarray, *, n_starts: int = _N_ST
 
     Returns ``(margin (B,), d (B, 6))``, ``d`` the minimising unit direction (scaled)."""
     Y, hY, starts, projs = _pieces(ws, basis)
+    pid = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(Y))))
     k = min(n_starts, len(starts))
     out, dout = np.empty(W.shape[0]), np.empty(W.shape)
     for s in range(0, W.shape[0], chunk):
@@ -204,11 +203,9 @@ def margin_scaled(ws, W: np.ndarray, basis: np.ndarray, *, n_starts: int = _N_ST
         b = w.shape[0]
         rows = np.repeat(np.arange(b), k)
         piece = top.reshape(-1)
-        ends = np.append(starts[1:], len(Y))
-        idx = np.empty(len(piece), dtype=np.int64)
-        for p in np.unique(piece):     # the best sample within each chosen piece
-            m = piece == p
-            idx[m] = starts[p] + np.argmin(phi[rows[m], starts[p]:ends[p]], axis=1)
+        # the best sample within each chosen piece: the first index where φ equals its piece's least
+        first = np.minimum.reduceat(np.where(phi == best[:, pid], np.arange(len(Y)), len(Y)), starts, axis=1)
+        idx = first[rows, piece]
         f, d = _newton(ws, Y[idx].copy(), w[rows], projs[piece], iters, k)
         f = f.reshape(b, k)
         j = np.argmin(f, axis=1)
