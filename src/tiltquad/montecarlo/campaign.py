@@ -132,13 +132,16 @@ class Run:
     engine: str
     params: tuple[tuple[str, float], ...]
     uncertainty: Uncertainty
+    #: The model's fidelity (:class:`~tiltquad.fidelity.Fidelity` value): ``"full"`` flies the
+    #: rotor and tilt reaction torques with second-order tilt servos. Part of the run (resume checks it).
+    fidelity: str = "quasi-static"
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "format": FORMAT, "scenario": self.scenario, "controller": self.controller, "n": self.n,
             "seed": self.seed, "chunk_size": self.chunk_size, "t_final": self.t_final, "dt": self.dt,
             "controller_dt": self.controller_dt, "actuators": self.actuators, "tilt_deg": self.tilt_deg,
-            "engine": self.engine, "params": dict(self.params), "uncertainty_sha256": self.uncertainty.sha256(),
+            "engine": self.engine, "fidelity": self.fidelity, "params": dict(self.params), "uncertainty_sha256": self.uncertainty.sha256(),
             "uncertainty": self.uncertainty.to_dict(), "tiltquad_version": __version__, "columns": list(self.columns()),
         }
 
@@ -256,7 +259,7 @@ def _fly_loop(run: Run, spec, ctrl, s: Samples):
         traj = simulate(s.params[i], ctrl, x0=spec.x0 + s.dx0[i], t_final=run.t_final, dt=run.dt,
                         controller_dt=run.controller_dt, reference=spec.reference,
                         wind=_wind_for(spec.wind, s.wind[i] if run.uncertainty.has_wind else None),
-                        actuators=run.actuators)
+                        actuators=run.actuators, fidelity=run.fidelity)
         m = metrics(traj, spec, s.params[i])
         if set(m) != set(METRIC_NAMES) | {"status"}:  # pragma: no cover - guards a metrics change
             raise RuntimeError(f"scenarios.metrics keys changed: {sorted(m)}")
@@ -280,7 +283,7 @@ def _fly_batch(run: Run, spec, ctrl, s: Samples, n_threads: int | None):
         wind = s.wind if spec.wind is None else (s.wind, spec.wind)
     res = simulate_batch(list(s.params), ctrl, x0=spec.x0[None, :] + s.dx0, t_final=run.t_final, dt=run.dt,
                          controller_dt=run.controller_dt, reference=_reference(run, spec), wind=wind,
-                         actuators=run.actuators, scenario=spec, **kw)
+                         actuators=run.actuators, scenario=spec, fidelity=run.fidelity, **kw)
     m = res.metrics(spec)
     out = {k: np.asarray([np.nan if v is None else v for v in np.asarray(m[k], dtype=object)], dtype=np.float64)
            for k in METRIC_NAMES}

@@ -86,7 +86,7 @@ class MonteCarloResult:
     def _summary(self) -> list[tuple[str, str]]:
         run = self.run
         out = [("scenario", str(run.get("scenario", "?"))), ("controller", str(run.get("controller", "?"))),
-               ("n", str(self.n)), ("seed", str(run.get("seed", "?"))),
+               ("fidelity", str(run.get("fidelity", "?"))), ("n", str(self.n)), ("seed", str(run.get("seed", "?"))),
                ("success", f"{100 * self.success_rate:.1f} %")]
         warnings_ = self.summary.get("warnings") or []
         if warnings_:
@@ -168,6 +168,7 @@ def montecarlo(
     plots: bool = True,
     n_worst: int = 10,
     stop_after: int | None = None,
+    fidelity: str = "quasi-static",
 ) -> MonteCarloResult:
     """Fly ``n`` flights of ``scenario`` on uncertain vehicles and measure them.
 
@@ -234,6 +235,10 @@ def montecarlo(
     stop_after : int, optional
         Testing aid: raise ``KeyboardInterrupt`` after this many chunks were written, as a
         Ctrl-C would (the folder is then resumable).
+    fidelity : "quasi-static" or "full"
+        The model every flight flies (:mod:`tiltquad.fidelity`; ``"full"`` needs ``actuators=
+        "realistic"``, flown with the second-order tilt servo). Recorded in the manifest: a resume
+        with the other fidelity is refused.
 
     Returns
     -------
@@ -251,7 +256,7 @@ def montecarlo(
     plan = _plan(scenario, n=n, uncertainty=uncertainty, seed=seed, controller=controller, params=params,
                  out_dir=out_dir, chunk_size=chunk_size, workers=workers, scheduler=scheduler, resume=resume,
                  force=force, engine=engine, t_final=t_final, dt=dt, controller_dt=controller_dt, actuators=actuators,
-                 tilt_deg=tilt_deg, success_tol=success_tol, n_worst=n_worst)
+                 tilt_deg=tilt_deg, success_tol=success_tol, n_worst=n_worst, fidelity=fidelity)
     _prepare(plan.run, show=progress and sys.stderr.isatty())
     t_start = time.perf_counter()  # flights/s count flying, not compiling
     return _execute(plan, t_start, progress=progress, csv=csv, plots=plots, stop_after=stop_after)
@@ -274,9 +279,10 @@ def _compile_notice(what: str) -> None:
 
 
 def _plan(scenario, *, n, uncertainty, seed, controller, params, out_dir, chunk_size, workers, scheduler, resume,
-          force, engine, t_final, dt, controller_dt, actuators, tilt_deg, success_tol, n_worst) -> _Plan:
+          force, engine, t_final, dt, controller_dt, actuators, tilt_deg, success_tol, n_worst, fidelity) -> _Plan:
     """Every check, in this order, before anything is created (see :func:`montecarlo`)."""
     from ..actuators import ActuatorModel
+    from ..fidelity import Fidelity
     from ..sim.scenarios import ControllerKind, Scenario, scenario as make_spec
 
     name = Scenario(scenario).value
@@ -311,6 +317,10 @@ def _plan(scenario, *, n, uncertainty, seed, controller, params, out_dir, chunk_
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise InputError(f"{label} = {shown(v)}: must be a finite number")
     actuators = ActuatorModel(actuators).value
+    fidelity = Fidelity(fidelity).value
+    if fidelity == Fidelity.FULL.value and actuators != ActuatorModel.REALISTIC.value:
+        raise InputError(f"fidelity 'full' needs actuators 'realistic' (its second-order tilt servos give the tilt "
+                         f"accelerations), got actuators {actuators!r}")
     if t_final is None:
         t_final = make_spec(name, P, tilt_deg=tilt_deg).t_final
     elif isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not (math.isfinite(t_final) and t_final > 0):
@@ -320,7 +330,7 @@ def _plan(scenario, *, n, uncertainty, seed, controller, params, out_dir, chunk_
         raise InputError(f"success_tol = {shown(tol)}: must be a positive number of metres")
     run = Run(scenario=name, controller=kind, n=n, seed=seed, chunk_size=chunk_size, t_final=float(t_final),
               dt=float(dt), controller_dt=float(controller_dt), actuators=actuators, tilt_deg=float(tilt_deg),
-              engine=eng.value, params=tuple(P.to_dict().items()), uncertainty=unc)
+              engine=eng.value, params=tuple(P.to_dict().items()), uncertainty=unc, fidelity=fidelity)
     # the step sizes with simulate's own messages, the scenario and the controller design (cached
     # for this process) and the first samples (an impossible distribution): here, not in a worker
     # after the manifest exists
