@@ -1,6 +1,6 @@
 """Incremental allocation within the actuators' limits (tiltquad.control.allocators): bounds and
-reach, optimality against an offline multi-start least-squares optimum, the baselines, strict
-priorities, and the actuator-command inversion."""
+reach, optimality against an offline multi-start least-squares optimum, the baselines and the
+actuator-command inversion (strict priorities: test_alloc_strict)."""
 
 from __future__ import annotations
 
@@ -126,22 +126,6 @@ def test_saturation_is_reported_with_the_unallocated_wrench():
     np.testing.assert_allclose(a.unallocated, np.r_[5.0, 0, P.m * P.g, 0, 0, 0] - a.wrench, atol=1e-12)
     assert 4.8 < a.unallocated[0] < 5.0  # 2 ms of servo travel gives ~0.07 N
     assert a.iterations >= 1
-
-
-def test_strict_priority_lateral_demand_never_costs_moment_accuracy():
-    rng = np.random.default_rng(8)
-    u = np.array(hover(P).u)
-    for _ in range(10):
-        M = rng.normal(0.0, [0.05, 0.05, 0.005])
-        F = np.r_[rng.normal(0.0, 40.0, 2), P.m * P.g]  # far beyond the lateral reach
-        a = allocate(F, M, P, u_now=u, dt=0.01, priority="strict")
-        m_only = allocate(np.r_[0.0, 0.0, P.m * P.g], M, P, u_now=u, dt=0.01, priority="strict")
-        assert np.linalg.norm(m_only.unallocated[3:]) < 1e-9  # the moments alone are reachable
-        assert np.linalg.norm(a.unallocated[3:]) < 1e-6, a.message  # N m; the lateral miss is > 1 N
-        assert abs(a.unallocated[2]) < 1e-4
-        assert np.linalg.norm(a.unallocated[:2]) > 1.0
-        w = allocate(F, M, P, u_now=u, dt=0.01)  # weighted: the trade is visible
-        assert np.linalg.norm(w.unallocated[:2]) <= np.linalg.norm(a.unallocated[:2]) + 1e-9
 
 
 def test_bad_arguments_raise_one_line_errors():

@@ -47,9 +47,10 @@ Methods
 Priorities
 ----------
 ``weighted`` (default): ``S = diag(1, 1, 10, 100, 100, 10)`` over ``(m g, m g, m g, m g l, m g l,
-m g l)``. ``strict``: moments first, then vertical force, then lateral force, each level weighted
-:data:`STRICT_RATIO` times more than the next and the subproblems solved by SVD least squares:
-the lexicographic order up to ``1/STRICT_RATIO²`` of the lower level's residual (1e-8).
+m g l)``. ``strict`` (``wls``): moments first, then vertical force, then lateral force, each
+level solved exactly in the nullspace the previous ones leave (lexicographic, no weights:
+:mod:`tiltquad.control.allocation.strict`); its reported error and step acceptance use the
+weights :data:`STRICT_RATIO` apart. The baselines ignore the priority.
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ REGULARISATION = 1e-10
 #: after a full step that lowers the nonlinear cost; ×10 when only a halved or quartered step
 #: does, or none (then the QP is solved again).
 PROXIMAL = (1e-6, 1e-10, 1e6)
-#: Weight ratio between consecutive strict priority levels.
+#: Weight ratio between consecutive strict priority levels of the reported (merit) error.
 STRICT_RATIO = 1e4
 _SIGNS = np.asarray(SPIN_SIGNS, dtype=float)
 # Squared weighted wrench error under which the request counts as met (rounding floor).
@@ -354,17 +355,28 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
             if step <= 1e-12:
                 return y, k, True
         return y, max_iterations, False
-    return _wls(w_des, y, lo, hi, params, S, VX, VZ, max_iterations)
+    ref = _reference(w_des, lo, hi, params)
+    if priority is Priority.STRICT:
+        from .allocation.strict import solve_strict  # (allocation imports this module)
+
+        return solve_strict(w_des, y, lo, hi, params, S, lambda yy: _wrench(yy, VX, VZ),
+                            lambda yy, B: _wrench_jac(yy, VX, VZ, B), ref, max_iterations,
+                            REGULARISATION, PROXIMAL)
+    return _wls(w_des, y, lo, hi, S, VX, VZ, ref, max_iterations)
 
 
-def _wls(w_des, y, lo, hi, params, S, VX, VZ, max_iterations):
-    """The sequential QP of ``wls`` (module docstring) from the feasible ``y``."""
+def _reference(w_des, lo, hi, params) -> np.ndarray:
+    """``y_ref`` (8,): the least-norm virtual inputs of the demand, clipped to the box."""
     Tm = params.kp * params.omega_max ** 2
     X, Z = least_norm(w_des[:3], w_des[3:], params.b / params.kp, params.l)
     ref = np.empty(8)
     ref[:4] = np.hypot(X, Z) / Tm
     ref[4:] = np.arctan2(X, Z)
-    ref = np.minimum(np.maximum(ref, lo), hi)
+    return np.minimum(np.maximum(ref, lo), hi)
+
+
+def _wls(w_des, y, lo, hi, S, VX, VZ, ref, max_iterations):
+    """The sequential QP of ``wls`` (module docstring) from the feasible ``y``."""
 
     def cost(yy, w):  # (wrench part, reference part)
         r = S * (w - w_des)

@@ -3,6 +3,7 @@ controller.
 
 * :mod:`.exact` — :func:`allocate`, :class:`Allocation`: exact allocation through the virtual
   inputs, and the dispatch to the incremental methods of :mod:`tiltquad.control.allocators`.
+* :mod:`.strict` — the lexicographic (strict priority) mode of ``wls``.
 * :mod:`.controller` — :class:`AllocationController`, :class:`AllocationGains`.
 """
 

@@ -260,7 +260,8 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         ``"sequential-desaturation"``: see :mod:`tiltquad.control.allocators`. Only ``exact``
         uses ``weights`` and ``idle_alpha``.
     priority : Priority or str
-        ``"weighted"`` or ``"strict"`` (incremental methods).
+        ``"weighted"`` or ``"strict"`` (``wls``: moments, then vertical force, then lateral force,
+        each level exactly in the nullspace of the previous; :mod:`.strict`).
     actuators : Actuators, optional
         The actuator dynamics behind the reach in ``dt`` (``tau_up``, ``tau_down``,
         ``tau_servo``, ``tilt_rate_max``); default ``Actuators.realistic(params)``.

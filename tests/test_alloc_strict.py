@@ -1,0 +1,96 @@
+"""Strict priorities of the wls allocator (tiltquad.control.allocation.strict): the lexicographic
+order, against independent references (scipy's bounded least squares, SLSQP, and a multi-start
+nonlinear least squares on the moments alone)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares, lsq_linear, minimize
+
+from tiltquad.control import allocators as A
+from tiltquad.control.allocation import allocate
+from tiltquad.control.allocation.strict import lsei_box
+from tiltquad.params import VehicleParams
+from tiltquad.actuators import Actuators
+from tiltquad.trim import hover
+
+P = VehicleParams.default()
+ACT = Actuators.realistic(P, tau_servo=0.02)
+U_HOVER = np.array(hover(P).u)
+MGL = P.m * P.g * P.l
+
+
+def test_lsei_box_without_equalities_is_bounded_least_squares():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        Am, b = rng.normal(size=(5, 8)), rng.normal(size=5) * 3  # rank-deficient: 5 rows, 8 unknowns
+        lo, hi = -rng.uniform(0.1, 1, 8), rng.uniform(0.1, 1, 8)
+        x = lsei_box(Am, b, None, lo, hi, np.zeros(8))
+        ref = lsq_linear(Am, b, bounds=(lo, hi), method="bvls", tol=1e-14)
+        assert np.all(x >= lo) and np.all(x <= hi)
+        # the optimal value (and A x) is unique, x itself need not be
+        assert np.linalg.norm(Am @ x - b) == pytest.approx(np.linalg.norm(ref.fun), rel=1e-10, abs=1e-12)
+        np.testing.assert_allclose(Am @ x, Am @ ref.x, atol=1e-8)
+
+
+def test_lsei_box_keeps_the_equalities_and_matches_slsqp():
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        Am, b = rng.normal(size=(8, 8)), rng.normal(size=8) * 3
+        E = rng.normal(size=(2, 8))
+        lo, hi = -np.ones(8), np.ones(8)
+        x0 = rng.uniform(-0.5, 0.5, 8)
+        x = lsei_box(Am, b, E, lo, hi, x0)
+        np.testing.assert_allclose(E @ x, E @ x0, atol=1e-12)
+        assert np.all(x >= lo) and np.all(x <= hi)
+        ref = minimize(lambda v: np.sum((Am @ v - b) ** 2), x0, jac=lambda v: 2 * Am.T @ (Am @ v - b),
+                       bounds=list(zip(lo, hi)), constraints={"type": "eq", "fun": lambda v: E @ (v - x0), "jac": lambda v: E},
+                       method="SLSQP", options={"ftol": 1e-15, "maxiter": 500})
+        assert np.sum((Am @ x - b) ** 2) <= ref.fun * (1 + 1e-7) + 1e-12
+
+
+def _moment_best(M, u_now, dt, starts):
+    """Smallest |M(y) - M_des| / (m g l) over the reach box: multi-start scipy least squares."""
+    V, Tm = A.wrench_matrix(P), P.kp * P.omega_max ** 2
+    lo, hi = A.reach_box(u_now, P, dt, ACT)
+    fun = lambda y: (A.wrench_map(y, V, Tm, jacobian=False)[0][3:] - M) / MGL
+    jac = lambda y: A.wrench_map(y, V, Tm)[1][3:] / MGL
+    rng = np.random.default_rng(0)
+    best = np.inf
+    for y0 in [np.clip(A.y_of(u, P), lo, hi) for u in starts] + [rng.uniform(lo, hi) for _ in range(4)]:
+        y0 = np.clip(y0, lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo))
+        r = least_squares(fun, y0, jac=jac, bounds=(lo, hi + 1e-300), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        best = min(best, float(np.linalg.norm(r.fun)))
+    return best
+
+
+def test_a_saturating_lateral_demand_never_costs_moment_accuracy_in_strict_mode():
+    rng = np.random.default_rng(8)
+    for k in range(8):
+        M = rng.normal(0.0, [0.05, 0.05, 0.005])
+        F = np.r_[rng.normal(0.0, 40.0, 2), P.m * P.g]  # far beyond the lateral reach in 10 ms
+        a = allocate(F, M, P, u_now=U_HOVER, dt=0.01, priority="strict", actuators=ACT)
+        m_only = allocate(np.r_[0.0, 0.0, P.m * P.g], M, P, u_now=U_HOVER, dt=0.01, priority="strict", actuators=ACT)
+        assert np.linalg.norm(m_only.unallocated[3:]) < 1e-9 * MGL  # the moments alone are reachable
+        assert np.linalg.norm(a.unallocated[3:]) < 1e-9 * MGL, (k, a.message)  # and stay met
+        assert abs(a.unallocated[2]) < 1e-9 * P.m * P.g  # the vertical force too
+        assert np.linalg.norm(a.unallocated[:2]) > 1.0  # while the lateral miss is > 1 N
+        w = allocate(F, M, P, u_now=U_HOVER, dt=0.01, actuators=ACT)  # weighted: the trade is visible
+        assert np.linalg.norm(w.unallocated[3:]) > 1e3 * np.linalg.norm(a.unallocated[3:]) or \
+            np.linalg.norm(w.unallocated[:2]) <= np.linalg.norm(a.unallocated[:2]) + 1e-9
+
+
+def test_unreachable_moments_get_the_best_moment_error_whatever_the_forces():
+    """Moments out of reach in 2 ms: the strict moment error is the offline optimum of the moment
+    level alone (to 1e-9 relative), with or without a large lateral and vertical demand."""
+    rng = np.random.default_rng(9)
+    dt = 0.002
+    for k in range(4):
+        M = rng.normal(0.0, [1.5, 1.5, 0.3])
+        best = _moment_best(M, U_HOVER, dt, [U_HOVER])
+        assert best > 1e-3  # out of reach
+        for F in (np.r_[0.0, 0.0, P.m * P.g], np.r_[rng.normal(0.0, 30.0, 2), 2.0 * P.m * P.g]):
+            a = allocate(F, M, P, u_now=U_HOVER, dt=dt, priority="strict", actuators=ACT, max_iterations=30)
+            e = np.linalg.norm(a.unallocated[3:]) / MGL
+            assert e <= best * (1 + 1e-9) + 1e-12, (k, e, best)
