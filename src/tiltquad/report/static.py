@@ -72,10 +72,15 @@ def states_plot(run: Run, axes) -> None:
 
 
 def _time_axes(axes) -> None:
-    """``t [s]`` and tick labels on every time axis (shared axes hide them above the last row)."""
+    """``t [s]`` and tick labels on every time axis (shared axes hide them above the last row);
+    at most 5 ticks per axis (each tick is a costly object to lay out and draw)."""
+    from matplotlib.ticker import MaxNLocator
+
     for ax in axes:
         ax.set_xlabel("t [s]")
         ax.tick_params(labelbottom=True)
+        ax.xaxis.set_major_locator(MaxNLocator(5))
+        ax.yaxis.set_major_locator(MaxNLocator(4))
 
 
 def inputs_plot(run: Run, axes, params: VehicleParams | None = None) -> None:
@@ -201,7 +206,8 @@ def _save(fig, base: Path, formats: Sequence[str], dpi: float) -> list[Path]:
         p = base.with_suffix("." + fmt)
         # No timestamps in the files, so they are reproducible.
         meta = {"Date": None} if fmt == "svg" else ({"Software": None} if fmt == "png" else {})
-        fig.savefig(p, format=fmt, dpi=dpi, metadata=meta)
+        kw = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
+        fig.savefig(p, format=fmt, dpi=dpi, metadata=meta, **kw)
         out.append(p)
     return out
 
@@ -225,25 +231,110 @@ class _Job:
 def _run_jobs(jobs: list[_Job]) -> list[Path]:
     """Run the figure jobs in order; the files written, in job order.
 
-    (Drawing every other figure in a forked child halved the wall time on two cores, but forking
-    inside a library call is unsafe in a process with other threads — a notebook, a Dask worker,
-    the OpenMP pool of the compiled batch — so the figures are drawn here, one after the other.)
+    (No fork here: forking inside a library call is unsafe in a process with other threads — a
+    notebook, a Dask worker, the OpenMP pool of the compiled batch. A caller that owns its process,
+    the command line, may lend a :class:`PlotWorker` instead.)
     """
     return [p for job in jobs for p in job()]
 
 
+#: Figures a :class:`PlotWorker` draws while the calling process draws the others (about half
+#: the drawing time each).
+WORKER_STEMS = ("states", "inputs")
+_WORKER_TIMEOUT_S = 120.0
+_WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
+                "from tiltquad.report.static import _serve_worker; _serve_worker()")
+
+
+class PlotWorker:
+    """A second Python process that draws some figures of one :func:`build_static` call, so that
+    two cores draw at once (``tiltquad simulate``: 3.2 s -> under 2 s with its plots).
+
+    Started early (``PlotWorker()``: the child imports matplotlib while the caller still
+    simulates), used by at most one :func:`build_static` call, then closed (a context manager).
+    The child is a fresh interpreter (``subprocess``, never a fork), run isolated (``python -I``:
+    no ``PYTHONPATH``, no current folder, no user site on its path) with the folder of the very
+    ``tiltquad`` package that is running put first, so it loads no code the caller would not.
+    It gets one JSON line on stdin and answers one on stdout; whatever goes wrong in it (it dies,
+    times out, answers garbage), the caller draws those figures itself, so the files are the same.
+    """
+
+    def __init__(self) -> None:
+        import subprocess
+
+        root = str(Path(__file__).resolve().parents[2])
+        self._proc = subprocess.Popen([sys.executable, "-I", "-c", _WORKER_CODE, root], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        self.used = False
+        self.ok: bool | None = None  # did the child draw its share (None: not asked yet)
+
+    def submit(self, request: dict) -> None:
+        """Send ``request`` (see :func:`_serve_worker`) and return at once; the child draws."""
+        import json
+
+        self.used = True
+        try:
+            self._proc.stdin.write(json.dumps(request) + "\n")
+            self._proc.stdin.flush()
+        except OSError:  # the child is gone: result() says so
+            pass
+
+    def result(self, expected: Sequence[Path]) -> bool:
+        """Wait for the child; True if it wrote exactly the files ``expected``."""
+        import json
+
+        try:
+            out, _ = self._proc.communicate(timeout=_WORKER_TIMEOUT_S)
+            paths = json.loads(out.strip().splitlines()[-1])["paths"] if self._proc.returncode == 0 else None
+        except Exception:  # noqa: BLE001 - any failure of the child: the caller draws instead
+            self.close()
+            paths = None
+        self.ok = (isinstance(paths, list) and sorted(map(str, paths)) == sorted(str(p.resolve()) for p in expected)
+                   and all(Path(p).is_file() for p in expected))
+        return self.ok
+
+    def close(self) -> None:
+        if self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+        for f in (self._proc.stdin, self._proc.stdout):
+            if f is not None and not f.closed:
+                f.close()
+
+    def __enter__(self) -> "PlotWorker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _serve_worker() -> None:
+    """The child of :class:`PlotWorker`: import matplotlib, then draw the figures ``stems`` of the
+    one folder of the request ``{"dir", "out", "stems", "formats", "dpi"}`` (one JSON line on
+    stdin) and answer ``{"paths": [...]}`` on stdout."""
+    import json
+
+    _plt()
+    req = json.loads(sys.stdin.readline())
+    paths = build_static([req["dir"]], req["out"], formats=tuple(req["formats"]), dpi=float(req["dpi"]),
+                         subfolders=False, only=tuple(req["stems"]))
+    sys.stdout.write(json.dumps({"paths": [str(p) for p in paths]}) + "\n")
+
+
 def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
                  params: VehicleParams | None = None, formats: Sequence[str] = FORMATS,
-                 dpi: float = 150, subfolders: bool = True) -> list[Path]:
+                 dpi: float = 150, subfolders: bool = True, only: Sequence[str] | None = None,
+                 worker: PlotWorker | None = None) -> list[Path]:
     """Write static figures of each simulation folder to ``out_dir/<scenario>/``.
 
     With ``subfolders=False`` the files go into ``out_dir`` itself: named ``states.png`` etc. for
     a single folder, ``<scenario>-states.png`` etc. for several.
 
     Per folder: ``states``, ``inputs`` (commanded vs actual) and ``path3d``, plus
-    ``linear_vs_nonlinear`` and ``gains`` when those files are present; each as every format in
-    ``formats`` (default PNG and SVG; PDF too), PNG at ``dpi``. The figures are drawn in two
-    processes where that is safe (:func:`_run_jobs`).
+    ``linear_vs_nonlinear`` and ``gains`` when those files are present (only those named in
+    ``only``, if given); each as every format in ``formats`` (default PNG and SVG; PDF too), PNG at
+    ``dpi``. With a :class:`PlotWorker` (one folder, ``subfolders=False``, parameters read from
+    the folder), the worker draws :data:`WORKER_STEMS` meanwhile; the files are the same.
 
     Returns
     -------
@@ -277,8 +368,18 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
                 folder, prefix = out_dir, ("" if len(dirs) == 1 else f"{name}-")
             folder.mkdir(parents=True, exist_ok=True)
             jobs += [_Job(plt, make, draw, folder / f"{prefix}{stem}", formats, dpi)
-                     for stem, make, draw in _figures(plt, run, P)]
-        return _run_jobs(jobs)
+                     for stem, make, draw in _figures(plt, run, P) if only is None or stem in only]
+        if worker is None or worker.used or len(dirs) != 1 or subfolders or params is not None or only is not None:
+            return _run_jobs(jobs)
+        lent = [j for j in jobs if j.base.name in WORKER_STEMS]
+        request = {"dir": str(Path(dirs[0]).resolve()), "out": str(out_dir.resolve()), "formats": list(formats),
+                   "dpi": dpi, "stems": [j.base.name for j in lent]}
+        if lent:
+            worker.submit(request)
+        _run_jobs([j for j in jobs if j not in lent])
+        if lent and not worker.result([p for j in lent for p in j.paths]):
+            _run_jobs(lent)
+        return [p for j in jobs for p in j.paths]
 
 
 def _figures(plt, run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]:
