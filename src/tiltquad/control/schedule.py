@@ -136,6 +136,20 @@ class GainSchedule:
         """Interpolated gain ``K`` (8, 12 + n_int) at the attitude ``(φ, θ)`` (rad)."""
         return self._at(float(phi), float(theta))[: self.K[0, 0].size].reshape(self.K.shape[2:])
 
+    def gains_at(self, phi, theta) -> np.ndarray:
+        """Gains at many attitudes at once: ``phi``, ``theta`` (S,) rad -> (S, 8, 12 + n_int).
+
+        The splines are linear in the node values, so the tensor-product interpolant is
+        ``Σ_ij w_i(φ) v_j(θ) K_ij`` with the weights of each axis' spline of the unit vectors;
+        equal to :meth:`gains` at each point to rounding (~1e-16 relative)."""
+        phi = np.clip(np.asarray(phi, dtype=np.float64).reshape(-1), self.phi[0], self.phi[-1])
+        theta = np.clip(np.asarray(theta, dtype=np.float64).reshape(-1), self.theta[0], self.theta[-1])
+        wp = CubicSpline(self.phi, np.eye(self.phi.size), axis=0)(phi) if self.phi.size > 1 else np.ones((phi.size, 1))
+        wt = (CubicSpline(self.theta, np.eye(self.theta.size), axis=0)(theta) if self.theta.size > 1
+              else np.ones((theta.size, 1)))
+        K = self.K.reshape(self.phi.size, self.theta.size, -1)
+        return np.einsum("si,sj,ijd->sd", wp, wt, K).reshape((phi.size,) + self.K.shape[2:])
+
     def trim_input(self, phi: float, theta: float) -> np.ndarray:
         """Interpolated trim input ``u0`` (8,) at ``(φ, θ)`` (rad)."""
         return self._at(float(phi), float(theta))[self.K[0, 0].size:]

@@ -51,6 +51,8 @@ class _Args(ctypes.Structure):
         ("hold_k0", _P), ("hold_k1", _P), ("hold_sp", _P), ("os", _P),
         ("y_out", _P), ("z_out", _P), ("u_out", _P), ("met", _P),
         ("rec_x", _P), ("rec_uc", _P), ("rec_u", _P), ("rec_z", _P),
+        ("nlaw", _I), ("gt", _P), ("gt_n", _L), ("gain2", _P), ("g2k", _L), ("g2i", _L), ("ksw", _P), ("kswi", _L),
+        ("fs", _P), ("fsk", _L), ("fsi", _L), ("reft", _P), ("rt_n", _L), ("rsel", _P), ("rsk", _L), ("rsi", _L),
     ]
 
 
@@ -161,6 +163,21 @@ def run_c(kern: Kernel, P: Problem):
         setattr(args, name, ptr(arr))
         setattr(args, short + "k", ks)
         setattr(args, short + "i", vs)
+    args.nlaw = P.nlaw
+    if P.gt is not None:
+        args.gt, args.gt_n = ptr(np.ascontiguousarray(P.gt, dtype=np.float64)), P.gt.shape[0]
+    if P.gain2 is not None:
+        arr, args.g2k, args.g2i = _rows(P.gain2)
+        args.gain2 = ptr(arr)
+        arr, _, args.kswi = _rows(P.ksw)
+        args.ksw = ptr(arr)
+    if P.fs is not None:
+        arr, args.fsk, args.fsi = _rows(P.fs)
+        args.fs = ptr(arr)
+    if P.reft is not None:
+        args.reft, args.rt_n = ptr(np.ascontiguousarray(P.reft, dtype=np.float64)), P.reft.shape[1]
+        arr, args.rsk, args.rsi = _rows(P.rsel)
+        args.rsel = ptr(arr)
     ref = np.ascontiguousarray(P.ref, dtype=np.float64)
     args.ref = ptr(ref)
     args.rs = 0 if ref.shape[0] == 1 else ref.shape[1] * 20
@@ -184,8 +201,6 @@ def run_c(kern: Kernel, P: Problem):
         args.rec_x, args.rec_uc, args.rec_u, args.rec_z = (ptr(a) for a in rec)
     kern.lib.tqb_run(ctypes.byref(args))
     return y_out, z_out[:, :nz], u_out, met, rec
-
-
 
 
 def loads() -> int:

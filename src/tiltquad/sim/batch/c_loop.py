@@ -27,16 +27,13 @@ has no per-lane branches; a block leaves the time loop when none of its lanes ru
 
 from __future__ import annotations
 
-from ...compiled.c_source import lane_copy
 from ..events import COS_THETA_MIN, DIVERGENCE_BOUND
+from .c_bodies import NACT, NY, NY_FULL, pre_loop, rates, rates_full, sample, step_loops, update
 
 __all__ = ["source", "NY", "NY_FULL", "MAXZ", "MAXH", "NACT", "NMET", "MET", "FULL_MARKER"]
 
-NY = 20        # body states + actuator states (quasi-static fidelity)
-NY_FULL = 24   # ... + the tilt rates of the second-order servo (fidelity "full")
 MAXZ = 12      # largest number of controller integrators
 MAXH = 8       # largest number of hold windows
-NACT = 10      # per-vehicle actuator values, in ACT order below
 #: Reciprocal time constants: a multiplication instead of 32 divisions per step (+15 %; a division
 #: costs ~16 cycles per AVX-512 vector here); 1 ulp from ``tq.simulate``'s ``(c - a) / tau``.
 ACT = ("omega_max", "alpha_max", "1/tau_up", "1/tau_down", "1/tau_servo", "tilt_rate_max", "saturate",
@@ -49,111 +46,13 @@ MET: dict[str, int] = {}
 _row = 0
 for _name, _rows in (("status", 1), ("event_step", 1), ("last_step", 1), ("max_pos_err", 1),
                      ("last_outside", 1), ("max_abs_phi", 1), ("max_abs_theta", 1), ("max_abs_alpha", 4),
-                     ("effort", 1), ("effort_c", 1), ("overshoot", 1), ("sat_steps", 8), ("hold", 0)):
+                     ("effort", 1), ("effort_c", 1), ("overshoot", 1), ("sat_steps", 8), ("sq_pos_err", 1),
+                     ("n_sq", 1), ("hold", 0)):
     MET[_name] = _row
     _row += _rows
 #: Columns before the hold windows' (``n_holds`` of position error, then ``n_holds`` of attitude
 #: error, rad, from ``MET["hold"]``).
 NMET = _row
-
-# Status codes (the order of tiltquad.sim.batch.result.STATUS).
-_ST = {"diverged": 1, "singular": 2, "ground": 3}
-
-
-def _lane_loop(body: list[str]) -> str:
-    return ("            #pragma GCC ivdep\n            for (int j = 0; j < TQ_BLOCK; j++) {\n"
-            + "\n".join(body) + "\n            }")
-
-
-def _step_loops(realistic: bool, full: bool = False) -> str:
-    """One RK4 step as four lane loops, one per stage (the exact operation order of
-    :func:`tiltquad.sim.integrators.rk4_step`), then the divergence / singularity / ground checks.
-
-    Stage s reads its state ``yt`` from the block array YT (Y for the first), evaluates the
-    right-hand side with the wind of its time (w0 at t, w1 at t + h/2, w2 at t + h), and writes
-    the next stage's state and the running sum ``((k1 + 2 k2) + 2 k3)`` (ACC). Measured as fast as
-    the whole step in one loop (which spills heavily), with loops a quarter of the size.
-    """
-    ny = NY_FULL if full else (NY if realistic else 12)
-    I = " " * 16
-    if full:
-        call = "tqb_f_full(yt, c, pj, aj, w, kd);"
-        extra = [f"{I}double c[8], aj[TQB_NACT];", lane_copy("c", "C", 8, I), lane_copy("aj", "ACT", NACT, I)]
-    elif realistic:
-        call = "tqb_f_real(yt, c, pj, aj, w, kd);"
-        extra = [f"{I}double c[8], aj[TQB_NACT];", lane_copy("c", "C", 8, I), lane_copy("aj", "ACT", NACT, I)]
-    else:
-        call = "tq_rhs_core(yt, cj, pj, w, kd);"
-        extra = [f"{I}double cj[TQ_NC];", _nc_copy("cj[{k}] = CP[{k} * TQ_BLOCK + j];", I)]
-    loops = []
-    # stage: (wind row in the step's table: 0 at t, 1 at t + h/2, 2 at t + h; step to the next
-    # stage's state; where this stage's state is)
-    for s, (wrow, h, src) in enumerate(((0, "hh", "Y"), (1, "hh", "YT"), (1, "h", "YT"), (2, None, "YT"))):
-        body = [f"{I}double yt[{ny}], kd[{ny}], pj[TQ_NP], w[3];", lane_copy("yt", src, ny, I), lane_copy("pj", "PRM", 12, I)]
-        body += extra
-        body += [f"{I}w[{c}] = WC[{c} * TQ_BLOCK + j] + wt[{3 * wrow + c}];" for c in range(3)]
-        body.append(I + call)
-        if s < 3:
-            body += [f"{I}YT[{i} * TQ_BLOCK + j] = Y[{i} * TQ_BLOCK + j] + {h} * kd[{i}];" for i in range(ny)]
-        if s == 0:
-            body += [f"{I}ACC[{i} * TQ_BLOCK + j] = kd[{i}];" for i in range(ny)]
-        elif s < 3:
-            body += [f"{I}ACC[{i} * TQ_BLOCK + j] = ACC[{i} * TQ_BLOCK + j] + 2.0 * kd[{i}];" for i in range(ny)]
-        else:
-            body += [f"{I}double y[{ny}], yn[{ny}];", lane_copy("y", "Y", ny, I)]
-            body += [f"{I}yn[{i}] = y[{i}] + h6 * (ACC[{i} * TQ_BLOCK + j] + kd[{i}]);" for i in range(ny)]
-            body += _checks(ny, I)
-        loops.append(_lane_loop(body))
-    return "\n".join(loops)
-
-
-def _checks(ny: int, I: str) -> list[str]:
-    """Keep the step (finite, within DIVERGENCE_BOUND), count saturation, then singular / ground."""
-    ok = " & ".join(f"(fabs(yn[{i}]) <= TQB_BOUND)" for i in range(ny))
-    body = [
-        f"{I}const long run = RUN[j] != 0.0;",
-        f"{I}const long ok = {ok};",
-        f"{I}const long keep = run & ok;",
-    ]
-    body += [f"{I}Y[{i} * TQ_BLOCK + j] = keep ? yn[{i}] : y[{i}];" for i in range(ny)]
-    body += [f"{I}SAT[{i} * TQ_BLOCK + j] += keep ? CL[{i} * TQ_BLOCK + j] : 0.0;" for i in range(8)]
-    body += [
-        f"{I}const long div = run & !ok;",
-        f"{I}const long sing = keep & (fabs(tq_cos(yn[4])) < TQB_COS_MIN);",
-        f"{I}const long gnd = keep & !sing & ground & (yn[11] < 0.0);",
-        f"{I}const long stop = div | sing | gnd;",
-        f"{I}ST[j] = div ? {_ST['diverged']}.0 : (sing ? {_ST['singular']}.0 : (gnd ? {_ST['ground']}.0 : ST[j]));",
-        f"{I}EV[j] = stop ? (double)(k + 1) : EV[j];",
-        f"{I}RUN[j] = stop ? 0.0 : RUN[j];",
-        f"{I}FIN[j] = (sing | gnd) ? 1.0 : FIN[j];",
-    ]
-    return body
-
-
-#: Upper bound of the model kernel's ``TQ_NC`` (17 today) for the guarded copies below.
-_NC_MAX = 64
-
-
-def _nc_copy(stmt: str, indent: str) -> str:
-    """``stmt`` for k < TQ_NC, one statement each, guarded by the preprocessor: the source needs
-    no SymPy (its text is part of the cache key, computed on every start) and gcc sees straight-line
-    code (it does not unroll a 17-iteration inner loop before vectorising the lane loop)."""
-    out = []
-    for k in range(_NC_MAX):
-        out += [f"#if TQ_NC > {k}", indent + stmt.format(k=k), "#endif"]
-    out.append(f"#if TQ_NC > {_NC_MAX}\n#error \"TQ_NC exceeds tiltquad.sim.batch.c_loop._NC_MAX\"\n#endif")
-    return "\n".join(out)
-
-
-def _pre_loop() -> str:
-    """Ideal actuators: the input-only part of the model, once per controller update."""
-    I = " " * 12
-    return ("        #pragma GCC ivdep\n        for (int j = 0; j < TQ_BLOCK; j++) {\n"
-            f"{I}double cj[TQ_NC], uj[8], pj[TQ_NP];\n" + lane_copy("uj", "C", 8, I) + "\n" + lane_copy("pj", "PRM", 12, I)
-            + f"\n{I}tq_rhs_pre(uj, pj, cj);\n"
-            + _nc_copy("CP[{k} * TQ_BLOCK + j] = cj[{k}];", I)
-            + "\n        }")
-
 
 _TEMPLATE = r"""
 __FULL_MARKER__
@@ -163,7 +62,7 @@ __FULL_MARKER__
 #define TQB_MAXH __MAXH__
 #define TQB_NACT __NACT__
 #define TQB_NMET __NMET__
-#define TQB_NG (8 * (12 + TQB_MAXZ))
+#define TQB_NG (8 * (12 + TQB_MAXZ) + 16 + TQB_MAXZ)  /* a law row: K, feedforward mask, offset, integrator on */
 #define TQB_BOUND __BOUND__
 #define TQB_COS_MIN __COS_MIN__
 #define TQB_TWO_PI 6.283185307179586
@@ -188,6 +87,13 @@ typedef struct {
     const double *os;
     double *y_out, *z_out, *u_out, *met;
     double *rec_x, *rec_uc, *rec_u, *rec_z;
+    int nlaw;                               /* law row length: 8 (12 + nz) + 16 + nz */
+    const double *gt; long gt_n;            /* (gt_n, nlaw) shared law per controller update, or NULL */
+    const double *gain2; long g2k, g2i;     /* (N|1, nlaw) law after the switch, or NULL */
+    const double *ksw; long kswi;           /* (N|1,) switch step (double) */
+    const double *fs; long fsk, fsi;        /* (N|1, 8) fault step per actuator (+inf: none), or NULL */
+    const double *reft; long rt_n;          /* (n_tables, rt_n, 20) reference tables, or NULL */
+    const double *rsel; long rsk, rsi;      /* (N|1, 2) table and row offset per vehicle */
 } tqb_args;
 
 long tqb_args_size(void) { return (long)sizeof(tqb_args); }
@@ -260,7 +166,8 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     const double dt = A->dt, hh = 0.5 * dt, h = dt, h6 = dt / 6.0, cdt = A->cdt, band = A->band;
     double Y[TQB_NY * B] TQ_ALIGN, C[8 * B] TQ_ALIGN, UC[8 * B] TQ_ALIGN, UN[8 * B] TQ_ALIGN;
     double CL[8 * B] TQ_ALIGN, CP[TQ_NC * B] TQ_ALIGN, PRM[TQ_NP * B] TQ_ALIGN, ACT[TQB_NACT * B] TQ_ALIGN;
-    double G[TQB_NG * B] TQ_ALIGN, WC[3 * B] TQ_ALIGN, REF[20 * B] TQ_ALIGN, E[12 * B] TQ_ALIGN;
+    double G[TQB_NG * B] TQ_ALIGN, G2[TQB_NG * B] TQ_ALIGN, KSW[B] TQ_ALIGN, FS[8 * B] TQ_ALIGN, FV[4 * B] TQ_ALIGN;
+    double RSEL[2 * B] TQ_ALIGN, SQ[B] TQ_ALIGN, NSQ[B] TQ_ALIGN, WC[3 * B] TQ_ALIGN, REF[20 * B] TQ_ALIGN, E[12 * B] TQ_ALIGN;
     double Z[TQB_MAXZ * B] TQ_ALIGN, ZH[TQB_MAXZ * B] TQ_ALIGN, ZN[TQB_MAXZ * B] TQ_ALIGN;
     double OKZ[B] TQ_ALIGN, COMMIT[B] TQ_ALIGN, SUM[B] TQ_ALIGN;
     double YT[TQB_NY * B] TQ_ALIGN, ACC[TQB_NY * B] TQ_ALIGN;  /* RK4 stage state, running sum */
@@ -274,29 +181,52 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     tq_load(Y, A->x0, ny_io, A->x0k, A->x0i, i0, nb);  /* x0 and the initial actuator values */
     tq_load(PRM, A->prm, TQ_NP, A->pk, A->pi, i0, nb);
     tq_load(ACT, A->act, TQB_NACT, A->ak, A->ai, i0, nb);
-    tq_load(G, A->gain, 8 * ncol, A->gk, A->gi, i0, nb);
+    const int nlaw = A->nlaw;
+    tq_load(G, A->gain, nlaw, A->gk, A->gi, i0, nb);
+    if (A->gain2) { tq_load(G2, A->gain2, nlaw, A->g2k, A->g2i, i0, nb); tq_load(KSW, A->ksw, 1, 1, A->kswi, i0, nb); }
+    if (A->fs) tq_load(FS, A->fs, 8, A->fsk, A->fsi, i0, nb);
+    else for (int k = 0; k < 8 * B; k++) FS[k] = INFINITY;
+    if (A->reft) tq_load(RSEL, A->rsel, 2, A->rsk, A->rsi, i0, nb);
     tq_load(WC, A->wc, 3, A->wck, A->wci, i0, nb);
     tq_load(REF, A->ref, 20, A->rk, A->ri, i0, nb);
     for (int k = 0; k < TQB_MAXZ * B; k++) { Z[k] = 0.0; ZH[k] = 0.0; ZN[k] = 0.0; }
     for (int k = 0; k < 8 * B; k++) { C[k] = 0.0; UC[k] = 0.0; CL[k] = 0.0; SAT[k] = 0.0; }
     for (int k = 0; k < TQ_NC * B; k++) CP[k] = 0.0;
-    for (int k = 0; k < 4 * B; k++) { MAL[k] = 0.0; TPREV[k] = 0.0; }
+    for (int k = 0; k < 4 * B; k++) { MAL[k] = 0.0; TPREV[k] = 0.0; FV[k] = 0.0; }
     for (int k = 0; k < TQB_MAXH * B; k++) { HP[k] = -INFINITY; HA[k] = -INFINITY; }
     for (int j = 0; j < B; j++) {
         RUN[j] = 1.0; FIN[j] = 0.0; ST[j] = 0.0; EV[j] = -1.0; KL[j] = 0.0; COMMIT[j] = 0.0;
         MPE[j] = 0.0; LOUT[j] = -1.0; MPHI[j] = 0.0; MTH[j] = 0.0; EFF[j] = 0.0; EFFC[j] = 0.0;
-        OS[j] = -INFINITY;
+        OS[j] = -INFINITY; SQ[j] = 0.0; NSQ[j] = 0.0;
     }
     /* invariants in locals: gcc does not vectorise a lane loop that reads them through a pointer */
     const double os0 = A->os[0], os1 = A->os[1], os2 = A->os[2], os3 = A->os[3], os4 = A->os[4], os5 = A->os[5];
 
     for (long k = 0;; k++) {
         const int last = (k == n_steps);
-        if (A->rs != 0) tq_load(REF, A->ref + k * A->rs, 20, A->rk, A->ri, i0, nb);
+        if (A->reft) {  /* per-vehicle reference: table RSEL[j], row k + RSEL[B + j] (clamped) */
+            for (int j = 0; j < B; j++) {
+                long row = k + (long)RSEL[B + j];
+                row = row < 0 ? 0 : (row >= A->rt_n ? A->rt_n - 1 : row);
+                const double *src = A->reft + ((long)RSEL[j] * A->rt_n + row) * 20;
+                for (int c = 0; c < 20; c++) REF[c * B + j] = src[c];
+            }
+        } else if (A->rs != 0) tq_load(REF, A->ref + k * A->rs, 20, A->rk, A->ri, i0, nb);
         for (int j = 0; j < B; j++) COMMIT[j] = 0.0;
 
         /* ------------------------------------------------ controller update at k % M == 0 */
         if (!last && k % M == 0) {
+            if (A->gt) {  /* the law of this controller update, shared by all vehicles */
+                const long s = k / M < A->gt_n ? k / M : A->gt_n - 1;
+                tq_load(G, A->gt + s * nlaw, nlaw, 1, 0, i0, nb);
+            }
+            if (A->gain2) {  /* lanes past their switch step fly the second law */
+                const double kk = (double)k;
+                for (int c = 0; c < nlaw; c++) {
+                    #pragma GCC ivdep
+                    for (int j = 0; j < B; j++) G[c * B + j] = kk >= KSW[j] ? G2[c * B + j] : G[c * B + j];
+                }
+            }
             for (int c = 0; c < 12; c++) {
                 #pragma GCC ivdep
                 for (int j = 0; j < B; j++) E[c * B + j] = Y[c * B + j] - REF[c * B + j];
@@ -308,8 +238,9 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
                     E[c * B + j] = d - TQB_TWO_PI * rint(d / TQB_TWO_PI);
                 }
             }
-            /* u = ref.u - K_x e - K_z z */
+            /* u = (ref.u * mask + offset) - K_x e - K_z z */
             for (int r = 0; r < 8; r++) {
+                const double *fm = G + (8 * ncol + r) * B, *uo = G + (8 * ncol + 8 + r) * B;
                 for (int j = 0; j < B; j++) SUM[j] = 0.0;
                 for (int c = 0; c < 12; c++) {
                     const double *g = G + (r * ncol + c) * B, *e = E + c * B;
@@ -317,7 +248,7 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
                     for (int j = 0; j < B; j++) SUM[j] += g[j] * e[j];
                 }
                 #pragma GCC ivdep
-                for (int j = 0; j < B; j++) UN[r * B + j] = REF[(12 + r) * B + j] - SUM[j];
+                for (int j = 0; j < B; j++) UN[r * B + j] = (REF[(12 + r) * B + j] * fm[j] + uo[j]) - SUM[j];
                 if (nz) {
                     for (int j = 0; j < B; j++) SUM[j] = 0.0;
                     for (int m = 0; m < nz; m++) {
@@ -330,11 +261,11 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
                 }
             }
             for (int j = 0; j < B; j++) OKZ[j] = 1.0;
-            for (int m = 0; m < nz; m++) {  /* z_next = z + dt_c e_I */
-                const double *e = E + A->int_idx[m] * B;
+            for (int m = 0; m < nz; m++) {  /* z_next = z + dt_c e_I (integrators that are on) */
+                const double *e = E + A->int_idx[m] * B, *on = G + (8 * ncol + 16 + m) * B;
                 #pragma GCC ivdep
                 for (int j = 0; j < B; j++) {
-                    const double zn = Z[m * B + j] + cdt * e[j];
+                    const double zn = on[j] != 0.0 ? Z[m * B + j] + cdt * e[j] : Z[m * B + j];
                     ZN[m * B + j] = zn;
                     OKZ[j] = fabs(zn) <= TQB_BIG ? OKZ[j] : 0.0;
                 }
@@ -359,6 +290,7 @@ __PRE__
         /* ------------------------------------------------ sample k: metrics reduced on the fly */
         {
             const double dtk = (double)k * dt - (double)(k - 1) * dt;
+            const long csamp = (k % M == 0) | last;
             #pragma GCC ivdep
             for (int j = 0; j < B; j++) {
 __SAMPLE__
@@ -437,6 +369,8 @@ __STEP_IDEAL__
     tq_store(met + __M_effort_c__, EFFC, 1, 1, nm, i0, nb);
     tq_store(met + __M_overshoot__, OS, 1, 1, nm, i0, nb);
     tq_store(met + __M_sat_steps__, SAT, 8, 1, nm, i0, nb);
+    tq_store(met + __M_sq_pos_err__, SQ, 1, 1, nm, i0, nb);
+    tq_store(met + __M_n_sq__, NSQ, 1, 1, nm, i0, nb);
     if (A->n_holds) {
         tq_store(met + __M_hold__, HP, A->n_holds, 1, nm, i0, nb);
         tq_store(met + __M_hold__ + A->n_holds, HA, A->n_holds, 1, nm, i0, nb);
@@ -455,119 +389,15 @@ void tqb_run(const tqb_args *A)
 }
 """
 
-_SPIN = (1.0, -1.0, 1.0, -1.0)
-
-
-def _rates() -> str:
-    I = " " * 4
-    out = []
-    for i in range(4):
-        out.append(f"{I}yd[{12 + i}] = (c[{i}] - y[{12 + i}]) * (fabs(c[{i}]) > fabs(y[{12 + i}]) ? iup : idown);")
-    for i in range(4, 8):
-        out.append(f"{I}{{ const double d = (c[{i}] - y[{12 + i}]) * its; "
-                   f"yd[{12 + i}] = d < -rmax ? -rmax : (d > rmax ? rmax : d); }}")
-    return "\n".join(out)
-
-
-def _rates_full() -> str:
-    """Rotor rates as :func:`_rates`, then the second-order servo (Actuators.rates): r[0..11]."""
-    I = " " * 4
-    out = [f"{I}r[{i}] = (c[{i}] - y[{12 + i}]) * (fabs(c[{i}]) > fabs(y[{12 + i}]) ? iup : idown);" for i in range(4)]
-    out += [f"{I}r[{4 + i}] = y[{20 + i}];" for i in range(4)]
-    for i in range(4):
-        out.append(f"{I}{{ double d = skp * (c[{4 + i}] - y[{16 + i}]); d = d < -rmax ? -rmax : (d > rmax ? rmax : d); "
-                   f"r[{8 + i}] = s2zw * (d - y[{20 + i}]); }}")
-    return "\n".join(out)
-
-
-def _update() -> str:
-    """Lane body of the update: finite check, saturation (actuators.saturate_command), commit."""
-    I = " " * 16
-    out = [
-        f"{I}const long run = RUN[j] != 0.0;",
-        f"{I}const double wmax = ACT[A_WMAX * B + j], amax = ACT[A_AMAX * B + j];",
-        f"{I}const long sat = ACT[A_SAT * B + j] != 0.0;",
-        f"{I}double u[8], c[8];",
-        lane_copy("u", "UN", 8, I),
-    ]
-    ok = " & ".join(f"(fabs(u[{i}]) <= TQB_BIG)" for i in range(8))
-    for i in range(4):
-        s = _SPIN[i]
-        out.append(f"{I}{{ const double sw = {s!r} * u[{i}]; "
-                   f"const double v = sw < 0.0 ? 0.0 : (sw > wmax ? {s!r} * wmax : u[{i}]); c[{i}] = sat ? v : u[{i}]; }}")
-    for i in range(4, 8):
-        out.append(f"{I}{{ const double v = u[{i}] < -amax ? -amax : (u[{i}] > amax ? amax : u[{i}]); "
-                   f"c[{i}] = sat ? v : u[{i}]; }}")
-    out += [
-        f"{I}const long bad = !({ok} & (OKZ[j] != 0.0));",
-    ]
-    for i in range(8):
-        out.append(f"{I}UC[{i} * B + j] = run ? u[{i}] : UC[{i} * B + j];")
-        out.append(f"{I}C[{i} * B + j] = run ? c[{i}] : C[{i} * B + j];")
-        out.append(f"{I}CL[{i} * B + j] = run ? (c[{i}] != u[{i}] ? 1.0 : 0.0) : CL[{i} * B + j];")
-    out += [
-        f"{I}const long div = run & bad;",
-        f"{I}COMMIT[j] = (run & !bad) ? 1.0 : 0.0;",
-        f"{I}ST[j] = div ? {_ST['diverged']}.0 : ST[j];",
-        f"{I}EV[j] = div ? (double)k : EV[j];",
-        f"{I}FIN[j] = div ? 1.0 : FIN[j];",
-        f"{I}RUN[j] = div ? 0.0 : RUN[j];",
-    ]
-    return "\n".join(out)
-
-
-def _sample() -> str:
-    """Lane body of the per-sample reductions (sim.scenarios.metrics, reduced on the fly)."""
-    I = " " * 16
-    out = [
-        f"{I}const long on = (RUN[j] != 0.0) | (FIN[j] != 0.0);",
-        f"{I}const double dx = Y[9 * B + j] - REF[9 * B + j], dy = Y[10 * B + j] - REF[10 * B + j],"
-        f" dz = Y[11 * B + j] - REF[11 * B + j];",
-        f"{I}const double pe = sqrt(dx * dx + dy * dy + dz * dz);",
-        f"{I}MPE[j] = on ? tqb_max(MPE[j], pe) : MPE[j];",
-        f"{I}LOUT[j] = (on & (pe >= band)) ? (double)k : LOUT[j];",
-        f"{I}MPHI[j] = on ? tqb_max(MPHI[j], fabs(Y[3 * B + j])) : MPHI[j];",
-        f"{I}MTH[j] = on ? tqb_max(MTH[j], fabs(Y[4 * B + j])) : MTH[j];",
-        f"{I}double ua[8];",
-    ]
-    out += [f"{I}ua[{i}] = real ? Y[{12 + i} * B + j] : C[{i} * B + j];" for i in range(8)]
-    out += [f"{I}MAL[{i} * B + j] = on ? tqb_max(MAL[{i} * B + j], fabs(ua[{4 + i}])) : MAL[{i} * B + j];"
-            for i in range(4)]
-    out.append(f"{I}const double kp = PRM[3 * B + j];")
-    out += [f"{I}const double T{i} = kp * (ua[{i}] * ua[{i}]);" for i in range(4)]
-    out += [
-        f"{I}const double s = (((T0 + TPREV[0 * B + j]) + (T1 + TPREV[1 * B + j])) + (T2 + TPREV[2 * B + j]))"
-        f" + (T3 + TPREV[3 * B + j]);",
-        f"{I}const double term = 0.5 * s * dtk;",
-        # Neumaier's compensated sum: the trapezoid over 1e4+ samples stays exact to ~1 ulp.
-        f"{I}const double e0 = EFF[j], e1 = e0 + term;",
-        f"{I}const double err = fabs(e0) >= fabs(term) ? (e0 - e1) + term : (term - e1) + e0;",
-        f"{I}const long add = on & (k > 0);",
-        f"{I}EFF[j] = add ? e1 : EFF[j];",
-        f"{I}EFFC[j] = add ? EFFC[j] + err : EFFC[j];",
-    ]
-    out += [f"{I}TPREV[{i} * B + j] = on ? T{i} : TPREV[{i} * B + j];" for i in range(4)]
-    out += [
-        f"{I}const double ox = os_ref ? REF[9 * B + j] : os0, oy = os_ref ? REF[10 * B + j] : os1,"
-        f" oz = os_ref ? REF[11 * B + j] : os2;",
-        f"{I}const double sg = os_ref ? -1.0 : 1.0;",
-        f"{I}const double ov = sg * (((Y[9 * B + j] - ox) * os3 + (Y[10 * B + j] - oy) * os4)"
-        f" + (Y[11 * B + j] - oz) * os5);",
-        f"{I}OS[j] = (on & os_on) ? tqb_max(OS[j], ov) : OS[j];",
-        f"{I}KL[j] = on ? (double)k : KL[j];",
-    ]
-    return "\n".join(out)
-
-
 def source() -> str:
     """The C appended to :func:`tiltquad.compiled.c_source.generate_c_source` (its ``extra``)."""
     src = _TEMPLATE
     sub = {
         "__BOUND__": repr(DIVERGENCE_BOUND), "__COS_MIN__": repr(COS_THETA_MIN),
         "__MAXZ__": str(MAXZ), "__MAXH__": str(MAXH), "__NACT__": str(NACT), "__NMET__": str(NMET),
-        "__RATES__": _rates(), "__UPDATE__": _update(), "__SAMPLE__": _sample(),
-        "__PRE__": _pre_loop(), "__STEP_REAL__": _step_loops(True), "__STEP_IDEAL__": _step_loops(False),
-        "__STEP_FULL__": _step_loops(True, full=True), "__RATES_FULL__": _rates_full(), "__FULL_MARKER__": FULL_MARKER,
+        "__RATES__": rates(), "__UPDATE__": update(), "__SAMPLE__": sample(),
+        "__PRE__": pre_loop(), "__STEP_REAL__": step_loops(True), "__STEP_IDEAL__": step_loops(False),
+        "__STEP_FULL__": step_loops(True, full=True), "__RATES_FULL__": rates_full(), "__FULL_MARKER__": FULL_MARKER,
     }
     for name, row in MET.items():
         sub[f"__M_{name}__"] = str(row)

@@ -38,8 +38,12 @@ class _Loop:
         n, nz = P.n, P.nz
         bc = lambda a: np.broadcast_to(a, (n, a.shape[-1])).T.copy()  # noqa: E731  (rows, N)
         self.Y = bc(P.y0)  # x0 and the initial actuator values
-        self.prm, act, gain, self.wc = bc(P.prm), bc(P.act), bc(P.gain), bc(P.wc)
-        self.gain = gain.reshape(8, 12 + nz, n)
+        self.prm, act, self.G, self.wc = bc(P.prm), bc(P.act), bc(P.gain), bc(P.wc)  # G: law rows (nlaw, N)
+        self.G2 = bc(P.gain2) if P.gain2 is not None else None
+        self.KSW = bc(P.ksw)[0] if P.ksw is not None else None
+        self.FS = bc(P.fs) if P.fs is not None else np.full((8, n), np.inf)
+        self.FV = np.zeros((4, n))
+        self.SQ, self.NSQ = np.zeros(n), np.zeros(n)
         self.wmax, self.amax, self.tup, self.tdown, self.tserv, self.rmax = act[:6]  # tup, tdown, tserv: reciprocals
         self.sat_on = act[6] != 0.0
         self.spin = np.array(SPIN_SIGNS)[:, None]
@@ -60,32 +64,50 @@ class _Loop:
     def update(self, k: int, REF) -> np.ndarray:
         """The controller at sample ``k``; returns the vehicles whose update was committed."""
         P, n, nz = self.P, self.P.n, self.P.nz
+        if P.gt is not None:  # the law of this update, shared
+            self.G = np.broadcast_to(P.gt[min(k // P.m, P.gt.shape[0] - 1)][:, None], self.G.shape).copy()
+        if self.G2 is not None:  # vehicles past their switch step fly the second law
+            self.G = np.where(float(k) >= self.KSW, self.G2, self.G)
+        ncol = 12 + nz
+        gain = self.G[:8 * ncol].reshape(8, ncol, n)
+        fm, uo, zon = self.G[8 * ncol:8 * ncol + 8], self.G[8 * ncol + 8:8 * ncol + 16], self.G[8 * ncol + 16:]
         E = self.Y[:12] - REF[:12]
         d = E[3:6]
         E[3:6] = d - _TWO_PI * np.rint(d / _TWO_PI)
         acc = np.zeros((8, n))
         for c in range(12):
-            acc = acc + self.gain[:, c] * E[c]
-        UN = REF[12:20] - acc
+            acc = acc + gain[:, c] * E[c]
+        UN = (REF[12:20] * fm + uo) - acc
         if nz:
             acc = np.zeros((8, n))
             for mm in range(nz):
-                acc = acc + self.gain[:, 12 + mm] * self.Z[mm]
+                acc = acc + gain[:, 12 + mm] * self.Z[mm]
             UN = UN - acc
-        ZN = self.Z + P.cdt * E[P.int_idx] if nz else self.Z
+        ZN = np.where(zon != 0.0, self.Z + P.cdt * E[P.int_idx], self.Z) if nz else self.Z
         sw = self.spin * UN[:4]
         cw = np.where(sw < 0.0, 0.0, np.where(sw > self.wmax, self.spin * self.wmax, UN[:4]))
         ca = np.where(UN[4:] < -self.amax, -self.amax, np.where(UN[4:] > self.amax, self.amax, UN[4:]))
         cnew = np.where(self.sat_on, np.concatenate([cw, ca]), UN)
         bad = ~(np.all(np.abs(UN) <= _FMAX, axis=0) & np.all(np.abs(ZN) <= _FMAX, axis=0))
         run = self.RUN.copy()
-        self.UC[:, run], self.C[:, run], self.CL[:, run] = UN[:, run], cnew[:, run], (cnew != UN)[:, run]
+        cf = self._faults(k, cnew, run)
+        self.UC[:, run], self.C[:, run], self.CL[:, run] = UN[:, run], cf[:, run], (cnew != UN)[:, run]
         commit = run & ~bad
         div = run & bad
         self.ST[div], self.EV[div], self.FIN[div], self.RUN[div] = 1.0, float(k), True, False
         if nz:
             self.ZH[:, commit], self.Z[:, commit] = self.Z[:, commit], ZN[:, commit]
         return commit
+
+    def _faults(self, k: int, c: np.ndarray, run: np.ndarray) -> np.ndarray:
+        """The saturated command ``c`` (8, N) with the active faults (sim.faults.apply_faults)."""
+        kk, FS = float(k), self.FS
+        cf = c.copy()
+        cf[:4] = np.where(kk >= FS[:4], 0.0, c[:4])
+        src = self.Y[16:20] if self.P.realistic else c[4:]
+        self.FV = np.where(run & (kk == FS[4:]), src, self.FV)
+        cf[4:] = np.where(kk >= FS[4:], self.FV, c[4:])
+        return cf
 
     # ------------------------------------------------------------------ the sample
     def sample(self, k: int, REF, commit, last: bool) -> None:
@@ -95,6 +117,8 @@ class _Loop:
         dp = Y[9:12] - REF[9:12]
         pe = np.sqrt(dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2])
         self.MPE = np.where(on, _nmax(self.MPE, pe), self.MPE)
+        cs = on & (k % P.m == 0 or last)
+        self.SQ, self.NSQ = np.where(cs, self.SQ + pe * pe, self.SQ), np.where(cs, self.NSQ + 1.0, self.NSQ)
         self.LOUT = np.where(on & (pe >= SETTLE_BAND), float(k), self.LOUT)
         self.MPHI = np.where(on, _nmax(self.MPHI, np.abs(Y[3])), self.MPHI)
         self.MTH = np.where(on, _nmax(self.MTH, np.abs(Y[4])), self.MTH)
@@ -184,7 +208,7 @@ class _Loop:
         for name, val in (("status", self.ST), ("event_step", self.EV), ("last_step", self.KL),
                           ("max_pos_err", self.MPE), ("last_outside", self.LOUT), ("max_abs_phi", self.MPHI),
                           ("max_abs_theta", self.MTH), ("effort", self.EFF), ("effort_c", self.EFFC),
-                          ("overshoot", self.OS)):
+                          ("overshoot", self.OS), ("sq_pos_err", self.SQ), ("n_sq", self.NSQ)):
             met[:, M[name]] = val
         met[:, M["max_abs_alpha"]:M["max_abs_alpha"] + 4] = self.MAL.T
         met[:, M["sat_steps"]:M["sat_steps"] + 8] = self.SAT.T
@@ -202,7 +226,11 @@ def run_numpy(P: Problem):
     with np.errstate(all="ignore"):
         for k in range(P.n_steps + 1):
             last = k == P.n_steps
-            REF = np.broadcast_to(P.ref[k if P.ref.shape[0] > 1 else 0], (n, 20)).T
+            if P.reft is not None:  # per-vehicle reference tables
+                rows = np.clip(k + P.rsel[:, 1].astype(np.int64), 0, P.reft.shape[1] - 1)
+                REF = np.broadcast_to(P.reft[P.rsel[:, 0].astype(np.int64), rows], (n, 20)).T
+            else:
+                REF = np.broadcast_to(P.ref[k if P.ref.shape[0] > 1 else 0], (n, 20)).T
             commit = np.zeros(n, dtype=bool)
             if not last and k % P.m == 0:
                 commit = loop.update(k, REF)

@@ -8,7 +8,9 @@ row-major ``(8, 12 + n_z)``).
 
 ``params`` a :class:`VehicleParams` or a sequence of N; ``controller`` an
 :class:`~tiltquad.control.lqr.LQRController` or a sequence of N (all with the same integrated
-states); ``x0`` (12,) or (N, 12); ``wind`` None, (3,) or (N, 3) steady inertial wind (m/s), a
+states), or one :class:`~tiltquad.control.schedule.TrackingController` /
+:class:`~tiltquad.control.schedule.TimeVaryingLQR` for all (law rows: :mod:`~tiltquad.sim.batch.laws`);
+``faults`` and ``recovery`` are packed by :mod:`tiltquad.sim.batch.faults`; ``x0`` (12,) or (N, 12); ``wind`` None, (3,) or (N, 3) steady inertial wind (m/s), a
 callable ``t -> (3,)`` shared by all vehicles (sampled at the RK4 stage times into a table, e.g.
 :class:`~tiltquad.sim.wind.Gust1Cosine`), or a pair ``(steady, callable)`` (their sum);
 ``reference`` None (each vehicle's level hover at the origin, as ``tq.simulate``), a
@@ -21,7 +23,7 @@ reference's input at t = 0, saturated, as ``tq.simulate``), (8,) or (N, 8) initi
 
 from __future__ import annotations
 
-import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +42,7 @@ from ..scenarios import ScenarioSpec
 from ..simulate import time_grid
 from ..wind import ConstantWind
 from . import c_loop
+from .laws import TABLE_CONTROLLERS, constant_laws, table_law
 
 __all__ = ["Problem", "pack", "full_gain_matrix"]
 
@@ -65,11 +68,12 @@ class Problem:
     realistic: bool
     ground: bool
     int_idx: np.ndarray          # (nz,) int64
+    nlaw: int                    # law row length, laws.law_length(nz)
     x0: np.ndarray               # (N|1, 12)
     y0: np.ndarray               # (N|1, 20)  x0 and the initial actuator values (zeros if ideal)
     prm: np.ndarray              # (N|1, 12)  tiltquad.state.MODEL_PARAM_NAMES
     act: np.ndarray              # (N|1, 7)   c_loop.ACT
-    gain: np.ndarray             # (N|1, 8 * (12 + nz))  K_full row-major
+    gain: np.ndarray             # (N|1, nlaw)  law rows (laws.law_row)
     wc: np.ndarray               # (N|1, 3)
     ref: np.ndarray              # (R, N|1, 20)  R = 1 (constant) or n_steps + 1
     wt: np.ndarray | None        # (n_steps, 9) or None
@@ -85,6 +89,12 @@ class Problem:
     z_names: tuple[str, ...] = ()
     scenario: ScenarioSpec | None = None
     full: bool = False           # fidelity "full": y (N|1, 24) with the servos' tilt rates
+    gt: np.ndarray | None = None      # (S, nlaw) shared law per controller update (S = ceil(n_steps / m))
+    gain2: np.ndarray | None = None   # (N|1, nlaw) law from each vehicle's switch step on
+    ksw: np.ndarray | None = None     # (N|1, 1) switch step (float; inf: never)
+    fs: np.ndarray | None = None      # (N|1, 8) fault step per actuator (float; inf: none)
+    reft: np.ndarray | None = None    # (n_tables, n_steps + 1, 20) per-vehicle reference tables
+    rsel: np.ndarray | None = None    # (N|1, 2) table index and row offset of each vehicle
 
     @property
     def nz(self) -> int:
@@ -92,8 +102,11 @@ class Problem:
 
 
 def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind, actuators, ground, scenario,
-         record_every, max_memory, n_threads, u0=None, fidelity="quasi-static") -> Problem:
+         record_every, max_memory, n_threads, u0=None, fidelity="quasi-static", faults=None, recovery=None) -> Problem:
     """Check and pack the arguments of :func:`tiltquad.simulate_batch` (see its docstring)."""
+    from .faults import recovery_reference
+
+    reference = recovery_reference(recovery, reference)
     plist = _params(params)
     clist = _controllers(controller)
     sizes = {"params": len(plist), "controller": len(clist)}
@@ -133,45 +146,59 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     if ground and np.any(x0m[:, 11] < 0.0):
         i = int(np.nonzero(x0m[:, 11] < 0.0)[0][0])
         raise InputError(f"x0 zE = {x0m[i, 11]!r} m (vehicle {i}) is below the ground (ground=True)")
-    gain, ints, z_names = _gains(clist, cdt, n)
 
     # shared tables
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
     ref = _reference_table(reference, puniq, pidx, n, t_grid)
+    gt = None
+    if isinstance(clist[0], TABLE_CONTROLLERS):
+        gt, ints, z_names = table_law(clist, reference, ref, dt=dt, cdt=cdt, M=M, n_steps=n_steps)
+        gain = gt[:1]
+    else:
+        cuniq, cidx = _unique(clist)
+        rows, ints, z_names = constant_laws(cuniq, cdt)
+        gain = _per_vehicle_rows(rows, cidx, n)
     y0 = _initial_state(x0m, ref[0, :, 12:20] if u0m is None else u0m, act, realistic)
     if full:  # the servos start at rest
         y0 = np.concatenate([y0, np.zeros((y0.shape[0], 4))], axis=1)
     wt = _wind_table(wind_fn, n_steps, dt) if wind_fn is not None else None
     hold_k, hold_sp, os_mode, os_vec = _scenario_windows(scenario, t_grid, ref[0, 0])
     rec_every, n_rec, t_rec = _recording(record_every, n, n_steps, dt, int(ints.size), max_memory)
-    return Problem(n=n, n_steps=n_steps, m=M, dt=dt, cdt=cdt, realistic=realistic, ground=ground, int_idx=ints,
-                   x0=x0m, y0=y0, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt, hold_k=hold_k, hold_sp=hold_sp,
-                   os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec, nthreads=nthreads, t_final=t_final,
-                   t_rec=t_rec, z_names=tuple(z_names), scenario=scenario, full=full)
+    P = Problem(n=n, n_steps=n_steps, m=M, dt=dt, cdt=cdt, realistic=realistic, ground=ground, int_idx=ints,
+                nlaw=gain.shape[1], x0=x0m, y0=y0, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt,
+                hold_k=hold_k, hold_sp=hold_sp, os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec,
+                nthreads=nthreads, t_final=t_final, t_rec=t_rec, z_names=tuple(z_names), scenario=scenario, full=full,
+                gt=gt)
+    if faults is not None or recovery is not None:
+        from .faults import pack_faults
+
+        P = pack_faults(P, faults, recovery, clist, reference)
+    return P
 
 
-def _gains(clist: list[LQRController], cdt: float, n: int):
-    """(gain rows (1|N, 8 (12 + n_z)), integrated indices (n_z,), integrator names)."""
-    cuniq, cidx = _unique(clist)
-    gains, ints = [], None
-    for c in cuniq:
-        dtd = c.design.dt
-        if dtd is not None and not math.isclose(cdt, dtd, rel_tol=1e-9, abs_tol=0.0):
-            raise InputError(f"controller period dt={cdt!r} differs from the discrete design's dt={dtd!r}")
-        K, idx = full_gain_matrix(c)
-        if ints is None:
-            ints, z_names = idx, c.state_names
-        elif not np.array_equal(idx, ints):
-            raise InputError("all controllers of a batch must integrate the same states "
-                             f"({', '.join(z_names) or 'none'} vs {', '.join(c.state_names) or 'none'})")
-        gains.append(K.ravel())
-    if ints.size > c_loop.MAXZ:
-        raise InputError(f"at most {c_loop.MAXZ} integrators, got {ints.size}")
-    return _per_vehicle_rows(np.array(gains), cidx, n), ints, z_names
+_REF_MEMO: OrderedDict = OrderedDict()
 
 
 def _reference_table(reference, puniq, pidx, n: int, t_grid: np.ndarray) -> np.ndarray:
-    """(1 | n_steps + 1, 1 | N, 20) ``[x, u]`` of the reference at the sample times."""
+    """(1 | n_steps + 1, 1 | N, 20) ``[x, u]`` of the reference at the sample times.
+
+    A :class:`~tiltquad.reference.TrajectoryReference` (pure, and ~5 ms per sample: its
+    feedforward solves an allocation) is sampled once per grid and memoised (the last 4), so
+    repeated batches along one trajectory (a Monte Carlo in chunks) sample it once."""
+    from ...reference.feedforward import TrajectoryReference
+
+    if isinstance(reference, TrajectoryReference):
+        key = (id(reference), t_grid.size, float(t_grid[1] - t_grid[0]) if t_grid.size > 1 else 0.0)
+        hit = _REF_MEMO.get(key)
+        if hit is not None and hit[0] is reference:
+            _REF_MEMO.move_to_end(key)
+            return hit[1]
+        table = _sample_reference(reference, t_grid)[:, None, :]
+        table.setflags(write=False)
+        _REF_MEMO[key] = (reference, table)
+        while len(_REF_MEMO) > 4:
+            _REF_MEMO.popitem(last=False)
+        return table
     if reference is None:
         hovers = np.array([np.concatenate([op.x, op.u]) for op in map(hover, puniq)])  # raises TrimError
         return _per_vehicle_rows(hovers, pidx, n)[None]
@@ -225,12 +252,16 @@ def _params(params) -> list[VehicleParams]:
     raise InputError(f"params must be a VehicleParams or a sequence of them, got {type(params).__name__}")
 
 
-def _controllers(controller) -> list[LQRController]:
+def _controllers(controller) -> list:
     items = list(controller) if isinstance(controller, (list, tuple)) else [controller]
+    if not items:
+        raise InputError("controller: an empty sequence")
     for c in items:
-        if not isinstance(c, LQRController):
-            raise InputError(f"simulate_batch needs LQRController controllers (an affine law), got "
-                             f"{type(c).__name__}")
+        if not isinstance(c, (LQRController,) + TABLE_CONTROLLERS):
+            raise InputError(f"simulate_batch flies LQRController, TrackingController or TimeVaryingLQR (affine "
+                             f"laws), got {type(c).__name__}")
+    if len({isinstance(c, TABLE_CONTROLLERS) for c in items}) > 1:
+        raise InputError("simulate_batch: LQRController and TrackingController / TimeVaryingLQR cannot be mixed")
     return items
 
 

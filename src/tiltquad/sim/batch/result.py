@@ -88,6 +88,10 @@ class BatchResult:
         Largest ``|α_i|`` of the actual tilts, rad.
     thrust_impulse : ndarray (N,)
         Trapezoid of ``Σ kp Ω_i²`` over the samples (actual speeds), N s.
+    rms_position_error : ndarray (N,)
+        ``sqrt(mean |p - p_ref|²)`` over the samples at the controller updates and the last one
+        (those ``tq.simulate`` keeps with ``record_every = controller_dt / dt``, as the pose
+        scenarios record), m.
     overshoot, hold_position_error, hold_attitude_error : ndarray (N,) or None
         m, m, rad: the scenario metrics of :func:`tiltquad.sim.scenarios.metrics` when
         ``scenario`` was given (else None).
@@ -96,8 +100,9 @@ class BatchResult:
     x, u_cmd, u, z : ndarray (N, T, 12 / 8 / 8 / n_z) or None
         Recorded state, raw command, actual input and integrators (as :class:`Trajectory`);
         NaN after a vehicle's last sample.
-    reference : ndarray (T, 12) or None
-        ``reference(t).x`` at the recorded times (vehicle 0's).
+    reference : ndarray (T, 12), (N, T, 12) or None
+        ``reference(t).x`` at the recorded times: vehicle 0's (T, 12), or each vehicle's
+        (N, T, 12) when the references differ (faults with ``recovery``).
     z_names : tuple of str
     backend : str
         ``"c"`` or ``"numpy"``.
@@ -128,6 +133,7 @@ class BatchResult:
     max_abs_theta: np.ndarray
     max_abs_alpha: np.ndarray
     thrust_impulse: np.ndarray
+    rms_position_error: np.ndarray | None = None
     overshoot: np.ndarray | None = None
     hold_position_error: np.ndarray | None = None
     hold_attitude_error: np.ndarray | None = None
@@ -199,7 +205,8 @@ class BatchResult:
         message = (f"{status.value}: vehicle {i} of {self.n} (simulate_batch), last sample at "
                    f"t = {self.last_time[i]:.6g} s")
         return Trajectory(t=self.t[keep], x=self.x[i, keep], u_cmd=self.u_cmd[i, keep], u=self.u[i, keep],
-                          reference=self.reference[keep], z=self.z[i, keep], events=events, status=status,
+                          reference=(self.reference[i] if self.reference.ndim == 3 else self.reference)[keep],
+                          z=self.z[i, keep], events=events, status=status,
                           message=message, saturation_time=self.saturation_time[i], z_names=self.z_names,
                           settings={**self.settings, "vehicle": i, "n": self.n})
 

@@ -27,12 +27,14 @@ import numpy as np
 from ...compiled.kernel import Backend
 from ...control.base import Setpoint
 from ...control.lqr import LQRController
+from ...control.schedule import TimeVaryingLQR, TrackingController
 from ...errors import InputError
 from ...params import VehicleParams
 from ...actuators import ActuatorModel, Actuators
 from ..scenarios import ScenarioSpec
 from . import c_loop
 from .c_backend import load_batch_kernel, loads, run_c
+from .faults import Recovery
 from .numpy_backend import run_numpy
 from .problem import Problem, pack
 from .result import STATUS, BatchResult
@@ -45,7 +47,7 @@ DEFAULT_MAX_MEMORY = 2 * 1024**3
 
 def simulate_batch(
     params: VehicleParams | Sequence[VehicleParams],
-    controller: LQRController | Sequence[LQRController],
+    controller: LQRController | TrackingController | TimeVaryingLQR | Sequence,
     *,
     x0,
     t_final: float,
@@ -62,15 +64,24 @@ def simulate_batch(
     n_threads: int | None = None,
     backend: str | None = None,
     fidelity: str = "quasi-static",
+    faults=None,
+    recovery: Recovery | None = None,
 ) -> BatchResult:
     """Fly N vehicles in closed loop at once, as :func:`tiltquad.simulate` flies one.
 
     Parameters
     ----------
     params : VehicleParams or sequence of N
-    controller : LQRController or sequence of N
-        Gains per vehicle (all with the same integrated states); see
-        :func:`~tiltquad.sim.batch.problem.full_gain_matrix`.
+    controller : LQRController or sequence of N, or a TrackingController / TimeVaryingLQR
+        An LQR: gains per vehicle (all with the same integrated states; see
+        :func:`~tiltquad.sim.batch.problem.full_gain_matrix`). A
+        :class:`~tiltquad.control.schedule.TrackingController` (gains scheduled on the reference
+        attitude, position error in the reference's yaw frame) or a
+        :class:`~tiltquad.control.schedule.TimeVaryingLQR` flies every vehicle (a sequence of
+        N of them must share one schedule): its gains depend only on ``t`` through the shared
+        ``reference``, so they are tabulated once per controller update
+        (:mod:`tiltquad.sim.batch.laws`). For a pose scenario, :func:`~tiltquad.sim.batch.pose.pose_batch`
+        builds the controller, reference and grid as ``tq.run_pose`` flies them.
     x0 : array (12,) or (N, 12)
         Initial full states (SI); ``|cos θ| >= COS_THETA_MIN``, ``zE >= 0`` if ``ground``.
     t_final : float, s (a multiple of ``dt``)
@@ -80,7 +91,9 @@ def simulate_batch(
         Controller period, a multiple of ``dt`` (default ``dt``); a discrete design must be run at
         its own ``dt``.
     reference : Setpoint or callable t -> Setpoint, optional
-        Shared by all vehicles; default: each vehicle's level hover at the origin.
+        Shared by all vehicles; default: each vehicle's level hover at the origin. Sampled at
+        every sample time (a :class:`~tiltquad.reference.TrajectoryReference` once per grid,
+        memoised: it is pure and costs ~5 ms a sample).
     wind : None, array (3,) or (N, 3), callable t -> (3,), or (steady, callable)
         Inertial air velocity, m/s (see :mod:`tiltquad.sim.batch.problem`).
     actuators : "ideal", "realistic" or Actuators
@@ -106,6 +119,19 @@ def simulate_batch(
     fidelity : {"quasi-static", "full"}
         As :func:`tiltquad.simulate`: ``"full"`` flies realistic actuators with the second-order
         tilt servo and the rotor and tilt reaction torques (compiled C only).
+    faults : None, list of RotorFailure / ServoStuck, or a sequence of N such lists
+        Actuator faults (:mod:`tiltquad.sim.faults`), applied as ``tq.simulate`` applies them: to
+        the held saturated command at every controller update from the fault's step on (a failed
+        rotor commanded 0, a stuck servo its actual tilt at the fault step). One list is shared
+        by all vehicles; a sequence of N lists (or None / one fault per entry) gives each vehicle
+        its own, e.g. :func:`~tiltquad.sim.batch.faults.vehicle_faults` for a Monte Carlo over the
+        failure time and the failed rotor (fault times on the controller grid).
+    recovery : Recovery, optional
+        Reconfigure after each vehicle's faults as :func:`tiltquad.sim.faults.recovery_controller`
+        (:class:`~tiltquad.sim.batch.faults.Recovery`): the nominal LQR until the first fault plus
+        the detection delay, then the recovery LQI (lost actuator forced) with its reference, per
+        vehicle. Only affine recoveries (``hover_kind="strict"``); needs ``reference=None`` (the
+        reference before the switch is ``recovery.level``).
 
     Returns
     -------
@@ -121,7 +147,7 @@ def simulate_batch(
     Notes
     -----
     Of ``tq.simulate``'s options, the adaptive integrators, ``progress`` and controllers
-    other than :class:`~tiltquad.control.lqr.LQRController` are not available here; the events of
+    other than the affine ones above are not available here; the events of
     a run are its terminal status and time (no per-actuator saturation events, the saturation
     times are kept). Callable winds and references are sampled in Python (~3 and ~1 calls per
     step), so they are shared by all vehicles.
@@ -129,7 +155,7 @@ def simulate_batch(
     t_start = time.perf_counter()
     P = pack(params, controller, x0=x0, t_final=t_final, dt=dt, controller_dt=controller_dt, reference=reference,
              wind=wind, actuators=actuators, ground=ground, scenario=scenario, record_every=record_every,
-             max_memory=max_memory, n_threads=n_threads, u0=u0, fidelity=fidelity)
+             max_memory=max_memory, n_threads=n_threads, u0=u0, fidelity=fidelity, faults=faults, recovery=recovery)
     n_loaded = loads()
     loaded = load_batch_kernel(backend=backend)
     fresh = loads() > n_loaded  # this call loaded (and maybe compiled) the kernel
@@ -140,6 +166,18 @@ def simulate_batch(
     else:
         y, z, uc, met, rec = run_numpy(P)
     return _result(P, y, z, uc, met, rec, loaded, fresh, t_start)
+
+
+def _reference_rows(P: Problem, k: np.ndarray) -> np.ndarray:
+    """(N, 20): each vehicle's reference ``[x, u]`` at its sample ``k`` (N,)."""
+    n = P.n
+    if P.reft is not None:
+        sel = np.broadcast_to(P.rsel, (n, 2)).astype(np.int64)
+        return P.reft[sel[:, 0], np.clip(k + sel[:, 1], 0, P.reft.shape[1] - 1)]
+    ref = P.ref
+    r_idx = k if ref.shape[0] > 1 else np.zeros(n, dtype=np.int64)
+    v_idx = np.arange(n) if ref.shape[1] > 1 else np.zeros(n, dtype=np.int64)
+    return ref[r_idx, v_idx]
 
 
 def _result(P: Problem, y, z, uc, met, rec, loaded, fresh, t_start) -> BatchResult:
@@ -155,9 +193,7 @@ def _result(P: Problem, y, z, uc, met, rec, loaded, fresh, t_start) -> BatchResu
     last_time = kl * dt
     final_state, final_act = y[:, :12], y[:, 12:20]  # views: no copies of (N, k) arrays
     # the reference position at each vehicle's last sample (ref: (1 | n_steps + 1, 1 | N, 20))
-    r_idx = kl if ref.shape[0] > 1 else np.zeros(n, dtype=np.int64)
-    v_idx = np.arange(n) if ref.shape[1] > 1 else np.zeros(n, dtype=np.int64)
-    final_err = np.linalg.norm(final_state[:, 9:12] - ref[r_idx, v_idx, 9:12], axis=1)
+    final_err = np.linalg.norm(final_state[:, 9:12] - _reference_rows(P, kl)[:, 9:12], axis=1)
     lo = col("last_outside")
     sat_time = col("sat_steps", 8) * dt
     effort = np.where(kl > 0, col("effort") + col("effort_c"), 0.0)
@@ -174,8 +210,14 @@ def _result(P: Problem, y, z, uc, met, rec, loaded, fresh, t_start) -> BatchResu
             hold_att = np.where(ha > hold_att, ha, hold_att)
     traj = {}
     if rec is not None:
-        traj = dict(t=t_rec, x=rec[0], u_cmd=rec[1], u=rec[2], z=rec[3][:, :, :P.nz],
-                    reference=ref[np.rint(t_rec / dt).astype(np.int64) if ref.shape[0] > 1 else np.zeros(t_rec.size, dtype=np.int64), 0, :12])
+        ks = np.rint(t_rec / dt).astype(np.int64)
+        if P.reft is not None:
+            rows = np.clip(ks[None, :] + P.rsel[:, 1:2].astype(np.int64), 0, P.reft.shape[1] - 1)
+            reference = P.reft[np.broadcast_to(P.rsel[:, :1].astype(np.int64), rows.shape), rows][..., :12]
+            reference = np.broadcast_to(reference, (n,) + reference.shape[1:])
+        else:
+            reference = ref[ks if ref.shape[0] > 1 else np.zeros(t_rec.size, dtype=np.int64), 0, :12]
+        traj = dict(t=t_rec, x=rec[0], u_cmd=rec[1], u=rec[2], z=rec[3][:, :, :P.nz], reference=reference)
     settings = {
         "t_final": t_final, "dt": dt, "controller_dt": P.cdt, "actuators": actuators, "ground": P.ground,
         "record_every": P.rec_every or None, "n_threads": P.nthreads or None,
@@ -188,6 +230,7 @@ def _result(P: Problem, y, z, uc, met, rec, loaded, fresh, t_start) -> BatchResu
         final_position_error=final_err, max_position_error=col("max_pos_err"),
         last_outside_time=np.where(lo >= 0, lo * dt, np.nan), max_abs_phi=col("max_abs_phi"),
         max_abs_theta=col("max_abs_theta"), max_abs_alpha=col("max_abs_alpha", 4), thrust_impulse=effort,
+        rms_position_error=np.sqrt(col("sq_pos_err") / np.maximum(col("n_sq"), 1.0)),
         overshoot=overshoot, hold_position_error=hold_pos, hold_attitude_error=hold_att,
         z_names=P.z_names, backend=loaded.backend.value, compile_seconds=loaded.compile_seconds if fresh else 0.0,
         load_seconds=loaded.load_seconds if fresh else 0.0, wall_seconds=time.perf_counter() - t_start, settings=settings,
