@@ -5,11 +5,13 @@
    one ``dt``): every method's excess of the priority-weighted wrench error over the best, where
    the best is the offline multi-start ``scipy.optimize.least_squares`` optimum (on a subsample:
    ``--n-best``; the bounds and the wls-vs-baseline comparisons run on all ``--n`` demands).
-3. ``scenarios``: ``dash`` and ``pitch-step`` flown with each allocator (realistic actuators, RK4
+3. ``c``: the C twin (:mod:`tiltquad.compiled.c_alloc`) on the same ``--n`` demands: the time of
+   each allocation measured in C (p50, p99, ns), and its agreement with Python on a subsample.
+4. ``scenarios``: ``dash`` and ``pitch-step`` flown with each allocator (realistic actuators, RK4
    at 1 kHz, controller at 500 Hz): peak and RMS position and attitude error, time with a command
    clipped and time with a servo at its rate limit.
 
-Usage: ``python bench/bench_allocation.py [--n 100000] [--n-best 2000] [--part timing,excess,scenarios]``
+Usage: ``python bench/bench_allocation.py [--n 100000] [--n-best 2000] [--part timing,excess,c,scenarios]``
 """
 
 from __future__ import annotations
@@ -94,6 +96,33 @@ def excess(n: int, n_best: int) -> dict:
     return out
 
 
+def c_twin(n: int, n_check: int = 2000) -> dict:
+    """The C allocator: per-allocation time in C over ``n`` demands, and Python == C on ``n_check``."""
+    from tiltquad.compiled import c_alloc
+
+    cs = list(cases(n, seed=2))
+    U, W = np.array([c[0] for c in cs]), np.array([c[1] for c in cs])
+    prm = c_alloc.pack_params(P, ACT)
+    c_alloc.wls_batch(W[:100], U[:100], prm, DT)  # load (and compile on first use) before timing
+    u, w, its, conv, ns = c_alloc.wls_batch(W, U, prm, DT, timed=True)
+    t0 = time.perf_counter()
+    c_alloc.wls_batch(W, U, prm, DT)
+    per_s = n / (time.perf_counter() - t0)
+    dy, de = [], []
+    for i in range(min(n_check, n)):
+        lo, hi = A.reach_box(U[i], P, DT, ACT)
+        y, *_ = A.solve(A.Method.WLS, W[i], A.y_of(U[i], P), lo, hi, P, A.Priority.WEIGHTED, 8)
+        dy.append(float(np.max(np.abs(A.y_of(u[i], P) - y))))
+        e = A.weighted_error(A.inputs_of(y, P), W[i], P)
+        de.append((abs(A.weighted_error(u[i], W[i], P) - e), e))
+    dy = np.array(dy)
+    return {"n": n, "ns_p50": float(np.percentile(ns, 50)), "ns_p99": float(np.percentile(ns, 99)),
+            "ns_max": float(ns.max()), "allocations_per_s_one_thread": per_s,
+            "n_check": len(dy), "y_within_1e-12_frac": float(np.mean(dy <= 1e-12)), "y_diff_max": float(dy.max()),
+            "weighted_error_diff_max_met": max([d for d, e in de if e < 1e-9], default=0.0),
+            "weighted_error_rel_diff_max_saturated": max([d / e for d, e in de if e >= 1e-9], default=0.0), "linearisations": np.bincount(its).tolist()}
+
+
 def attitude_error(traj) -> np.ndarray:
     R, Rd = rotation_matrix(traj.x[:, EULER]), rotation_matrix(traj.reference[:, EULER])
     c = (np.einsum("nji,nji->n", Rd, R) - 1.0) / 2.0
@@ -138,7 +167,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100_000)
     ap.add_argument("--n-best", type=int, default=2000)
-    ap.add_argument("--part", default="timing,excess,scenarios")
+    ap.add_argument("--part", default="timing,excess,c,scenarios")
     args = ap.parse_args()
     parts = args.part.split(",")
     result: dict = {"n": args.n, "n_best": args.n_best}
@@ -148,6 +177,9 @@ def main() -> None:
     if "excess" in parts:
         result["excess"] = excess(args.n, args.n_best)
         print(json.dumps({"excess": result["excess"]}, indent=1))
+    if "c" in parts:
+        result["c"] = c_twin(args.n)
+        print(json.dumps({"c": result["c"]}))
     if "scenarios" in parts:
         result["scenarios"] = scenarios()
         print(table(result["scenarios"]))

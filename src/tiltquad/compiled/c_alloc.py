@@ -1,0 +1,425 @@
+"""The ``wls`` allocator in C: the same sequential QP as :mod:`tiltquad.control.allocators`, written once.
+
+The C below is appended to the model kernel (:func:`~tiltquad.compiled.c_source.generate_c_source`,
+``extra``) and built, cached (key hashed from the source, SHA-256 verified at every load) and
+loaded by :func:`~tiltquad.compiled.loader.load_compiled`, like the batched closed loop. It is a
+line-by-line twin of the Python ``wls`` with ``priority="weighted"`` (``reach_box``, the
+least-norm reference, the primal active-set solver ``_bvls`` with a Householder QR in place of
+LAPACK ``dgels``, the damping and stopping rules, the iteration bound): the same iterates up to
+rounding. The strict priorities and the baselines stay Python-only.
+
+Exported C::
+
+    void tqa_wls_batch(long n, const double *prm, long pi,   /* 11 per vehicle, see PRM */
+                       const double *u_now, const double *w_des, double dt, int max_iterations,
+                       double *u_out, double *w_out, int *iterations, int *converged,
+                       double *ns /* per-allocation time, ns, or NULL */);
+
+``u_now`` (n, 8), ``w_des`` (n, 6), ``u_out`` (n, 8), ``w_out`` (n, 6) row-major; ``prm`` row
+``i * pi`` (``pi = 0``: one vehicle for all).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import os
+import threading
+
+import numpy as np
+
+from ..errors import InputError
+from .cache import cache_dir
+from .kernel import Backend, Kernel
+from .loader import load_compiled, resolve_backend
+from .toolchain import variants as build_variants
+
+__all__ = ["PRM", "source", "load_alloc_kernel", "pack_params", "wls_batch"]
+
+#: Per-vehicle row of ``prm``: vehicle, then actuator dynamics (:class:`~tiltquad.actuators.Actuators`).
+PRM = ("kp", "b", "l", "m", "g", "omega_max", "alpha_max", "tau_up", "tau_down", "tau_servo", "tilt_rate_max")
+
+_C = r"""
+/* ---- tiltquad wls allocator (tiltquad.compiled.c_alloc): twin of control/allocators.py ---- */
+#include <time.h>
+#define TQA_REG 1e-10
+#define TQA_MU0 1e-6
+#define TQA_MUMIN 1e-10
+#define TQA_MUMAX 1e6
+#define TQA_FLOOR 1e-22
+
+static double tqa_servo_response(double a, double c, double dt, double ts, double rmax) {
+    double e = c - a, band = rmax * ts;
+    if (fabs(e) <= band) return c - e * exp(-dt / ts);
+    double t1 = (fabs(e) - band) / rmax, s = e > 0.0 ? 1.0 : -1.0;
+    if (t1 >= dt) return a + s * rmax * dt;
+    return c - s * band * exp(-(dt - t1) / ts);
+}
+
+typedef struct { double VX[6][4], VZ[6][4], S[6], Tm, wmax; } tqa_consts;
+
+static void tqa_wrench(const double *y, const tqa_consts *k, double *w) {
+    double ts[4], tc[4];
+    for (int j = 0; j < 4; j++) { ts[j] = y[j] * sin(y[4 + j]); tc[j] = y[j] * cos(y[4 + j]); }
+    for (int r = 0; r < 6; r++) {
+        double a = 0.0, b = 0.0;
+        for (int j = 0; j < 4; j++) { a += k->VX[r][j] * ts[j]; b += k->VZ[r][j] * tc[j]; }
+        w[r] = a + b;
+    }
+}
+
+/* w (6) and B (6x8, row-major) */
+static void tqa_wrench_jac(const double *y, const tqa_consts *k, double *w, double B[6][8]) {
+    double sa[4], ca[4];
+    for (int j = 0; j < 4; j++) { sa[j] = sin(y[4 + j]); ca[j] = cos(y[4 + j]); }
+    for (int r = 0; r < 6; r++) {
+        double acc = 0.0;
+        for (int j = 0; j < 4; j++) {
+            B[r][j] = k->VX[r][j] * sa[j] + k->VZ[r][j] * ca[j];
+            B[r][4 + j] = (k->VX[r][j] * ca[j] - k->VZ[r][j] * sa[j]) * y[j];
+            acc += B[r][j] * y[j];
+        }
+        w[r] = acc;
+    }
+}
+
+static void tqa_cost(const double *y, const double *w, const double *wd, const double *ref,
+                     const tqa_consts *k, double *J) {
+    double a = 0.0, b = 0.0;
+    for (int r = 0; r < 6; r++) { double e = k->S[r] * (w[r] - wd[r]); a += e * e; }
+    for (int i = 0; i < 8; i++) { double q = y[i] - ref[i]; b += q * q; }
+    J[0] = a; J[1] = b;
+}
+
+/* min |M p - r| for M (14 x nf, column-major, lda 14, overwritten) by Householder QR; sol (nf) */
+static void tqa_qr_ls(double *M, int nf, double *r, double *sol) {
+    const int m = 14;
+    for (int j = 0; j < nf; j++) {
+        double *c = M + 14 * j, nrm = 0.0;
+        for (int i = j; i < m; i++) nrm += c[i] * c[i];
+        nrm = sqrt(nrm);
+        double alpha = c[j] > 0.0 ? -nrm : nrm;
+        double v0 = c[j] - alpha;
+        double vnorm2 = v0 * v0;
+        for (int i = j + 1; i < m; i++) vnorm2 += c[i] * c[i];
+        c[j] = v0;            /* v stored in c[j..m-1] */
+        if (vnorm2 > 0.0) {
+            for (int q = j + 1; q < nf; q++) {
+                double *d = M + 14 * q, s = 0.0;
+                for (int i = j; i < m; i++) s += c[i] * d[i];
+                s = 2.0 * s / vnorm2;
+                for (int i = j; i < m; i++) d[i] -= s * c[i];
+            }
+            double s = 0.0;
+            for (int i = j; i < m; i++) s += c[i] * r[i];
+            s = 2.0 * s / vnorm2;
+            for (int i = j; i < m; i++) r[i] -= s * c[i];
+        }
+        c[j] = alpha;         /* R's diagonal; below it the reflector, no longer needed */
+    }
+    for (int j = nf - 1; j >= 0; j--) {
+        double s = r[j];
+        for (int q = j + 1; q < nf; q++) s -= M[14 * q + j] * sol[q];
+        sol[j] = s / M[14 * j + j];
+    }
+}
+
+/* twin of allocators._bvls: A (14 x 8, column-major), x (8) feasible in, solution out */
+static int tqa_bvls(const double *A, const double *b, const double *lo, const double *hi, double *x, int max_iter) {
+    const int n = 8, m = 14;
+    int state[8];
+    for (int i = 0; i < n; i++) state[i] = x[i] <= lo[i] ? -1 : (x[i] >= hi[i] ? 1 : 0);
+    for (int it = 1; it <= max_iter; it++) {
+        int free_[8], nf = 0;
+        for (int i = 0; i < n; i++) if (state[i] == 0) free_[nf++] = i;
+        double p[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+        if (nf) {
+            double M[14 * 8], r[14], sol[8];
+            for (int row = 0; row < m; row++) {
+                double s = 0.0;
+                for (int j = 0; j < n; j++) s += A[14 * j + row] * x[j];
+                r[row] = b[row] - s;
+            }
+            for (int q = 0; q < nf; q++) memcpy(M + 14 * q, A + 14 * free_[q], 14 * sizeof(double));
+            tqa_qr_ls(M, nf, r, sol);
+            for (int q = 0; q < nf; q++) p[free_[q]] = sol[q];
+        }
+        double t_min = 1.0; int k = -1;
+        for (int q = 0; q < nf; q++) {
+            int i = free_[q]; double pi = p[i], ti;
+            if (pi > 0.0) ti = (hi[i] - x[i]) / pi;
+            else if (pi < 0.0) ti = (lo[i] - x[i]) / pi;
+            else continue;
+            if (ti < t_min) { t_min = ti; k = i; }
+        }
+        if (k >= 0 && it == 1) {
+            for (int i = 0; i < n; i++) x[i] = x[i] + p[i];
+            for (int q = 0; q < nf; q++) {
+                int i = free_[q];
+                if (x[i] >= hi[i]) { x[i] = hi[i]; state[i] = 1; }
+                else if (x[i] <= lo[i]) { x[i] = lo[i]; state[i] = -1; }
+            }
+            continue;
+        }
+        if (k >= 0) {
+            for (int i = 0; i < n; i++) x[i] = fmin(fmax(x[i] + t_min * p[i], lo[i]), hi[i]);
+            state[k] = p[k] > 0.0 ? 1 : -1;
+            x[k] = p[k] > 0.0 ? hi[k] : lo[k];
+            continue;
+        }
+        for (int i = 0; i < n; i++) x[i] = fmin(fmax(x[i] + p[i], lo[i]), hi[i]);
+        if (nf == n) return it;
+        double res[14], g[8], gmax = 0.0;
+        for (int row = 0; row < m; row++) {
+            double s = 0.0;
+            for (int j = 0; j < n; j++) s += A[14 * j + row] * x[j];
+            res[row] = s - b[row];
+        }
+        for (int j = 0; j < n; j++) {
+            double s = 0.0;
+            for (int row = 0; row < m; row++) s += A[14 * j + row] * res[row];
+            g[j] = s; if (fabs(s) > gmax) gmax = fabs(s);
+        }
+        double lam_min = 0.0; k = -1;
+        for (int i = 0; i < n; i++) {
+            if (state[i] != 0 && lo[i] < hi[i]) {
+                double lam = state[i] < 0 ? g[i] : -g[i];
+                if (lam < lam_min) { lam_min = lam; k = i; }
+            }
+        }
+        if (k < 0 || lam_min >= -1e-12 * (1.0 + gmax)) return it;
+        state[k] = 0;
+    }
+    return max_iter;
+}
+
+/* twin of allocators._wls; y feasible in, solution out; returns iterations, *conv */
+static int tqa_sqp(const double *wd, double *y, const double *lo, const double *hi, const double *ref,
+                   const tqa_consts *K, int max_iterations, int *conv) {
+    double B[6][8], w[6], J[2], A[14 * 8], b[14];
+    tqa_wrench_jac(y, K, w, B);
+    tqa_cost(y, w, wd, ref, K, J);
+    memset(A, 0, sizeof A);
+    double mu = TQA_MU0, J_pred = 0.0; int pull = 1;
+    *conv = 1;
+    for (int k = 1; k <= max_iterations; k++) {
+        for (int r = 0; r < 6; r++) {
+            double s = 0.0;
+            for (int j = 0; j < 8; j++) { A[14 * j + r] = K->S[r] * B[r][j]; s += A[14 * j + r] * y[j]; }
+            b[r] = K->S[r] * (wd[r] - w[r]) + s;
+        }
+        double gamma = pull ? TQA_REG : 0.0, sm = sqrt(gamma + mu);
+        for (int i = 0; i < 8; i++) { A[14 * i + 6 + i] = sm; b[6 + i] = (gamma * ref[i] + mu * y[i]) / sm; }
+        double yt[8], step[8], moved = 0.0;
+        memcpy(yt, y, sizeof yt);
+        tqa_bvls(A, b, lo, hi, yt, 40);
+        for (int i = 0; i < 8; i++) { step[i] = yt[i] - y[i]; if (fabs(step[i]) > moved) moved = fabs(step[i]); }
+        double wt[6], Jt[2];
+        if (moved <= 1e-10) {
+            tqa_wrench(yt, K, wt);
+            tqa_cost(yt, wt, wd, ref, K, Jt);
+            if (Jt[0] < J[0]) memcpy(y, yt, sizeof yt);
+            return k;
+        }
+        double t = 1.0; int ok = 0;
+        double yfull[8];
+        memcpy(yfull, yt, sizeof yt);
+        for (int s = 0; s < 3; s++) {
+            t = s == 0 ? 1.0 : (s == 1 ? 0.5 : 0.25);
+            if (t < 1.0) for (int i = 0; i < 8; i++) yt[i] = y[i] + t * step[i];
+            tqa_wrench(yt, K, wt);
+            tqa_cost(yt, wt, wd, ref, K, Jt);
+            if (Jt[0] < J[0] || (Jt[0] <= fmax(J[0], TQA_FLOOR) && Jt[1] < J[1])) { ok = 1; break; }
+        }
+        if (!ok) {
+            mu *= 10.0; pull = 0;
+            if (mu > TQA_MUMAX) return k;
+            continue;
+        }
+        if (t < 1.0) mu *= 10.0;
+        else {
+            double s2 = 0.0;
+            for (int r = 0; r < 6; r++) {
+                double s = 0.0;
+                for (int j = 0; j < 8; j++) s += A[14 * j + r] * yfull[j];
+                s -= b[r]; s2 += s * s;
+            }
+            J_pred = s2;
+        }
+        double Jp0 = J[0];
+        memcpy(y, yt, sizeof yt); memcpy(w, wt, sizeof wt); J[0] = Jt[0]; J[1] = Jt[1];
+        pull = 0;
+        if (t == 1.0) mu = fmax(0.1 * mu, TQA_MUMIN);
+        if (J[0] <= TQA_FLOOR) return k;
+        if (mu <= TQA_MU0 && Jp0 - J[0] <= 1e-9 * Jp0) return k;
+        if (t == 1.0 && J[0] > 1e6 * TQA_FLOOR && fabs(J[0] - J_pred) <= 1e-6 * J[0]) return k;
+        tqa_wrench_jac(y, K, w, B);
+    }
+    *conv = 0;
+    return max_iterations;
+}
+
+/* one allocation: prm (11), u_now (8), wd (6) -> u (8), w (6); returns iterations */
+static int tqa_wls_one(const double *p, const double *un, const double *wd, double dt, int max_iterations,
+                       double *u, double *w, int *conv) {
+    const double kp = p[0], bb = p[1], l = p[2], mass = p[3], g = p[4], wmax = p[5], A = p[6];
+    const double tau_up = p[7], tau_down = p[8], ts = p[9], rmax = p[10];
+    const double c = bb / kp, f = mass * g, mm = mass * g * l;
+    tqa_consts K;
+    const double V[6][8] = {
+        {1, 0, -1, 0, 0, 0, 0, 0}, {0, 1, 0, -1, 0, 0, 0, 0}, {0, 0, 0, 0, 1, 1, 1, 1},
+        {-c, 0, c, 0, 0, l, 0, -l}, {0, c, 0, -c, -l, 0, l, 0}, {0, 0, 0, 0, -c, c, -c, c}};
+    K.Tm = kp * (wmax * wmax); K.wmax = wmax;
+    for (int r = 0; r < 6; r++) for (int j = 0; j < 4; j++) { K.VX[r][j] = K.Tm * V[r][j]; K.VZ[r][j] = K.Tm * V[r][4 + j]; }
+    K.S[0] = 1.0 / f; K.S[1] = 1.0 / f; K.S[2] = 10.0 / f; K.S[3] = 100.0 / mm; K.S[4] = 100.0 / mm; K.S[5] = 10.0 / mm;
+    /* reach box */
+    double lo[8], hi[8], y[8], ref[8];
+    const double kd = exp(-dt / tau_down), ku = exp(-dt / tau_up);
+    for (int i = 0; i < 4; i++) {
+        double w0 = fmin(fabs(un[i]), wmax), q;
+        q = w0 * kd / wmax; lo[i] = q * q;
+        q = (wmax - (wmax - w0) * ku) / wmax; hi[i] = fmin(q * q, 1.0);
+        double a0 = fmin(fmax(un[4 + i], -A), A);
+        lo[4 + i] = fmax(-A, tqa_servo_response(a0, -A, dt, ts, rmax));
+        hi[4 + i] = fmin(A, tqa_servo_response(a0, A, dt, ts, rmax));
+    }
+    /* start: y_of(u_now) clipped */
+    for (int i = 0; i < 4; i++) { double q = un[i] / wmax; y[i] = q * q; y[4 + i] = un[4 + i]; }
+    for (int i = 0; i < 8; i++) y[i] = fmin(fmax(y[i], lo[i]), hi[i]);
+    /* reference: least-norm virtual inputs (tiltquad._virtual.least_norm), clipped */
+    {
+        const double fx = wd[0], fy = wd[1], fz = wd[2], mx = wd[3], my = wd[4], mz = wd[5];
+        const double X[4] = {0.5 * fx, 0.5 * fy, -0.5 * fx, -0.5 * fy};
+        const double h24 = 0.5 * (mx + c * fx) / l, h31 = 0.5 * (my - c * fy) / l, q = 0.25 * fz;
+        const double e = c > 0.0 ? -0.25 * mz / c : 0.0;
+        const double Z[4] = {q + e - h31, q - e + h24, q + e + h31, q - e - h24};
+        for (int i = 0; i < 4; i++) {
+            ref[i] = fmin(fmax(hypot(X[i], Z[i]) / K.Tm, lo[i]), hi[i]);
+            ref[4 + i] = fmin(fmax(atan2(X[i], Z[i]), lo[4 + i]), hi[4 + i]);
+        }
+    }
+    int its = tqa_sqp(wd, y, lo, hi, ref, &K, max_iterations, conv);
+    static const double sg[4] = {1.0, -1.0, 1.0, -1.0};
+    for (int i = 0; i < 4; i++) { u[i] = sg[i] * wmax * sqrt(fmin(fmax(y[i], 0.0), 1.0)); u[4 + i] = y[4 + i]; }
+    tqa_wrench(y, &K, w);
+    return its;
+}
+
+void tqa_wls_batch(long n, const double *prm, long pi, const double *u_now, const double *w_des, double dt,
+                   int max_iterations, double *u_out, double *w_out, int *iterations, int *converged, double *ns) {
+    for (long v = 0; v < n; v++) {
+        struct timespec t0, t1;
+        if (ns) clock_gettime(CLOCK_MONOTONIC, &t0);
+        iterations[v] = tqa_wls_one(prm + v * pi, u_now + 8 * v, w_des + 6 * v, dt, max_iterations,
+                                    u_out + 8 * v, w_out + 6 * v, converged + v);
+        if (ns) {
+            clock_gettime(CLOCK_MONOTONIC, &t1);
+            ns[v] = (double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec);
+        }
+    }
+}
+
+int tqa_prm_size(void) { return 11; }
+"""
+
+
+def source() -> str:
+    """The C appended to the model kernel (its ``extra``); the cache key is hashed from it."""
+    return _C
+
+
+_loaded: dict = {}
+_lock = threading.RLock()
+
+
+def _variants() -> list:
+    return [dataclasses.replace(v, extra=_C) for v in build_variants(None, None)]
+
+
+def _bind(lib) -> None:
+    dp, L, I, D = ctypes.c_void_p, ctypes.c_long, ctypes.c_int, ctypes.c_double
+    lib.tqa_wls_batch.argtypes = [L, dp, L, dp, dp, D, I, dp, dp, dp, dp, dp]
+    lib.tqa_wls_batch.restype = None
+    lib.tqa_prm_size.argtypes = []
+    lib.tqa_prm_size.restype = I
+    if lib.tqa_prm_size() != len(PRM):
+        raise OSError("allocator kernel ABI mismatch (prm layout)")
+
+
+def load_alloc_kernel(*, backend: str | None = None, reload: bool = False) -> Kernel:
+    """The model kernel with this allocator appended: from the cache (SHA-256 verified), compiled
+    now (first use, ~8 s), or the numpy backend (no allocator: :func:`wls_batch` then raises).
+
+    ``backend`` as :func:`~tiltquad.compiled.loader.load_kernel` (``"c"`` explicitly raises
+    instead of falling back, with a :class:`RuntimeWarning` otherwise).
+    """
+    kind, explicit = resolve_backend(backend)
+    root = cache_dir()
+    memo = ("alloc", kind, explicit, str(root), os.environ.get("CC"))
+    with _lock:
+        if memo in _loaded and not reload:
+            return _loaded[memo]
+        k = load_compiled(memo, _variants, backend=kind, explicit=explicit, root=root, bind=_bind, reload=True,
+                          what="the C allocator", origin="tiltquad.compiled.c_alloc", stacklevel=3)
+        _loaded[memo] = k
+        return k
+
+
+def pack_params(params, actuators) -> np.ndarray:
+    """One ``prm`` row (11,) (:data:`PRM`) of a :class:`~tiltquad.params.VehicleParams` and a
+    realistic :class:`~tiltquad.actuators.Actuators`."""
+    v = [params.kp, params.b, params.l, params.m, params.g, params.omega_max, params.alpha_max,
+         actuators.tau_up, actuators.tau_down, actuators.tau_servo, actuators.tilt_rate_max]
+    return np.array(v, dtype=float)
+
+
+def wls_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, timed: bool = False,
+              kernel: Kernel | None = None):
+    """``wls`` allocations of N demands in C (weighted priority).
+
+    Parameters
+    ----------
+    w_des : array (N, 6)
+        Requested ``(F, M)``, N and N m (:func:`~tiltquad.control.allocation.allocate`'s force, moment).
+    u_now : array (N, 8)
+        Actual inputs, rad/s and rad.
+    prm : array (11,) or (N, 11)
+        :func:`pack_params` rows.
+    dt : float
+        Reach time, s (> 0).
+    max_iterations : int
+        Linearisations bound (as ``allocate``).
+    timed : bool
+        Also return each allocation's time in C, ns (N,).
+
+    Returns
+    -------
+    u (N, 8), wrench (N, 6), iterations (N,) int32, converged (N,) bool[, ns (N,)]
+    """
+    k = kernel if kernel is not None else load_alloc_kernel()
+    if k.backend is not Backend.C:
+        raise RuntimeError(f"the C allocator is not available ({k.reason})")
+    w_des = np.ascontiguousarray(w_des, dtype=np.float64)
+    u_now = np.ascontiguousarray(u_now, dtype=np.float64)
+    prm = np.ascontiguousarray(prm, dtype=np.float64)
+    if w_des.ndim != 2 or w_des.shape[1] != 6 or u_now.shape != (w_des.shape[0], 8):
+        raise InputError(f"w_des must be (N, 6) and u_now (N, 8), got {w_des.shape} and {u_now.shape}")
+    n = w_des.shape[0]
+    if prm.shape not in ((len(PRM),), (n, len(PRM))):
+        raise InputError(f"prm must be ({len(PRM)},) or ({n}, {len(PRM)}), got {prm.shape}")
+    if not (np.isfinite(w_des).all() and np.isfinite(u_now).all() and np.isfinite(prm).all()):
+        raise InputError("w_des, u_now and prm must be finite")
+    if not (isinstance(dt, (int, float)) and dt > 0.0 and np.isfinite(dt)):
+        raise InputError(f"dt = {dt!r}: must be a finite number > 0")
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
+        raise InputError(f"max_iterations = {max_iterations!r}: must be an int >= 1")
+    u = np.empty((n, 8))
+    w = np.empty((n, 6))
+    its = np.empty(n, dtype=np.int32)
+    conv = np.empty(n, dtype=np.int32)
+    ns = np.empty(n) if timed else None
+    ptr = lambda a: a.ctypes.data if a is not None else None
+    k.lib.tqa_wls_batch(n, ptr(prm), 0 if prm.ndim == 1 else len(PRM), ptr(u_now), ptr(w_des), float(dt),
+                        max_iterations, ptr(u), ptr(w), ptr(its), ptr(conv), ptr(ns))
+    out = (u, w, its, conv.astype(bool))
+    return out + (ns,) if timed else out

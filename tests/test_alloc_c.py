@@ -1,0 +1,90 @@
+"""The wls allocator in C (tiltquad.compiled.c_alloc) against its Python twin
+(tiltquad.control.allocators), and its cache entry's integrity record."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from tiltquad.actuators import Actuators
+from tiltquad.compiled import c_alloc
+from tiltquad.compiled.cache import recorded_digest
+from tiltquad.compiled.kernel import LIB, Backend
+from tiltquad.control import allocators as A
+from tiltquad.errors import InputError
+from tiltquad.params import VehicleParams
+
+P = VehicleParams.default()
+ACT = Actuators.realistic(P, tau_servo=0.02)
+SCALE = np.r_[[P.m * P.g] * 3, [P.m * P.g * P.l] * 3]
+
+
+@pytest.fixture(scope="module")
+def kernel():
+    k = c_alloc.load_alloc_kernel()
+    if k.backend is not Backend.C:
+        pytest.skip(f"no C allocator: {k.reason}")
+    return k
+
+
+def _cases(n, seed):
+    """Random actual inputs and demands: reachable in dt for even k, anywhere for odd k."""
+    rng = np.random.default_rng(seed)
+    V, Tm = A.wrench_matrix(P), P.kp * P.omega_max**2
+    lo, hi = A.reach_box(np.zeros(8), P, None, ACT)
+    U, W, D = [], [], []
+    for k in range(n):
+        u_now = A.inputs_of(rng.uniform(lo, hi), P)
+        dt = (0.002, 0.01)[k % 3 == 0]
+        box = A.reach_box(u_now, P, dt, ACT)
+        target = rng.uniform(*box) if k % 2 == 0 else rng.uniform(lo, hi)
+        U.append(u_now), W.append(A.wrench_map(target, V, Tm, jacobian=False)[0]), D.append(dt)
+    return np.array(U), np.array(W), np.array(D)
+
+
+@pytest.mark.parametrize("dt", [0.002, 0.01])
+def test_c_allocator_is_the_python_twin(kernel, dt):
+    """Same linearisation counts on every demand; the achieved wrench to 1e-12 (of m g, m g l) where
+    the demand is reachable, 1e-8 where it is not, and the weighted error to 1e-11 relative on every
+    demand; the inputs themselves to 1e-12 on >= 97 %. The rest differ along directions the cost
+    hardly sees (the squeeze modes, or a saturated optimum's flat face, where the QP's curvature is
+    only the 1e-10..1e-6 damping), which rounding moves: measured up to 1e-6 in y."""
+    U, W, _ = _cases(400, 11)
+    u, w, its, conv = c_alloc.wls_batch(W, U, c_alloc.pack_params(P, ACT), dt, kernel=kernel)
+    close = 0
+    for i in range(len(U)):
+        lo, hi = A.reach_box(U[i], P, dt, ACT)
+        y, it, cv = A.solve(A.Method.WLS, W[i], A.y_of(U[i], P), lo, hi, P, A.Priority.WEIGHTED, 8)
+        assert it == its[i] and cv == conv[i], i
+        yc = A.y_of(u[i], P)
+        assert np.all(yc >= lo - 1e-15) and np.all(yc <= hi + 1e-15), i  # C keeps the bounds too
+        w_py = A.wrench_map(y, A.wrench_matrix(P), P.kp * P.omega_max**2, jacobian=False)[0]
+        e_py, e_c = A.weighted_error(A.inputs_of(y, P), W[i], P), A.weighted_error(u[i], W[i], P)
+        met = e_py < 1e-9
+        np.testing.assert_allclose(w[i] / SCALE, w_py / SCALE, rtol=0, atol=1e-12 if met else 1e-8)
+        assert abs(e_c - e_py) <= 1e-11 * e_py + 1e-12, i
+        close += float(np.max(np.abs(yc - y))) <= 1e-12
+    assert close >= 0.97 * len(U), close
+
+
+def test_c_allocator_per_vehicle_parameters_and_checks(kernel):
+    U, W, _ = _cases(6, 12)
+    heavy = P.replace(m=1.3 * P.m, kp=1.2 * P.kp)
+    prm = np.array([c_alloc.pack_params(P if i % 2 else heavy, ACT) for i in range(6)])
+    u, *_ = c_alloc.wls_batch(W, U, prm, 0.002, kernel=kernel)
+    for i in range(6):
+        one, *_ = c_alloc.wls_batch(W[i:i + 1], U[i:i + 1], prm[i], 0.002, kernel=kernel)
+        np.testing.assert_array_equal(u[i], one[0])
+    for bad, text in (((W[:, :5], U, prm[0], 0.002), "w_des"), ((W, U, prm[0, :10], 0.002), "prm"),
+                      ((W, U, prm[0], -1.0), "dt"), ((W * np.nan, U, prm[0], 0.002), "finite")):
+        with pytest.raises(InputError, match=text):
+            c_alloc.wls_batch(*bad, kernel=kernel)
+
+
+def test_c_allocator_cache_entry_is_verified(kernel):
+    """The library loaded is the one whose SHA-256 is recorded (the loader's integrity check)."""
+    data = (kernel.path / LIB).read_bytes()
+    assert recorded_digest(kernel.path, LIB) == hashlib.sha256(data).hexdigest()
+    assert c_alloc.source() in (kernel.path / "tiltquad_kernel.c").read_text(encoding="utf-8")
