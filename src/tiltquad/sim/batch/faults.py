@@ -20,8 +20,9 @@ carries two law rows (:mod:`~tiltquad.sim.batch.laws`; integrators ``nominal.*``
 switch, ``recovery.*`` after) and a switch step (the first controller update with
 ``t_k >= t_switch - 1e-12``, as :class:`~tiltquad.sim.faults.ReconfiguringController` decides).
 The recovery reference depends on time only through ``t - t_switch``, so one table per failure
-case (failed rotors and stuck servos) serves all its vehicles, each reading it at its own row
-offset (the case's earliest fault step minus the vehicle's). Only ``hover_kind="strict"``: the
+case (failed rotors and stuck servos), sampled for the case's faults moved to start at one
+controller period, serves all its vehicles, each reading it at its own row offset (so a
+vehicle's flight does not depend on the others'). Only ``hover_kind="strict"``: the
 relaxed-hover recovery (:class:`~tiltquad.sim.faults.RelaxedHoverLQR`) rotates its position
 error by the measured attitude, which is not affine in the state.
 """
@@ -42,7 +43,7 @@ from ..faults import DETECTION_DELAY, RotorFailure, ServoStuck, check_faults
 from . import c_loop
 from .laws import law_length, law_row
 
-__all__ = ["Recovery", "vehicle_faults", "pack_faults", "recovery_reference"]
+__all__ = ["Recovery", "vehicle_faults", "fault_lists", "pack_faults", "recovery_reference"]
 
 _FAULTS = (RotorFailure, ServoStuck)
 
@@ -106,8 +107,8 @@ def vehicle_faults(kind, rotor, time) -> list[list]:
     return out
 
 
-def _lists(faults, n: int) -> list[tuple]:
-    """Per-vehicle tuples of faults: one (shared) or n."""
+def fault_lists(faults) -> list[tuple]:
+    """Tuples of faults: one (shared by all vehicles) or one per vehicle (``len`` is N)."""
     if faults is None:
         return [()]
     if isinstance(faults, _FAULTS):
@@ -118,8 +119,6 @@ def _lists(faults, n: int) -> list[tuple]:
         raise InputError(f"faults = {repr(faults)[:80]}: must be a list of RotorFailure / ServoStuck, or one per vehicle") from None
     if all(isinstance(f, _FAULTS) for f in items):
         return [tuple(items)]
-    if len(items) != n:
-        raise InputError(f"faults: {len(items)} per-vehicle entries for {n} vehicles")
     out = []
     for i, it in enumerate(items):
         entry = () if it is None else (it,) if isinstance(it, _FAULTS) else tuple(it) if isinstance(it, (list, tuple)) else None
@@ -151,13 +150,15 @@ def _switch_step(t_switch: float, dt: float, M: int) -> int:
     return -(-k // M) * M
 
 
-def pack_faults(P, faults, recovery: Recovery | None, clist: list, reference):
-    """``P`` (a :class:`~tiltquad.sim.batch.problem.Problem`) with the fault steps and, with
-    ``recovery``, the second law, switch steps and per-vehicle reference tables."""
-    from .problem import _per_vehicle_rows, _sample_reference, _unique
+def pack_faults(P, lists: list[tuple], recovery: Recovery | None, clist: list):
+    """``P`` (a :class:`~tiltquad.sim.batch.problem.Problem`) with the fault steps of ``lists``
+    (:func:`fault_lists`: 1 or N) and, with ``recovery``, the second law, switch steps and
+    per-vehicle reference tables."""
+    from .problem import _per_vehicle_rows, _sample_reference
 
-    lists = _lists(faults, P.n)
     uniq, idx = _unique_keys(lists)
+    if P.full and any(uniq):  # as tq.simulate (sim.plan)
+        raise InputError("faults need the first-order tilt servo (a stuck second-order servo would keep its rate)")
     steps = []
     for key in uniq:
         row = np.full(8, np.inf)
@@ -171,22 +172,25 @@ def pack_faults(P, faults, recovery: Recovery | None, clist: list, reference):
     if P.gt is not None:
         raise InputError("recovery in simulate_batch needs LQRController nominal controllers")
     n1 = P.nz
-    cases: dict = {}           # failure case -> (representative vehicle's faults, its fault step)
+    cases: dict = {}           # failure case -> its faults, moved to start at the canonical time t_c
     kf = np.zeros(len(uniq))
+    t_c = P.m * P.dt           # one controller period: the table's row 0 is the level reference
     for u, key in enumerate(uniq):
         if not key:
             continue
         tmin = min(f.time for f in key)
         kf[u] = float(round(tmin / P.dt))
         case = frozenset((type(f).__name__, f.rotor) for f in key)
-        if case not in cases or kf[u] < cases[case][1]:
-            cases[case] = (key, kf[u])
+        cases.setdefault(case, [type(f)(f.rotor, f.time - tmin + t_c) for f in key])
     laws, tables, rows2, ksw, rsel = {}, [], [], [], []
-    t_grid = np.arange(P.n_steps + 1, dtype=np.float64) * P.dt
-    tables.append(np.broadcast_to(P.ref[0, 0], (P.n_steps + 1, 20)))
-    for ci, (case, (key, k0)) in enumerate(cases.items()):
-        row2, ref_fn, ints2, names2 = _recovery_law(recovery, clist[0], key, P.cdt, n1)
-        laws[case] = (ci + 1, k0, row2)
+    t_grid = np.arange(P.n_steps + P.m + 1, dtype=np.float64) * P.dt
+    tables.append(np.broadcast_to(P.ref[0, 0], (t_grid.size, 20)))
+    for ci, (case, canon) in enumerate(cases.items()):
+        # the recovery depends on the faults' times only through t - t_switch: one table per case,
+        # sampled for the canonical faults, each vehicle reading it at row k - kf + m (independent of
+        # the other vehicles, so bitwise the same alone or in any batch)
+        row2, ref_fn, ints2, names2 = _recovery_law(recovery, clist[0], tuple(canon), P.cdt, n1)
+        laws[case] = (ci + 1, row2)
         tables.append(_sample_reference(ref_fn, t_grid))
     delay = float(recovery.detection_delay)
     for u, key in enumerate(uniq):
@@ -195,10 +199,10 @@ def pack_faults(P, faults, recovery: Recovery | None, clist: list, reference):
             ksw.append(np.inf)
             rsel.append((0.0, 0.0))
             continue
-        ci, k0, row2 = laws[frozenset((type(f).__name__, f.rotor) for f in key)]
+        ci, row2 = laws[frozenset((type(f).__name__, f.rotor) for f in key)]
         rows2.append(row2)
         ksw.append(float(_switch_step(min(f.time for f in key) + delay, P.dt, P.m)))
-        rsel.append((float(ci), k0 - kf[u]))
+        rsel.append((float(ci), P.m - kf[u]))
     if not cases:
         return P
     n2 = len(ints2)

@@ -104,9 +104,10 @@ class Problem:
 def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind, actuators, ground, scenario,
          record_every, max_memory, n_threads, u0=None, fidelity="quasi-static", faults=None, recovery=None) -> Problem:
     """Check and pack the arguments of :func:`tiltquad.simulate_batch` (see its docstring)."""
-    from .faults import recovery_reference
+    from .faults import fault_lists, recovery_reference
 
     reference = recovery_reference(recovery, reference)
+    flists = fault_lists(faults) if faults is not None or recovery is not None else None
     plist = _params(params)
     clist = _controllers(controller)
     sizes = {"params": len(plist), "controller": len(clist)}
@@ -117,6 +118,8 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
         sizes["u0"] = u0m.shape[0]
     steady, wind_fn = _split_wind(wind, None)
     sizes["wind"] = steady.shape[0]
+    if flists is not None:
+        sizes["faults"] = len(flists)
     ns = {v for v in sizes.values() if v > 1}  # one row / one object is shared by all vehicles
     if len(ns) > 1:
         raise InputError("inconsistent numbers of vehicles: " + ", ".join(f"{k} {v}" for k, v in sizes.items() if v > 1))
@@ -169,10 +172,10 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
                 hold_k=hold_k, hold_sp=hold_sp, os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec,
                 nthreads=nthreads, t_final=t_final, t_rec=t_rec, z_names=tuple(z_names), scenario=scenario, full=full,
                 gt=gt)
-    if faults is not None or recovery is not None:
+    if flists is not None:
         from .faults import pack_faults
 
-        P = pack_faults(P, faults, recovery, clist, reference)
+        P = pack_faults(P, flists, recovery, clist)
     return P
 
 
