@@ -314,9 +314,9 @@ def test_numpy_fallback_equals_the_compiled_loop(kernel):
     x0 = random_x0(rng, 3)
     x0[2, 4], x0[2, 1] = math.radians(85.0), 8.0  # and one singular vehicle
     gust = Gust1Cosine(amplitude=(1.0, -2.0, 0.5), start=0.02, duration=0.05)
-    for act in ("realistic", "ideal"):
+    for act, fidelity in (("realistic", "quasi-static"), ("ideal", "quasi-static"), ("realistic", "full")):
         kw = dict(x0=x0, t_final=0.12, dt=1e-3, controller_dt=2e-3, reference=spec.reference, wind=gust,
-                  actuators=act, scenario=spec, record_every=4)
+                  actuators=act, scenario=spec, record_every=4, fidelity=fidelity)
         c = B.simulate_batch(vehicles, ctrls, backend="c", **kw)
         f = B.simulate_batch(vehicles, ctrls, backend="numpy", **kw)
         assert f.backend == "numpy" and list(f.status) == list(c.status) and c.status[2] == "singular"
@@ -328,6 +328,9 @@ def test_numpy_fallback_equals_the_compiled_loop(kernel):
             if key != "status":
                 np.testing.assert_allclose(mf[key], mc[key], rtol=1e-12, atol=1e-14, err_msg=key)
         np.testing.assert_array_equal(f.event_time, c.event_time)
+        np.testing.assert_allclose(f.rms_position_error, c.rms_position_error, rtol=1e-12, atol=1e-15)
+        if fidelity == "full":  # the 24-state loop: the servos' tilt rates are states, and move
+            assert f.final_state.shape == (3, 12) and np.abs(np.diff(f.u[0, :, 4:], axis=0)).max() > 1e-4
 
 
 def test_no_compiler_falls_back_to_numpy_with_a_warning(monkeypatch, tmp_path):

@@ -3,11 +3,14 @@
 :func:`run_numpy` runs the loop of the compiled kernel (:mod:`tiltquad.sim.batch.c_loop`) on
 arrays ``(rows, N)`` over the N vehicles, phase by phase in the same order of operations (except
 FMA contraction and sin/cos), so it agrees with the C backend to rounding (``tests/test_batch.py``
-compares the two at 1e-12); about 500x slower. It returns the same outputs as
+compares the two at 1e-12), both fidelities (``"full"``: :func:`numpy_rhs_full`, the same SymPy
+expressions the C is printed from); about 500x slower. It returns the same outputs as
 :func:`tiltquad.sim.batch.c_backend.run_c`, the metrics reduced exactly as the C reduces them.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -46,6 +49,9 @@ class _Loop:
         self.SQ, self.NSQ = np.zeros(n), np.zeros(n)
         self.wmax, self.amax, self.tup, self.tdown, self.tserv, self.rmax = act[:6]  # tup, tdown, tserv: reciprocals
         self.sat_on = act[6] != 0.0
+        if P.full:  # second-order servo gains, the model's parameters with JM_t
+            self.skp, self.s2zw = act[7], act[8]
+            self.pf, self.rhs_full = np.concatenate([self.prm, act[9:10]]), numpy_rhs_full()
         self.spin = np.array(SPIN_SIGNS)[:, None]
         self.C, self.UC, self.CL = np.zeros((8, n)), np.zeros((8, n)), np.zeros((8, n), dtype=bool)
         self.Z, self.ZH = np.zeros((nz, n)), np.zeros((nz, n))
@@ -170,6 +176,20 @@ class _Loop:
         out[16:20] = np.where(d < -self.rmax, -self.rmax, np.where(d > self.rmax, self.rmax, d))
         return out
 
+    def _f_full(self, y, w):
+        """The 24-state system of fidelity "full" (c_bodies.rates_full, then tq_rhs_full)."""
+        a, ad, c = y[12:20], y[20:24], self.C
+        r = np.empty((12, y.shape[1]))
+        r[:4] = (c[:4] - a[:4]) * np.where(np.abs(c[:4]) > np.abs(a[:4]), self.tup, self.tdown)
+        r[4:8] = ad
+        d = self.skp * (c[4:] - a[4:])
+        d = np.where(d < -self.rmax, -self.rmax, np.where(d > self.rmax, self.rmax, d))
+        r[8:12] = self.s2zw * (d - ad)
+        out = np.empty_like(y)
+        out[:12] = self.rhs_full(y[:12], a, r[:8], r[8:12], self.pf, w)
+        out[12:24] = r
+        return out
+
     def _f_ideal(self, y, w):
         return self.rhs(y[:12], self.C, self.prm, w)
 
@@ -180,7 +200,7 @@ class _Loop:
         wt = P.wt[k].reshape(3, 3) if P.wt is not None else np.zeros((3, 3))
         w = [self.wc + wt[s_][:, None] for s_ in range(3)]
         y = self.Y if P.realistic else self.Y[:12]
-        f = self._f_real if P.realistic else self._f_ideal
+        f = self._f_full if P.full else self._f_real if P.realistic else self._f_ideal
         k1 = f(y, w[0])
         k2 = f(y + hh * k1, w[1])
         k3 = f(y + hh * k2, w[1])
@@ -217,6 +237,28 @@ class _Loop:
         if not P.realistic:
             self.Y[12:20] = self.C
         return self.Y.T, self.Z.T, self.UC.T, met, self.rec
+
+
+@functools.lru_cache(maxsize=None)
+def numpy_rhs_full():
+    """:func:`tiltquad.symbolic.rhs_full` through :func:`sympy.lambdify` (numpy, cse) on rows:
+    ``f(x (12, N), u (8, N), u_rate (8, N), alpha_accel (4, N), params + JM_t (13, N), wind (3, N))
+    -> (12, N)``; the twin of the C ``tq_rhs_full`` printed from the same expressions."""
+    import sympy as sp
+
+    from ... import symbolic
+
+    S = symbolic.symbols()
+    f = sp.lambdify((S.state, S.inputs, S.u_rate, S.alpha_accel, S.full_params, S.wind), list(symbolic.rhs_full()),
+                    modules="numpy", cse=True)
+
+    def rhs(x, u, ur, aa, pf, w):
+        out = np.empty_like(x)
+        for k, row in enumerate(f(x, u, ur, aa, pf, w)):
+            out[k] = row
+        return out
+
+    return rhs
 
 
 def run_numpy(P: Problem):

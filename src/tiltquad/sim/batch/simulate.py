@@ -118,7 +118,7 @@ def simulate_batch(
         See :func:`~tiltquad.sim.batch.c_backend.load_batch_kernel`.
     fidelity : {"quasi-static", "full"}
         As :func:`tiltquad.simulate`: ``"full"`` flies realistic actuators with the second-order
-        tilt servo and the rotor and tilt reaction torques (compiled C only).
+        tilt servo and the rotor and tilt reaction torques (both backends).
     faults : None, list of RotorFailure / ServoStuck, or a sequence of N such lists
         Actuator faults (:mod:`tiltquad.sim.faults`), applied as ``tq.simulate`` applies them: to
         the held saturated command at every controller update from the fault's step on (a failed
@@ -159,8 +159,6 @@ def simulate_batch(
     n_loaded = loads()
     loaded = load_batch_kernel(backend=backend)
     fresh = loads() > n_loaded  # this call loaded (and maybe compiled) the kernel
-    if loaded.backend is not Backend.C and P.full:
-        raise InputError(f"simulate_batch(fidelity='full') needs the compiled C kernel ({loaded.reason})")
     if loaded.backend is Backend.C:
         y, z, uc, met, rec = run_c(loaded.kernel, P)
     else:
