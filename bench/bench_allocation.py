@@ -7,9 +7,10 @@
    ``--n-best``; the bounds and the wls-vs-baseline comparisons run on all ``--n`` demands).
 3. ``c``: the C twin (:mod:`tiltquad.compiled.c_alloc`) on the same ``--n`` demands: the time of
    each allocation measured in C (p50, p99, ns), and its agreement with Python on a subsample.
-4. ``scenarios``: ``dash`` and ``pitch-step`` flown with each allocator (realistic actuators, RK4
-   at 1 kHz, controller at 500 Hz): peak and RMS position and attitude error, time with a command
-   clipped and time with a servo at its rate limit.
+4. ``scenarios``: ``dash`` and ``pitch-step`` flown with each allocator under both fidelities
+   (:func:`tiltquad.sim.allocation_compare.compare_allocators`: RK4 at 1 kHz, controller at
+   500 Hz; peak and RMS errors, time clipped and at the rate limit, verdicts against the 30 %
+   target); also written as ``out/bench/allocation_comparison.json`` (the report section reads it).
 
 Usage: ``python bench/bench_allocation.py [--n 100000] [--n-best 2000] [--part timing,excess,c,scenarios]``
 """
@@ -24,13 +25,10 @@ import time
 import numpy as np
 
 from tiltquad.control import allocators as A
-from tiltquad.control.allocation import AllocationController, allocate
-from tiltquad.model import rotation_matrix
+from tiltquad.control.allocation import allocate
 from tiltquad.params import VehicleParams
 from tiltquad.actuators import Actuators
-from tiltquad.sim.scenarios import ALLOCATION_SCENARIOS, allocation_scenario, metrics
-from tiltquad.sim.simulate import simulate
-from tiltquad.state import ALPHA, EULER, OMEGA, POSITION
+from tiltquad.sim.allocation_compare import compare_allocators, write_comparison
 from tiltquad._io import atomic_write_text  # temporary file + rename
 
 P = VehicleParams.default()
@@ -123,43 +121,26 @@ def c_twin(n: int, n_check: int = 2000) -> dict:
             "weighted_error_rel_diff_max_saturated": max([d / e for d, e in de if e >= 1e-9], default=0.0), "linearisations": np.bincount(its).tolist()}
 
 
-def attitude_error(traj) -> np.ndarray:
-    R, Rd = rotation_matrix(traj.x[:, EULER]), rotation_matrix(traj.reference[:, EULER])
-    c = (np.einsum("nji,nji->n", Rd, R) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+def scenarios() -> dict:
+    """:func:`tiltquad.sim.allocation_compare.compare_allocators`: both scenarios, both fidelities."""
+    return compare_allocators(P)
 
 
-def fly(name: str, allocator: str) -> dict:
-    spec = allocation_scenario(name, P)
-    act = Actuators.realistic(P, tau_servo=TS)
-    ctrl = AllocationController(P, allocator=allocator, actuators=act)
-    traj = simulate(P, ctrl, x0=spec.x0, t_final=spec.t_final, dt=1e-3, reference=spec.reference,
-                    actuators=act, integrator="rk4", controller_dt=DT)
-    m = metrics(traj, spec, P)
-    pos = np.linalg.norm(traj.x[:, POSITION] - traj.reference[:, POSITION], axis=1)
-    att = attitude_error(traj)
-    rate = np.abs(np.diff(traj.u[:, ALPHA], axis=0)) / np.diff(traj.t)[:, None]
-    limited = np.mean(np.any(rate >= 0.99 * P.tilt_rate_max, axis=1))
-    ok = bool(np.all(np.abs(traj.u[:, ALPHA]) <= P.alpha_max + 1e-12)
-              and np.all(np.abs(traj.u[:, OMEGA]) <= P.omega_max + 1e-9))
-    return {"scenario": name, "allocator": allocator, "status": m["status"],
-            "peak_pos_m": float(pos.max()), "rms_pos_m": float(np.sqrt(np.mean(pos ** 2))),
-            "peak_att_deg": float(att.max()), "rms_att_deg": float(np.sqrt(np.mean(att ** 2))),
-            "clipped_frac": m["saturated_fraction"], "rate_limited_frac": float(limited),
-            "actuators_within_limits": ok}
-
-
-def scenarios() -> list[dict]:
-    return [fly(name, a) for name in ALLOCATION_SCENARIOS for a in ("exact",) + METHODS]
-
-
-def table(rows: list[dict]) -> str:
-    head = "| scenario | allocator | peak pos (m) | RMS pos (m) | peak att (deg) | RMS att (deg) | clipped | rate-limited | status |"
-    lines = [head, "|" + " --- |" * 9]
-    for r in rows:
-        lines.append(f"| {r['scenario']} | {r['allocator']} | {r['peak_pos_m']:.3f} | {r['rms_pos_m']:.3f} | "
-                     f"{r['peak_att_deg']:.2f} | {r['rms_att_deg']:.2f} | {r['clipped_frac']:.3f} | "
-                     f"{r['rate_limited_frac']:.3f} | {r['status']} |")
+def table(doc: dict) -> str:
+    head = ("| scenario | fidelity | allocator | actuators | peak pos (m) | RMS pos (m) | peak att (deg) | RMS att (deg) "
+            "| clipped | rate-limited | commands in limits | actual in limits | status |")
+    lines = [head, "|" + " --- |" * 13]
+    for r in doc["rows"]:
+        lines.append(f"| {r['scenario']} | {r['fidelity']} | {r['allocator']} | {r['actuators']} | {r['peak_pos_m']:.3f} | "
+                     f"{r['rms_pos_m']:.3f} | {r['peak_att_deg']:.2f} | {r['rms_att_deg']:.2f} | {r['clipped_frac']:.3f} | "
+                     f"{r['rate_limited_frac']:.3f} | {r['commands_within_limits']} | {r['within_limits']} "
+                     f"({r['tilt_overshoot_mrad']:.1f} mrad over) | {r['status']} |")
+    lines += ["", "| scenario | fidelity | wls peak att | floor | vs exact | verdict | vs seq-desat | verdict |", "|" + " --- |" * 8]
+    pct = lambda v: "—" if v is None else f"{100 * v:.0f} %"
+    for t in doc["targets"]:
+        lines.append(f"| {t['scenario']} | {t['fidelity']} | {t['wls_peak_att_deg']:.2f} | {t['floor_peak_att_deg']:.2f} | "
+                     f"{pct(t['reduction_vs_exact'])} | {t['verdict_vs_exact']} | "
+                     f"{pct(t['reduction_vs_sequential-desaturation'])} | {t['verdict_vs_sequential-desaturation']} |")
     return "\n".join(lines)
 
 
@@ -183,6 +164,7 @@ def main() -> None:
     if "scenarios" in parts:
         result["scenarios"] = scenarios()
         print(table(result["scenarios"]))
+        write_comparison(result["scenarios"], Path("out/bench"))
     out = Path("out/bench")
     atomic_write_text(out / "allocation.json", json.dumps(result, indent=1, default=str))
     print(f"wrote {out / 'allocation.json'}")

@@ -1,0 +1,55 @@
+"""The allocators side by side (tiltquad.sim.allocation_compare): verdict rules and, under the
+full model (issue 13), issue 14's target on pitch-step against exact + clip."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tiltquad.errors import InputError
+from tiltquad.params import VehicleParams
+from tiltquad.sim import allocation_compare as C
+
+P = VehicleParams.default()
+
+
+def _row(att, allocator="wls", fidelity="quasi-static", actuators="realistic", scenario="pitch-step"):
+    return {"scenario": scenario, "fidelity": fidelity, "allocator": allocator, "actuators": actuators,
+            "peak_att_deg": att}
+
+
+@pytest.mark.parametrize("wls, other, floor, verdict", [
+    (7.0, 10.0, 1.0, "met"), (7.01, 10.0, 1.0, "missed"), (9.0, 10.0, 7.5, "impossible"),
+    (0.05, 0.09, 0.0, "tie"), (0.05, 0.2, 0.0, "met")])
+def test_verdicts(wls, other, floor, verdict):
+    rows = [_row(floor, "exact", actuators="ideal"), _row(wls), _row(other, "exact"),
+            _row(other, "sequential-desaturation")]
+    (t,) = C._targets(rows)
+    assert t["verdict_vs_exact"] == verdict == t["verdict_vs_sequential-desaturation"]
+    assert t["reduction_vs_exact"] == pytest.approx(1.0 - wls / other, rel=1e-15)
+    assert t["possible_vs_exact"] == pytest.approx(1.0 - floor / other, rel=1e-15)
+
+
+def test_bad_choices_are_one_line_errors():
+    for kw in ({"scenarios": ("hover",)}, {"allocators": ("magic",)}, {"fidelities": ()}):
+        with pytest.raises(InputError, match="each must be one of") as e:
+            C.compare_allocators(P, **kw)
+        assert "\n" not in str(e.value)
+    with pytest.raises(InputError, match="quasi-static"):
+        C.fly_allocation("dash", "exact", P, fidelity="full", actuators="ideal")
+
+
+def test_pitch_step_full_model_wls_beats_exact_by_30_percent(tmp_path):
+    """fidelity='full' (second-order servo, tilt accelerations in the moment balance): wls keeps
+    the peak attitude error >= 30 % below exact + clip, every command within the limits."""
+    doc = C.compare_allocators(P, scenarios=("pitch-step",), allocators=("exact", "wls"), fidelities=("full",),
+                               floor=False)
+    rows = {r["allocator"]: r for r in doc["rows"]}
+    assert rows["wls"]["status"] == rows["exact"]["status"] == "completed"
+    assert rows["wls"]["peak_att_deg"] <= 0.7 * rows["exact"]["peak_att_deg"], rows
+    assert rows["wls"]["commands_within_limits"] and rows["wls"]["clipped_frac"] == 0.0
+    (t,) = doc["targets"]
+    assert t["verdict_vs_exact"] == "met"
+    path = C.write_comparison(doc, tmp_path)
+    assert json.loads(path.read_text(encoding="utf-8")) == json.loads(json.dumps(doc))
