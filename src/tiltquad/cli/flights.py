@@ -32,6 +32,7 @@ from .common import (
     load_vehicle,
     params_option,
 )
+from .special_flights import SPECIAL_LIST
 
 
 @cli.command("demo", short_help="The main job, as `make demo` runs it.")
@@ -88,7 +89,7 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
 
 
 @cli.command("simulate", short_help="Fly a scenario on the nonlinear model.",
-             epilog=f"Scenarios: {SCENARIO_LIST}.")
+             epilog=f"Scenarios: {SCENARIO_LIST}; {SPECIAL_LIST}.")
 @click.argument("scenario")
 @controller_option
 @params_option
@@ -111,14 +112,42 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
               help="Keep every N-th integration step in the trajectory files.")
 @click.option("--fidelity", type=click.Choice(["quasi-static", "full"]), default="quasi-static", show_default=True,
               help="full: rotor and tilt reaction torques, J(alpha), second-order tilt servos (docs/model.md).")
+@click.option("--rotor", type=int, default=None, metavar="K", help="rotor-failure: the rotor (1..4) that stops at 1 s.")
+@click.option("--servo", type=int, default=None, metavar="K", help="servo-stuck: the servo (1..4) that freezes at 1 s.")
+@click.option("--detection-delay", type=float, default=None,
+              help="rotor-failure, servo-stuck: time from the fault to the reconfiguration, s (default 0.02).")
+@click.option("--hover-kind", type=click.Choice(["strict", "relaxed"]), default=None,
+              help="rotor-failure, servo-stuck: recover to the strict or the relaxed (spinning) hover "
+                   "(default: relaxed after a rotor failure, strict after a stuck servo).")
+@click.option("--locked-tilts", is_flag=True, help="pose-circle, pose-inspect: fly as a standard quadcopter.")
 @force_option
 def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, controller_dt, out_dir, fmt, no_plots,
-                 max_deviation, design_file, record_every, fidelity, force) -> None:
+                 max_deviation, design_file, record_every, fidelity, rotor, servo, detection_delay, hover_kind,
+                 locked_tilts, force) -> None:
     """Fly a named SCENARIO on the nonlinear model and write its outputs (exit 1 if it ends early)."""
     from .._rundir import check_target
     from ..report.run_folder import write_run
     from ..sim.scenarios import Scenario, run_scenario
+    from .special_flights import SPECIAL_SCENARIOS, check_special_options, fly_special
 
+    actuator = check_special_options(scenario, rotor=rotor, servo=servo, detection_delay=detection_delay,
+                                     hover_kind=hover_kind, locked_tilts=locked_tilts)
+    if scenario in SPECIAL_SCENARIOS:
+        given = click.get_current_context().get_parameter_source("controller") is not click.core.ParameterSource.DEFAULT
+        if max_deviation is not None or design_file is not None or (given and scenario.startswith("pose")):
+            raise Fail(f"{scenario}: flies its own controller design (no --max-deviation, --design"
+                       f"{', --controller' if scenario.startswith('pose') else ''})")
+        P = load_vehicle(params_file)
+        target = check_target(out_dir or f"out/{scenario}", "simulate", force=force)
+        result, faults = fly_special(scenario, P, actuator=actuator, controller=controller if given else "lqi",
+                                     actuators=actuators, dt=dt, controller_dt=controller_dt,
+                                     record_every=record_every, fidelity=fidelity, detection_delay=detection_delay,
+                                     hover_kind=hover_kind, locked_tilts=locked_tilts)
+        folder = write_run(result, P, target, plots=not no_plots, force=force, faults=faults)
+        click.echo(render_metrics(result, fmt))
+        click.echo(f"wrote {folder}", err=True)
+        exit_on_early_end(result)
+        return
     name = Scenario(scenario)
     P = load_vehicle(params_file)
     weights = _weights(max_deviation)
@@ -186,11 +215,15 @@ def _check_same_gains(path: str, saved: dict, design) -> None:
                     "was it designed for another vehicle (--params)?")
 
 
+def _name(result) -> str:
+    return str(getattr(result.spec.name, "value", result.spec.name))
+
+
 def exit_on_early_end(result) -> None:
     """Exit code 1 when the flight stopped before its final time (diverged, singular, ground, ...)."""
     status = result.metrics["status"]
     if status != "completed":
-        click.echo(f"tiltquad: flight {result.spec.name.value} ended early: {status} ({result.trajectory.message})",
+        click.echo(f"tiltquad: flight {_name(result)} ended early: {status} ({result.trajectory.message})",
                    err=True)
         raise click.exceptions.Exit(1)
 
@@ -198,10 +231,11 @@ def exit_on_early_end(result) -> None:
 def render_metrics(result, fmt: str) -> str:
     m = result.metrics
     if fmt == "json":
-        return _format.to_json({"scenario": result.spec.name.value, "controller": result.controller,
+        return _format.to_json({"scenario": _name(result), "controller": result.controller,
                                 "status": m["status"], "message": result.trajectory.message, "metrics": m})
-    rows = [(k, "-" if v is None else v) for k, v in m.items()]
-    return (f"{result.spec.name.value} with {result.controller}: {result.spec.description}\n"
+    rows = [(f"{k}.{j}" if isinstance(v, dict) else k, "-" if w is None else w)
+            for k, v in m.items() for j, w in (v.items() if isinstance(v, dict) else [(None, v)])]
+    return (f"{_name(result)} with {result.controller}: {result.spec.description}\n"
             f"status: {m['status']} ({result.trajectory.message})\n" + _format.table(rows, header=("metric", "value")))
 
 

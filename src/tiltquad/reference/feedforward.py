@@ -153,6 +153,10 @@ class TrajectoryReference:
         that neighbouring updates share evaluations).
     servo : (float, float), optional
         ``(ω_n, ζ)`` of a second-order tilt servo (``fidelity="full"``); default first order.
+    pose : PoseTrajectory, optional
+        The pose the flight is judged against, when it differs from ``trajectory`` (the
+        locked-tilt quadcopter flies another attitude); default ``trajectory``. Recorded in the
+        run folder (``pose_reference.csv``) for the report's ghost vehicle and tracking errors.
     full : bool
         Correct the feedforward for the ``"full"`` fidelity's moment balance
         (:func:`tiltquad.fidelity.dynamics_full`: reaction torques, ``J(α)``): with the input
@@ -163,12 +167,13 @@ class TrajectoryReference:
 
     def __init__(self, params: VehicleParams, trajectory: PoseTrajectory, *, lead: bool = False,
                  tau_servo: float | None = None, locked_tilts: bool = False, lead_step: float = 2e-3,
-                 servo=None, full: bool = False) -> None:
+                 servo=None, full: bool = False, pose: PoseTrajectory | None = None) -> None:
         from ..actuators import DEFAULT_TAU_SERVO
 
         instance(params, VehicleParams, "params")
         instance(trajectory, PoseTrajectory, "trajectory")
         self.params, self.trajectory, self.lead = params, trajectory, bool(lead)
+        self.pose = trajectory if pose is None else instance(pose, PoseTrajectory, "pose")
         self.tau_servo = DEFAULT_TAU_SERVO if tau_servo is None else positive(tau_servo, "tau_servo")
         self.locked_tilts = bool(locked_tilts)
         self.lead_step = positive(lead_step, "lead_step")

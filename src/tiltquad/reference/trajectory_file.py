@@ -156,7 +156,7 @@ def fly_trajectory(trajectory: PoseTrajectory, params, *, locked_tilts: bool = F
 
         servo = (act.DEFAULT_SERVO_OMEGA_N, act.DEFAULT_SERVO_ZETA)
     ref = TrajectoryReference(params, flown, lead=actuators != "ideal", locked_tilts=locked_tilts,
-                              lead_step=controller_dt, servo=servo, full=servo is not None)
+                              lead_step=controller_dt, servo=servo, full=servo is not None, pose=trajectory)
     t_final = math.ceil(trajectory.duration / controller_dt - 1e-9) * controller_dt
     if controller == "tvlqr":
         from ..control.schedule import TimeVaryingLQR

@@ -63,8 +63,11 @@ LINEAR_VS_NONLINEAR = "linear_vs_nonlinear.csv"
 MC_MANIFEST = "manifest.json"
 MC_RESULTS = "results.parquet"
 MC_FORMAT_PREFIX = "tiltquad.MonteCarlo/"
+POSE = "pose_reference.csv"
 #: Every file name the readers open in a result folder.
-KNOWN_FILES = (TRAJECTORY, SUMMARY, LINEAR, ANALYSIS, LQR, LINEAR_VS_NONLINEAR, MC_MANIFEST, MC_RESULTS, MARKER)
+KNOWN_FILES = (TRAJECTORY, SUMMARY, LINEAR, ANALYSIS, LQR, LINEAR_VS_NONLINEAR, POSE, MC_MANIFEST, MC_RESULTS, MARKER)
+#: The columns of ``pose_reference.csv`` (:mod:`tiltquad.report.run_folder`).
+POSE_NAMES = ("t", "xE", "yE", "zE", "phi", "theta", "psi")
 
 #: Largest JSON file read (16 MiB).
 MAX_JSON_BYTES = 16 * 2**20
@@ -280,6 +283,9 @@ class Run:
         ``summary.json`` as read (``{}`` when absent); unknown keys are kept.
     linear, analysis, lqr : dict or None
     linear_vs_nonlinear : Table or None
+    pose : Table or None
+        ``pose_reference.csv``: the pose a pose flight is judged against (``t``, ``xE yE zE``,
+        ``phi theta psi``; finite, times non-decreasing).
     """
 
     path: Path
@@ -289,6 +295,7 @@ class Run:
     analysis: Mapping[str, Any] | None = None
     lqr: Mapping[str, Any] | None = None
     linear_vs_nonlinear: Table | None = None
+    pose: Table | None = None
 
     @property
     def name(self) -> str:
@@ -329,6 +336,21 @@ class Run:
         return [{"time": finite_or_none(e.get("time")), "kind": str(e.get("kind") or ""),
                  "message": str(e.get("message") or "")} for e in ev if isinstance(e, Mapping)]
 
+    def faults(self) -> list[dict[str, Any]]:
+        """``summary["faults"]`` (checked by :func:`._schema.check_summary`): ``{"kind":
+        "rotor-failure" | "servo-stuck", "rotor": 1..4, "time": s, "reconfigured_s": s or None}``."""
+        fs = self.summary.get("faults")
+        return [{"kind": f["kind"], "rotor": f["rotor"], "time": float(f["time"]),
+                 "reconfigured_s": finite_or_none(f.get("reconfigured_s"))} for f in fs] if isinstance(fs, list) else []
+
+    def pose_at(self, t: np.ndarray) -> np.ndarray | None:
+        """The pose reference ``[xE, yE, zE, phi, theta, psi]`` at times ``t`` (N, 6), linearly
+        interpolated in ``pose_reference.csv`` (held outside it), or ``None`` without one."""
+        if self.pose is None:
+            return None
+        tp = self.pose["t"]
+        return np.column_stack([np.interp(t, tp, self.pose[n]) for n in POSE_NAMES[1:]])
+
 
 def load_run(path: str | Path) -> Run:
     """Read a simulation folder (see the module docstring).
@@ -364,7 +386,20 @@ def load_run(path: str | Path) -> Run:
         raise InputError(f"{path / LINEAR_VS_NONLINEAR}: no time column 't [s]'")
     return Run(path=path, trajectory=traj, summary=summary, linear=opt_json(LINEAR, _schema.check_linear),
                analysis=opt_json(ANALYSIS, _schema.check_analysis), lqr=opt_json(LQR, _schema.check_lqr),
-               linear_vs_nonlinear=lvn)
+               linear_vs_nonlinear=lvn, pose=_read_pose(path / POSE) if _present(path / POSE) else None)
+
+
+def _read_pose(p: Path) -> Table:
+    """``pose_reference.csv``: the columns of :data:`POSE_NAMES`, finite, at least one row, times
+    non-decreasing."""
+    pose = read_csv(p)
+    missing = [n for n in POSE_NAMES if n not in pose]
+    if missing:
+        raise InputError(f"{p}: no column {missing[0]!r} (expected {', '.join(POSE_NAMES)})")
+    if pose.n_rows == 0 or not all(np.all(np.isfinite(pose[n])) for n in POSE_NAMES) \
+            or not np.all(np.diff(pose["t"]) >= 0):
+        raise InputError(f"{p}: expected finite rows with non-decreasing times")
+    return pose
 
 
 def finite_or_none(v) -> float | None:

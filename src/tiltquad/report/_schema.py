@@ -252,7 +252,38 @@ def check_summary(path: Path, d: dict) -> dict:
             _str(path, f"events[{k}].kind", e.get("kind"))
             _str(path, f"events[{k}].message", e.get("message"))
     _obj(path, "params", d.get("params"))
+    _faults(path, d.get("faults"))
+    for k, v in (_obj(path, "recovery", d.get("recovery")) or {}).items():
+        if isinstance(v, list):
+            _vector(path, f"recovery.{k}", v)
+        else:
+            _scalar(path, f"recovery.{k}", v)
     return d
+
+
+#: Most actuator faults in one flight's summary.json.
+MAX_FAULTS = 8
+FAULT_KINDS = ("rotor-failure", "servo-stuck")
+
+
+def _faults(path, faults) -> None:
+    """``faults``: at most :data:`MAX_FAULTS` objects ``{kind, rotor (1..4), time (s, >= 0),
+    reconfigured_s (optional)}``."""
+    if faults is None:
+        return
+    if not isinstance(faults, list) or len(faults) > MAX_FAULTS:
+        _fail(path, "faults", f"a list of at most {MAX_FAULTS} faults", faults)
+    for k, f in enumerate(faults):
+        _obj(path, f"faults[{k}]", f, optional=False)
+        if f.get("kind") not in FAULT_KINDS:
+            _fail(path, f"faults[{k}].kind", "'rotor-failure' or 'servo-stuck'", f.get("kind"))
+        r = f.get("rotor")
+        if not isinstance(r, int) or isinstance(r, bool) or not 1 <= r <= 4:
+            _fail(path, f"faults[{k}].rotor", "a rotor number 1..4", r)
+        _real(path, f"faults[{k}].time", f.get("time"), optional=False)
+        if f["time"] < 0:
+            _fail(path, f"faults[{k}].time", "a time >= 0 s", f["time"])
+        _real(path, f"faults[{k}].reconfigured_s", f.get("reconfigured_s"))
 
 
 def _mc_run(path, key, run) -> None:

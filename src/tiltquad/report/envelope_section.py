@@ -1,5 +1,9 @@
 """The report's "Envelope and failures" section, read from a ``tiltquad envelope -o DIR`` folder.
 
+It also lists the flights that went through actuator faults (``tiltquad simulate rotor-failure
+--rotor K``, ``servo-stuck --servo K``: ``summary.json`` ``faults`` and ``recovery``), each with a
+link to its 3D viewer in the Flights section, where the failed rotor is drawn stopped.
+
 The folder is untrusted like every result folder: ``envelope.json`` must be a regular file of at
 most :data:`~tiltquad.report._load.MAX_JSON_BYTES`; numbers go through
 :func:`~tiltquad.report._load.finite_or_none` (anything else shows as "—"), strings are escaped
@@ -15,7 +19,7 @@ from typing import Any
 
 from ._load import DocumentRun, finite_or_none, has_result_file, read_json_document
 
-__all__ = ["ENVELOPE_FILE", "EnvelopeRun", "is_envelope_dir", "load_envelope", "envelope_section"]
+__all__ = ["ENVELOPE_FILE", "EnvelopeRun", "is_envelope_dir", "load_envelope", "envelope_section", "recovery_rows"]
 
 ENVELOPE_FILE = "envelope.json"
 _MAX_GRID = 1000
@@ -101,3 +105,28 @@ def envelope_section(k: int, run: EnvelopeRun, add: Callable[[Any], str | None])
     rows = [_case_row(c) for c in cases[:_MAX_CASES] if isinstance(c, Mapping)]
     return {"index": k, "name": run.name, "slug": f"envelope-{k + 1}", "path": str(run.path),
             "step_deg": finite_or_none(d.get("step_deg")), "cases": rows, "figures": [f for f in figs if f]}
+
+
+_RECOVERY_NUMBERS = ("altitude_loss_m", "position_error_m", "attitude_error_deg", "evaluated_at_s",
+                     "post_failure_margin")
+
+
+def recovery_rows(runs, flights) -> list[dict]:
+    """One row per flight with faults: ``runs`` the loaded flights, ``flights`` their section data
+    (same order; the slug links to the viewer). Numbers through :func:`finite_or_none`, strings cut."""
+    rows = []
+    for run, f in zip(runs, flights):
+        faults = run.faults()
+        if not faults:
+            continue
+        rec = run.summary.get("recovery") if isinstance(run.summary.get("recovery"), Mapping) else {}
+        what = ", ".join(f"{'rotor' if x['kind'] == 'rotor-failure' else 'servo'} {x['rotor']} "
+                         f"{'stops' if x['kind'] == 'rotor-failure' else 'freezes'} at {x['time']:g} s" for x in faults)
+        row = {k: finite_or_none(rec.get(k)) for k in _RECOVERY_NUMBERS}
+        contact, met = rec.get("ground_contact"), rec.get("targets_met")
+        row.update(name=str(f["name"])[:120], slug=f["slug"], viewer=f["viewer"] is not None, faults=what,
+                   status=str(f.get("status") or "")[:40], hover_kind=str(rec.get("hover_kind") or "")[:20],
+                   ground_contact=contact if isinstance(contact, bool) else None,
+                   targets_met=met if isinstance(met, bool) else None)
+        rows.append(row)
+    return rows

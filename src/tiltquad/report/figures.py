@@ -15,12 +15,14 @@ from ..state import INPUT_NAMES
 from . import labels
 from ._load import Run, Table
 
-__all__ = ["decimate", "states_figure", "inputs_figure", "linear_vs_nonlinear_figure", "gains_figure",
+__all__ = ["decimate", "tracking_errors", "tracking_figure", "states_figure", "inputs_figure", "linear_vs_nonlinear_figure", "gains_figure",
            "poles_figure", "eigenvalues_figure", "mc_error_histogram", "mc_error_scatter", "MAX_POINTS",
            "MAX_SCATTER"]
 
 #: Largest number of samples drawn per trace in the interactive time plots (the files keep all).
 MAX_POINTS = 1500
+#: Largest number of samples drawn in the tracking-error plot (it is one small figure per pose flight).
+MAX_TRACKING_POINTS = 600
 #: Largest number of samples drawn in a Monte Carlo scatter plot (evenly strided by sample).
 MAX_SCATTER = 5000
 #: An input's limit is drawn once the input exceeds this fraction of it.
@@ -75,6 +77,44 @@ def _layout(fig: go.Figure, *, height: int, title: str | None = None) -> go.Figu
                       title=dict(text=title, y=0.995, yanchor="top") if title else None, hovermode="x unified",
                       legend=dict(orientation="h", yanchor="bottom", y=1.0 + band, xanchor="left", x=0))
     return fig
+
+
+def tracking_errors(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(t (N,), position error (N,) m, attitude error (N,) rad)`` of a flight against its pose
+    reference (``pose_reference.csv``), or ``None`` without one or without the states.
+
+    The position error is ``|p - p_ref|``; the attitude error the angle of the rotation between the
+    flown and the reference attitude, ``2 asin(‖R - R_ref‖_F / √8)`` (the measure of
+    :func:`tiltquad.reference.scenarios.pose_metrics`), independent of the Euler angles."""
+    from ..model import rotation_matrix
+
+    X = run.states()
+    ref = run.pose_at(run.t) if X is not None else None
+    if ref is None:
+        return None
+    ok = np.all(np.isfinite(X), axis=1)
+    t, X, ref = run.t[ok], X[ok], ref[ok]
+    ep = np.linalg.norm(X[:, 9:12] - ref[:, :3], axis=1)
+    dR = np.linalg.norm(rotation_matrix(X[:, 3:6]) - rotation_matrix(ref[:, 3:6]), axis=(1, 2))
+    return t, ep, 2.0 * np.arcsin(np.clip(dR / math.sqrt(8.0), 0.0, 1.0))
+
+
+def tracking_figure(run: Run) -> go.Figure | None:
+    """Position error norm (mm) and attitude error (deg) against time, for a flight with a pose
+    reference (:func:`tracking_errors`); ``None`` otherwise."""
+    err = tracking_errors(run)
+    if err is None or len(err[0]) == 0:
+        return None
+    t, ep, ea = err
+    idx = decimate(len(t), MAX_TRACKING_POINTS)
+    fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.1,
+                        subplot_titles=["position error |p − p<sub>ref</sub>| [mm]", "attitude error [deg]"])
+    for col, (y, name) in enumerate(((1e3 * ep, "position error"), (np.degrees(ea), "attitude error")), start=1):
+        fig.add_trace(go.Scatter(x=_f32(t[idx]), y=_f32(y[idx]), mode="lines", name=name, showlegend=False,
+                                 line=dict(color=COLORS[col - 1], width=1.6),
+                                 hovertemplate=f"{name} = %{{y:.4g}}<extra></extra>"), row=1, col=col)
+        fig.update_xaxes(title_text="t [s]", row=1, col=col)
+    return _layout(fig, height=300)
 
 
 def states_figure(run: Run) -> go.Figure | None:

@@ -37,7 +37,7 @@ from . import labels
 from ._errata import errata_rows
 from ._load import MonteCarloRun, Run, load_folder
 from ._pack import pack_figures, plotly_js_packed, sha256_source
-from .envelope_section import EnvelopeRun, envelope_section, is_envelope_dir, load_envelope
+from .envelope_section import EnvelopeRun, envelope_section, is_envelope_dir, load_envelope, recovery_rows
 from .mathml import inline_markdown, to_mathml
 from .robustness_section import RobustnessRun, is_robustness_dir, load_robustness, robustness_section
 from .sections import (Context, analyze_dict, as_complex, controller_section, flight_section, linear_section,
@@ -121,6 +121,7 @@ def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams 
     page["montecarlo"] = [montecarlo_section(k, m, ctx) for k, m in enumerate(mcs)]
     page["robustness"] = [robustness_section(k, r, ctx.add) for k, r in enumerate(robs)]
     page["envelope"] = [envelope_section(k, e, ctx.add) for k, e in enumerate(envs)]
+    page["recoveries"] = recovery_rows(runs, page["flights"])
     page["figures_packed"] = pack_figures(ctx.figures)
     page["n_figures"] = len(ctx.figures)
     page["plotly_template"] = _json_script(pio.templates["plotly_white"].to_plotly_json())

@@ -5,6 +5,11 @@
 the LQR family the design behind it: ``linear.json`` (the linear model), ``lqr.json`` (gains and
 poles), ``analysis.json`` (controllability), ``linear_vs_nonlinear.csv`` (the closed loop of both
 models from a small perturbation), and PNG plots under ``DIR/plots/`` (:func:`tiltquad.report.build_static`).
+A flight through actuator faults records them in ``summary.json`` (``faults``: kind, rotor, time;
+``recovery``: the recovery measures of :func:`tiltquad.sim.faults.run_failure_scenario`); a flight
+of a pose trajectory (``tiltquad fly``, ``pose-circle``, ``pose-inspect``) writes the pose it is
+judged against, sampled at the trajectory's times, as ``pose_reference.csv`` (``t``, ``xE yE zE``,
+``phi theta psi``; for the locked-tilt quadcopter the commanded pose, not the attitude it flies).
 The writer lives beside its reader (:mod:`tiltquad.report._load`), so the two keep one format.
 
 The whole folder is written into a temporary sibling and swapped into place at the end
@@ -27,27 +32,59 @@ from .._io import atomic_write_text
 from .._rundir import check_target, staged_folder
 from ..params import VehicleParams
 from ..sim.scenarios import ScenarioResult
+from ._load import POSE
 
-__all__ = ["write_run", "PERTURBATION"]
+__all__ = ["write_run", "PERTURBATION", "POSE_FILE", "POSE_COLUMNS"]
+
+#: The pose reference of a pose flight, and its columns (names with units).
+POSE_FILE = POSE
+POSE_COLUMNS = ("t [s]", "xE [m]", "yE [m]", "zE [m]", "phi [rad]", "theta [rad]", "psi [rad]")
 
 #: Initial deviation for the linear-vs-nonlinear comparison: 2° of roll and pitch, 5 cm in each axis.
 PERTURBATION = {"phi": np.radians(2.0), "theta": np.radians(2.0), "xE": 0.05, "yE": 0.05, "zE": 0.05}
 
 
 def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.PathLike, *, plots: bool = True,
-              force: bool = False) -> Path:
+              force: bool = False, faults=()) -> Path:
     """Write ``result`` as the run folder ``folder`` (replacing an earlier ``simulate`` run there);
-    returns the folder.
+    returns the folder. ``faults`` (RotorFailure / ServoStuck, :mod:`tiltquad.sim.faults`) are the
+    actuator faults the flight went through, recorded for the report.
 
     Raises :class:`~tiltquad.errors.InputError` when ``folder`` exists, is not empty and is not a
     ``simulate`` run, unless ``force``."""
     folder = check_target(folder, "simulate", force=force)
     with staged_folder(folder, "simulate") as tmp:
-        _write_files(result, params, tmp, plots=plots)
+        _write_files(result, params, tmp, plots=plots, faults=tuple(faults))
     return folder
 
 
-def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *, plots: bool) -> None:
+def _fault_records(result: ScenarioResult, faults) -> list[dict]:
+    """``summary.json``'s ``faults``: kind, rotor (1..4), time (s), and when the controller
+    reconfigured (s, :class:`~tiltquad.sim.faults.ReconfiguringController`)."""
+    from ..sim.faults import RotorFailure
+
+    switch = getattr(result.controller_object, "t_switch", None)
+    return [{"kind": "rotor-failure" if isinstance(f, RotorFailure) else "servo-stuck", "rotor": int(f.rotor),
+             "time": float(f.time), **({"reconfigured_s": float(switch)} if switch is not None else {})}
+            for f in faults]
+
+
+def _write_pose(result: ScenarioResult, folder: Path) -> None:
+    """``pose_reference.csv`` for a flight whose reference carries a pose (module docstring)."""
+    pose = getattr(result.spec.reference, "pose", None)
+    if pose is None:
+        return
+    t = result.trajectory.t
+    rows = np.empty((len(t), 7))
+    for k, tk in enumerate(t):
+        s = pose.sample(float(tk))
+        rows[k, 0], rows[k, 1:4], rows[k, 4:7] = tk, s.position, s.euler
+    buf = io.StringIO()
+    np.savetxt(buf, rows, delimiter=",", header=",".join(POSE_COLUMNS), comments="", fmt="%.17g")
+    atomic_write_text(folder / POSE_FILE, buf.getvalue())
+
+
+def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *, plots: bool, faults=()) -> None:
     from ..analysis import analyze
     from ..control.lqr import LQRController
     from ..sim.linear import linear_vs_nonlinear
@@ -55,10 +92,13 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
     traj = result.trajectory
     traj.to_csv(folder / "trajectory.csv")
     traj.save(folder / "trajectory.npz")
+    # Nested measures (a failure flight's "recovery") sit beside the scalar metrics.
+    metrics = {k: v for k, v in result.metrics.items() if not isinstance(v, dict)}
+    nested = {k: v for k, v in result.metrics.items() if isinstance(v, dict)}
     summary = {
-        "scenario": result.spec.name.value, "description": result.spec.description,
+        "scenario": str(getattr(result.spec.name, "value", result.spec.name)), "description": result.spec.description,
         "controller": result.controller, "status": result.metrics["status"], "message": traj.message,
-        "metrics": result.metrics, "events": [e.to_dict() for e in traj.events],
+        "metrics": metrics, **nested, "events": [e.to_dict() for e in traj.events],
         "saturation_time_s": dict(zip(traj.input_names, traj.saturation_time.tolist())),
         "params": params.to_dict(), "settings": dict(traj.settings),
     }
@@ -77,6 +117,9 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
                    fmt="%.17g")
         atomic_write_text(folder / "linear_vs_nonlinear.csv", buf.getvalue())
         summary["linear_vs_nonlinear_max_error"] = cmp.max_error
+    if faults:
+        summary["faults"] = _fault_records(result, faults)
+    _write_pose(result, folder)
     atomic_write_text(folder / "summary.json", to_json(summary))
     if plots:
         from .static import build_static

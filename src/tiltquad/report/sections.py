@@ -301,6 +301,8 @@ def flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, c
         "viewer": viewer_id, "viewer_frames": 0 if viewer is None else len(viewer.times),
         "viewer_scale": None if viewer is None else viewer.scale,
         "thrust_scale": None if viewer is None else viewer.thrust_scale,
+        "tracking_fig": ctx.add(figures.tracking_figure(run)), "tracking": _tracking_summary(run),
+        "faults": run.faults(),
         "states_fig": ctx.add(figures.states_figure(run)),
         "inputs_fig": ctx.add(figures.inputs_figure(run, runP)),
         "lvn_fig": ctx.add(figures.linear_vs_nonlinear_figure(run.linear_vs_nonlinear)) if run.linear_vs_nonlinear else None,
@@ -314,6 +316,17 @@ def flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, c
                                                ("linear_vs_nonlinear.csv", run.linear_vs_nonlinear is not None),
                                                ("summary.json", bool(run.summary))) if not present],
     }
+
+
+def _tracking_summary(run: Run) -> dict | None:
+    """RMS and largest position (m) and attitude (deg) errors against the pose reference, or None."""
+    err = figures.tracking_errors(run)
+    if err is None or len(err[0]) == 0:
+        return None
+    _, ep, ea = err
+    return {"rms_position_m": float(np.sqrt(np.mean(ep**2))), "max_position_m": float(ep.max()),
+            "rms_attitude_deg": math.degrees(float(np.sqrt(np.mean(ea**2)))),
+            "max_attitude_deg": math.degrees(float(ea.max()))}
 
 
 def _perturbation_text() -> str:

@@ -2,7 +2,9 @@
 
 Each frame shows the body, the four arms (arm 1, along x_B, in red), each rotor disc tilted at its
 *actual* α_i, its thrust vector ``kp Ω_i²`` along the rotor axis, and the path flown so far, over a
-ground grid; the reference path is drawn dotted when recorded. The page's script (``report.js``)
+ground grid; the reference path is drawn dotted when recorded. A pose flight adds its reference
+pose as a translucent ghost vehicle; a flight through actuator faults draws a stopped rotor grey,
+without thrust. The page's script (``report.js``)
 adds play/pause, a time slider and a playback-speed selector that drive ``Plotly.animate``;
 plotly's own camera controls rotate and zoom.
 """
@@ -24,10 +26,12 @@ __all__ = ["ViewerData", "viewer_figure", "MAX_FRAMES"]
 
 MAX_FRAMES = 200
 N_RIM = 16
-#: The moving traces, in order.
+#: The moving traces, in order (then, for a pose flight, "ghost body", "ghost arms and rims").
 DYNAMIC = ("path", "arm 1", "arms 2-4", "body", "discs", "rims", "thrust", "tips")
 _ARM1, _ARM, _THRUST = "#d62728", "#333333", "#ff7f0e"
 _CCW, _CW = "rgba(214,39,40,0.45)", "rgba(31,119,180,0.45)"
+#: A stopped rotor's disc, a frozen servo's disc, the ghost of the reference pose.
+_STOPPED, _STUCK, _GHOST = "rgba(127,127,127,0.85)", "rgba(148,103,189,0.6)", "#2ca02c"
 
 
 def typed(a) -> np.ndarray:
@@ -123,12 +127,87 @@ def _scene_box(pts: np.ndarray, pose, span: float, scale: float
     return xr, yr, zr, grid
 
 
+def _fault_masks(faults, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(stopped, stuck): (F, 4) booleans, rotor r failed / servo r frozen at the frame times (s)."""
+    stopped = np.zeros((len(times), 4), dtype=bool)
+    stuck = np.zeros((len(times), 4), dtype=bool)
+    for f in faults:
+        (stopped if f["kind"] == "rotor-failure" else stuck)[:, f["rotor"] - 1] |= times >= f["time"]
+    return stopped, stuck
+
+
+def _ghost_pose(run: Run, times: np.ndarray, params: VehicleParams, scale: float):
+    """The reference pose at the frame times as a vehicle pose (its body box and hubs are drawn), or None."""
+    ref = run.pose_at(times)
+    if ref is None:
+        return None
+    x = np.zeros((len(times), 12))
+    x[:, 9:12], x[:, 3:6] = ref[:, :3], ref[:, 3:6]
+    return vehicle_pose(x, np.zeros((len(times), 8)), params, scale=scale, n_rim=4)
+
+
+def _layers(pose, ghost, stopped: np.ndarray, stuck: np.ndarray) -> list[tuple[str, callable, dict]]:
+    """The moving traces: (kind, vertices of frame f -> (K, 3) array [, per-frame extras], style).
+
+    A rotor that has stopped is drawn grey with no thrust vector; a frozen servo's disc purple."""
+    faulty = bool(stopped.any() or stuck.any())
+    base = [(_CCW if SPIN_SIGNS[r] > 0 else _CW) for r in range(4)]
+
+    def colors(f: int) -> list[str]:
+        c = [_STOPPED if stopped[f, r] else _STUCK if stuck[f, r] else base[r] for r in range(4)]
+        return [c[r] for r in range(4) for _ in range(N_RIM)]
+
+    def arms(f: int) -> np.ndarray:
+        return _segments(np.repeat(pose.cg[f][None], 4, 0), pose.hubs[f])
+
+    def tips(f: int) -> np.ndarray:
+        out = pose.tips[f].copy()
+        out[stopped[f]] = np.nan
+        return out
+
+    di, dj, dk = _disc_triangles(N_RIM)
+    rotors = "rotors (red: CCW 1, 3; blue: CW 2, 4" + ("; grey: stopped; purple: servo frozen)" if faulty else ")")
+    out = [
+        ("scatter3d", lambda f: pose.cg[: f + 1], dict(mode="lines", name="path flown", line=dict(color="#1f77b4", width=5))),
+        ("scatter3d", lambda f: arms(f)[:2], dict(mode="lines", name="arm 1 (along x<sub>B</sub>)",
+                                                 line=dict(color=_ARM1, width=9))),
+        ("scatter3d", lambda f: arms(f)[3:], dict(mode="lines", name="arms 2, 3, 4", line=dict(color=_ARM, width=9))),
+        ("mesh3d", lambda f: pose.body[f], dict(i=BOX_TRIANGLES[:, 0], j=BOX_TRIANGLES[:, 1], k=BOX_TRIANGLES[:, 2],
+                                                color="#444", flatshading=True, name="body", showlegend=True)),
+        ("mesh3d", lambda f: np.concatenate([pose.hubs[f][:, None, :], pose.discs[f][:, :N_RIM, :]], 1).reshape(-1, 3),
+         dict(i=di, j=dj, k=dk, facecolor=colors(0), name=rotors, showlegend=True, flatshading=True,
+              **({"_frame_extra": lambda f: {"facecolor": colors(f)}} if faulty else {}))),
+        ("scatter3d", lambda f: _loops(pose.discs[f]), dict(mode="lines", name="rotor rims",
+                                                           line=dict(color="#222", width=3), showlegend=False)),
+        ("scatter3d", lambda f: _segments(pose.hubs[f], tips(f)),
+         dict(mode="lines", name="thrust k<sub>p</sub>Ω<sub>i</sub>² (hover thrust = one arm)",
+              line=dict(color=_THRUST, width=7))),
+        ("scatter3d", tips, dict(mode="markers", name="thrust tips", showlegend=False,
+                                 marker=dict(color=_THRUST, size=4, symbol="diamond"))),
+    ]
+    if ghost is not None:
+        out += [
+            ("mesh3d", lambda f: ghost.body[f], dict(i=BOX_TRIANGLES[:, 0], j=BOX_TRIANGLES[:, 1], k=BOX_TRIANGLES[:, 2],
+                                                     color=_GHOST, opacity=0.35, flatshading=True, showlegend=True,
+                                                     name="reference pose (ghost)")),
+            # Arms 1-3 and 2-4 pass through the CG: 5 points, the rotors as markers at the hubs.
+            ("scatter3d", lambda f: np.concatenate([ghost.hubs[f][[0, 2]], np.full((1, 3), np.nan),
+                                                    ghost.hubs[f][[1, 3]]]),
+             dict(mode="lines+markers", name="reference pose arms and rotors", showlegend=False,
+                  line=dict(color=_GHOST, width=4), marker=dict(color=_GHOST, size=7, symbol="circle-open"))),
+        ]
+    return out
+
+
 def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAMES) -> ViewerData | None:
     """The 3D viewer of one recorded flight, or ``None`` when the states are not in the file.
 
     The scene's axes are fixed (equal scales, z up) so the camera never jumps during playback. For
     flights much larger than the vehicle the vehicle is magnified about its CG (``scale``), and the
-    thrust is drawn ``thrust_scale`` m per N (times ``scale``): a hover thrust is an arm long.
+    thrust is drawn ``thrust_scale`` m per N (times ``scale``): a hover thrust is an arm long. A
+    flight with a pose reference (``pose_reference.csv``) also shows that pose as a translucent
+    ghost vehicle; one through actuator faults (``summary.json`` ``faults``) draws a stopped rotor
+    grey without thrust, and a frozen servo's disc purple, from the fault's time on.
     """
     X, U = run.states(), run.inputs()
     if X is None or U is None:
@@ -155,35 +234,24 @@ def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAM
     scale = max(1.0, extent / (5.0 * span))
     thrust_scale = P.l / (P.m * P.g / 4.0) if P.m * P.g > 0 else 1.0
     pose = vehicle_pose(X[idx], U[idx], P, scale=scale, thrust_scale=thrust_scale, n_rim=N_RIM)
-
     xr, yr, zr, grid = _scene_box(pts, pose, span, scale)
-
-    di, dj, dk = _disc_triangles(N_RIM)
-    disc_colors = [(_CCW if SPIN_SIGNS[r] > 0 else _CW) for r in range(4) for _ in range(N_RIM)]
-
-    kinds = ("scatter3d", "scatter3d", "scatter3d", "mesh3d", "mesh3d", "scatter3d", "scatter3d", "scatter3d")
-
-    def points(f: int) -> tuple[np.ndarray, ...]:
-        """Vertices of the moving traces at frame f (path, arm 1, arms 2-4, body, discs, rims,
-        thrust, tips)."""
-        cg = pose.cg[f]
-        arms = _segments(np.repeat(cg[None], 4, 0), pose.hubs[f])
-        disc_v = np.concatenate([pose.hubs[f][:, None, :], pose.discs[f][:, :N_RIM, :]], axis=1).reshape(-1, 3)
-        return (pose.cg[: f + 1], arms[:2], arms[3:], pose.body[f], disc_v, _loops(pose.discs[f]),
-                _segments(pose.hubs[f], pose.tips[f]), pose.tips[f])
-
+    times = np.asarray(t[idx], dtype=np.float64)
+    faults = run.faults()
+    stopped, stuck = _fault_masks(faults, times)
+    layers = _layers(pose, _ghost_pose(run, times, P, scale), stopped, stuck)
     # The path flown so far is a prefix of one array per axis: the payload stores it once.
     path = [typed(pose.cg[:, c]) for c in range(3)]
 
     def dynamic(f: int) -> list[dict]:
         # Plain dicts of typed arrays: plotly's validation of hundreds of frames would cost
         # seconds and adds nothing to data built here.
-        out = [{"type": kind, "x": typed(a[:, 0]), "y": typed(a[:, 1]), "z": typed(a[:, 2])}
-               for kind, a in zip(kinds[1:], points(f)[1:])]
-        return [{"type": kinds[0], "x": path[0][: f + 1], "y": path[1][: f + 1], "z": path[2][: f + 1]}] + out
+        out = [{"type": layers[0][0], "x": path[0][: f + 1], "y": path[1][: f + 1], "z": path[2][: f + 1]}]
+        for kind, vertices, style in layers[1:]:
+            a = vertices(f)
+            out.append({"type": kind, "x": typed(a[:, 0]), "y": typed(a[:, 1]), "z": typed(a[:, 2]),
+                        **(style["_frame_extra"](f) if "_frame_extra" in style else {})})
+        return out
 
-    first = [(go.Scatter3d if kind == "scatter3d" else go.Mesh3d)(x=_f32(a[:, 0]), y=_f32(a[:, 1]), z=_f32(a[:, 2]))
-             for kind, a in zip(kinds, points(0))]
     f32 = _f32
     static = [go.Scatter3d(x=f32(grid[:, 0]), y=f32(grid[:, 1]), z=f32(grid[:, 2]), mode="lines", name="ground grid",
                            line=dict(color="#a8b0b8", width=2), hoverinfo="skip", showlegend=True)]
@@ -191,22 +259,12 @@ def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAM
         r = ref[idx, 9:12]
         static.append(go.Scatter3d(x=f32(r[:, 0]), y=f32(r[:, 1]), z=f32(r[:, 2]), mode="lines", name="reference path",
                                    line=dict(color="#777", width=3, dash="dash"), hoverinfo="skip"))
-    styled = [
-        first[0].update(mode="lines", name="path flown", line=dict(color="#1f77b4", width=5), hoverinfo="skip"),
-        first[1].update(mode="lines", name="arm 1 (along x<sub>B</sub>)", line=dict(color=_ARM1, width=9),
-                        hoverinfo="skip"),
-        first[2].update(mode="lines", name="arms 2, 3, 4", line=dict(color=_ARM, width=9), hoverinfo="skip"),
-        first[3].update(i=BOX_TRIANGLES[:, 0], j=BOX_TRIANGLES[:, 1], k=BOX_TRIANGLES[:, 2], color="#444",
-                        flatshading=True, name="body", showlegend=True, hoverinfo="skip"),
-        first[4].update(i=di, j=dj, k=dk, facecolor=disc_colors, name="rotors (red: CCW 1, 3; blue: CW 2, 4)",
-                        showlegend=True, hoverinfo="skip", flatshading=True),
-        first[5].update(mode="lines", name="rotor rims", line=dict(color="#222", width=3), hoverinfo="skip",
-                        showlegend=False),
-        first[6].update(mode="lines", name="thrust k<sub>p</sub>Ω<sub>i</sub>² (hover thrust = one arm)",
-                        line=dict(color=_THRUST, width=7), hoverinfo="skip"),
-        first[7].update(mode="markers", name="thrust tips", marker=dict(color=_THRUST, size=4, symbol="diamond"),
-                        hoverinfo="skip", showlegend=False),
-    ]
+    styled = []
+    for kind, vertices, style in layers:
+        a = vertices(0)
+        trace = go.Scatter3d if kind == "scatter3d" else go.Mesh3d
+        styled.append(trace(x=f32(a[:, 0]), y=f32(a[:, 1]), z=f32(a[:, 2]), hoverinfo="skip",
+                            **{k: v for k, v in style.items() if k != "_frame_extra"}))
     data = static + styled
     dyn_idx = list(range(len(static), len(data)))
     frames = [{"name": str(f), "data": dynamic(f), "traces": dyn_idx} for f in range(len(idx))]
@@ -221,8 +279,15 @@ def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAM
                    aspectratio=_aspect(xr, yr, zr),
                    camera=dict(eye=dict(x=0.75, y=-0.95, z=0.5), up=dict(x=0, y=0, z=1))),
     )
-    info = [_readout(X[i], U[i], pose.thrust[f]) for f, i in enumerate(idx)]
-    return ViewerData(fig, frames, np.asarray(t[idx], dtype=np.float64), scale, thrust_scale, info)
+    info = [_readout(X[i], U[i], pose.thrust[f]) + _fault_text(faults, times[f]) for f, i in enumerate(idx)]
+    return ViewerData(fig, frames, times, scale, thrust_scale, info)
+
+
+def _fault_text(faults, t: float) -> str:
+    """The faults in effect at ``t`` (s), for the readout line."""
+    on = [f"{'rotor' if f['kind'] == 'rotor-failure' else 'servo'} {f['rotor']} "
+          f"{'stopped' if f['kind'] == 'rotor-failure' else 'frozen'} at {f['time']:.2f} s" for f in faults if t >= f["time"]]
+    return ("  ·  " + ", ".join(on)) if on else ""
 
 
 def _readout(x, u, thrust) -> str:
