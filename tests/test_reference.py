@@ -245,10 +245,14 @@ def test_fly_writes_a_run_folder(tmp_path, capsys):
     code = main(["fly", str(f), "-o", str(tmp_path / "out"), "--no-plots"])
     out = capsys.readouterr().out
     assert code == 0 and "RMS position error" in out
+    assert out.index("feasibility (wrench set") < out.index("RMS position error") and "stays inside the attainable" in out
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["scenario"] == "fly" and summary["controller"] == "scheduled"
     assert summary["metrics"]["rms_position_error_m"] < 0.005 and summary["metrics"]["rms_attitude_error_deg"] < 0.1
     assert (tmp_path / "out" / "trajectory.csv").exists() and (tmp_path / "out" / "tiltquad-run.json").exists()
+    # The pose it is judged against, for the report: the file's first waypoint at t = 0.
+    pose = np.loadtxt(tmp_path / "out" / "pose_reference.csv", delimiter=",", skiprows=1)
+    assert pose.shape[1] == 7 and pose[0, 0] == 0.0 and np.allclose(pose[0, 1:], [0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
 def test_full_fidelity_correction_meets_the_full_moment_balance():

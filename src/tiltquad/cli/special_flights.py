@@ -78,3 +78,22 @@ def fly_special(name: str, params, *, actuator: int | None, controller: str, act
                                   dt=dt, controller_dt=controller_dt, actuators=actuators, record_every=record_every,
                                   hover_kind=hover_kind)
     return result, tuple(faults)
+
+
+def check_before_flying(params, trajectory, *, locked_tilts: bool = False, step: float = 0.02) -> None:
+    """``tiltquad fly``'s feasibility check, printed before it flies: the needed rotor wrench
+    against the attainable set (:func:`tiltquad.reference.wrench_feasibility`; the standard
+    quadcopter's set with ``locked_tilts``), and a warning when the feedforward saturates."""
+    import click
+
+    from ..reference.feasibility import wrench_feasibility
+    from ..reference.feedforward import feasibility
+
+    rep = wrench_feasibility(params, trajectory, step=step, locked_tilts=locked_tilts)
+    which = "tilts locked at 0: " if locked_tilts else ""
+    click.echo(f"feasibility ({which}wrench set, margin in weight units): {rep.summary()}")
+    if not locked_tilts:
+        feas = feasibility(params, trajectory, step=step)
+        if feas["saturated_times"]:
+            click.echo(f"tiltquad: warning: the trajectory needs more than the actuators give from t = "
+                       f"{feas['saturated_times'][0]:.3g} s ({feas['first_message']})", err=True)

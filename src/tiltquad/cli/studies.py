@@ -77,18 +77,14 @@ def fly_cmd(trajectory_file, params_file, actuators, locked_tilts, out_dir, no_p
     and gains scheduled over tilted hover; write the run folder and print the tracking errors
     (exit 1 if the flight ends early)."""
     from .._rundir import check_target
-    from ..reference.feedforward import feasibility
     from ..reference.trajectory_file import fly_trajectory, load_trajectory
     from ..report.run_folder import write_run
+    from .special_flights import check_before_flying
 
     trajectory = load_trajectory(trajectory_file)
     P = load_vehicle(params_file)
     target = check_target(out_dir, "simulate", force=force)
-    if not locked_tilts:
-        feas = feasibility(P, trajectory, step=0.02)
-        if feas["saturated_times"]:
-            click.echo(f"tiltquad: warning: the trajectory needs more than the actuators give from t = "
-                       f"{feas['saturated_times'][0]:.3g} s ({feas['first_message']})", err=True)
+    check_before_flying(P, trajectory, locked_tilts=locked_tilts)
     result = fly_trajectory(trajectory, P, locked_tilts=locked_tilts, actuators=actuators)
     folder = write_run(result, P, target, plots=not no_plots, force=force)
     m = result.metrics

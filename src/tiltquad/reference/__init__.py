@@ -6,12 +6,16 @@
   sampled into states, body rates and body angular accelerations (eq. 16 kinematics);
 * :mod:`~tiltquad.reference.feedforward` — the inputs that fly it exactly
   (:func:`feedforward`), a simulator reference (:class:`TrajectoryReference`) and a
-  feasibility check (:func:`feasibility`).
+  feasibility check of the allocation (:func:`feasibility`);
+* :mod:`~tiltquad.reference.feasibility` — the needed rotor wrench along a trajectory against
+  the attainable wrench set (:func:`wrench_feasibility`: where and by how much it leaves it).
 """
 
 from .curves import Harmonic, PiecewisePolynomial, circle, lemniscate, min_snap
-from .feedforward import TrajectoryReference, feasibility, feedforward, lead_command
+from .feasibility import WrenchFeasibility, wrench_feasibility
+from .feedforward import TrajectoryReference, feasibility, feedforward, lead_command, rotor_wrench_needed
 from .pose import MAX_PITCH, PoseSample, PoseTrajectory
 
 __all__ = ["Harmonic", "PiecewisePolynomial", "circle", "lemniscate", "min_snap", "PoseTrajectory", "PoseSample",
-           "MAX_PITCH", "feedforward", "lead_command", "TrajectoryReference", "feasibility"]
+           "MAX_PITCH", "feedforward", "lead_command", "TrajectoryReference", "feasibility",
+           "rotor_wrench_needed", "WrenchFeasibility", "wrench_feasibility"]

@@ -38,7 +38,7 @@ from ..params import VehicleParams
 from ..state import ALPHA, OMEGA, RATES
 from .pose import PoseSample, PoseTrajectory
 
-__all__ = ["feedforward", "lead_command", "TrajectoryReference", "MAX_ITERATIONS"]
+__all__ = ["feedforward", "rotor_wrench_needed", "lead_command", "TrajectoryReference", "MAX_ITERATIONS"]
 
 #: Most fixed-point iterations on the gyroscopic moment.
 MAX_ITERATIONS = 30
@@ -84,13 +84,8 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
     instance(params, VehicleParams, "params")
     instance(sample, PoseSample, "sample")
     P = params
-    x = sample.state()
-    w, wd, vb = sample.omega, sample.omega_dot, sample.velocity_body
-    J = np.array([P.Jxx, P.Jyy, P.Jzz])
-    F_need = P.m * (sample.velocity_body_dot + _cross(w, vb))
-    M_need = J * wd + _cross(w, J * w)
     if moment_offset is not None:
-        M_need = M_need + real_array(moment_offset, "moment_offset", 3)
+        moment_offset = real_array(moment_offset, "moment_offset", 3)
     if guess is None:
         u = np.zeros(8)
         u[OMEGA] = np.multiply((1.0, -1.0, 1.0, -1.0), min(P.hover_speed, P.omega_max))
@@ -98,18 +93,37 @@ def feedforward(params: VehicleParams, sample: PoseSample, *, wind=None, weights
         u = np.array(real_array(guess, "guess", 8))
     alloc = None
     for _ in range(MAX_ITERATIONS):
-        F, M = body_wrench(x, u, P, wind=wind)
-        F_rest = F - thrust_force(u[OMEGA], u[ALPHA], P)
-        M_rest = M - thrust_moment(u[OMEGA], u[ALPHA], P) - rotor_drag_moment(u[OMEGA], u[ALPHA], P)
-        F_alloc = F_need - F_rest
+        need = rotor_wrench_needed(P, sample, u, wind=wind, moment_offset=moment_offset)
+        F_alloc = need[:3]
         if locked_tilts:
             F_alloc[:2] = 0.0
-        alloc = allocate(F_alloc, M_need - M_rest, P, weights=weights, idle_alpha=u[ALPHA])
+        alloc = allocate(F_alloc, need[3:], P, weights=weights, idle_alpha=u[ALPHA])
         change = np.max(np.abs(alloc.u - u))
         u = np.array(alloc.u)
         if change <= tol * max(1.0, np.max(np.abs(u))):
             break
     return alloc
+
+
+def rotor_wrench_needed(params: VehicleParams, sample: PoseSample, u, *, wind=None, moment_offset=None) -> np.ndarray:
+    """The rotor wrench ``[F, M]`` (6,), body frame, N and N m, that makes the model follow
+    ``sample``: ``m (v̇_B + ω × v_B)`` and ``J ω̇ + ω × J ω`` (plus ``moment_offset``) minus what the
+    model adds besides the rotors' thrust and drag torque (drag on the air-relative velocity,
+    gravity, the gyroscopic moment of the rotors at the inputs ``u`` (8,)), read from
+    :func:`tiltquad.model.body_wrench` itself."""
+    P = params
+    x = sample.state()
+    w, vb = sample.omega, sample.velocity_body
+    J = np.array([P.Jxx, P.Jyy, P.Jzz])
+    F_need = P.m * (sample.velocity_body_dot + _cross(w, vb))
+    M_need = J * sample.omega_dot + _cross(w, J * w)
+    if moment_offset is not None:
+        M_need = M_need + moment_offset
+    u = np.asarray(u, dtype=np.float64)
+    F, M = body_wrench(x, u, P, wind=wind)
+    F_rest = F - thrust_force(u[OMEGA], u[ALPHA], P)
+    M_rest = M - thrust_moment(u[OMEGA], u[ALPHA], P) - rotor_drag_moment(u[OMEGA], u[ALPHA], P)
+    return np.concatenate([F_need - F_rest, M_need - M_rest])
 
 
 def lead_command(params: VehicleParams, u: np.ndarray, u_dot: np.ndarray, *, tau_servo: float,
