@@ -1,6 +1,7 @@
 """Allocation within the actuators' limits (issue 14): speed, optimality, closed loop.
 
-1. ``timing``: one ``wls`` allocation (``tq.allocate`` with ``u_now`` and ``dt``), p50 and p99, µs.
+1. ``timing``: one ``wls`` allocation (``tq.allocate`` with ``u_now`` and ``dt``), p50 and p99, µs;
+   also with ``backend="c"``.
 2. ``excess``: random demands at random current inputs (half outside what the actuators reach in
    one ``dt``): every method's excess of the priority-weighted wrench error over the best, where
    the best is the offline multi-start ``scipy.optimize.least_squares`` optimum (on a subsample:
@@ -50,13 +51,15 @@ def cases(n: int, seed: int = 14):
         yield u_now, A.wrench_map(target, V, Tm, jacobian=False)[0], box
 
 
-def timing(n: int) -> dict:
+def timing(n: int, backend: str = "python") -> dict:
     """Wall and CPU (this thread) time of one call; the CPU time is the one that does not count
-    the other processes sharing the machine."""
+    the other processes sharing the machine. ``backend="c"``: ``allocate(..., backend="c")``
+    (the solver in C, the checks and the :class:`Allocation` in Python)."""
     wall, cpu, its = [], [], []
+    allocate([0.0, 0.0, P.m * P.g], [0.0, 0.0, 0.0], P, u_now=np.zeros(8), dt=DT, backend=backend)  # load
     for u_now, w, _ in cases(n, seed=1):
         t0, c0 = time.perf_counter(), time.thread_time()
-        a = allocate(w[:3], w[3:], P, u_now=u_now, dt=DT)
+        a = allocate(w[:3], w[3:], P, u_now=u_now, dt=DT, backend=backend)
         cpu.append(time.thread_time() - c0)
         wall.append(time.perf_counter() - t0)
         its.append(a.iterations)
@@ -154,7 +157,8 @@ def main() -> None:
     result: dict = {"n": args.n, "n_best": args.n_best}
     if "timing" in parts:
         result["timing"] = timing(min(args.n, 20000))
-        print(json.dumps({"timing": result["timing"]}))
+        result["timing_c_backend"] = timing(min(args.n, 20000), backend="c")
+        print(json.dumps({"timing": result["timing"], "timing_c_backend": result["timing_c_backend"]}))
     if "excess" in parts:
         result["excess"] = excess(args.n, args.n_best)
         print(json.dumps({"excess": result["excess"]}, indent=1))

@@ -88,3 +88,24 @@ def test_c_allocator_cache_entry_is_verified(kernel):
     data = (kernel.path / LIB).read_bytes()
     assert recorded_digest(kernel.path, LIB) == hashlib.sha256(data).hexdigest()
     assert c_alloc.source() in (kernel.path / "tiltquad_kernel.c").read_text(encoding="utf-8")
+
+
+def test_allocate_with_the_c_backend_is_the_python_allocation(kernel):
+    from tiltquad.control.allocation import allocate
+
+    U, W, D = _cases(60, 13)
+    for u_now, w, dt in zip(U, W, D):
+        a = allocate(w[:3], w[3:], P, u_now=u_now, dt=dt, actuators=ACT)
+        b = allocate(w[:3], w[3:], P, u_now=u_now, dt=dt, actuators=ACT, backend="c")
+        assert a.iterations == b.iterations and a.status is b.status and a.method is b.method
+        np.testing.assert_allclose(b.wrench / SCALE, a.wrench / SCALE, rtol=0, atol=1e-12 if not a.saturated else 1e-8)
+        np.testing.assert_allclose(b.unallocated, np.r_[w] - b.wrench, atol=1e-12)
+    # strict and the baselines stay in Python: identical results
+    u_now, w = U[1], W[1]
+    for kw in ({"priority": "strict"}, {"method": "pinv-clip"}):
+        a = allocate(w[:3], w[3:], P, u_now=u_now, dt=0.002, actuators=ACT, **kw)
+        b = allocate(w[:3], w[3:], P, u_now=u_now, dt=0.002, actuators=ACT, backend="c", **kw)
+        np.testing.assert_array_equal(a.u, b.u)
+    with pytest.raises(InputError, match="backend") as e:
+        allocate(w[:3], w[3:], P, u_now=u_now, dt=0.002, backend="fortran")
+    assert "\n" not in str(e.value)

@@ -13,7 +13,8 @@ Exported C::
     void tqa_wls_batch(long n, const double *prm, long pi,   /* 11 per vehicle, see PRM */
                        const double *u_now, const double *w_des, double dt, int max_iterations,
                        double *u_out, double *w_out, int *iterations, int *converged,
-                       double *ns /* per-allocation time, ns, or NULL */);
+                       double *ns /* per-allocation time, ns, or NULL */,
+                       double *box_out /* (n, 16) reach box lo, hi, or NULL */);
 
 ``u_now`` (n, 8), ``w_des`` (n, 6), ``u_out`` (n, 8), ``w_out`` (n, 6) row-major; ``prm`` row
 ``i * pi`` (``pi = 0``: one vehicle for all).
@@ -34,7 +35,7 @@ from .kernel import Backend, Kernel
 from .loader import load_compiled, resolve_backend
 from .toolchain import variants as build_variants
 
-__all__ = ["PRM", "source", "load_alloc_kernel", "pack_params", "wls_batch"]
+__all__ = ["PRM", "source", "load_alloc_kernel", "pack_params", "wls_batch", "wls_one"]
 
 #: Per-vehicle row of ``prm``: vehicle, then actuator dynamics (:class:`~tiltquad.actuators.Actuators`).
 PRM = ("kp", "b", "l", "m", "g", "omega_max", "alpha_max", "tau_up", "tau_down", "tau_servo", "tilt_rate_max")
@@ -261,7 +262,7 @@ static int tqa_sqp(const double *wd, double *y, const double *lo, const double *
 
 /* one allocation: prm (11), u_now (8), wd (6) -> u (8), w (6); returns iterations */
 static int tqa_wls_one(const double *p, const double *un, const double *wd, double dt, int max_iterations,
-                       double *u, double *w, int *conv) {
+                       double *u, double *w, int *conv, double *box) {
     const double kp = p[0], bb = p[1], l = p[2], mass = p[3], g = p[4], wmax = p[5], A = p[6];
     const double tau_up = p[7], tau_down = p[8], ts = p[9], rmax = p[10];
     const double c = bb / kp, f = mass * g, mm = mass * g * l;
@@ -298,6 +299,7 @@ static int tqa_wls_one(const double *p, const double *un, const double *wd, doub
             ref[4 + i] = fmin(fmax(atan2(X[i], Z[i]), lo[4 + i]), hi[4 + i]);
         }
     }
+    if (box) { memcpy(box, lo, 8 * sizeof(double)); memcpy(box + 8, hi, 8 * sizeof(double)); }
     int its = tqa_sqp(wd, y, lo, hi, ref, &K, max_iterations, conv);
     static const double sg[4] = {1.0, -1.0, 1.0, -1.0};
     for (int i = 0; i < 4; i++) { u[i] = sg[i] * wmax * sqrt(fmin(fmax(y[i], 0.0), 1.0)); u[4 + i] = y[4 + i]; }
@@ -306,12 +308,13 @@ static int tqa_wls_one(const double *p, const double *un, const double *wd, doub
 }
 
 void tqa_wls_batch(long n, const double *prm, long pi, const double *u_now, const double *w_des, double dt,
-                   int max_iterations, double *u_out, double *w_out, int *iterations, int *converged, double *ns) {
+                   int max_iterations, double *u_out, double *w_out, int *iterations, int *converged, double *ns,
+                   double *box_out) {
     for (long v = 0; v < n; v++) {
         struct timespec t0, t1;
         if (ns) clock_gettime(CLOCK_MONOTONIC, &t0);
         iterations[v] = tqa_wls_one(prm + v * pi, u_now + 8 * v, w_des + 6 * v, dt, max_iterations,
-                                    u_out + 8 * v, w_out + 6 * v, converged + v);
+                                    u_out + 8 * v, w_out + 6 * v, converged + v, box_out ? box_out + 16 * v : NULL);
         if (ns) {
             clock_gettime(CLOCK_MONOTONIC, &t1);
             ns[v] = (double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec);
@@ -338,7 +341,7 @@ def _variants() -> list:
 
 def _bind(lib) -> None:
     dp, L, I, D = ctypes.c_void_p, ctypes.c_long, ctypes.c_int, ctypes.c_double
-    lib.tqa_wls_batch.argtypes = [L, dp, L, dp, dp, D, I, dp, dp, dp, dp, dp]
+    lib.tqa_wls_batch.argtypes = [L, dp, L, dp, dp, D, I, dp, dp, dp, dp, dp, dp]
     lib.tqa_wls_batch.restype = None
     lib.tqa_prm_size.argtypes = []
     lib.tqa_prm_size.restype = I
@@ -420,6 +423,28 @@ def wls_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, timed: b
     ns = np.empty(n) if timed else None
     ptr = lambda a: a.ctypes.data if a is not None else None
     k.lib.tqa_wls_batch(n, ptr(prm), 0 if prm.ndim == 1 else len(PRM), ptr(u_now), ptr(w_des), float(dt),
-                        max_iterations, ptr(u), ptr(w), ptr(its), ptr(conv), ptr(ns))
+                        max_iterations, ptr(u), ptr(w), ptr(its), ptr(conv), ptr(ns), None)
     out = (u, w, its, conv.astype(bool))
     return out + (ns,) if timed else out
+
+
+_buffers = threading.local()
+
+
+def wls_one(w_des, u_now, prm: np.ndarray, dt: float, max_iterations: int, kernel: Kernel):
+    """One allocation, arguments already checked (:func:`tiltquad.control.allocation.allocate`
+    with ``backend="c"``; ``w_des`` 6 and ``u_now`` 8 floats): ``(u, iterations, converged, lo,
+    hi, wrench)``: the inputs (8,), the reach box in ``y = (τ, α)`` (8,), (8,) and the allocated
+    wrench (6,). Per-thread buffers: no array is allocated for the call."""
+    b = getattr(_buffers, "b", None)
+    if b is None:
+        out, ic = np.empty(8 + 6 + 16), (ctypes.c_int * 2)()
+        b = _buffers.b = (out, ic, out.ctypes.data, ctypes.addressof(ic), (ctypes.c_double * 8)(),
+                          (ctypes.c_double * 6)())
+    out, ic, base, icp, un, wd = b
+    un[:] = u_now
+    wd[:] = w_des
+    kernel.lib.tqa_wls_batch(1, prm.ctypes.data, 0, ctypes.addressof(un), ctypes.addressof(wd), dt, max_iterations,
+                             base, base + 64, icp, icp + 4, None, base + 112)
+    out = out.copy()
+    return out[:8], ic[0], bool(ic[1]), out[14:22], out[22:30], out[8:14]

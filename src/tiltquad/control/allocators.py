@@ -461,18 +461,28 @@ def y_of(u, params: VehicleParams) -> np.ndarray:
 
 
 def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: VehicleParams, dt: float | None,
-                         priority: Priority, act, max_iterations: int):
+                         priority: Priority, act, max_iterations: int, backend: str = "python"):
     """Solve one incremental allocation: ``(u, iterations, converged, active, wrench, X, Z)``.
 
     ``wrench`` (6,) is ``w(y)`` of the result (the model's allocated wrench, to rounding);
-    ``X``, ``Z`` (4,) its virtual inputs, N.
+    ``X``, ``Z`` (4,) its virtual inputs, N. ``backend="c"``: the weighted ``wls`` in C
+    (:mod:`tiltquad.compiled.c_alloc`, the twin of this module), where it is built.
 
     ``active`` is, per rotor, a tuple of the limit names it ends on among ``"omega_max"``,
     ``"alpha_max"``, ``"stopped"``, ``"omega_reach"`` and ``"tilt_reach"``.
     """
-    lo, hi = reach_box(u_now, params, dt, act)
-    y, iterations, converged = solve(method, w_des, y_of(u_now, params), lo, hi, params, priority,
-                                     max_iterations)
+    kernel = _c_kernel() if backend == "c" else None
+    if kernel is not None:
+        from ..compiled.c_alloc import wls_one
+
+        u, iterations, converged, lo, hi, w = wls_one(w_des.tolist(), u_now, _c_params(params, act), dt,
+                                                     max_iterations, kernel)
+        y = y_of(u, params)
+    else:
+        lo, hi = reach_box(u_now, params, dt, act)
+        y, iterations, converged = solve(method, w_des, y_of(u_now, params), lo, hi, params, priority,
+                                         max_iterations)
+        u, w = inputs_of(y, params), None
     tol = 1e-9
     active = []
     ys, los, his, amax = y.tolist(), lo.tolist(), hi.tolist(), params.alpha_max
@@ -493,9 +503,36 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
         active.append(tuple(names))
     _, Tm, _, VX, VZ = _constants(params, priority)
     tau, al = y[:4], y[4:]
-    X, Z = Tm * tau * np.sin(al), Tm * tau * np.cos(al)
-    w = VX @ (tau * np.sin(al)) + VZ @ (tau * np.cos(al))
-    return inputs_of(y, params), iterations, converged, tuple(active), w, X, Z
+    sa, ca = np.sin(al), np.cos(al)
+    X, Z = Tm * tau * sa, Tm * tau * ca
+    if w is None:
+        w = VX @ (tau * sa) + VZ @ (tau * ca)
+    return u, iterations, converged, tuple(active), w, X, Z
+
+
+_C_KERNEL: list = []
+
+
+def _c_kernel():
+    """The C allocator's library, or None (no compiler: the loader warned; Python is used);
+    looked up once per process."""
+    if not _C_KERNEL:
+        from ..compiled.c_alloc import load_alloc_kernel
+        from ..compiled.kernel import Backend
+
+        k = load_alloc_kernel()
+        _C_KERNEL.append(k if k.backend is Backend.C else None)
+    return _C_KERNEL[0]
+
+
+@functools.lru_cache(maxsize=32)
+def _c_params(params: VehicleParams, act) -> np.ndarray:
+    """The C allocator's parameter row of a vehicle and its actuators (read-only)."""
+    from ..compiled.c_alloc import pack_params
+
+    a = pack_params(params, act)
+    a.setflags(write=False)
+    return a
 
 
 def weighted_error(u, w_des, params: VehicleParams, priority: Priority | str = "weighted") -> float:

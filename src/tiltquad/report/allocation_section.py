@@ -123,6 +123,7 @@ def _bench(b: Mapping | None) -> dict:
     if not isinstance(b, Mapping):
         return {}
     t = b.get("timing") if isinstance(b.get("timing"), Mapping) else {}
+    tc = b.get("timing_c_backend") if isinstance(b.get("timing_c_backend"), Mapping) else {}
     c = b.get("c") if isinstance(b.get("c"), Mapping) else {}
     e = b.get("excess") if isinstance(b.get("excess"), Mapping) else {}
     excess = []
@@ -133,6 +134,7 @@ def _bench(b: Mapping | None) -> dict:
                 "within_1pct_frac", "excess_p50", "excess_p90", "excess_p99", "excess_max")}})
     viol = e.get("bound_violations") if isinstance(e.get("bound_violations"), Mapping) else {}
     return {"py_p50": finite_or_none(t.get("cpu_p50_us")), "py_p99": finite_or_none(t.get("cpu_p99_us")),
+            "pyc_p50": finite_or_none(tc.get("cpu_p50_us")), "pyc_p99": finite_or_none(tc.get("cpu_p99_us")),
             "c_p50": finite_or_none(c.get("ns_p50")), "c_p99": finite_or_none(c.get("ns_p99")),
             "c_twin": finite_or_none(c.get("y_within_1e-12_frac")), "n": finite_or_none(e.get("n")),
             "n_best": finite_or_none(e.get("n_best")), "excess": excess,

@@ -235,7 +235,7 @@ class Allocation:
 # ---------------------------------------------------------------------------------- allocate
 def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=None, u_now=None,
              dt=None, method=None, priority="weighted", actuators=None,
-             max_iterations: int = 8) -> Allocation:
+             max_iterations: int = 8, backend: str = "python") -> Allocation:
     """Rotor speeds and tilts producing a body force and moment, within the actuator limits.
 
     Parameters
@@ -267,6 +267,11 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         ``tau_servo``, ``tilt_rate_max``); default ``Actuators.realistic(params)``.
     max_iterations : int
         Bound on the linearisations of the incremental methods (≥ 1).
+    backend : {"python", "c"}
+        ``"c"``: the weighted ``wls`` with a ``dt`` runs in C (:mod:`tiltquad.compiled.c_alloc`,
+        the twin of the Python solver: same iterates up to rounding; built on first use, ~8 s;
+        Python where no compiler works, with the loader's warning). Other methods, ``strict``
+        and ``dt=None`` stay in Python.
 
     Returns
     -------
@@ -288,7 +293,9 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     method = Method.EXACT if method is None and u_now is None else Method(method or "wls")
     if method is not Method.EXACT:
         return _incremental(method, (fx, fy, fz, mx, my, mz), params, u_now, dt, priority, actuators,
-                            max_iterations)
+                            max_iterations, backend)
+    if backend not in ("python", "c"):
+        raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
     w = _DEFAULT_WEIGHTS if weights is None else check_weights(weights)
     idle = (0.0, 0.0, 0.0, 0.0) if idle_alpha is None else real_vector(idle_alpha, "idle_alpha", 4)
     P = params
@@ -331,7 +338,7 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
 _DEFAULT_WEIGHTS = (1.0,) * 8
 
 
-def _incremental(method, w, P, u_now, dt, priority, act, max_iterations) -> Allocation:
+def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend="python") -> Allocation:
     """:func:`allocate` for the methods of :mod:`tiltquad.control.allocators`."""
     if u_now is None:
         raise InputError(f"method {method.value!r} needs u_now (the actual inputs)")
@@ -345,9 +352,13 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations) -> Allo
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
         raise InputError(f"max_iterations = {shown(max_iterations)}: must be an int >= 1")
     priority = Priority(priority)
+    if backend not in ("python", "c"):
+        raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
+    in_c = backend == "c" and method is Method.WLS and priority is Priority.WEIGHTED and dt is not None
     w_des = np.array(w, dtype=float)
     u, its, converged, names, w_got, X, Z = _inc.allocate_incremental(method, w_des, u_now, P, dt, priority,
-                                                                      act, max_iterations)
+                                                                      act, max_iterations,
+                                                                      "c" if in_c else "python")
     active = tuple(tuple(_LIMIT_NAMES[n] for n in r) for r in names)
     a = Allocation(u=u, X=X, Z=Z, force_requested=w_des[:3], moment_requested=w_des[3:], saturated=False,
                    active_limits=active, message="", params=P, method=method, iterations=its)
