@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 from pathlib import Path
 
@@ -127,6 +128,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     """Fly a named SCENARIO on the nonlinear model and write its outputs (exit 1 if it ends early)."""
     from .._rundir import check_target
     from ..report.run_folder import write_run
+    from ..report.static import PlotWorker
     from ..sim.scenarios import Scenario, run_scenario
     from .special_flights import SPECIAL_SCENARIOS, check_special_options, fly_special
 
@@ -139,11 +141,13 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
                        f"{', --controller' if scenario.startswith('pose') else ''})")
         P = load_vehicle(params_file)
         target = check_target(out_dir or f"out/{scenario}", "simulate", force=force)
-        result, faults = fly_special(scenario, P, actuator=actuator, controller=controller if given else "lqi",
-                                     actuators=actuators, dt=dt, controller_dt=controller_dt,
-                                     record_every=record_every, fidelity=fidelity, detection_delay=detection_delay,
-                                     hover_kind=hover_kind, locked_tilts=locked_tilts)
-        folder = write_run(result, P, target, plots=not no_plots, force=force, faults=faults)
+        with contextlib.nullcontext() if no_plots else PlotWorker() as worker:
+            result, faults = fly_special(scenario, P, actuator=actuator, controller=controller if given else "lqi",
+                                         actuators=actuators, dt=dt, controller_dt=controller_dt,
+                                         record_every=record_every, fidelity=fidelity,
+                                         detection_delay=detection_delay, hover_kind=hover_kind,
+                                         locked_tilts=locked_tilts)
+            folder = write_run(result, P, target, plots=not no_plots, force=force, faults=faults, plot_worker=worker)
         click.echo(render_metrics(result, fmt))
         click.echo(f"wrote {folder}", err=True)
         exit_on_early_end(result)
@@ -157,12 +161,14 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
             raise Fail("--design carries its own weights; give either --design or --max-deviation")
         saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
     target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
-    result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
-                          tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every,
-                          fidelity=fidelity)
-    if saved is not None:
-        _check_same_gains(design_file, saved, result.controller_object.design)
-    folder = write_run(result, P, target, plots=not no_plots, force=force)
+    # A second process imports matplotlib while this one flies, then draws half of the plots.
+    with contextlib.nullcontext() if no_plots else PlotWorker() as worker:
+        result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
+                              tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every,
+                              fidelity=fidelity)
+        if saved is not None:
+            _check_same_gains(design_file, saved, result.controller_object.design)
+        folder = write_run(result, P, target, plots=not no_plots, force=force, plot_worker=worker)
     click.echo(render_metrics(result, fmt))
     click.echo(f"wrote {folder}", err=True)
     exit_on_early_end(result)

@@ -45,16 +45,18 @@ PERTURBATION = {"phi": np.radians(2.0), "theta": np.radians(2.0), "xE": 0.05, "y
 
 
 def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.PathLike, *, plots: bool = True,
-              force: bool = False, faults=()) -> Path:
+              force: bool = False, faults=(), plot_worker=None) -> Path:
     """Write ``result`` as the run folder ``folder`` (replacing an earlier ``simulate`` run there);
     returns the folder. ``faults`` (RotorFailure / ServoStuck, :mod:`tiltquad.sim.faults`) are the
-    actuator faults the flight went through, recorded for the report.
+    actuator faults the flight went through, recorded for the report. ``plot_worker``: a
+    :class:`~tiltquad.report.static.PlotWorker` that draws some of the plots meanwhile (the command
+    line lends one; the files are the same).
 
     Raises :class:`~tiltquad.errors.InputError` when ``folder`` exists, is not empty and is not a
     ``simulate`` run, unless ``force``."""
     folder = check_target(folder, "simulate", force=force)
     with staged_folder(folder, "simulate") as tmp:
-        _write_files(result, params, tmp, plots=plots, faults=tuple(faults))
+        _write_files(result, params, tmp, plots=plots, faults=tuple(faults), plot_worker=plot_worker)
     return folder
 
 
@@ -84,7 +86,8 @@ def _write_pose(result: ScenarioResult, folder: Path) -> None:
     atomic_write_text(folder / POSE_FILE, buf.getvalue())
 
 
-def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *, plots: bool, faults=()) -> None:
+def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *, plots: bool, faults=(),
+                 plot_worker=None) -> None:
     from ..analysis import analyze
     from ..control.lqr import LQRController
     from ..sim.linear import linear_vs_nonlinear
@@ -124,4 +127,4 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
     if plots:
         from .static import build_static
 
-        build_static([folder], folder / "plots", formats=("png",), subfolders=False)
+        build_static([folder], folder / "plots", formats=("png",), subfolders=False, worker=plot_worker)
