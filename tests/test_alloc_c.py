@@ -109,3 +109,47 @@ def test_allocate_with_the_c_backend_is_the_python_allocation(kernel):
     with pytest.raises(InputError, match="backend") as e:
         allocate(w[:3], w[3:], P, u_now=u_now, dt=0.002, backend="fortran")
     assert "\n" not in str(e.value)
+
+
+def test_c_commands_are_the_python_command_inversion(kernel):
+    """tqa_step_batch = wls + the actuator-command inversion of the allocation controller
+    (rotor_command, servo_command, servo_response), Python formulas evaluated here."""
+    from tiltquad.state import SPIN_SIGNS
+
+    U, W, _ = _cases(80, 14)
+    dt = 0.002
+    cmd, est, w, its, conv = c_alloc.step_batch(W, U, c_alloc.pack_params(P, ACT), dt, kernel=kernel)
+    u_c, *_ = c_alloc.wls_batch(W, U, c_alloc.pack_params(P, ACT), dt, kernel=kernel)
+    for i in range(len(U)):
+        for r in range(4):
+            w0 = min(abs(U[i, r]), P.omega_max)
+            c = A.rotor_command(w0, abs(u_c[i, r]), dt, ACT.tau_up, ACT.tau_down, P.omega_max)
+            tau = ACT.tau_up if c > w0 else ACT.tau_down
+            assert cmd[i, r] == pytest.approx(SPIN_SIGNS[r] * c, rel=1e-13, abs=1e-9)
+            assert est[i, r] == pytest.approx(SPIN_SIGNS[r] * (c + (w0 - c) * np.exp(-dt / tau)), rel=1e-13, abs=1e-9)
+            a0 = min(max(U[i, 4 + r], -P.alpha_max), P.alpha_max)
+            ca = A.servo_command(a0, u_c[i, 4 + r], dt, ACT.tau_servo, P.tilt_rate_max, P.alpha_max)
+            # the same command, or (at the end of the reach the response is flat in the command:
+            # a rate-limited move) one that moves the servo the same
+            resp = A.servo_response(a0, cmd[i, 4 + r], dt, ACT.tau_servo, P.tilt_rate_max)
+            assert resp == pytest.approx(A.servo_response(a0, ca, dt, ACT.tau_servo, P.tilt_rate_max), abs=1e-12)
+            assert abs(cmd[i, 4 + r]) <= P.alpha_max
+            assert est[i, 4 + r] == pytest.approx(A.servo_response(a0, ca, dt, ACT.tau_servo, P.tilt_rate_max), abs=1e-12)
+            # the actual input reached is the allocation's (within its reach box)
+            assert est[i, 4 + r] == pytest.approx(u_c[i, 4 + r], abs=1e-9)
+
+
+def test_closed_loop_with_the_c_allocator_flies_the_python_flight(kernel):
+    """pitch-step (servo rate binding) with AllocationController(allocator='wls'): the C and the
+    Python allocator give the same flight (measured 2e-10 in the state)."""
+    from tiltquad.control.allocation import AllocationController
+    from tiltquad.sim.scenarios import allocation_scenario
+    from tiltquad.sim.simulate import simulate
+
+    spec = allocation_scenario("pitch-step", P)
+    x = {}
+    for backend in ("python", "c"):
+        ctrl = AllocationController(P, allocator="wls", actuators=ACT, backend=backend)
+        x[backend] = simulate(P, ctrl, x0=spec.x0, t_final=spec.t_final, dt=1e-3, reference=spec.reference,
+                              actuators=ACT, integrator="rk4", controller_dt=2e-3).x
+    np.testing.assert_allclose(x["c"], x["python"], rtol=0, atol=1e-8)

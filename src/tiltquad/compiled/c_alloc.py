@@ -16,8 +16,18 @@ Exported C::
                        double *ns /* per-allocation time, ns, or NULL */,
                        double *box_out /* (n, 16) reach box lo, hi, or NULL */);
 
+    void tqa_commands(const double *prm, const double *u_now, const double *target, double dt,
+                      double *cmd, double *est);           /* one vehicle, 8 each */
+    void tqa_step_batch(long n, const double *prm, long pi, const double *u_now, const double *w_des,
+                        double dt, int max_iterations, double *cmd_out, double *est_out,
+                        double *w_out, int *iterations, int *converged);
+
 ``u_now`` (n, 8), ``w_des`` (n, 6), ``u_out`` (n, 8), ``w_out`` (n, 6) row-major; ``prm`` row
-``i * pi`` (``pi = 0``: one vehicle for all).
+``i * pi`` (``pi = 0``: one vehicle for all). ``tqa_commands`` is the twin of the actuator-command
+inversion of :class:`~tiltquad.control.allocation.AllocationController` (``rotor_command``,
+``servo_command``, ``servo_response``): the commands that bring the actual inputs to the
+allocation's ``u`` in ``dt`` and the actual inputs they give (the controller's next ``u_prev``).
+``tqa_step_batch`` is both: one control step of the allocator per vehicle.
 """
 
 from __future__ import annotations
@@ -35,7 +45,7 @@ from .kernel import Backend, Kernel
 from .loader import load_compiled, resolve_backend
 from .toolchain import variants as build_variants
 
-__all__ = ["PRM", "source", "load_alloc_kernel", "pack_params", "wls_batch", "wls_one"]
+__all__ = ["PRM", "source", "load_alloc_kernel", "pack_params", "wls_batch", "wls_one", "step_batch"]
 
 #: Per-vehicle row of ``prm``: vehicle, then actuator dynamics (:class:`~tiltquad.actuators.Actuators`).
 PRM = ("kp", "b", "l", "m", "g", "omega_max", "alpha_max", "tau_up", "tau_down", "tau_servo", "tilt_rate_max")
@@ -322,6 +332,58 @@ void tqa_wls_batch(long n, const double *prm, long pi, const double *u_now, cons
     }
 }
 
+/* twins of allocators.servo_command / rotor_command and AllocationController._incremental's loop */
+static double tqa_servo_command(double a, double target, double dt, double ts, double rmax, double amax) {
+    double d = target - a, c;
+    if (d == 0.0) return a;
+    double s = d > 0.0 ? 1.0 : -1.0, band = rmax * ts, k = 1.0 - exp(-dt / ts);
+    if (fabs(d) <= band * k) c = a + d / k;
+    else {
+        double lo = band, hi = band + rmax * dt;
+        for (int it = 0; it < 60; it++) {
+            double mid = 0.5 * (lo + hi);
+            if (fabs(tqa_servo_response(a, a + s * mid, dt, ts, rmax) - a) < fabs(d)) lo = mid; else hi = mid;
+        }
+        c = a + s * hi;
+    }
+    return fmax(-amax, fmin(c, amax));
+}
+
+static double tqa_rotor_command(double w_now, double w_target, double dt, double up, double down, double wmax) {
+    double tau = w_target > w_now ? up : down;
+    double c = w_now + (w_target - w_now) / (1.0 - exp(-dt / tau));
+    return fmax(0.0, fmin(c, wmax));
+}
+
+/* commands (8) reaching target (8) from u_now in dt, and the actual inputs they give (est, 8) */
+void tqa_commands(const double *p, const double *un, const double *target, double dt, double *cmd, double *est) {
+    static const double sg[4] = {1.0, -1.0, 1.0, -1.0};
+    const double wmax = p[5], A = p[6], up = p[7], down = p[8], ts = p[9], r = p[10];
+    for (int i = 0; i < 4; i++) {
+        double w0 = fmin(fabs(un[i]), wmax);
+        double c = tqa_rotor_command(w0, fabs(target[i]), dt, up, down, wmax);
+        double tau = c > w0 ? up : down;
+        cmd[i] = sg[i] * c;
+        est[i] = sg[i] * (c + (w0 - c) * exp(-dt / tau));
+        double a0 = fmin(fmax(un[4 + i], -A), A);
+        cmd[4 + i] = tqa_servo_command(a0, target[4 + i], dt, ts, r, A);
+        est[4 + i] = tqa_servo_response(a0, cmd[4 + i], dt, ts, r);
+    }
+}
+
+/* one control step of the allocator for n vehicles: wls, then the commands; what a compiled
+   closed loop of the allocation controller calls after its position and attitude laws */
+void tqa_step_batch(long n, const double *prm, long pi, const double *u_now, const double *w_des, double dt,
+                    int max_iterations, double *cmd_out, double *est_out, double *w_out, int *iterations,
+                    int *converged) {
+    for (long v = 0; v < n; v++) {
+        double u[8];
+        iterations[v] = tqa_wls_one(prm + v * pi, u_now + 8 * v, w_des + 6 * v, dt, max_iterations, u,
+                                    w_out + 6 * v, converged + v, NULL);
+        tqa_commands(prm + v * pi, u_now + 8 * v, u, dt, cmd_out + 8 * v, est_out + 8 * v);
+    }
+}
+
 int tqa_prm_size(void) { return 11; }
 """
 
@@ -343,6 +405,10 @@ def _bind(lib) -> None:
     dp, L, I, D = ctypes.c_void_p, ctypes.c_long, ctypes.c_int, ctypes.c_double
     lib.tqa_wls_batch.argtypes = [L, dp, L, dp, dp, D, I, dp, dp, dp, dp, dp, dp]
     lib.tqa_wls_batch.restype = None
+    lib.tqa_step_batch.argtypes = [L, dp, L, dp, dp, D, I, dp, dp, dp, dp, dp]
+    lib.tqa_step_batch.restype = None
+    lib.tqa_commands.argtypes = [dp, dp, dp, D, dp, dp]
+    lib.tqa_commands.restype = None
     lib.tqa_prm_size.argtypes = []
     lib.tqa_prm_size.restype = I
     if lib.tqa_prm_size() != len(PRM):
@@ -448,3 +514,23 @@ def wls_one(w_des, u_now, prm: np.ndarray, dt: float, max_iterations: int, kerne
                              base, base + 64, icp, icp + 4, None, base + 112)
     out = out.copy()
     return out[:8], ic[0], bool(ic[1]), out[14:22], out[22:30], out[8:14]
+
+
+def step_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, kernel: Kernel | None = None):
+    """One allocator step of the allocation controller for N vehicles in C: ``(cmd (N, 8), est
+    (N, 8), wrench (N, 6), iterations (N,), converged (N,))`` (``tqa_step_batch``; arguments as
+    :func:`wls_batch`)."""
+    k = kernel if kernel is not None else load_alloc_kernel()
+    if k.backend is not Backend.C:
+        raise RuntimeError(f"the C allocator is not available ({k.reason})")
+    w_des, u_now, prm = (np.ascontiguousarray(a, dtype=np.float64) for a in (w_des, u_now, prm))
+    n = w_des.shape[0]
+    if w_des.shape != (n, 6) or u_now.shape != (n, 8) or prm.shape not in ((len(PRM),), (n, len(PRM))):
+        raise InputError(f"w_des (N, 6), u_now (N, 8), prm ({len(PRM)},) or (N, {len(PRM)}); got "
+                         f"{w_des.shape}, {u_now.shape}, {prm.shape}")
+    cmd, est, w = np.empty((n, 8)), np.empty((n, 8)), np.empty((n, 6))
+    its, conv = np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int32)
+    k.lib.tqa_step_batch(n, prm.ctypes.data, 0 if prm.ndim == 1 else len(PRM), u_now.ctypes.data, w_des.ctypes.data,
+                         float(dt), max_iterations, cmd.ctypes.data, est.ctypes.data, w.ctypes.data, its.ctypes.data,
+                         conv.ctypes.data)
+    return cmd, est, w, its, conv.astype(bool)

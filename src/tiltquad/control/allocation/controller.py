@@ -136,10 +136,12 @@ class AllocationController:
     actuators : Actuators or "realistic" / "ideal"
         The actuator model the incremental allocators plan with (default ``"realistic"``, the
         simulator's default; pass the simulator's own :class:`Actuators` when it differs).
+    backend : {"python", "c"}
+        Where ``allocate`` solves the weighted ``wls`` (its ``backend``).
     """
 
     def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None,
-                 allocator="exact", priority="weighted", actuators="realistic") -> None:
+                 allocator="exact", priority="weighted", actuators="realistic", backend="python") -> None:
         instance(params, VehicleParams, "params")
         if gains is None:
             gains = AllocationGains()
@@ -152,6 +154,9 @@ class AllocationController:
         self.allocator = Method(allocator)
         self.priority = Priority(priority)
         self.actuators = Actuators.resolve(actuators, params)
+        if backend not in ("python", "c"):
+            raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
+        self.backend = backend
         self.state_names: tuple[str, ...] = tuple(f"{n}_prev" for n in INPUT_NAMES) + (
             _INTEGRAL_NAMES if self.integral else ())
 
@@ -248,7 +253,7 @@ class AllocationController:
             alloc = allocate(FB, M, P, u_now=u_now, method=self.allocator, priority=self.priority)
             return alloc, np.array(alloc.u), alloc.u
         alloc = allocate(FB, M, P, u_now=u_now, dt=dt, method=self.allocator, priority=self.priority,
-                         actuators=act)
+                         actuators=act, backend=self.backend)
         target, now = alloc.u.tolist(), u_now.tolist()
         cmd, est = [0.0] * 8, [0.0] * 8
         wmax, A, r = act.omega_max, act.alpha_max, act.tilt_rate_max
