@@ -184,6 +184,35 @@ class WrenchSet:
         return h.reshape(d.shape[:-1])
 
     # ------------------------------------------------------------------ exact feasibility
+    def _interval_plan(self):
+        """Per working rotor, what :meth:`_intervals` needs that does not depend on the wrench:
+        ``(col, m, j, bj, cons, free, bb)`` with ``cons`` the half-planes ``(q, r0, q·bj)`` (the
+        bound is ``r0 - tol Tm``). Cached on the set."""
+        plan = self.__dict__.get("_plan")
+        if plan is not None:
+            return plan
+        N, Tm = self._N, self._Tm
+        k = N.shape[1]
+        plan, col = [], 0
+        for i in range(4):
+            kind = self._kinds[i]
+            if kind == FAILED:
+                continue
+            m = 2 if kind == FREE else 1
+            b = N[col:col + m]                                   # (m, k), one non-zero column
+            j = int(np.argmax(np.abs(b).sum(axis=0))) if k else -1
+            bj = b[:, j] if k and np.abs(b).sum() > 1e-14 else np.zeros(m)
+            if kind == STUCK:
+                cons = [(np.array([1.0]), 0.0), (np.array([-1.0]), -Tm)]
+            elif self._cA >= 0.0:   # alpha_max <= 90 deg: the two edge half-planes through 0
+                cons = [(np.array([-self._cA, self._sA]), 0.0), (np.array([self._cA, self._sA]), 0.0)]
+            else:                   # the convex hull: the chord Z >= Tm cos A
+                cons = [(np.array([0.0, 1.0]), Tm * self._cA)]
+            plan.append((col, m, j, bj, [(q, r0, float(q @ bj)) for q, r0 in cons], kind == FREE, float(bj @ bj)))
+            col += m
+        self.__dict__["_plan"] = plan
+        return plan
+
     def _intervals(self, w: np.ndarray, tol: float):
         """Exact feasibility of ``A v = w`` for a batch w (B, 6): (ok (B,), v_p (B, n), lo, hi (B, k))."""
         ws = w / self.scale
@@ -192,42 +221,25 @@ class WrenchSet:
         if n == 0:
             return np.linalg.norm(ws, axis=1) <= tol, np.zeros((B, 0)), np.zeros((B, 0)), np.zeros((B, 0))
         vp = ws @ self._pinv.T
-        ok = np.linalg.norm(vp @ A.T - ws, axis=1) <= max(tol, SPAN_TOL)
-        N = self._N
-        k = N.shape[1]
+        r = vp @ A.T - ws
+        ok = np.sqrt(np.add.reduce(r * r, axis=1)) <= max(tol, SPAN_TOL)   # np.linalg.norm's arithmetic
+        k = self._N.shape[1]
         lo = np.full((B, k), -np.inf)
         hi = np.full((B, k), np.inf)
         Tm = self._Tm
         tolN = tol * Tm
-        col = 0
-        for i in range(4):
-            kind = self._kinds[i]
-            if kind == FAILED:
-                continue
-            m = 2 if kind == FREE else 1
+        for col, m, j, bj, cons, free, bb in self._interval_plan():
             a = vp[:, col:col + m]
-            b = N[col:col + m]                                   # (m, k), one non-zero column
-            j = int(np.argmax(np.abs(b).sum(axis=0))) if k else -1
-            bj = b[:, j] if k and np.abs(b).sum() > 1e-14 else np.zeros(m)
-            cons = []                                            # (q, r): q·(a + z b) >= r
-            if kind == STUCK:
-                cons = [(np.array([1.0]), -tolN), (np.array([-1.0]), -Tm - tolN)]
-            else:
-                if self._cA >= 0.0:   # alpha_max <= 90 deg: the two edge half-planes through 0
-                    cons = [(np.array([-self._cA, self._sA]), -tolN), (np.array([self._cA, self._sA]), -tolN)]
-                else:                 # the convex hull: the chord Z >= Tm cos A
-                    cons = [(np.array([0.0, 1.0]), Tm * self._cA - tolN)]
-            for q, r in cons:
-                qa, qb = a @ q, float(q @ bj)
+            for q, r0, qb in cons:                               # q·(a + z b) >= r
+                qa, r = a @ q, r0 - tolN
                 if abs(qb) <= 1e-14:
                     ok &= qa >= r
                 elif qb > 0:
                     lo[:, j] = np.maximum(lo[:, j], (r - qa) / qb)
                 else:
                     hi[:, j] = np.minimum(hi[:, j], (r - qa) / qb)
-            if kind == FREE:   # disc |a + z b| <= Tm
+            if free:   # disc |a + z b| <= Tm
                 R2 = (Tm + tolN) ** 2
-                bb = float(bj @ bj)
                 aa = np.einsum("ij,ij->i", a, a)
                 if bb <= 1e-28:
                     ok &= aa <= R2
@@ -238,7 +250,6 @@ class WrenchSet:
                     sq = np.sqrt(np.maximum(disc, 0.0))
                     lo[:, j] = np.maximum(lo[:, j], (-ab - sq) / bb)
                     hi[:, j] = np.minimum(hi[:, j], (-ab + sq) / bb)
-            col += m
         ok &= np.all(lo <= hi, axis=1)
         return ok, vp, lo, hi
 
