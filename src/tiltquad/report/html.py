@@ -37,8 +37,10 @@ from . import labels
 from ._errata import errata_rows
 from ._load import MonteCarloRun, Run, load_folder
 from ._pack import pack_figures, plotly_js_packed, sha256_source
+from .allocation_section import AllocationRun, allocation_section, is_allocation_dir, load_allocation
 from .envelope_section import EnvelopeRun, envelope_section, is_envelope_dir, load_envelope, recovery_rows
 from .mathml import inline_markdown, to_mathml
+from .fidelity_section import fidelity_sections
 from .robustness_section import RobustnessRun, is_robustness_dir, load_robustness, robustness_section
 from .sections import (Context, analyze_dict, as_complex, controller_section, flight_section, linear_section,
                        montecarlo_section, num, params_from_summary, slugify)
@@ -84,8 +86,8 @@ def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | s
     ParamsError
         ``params`` is not a valid vehicle.
     """
-    runs = [load_envelope(d) if is_envelope_dir(d) else load_robustness(d) if is_robustness_dir(d) else load_folder(d)
-            for d in dirs]
+    runs = [load_envelope(d) if is_envelope_dir(d) else load_robustness(d) if is_robustness_dir(d)
+            else load_allocation(d) if is_allocation_dir(d) else load_folder(d) for d in dirs]
     text = render_report(runs, params=params, title=title, max_frames=max_frames)
     out = Path(out)
     path = out if out.suffix.lower() in (".html", ".htm") else out / REPORT_NAME
@@ -97,7 +99,8 @@ def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams 
     """The report page for loaded runs (flights and Monte Carlo campaigns), as HTML text (see
     :func:`build_report`)."""
     envs = [r for r in runs if isinstance(r, EnvelopeRun)]
-    runs = [r for r in runs if not isinstance(r, EnvelopeRun)]
+    allocs = [r for r in runs if isinstance(r, AllocationRun)]
+    runs = [r for r in runs if not isinstance(r, (EnvelopeRun, AllocationRun))]
     robs = [r for r in runs if isinstance(r, RobustnessRun)]
     mcs = [r for r in runs if isinstance(r, MonteCarloRun)]
     runs = [r for r in runs if not isinstance(r, (MonteCarloRun, RobustnessRun))]
@@ -122,6 +125,8 @@ def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams 
     page["robustness"] = [robustness_section(k, r, ctx.add) for k, r in enumerate(robs)]
     page["envelope"] = [envelope_section(k, e, ctx.add) for k, e in enumerate(envs)]
     page["recoveries"] = recovery_rows(runs, page["flights"])
+    page["fidelity"] = fidelity_sections(runs, ctx.add)
+    page["allocation"] = [allocation_section(k, a, ctx.add) for k, a in enumerate(allocs)]
     page["figures_packed"] = pack_figures(ctx.figures)
     page["n_figures"] = len(ctx.figures)
     page["plotly_template"] = _json_script(pio.templates["plotly_white"].to_plotly_json())
