@@ -13,6 +13,13 @@ Measured, in one run:
   load lowers the first but not the second;
 * the compile time separately: cold (SymPy generation + gcc into an empty cache, in a fresh
   process) and cached (a fresh process importing tiltquad and loading the library);
+* the full-pose closed loop (issue 15) at N = 1e5: ``pose-circle`` with the scheduled LQI
+  (``TrackingController``, gains and yaw rotation tabulated per controller update, 500 Hz) on
+  vehicles started around the trajectory (+-5 cm), beside the hover LQR at 500 Hz of the same run
+  (target >= 5M vehicle-steps/s on 2 cores); the reference sampling and the gain table are
+  memoised by a first short call and not timed;
+* fidelity "full" (24 states, second-order servos, reaction torques) at N = 1e5 beside the
+  quasi-static figure of the same run (target >= 15M vehicle-steps/s);
 * one vehicle, 10 s at 1 kHz: ``simulate_batch(N=1)`` (after compilation, the whole call) and
   ``tq.simulate`` (the pure-Python reference simulator);
 * the fraction of the FP64 peak (166 GFLOP/s: 2 cores x 8 lanes x 2 FMA units x 2 flops x
@@ -39,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 import tiltquad as tq
+from tiltquad._io import atomic_write_text
 from tiltquad.compiled import c_model
 from tiltquad.compiled.kernel import Backend
 from tiltquad.sim import batch
@@ -98,6 +106,25 @@ def rate(P, ctrl, n: int, t_final: float, repeat: int, rng, cdt: float, fidelity
              "kernel_wall_s": res.wall_seconds, "vehicle_steps_per_s": steps / wall,
              "vehicle_steps_per_cpu_s": steps / cpu, "completed": int(res.completed.sum()),
              "controller_hz": 1.0 / cdt, "fidelity": fidelity}
+        if best is None or r["vehicle_steps_per_s"] > best["vehicle_steps_per_s"]:
+            best = r
+    return best
+
+
+def pose_rate(P, n: int, t_final: float, repeat: int, rng) -> dict:
+    """pose-circle, scheduled LQI at 500 Hz, N vehicles around the trajectory's start (best of ``repeat``)."""
+    pb = batch.pose_batch("pose-circle", P, integral=("xE", "yE", "zE"))
+    pb.run(P, t_final=t_final)  # samples the reference and tabulates the gains (memoised), untimed
+    x0 = np.tile(pb.x0, (n, 1))
+    x0[:, 9:12] += rng.uniform(-0.05, 0.05, (n, 3))
+    best = None
+    for _ in range(repeat):
+        wall, cpu, res = timed(lambda: pb.run(P, x0=x0, t_final=t_final))
+        steps = res.vehicle_steps
+        r = {"n": n, "t_final_s": t_final, "vehicle_steps": steps, "wall_s": wall, "cpu_s": cpu,
+             "vehicle_steps_per_s": steps / wall, "vehicle_steps_per_cpu_s": steps / cpu,
+             "completed": int(res.completed.sum()), "controller_hz": 1.0 / pb.controller_dt,
+             "median_rms_position_error_m": float(np.median(res.rms_position_error))}
         if best is None or r["vehicle_steps_per_s"] > best["vehicle_steps_per_s"]:
             best = r
     return best
@@ -199,9 +226,11 @@ def main() -> None:
         t_final, repeat = PLAN[n]
         rows.append(rate(P, ctrl, n, t_final, 1 if args.quick else repeat, rng, 1e-3))
     r500 = rate(P, ctrl500, 100_000, 1.0, 1 if args.quick else 3, rng, 2e-3)
+    r_pose = pose_rate(P, 100_000, 0.5 if args.quick else 1.0, 1 if args.quick else 3, rng)
     one = single_vehicle(P, ctrl)
     full = full_model_rate(100_000, 2 if args.quick else 5)
     r_full = rate(P, ctrl, 100_000, 0.2, 1 if args.quick else 3, rng, 1e-3, fidelity="full")
+    r_qs = rate(P, ctrl, 100_000, 0.2, 1 if args.quick else 3, rng, 1e-3)  # beside "full", same flight
     fl = flops_per_step(1)
     fl500 = flops_per_step(2)
     for r in rows + [r500]:
@@ -226,7 +255,14 @@ def main() -> None:
               f"(quasi-static {full['quasi_static_evaluations_per_s'] / 1e6:.1f} M/s); /4 = "
               f"{full['full_rk4_step_bound_per_s'] / 1e6:.1f} M RK4 vehicle-steps/s for the model alone")
     print(f"fidelity 'full', closed loop at N = 1e5 (second-order servos, LQR at 1 kHz): "
-          f"{r_full['vehicle_steps_per_s'] / 1e6:.1f} M vehicle-steps/s ({r_full['vehicle_steps_per_cpu_s'] / 1e6:.1f} M per CPU-s)")
+          f"{r_full['vehicle_steps_per_s'] / 1e6:.1f} M vehicle-steps/s ({r_full['vehicle_steps_per_cpu_s'] / 1e6:.1f} M per CPU-s); "
+          f"quasi-static, same flight: {r_qs['vehicle_steps_per_s'] / 1e6:.1f} M/s "
+          f"({r_qs['vehicle_steps_per_cpu_s'] / 1e6:.1f} M per CPU-s); target >= 15 M/s")
+    print(f"pose-circle at N = 1e5, scheduled LQI at 500 Hz: {r_pose['vehicle_steps_per_s'] / 1e6:.1f} M vehicle-steps/s "
+          f"({r_pose['vehicle_steps_per_cpu_s'] / 1e6:.1f} M per CPU-s; {r_pose['completed']:,} completed, median RMS "
+          f"position error {100 * r_pose['median_rms_position_error_m']:.2f} cm); hover LQR at 500 Hz, same run: "
+          f"{r500['vehicle_steps_per_s'] / 1e6:.1f} M/s ({r500['vehicle_steps_per_cpu_s'] / 1e6:.1f} M per CPU-s); "
+          f"target >= 5 M/s")
     c, w = start["cold"], start["cached"]
     print(f"start-up: cold {c['compile_seconds']:.1f} s compile ({c['process_seconds']:.1f} s process), "
           f"cached {1e3 * w['load_seconds']:.1f} ms load ({w['process_seconds']:.2f} s process incl. Python)")
@@ -238,12 +274,13 @@ def main() -> None:
                      "integrator": "rk4", "block": batch.BATCH_BLOCK},
         "closed_loop": rows, "closed_loop_500hz_1e5": r500, "single_vehicle_10s": one, "startup": start,
         "full_fidelity_model_1e5": full, "full_fidelity_closed_loop_1e5": r_full,
+        "quasi_static_closed_loop_1e5_beside_full": r_qs, "pose_circle_scheduled_lqi_1e5": r_pose,
         "flops": {k: v for k, v in fl.items()}, "flops_500hz": fl500["per_step"],
         "bench_seconds": time.perf_counter() - t_start,
     }
     path = Path(args.output)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1, default=str), encoding="utf-8")
+    atomic_write_text(path, json.dumps(out, indent=1, default=str))
     print(f"wrote {path} ({out['bench_seconds']:.0f} s)")
 
 

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import tiltquad as tq
+from tiltquad._io import atomic_write_text
 from tiltquad.reference.scenarios import POSE_SCENARIOS, run_pose
 
 TARGETS = {"rms_position_error_m": 0.01, "rms_attitude_error_deg": 0.5, "saturated_fraction": 0.05}
@@ -57,8 +58,8 @@ def main(argv=None) -> int:
               f"{'' if 'targets_met' not in m else ('met' if m['targets_met'] else 'MISSED')}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"fidelities": fidelities, "targets": TARGETS, "rows": rows,
-                               "python": platform.python_version(), "machine": platform.machine()}, indent=2))
+    atomic_write_text(out, json.dumps({"fidelities": fidelities, "targets": TARGETS, "rows": rows,
+                                       "python": platform.python_version(), "machine": platform.machine()}, indent=2))
     return 0 if ok else 1
 
 

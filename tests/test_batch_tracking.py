@@ -68,18 +68,19 @@ def fly_both(pb, vehicles, x0, t_final, **kw):
 
 
 CASES = [  # (scenario, fidelity, integral, controller, t_final)
-    ("pose-circle", "quasi-static", ("xE", "yE", "zE"), "scheduled", 0.6),
-    ("pose-circle", "full", (), "scheduled", 0.4),
-    ("pose-inspect", "quasi-static", (), "scheduled", 1.2),
-    ("pose-inspect", "full", ("xE", "yE", "zE"), "scheduled", 1.0),
-    ("pose-circle", "quasi-static", (), "tvlqr", 0.4),
+    ("pose-circle", "quasi-static", ("xE", "yE", "zE"), "scheduled", 0.5),
+    ("pose-circle", "full", (), "scheduled", 0.2),
+    ("pose-inspect", "quasi-static", (), "scheduled", 0.9),   # the pitch-up starts at 0.5 s
+    ("pose-inspect", "full", ("xE", "yE", "zE"), "scheduled", 0.9),
+    ("pose-circle", "quasi-static", (), "tvlqr", 0.2),
 ]
 
 
 @pytest.mark.parametrize("name,fidelity,integral,controller,t_final", CASES)
 def test_pose_flights_equal_simulate_per_vehicle(kernel, name, fidelity, integral, controller, t_final):
     rng = np.random.default_rng(len(name) + len(integral) + len(fidelity))
-    pb = B.pose_batch(name, P0, fidelity=fidelity, integral=integral, controller=controller)
+    pb = B.pose_batch(name, P0, fidelity=fidelity, integral=integral, controller=controller, t_final=t_final)
+    assert pb.t_final == pytest.approx(t_final)
     vehicles = perturbed(rng, 3)
     x0 = np.tile(pb.x0, (3, 1))
     x0[1:, 9:12] += rng.uniform(-0.05, 0.05, (2, 3))

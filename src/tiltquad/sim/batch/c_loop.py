@@ -126,6 +126,18 @@ static inline __attribute__((always_inline)) double tqb_pymod(double a, double b
     return r == 0.0 ? 0.0 : r;
 }
 
+/* One shared row into every lane: dst[k * B + j] = src[k] (a vector store per row; tq_load's
+   per-lane index select keeps its loop scalar: 139 rows per update cost ~20 % of a pose flight) */
+static inline __attribute__((always_inline))
+void tqb_bcast(double *restrict dst, const double *restrict src, int rows)
+{
+    for (int k = 0; k < rows; k++) {
+        const double v = src[k];
+        #pragma GCC ivdep
+        for (int j = 0; j < TQ_BLOCK; j++) dst[k * TQ_BLOCK + j] = v;
+    }
+}
+
 /* Right-hand side of the 20-state system (realistic actuators): body + actuator rates. */
 static inline __attribute__((always_inline))
 void tqb_f_real(const double *restrict y, const double *restrict c, const double *restrict prm,
@@ -211,14 +223,17 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
                 const double *src = A->reft + ((long)RSEL[j] * A->rt_n + row) * 20;
                 for (int c = 0; c < 20; c++) REF[c * B + j] = src[c];
             }
-        } else if (A->rs != 0) tq_load(REF, A->ref + k * A->rs, 20, A->rk, A->ri, i0, nb);
+        } else if (A->rs != 0) {
+            if (A->ri == 0) tqb_bcast(REF, A->ref + k * A->rs, 20);
+            else tq_load(REF, A->ref + k * A->rs, 20, A->rk, A->ri, i0, nb);
+        }
         for (int j = 0; j < B; j++) COMMIT[j] = 0.0;
 
         /* ------------------------------------------------ controller update at k % M == 0 */
         if (!last && k % M == 0) {
             if (A->gt) {  /* the law of this controller update, shared by all vehicles */
                 const long s = k / M < A->gt_n ? k / M : A->gt_n - 1;
-                tq_load(G, A->gt + s * nlaw, nlaw, 1, 0, i0, nb);
+                tqb_bcast(G, A->gt + s * nlaw, nlaw);
             }
             if (A->gain2) {  /* lanes past their switch step fly the second law */
                 const double kk = (double)k;

@@ -70,7 +70,7 @@ class PoseBatch:
 
 def pose_batch(name: str, params: VehicleParams, *, fidelity: str = "quasi-static", dt: float = 1e-3,
                controller_dt: float = 2e-3, integral=(), controller: str = "scheduled",
-               locked_tilts: bool = False, actuators: str = "realistic") -> PoseBatch:
+               locked_tilts: bool = False, actuators: str = "realistic", t_final: float | None = None) -> PoseBatch:
     """``pose-circle`` / ``pose-inspect`` as :func:`~tiltquad.reference.scenarios.run_pose`
     flies them for ``params`` (the design vehicle): the same reference, controller, start and
     grid (``tests/test_batch_tracking.py`` checks the flight against ``run_pose``'s).
@@ -90,6 +90,9 @@ def pose_batch(name: str, params: VehicleParams, *, fidelity: str = "quasi-stati
     locked_tilts : bool
         The standard quadcopter's flight (tilts locked at 0, attitude from its thrust direction).
     actuators : "realistic" or "ideal"
+    t_final : float, s, optional
+        Fly only this long (rounded up to the controller grid); default the whole trajectory
+        (6.3 s, 10 s). Also the time-varying LQR's horizon (its design costs ~10 ms a step).
     """
     from ...actuators import DEFAULT_SERVO_OMEGA_N, DEFAULT_SERVO_ZETA
     from ...control.schedule import TimeVaryingLQR, TrackingController
@@ -108,7 +111,10 @@ def pose_batch(name: str, params: VehicleParams, *, fidelity: str = "quasi-stati
     servo = (DEFAULT_SERVO_OMEGA_N, DEFAULT_SERVO_ZETA) if fidelity != "quasi-static" and actuators != "ideal" else None
     ref = TrajectoryReference(params, flown, lead=actuators != "ideal", locked_tilts=locked_tilts,
                               lead_step=controller_dt, servo=servo, full=servo is not None)
-    t_final = math.ceil(trajectory.duration / controller_dt - 1e-9) * controller_dt
+    duration = trajectory.duration if t_final is None else float(t_final)
+    if not (math.isfinite(duration) and 0.0 < duration <= trajectory.duration):
+        raise InputError(f"t_final = {t_final!r:.40}: must be in (0, {trajectory.duration:g}] s")
+    t_final = math.ceil(duration / controller_dt - 1e-9) * controller_dt
     if controller == "tvlqr":
         ctrl = TimeVaryingLQR(params, ref, t_final=t_final, dt=controller_dt)
     else:
