@@ -138,7 +138,14 @@ def test_report_from_folder(capsys, tmp_path):
     html = (tmp_path / "rep" / "report.html").read_text()
     assert "gust" in html and "<math" in html
     code, _, err = run(capsys, "report", "--from", str(tmp_path / "empty"), "-o", str(tmp_path / "rep2"))
-    assert code == 2 and "neither a trajectory.csv" in err and err.count("\n") == 1
+    assert code == 2 and "no result the report reads there" in err and err.count("\n") == 1
+
+
+def test_report_from_an_envelope_folder(capsys, tmp_path):
+    assert run(capsys, "envelope", "--step-deg", "15", "-o", str(tmp_path / "env"))[0] == 0
+    code, _, err = run(capsys, "report", "--from", str(tmp_path / "env"), "-o", str(tmp_path / "rep"))
+    assert code == 0, err
+    assert '<section id="envelope">' in (tmp_path / "rep" / "report.html").read_text()
 
 
 def test_a_saved_design_flies_again_and_weights_come_from_the_cli(capsys, tmp_path):

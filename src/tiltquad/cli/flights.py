@@ -267,10 +267,15 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
         if scenarios:
             raise Fail("--from rebuilds from files; give either --from or --scenario")
         folders = [Path(d) for d in from_dirs]
+        from ..report.allocation_section import is_allocation_dir
+        from ..report.envelope_section import is_envelope_dir
+        from ..report.robustness_section import is_robustness_dir
+
+        kinds = (is_montecarlo_dir, is_envelope_dir, is_robustness_dir, is_allocation_dir)
         for d in folders:
-            if not (d / "trajectory.csv").is_file() and not is_montecarlo_dir(d):
-                raise Fail(f"--from {str(d)!r}: neither a trajectory.csv nor a Monte Carlo manifest.json there "
-                            "(write one with `tiltquad simulate -o DIR` or `tiltquad montecarlo -o DIR`)")
+            if not (d / "trajectory.csv").is_file() and not any(is_kind(d) for is_kind in kinds):
+                raise Fail(f"--from {str(d)!r}: no result the report reads there (trajectory.csv, or the "
+                           "folder of `tiltquad montecarlo`, `envelope`, `robustness` or an allocation comparison)")
     else:
         from .._rundir import check_target
         from ..report.run_folder import write_run
