@@ -25,6 +25,8 @@ One module per concern:
 - :mod:`~tiltquad.montecarlo.executors`: local worker processes and Dask;
 - :mod:`~tiltquad.montecarlo.stats`: success with Wilson's interval, percentiles, worst samples;
 - :mod:`~tiltquad.montecarlo.entry`: :func:`montecarlo` itself (checks, limits, the final files);
+- :mod:`~tiltquad.montecarlo.special`: in-memory campaigns of the special flights, a rotor failure
+  (:func:`failure_campaign`, the recovery rate) and a pose flight (:func:`pose_campaign`);
 - the plots are :mod:`tiltquad.report.montecarlo_figures`.
 
 Exit status of ``tiltquad montecarlo``
@@ -39,6 +41,7 @@ from .campaign import DEFAULT_CONTROLLER, Engine, NoIntegralActionWarning, stead
 from .entry import CHUNK_SIZE_MAX, CHUNKS_MAX, N_MAX, WORKERS_MAX, MonteCarloResult, montecarlo
 from .executors import CONNECT_TIMEOUT_S
 from .sampling import BLOCK, DistKind, Samples, draw_samples
+from .special import SpecialCampaign, failure_campaign, pose_campaign
 from .stats import METRIC_NAMES, SUCCESS_TOL, drivers, render_summary, success_mask, summarize, wilson_interval
 from .store import MonteCarloWarning
 from .uncertainty import Distribution, Uncertainty, load_uncertainty
@@ -48,5 +51,5 @@ __all__ = [
     "draw_samples", "Samples", "Engine", "summarize", "success_mask", "wilson_interval", "render_summary",
     "UncertaintyError", "MonteCarloError", "MonteCarloWarning", "SUCCESS_TOL", "BLOCK", "METRIC_NAMES", "N_MAX",
     "CHUNK_SIZE_MAX", "CHUNKS_MAX", "WORKERS_MAX", "CONNECT_TIMEOUT_S", "DEFAULT_CONTROLLER", "NoIntegralActionWarning",
-    "steady_error_warning", "drivers",
+    "steady_error_warning", "drivers", "SpecialCampaign", "failure_campaign", "pose_campaign",
 ]

@@ -1,0 +1,348 @@
+"""Monte Carlo campaigns of the special flights: a rotor failure (issue 12) and ``pose-circle`` (issue 15).
+
+Both fly the default uncertainty (``uncertainty-default``: vehicle parameters, initial offsets and
+a steady wind, :func:`~tiltquad.montecarlo.sampling.draw_samples`, sample ``i`` fixed by the seed
+and ``i``) on a controller designed once for the nominal vehicle, in memory (no run folder), and
+return a :class:`SpecialCampaign`: one column per measure, one row per sample, and a summary with
+the rate and its Wilson interval.
+
+:func:`failure_campaign`
+    Hover at 3 m (:func:`~tiltquad.sim.faults.failure_scenario`); each sample's rotor ``K``
+    (uniform over ``rotors``) stops at ``t_f`` (uniform in ``fault_window``, on the 10 ms grid);
+    the controller learns of it after the detection delay and reconfigures
+    (:func:`~tiltquad.sim.faults.recovery_controller`, designed on the nominal vehicle). Measured
+    as :func:`~tiltquad.sim.faults.run_failure_scenario` measures: at ``t_f + after`` (5 s) the
+    distance to the hover point and the roll/pitch error to the post-failure hover attitude, the
+    altitude lost (3 m minus the lowest recorded altitude, samples every 10 ms), ground contact up
+    to then. *Recovered* = no contact, loss <= 1 m, <= 0.3 m, <= 2° (the issue's targets);
+    *survived* = no ground contact up to ``t_f + after``. Engines: ``"batch"``
+    (:func:`tiltquad.simulate_batch` with ``faults`` and ``recovery``: the strict hover only, an
+    affine law) and ``"loop"`` (one :func:`tiltquad.simulate` per sample: strict or relaxed).
+    Quasi-static fidelity (faults need the first-order servo).
+:func:`pose_campaign`
+    ``pose-circle`` (or ``pose-inspect``) with the scheduled gains (LQI on the position by default)
+    through :func:`~tiltquad.sim.batch.pose.pose_batch`, ``fidelity="full"`` by default, realistic
+    actuators. *Success* = completed with an RMS position error (over the controller updates,
+    :attr:`BatchResult.rms_position_error`) <= ``tol`` (3 cm). The summary gives the throughput in
+    vehicle-steps/s of the compiled batch (integrated steps over the wall time of the calls).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .._check import integer
+from .._display import num, summary_html, summary_repr
+from ..errors import InputError
+from ..params import VehicleParams
+from ..state import EULER, POSITION
+from .sampling import draw_samples
+from .stats import wilson_interval
+from .uncertainty import Uncertainty
+
+__all__ = ["SpecialCampaign", "failure_campaign", "pose_campaign", "RECORD_DT", "POSE_SUCCESS_TOL"]
+
+#: Sample period of the failure campaign's recorded flights (altitude loss, evaluation time), s.
+RECORD_DT = 0.01
+#: Success of a pose flight: RMS position error at most this, m (issue 15).
+POSE_SUCCESS_TOL = 0.03
+_TARGETS = {"altitude_loss_m": 1.0, "position_error_m": 0.3, "attitude_error_deg": 2.0}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SpecialCampaign:
+    """A finished special campaign.
+
+    Attributes
+    ----------
+    name : str
+        ``"rotor-failure"`` or the pose scenario's name.
+    columns : mapping str -> ndarray (n,)
+        Per sample: the sampled inputs (``param_*``, ``dx0_*``, ``wind_*``) and the measures
+        (SI; angles in deg), ``status`` (str) and the success flags.
+    summary : dict
+        JSON-ready: ``n``, ``rate`` and ``wilson_95`` of the success flag, the per-group rates,
+        percentiles, ``timing``.
+    """
+
+    name: str
+    columns: Mapping[str, np.ndarray]
+    summary: Mapping[str, Any]
+
+    def _summary(self) -> list[tuple[str, str]]:
+        lo, hi = self.summary["wilson_95"]
+        return [("name", self.name), ("n", str(self.summary["n"])),
+                (self.summary["success_label"], f"{100 * self.summary['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"),
+                ("elapsed", f"{num(self.summary['timing']['wall_s'], 3)} s")]
+
+    __repr__ = summary_repr
+    _repr_html_ = summary_html
+
+
+def _rate(flags: np.ndarray) -> dict[str, Any]:
+    k, n = int(np.count_nonzero(flags)), int(flags.size)
+    return {"k": k, "n": n, "rate": k / n if n else 0.0, "wilson_95": list(wilson_interval(k, n))}
+
+
+def _params(params) -> VehicleParams:
+    P = VehicleParams.default() if params is None else params
+    if not isinstance(P, VehicleParams):
+        raise InputError(f"params must be a VehicleParams, got {type(P).__name__}")
+    return P
+
+
+def _setup(n, P: VehicleParams, uncertainty, seed, x0):
+    """(n, seed, uncertainty, samples) checked and drawn around the start ``x0`` (12,)."""
+    n = integer(n, "n", minimum=1, maximum=10**7)
+    seed = integer(seed, "seed", minimum=0)
+    unc = Uncertainty.preset("default") if uncertainty is None else uncertainty
+    if not isinstance(unc, Uncertainty):
+        raise InputError(f"uncertainty must be an Uncertainty (or None for uncertainty-default), got {type(unc).__name__}")
+    return n, seed, unc, draw_samples(unc, P, x0, seed=seed, start=0, stop=n)
+
+
+def _fault_draws(seed: int, n: int, rotors: tuple[int, ...], window: tuple[float, float]):
+    """(rotor (n,) int, fault time (n,) s on the RECORD_DT grid): one stream of the seed, two
+    doubles per sample, so sample ``i`` depends only on ``seed`` and ``i``."""
+    u = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(12,)))).random((n, 2))
+    rotor = np.asarray(rotors, dtype=np.int64)[np.minimum((u[:, 0] * len(rotors)).astype(np.int64), len(rotors) - 1)]
+    lo, hi = window
+    t = np.round((lo + u[:, 1] * (hi - lo)) / RECORD_DT) * RECORD_DT
+    return rotor, np.clip(t, lo, hi)
+
+
+def _measure(t, x, status: str, event_time: float, t_fault: float, after: float, start, hover_att) -> dict:
+    """Recovery measures of one flight at ``t_eval = t_fault + after``: ``t`` (T,) s and ``x``
+    (T, 12) its recorded samples up to its last one, ``start`` (3,) m the hover point,
+    ``hover_att`` (2,) rad the post-failure roll and pitch. A flight that stopped before
+    ``t_eval`` is measured at its last sample and has not survived."""
+    t_eval = t_fault + after
+    upto = t <= t_eval + 1e-9
+    i = int(np.flatnonzero(upto)[-1])
+    reached = bool(t[-1] >= t_eval - 1e-9)
+    contact = status == "ground" and event_time <= t_eval + 1e-9
+    pos = float(np.linalg.norm(x[i, POSITION] - start))
+    att = float(np.degrees(np.abs(x[i, EULER][:2] - hover_att)).max())
+    loss = float(start[2] - x[upto, 11].min())
+    survived = reached and not contact
+    ok = (survived and loss <= _TARGETS["altitude_loss_m"] and pos <= _TARGETS["position_error_m"]
+          and att <= _TARGETS["attitude_error_deg"])
+    return {"ground_contact": bool(contact), "altitude_loss_m": loss, "position_error_m": pos, "attitude_error_deg": att,
+            "evaluated_at_s": float(t[i]), "survived": bool(survived), "recovered": bool(ok)}
+
+
+def failure_campaign(n: int, *, params: VehicleParams | None = None, uncertainty: Uncertainty | None = None,
+                     seed: int = 0, rotors=(1, 2, 3, 4), fault_window=(0.5, 1.5), hover_kind: str = "strict",
+                     engine: str = "batch", controller: str = "lqi", detection_delay: float | None = None,
+                     after: float = 5.0, dt: float = 1e-3, controller_dt: float = 2e-3, chunk_size: int = 512,
+                     n_threads: int | None = None) -> SpecialCampaign:
+    """Monte Carlo of a rotor failure in hover (module docstring).
+
+    Parameters
+    ----------
+    n : int
+        Samples.
+    params : VehicleParams, optional
+        The nominal vehicle (design of the controllers and of the recovery); default preset.
+    uncertainty : Uncertainty, optional
+        Default ``uncertainty-default``.
+    seed : int
+    rotors : sequence of ints in 1..4
+        The failed rotor is uniform over these.
+    fault_window : (float, float), s
+        The failure time is uniform in it (on the 10 ms grid).
+    hover_kind : "strict" or "relaxed"
+        The post-failure hover (``"relaxed"``: loop engine only).
+    engine : "batch" or "loop"
+    controller : "lqi" or "lqr"
+        The nominal controller.
+    detection_delay : float, s, optional
+        Default :data:`~tiltquad.sim.faults.DETECTION_DELAY` (20 ms).
+    after : float, s
+        Evaluation time after the failure.
+    dt, controller_dt : float, s
+    chunk_size : int
+        Vehicles per batch call (bounds the recorded memory, ~60 kB a vehicle).
+    n_threads : int, optional
+
+    Returns
+    -------
+    SpecialCampaign
+        Columns: the samples, ``rotor``, ``fault_time_s``, ``status``, the measures of the module
+        docstring, ``survived``, ``recovered``. Summary: ``rate`` (recovered), ``survived``,
+        ``per_rotor`` (both rates), ``hover_kind``, ``engine``, ``timing``.
+    """
+    from ..sim.faults import DETECTION_DELAY, failure_scenario
+
+    if engine not in ("batch", "loop"):
+        raise InputError(f"engine = {str(engine)!r:.40}: must be 'batch' or 'loop'")
+    if hover_kind not in ("strict", "relaxed") or (engine == "batch" and hover_kind != "strict"):
+        raise InputError(f"hover_kind = {str(hover_kind)!r:.40}: 'strict' (either engine) or 'relaxed' (engine 'loop')")
+    rotors = tuple(int(integer(r, "rotor", minimum=1, maximum=4)) for r in rotors)
+    lo, hi = (float(v) for v in fault_window)
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
+        raise InputError(f"fault_window = {fault_window!r:.60}: must be 0 < low <= high, s")
+    delay = DETECTION_DELAY if detection_delay is None else float(detection_delay)
+    P = _params(params)
+    spec, _ = failure_scenario("rotor-failure", P)
+    n, seed, unc, s = _setup(n, P, uncertainty, seed, spec.x0)
+    rotor, t_fault = _fault_draws(seed, n, rotors, (lo, hi))
+    t0 = time.perf_counter()
+    fly = _fly_failures_batch if engine == "batch" else _fly_failures_loop
+    rows, steps = fly(P, s, unc.has_wind, spec, rotor, t_fault, dict(
+        hover_kind=hover_kind, controller=controller, delay=delay, after=after, dt=dt, controller_dt=controller_dt,
+        chunk_size=integer(chunk_size, "chunk_size", minimum=1), n_threads=n_threads, t_final=hi + after))
+    wall = time.perf_counter() - t0
+    cols: dict[str, np.ndarray] = {**s.inputs, "rotor": rotor, "fault_time_s": t_fault}
+    for key in rows[0]:
+        cols[key] = np.array([r[key] for r in rows])
+    summary = {"n": n, "success_label": "recovered", **_rate(cols["recovered"]),
+               "survived": _rate(cols["survived"]), "hover_kind": hover_kind, "engine": engine,
+               "controller": controller, "fault_window_s": [lo, hi], "detection_delay_s": delay, "after_s": after,
+               "targets": dict(_TARGETS),
+               "per_rotor": {str(k): {"recovered": _rate(cols["recovered"][rotor == k]),
+                                      "survived": _rate(cols["survived"][rotor == k])} for k in rotors},
+               "timing": {"wall_s": wall, "vehicle_steps": steps, "vehicle_steps_per_s": steps / wall if wall > 0 else None}}
+    return SpecialCampaign(name="rotor-failure", columns=cols, summary=summary)
+
+
+def _hover_attitudes(P: VehicleParams, rotors, kind: str) -> dict[int, np.ndarray]:
+    """Post-failure hover roll and pitch (rad) of the nominal vehicle per failed rotor."""
+    from ..envelope import failed_hover
+
+    out = {}
+    for k in sorted(set(int(r) for r in rotors)):
+        case = failed_hover(P, (k,), None, relaxed=kind == "relaxed")
+        op = case.strict if kind == "strict" else case.relaxed
+        if op is None:
+            raise InputError(f"no {kind} hover after rotor {k} fails: {case.message[:80]}")
+        out[k] = np.asarray(op.x[EULER][:2], dtype=np.float64)
+    return out
+
+
+def _fly_failures_batch(P, s, has_wind, spec, rotor, t_fault, o):
+    from ..sim.batch import simulate_batch
+    from ..sim.batch.faults import Recovery, vehicle_faults
+    from ..sim.scenarios import make_controller
+
+    level, start = spec.reference(0.0), np.asarray(spec.x0[POSITION], dtype=np.float64)
+    nominal = make_controller(o["controller"], P, dt=o["controller_dt"])
+    rec = Recovery(params=P, level=level, position=tuple(start), detection_delay=o["delay"], hover_kind="strict")
+    att = _hover_attitudes(P, rotor, "strict")
+    every = round(RECORD_DT / o["dt"])
+    rows, steps = [], 0
+    kw = {} if o["n_threads"] is None else {"n_threads": o["n_threads"]}
+    for a in range(0, len(rotor), o["chunk_size"]):
+        b = min(a + o["chunk_size"], len(rotor))
+        res = simulate_batch(list(s.params[a:b]), nominal, x0=spec.x0[None, :] + s.dx0[a:b], t_final=o["t_final"],
+                             dt=o["dt"], controller_dt=o["controller_dt"], wind=s.wind[a:b] if has_wind else None,
+                             actuators="realistic", ground=True, faults=vehicle_faults("rotor", rotor[a:b], t_fault[a:b]),
+                             recovery=rec, record_every=every, **kw)
+        steps += res.vehicle_steps
+        for i in range(b - a):
+            keep = res.t <= res.last_time[i] + 0.5 * o["dt"]
+            m = _measure(res.t[keep], res.x[i, keep], str(res.status[i]), float(res.event_time[i]),
+                         float(t_fault[a + i]), o["after"], start, att[int(rotor[a + i])])
+            rows.append({"status": str(res.status[i]), **m})
+    return rows, steps
+
+
+def _fly_failures_loop(P, s, has_wind, spec, rotor, t_fault, o):
+    from ..sim.faults import RotorFailure, recovery_controller
+    from ..sim.scenarios import make_controller
+    from ..sim.simulate import simulate
+
+    level, start = spec.reference(0.0), np.asarray(spec.x0[POSITION], dtype=np.float64)
+    nominal = make_controller(o["controller"], P, dt=o["controller_dt"])
+    att = _hover_attitudes(P, rotor, o["hover_kind"])
+    rows, steps = [], 0
+    for i in range(len(rotor)):
+        fault = RotorFailure(int(rotor[i]), float(t_fault[i]))
+        ctrl, ref, _ = recovery_controller(P, nominal, [fault], position=start, detection_delay=o["delay"],
+                                           dt=o["controller_dt"], level=level, hover_kind=o["hover_kind"])
+        traj = simulate(s.params[i], ctrl, x0=spec.x0 + s.dx0[i], t_final=o["t_final"], dt=o["dt"],
+                        controller_dt=o["controller_dt"], reference=ref, actuators="realistic", ground=True,
+                        faults=[fault], wind=tuple(s.wind[i]) if has_wind else None,
+                        record_every=round(RECORD_DT / o["dt"]))
+        ends = [e.time for e in traj.events if e.kind.value == traj.status.value]
+        event = ends[-1] if ends else float("nan")
+        steps += int(round(traj.t[-1] / o["dt"]))
+        m = _measure(traj.t, traj.x, traj.status.value, event, float(t_fault[i]), o["after"], start,
+                     att[int(rotor[i])])
+        rows.append({"status": traj.status.value, **m})
+    return rows, steps
+
+
+def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | None = None,
+                  uncertainty: Uncertainty | None = None, seed: int = 0, fidelity: str = "full",
+                  integral=("xE", "yE", "zE"), tol: float = POSE_SUCCESS_TOL, chunk_size: int = 8192,
+                  n_threads: int | None = None) -> SpecialCampaign:
+    """Monte Carlo of a pose flight with the scheduled gains (module docstring).
+
+    Parameters
+    ----------
+    n : int
+    name : "pose-circle" or "pose-inspect"
+    params : VehicleParams, optional
+        The nominal vehicle (feedforward and gain schedule); default preset.
+    uncertainty : Uncertainty, optional
+        Default ``uncertainty-default``; its initial offsets are added to the trajectory's start.
+    seed : int
+    fidelity : "quasi-static" or "full"
+    integral : () or ("xE", "yE", "zE")
+        The schedule's LQI integrators (default: LQI).
+    tol : float, m
+        Success: RMS position error at most this.
+    chunk_size : int
+        Vehicles per :func:`tiltquad.simulate_batch` call.
+    n_threads : int, optional
+
+    Returns
+    -------
+    SpecialCampaign
+        Columns: the samples, ``status``, ``rms_position_error_m``, ``final_position_error_m``,
+        ``success``. Summary: ``rate`` and ``wilson_95``, ``rms_position_error_m`` percentiles
+        (p50, p95, p99, max), ``timing``: ``setup_s`` (design, the nominal flight that tabulates
+        the reference and the gains), ``batch_s`` (the campaign's simulate_batch calls) and
+        ``vehicle_steps_per_s`` (integrated steps over ``batch_s``).
+    """
+    from ..sim.batch.pose import pose_batch
+
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (math.isfinite(tol) and tol > 0):
+        raise InputError(f"tol = {tol!r:.40}: must be a positive number of metres")
+    P = _params(params)
+    t0 = time.perf_counter()
+    pb = pose_batch(name, P, fidelity=fidelity, integral=tuple(integral))
+    n, seed, unc, s = _setup(n, P, uncertainty, seed, pb.x0)
+    chunk = integer(chunk_size, "chunk_size", minimum=1)
+    kw = {} if n_threads is None else {"n_threads": n_threads}
+    pb.run(P, **kw)  # the nominal flight: tabulates the reference and the gains (memoised), loads the kernel
+    setup = time.perf_counter() - t0
+    status, rms, final = [], [], []
+    steps, busy = 0, 0.0
+    for a in range(0, n, chunk):
+        b = min(a + chunk, n)
+        res = pb.run(list(s.params[a:b]), x0=pb.x0[None, :] + s.dx0[a:b], wind=s.wind[a:b] if unc.has_wind else None,
+                     **kw)
+        steps, busy = steps + res.vehicle_steps, busy + res.wall_seconds
+        status += [str(v) for v in res.status]
+        rms.append(np.asarray(res.rms_position_error, dtype=np.float64))
+        final.append(np.asarray(res.final_position_error, dtype=np.float64))
+    wall = time.perf_counter() - t0
+    cols: dict[str, np.ndarray] = {**s.inputs, "status": np.array(status), "rms_position_error_m": np.concatenate(rms),
+                                   "final_position_error_m": np.concatenate(final)}
+    cols["success"] = (cols["status"] == "completed") & (cols["rms_position_error_m"] <= tol)
+    r = cols["rms_position_error_m"]
+    summary = {"n": n, "success_label": "success", **_rate(cols["success"]), "tol_m": float(tol), "fidelity": fidelity,
+               "integral": list(integral), "scenario": name,
+               "rms_position_error_m": {q: float(np.nanpercentile(r, p)) for q, p in
+                                        (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100))},
+               "timing": {"wall_s": wall, "setup_s": setup, "batch_s": busy, "vehicle_steps": steps,
+                          "vehicle_steps_per_s": steps / busy if busy > 0 else None}}
+    return SpecialCampaign(name=name, columns=cols, summary=summary)

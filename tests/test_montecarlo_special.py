@@ -1,0 +1,122 @@
+"""Monte Carlo of a rotor failure (issue 12) and of a pose flight (issue 15): reproducible draws, the
+recovery measures against a closed-form flight, the batch engine against one tq.simulate per
+sample, the rates and their Wilson intervals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import tiltquad as tq
+from tiltquad.montecarlo import special as sp
+from tiltquad.montecarlo import wilson_interval
+
+pytest.importorskip("tiltquad.sim.batch")
+P = tq.VehicleParams.default()
+SHORT = dict(fault_window=(0.3, 0.5), after=1.0, seed=4)
+
+
+def test_fault_draws_are_per_sample_and_on_the_grid():
+    r10, t10 = sp._fault_draws(3, 10, (1, 2, 3, 4), (0.5, 1.5))
+    r4, t4 = sp._fault_draws(3, 4, (1, 2, 3, 4), (0.5, 1.5))
+    np.testing.assert_array_equal(r10[:4], r4)
+    np.testing.assert_array_equal(t10[:4], t4)
+    assert set(r10) <= {1, 2, 3, 4} and np.all((t10 >= 0.5) & (t10 <= 1.5))
+    np.testing.assert_allclose(t10 / sp.RECORD_DT, np.round(t10 / sp.RECORD_DT), atol=1e-9)
+    r, _ = sp._fault_draws(3, 4000, (2, 4), (0.5, 1.5))
+    assert set(r) == {2, 4} and abs(np.mean(r == 2) - 0.5) < 0.05
+    assert not np.array_equal(sp._fault_draws(4, 10, (1, 2, 3, 4), (0.5, 1.5))[1], t10)
+
+
+def test_measures_of_a_closed_form_flight():
+    """Falling 0.1 m/s from 3 m, drifting 0.05 m/s in x, rolled 1 deg more than the post-failure
+    hover, failure at 1 s, evaluated at 2 s: the numbers in closed form."""
+    t = np.arange(0, 301) * 0.01
+    x = np.zeros((len(t), 12))
+    x[:, 9], x[:, 11] = 0.05 * t, 3.0 - 0.1 * t
+    x[:, 3] = math.radians(-5.0)
+    hover = np.radians([-6.0, 0.0])
+    m = sp._measure(t, x, "completed", math.nan, 1.0, 1.0, np.array([0.0, 0.0, 3.0]), hover)
+    assert m["evaluated_at_s"] == pytest.approx(2.0, abs=1e-12)
+    assert m["altitude_loss_m"] == pytest.approx(0.2, rel=1e-12)
+    assert m["position_error_m"] == pytest.approx(math.hypot(0.1, 0.2), rel=1e-12)
+    assert m["attitude_error_deg"] == pytest.approx(1.0, rel=1e-12)
+    assert m["survived"] and m["recovered"] and not m["ground_contact"]
+    # ground contact before the evaluation time: neither survived nor recovered
+    m = sp._measure(t[:151], x[:151], "ground", 1.5, 1.0, 1.0, np.array([0.0, 0.0, 3.0]), hover)
+    assert m["ground_contact"] and not m["survived"] and not m["recovered"] and m["evaluated_at_s"] == 1.5
+    # 3 deg off the hover attitude: survived, not recovered
+    x[:, 3] = math.radians(-3.0)
+    m = sp._measure(t, x, "completed", math.nan, 1.0, 1.0, np.array([0.0, 0.0, 3.0]), hover)
+    assert m["survived"] and not m["recovered"] and m["attitude_error_deg"] == pytest.approx(3.0, rel=1e-12)
+
+
+def test_failure_batch_engine_equals_a_simulate_per_sample():
+    """The compiled batch (faults + strict recovery) against one tq.simulate per sample, each
+    measure; the summary's rates are the columns' and carry Wilson's interval."""
+    batch = sp.failure_campaign(4, engine="batch", **SHORT)
+    loop = sp.failure_campaign(4, engine="loop", **SHORT)
+    np.testing.assert_array_equal(batch.columns["rotor"], loop.columns["rotor"])
+    np.testing.assert_array_equal(batch.columns["status"], loop.columns["status"])
+    for k in ("altitude_loss_m", "position_error_m", "attitude_error_deg", "evaluated_at_s"):
+        np.testing.assert_allclose(batch.columns[k], loop.columns[k], rtol=1e-9, atol=1e-9, err_msg=k)
+    for k in ("survived", "recovered", "ground_contact"):
+        np.testing.assert_array_equal(batch.columns[k], loop.columns[k])
+    s = batch.summary
+    k = int(np.count_nonzero(batch.columns["recovered"]))
+    assert s["k"] == k and s["n"] == 4 and s["wilson_95"] == list(wilson_interval(k, 4))
+    for r, v in s["per_rotor"].items():
+        sel = batch.columns["rotor"] == int(r)
+        assert v["survived"]["k"] == int(np.count_nonzero(batch.columns["survived"][sel])) and v["survived"]["n"] == sel.sum()
+    assert "rotor-failure" in repr(batch) and len(repr(batch)) < 400
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(engine="gpu"), r"engine = 'gpu'"),
+    (dict(engine="batch", hover_kind="relaxed"), r"'relaxed' \(engine 'loop'\)"),
+    (dict(rotors=(5,)), r"rotor"),
+    (dict(fault_window=(1.0, 0.5)), r"fault_window"),
+    (dict(params="default"), r"params must be a VehicleParams"),
+])
+def test_failure_campaign_bad_input_one_line(kwargs, match):
+    with pytest.raises(tq.InputError, match=match) as e:
+        sp.failure_campaign(2, **kwargs)
+    assert "\n" not in str(e.value)
+
+
+class FakePose:
+    """A stand-in for pose_batch's PoseBatch: RMS error = |m / m_nominal - 1| (so success is a closed
+    form of the sampled mass), 100 steps a vehicle, 0.5 s a call."""
+
+    x0 = np.zeros(12)
+    calls: list = []
+
+    def run(self, params, x0=None, wind=None, **kw):
+        from types import SimpleNamespace
+
+        ps = [params] if isinstance(params, tq.VehicleParams) else list(params)
+        FakePose.calls.append((len(ps), None if x0 is None else np.array(x0), None if wind is None else np.array(wind)))
+        m = np.array([p.m for p in ps])
+        return SimpleNamespace(status=np.array(["completed"] * (len(ps) - 1) + ["ground"]),
+                               rms_position_error=np.abs(m / P.m - 1.0), final_position_error=np.zeros(len(ps)),
+                               vehicle_steps=100 * len(ps), wall_seconds=0.5)
+
+
+def test_pose_campaign_bookkeeping(monkeypatch):
+    """Success = completed and RMS <= tol on every sample, the chunks' samples are the campaign's
+    (offsets added to the start, the sampled wind), steps/s over the campaign's calls only."""
+    monkeypatch.setattr("tiltquad.sim.batch.pose.pose_batch", lambda *a, **k: FakePose())
+    FakePose.calls = []
+    c = sp.pose_campaign(10, seed=2, tol=0.03, chunk_size=4)
+    s = sp.draw_samples(sp.Uncertainty.preset(), P, np.zeros(12), seed=2, start=0, stop=10)
+    rms = np.abs(np.array([p.m for p in s.params]) / P.m - 1.0)
+    last = np.zeros(10, dtype=bool)
+    last[[3, 7, 9]] = True  # the fake's last vehicle of each chunk hit the ground
+    np.testing.assert_array_equal(c.columns["success"], (rms <= 0.03) & ~last)
+    assert [n for n, _, _ in FakePose.calls] == [1, 4, 4, 2]  # the nominal warm-up, then the chunks
+    np.testing.assert_array_equal(FakePose.calls[2][1], s.dx0[4:8])
+    np.testing.assert_array_equal(FakePose.calls[3][2], s.wind[8:10])
+    assert c.summary["k"] == int(c.columns["success"].sum()) and c.summary["rms_position_error_m"]["max"] == rms.max()
+    assert c.summary["timing"]["vehicle_steps_per_s"] == pytest.approx(1000 / 1.5)
