@@ -120,3 +120,17 @@ def test_pose_campaign_bookkeeping(monkeypatch):
     np.testing.assert_array_equal(FakePose.calls[3][2], s.wind[8:10])
     assert c.summary["k"] == int(c.columns["success"].sum()) and c.summary["rms_position_error_m"]["max"] == rms.max()
     assert c.summary["timing"]["vehicle_steps_per_s"] == pytest.approx(1000 / 1.5)
+
+
+def test_cli_rotor_failure(capsys):
+    from helpers import run_cli
+
+    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "3", "--seed", "4", "--format", "json")
+    assert code == 0, err
+    doc = __import__("json").loads(out)
+    ref = sp.failure_campaign(3, seed=4)
+    assert doc["k"] == ref.summary["k"] and doc["survived"] == ref.summary["survived"] and doc["n"] == 3
+    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "3", "--seed", "4", "--require", "1")
+    assert code == (0 if ref.summary["rate"] == 1.0 else 1) and f"{ref.summary['k']} of 3 recovered" in out
+    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--hover-kind", "relaxed")
+    assert code == 2 and "'relaxed' (engine 'loop')" in err and err.count("\n") == 1, err

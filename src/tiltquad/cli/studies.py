@@ -118,3 +118,50 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
         for path in write_maps(out_dir, P, failed, tilts, step_deg=step_deg, cases=cases):
             click.echo(f"wrote {path}", err=True)
 
+
+
+@cli.command("montecarlo-special", short_help="Monte Carlo of a rotor failure or a pose flight (recovery/success rate).")
+@click.argument("flight", type=click.Choice(["rotor-failure", "pose-circle", "pose-inspect"]))
+@click.option("--n", "n", type=click.IntRange(1, 10**7), required=True, help="Number of flights.")
+@click.option("--seed", type=click.IntRange(0), default=0, show_default=True)
+@params_option
+@click.option("--engine", type=click.Choice(["batch", "loop"]), default="batch", show_default=True,
+              help="rotor-failure: compiled batch (strict hover) or one tq.simulate per flight (strict or relaxed).")
+@click.option("--hover-kind", type=click.Choice(["strict", "relaxed"]), default="strict", show_default=True,
+              help="rotor-failure: the post-failure hover (relaxed: --engine loop).")
+@click.option("--fidelity", type=click.Choice(["quasi-static", "full"]), default="full", show_default=True,
+              help="pose flights: the model flown (rotor-failure flies quasi-static).")
+@click.option("--require", type=click.FloatRange(0.0, 1.0), default=None, metavar="RATE",
+              help="Exit with status 1 if the recovery/success rate is below RATE.")
+@format_option
+def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fidelity, require, fmt) -> None:
+    """Fly N flights of FLIGHT on the default uncertainty with a controller designed for the nominal
+    vehicle (tiltquad.montecarlo.special) and print the rate with its Wilson interval."""
+    import importlib
+
+    from .._format import to_json
+
+    special = importlib.import_module("tiltquad.montecarlo.special")
+    P = load_vehicle(params_file)
+    if flight == "rotor-failure":
+        res = special.failure_campaign(n, params=P, seed=seed, engine=engine, hover_kind=hover_kind)
+    else:
+        res = special.pose_campaign(n, name=flight, params=P, seed=seed, fidelity=fidelity)
+    s = res.summary
+    if fmt == "json":
+        click.echo(to_json(s))
+    else:
+        lo, hi = s["wilson_95"]
+        click.echo(f"{flight}: {s['k']} of {s['n']} {s['success_label']} ({100 * s['rate']:.2f} %, 95 % Wilson "
+                   f"[{100 * lo:.2f}, {100 * hi:.2f}] %)")
+        if "survived" in s:
+            click.echo(f"survived (no ground contact {s['after_s']:g} s after the failure): "
+                       f"{s['survived']['k']} of {s['n']}; per rotor: " + ", ".join(
+                           f"{r}: {v['survived']['k']}/{v['survived']['n']}" for r, v in s["per_rotor"].items()))
+        else:
+            q = s["rms_position_error_m"]
+            click.echo(f"RMS position error p50 {100 * q['p50']:.3g} cm, p95 {100 * q['p95']:.3g} cm, max "
+                       f"{100 * q['max']:.3g} cm; {s['timing']['vehicle_steps_per_s']:.3g} vehicle-steps/s")
+    if require is not None and s["rate"] < require:
+        click.echo(f"tiltquad: rate {s['rate']:.4f} is below the required {require:g}", err=True)
+        raise click.exceptions.Exit(1)
