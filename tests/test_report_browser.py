@@ -11,6 +11,7 @@ The screenshot of the 3D viewer is saved as ``out/report_screenshot.png`` for a 
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 import shutil
@@ -289,3 +290,55 @@ def test_no_equation_is_cut_at_the_page_width(browser_page):
         .filter(e => e.scrollWidth > e.clientWidth + 1).map(e => e.id)""")
     assert wide == []
     assert page.locator("#eq-18 math").count() == 2
+
+
+def test_stopped_rotor_and_ghost_vehicle_in_the_browser(chromium, tmp_path):
+    """A flight whose rotor 3 stops at 2 s and that carries a pose reference: plotly.js itself, after
+    the slider moves past the failure, holds rotor 3's disc grey and no thrust for it (and before,
+    its own colour and a thrust), and draws the ghost body at the reference position."""
+    import json
+
+    from test_report_faults_pose import D_POS
+    from tiltquad.report import load_run
+    from tiltquad.report.run_folder import POSE_COLUMNS, POSE_FILE
+
+    d = make_flight(tmp_path / "rotor-failure", name="rotor-failure", files="summary")
+    s = json.loads((d / "summary.json").read_text())
+    s["faults"] = [{"kind": "rotor-failure", "rotor": 3, "time": 2.0}]
+    (d / "summary.json").write_text(json.dumps(s))
+    run = load_run(d)
+    X = run.states()
+    rows = np.column_stack([run.t, X[:, 9:12] + D_POS, X[:, 3:6]])
+    (d / POSE_FILE).write_text(",".join(POSE_COLUMNS) + "\n" + "\n".join(",".join(f"{v:.17g}" for v in r) for r in rows))
+    o = Opened(chromium, build_report([d], out=tmp_path / "out"))
+    try:
+        page = o.page
+        viewer = page.locator("#viewer-0")
+        viewer.scroll_into_view_if_needed()
+        page.wait_for_selector("#viewer-0[data-drawn=true]", timeout=60_000)
+        state = """(id) => {
+            const gd = document.querySelector('#' + id + ' .tq-viewer-plot');
+            const disc = gd._fullData.find(t => t.name && t.name.startsWith('rotors'));
+            const thrust = gd._fullData.find(t => t.name && t.name.startsWith('thrust k'));
+            const ghost = gd._fullData.find(t => t.name === 'reference pose (ghost)');
+            const body = gd._fullData.find(t => t.name === 'body');
+            const mean = a => Array.from(a).reduce((s, v) => s + v, 0) / a.length;
+            return {color: disc.facecolor[32], other: disc.facecolor[0], tip: Number(thrust.x[7]),
+                    ghost: [mean(ghost.x) - mean(body.x), mean(ghost.y) - mean(body.y), mean(ghost.z) - mean(body.z)]};
+        }"""
+        last = int(viewer.locator(".tq-slider").get_attribute("max"))
+        for frame in (10, last):
+            viewer.locator(".tq-slider").fill(str(frame))
+            _wait_drawn(page, "viewer-0", frame)
+            st = page.evaluate(state, "viewer-0")
+            t = float(viewer.get_attribute("data-time"))
+            if t >= 2.0:
+                assert st["color"] == "rgba(127,127,127,0.85)" and math.isnan(st["tip"])
+                assert "rotor 3 stopped at 2.00 s" in viewer.locator(".tq-readout").inner_text()
+            else:
+                assert st["color"] == "rgba(214,39,40,0.45)" and math.isfinite(st["tip"])
+            assert st["other"] == "rgba(214,39,40,0.45)"
+            assert np.allclose(st["ghost"], D_POS, atol=1e-5)
+        assert o.errors == [] and o.csp_violations() == [] and o.outside == []
+    finally:
+        o.close()
