@@ -1,11 +1,15 @@
 """Batched closed-loop simulation of N vehicles at once: :func:`simulate_batch` -> :class:`BatchResult`.
 
 The same closed loop as :func:`tiltquad.simulate` (whose module docstring specifies the step
-logic exactly) — RK4 at ``dt``, the LQR/LQI controller every ``controller_dt`` with zero-order hold,
-saturation with the spin sign kept, realistic actuators (first-order rotors with ``tau_up`` /
-``tau_down``, rate-limited tilt servos) as 8 extra states, wind evaluated at each RK4 stage time,
-divergence / singularity / ground events — for N vehicles, each with its own parameters, initial
-state, steady wind and controller gains (shared values broadcast), in float64. Every vehicle
+logic exactly) — RK4 at ``dt``, an affine controller every ``controller_dt`` with zero-order hold
+(LQR/LQI, the scheduled :class:`~tiltquad.control.schedule.TrackingController`, the
+:class:`~tiltquad.control.schedule.TimeVaryingLQR`; :mod:`~tiltquad.sim.batch.laws`),
+saturation with the spin sign kept, actuator faults and reconfiguration
+(:mod:`~tiltquad.sim.batch.faults`), realistic actuators (first-order rotors with ``tau_up`` /
+``tau_down``, rate-limited tilt servos) as 8 extra states (12 with the second-order servos of
+fidelity ``"full"``), wind evaluated at each RK4 stage time, divergence / singularity / ground
+events — for N vehicles, each with its own parameters, initial state, steady wind, controller
+gains and faults (shared values broadcast), in float64. Every vehicle
 agrees with ``tq.simulate`` to rounding (``tests/test_batch.py``: within 1e-12, typically 1e-14),
 and a vehicle's result is bitwise the same whatever the other vehicles and the thread count.
 
