@@ -170,3 +170,19 @@ def test_bad_arguments_fail_in_one_line(kwargs, match):
     with pytest.raises(tq.InputError, match=match) as e:
         tq.linearize(P, tq.hover(P), **kwargs)
     assert "\n" not in str(e.value)
+
+
+def test_actuator_cascade_keeps_the_hover_controllable():
+    """PBH at every eigenvalue of the 22-state model: [A - λI, B] has full rank with all commands
+    (the quasi-static reduced model is controllable there, and stable lags in series keep it so)."""
+    lin = tq.linearize(P, tq.hover(P), fidelity="full")
+    n = len(lin.state_names)
+    for lam in np.linalg.eigvals(lin.A):
+        s = np.linalg.svd(np.hstack([lin.A - lam * np.eye(n), lin.B]), compute_uv=False)
+        assert s[-1] > 1e-9 * s[0], lam
+    # the rotor commands alone cannot move the servos: PBH fails at the servo poles
+    act = tq.Actuators.realistic(P, **SECOND)
+    wn, z = act.servo_omega_n, act.servo_zeta
+    servo = complex(-z * wn, wn * math.sqrt(1 - z * z))
+    s = np.linalg.svd(np.hstack([lin.A - servo * np.eye(n), lin.B[:, :4]]), compute_uv=False)
+    assert s[-1] < 1e-12 * s[0]
