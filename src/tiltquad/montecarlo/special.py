@@ -25,6 +25,17 @@ the rate and its Wilson interval.
     actuators. *Success* = completed with an RMS position error (over the controller updates,
     :attr:`BatchResult.rms_position_error`) <= ``tol`` (3 cm). The summary gives the throughput in
     vehicle-steps/s of the compiled batch (integrated steps over the wall time of the calls).
+
+Measured (default vehicle, ``uncertainty-default``, seed 0, 2 shared cores under load)
+    Rotor failure, batch, strict recovery, 1000 flights: 0 recovered, 0 survived (927 ground
+    contacts, 73 Euler singularities: the 79° strict hover is not reached from level flight).
+    Loop, relaxed recovery, 24 flights: 0 recovered, 5 survived (rotor 1: 3 of 6, rotor 3: 2 of 6,
+    rotors 2 and 4: 0 of 12). ``pose-circle``, scheduled LQI, ``"full"``, 1000 flights: 1 success
+    (0.1 %, Wilson [0.02, 0.56] %), RMS position error p50 12.9 cm, p95 20.3 cm (nominal vehicle
+    alone: 0.53 cm); subsets of the uncertainty, 32 flights each: parameters only 21.9 %, wind only
+    6.2 %, initial offsets only 0 % (a ±0.2 m start offset alone gives ~6 cm RMS); the flying took
+    8.6 s for 6.3 M steps (0.74 M vehicle-steps/s, 2 threads), the setup (reference and gain
+    tables) 518 s.
 """
 
 from __future__ import annotations
