@@ -29,10 +29,12 @@ command forced to the fault's value):
 After a *rotor* failure the only strict hover of the default vehicle is rolled (or pitched) 79.3°
 (the drag torque of the opposite rotor must be balanced by tilting); flown from level hover the
 LQI never reaches it (the vehicle tumbles in yaw and hits the ground ~1.3 s after the failure).
-The relaxed hover (spin ~20 rad/s, attitude ~(6°, 7°), margin 0.29) is reached for rotors 1 and 3
-(no ground contact, altitude loss 1.67 m, 1.68 m from the hover point and 0.14° from the relaxed
-attitude 5 s after the failure) but not for rotors 2 and 4 (ground contact at 2.24 s): the
-Euler-angle linearization is not mirror-symmetric and the basin is small.
+The relaxed hover (spin ~20 rad/s, attitude ~(6°, 7°), margin 0.29) is reached for all four
+rotors, as mirror images of one flight (:class:`RelaxedHoverLQR` works on the body-frame up axis,
+on which the vehicle's symmetries act linearly): no ground contact and 0.12° from the relaxed
+attitude 5 s after the failure, but 2.70 m lost and 1.65 m from the hover point, through a
+tumble (body z 127° from the vertical). docs/failures.md gives the numbers that limit the
+transition (one-sided pitch authority without spin, the spin direction of the best hover).
 """
 
 from __future__ import annotations
@@ -46,11 +48,12 @@ import numpy as np
 from ..control.base import Controller, Setpoint
 from ..errors import InputError
 from ..params import VehicleParams
-from ..state import ALPHA, EULER, INPUT_NAMES, POSITION, VELOCITY
+from ..state import ALPHA, EULER, INPUT_NAMES, POSITION, RATES, VELOCITY, ZE
 
 __all__ = ["RotorFailure", "ServoStuck", "Fault", "check_faults", "apply_faults", "ReconfiguringController",
            "FAILURE_SCENARIOS", "failure_scenario", "run_failure_scenario", "RelaxedHoverLQR",
-           "recovery_controller", "DETECTION_DELAY"]
+           "recovery_controller", "DETECTION_DELAY", "RELAXED_STATE_NAMES", "body_up", "relaxed_state",
+           "relaxed_linearization"]
 
 #: Default time between a fault and the controller's reconfiguration, s.
 DETECTION_DELAY = 0.02
@@ -168,38 +171,82 @@ class ReconfiguringController(Controller):
         return u, np.concatenate([z1, np.asarray(z2n, float)], axis=-1)
 
 
-#: Body-frame states of the relaxed-hover regulator: p q r φ θ u v w zE (ψ, xE, yE turn with the spin).
-_RELAXED_STATES = (0, 1, 2, 3, 4, 6, 7, 8, 11)
+#: States of the relaxed-hover regulator: body rates, the body-frame components ``bx, by`` of the
+#: inertial up axis, body velocity and height (ψ, xE, yE turn with the spin and are left out).
+RELAXED_STATE_NAMES = ("p", "q", "r", "bx", "by", "u", "v", "w", "zE")
+
+
+def body_up(phi: float, theta: float) -> np.ndarray:
+    """The inertial up axis in the body frame, ``Rᵀ e_z = [-sin θ, sin φ cos θ, cos φ cos θ]`` (3,)
+    (independent of ψ), for roll ``phi`` and pitch ``theta`` in rad."""
+    return np.array([-math.sin(theta), math.sin(phi) * math.cos(theta), math.cos(phi) * math.cos(theta)])
+
+
+def relaxed_state(x) -> np.ndarray:
+    """The regulator's state ``[p q r bx by u v w zE]`` (9,) of a full state ``x`` (12,)."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.concatenate([x[RATES], body_up(float(x[EULER][0]), float(x[EULER][1]))[:2], x[VELOCITY], x[ZE:ZE + 1]])
+
+
+def relaxed_linearization(params: VehicleParams, x, u) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ``(A (9, 9), B (9, 8))`` of the dynamics in :data:`RELAXED_STATE_NAMES` at ``(x, u)``.
+
+    The body dynamics see the attitude only through gravity, ``-g b`` in ``v̇``; ``ḃ = b × ω``
+    (a fixed inertial axis seen from the body), ``żE = b · v``, with ``bz = sqrt(1 - bx² - by²)``.
+    The Euler-angle columns of the model's exact Jacobian are mapped to ``(bx, by)`` by the chain
+    rule (``∂(bx, by)/∂(φ, θ)`` inverted; needs ``cos φ cos θ != 0``). In these coordinates the
+    vehicle's mirror symmetries act linearly (``ω ↦ det S · S ω``, ``b ↦ S b``, ``v ↦ S v``), so an
+    LQR with symmetric weights flies mirrored failures as mirror images (Euler angles do not)."""
+    from .._generated import model_jacobian
+
+    x = np.asarray(x, dtype=np.float64)
+    A12, B12 = model_jacobian()(x, np.asarray(u, dtype=np.float64), params)
+    phi, th = float(x[EULER][0]), float(x[EULER][1])
+    bx, by, bz = body_up(phi, th)
+    p, q, r = (float(c) for c in x[RATES])
+    D = np.array([[0.0, -math.cos(th)], [math.cos(phi) * math.cos(th), -math.sin(phi) * math.sin(th)]])
+    A, B = np.zeros((9, 9)), np.zeros((9, 8))
+    for row, i in zip((0, 1, 2, 5, 6, 7), (0, 1, 2, 6, 7, 8)):      # ω̇ and v̇ rows of the model
+        A[row, 0:3], A[row, 5:8] = A12[i, RATES], A12[i, VELOCITY]
+        A[row, 3:5] = np.linalg.solve(D.T, A12[i, 3:5])
+        B[row] = B12[i]
+    A[3, 0:3], A[4, 0:3] = (0.0, -bz, by), (bz, 0.0, -bx)               # ḃx = by r - bz q
+    A[3, 3:5] = (q * bx / bz, r + q * by / bz)                          # ḃy = bz p - bx r
+    A[4, 3:5] = (-p * bx / bz - r, -p * by / bz)
+    v = x[VELOCITY]
+    A[8, 3:5] = v[:2] - v[2] * np.array([bx, by]) / bz
+    A[8, 5:8] = (bx, by, bz)
+    return A, B
 
 
 class RelaxedHoverLQR(Controller):
     """Digital LQR about a relaxed (spinning) hover, on the states that do not turn with the spin.
 
-    At a relaxed hover ``(p, q, r, φ, θ, u, v, w)`` are constant and ``ψ`` grows; the body dynamics
-    and ``żE`` do not depend on ``ψ``, ``xE`` or ``yE``, so the linearization on
-    ``p q r φ θ u v w zE`` is time-invariant and an LQR (ZOH at ``dt``, Bryson weights, the lost
-    actuator's column removed) regulates it. The horizontal position, which turns with ``ψ``, is
-    held by an outer loop: a horizontal inertial velocity ``-k_p (p_I - p_ref)`` (at most 1 m/s),
-    rotated into the body frame with the measured attitude, is the body-velocity reference."""
+    At a relaxed hover the body rates, the body-frame up axis ``b`` and the body velocity are
+    constant while ``ψ`` grows; the body dynamics and ``żE`` do not depend on ``ψ``, ``xE`` or
+    ``yE``, so the linearization on :data:`RELAXED_STATE_NAMES` (:func:`relaxed_linearization`) is
+    time-invariant and an LQR (ZOH at ``dt``, Bryson weights equal across mirror-image axes, the
+    lost actuator's column removed) regulates it. The horizontal position, which turns with ``ψ``,
+    is held by an outer loop: a horizontal inertial velocity ``-k_p (p_I - p_ref)`` (at most
+    1 m/s), rotated into the body frame with the measured attitude, is the body-velocity reference."""
 
     state_names: tuple[str, ...] = ()
 
     def __init__(self, params: VehicleParams, relaxed, lost: Sequence[int], position, *, dt: float,
                  k_p: float = 0.3, vertical_deviation: float = 0.7) -> None:
-        from .._generated import model_jacobian
         from ..control.riccati import solve, zoh
 
         self.relaxed, self.k_p = relaxed, float(k_p)
         self.keep = [i for i in range(8) if i not in set(lost)]
-        idx = list(_RELAXED_STATES)
-        A, B = model_jacobian()(np.asarray(relaxed.x), np.asarray(relaxed.u), params)
-        Ad, Bd = zoh(A[np.ix_(idx, idx)], B[np.ix_(idx, self.keep)], dt)
-        xdev = np.array([0.5, 0.5, 0.5, math.radians(5.0), math.radians(5.0), 1.0, 1.0,
-                         vertical_deviation, vertical_deviation])
+        A, B = relaxed_linearization(params, relaxed.x, relaxed.u)
+        Ad, Bd = zoh(A, B[:, self.keep], dt)
+        tilt = math.radians(5.0)
+        xdev = np.array([0.5, 0.5, 0.5, tilt, tilt, 1.0, 1.0, vertical_deviation, vertical_deviation])
         udev = np.array([100.0 if i < ALPHA.start else math.radians(20.0) for i in self.keep])
         self.K, _, self.poles = solve(Ad, Bd, np.diag(xdev**-2), np.diag(udev**-2), True, "the relaxed hover")
         self.x_ref = np.array(relaxed.x, dtype=np.float64)
         self.x_ref[POSITION] = np.asarray(position, dtype=np.float64)
+        self.s_ref = relaxed_state(self.x_ref)
 
     def initial_state(self) -> np.ndarray:
         return np.zeros(0)
@@ -208,16 +255,15 @@ class RelaxedHoverLQR(Controller):
         from ..model import rotation_matrix
 
         x = np.asarray(x, dtype=np.float64)
-        target = self.x_ref.copy()
         v = np.zeros(3)
         v[:2] = -self.k_p * (x[POSITION][:2] - self.x_ref[POSITION][:2])
         n = float(np.linalg.norm(v))
         if n > 1.0:
             v /= n
-        target[VELOCITY] = rotation_matrix(x[EULER]).T @ v
-        e = x[list(_RELAXED_STATES)] - target[list(_RELAXED_STATES)]
+        target = self.s_ref.copy()
+        target[5:8] = rotation_matrix(x[EULER]).T @ v
         u = np.array(self.relaxed.u, dtype=np.float64)
-        u[self.keep] = u[self.keep] - self.K @ e
+        u[self.keep] = u[self.keep] - self.K @ (relaxed_state(x) - target)
         return u, z
 
 
@@ -344,6 +390,35 @@ def failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, t_faul
     return spec, [fault]
 
 
+def recovery_metrics(traj, start, hover_x, t_eval: float) -> dict:
+    """Recovery measures of a flight ``traj`` (Trajectory) at ``t_eval`` (s; its last sample if it
+    stopped earlier): ``start`` (3,) m the hover point, ``hover_x`` (12,) the post-failure hover.
+
+    ``attitude_error_deg``: the larger of the roll and pitch differences, each wrapped to
+    (-180°, 180°]; ``tilt_error_deg``: the angle between the body-frame up axes of the flight and
+    of the hover (no Euler angles); ``max_tilt_deg``: the largest angle between the body z axis and
+    the vertical over the flight (> 90° is a tumble); ``spin_rate_rad_s``: ``|ω|`` at ``t_eval``.
+    A relaxed hover has zero velocity (its thrust axis through the CG is vertical), so its circle
+    has zero radius and ``position_error_m`` is the distance to the hover point."""
+    t, x = traj.t, traj.x
+    i = int(np.argmin(np.abs(t - t_eval)))
+    hov = np.asarray(hover_x, dtype=np.float64)
+    d = (x[i, EULER][:2] - hov[EULER][:2] + math.pi) % (2.0 * math.pi) - math.pi
+    b, bh = body_up(*x[i, EULER][:2]), body_up(*hov[EULER][:2])
+    bz = np.cos(x[:, EULER][:, 0]) * np.cos(x[:, EULER][:, 1])
+    loss = float(start[2] - x[:, POSITION][:, 2].min())
+    pos_err = float(np.linalg.norm(x[i, POSITION] - start))
+    att_err = float(np.degrees(np.abs(d)).max())
+    contact = traj.status.value == "ground"
+    return {"ground_contact": contact, "altitude_loss_m": loss, "evaluated_at_s": float(t[i]),
+            "position_error_m": pos_err, "attitude_error_deg": att_err,
+            "tilt_error_deg": float(np.degrees(math.acos(min(1.0, max(-1.0, float(b @ bh)))))),
+            "max_tilt_deg": float(np.degrees(np.arccos(np.clip(bz, -1.0, 1.0))).max()),
+            "spin_rate_rad_s": float(np.linalg.norm(x[i, RATES])), "status": traj.status.value,
+            "post_failure_attitude_deg": np.degrees(hov[EULER][:2]).tolist(),
+            "targets_met": bool(not contact and traj.completed and loss <= 1.0 and pos_err <= 0.3 and att_err <= 2.0)}
+
+
 def run_failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, controller: str = "lqi",
                          detection_delay: float = DETECTION_DELAY, dt: float = 1e-3, controller_dt: float = 2e-3,
                          actuators="realistic", t_final: float = 6.0, record_every: int = 1,
@@ -353,8 +428,10 @@ def run_failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, co
     Returns a :class:`~tiltquad.sim.scenarios.ScenarioResult` whose metrics add ``recovery``:
     ``ground_contact``, ``altitude_loss_m`` (3 m minus the lowest altitude), ``position_error_m``
     and ``attitude_error_deg`` (roll/pitch, against the post-failure hover) 5 s after the
-    failure (or at the run's end if it stopped earlier), ``post_failure_attitude_deg``, and
-    ``targets_met`` (no contact, loss <= 1 m, <= 0.3 m, <= 2 deg). ``hover_kind`` defaults to
+    failure (or at the run's end if it stopped earlier; the roll/pitch differences wrapped),
+    ``post_failure_attitude_deg``, ``tilt_error_deg``, ``max_tilt_deg``, ``spin_rate_rad_s``,
+    ``status`` (:func:`recovery_metrics`) and ``targets_met`` (no contact, loss <= 1 m, <= 0.3 m,
+    <= 2 deg). ``hover_kind`` defaults to
     "relaxed" for a rotor failure (the strict hover, rolled 79°, is not reached from level
     flight: see the module docstring) and "strict" for a stuck servo."""
     from .scenarios import ScenarioResult, make_controller, metrics
@@ -372,20 +449,9 @@ def run_failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, co
     spec = type(spec)(name=spec.name, description=spec.description, x0=spec.x0, t_final=spec.t_final,
                       reference=ref, holds=((t_final - 1.0, t_final, ref(t_final)),))
     m = metrics(traj, spec, params)
-    t_eval = faults[0].time + 5.0
-    i = int(np.argmin(np.abs(traj.t - t_eval)))
-    hov = case.strict.x if kind == "strict" else case.relaxed.x
-    att = np.asarray(hov[EULER][:2])
-    pos_err = float(np.linalg.norm(traj.x[i, POSITION] - spec.x0[POSITION]))
-    att_err = float(np.degrees(np.abs(traj.x[i, EULER][:2] - att)).max())
-    loss = float(spec.x0[POSITION][2] - traj.x[:, POSITION][:, 2].min())
-    contact = traj.status.value == "ground"
-    m["recovery"] = {
-        "ground_contact": contact, "altitude_loss_m": loss, "evaluated_at_s": float(traj.t[i]),
-        "position_error_m": pos_err, "attitude_error_deg": att_err,
-        "post_failure_attitude_deg": np.degrees(att).tolist(), "hover_kind": kind,
-        "post_failure_margin": case.strict_margin if kind == "strict" else case.relaxed_margin,
-        "targets_met": bool(not contact and traj.completed and loss <= 1.0 and pos_err <= 0.3 and att_err <= 2.0),
-    }
+    m["recovery"] = recovery_metrics(traj, spec.x0[POSITION], case.strict.x if kind == "strict" else case.relaxed.x,
+                                     faults[0].time + 5.0)
+    m["recovery"].update(hover_kind=kind,
+                         post_failure_margin=case.strict_margin if kind == "strict" else case.relaxed_margin)
     return ScenarioResult(spec=spec, controller=f"{controller} + reconfiguration", trajectory=traj, metrics=m,
                           controller_object=ctrl)
