@@ -78,8 +78,9 @@ def test_recovery_equals_simulate_with_recovery_controller(kernel):
     faults = [[RotorFailure(1, 0.1)], [RotorFailure(1, 0.16)], [ServoStuck(2, 0.1)], [ServoStuck(2, 0.06)], None]
     nominal = make_controller("lqi", P0, dt=2e-3)
     T = 0.7
+    snap = np.array([0.5, 0.6, 0.55, 0.45, 0.7])  # e.g. a time after each failure
     res = B.simulate_batch(vehicles, nominal, x0=SPEC.x0, t_final=T, faults=faults, recovery=B.Recovery(P0, LEVEL),
-                           record_every=1, **KW)
+                           record_every=1, snapshot_time=snap, **KW)
     assert res.z_names == ("nominal.int_xE", "nominal.int_yE", "nominal.int_zE", "recovery.int_xE",
                            "recovery.int_yE", "recovery.int_zE")
     for i, (p, fl) in enumerate(zip(vehicles, faults)):
@@ -89,6 +90,9 @@ def test_recovery_equals_simulate_with_recovery_controller(kernel):
             ctrl, ref = nominal, LEVEL
         tr = tq.simulate(p, ctrl, x0=SPEC.x0, t_final=T, reference=ref, faults=fl, **KW)
         compare(res, i, tr, f"vehicle {i} {fl}")
+        np.testing.assert_allclose(res.min_altitude[i], tr.x[:, 11].min(), rtol=1e-12)
+        k = int(np.argmin(np.abs(tr.t - snap[i])))
+        close(res.snapshot_state[i][None], tr.x[k][None], f"vehicle {i} snapshot")
         if fl:  # reconfigured: the lost actuator's command is forced from the switch on
             k = int(round((fl[0].time + 0.02) / 1e-3))
             j = fl[0].rotor - 1 + (4 if isinstance(fl[0], ServoStuck) else 0)
@@ -100,12 +104,14 @@ def test_recovery_equals_simulate_with_recovery_controller(kernel):
 def test_recovery_numpy_equals_c_and_a_vehicle_is_independent_of_the_batch(kernel):
     faults = B.vehicle_faults(["rotor", "servo", "rotor"], [3, 1, 3], [0.04, 0.02, 0.08])
     nominal = make_controller("lqi", P0, dt=2e-3)
-    kw = dict(x0=SPEC.x0, t_final=0.2, recovery=B.Recovery(P0, LEVEL), record_every=1, **KW)
+    kw = dict(x0=SPEC.x0, t_final=0.2, recovery=B.Recovery(P0, LEVEL), record_every=1, snapshot_time=0.15, **KW)
     c = B.simulate_batch(P0, nominal, faults=faults, **kw)
     f = B.simulate_batch(P0, nominal, faults=faults, backend="numpy", **kw)
-    for name in ("x", "u", "u_cmd", "z", "reference"):
+    for name in ("x", "u", "u_cmd", "z", "reference", "snapshot_state"):
         a, b = getattr(f, name), getattr(c, name)
         close(a.reshape(-1, a.shape[-1]), b.reshape(-1, b.shape[-1]), name)
+    np.testing.assert_allclose(f.min_altitude, c.min_altitude, rtol=1e-12)
+    np.testing.assert_array_equal(c.snapshot_state, c.x[:, 150])
     one = B.simulate_batch(P0, nominal, faults=[faults[2]], **kw)
     for name in ("x", "u", "u_cmd", "z", "final_state"):
         np.testing.assert_array_equal(getattr(one, name)[0], getattr(c, name)[2], err_msg=name)
@@ -121,6 +127,8 @@ def test_fault_inputs_raise_one_line_errors(kernel):
         (dict(faults=[RotorFailure(1, 0.01)], recovery=B.Recovery(P0, LEVEL), reference=tq.hover(P0)), "leave reference None"),
         (dict(faults=None, recovery="strict"), "recovery must be"),
         (dict(faults=[RotorFailure(1, 0.01)], fidelity="full"), "first-order tilt servo"),  # as tq.simulate
+        (dict(snapshot_time=[0.01, np.nan]), "snapshot_time must be finite"),
+        (dict(snapshot_time=[0.01, 0.02, 0.03]), "inconsistent numbers of vehicles"),
     ]
     for extra, match in cases:
         with pytest.raises(InputError, match=match) as e:

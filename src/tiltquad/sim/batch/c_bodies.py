@@ -193,6 +193,9 @@ def sample() -> str:
         # the samples tq.simulate records with record_every = M (controller updates and the last)
         f"{I}SQ[j] = (on & csamp) ? SQ[j] + pe * pe : SQ[j];",
         f"{I}NSQ[j] = (on & csamp) ? NSQ[j] + 1.0 : NSQ[j];",
+        f"{I}MZN[j] = on ? tqb_max(MZN[j], -Y[11 * B + j]) : MZN[j];",
+        f"{I}const long snap = on & ((double)k == SNAPK[j]);",
+    ] + [f"{I}SN[{i} * B + j] = snap ? Y[{i} * B + j] : SN[{i} * B + j];" for i in range(12)] + [
         f"{I}LOUT[j] = (on & (pe >= band)) ? (double)k : LOUT[j];",
         f"{I}MPHI[j] = on ? tqb_max(MPHI[j], fabs(Y[3 * B + j])) : MPHI[j];",
         f"{I}MTH[j] = on ? tqb_max(MTH[j], fabs(Y[4 * B + j])) : MTH[j];",

@@ -47,7 +47,7 @@ _row = 0
 for _name, _rows in (("status", 1), ("event_step", 1), ("last_step", 1), ("max_pos_err", 1),
                      ("last_outside", 1), ("max_abs_phi", 1), ("max_abs_theta", 1), ("max_abs_alpha", 4),
                      ("effort", 1), ("effort_c", 1), ("overshoot", 1), ("sat_steps", 8), ("sq_pos_err", 1),
-                     ("n_sq", 1), ("hold", 0)):
+                     ("n_sq", 1), ("neg_min_ze", 1), ("snapshot", 12), ("hold", 0)):
     MET[_name] = _row
     _row += _rows
 #: Columns before the hold windows' (``n_holds`` of position error, then ``n_holds`` of attitude
@@ -94,6 +94,7 @@ typedef struct {
     const double *fs; long fsk, fsi;        /* (N|1, 8) fault step per actuator (+inf: none), or NULL */
     const double *reft; long rt_n;          /* (n_tables, rt_n, 20) reference tables, or NULL */
     const double *rsel; long rsk, rsi;      /* (N|1, 2) table and row offset per vehicle */
+    const double *snap; long snapi;         /* (N|1,) sample whose state is kept (-1: none), or NULL */
 } tqb_args;
 
 long tqb_args_size(void) { return (long)sizeof(tqb_args); }
@@ -179,6 +180,7 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     double Y[TQB_NY * B] TQ_ALIGN, C[8 * B] TQ_ALIGN, UC[8 * B] TQ_ALIGN, UN[8 * B] TQ_ALIGN;
     double CL[8 * B] TQ_ALIGN, CP[TQ_NC * B] TQ_ALIGN, PRM[TQ_NP * B] TQ_ALIGN, ACT[TQB_NACT * B] TQ_ALIGN;
     double G[TQB_NG * B] TQ_ALIGN, G2[TQB_NG * B] TQ_ALIGN, KSW[B] TQ_ALIGN, FS[8 * B] TQ_ALIGN, FV[4 * B] TQ_ALIGN;
+    double SNAPK[B] TQ_ALIGN, SN[12 * B] TQ_ALIGN, MZN[B] TQ_ALIGN;
     double RSEL[2 * B] TQ_ALIGN, SQ[B] TQ_ALIGN, NSQ[B] TQ_ALIGN, WC[3 * B] TQ_ALIGN, REF[20 * B] TQ_ALIGN, E[12 * B] TQ_ALIGN;
     double Z[TQB_MAXZ * B] TQ_ALIGN, ZH[TQB_MAXZ * B] TQ_ALIGN, ZN[TQB_MAXZ * B] TQ_ALIGN;
     double OKZ[B] TQ_ALIGN, COMMIT[B] TQ_ALIGN, SUM[B] TQ_ALIGN;
@@ -199,6 +201,9 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     if (A->fs) tq_load(FS, A->fs, 8, A->fsk, A->fsi, i0, nb);
     else for (int k = 0; k < 8 * B; k++) FS[k] = INFINITY;
     if (A->reft) tq_load(RSEL, A->rsel, 2, A->rsk, A->rsi, i0, nb);
+    if (A->snap) tq_load(SNAPK, A->snap, 1, 1, A->snapi, i0, nb);
+    else for (int j = 0; j < B; j++) SNAPK[j] = -1.0;
+    for (int k = 0; k < 12 * B; k++) SN[k] = NAN;
     tq_load(WC, A->wc, 3, A->wck, A->wci, i0, nb);
     tq_load(REF, A->ref, 20, A->rk, A->ri, i0, nb);
     for (int k = 0; k < TQB_MAXZ * B; k++) { Z[k] = 0.0; ZH[k] = 0.0; ZN[k] = 0.0; }
@@ -209,7 +214,7 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     for (int j = 0; j < B; j++) {
         RUN[j] = 1.0; FIN[j] = 0.0; ST[j] = 0.0; EV[j] = -1.0; KL[j] = 0.0; COMMIT[j] = 0.0;
         MPE[j] = 0.0; LOUT[j] = -1.0; MPHI[j] = 0.0; MTH[j] = 0.0; EFF[j] = 0.0; EFFC[j] = 0.0;
-        OS[j] = -INFINITY; SQ[j] = 0.0; NSQ[j] = 0.0;
+        OS[j] = -INFINITY; SQ[j] = 0.0; NSQ[j] = 0.0; MZN[j] = -INFINITY;
     }
     /* invariants in locals: gcc does not vectorise a lane loop that reads them through a pointer */
     const double os0 = A->os[0], os1 = A->os[1], os2 = A->os[2], os3 = A->os[3], os4 = A->os[4], os5 = A->os[5];
@@ -386,6 +391,8 @@ __STEP_IDEAL__
     tq_store(met + __M_sat_steps__, SAT, 8, 1, nm, i0, nb);
     tq_store(met + __M_sq_pos_err__, SQ, 1, 1, nm, i0, nb);
     tq_store(met + __M_n_sq__, NSQ, 1, 1, nm, i0, nb);
+    tq_store(met + __M_neg_min_ze__, MZN, 1, 1, nm, i0, nb);
+    tq_store(met + __M_snapshot__, SN, 12, 1, nm, i0, nb);
     if (A->n_holds) {
         tq_store(met + __M_hold__, HP, A->n_holds, 1, nm, i0, nb);
         tq_store(met + __M_hold__ + A->n_holds, HA, A->n_holds, 1, nm, i0, nb);

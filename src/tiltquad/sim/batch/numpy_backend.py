@@ -46,7 +46,9 @@ class _Loop:
         self.KSW = bc(P.ksw)[0] if P.ksw is not None else None
         self.FS = bc(P.fs) if P.fs is not None else np.full((8, n), np.inf)
         self.FV = np.zeros((4, n))
-        self.SQ, self.NSQ = np.zeros(n), np.zeros(n)
+        self.SQ, self.NSQ, self.MZN = np.zeros(n), np.zeros(n), np.full(n, -np.inf)
+        self.SNAPK = bc(P.snap)[0] if P.snap is not None else np.full(n, -1.0)
+        self.SN = np.full((12, n), np.nan)
         self.wmax, self.amax, self.tup, self.tdown, self.tserv, self.rmax = act[:6]  # tup, tdown, tserv: reciprocals
         self.sat_on = act[6] != 0.0
         if P.full:  # second-order servo gains, the model's parameters with JM_t
@@ -125,6 +127,8 @@ class _Loop:
         self.MPE = np.where(on, _nmax(self.MPE, pe), self.MPE)
         cs = on & (k % P.m == 0 or last)
         self.SQ, self.NSQ = np.where(cs, self.SQ + pe * pe, self.SQ), np.where(cs, self.NSQ + 1.0, self.NSQ)
+        self.MZN = np.where(on, _nmax(self.MZN, -Y[11]), self.MZN)
+        self.SN = np.where(on & (float(k) == self.SNAPK), Y[:12], self.SN)
         self.LOUT = np.where(on & (pe >= SETTLE_BAND), float(k), self.LOUT)
         self.MPHI = np.where(on, _nmax(self.MPHI, np.abs(Y[3])), self.MPHI)
         self.MTH = np.where(on, _nmax(self.MTH, np.abs(Y[4])), self.MTH)
@@ -228,10 +232,12 @@ class _Loop:
         for name, val in (("status", self.ST), ("event_step", self.EV), ("last_step", self.KL),
                           ("max_pos_err", self.MPE), ("last_outside", self.LOUT), ("max_abs_phi", self.MPHI),
                           ("max_abs_theta", self.MTH), ("effort", self.EFF), ("effort_c", self.EFFC),
-                          ("overshoot", self.OS), ("sq_pos_err", self.SQ), ("n_sq", self.NSQ)):
+                          ("overshoot", self.OS), ("sq_pos_err", self.SQ), ("n_sq", self.NSQ),
+                          ("neg_min_ze", self.MZN)):
             met[:, M[name]] = val
         met[:, M["max_abs_alpha"]:M["max_abs_alpha"] + 4] = self.MAL.T
         met[:, M["sat_steps"]:M["sat_steps"] + 8] = self.SAT.T
+        met[:, M["snapshot"]:M["snapshot"] + 12] = self.SN.T
         met[:, M["hold"]:M["hold"] + H] = self.HP.T
         met[:, M["hold"] + H:M["hold"] + 2 * H] = self.HA.T
         if not P.realistic:

@@ -10,8 +10,10 @@ row-major ``(8, 12 + n_z)``).
 :class:`~tiltquad.control.lqr.LQRController` or a sequence of N (all with the same integrated
 states), or one :class:`~tiltquad.control.schedule.TrackingController` /
 :class:`~tiltquad.control.schedule.TimeVaryingLQR` for all (law rows: :mod:`~tiltquad.sim.batch.laws`);
-``faults`` and ``recovery`` are packed by :mod:`tiltquad.sim.batch.faults`; ``x0`` (12,) or (N, 12); ``wind`` None, (3,) or (N, 3) steady inertial wind (m/s), a
-callable ``t -> (3,)`` shared by all vehicles (sampled at the RK4 stage times into a table, e.g.
+``faults`` and ``recovery`` are packed by :mod:`tiltquad.sim.batch.faults`, ``snapshot_time``
+(s, shared or (N,)) into the sample index of each vehicle's kept state; ``x0`` (12,) or (N, 12);
+``wind`` None, (3,) or (N, 3) steady inertial wind (m/s), a callable ``t -> (3,)`` shared by
+all vehicles (sampled at the RK4 stage times into a table, e.g.
 :class:`~tiltquad.sim.wind.Gust1Cosine`), or a pair ``(steady, callable)`` (their sum);
 ``reference`` None (each vehicle's level hover at the origin, as ``tq.simulate``), a
 :class:`Setpoint`, or a callable ``t -> Setpoint`` shared by all vehicles (sampled at every
@@ -95,6 +97,7 @@ class Problem:
     fs: np.ndarray | None = None      # (N|1, 8) fault step per actuator (float; inf: none)
     reft: np.ndarray | None = None    # (n_tables, n_steps + 1, 20) per-vehicle reference tables
     rsel: np.ndarray | None = None    # (N|1, 2) table index and row offset of each vehicle
+    snap: np.ndarray | None = None    # (N|1, 1) sample whose state is kept (float; -1: none)
 
     @property
     def nz(self) -> int:
@@ -102,7 +105,8 @@ class Problem:
 
 
 def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind, actuators, ground, scenario,
-         record_every, max_memory, n_threads, u0=None, fidelity="quasi-static", faults=None, recovery=None) -> Problem:
+         record_every, max_memory, n_threads, u0=None, fidelity="quasi-static", faults=None, recovery=None,
+         snapshot_time=None) -> Problem:
     """Check and pack the arguments of :func:`tiltquad.simulate_batch` (see its docstring)."""
     from .faults import fault_lists, recovery_reference
 
@@ -120,6 +124,10 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     sizes["wind"] = steady.shape[0]
     if flists is not None:
         sizes["faults"] = len(flists)
+    snap = None if snapshot_time is None else vehicle_rows(np.reshape(snapshot_time, (-1, 1)), 1, "snapshot_time",
+                                                           None, finite=True, empty=False)
+    if snap is not None:
+        sizes["snapshot_time"] = snap.shape[0]
     ns = {v for v in sizes.values() if v > 1}  # one row / one object is shared by all vehicles
     if len(ns) > 1:
         raise InputError("inconsistent numbers of vehicles: " + ", ".join(f"{k} {v}" for k, v in sizes.items() if v > 1))
@@ -171,7 +179,7 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
                 nlaw=gain.shape[1], x0=x0m, y0=y0, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt,
                 hold_k=hold_k, hold_sp=hold_sp, os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec,
                 nthreads=nthreads, t_final=t_final, t_rec=t_rec, z_names=tuple(z_names), scenario=scenario, full=full,
-                gt=gt)
+                gt=gt, snap=None if snap is None else _snapshot_steps(snap, dt, n_steps))
     if flists is not None:
         from .faults import pack_faults
 
@@ -210,6 +218,12 @@ def _reference_table(reference, puniq, pidx, n: int, t_grid: np.ndarray) -> np.n
     if callable(reference):
         return _sample_reference(reference, t_grid)[:, None, :]
     raise InputError(f"reference must be a Setpoint or a callable t -> Setpoint, got {type(reference).__name__}")
+
+
+def _snapshot_steps(t: np.ndarray, dt: float, n_steps: int) -> np.ndarray:
+    """(N|1, 1) sample index of each snapshot time (N|1, 1) s, nearest sample; -1 outside [0, t_final]."""
+    k = np.rint(t / dt)
+    return np.where((k >= 0) & (k <= n_steps), k, -1.0)
 
 
 def _initial_state(x0: np.ndarray, u: np.ndarray, act: np.ndarray, realistic: bool) -> np.ndarray:

@@ -88,6 +88,11 @@ class BatchResult:
         Largest ``|α_i|`` of the actual tilts, rad.
     thrust_impulse : ndarray (N,)
         Trapezoid of ``Σ kp Ω_i²`` over the samples (actual speeds), N s.
+    min_altitude : ndarray (N,)
+        Lowest ``zE`` over the samples, m.
+    snapshot_state : ndarray (N, 12) or None
+        The state at each vehicle's ``snapshot_time`` (nearest sample; NaN if it stopped
+        before), when ``simulate_batch`` was given one.
     rms_position_error : ndarray (N,)
         ``sqrt(mean |p - p_ref|²)`` over the samples at the controller updates and the last one
         (those ``tq.simulate`` keeps with ``record_every = controller_dt / dt``, as the pose
@@ -134,6 +139,8 @@ class BatchResult:
     max_abs_alpha: np.ndarray
     thrust_impulse: np.ndarray
     rms_position_error: np.ndarray | None = None
+    min_altitude: np.ndarray | None = None
+    snapshot_state: np.ndarray | None = None
     overshoot: np.ndarray | None = None
     hold_position_error: np.ndarray | None = None
     hold_attitude_error: np.ndarray | None = None

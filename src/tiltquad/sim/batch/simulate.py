@@ -32,7 +32,6 @@ from ...compiled.kernel import Backend
 from ...control.base import Setpoint
 from ...control.lqr import LQRController
 from ...control.schedule import TimeVaryingLQR, TrackingController
-from ...errors import InputError
 from ...params import VehicleParams
 from ...actuators import ActuatorModel, Actuators
 from ..scenarios import ScenarioSpec
@@ -70,6 +69,7 @@ def simulate_batch(
     fidelity: str = "quasi-static",
     faults=None,
     recovery: Recovery | None = None,
+    snapshot_time=None,
 ) -> BatchResult:
     """Fly N vehicles in closed loop at once, as :func:`tiltquad.simulate` flies one.
 
@@ -77,15 +77,10 @@ def simulate_batch(
     ----------
     params : VehicleParams or sequence of N
     controller : LQRController or sequence of N, or a TrackingController / TimeVaryingLQR
-        An LQR: gains per vehicle (all with the same integrated states; see
-        :func:`~tiltquad.sim.batch.problem.full_gain_matrix`). A
-        :class:`~tiltquad.control.schedule.TrackingController` (gains scheduled on the reference
-        attitude, position error in the reference's yaw frame) or a
-        :class:`~tiltquad.control.schedule.TimeVaryingLQR` flies every vehicle (a sequence of
-        N of them must share one schedule): its gains depend only on ``t`` through the shared
-        ``reference``, so they are tabulated once per controller update
-        (:mod:`tiltquad.sim.batch.laws`). For a pose scenario, :func:`~tiltquad.sim.batch.pose.pose_batch`
-        builds the controller, reference and grid as ``tq.run_pose`` flies them.
+        LQR gains per vehicle (all with the same integrated states;
+        :func:`~tiltquad.sim.batch.problem.full_gain_matrix`), or one scheduled / time-varying
+        controller for all, its gains tabulated per controller update along the shared
+        ``reference`` (:mod:`tiltquad.sim.batch.laws`; pose scenarios: :func:`~tiltquad.sim.batch.pose.pose_batch`).
     x0 : array (12,) or (N, 12)
         Initial full states (SI); ``|cos θ| >= COS_THETA_MIN``, ``zE >= 0`` if ``ground``.
     t_final : float, s (a multiple of ``dt``)
@@ -124,18 +119,19 @@ def simulate_batch(
         As :func:`tiltquad.simulate`: ``"full"`` flies realistic actuators with the second-order
         tilt servo and the rotor and tilt reaction torques (both backends).
     faults : None, list of RotorFailure / ServoStuck, or a sequence of N such lists
-        Actuator faults (:mod:`tiltquad.sim.faults`), applied as ``tq.simulate`` applies them: to
-        the held saturated command at every controller update from the fault's step on (a failed
-        rotor commanded 0, a stuck servo its actual tilt at the fault step). One list is shared
-        by all vehicles; a sequence of N lists (or None / one fault per entry) gives each vehicle
-        its own, e.g. :func:`~tiltquad.sim.batch.faults.vehicle_faults` for a Monte Carlo over the
-        failure time and the failed rotor (fault times on the controller grid).
+        Applied as ``tq.simulate`` applies them (:mod:`tiltquad.sim.faults`: to the held saturated
+        command at every update from the fault's step on). One list is shared by all vehicles, N
+        entries (a list, a fault or None) give each its own, e.g.
+        :func:`~tiltquad.sim.batch.faults.vehicle_faults` (Monte Carlo over failure time and rotor).
     recovery : Recovery, optional
         Reconfigure after each vehicle's faults as :func:`tiltquad.sim.faults.recovery_controller`
         (:class:`~tiltquad.sim.batch.faults.Recovery`): the nominal LQR until the first fault plus
         the detection delay, then the recovery LQI (lost actuator forced) with its reference, per
         vehicle. Only affine recoveries (``hover_kind="strict"``); needs ``reference=None`` (the
         reference before the switch is ``recovery.level``).
+    snapshot_time : float or array (N,), s, optional
+        Keep each vehicle's state at this time (e.g. 5 s after its failure):
+        :attr:`BatchResult.snapshot_state`.
 
     Returns
     -------
@@ -159,7 +155,8 @@ def simulate_batch(
     t_start = time.perf_counter()
     P = pack(params, controller, x0=x0, t_final=t_final, dt=dt, controller_dt=controller_dt, reference=reference,
              wind=wind, actuators=actuators, ground=ground, scenario=scenario, record_every=record_every,
-             max_memory=max_memory, n_threads=n_threads, u0=u0, fidelity=fidelity, faults=faults, recovery=recovery)
+             max_memory=max_memory, n_threads=n_threads, u0=u0, fidelity=fidelity, faults=faults, recovery=recovery,
+             snapshot_time=snapshot_time)
     n_loaded = loads()
     loaded = load_batch_kernel(backend=backend)
     fresh = loads() > n_loaded  # this call loaded (and maybe compiled) the kernel
@@ -232,7 +229,8 @@ def _result(P: Problem, y, z, uc, met, rec, loaded, fresh, t_start) -> BatchResu
         final_position_error=final_err, max_position_error=col("max_pos_err"),
         last_outside_time=np.where(lo >= 0, lo * dt, np.nan), max_abs_phi=col("max_abs_phi"),
         max_abs_theta=col("max_abs_theta"), max_abs_alpha=col("max_abs_alpha", 4), thrust_impulse=effort,
-        rms_position_error=np.sqrt(col("sq_pos_err") / np.maximum(col("n_sq"), 1.0)),
+        rms_position_error=np.sqrt(col("sq_pos_err") / np.maximum(col("n_sq"), 1.0)), min_altitude=-col("neg_min_ze"),
+        snapshot_state=None if P.snap is None else col("snapshot", 12),
         overshoot=overshoot, hold_position_error=hold_pos, hold_attitude_error=hold_att,
         z_names=P.z_names, backend=loaded.backend.value, compile_seconds=loaded.compile_seconds if fresh else 0.0,
         load_seconds=loaded.load_seconds if fresh else 0.0, wall_seconds=time.perf_counter() - t_start, settings=settings,
