@@ -100,6 +100,7 @@ def test_recovery_flight_in_the_envelope_section(fault_flight, tmp_path):
     assert "rotor 3 stops at 2 s, servo 1 freezes at 3 s" in m
     assert ">0.25<" in m and ">0.125<" in m and ">1.5<" in m and ">0.0625<" in m and ">strict<" in m
     assert "Rotor 3 stops at t = 2 s (controller reconfigured at 2.02 s): drawn grey, no thrust" in text
+    assert "<code>recovery.altitude_loss_m</code>" in text and "<code>faults" not in text   # settings rows
     viewer = next(f for f in figures_of(text).values() if "frames" in f)
     colors = [fr["data"][4]["facecolor"][2 * N_RIM] for fr in viewer["frames"]]
     assert colors == ["rgba(127,127,127,0.85)" if t >= T_FAIL else "rgba(214,39,40,0.45)" for t in viewer["times"]]

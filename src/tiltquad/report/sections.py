@@ -228,7 +228,7 @@ def controller_section(lqr: Mapping, lin: Mapping | None, ctx: Context, *, origi
 
 
 _KNOWN_SUMMARY = {"scenario", "description", "controller", "status", "message", "metrics", "events", "params",
-                  "linear_vs_nonlinear_max_error"}
+                  "linear_vs_nonlinear_max_error", "faults"}   # faults: told under the 3D viewer
 _SETTING_UNITS = {"t_final": "s", "dt": "s", "controller_dt": "s", "omega_max": "rad/s", "alpha_max": "rad",
                   "tilt_rate_max": "rad/s", "tau_up": "s", "tau_down": "s", "tau_servo": "s"}
 
