@@ -20,7 +20,7 @@ import numpy as np
 
 import tiltquad as tq
 from tiltquad import envelope
-from tiltquad.envelope.failures import _case_label
+from tiltquad.envelope.failures import case_label
 from _timing import median_time
 from tiltquad._io import atomic_write_text  # temporary file + rename
 
@@ -68,7 +68,7 @@ def main(argv=None) -> int:
     print(f"\n{'case':<36} {'kind':<15} {'strict margin':>13} {'attitude (deg)':>18} {'relaxed margin':>14} {'spin (rad/s)':>12}")
     table = []
     for c in rows:
-        label = _case_label(envelope.wrench_set(P, failed_rotors=c.failed_rotors,
+        label = case_label(envelope.wrench_set(P, failed_rotors=c.failed_rotors,
                                                          stuck_tilts=dict(c.stuck_tilts)))
         att = "" if c.strict is None else "{:.2f}, {:.2f}".format(*np.degrees(c.strict.attitude[:2]))
         sm = "" if c.strict is None else f"{c.strict_margin:.4f}"

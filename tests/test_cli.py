@@ -142,7 +142,10 @@ def test_report_from_folder(capsys, tmp_path):
 
 
 def test_report_from_an_envelope_folder(capsys, tmp_path):
-    assert run(capsys, "envelope", "--step-deg", "15", "-o", str(tmp_path / "env"))[0] == 0
+    # one quick case (rotors 1 and 3: no hover, found without a search); the 22-case table is
+    # tests/test_envelope.py's
+    assert run(capsys, "envelope", "--failed-rotor", "1", "--failed-rotor", "3", "--step-deg", "15",
+               "-o", str(tmp_path / "env"))[0] == 0
     code, _, err = run(capsys, "report", "--from", str(tmp_path / "env"), "-o", str(tmp_path / "rep"))
     assert code == 0, err
     assert '<section id="envelope">' in (tmp_path / "rep" / "report.html").read_text()

@@ -285,7 +285,7 @@ def test_same_table_for_any_chunking_and_two_workers(reference_tables, engine):
 @pytest.mark.parametrize("engine", ENGINES)
 def test_dask_local_cluster_gives_the_same_table(reference_tables, engine):
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=1, processes=False, threads_per_worker=2, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(n_workers=1, processes=False, threads_per_worker=2, dashboard_address="127.0.0.1:0") as cluster:
         res = mc.montecarlo("hover-recovery", n=24, chunk_size=6, scheduler=cluster.scheduler_address,
                             engine=engine, **FAST)
         with distributed.Client(cluster) as client:

@@ -127,7 +127,7 @@ def test_dask_takes_chunks_lazily():
     distributed = pytest.importorskip("distributed")
     run = _run(1000, 1)
     tasks, got = Counted(run), []
-    with distributed.LocalCluster(n_workers=1, processes=False, threads_per_worker=2, dashboard_address=None) as cl, \
+    with distributed.LocalCluster(n_workers=1, processes=False, threads_per_worker=2, dashboard_address="127.0.0.1:0") as cl, \
             distributed.Client(cl) as client:
         with pytest.raises(KeyboardInterrupt):
             executors.run_dask(tasks, client, stop_after(2, got))
@@ -363,7 +363,7 @@ def test_a_real_tcp_scheduler_passes_the_probe():
     distributed = pytest.importorskip("distributed")
     ref = mc.montecarlo("hover-recovery", n=6, chunk_size=6, **FAST)
     with distributed.LocalCluster(n_workers=1, processes=False, threads_per_worker=1, protocol="tcp://",
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         res = mc.montecarlo("hover-recovery", n=6, chunk_size=2, scheduler=cluster.scheduler_address, **FAST)
     assert res.table.column_names == ref.table.column_names

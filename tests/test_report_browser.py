@@ -209,22 +209,24 @@ def test_3d_scene_draws_plays_and_follows_the_slider(browser_page):
     viewer.screenshot(path=str(SCREENSHOT))
 
     # Play advances the time shown; pause stops it. (Rates depend on the machine's load, so only
-    # the advance and the 4x/1x ratio are checked, with a wide margin.)
+    # the advance and the 2x/0.5x ratio are checked, with a wide margin; the slow speeds keep the
+    # 2 s flight from ending by itself between a check and the next click on a loaded machine.)
+    viewer.locator(".tq-speed").select_option("0.5")
     viewer.locator(".tq-slider").fill("0")
     _wait_drawn(page, "viewer-0", 0)
     assert _time_shown(viewer) == 0.0
     viewer.locator(".tq-play").click()
     page.wait_for_timeout(1500)
     t_play = _time_shown(viewer)
-    assert 0.0 < t_play < 3.0 and viewer.get_attribute("data-playing") == "true"
+    assert 0.0 < t_play < 1.5 and viewer.get_attribute("data-playing") == "true"
     viewer.locator(".tq-play").click()
     assert viewer.get_attribute("data-playing") == "false"
     t_paused = _time_shown(viewer)
     page.wait_for_timeout(500)
     assert _time_shown(viewer) == t_paused
 
-    # The speed control: at 4x the flight time advances about four times as fast as at 1x.
-    viewer.locator(".tq-speed").select_option("4")
+    # The speed control: at 2x the flight time advances about four times as fast as at 0.5x.
+    viewer.locator(".tq-speed").select_option("2")
     viewer.locator(".tq-slider").fill("0")
     viewer.locator(".tq-play").click()
     page.wait_for_timeout(700)

@@ -51,6 +51,13 @@ m g l)``. ``strict`` (``wls``): moments first, then vertical force, then lateral
 level solved exactly in the nullspace the previous ones leave (lexicographic, no weights:
 :mod:`tiltquad.control.allocation.strict`); its reported error and step acceptance use the
 weights :data:`STRICT_RATIO` apart. The baselines ignore the priority.
+
+C twin
+------
+The weighted ``wls`` with a ``dt`` is also written in C, line by line (:mod:`tiltquad.compiled.
+c_alloc`: same iterates up to rounding, same iteration bound); ``allocate(..., backend="c")``
+and ``AllocationController(..., backend="c")`` use it. Any change to the algorithm here must be
+made there too (``tests/test_alloc_c.py`` compares them).
 """
 
 from __future__ import annotations

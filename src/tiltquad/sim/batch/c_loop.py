@@ -151,20 +151,23 @@ void tqb_f_real(const double *restrict y, const double *restrict c, const double
 __RATES__
 }
 
+#if TQ_NP != 12
+#error "tqb_f_full copies 12 model parameters (tiltquad.state.MODEL_PARAM_NAMES)"
+#endif
 /* Right-hand side of the 24-state system (fidelity "full"): body + rotor rates + second-order
    servo (alpha_dot = y[20..23]); the model takes the rates (tq_rhs_full). */
 static inline __attribute__((always_inline))
 void tqb_f_full(const double *restrict y, const double *restrict c, const double *restrict prm,
                 const double *restrict act, const double *restrict w, double *restrict yd)
 {
-    double r[12], pf[TQ_NPF];
-    for (int k = 0; k < TQ_NP; k++) pf[k] = prm[k];
+    double r[12], pf[TQ_NPF];  /* copies written out: gcc does not unroll these loops before vectorising */
+__PF_COPY__
     pf[TQ_NP] = act[A_JMT];
     const double iup = act[A_TUP], idown = act[A_TDOWN], rmax = act[A_RMAX];
     const double skp = act[A_SKP], s2zw = act[A_S2ZW];
 __RATES_FULL__
     tq_rhs_full(y, y + 12, r, r + 8, pf, w, yd);
-    for (int k = 0; k < 12; k++) yd[12 + k] = r[k];
+__YD_COPY__
 }
 
 static void tqb_block(const tqb_args *restrict A, long i0, int nb)
@@ -419,7 +422,9 @@ def source() -> str:
         "__MAXZ__": str(MAXZ), "__MAXH__": str(MAXH), "__NACT__": str(NACT), "__NMET__": str(NMET),
         "__RATES__": rates(), "__UPDATE__": update(), "__SAMPLE__": sample(),
         "__PRE__": pre_loop(), "__STEP_REAL__": step_loops(True), "__STEP_IDEAL__": step_loops(False),
-        "__STEP_FULL__": step_loops(True, full=True), "__RATES_FULL__": rates_full(), "__FULL_MARKER__": FULL_MARKER,
+        "__STEP_FULL__": step_loops(True, full=True), "__RATES_FULL__": rates_full(),
+        "__PF_COPY__": "\n".join(f"    pf[{k}] = prm[{k}];" for k in range(12)),
+        "__YD_COPY__": "\n".join(f"    yd[{12 + k}] = r[{k}];" for k in range(12)), "__FULL_MARKER__": FULL_MARKER,
     }
     for name, row in MET.items():
         sub[f"__M_{name}__"] = str(row)
