@@ -412,6 +412,9 @@ def test_bad_inputs_raise_one_line_input_errors(kernel, kwargs, match):
 
 def test_controllers_must_be_affine_and_alike(kernel):
     with pytest.raises(InputError, match="LQRController"):
+        B.simulate_batch(P0, object(), x0=np.zeros(12), t_final=0.01, dt=1e-3)
+    # the allocation controller flies with allocator="wls" only (tests/test_batch_alloc.py)
+    with pytest.raises(InputError, match="allocator = 'exact'"):
         B.simulate_batch(P0, tq.AllocationController(P0), x0=np.zeros(12), t_final=0.01, dt=1e-3)
     with pytest.raises(InputError, match="same states"):
         B.simulate_batch(P0, [controller(P0, "lqr"), controller(P0, "lqi")], x0=np.zeros(12), t_final=0.01, dt=1e-3)

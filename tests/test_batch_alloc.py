@@ -92,3 +92,98 @@ def test_c_controller_rows_refuse_what_is_not_in_c():
         with pytest.raises(InputError, match=text) as e:
             c_alloc_ctrl.controller_row(AllocationController(P, **kw))
         assert "\n" not in str(e.value)
+
+
+# ------------------------------------------------------------------ simulate_batch flies it
+@pytest.fixture(scope="module")
+def batch_kernel():
+    from tiltquad.sim.batch.c_backend import load_batch_kernel
+
+    k = load_batch_kernel()
+    if k.backend is not Backend.C:
+        pytest.skip(f"no batched C kernel: {k.reason}")
+    return k
+
+
+def _vehicles():
+    return [P, P.replace(m=1.06 * P.m, Jyy=0.93 * P.Jyy, kdx=1.2 * P.kdx),
+            P.replace(kp=0.96 * P.kp, b=1.05 * P.b, Jxx=1.08 * P.Jxx, tilt_rate_max=0.9 * P.tilt_rate_max)]
+
+
+@pytest.mark.parametrize("name,integral", [("pitch-step", False), ("dash", True)])
+def test_batch_flies_the_allocation_controller_as_simulate(batch_kernel, name, integral):
+    """3 perturbed vehicles, one nominal AllocationController(allocator='wls') for all (pitch-step:
+    the servo rate binds) or one per vehicle inverting its own model, with integrators (dash): each
+    vehicle's batch flight equals tq.simulate with the same controller (backend='c') to 1e-9 on
+    the final state, the integrators and the scenario's metrics (measured: the state within
+    3e-10 over the whole flight, 5e-12 at the end; metrics 1.3e-9 deg, 5e-10 rel). The actual
+    inputs and u_prev to 1e-9 of omega_max and 1e-7 rad: ulp differences move the tilts along the
+    squeeze modes, which change no wrench (1.1e-8 rad, 1e-10 of omega_max measured)."""
+    import tiltquad as tq
+    from tiltquad.sim.scenarios import allocation_scenario, metrics
+
+    vehicles = _vehicles()
+    spec = allocation_scenario(name, P)
+    gains = AllocationGains(integral_pole=0.8) if integral else None
+    if integral:
+        ctrls = [AllocationController(p, allocator="wls", gains=gains, backend="c") for p in vehicles]
+    else:
+        ctrls = [AllocationController(P, allocator="wls", backend="c")] * 3
+    x0 = np.array([spec.x0, spec.x0 + np.r_[np.zeros(9), 0.05, -0.05, 0.02], spec.x0 + np.r_[0.1, np.zeros(11)]])
+    res = tq.simulate_batch(vehicles, ctrls if integral else ctrls[0], x0=x0, t_final=spec.t_final, dt=1e-3,
+                            controller_dt=2e-3, reference=spec.reference, scenario=spec)
+    assert res.backend == "c" and res.z_names == ctrls[0].state_names
+    got = res.metrics(spec)
+    for i, p in enumerate(vehicles):
+        tr = tq.simulate(p, ctrls[i], x0=x0[i], t_final=spec.t_final, dt=1e-3, controller_dt=2e-3,
+                         reference=spec.reference, integrator="rk4")
+        assert res.status[i] == tr.status.value == "completed"
+        np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-9)
+        for a, b in ((res.final_actuators[i], tr.u[-1]), (res.final_z[i, :8], tr.z[-1, :8])):
+            np.testing.assert_allclose(a[:4] / P.omega_max, b[:4] / P.omega_max, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a[4:], b[4:], rtol=0, atol=1e-7)
+        np.testing.assert_allclose(res.final_z[i, 8:], tr.z[-1, 8:], rtol=0, atol=1e-9)
+        want = metrics(tr, spec, p)
+        for key, value in want.items():
+            if key == "status":
+                assert got[key][i] == value
+            elif value is None:
+                assert np.isnan(got[key][i]), key
+            else:
+                assert got[key][i] == pytest.approx(value, rel=1e-9, abs=1e-9), key
+
+
+def test_batch_allocation_controller_is_the_same_alone_and_in_a_batch(batch_kernel):
+    """A vehicle's flight does not depend on the others (nor on its lane: 9 vehicles, two blocks)."""
+    import tiltquad as tq
+    from tiltquad.sim.scenarios import allocation_scenario
+
+    spec = allocation_scenario("pitch-step", P)
+    ctrl = AllocationController(P, allocator="wls")
+    x0 = spec.x0 + np.outer(np.linspace(0.0, 0.1, 9), np.r_[np.zeros(9), 1.0, -1.0, 0.5])
+    kw = dict(t_final=0.6, dt=1e-3, controller_dt=2e-3, reference=spec.reference)
+    res = tq.simulate_batch(P, ctrl, x0=x0, **kw)
+    one = tq.simulate_batch(P, ctrl, x0=x0[8], **kw)
+    np.testing.assert_array_equal(res.final_state[8], one.final_state[0])
+    np.testing.assert_array_equal(res.final_z[8], one.final_z[0])
+
+
+def test_batch_allocation_controller_refusals(batch_kernel):
+    import tiltquad as tq
+    from tiltquad.sim.faults import RotorFailure
+
+    hv = hover(P)
+    kw = dict(x0=hv.x, t_final=0.01, dt=1e-3)
+    cases = [
+        (AllocationController(P), {}, "allocator = 'exact'"),
+        (AllocationController(P, allocator="sequential-desaturation"), {}, "'sequential-desaturation'"),
+        (AllocationController(P, allocator="wls"), {"faults": [RotorFailure(1, 0.005)]}, "faults = "),
+        (AllocationController(P, allocator="wls"), {"fidelity": "full"}, "fidelity = 'full'"),
+        (AllocationController(P, allocator="wls"), {"backend": "numpy"}, "backend = 'numpy'"),
+        ([AllocationController(P, allocator="wls"), AllocationController(P, allocator="wls",
+          gains=AllocationGains(integral_pole=1.0))], {"x0": np.array([hv.x, hv.x])}, "same state"),
+    ]
+    for ctrl, extra, text in cases:
+        with pytest.raises(InputError, match=text) as e:
+            tq.simulate_batch(P, ctrl, **{**kw, **extra})
+        assert "\n" not in str(e.value)

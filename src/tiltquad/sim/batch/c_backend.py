@@ -1,6 +1,7 @@
 """The compiled backend of :func:`tiltquad.simulate_batch`: load the closed loop, run it through ctypes.
 
 The library is the model kernel of :mod:`tiltquad.compiled` with the C of
+:mod:`tiltquad.compiled.c_alloc_ctrl` (the allocation controller's step and its ``wls``) and of
 :mod:`tiltquad.sim.batch.c_loop` appended, built for blocks of :data:`BATCH_BLOCK` vehicles and
 loaded by :func:`tiltquad.compiled.loader.load_compiled` (same cache, digests and fallback).
 :func:`run_c` passes a :class:`~tiltquad.sim.batch.problem.Problem` as one ``tqb_args`` struct and
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...compiled import c_alloc_ctrl
 from ...compiled.cache import cache_dir
 from ...compiled.kernel import Backend, Kernel
 from ...compiled.loader import load_compiled, resolve_backend
@@ -53,7 +55,7 @@ class _Args(ctypes.Structure):
         ("rec_x", _P), ("rec_uc", _P), ("rec_u", _P), ("rec_z", _P),
         ("nlaw", _I), ("gt", _P), ("gt_n", _L), ("gain2", _P), ("g2k", _L), ("g2i", _L), ("ksw", _P), ("kswi", _L),
         ("fs", _P), ("fsk", _L), ("fsi", _L), ("reft", _P), ("rt_n", _L), ("rsel", _P), ("rsk", _L), ("rsi", _L),
-        ("snap", _P), ("snapi", _L),
+        ("snap", _P), ("snapi", _L), ("alloc", _I),
     ]
 
 
@@ -89,7 +91,7 @@ _lock = threading.RLock()
 
 
 def _variants() -> list:
-    extra = c_loop.source()
+    extra = c_alloc_ctrl.source() + c_loop.source()  # the allocation controller's step, then the loop
     return [dataclasses.replace(v, block=BATCH_BLOCK, extra=extra) for v in build_variants(None, None)]
 
 
@@ -130,6 +132,7 @@ def _bind(lib) -> None:
     for name in ("tqb_max_z", "tqb_max_holds", "tqb_n_met"):
         getattr(lib, name).argtypes = []
         getattr(lib, name).restype = ctypes.c_int
+    c_alloc_ctrl.bind(lib)
     lib.tqb_args_size.argtypes = []
     lib.tqb_args_size.restype = ctypes.c_long
     if lib.tqb_args_size() != ctypes.sizeof(_Args) or lib.tqb_n_met() != c_loop.NMET:
@@ -165,6 +168,7 @@ def run_c(kern: Kernel, P: Problem):
         setattr(args, short + "k", ks)
         setattr(args, short + "i", vs)
     args.nlaw = P.nlaw
+    args.alloc = int(P.alloc)
     if P.gt is not None:
         args.gt, args.gt_n = ptr(np.ascontiguousarray(P.gt, dtype=np.float64)), P.gt.shape[0]
     if P.gain2 is not None:

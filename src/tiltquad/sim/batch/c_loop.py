@@ -11,7 +11,10 @@ per-vehicle quantity of the block in small arrays ``A[row * TQ_BLOCK + j]`` (lan
 phase of a step is its own loop over the lanes, written so gcc vectorises it across vehicles:
 
 * the controller update: loops ``for row { for lane }`` (matrix-vector products per lane with
-  the lane loop innermost), then one lane loop for the finite check and the saturation;
+  the lane loop innermost), then one lane loop for the finite check and the saturation; with an
+  :class:`~tiltquad.control.allocation.AllocationController` (``tqb_args.alloc``, gain rows
+  :data:`tiltquad.compiled.c_alloc_ctrl.CTRL`) the law is ``tqc_step`` called lane by lane
+  (scalar: its ``wls`` iterates), the controller state ``z`` its ``u_prev`` and integrators;
 * the sample: one lane loop for the reduced metrics, one per active hold window;
 * the RK4 step of the 20-state (realistic) or 12-state (ideal) system: one lane loop per stage
   with the model inlined, every copy written out statement by statement (as
@@ -95,6 +98,7 @@ typedef struct {
     const double *reft; long rt_n;          /* (n_tables, rt_n, 20) reference tables, or NULL */
     const double *rsel; long rsk, rsi;      /* (N|1, 2) table and row offset per vehicle */
     const double *snap; long snapi;         /* (N|1,) sample whose state is kept (-1: none), or NULL */
+    int alloc;                              /* 1: gain rows are AllocationController rows (c_alloc_ctrl.CTRL) */
 } tqb_args;
 
 long tqb_args_size(void) { return (long)sizeof(tqb_args); }
@@ -170,6 +174,44 @@ __RATES_FULL__
 __YD_COPY__
 }
 
+/* The allocation controller's update (tiltquad.compiled.c_alloc_ctrl): tqc_step per running lane
+   (scalar, its wls is an iterative solver), the command into UN, the next state into ZN and
+   whether it is finite into OKZ; stopped lanes keep their command and state, padded lanes
+   (j >= nb) copy the last vehicle's. */
+static void __attribute__((noinline))
+tqb_alloc_update(const tqb_args *restrict A, long k, int nb, const double *restrict Y, const double *restrict REF,
+                 const double *restrict G, const double *restrict Z, const double *restrict UC, double *restrict UN,
+                 double *restrict ZN, double *restrict OKZ, const double *restrict RUN)
+{
+    enum { B = TQ_BLOCK };
+    const int nz = A->nz;
+    (void)k;
+    for (int j = 0; j < B; j++) {
+        if (j >= nb) {
+            for (int r = 0; r < 8; r++) UN[r * B + j] = UN[r * B + nb - 1];
+            for (int m = 0; m < nz; m++) ZN[m * B + j] = ZN[m * B + nb - 1];
+            OKZ[j] = OKZ[nb - 1];
+            continue;
+        }
+        if (RUN[j] == 0.0) {
+            for (int r = 0; r < 8; r++) UN[r * B + j] = UC[r * B + j];
+            for (int m = 0; m < nz; m++) ZN[m * B + j] = Z[m * B + j];
+            OKZ[j] = 1.0;
+            continue;
+        }
+        double cr[TQC_N], x[12], rx[12], z[TQB_MAXZ], u[8], zn[TQB_MAXZ];
+        for (int c = 0; c < TQC_N; c++) cr[c] = G[c * B + j];
+        for (int c = 0; c < 12; c++) { x[c] = Y[c * B + j]; rx[c] = REF[c * B + j]; }
+        for (int m = 0; m < nz; m++) z[m] = Z[m * B + j];
+        int sat;
+        tqc_step(cr, x, z, rx, A->cdt, u, zn, &sat);
+        double ok = 1.0;
+        for (int r = 0; r < 8; r++) UN[r * B + j] = u[r];
+        for (int m = 0; m < nz; m++) { ZN[m * B + j] = zn[m]; ok = fabs(zn[m]) <= TQB_BIG ? ok : 0.0; }
+        OKZ[j] = ok;
+    }
+}
+
 static void tqb_block(const tqb_args *restrict A, long i0, int nb)
 {
     enum { B = TQ_BLOCK };
@@ -210,6 +252,8 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     tq_load(WC, A->wc, 3, A->wck, A->wci, i0, nb);
     tq_load(REF, A->ref, 20, A->rk, A->ri, i0, nb);
     for (int k = 0; k < TQB_MAXZ * B; k++) { Z[k] = 0.0; ZH[k] = 0.0; ZN[k] = 0.0; }
+    if (A->alloc)  /* the allocation controller starts from its initial_state(): u_prev, integrators 0 */
+        for (int k = 0; k < 8 * B; k++) Z[k] = G[TQC_Z0 * B + k];
     for (int k = 0; k < 8 * B; k++) { C[k] = 0.0; UC[k] = 0.0; CL[k] = 0.0; SAT[k] = 0.0; }
     for (int k = 0; k < TQ_NC * B; k++) CP[k] = 0.0;
     for (int k = 0; k < 4 * B; k++) { MAL[k] = 0.0; TPREV[k] = 0.0; FV[k] = 0.0; }
@@ -239,6 +283,8 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
 
         /* ------------------------------------------------ controller update at k % M == 0 */
         if (!last && k % M == 0) {
+            if (A->alloc) tqb_alloc_update(A, k, nb, Y, REF, G, Z, UC, UN, ZN, OKZ, RUN);
+            else {  /* the affine law */
             if (A->gt) {  /* the law of this controller update, shared by all vehicles */
                 const long s = k / M < A->gt_n ? k / M : A->gt_n - 1;
                 tqb_bcast(G, A->gt + s * nlaw, nlaw);
@@ -292,6 +338,7 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
                     ZN[m * B + j] = zn;
                     OKZ[j] = fabs(zn) <= TQB_BIG ? OKZ[j] : 0.0;
                 }
+            }
             }
             #pragma GCC ivdep
             for (int j = 0; j < B; j++) {

@@ -32,8 +32,9 @@ import numpy as np
 
 from ...compiled.arrays import param_values, thread_count, vehicle_rows
 from ...control.base import Setpoint
+from ...control.allocation import AllocationController
 from ...control.lqr import LQRController
-from ...errors import InputError
+from ...errors import InputError, shown
 from ...params import VehicleParams
 from ...state import SPIN_SIGNS
 from ...trim import hover
@@ -98,6 +99,7 @@ class Problem:
     reft: np.ndarray | None = None    # (n_tables, n_steps + 1, 20) per-vehicle reference tables
     rsel: np.ndarray | None = None    # (N|1, 2) table index and row offset of each vehicle
     snap: np.ndarray | None = None    # (N|1, 1) sample whose state is kept (float; -1: none)
+    alloc: bool = False               # gain rows are AllocationController rows (c_alloc_ctrl.CTRL)
 
     @property
     def nz(self) -> int:
@@ -110,10 +112,13 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     """Check and pack the arguments of :func:`tiltquad.simulate_batch` (see its docstring)."""
     from .faults import fault_lists, recovery_reference
 
+    clist = _controllers(controller)
+    alloc = isinstance(clist[0], AllocationController)
+    if alloc:
+        _check_alloc(faults, recovery, fidelity)
     reference = recovery_reference(recovery, reference)
     flists = fault_lists(faults) if faults is not None or recovery is not None else None
     plist = _params(params)
-    clist = _controllers(controller)
     sizes = {"params": len(plist), "controller": len(clist)}
     x0m = vehicle_rows(x0, 12, "x0", None, finite=True, empty=False)
     sizes["x0"] = x0m.shape[0]
@@ -162,7 +167,11 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
     ref = _reference_table(reference, puniq, pidx, n, t_grid)
     gt = None
-    if isinstance(clist[0], TABLE_CONTROLLERS):
+    if alloc:
+        cuniq, cidx = _unique(clist)
+        rows, ints, z_names = _alloc_rows(cuniq)
+        gain = _per_vehicle_rows(rows, cidx, n)
+    elif isinstance(clist[0], TABLE_CONTROLLERS):
         gt, ints, z_names = table_law(clist, reference, ref, dt=dt, cdt=cdt, M=M, n_steps=n_steps)
         gain = gt[:1]
     else:
@@ -179,7 +188,7 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
                 nlaw=gain.shape[1], x0=x0m, y0=y0, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt,
                 hold_k=hold_k, hold_sp=hold_sp, os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec,
                 nthreads=nthreads, t_final=t_final, t_rec=t_rec, z_names=tuple(z_names), scenario=scenario, full=full,
-                gt=gt, snap=None if snap is None else _snapshot_steps(snap, dt, n_steps))
+                gt=gt, snap=None if snap is None else _snapshot_steps(snap, dt, n_steps), alloc=alloc)
     if flists is not None:
         from .faults import pack_faults
 
@@ -274,12 +283,41 @@ def _controllers(controller) -> list:
     if not items:
         raise InputError("controller: an empty sequence")
     for c in items:
-        if not isinstance(c, (LQRController,) + TABLE_CONTROLLERS):
-            raise InputError(f"simulate_batch flies LQRController, TrackingController or TimeVaryingLQR (affine "
-                             f"laws), got {type(c).__name__}")
-    if len({isinstance(c, TABLE_CONTROLLERS) for c in items}) > 1:
-        raise InputError("simulate_batch: LQRController and TrackingController / TimeVaryingLQR cannot be mixed")
+        if not isinstance(c, (LQRController, AllocationController) + TABLE_CONTROLLERS):
+            raise InputError(f"simulate_batch flies LQRController, TrackingController, TimeVaryingLQR (affine "
+                             f"laws) or AllocationController, got {type(c).__name__}")
+    kinds = {"alloc" if isinstance(c, AllocationController) else isinstance(c, TABLE_CONTROLLERS) for c in items}
+    if len(kinds) > 1:
+        raise InputError("simulate_batch: LQRController, TrackingController / TimeVaryingLQR and "
+                         "AllocationController cannot be mixed")
     return items
+
+
+def _check_alloc(faults, recovery, fidelity) -> None:
+    """What the batch does not fly with an AllocationController: one-line InputError."""
+    if faults is not None:
+        raise InputError(f"faults = {shown(faults)}: simulate_batch flies the AllocationController without faults")
+    if recovery is not None:
+        raise InputError(f"recovery = {shown(recovery)}: the AllocationController has no affine recovery in "
+                         "simulate_batch")
+    if Fidelity(fidelity) is not Fidelity.QUASI_STATIC:
+        raise InputError(f"fidelity = {shown(fidelity)}: simulate_batch flies the AllocationController with "
+                         "fidelity 'quasi-static' only")
+
+
+def _alloc_rows(cuniq: list) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """(rows (len(cuniq), len(CTRL)), placeholder int_index (nz,), z_names) of AllocationControllers
+    (:func:`~tiltquad.compiled.c_alloc_ctrl.controller_row`: ``wls``, weighted, realistic
+    planning actuators; all with the same state, with or without integrators)."""
+    from ...compiled.c_alloc_ctrl import controller_row
+
+    rows = [controller_row(c) for c in cuniq]
+    names = {c.state_names for c in cuniq}
+    if len(names) > 1:
+        raise InputError("all AllocationControllers of a batch must have the same state (integral_pole all 0 or "
+                         "all > 0)")
+    z_names = names.pop()
+    return np.array(rows), np.zeros(len(z_names), dtype=np.int64), z_names
 
 
 def _unique(items) -> tuple[list, np.ndarray]:

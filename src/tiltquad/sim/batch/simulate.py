@@ -29,7 +29,9 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ...compiled.kernel import Backend
+from ...control.allocation import AllocationController
 from ...control.base import Setpoint
+from ...errors import InputError
 from ...control.lqr import LQRController
 from ...control.schedule import TimeVaryingLQR, TrackingController
 from ...params import VehicleParams
@@ -50,7 +52,7 @@ DEFAULT_MAX_MEMORY = 2 * 1024**3
 
 def simulate_batch(
     params: VehicleParams | Sequence[VehicleParams],
-    controller: LQRController | TrackingController | TimeVaryingLQR | Sequence,
+    controller: LQRController | TrackingController | TimeVaryingLQR | AllocationController | Sequence,
     *,
     x0,
     t_final: float,
@@ -76,11 +78,16 @@ def simulate_batch(
     Parameters
     ----------
     params : VehicleParams or sequence of N
-    controller : LQRController or sequence of N, or a TrackingController / TimeVaryingLQR
+    controller : LQRController or sequence of N, or a TrackingController / TimeVaryingLQR, or AllocationController(s)
         LQR gains per vehicle (all with the same integrated states;
         :func:`~tiltquad.sim.batch.problem.full_gain_matrix`), or one scheduled / time-varying
         controller for all, its gains tabulated per controller update along the shared
-        ``reference`` (:mod:`tiltquad.sim.batch.laws`; pose scenarios: :func:`~tiltquad.sim.batch.pose.pose_batch`).
+        ``reference`` (:mod:`tiltquad.sim.batch.laws`; pose scenarios: :func:`~tiltquad.sim.batch.pose.pose_batch`),
+        or one or N :class:`~tiltquad.control.allocation.AllocationController` with
+        ``allocator="wls"`` (weighted, realistic planning actuators; all with or all without
+        integrators): its step in C (:mod:`tiltquad.compiled.c_alloc_ctrl`, the twin of the Python
+        step with ``backend="c"``) per vehicle at each update, each controller inverting its own
+        ``params``; compiled backend, fidelity ``"quasi-static"``, no faults.
     x0 : array (12,) or (N, 12)
         Initial full states (SI); ``|cos θ| >= COS_THETA_MIN``, ``zE >= 0`` if ``ground``.
     t_final : float, s (a multiple of ``dt``)
@@ -147,7 +154,7 @@ def simulate_batch(
     Notes
     -----
     Of ``tq.simulate``'s options, the adaptive integrators, ``progress`` and controllers
-    other than the affine ones above are not available here; the events of
+    other than the affine ones and the ``wls`` allocation controller above are not available here; the events of
     a run are its terminal status and time (no per-actuator saturation events, the saturation
     times are kept). Callable winds and references are sampled in Python (~3 and ~1 calls per
     step), so they are shared by all vehicles.
@@ -162,6 +169,9 @@ def simulate_batch(
     fresh = loads() > n_loaded  # this call loaded (and maybe compiled) the kernel
     if loaded.backend is Backend.C:
         y, z, uc, met, rec = run_c(loaded.kernel, P)
+    elif P.alloc:
+        raise InputError(f"backend = {loaded.backend.value!r}: simulate_batch flies the AllocationController in the "
+                         f"compiled kernel only ({loaded.reason or 'numpy requested'})")
     else:
         y, z, uc, met, rec = run_numpy(P)
     return _result(P, y, z, uc, met, rec, loaded, fresh, t_start)
