@@ -92,6 +92,9 @@ class FakePose:
 
     x0 = np.zeros(12)
     calls: list = []
+    t_final, controller_dt = 6.3, 0.1
+    from tiltquad.reference.scenarios import pose_circle
+    trajectory = pose_circle()[0]
 
     def run(self, params, x0=None, wind=None, **kw):
         from types import SimpleNamespace
@@ -120,6 +123,10 @@ def test_pose_campaign_bookkeeping(monkeypatch):
     np.testing.assert_array_equal(FakePose.calls[3][2], s.wind[8:10])
     assert c.summary["k"] == int(c.columns["success"].sum()) and c.summary["rms_position_error_m"]["max"] == rms.max()
     assert c.summary["timing"]["vehicle_steps_per_s"] == pytest.approx(1000 / 1.5)
+    floor = sp.pose_rms_floor(s.dx0[:, 9:12], s.params, s.wind, duration=6.3, max_reference_speed=1.0,
+                              max_reference_acceleration=1.0)  # the circle: 1 m/s, 1 m/s² everywhere
+    np.testing.assert_allclose(c.columns["rms_floor_m"], floor, rtol=1e-9)
+    assert c.summary["success_ceiling"]["k"] == int(np.sum(floor <= 0.03)) and c.summary["success_ceiling"]["n"] == 10
 
 
 def test_cli_rotor_failure(capsys):

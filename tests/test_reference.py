@@ -272,3 +272,22 @@ def test_full_fidelity_correction_meets_the_full_moment_balance():
     assert np.abs(before).max() > 0.1 and np.abs(after).max() < 1e-4
     # Translation is the same in both models: the corrected input keeps the force.
     assert np.allclose(tq.dynamics(s.state(), u2, P)[6:9], s.velocity_body_dot, atol=1e-9)
+
+
+def test_fly_trajectory_flies_the_full_fidelity_model():
+    """fidelity="full" flies the second-order servos and the full model (it once failed on an import).
+    This 1 s file trajectory (0.3 m, 10° pitch and 20° yaw, rest to rest) is flown at 0.02 cm /
+    0.026° RMS quasi-static and at 1.85 cm / 4.8° under "full" (measured): the fast yaw through
+    the tilts is where the reaction torques bite; the bounds below hold those numbers."""
+    from tiltquad.reference.trajectory_file import fly_trajectory, parse_trajectory
+
+    import tomllib
+
+    traj = parse_trajectory(tomllib.loads(_TOML), "test")
+    P = tq.VehicleParams.default()
+    qs = fly_trajectory(traj, P)
+    full = fly_trajectory(traj, P, fidelity="full")
+    assert full.trajectory.status.value == "completed"
+    assert qs.metrics["rms_position_error_m"] < 0.001 and qs.metrics["rms_attitude_error_deg"] < 0.05
+    assert full.metrics["rms_position_error_m"] < 0.025 and full.metrics["rms_attitude_error_deg"] < 6.0
+    assert full.metrics["rms_position_error_m"] != qs.metrics["rms_position_error_m"]

@@ -162,6 +162,10 @@ def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fid
             q = s["rms_position_error_m"]
             click.echo(f"RMS position error p50 {100 * q['p50']:.3g} cm, p95 {100 * q['p95']:.3g} cm, max "
                        f"{100 * q['max']:.3g} cm; {s['timing']['vehicle_steps_per_s']:.3g} vehicle-steps/s")
+            if s.get("success_ceiling"):
+                c = s["success_ceiling"]
+                click.echo(f"at most {100 * c['rate']:.2f} % can succeed: the start offsets of {c['n'] - c['k']} flights "
+                           "put their RMS floor (pose_rms_floor: ideal actuators, free thrust direction) above the tolerance")
     if require is not None and s["rate"] < require:
         click.echo(f"tiltquad: rate {s['rate']:.4f} is below the required {require:g}", err=True)
         raise click.exceptions.Exit(1)

@@ -30,12 +30,22 @@ Measured (default vehicle, ``uncertainty-default``, seed 0, 2 shared cores under
     Rotor failure, batch, strict recovery, 1000 flights: 0 recovered, 0 survived (927 ground
     contacts, 73 Euler singularities: the 79° strict hover is not reached from level flight).
     Loop, relaxed recovery, 24 flights: 0 recovered, 5 survived (rotor 1: 3 of 6, rotor 3: 2 of 6,
-    rotors 2 and 4: 0 of 12). ``pose-circle``, scheduled LQI, ``"full"``, 1000 flights: 1 success
-    (0.1 %, Wilson [0.02, 0.56] %), RMS position error p50 12.9 cm, p95 20.3 cm (nominal vehicle
-    alone: 0.53 cm); subsets of the uncertainty, 32 flights each: parameters only 21.9 %, wind only
-    6.2 %, initial offsets only 0 % (a ±0.2 m start offset alone gives ~6 cm RMS); the flying took
-    8.6 s for 6.3 M steps (0.74 M vehicle-steps/s, 2 threads), the setup (reference and gain
-    tables) 518 s.
+    rotors 2 and 4: 0 of 12). ``pose-circle``, scheduled LQI, ``"full"``: with the set-point
+    designs' Bryson position deviation (0.75 m) 0.1 % of 1000 flights succeeded (RMS p50
+    12.9 cm); with :data:`~tiltquad.reference.scenarios.POSE_MAX_DEVIATION` (4 cm) 29 % of 128
+    (the table in :mod:`tiltquad.reference.scenarios`): every flight without the ±0.2 m start
+    offsets succeeds (max 1.5 cm), the offsets are what fails.
+
+Floor and ceiling (:func:`pose_rms_floor`)
+    No controller can close a start offset ``e0`` faster than the rotors' whole thrust allows;
+    the campaign gives each flight that floor (``rms_floor_m``) and the share of flights whose
+    floor is within the tolerance (``success_ceiling``). On ``uncertainty-default`` (10^5 draws,
+    seed 0) the floor's p50 is 1.72 cm, p99 2.94 cm, max 3.48 cm: 99.3 % can succeed *at best*,
+    with ideal actuators and the thrust pointing anywhere at once. Real flights sit at about
+    twice their floor (hover LQR from the same offsets, ideal actuators: 1.7-2.3x,
+    ``tests/test_pose_floor.py``), and at twice the floor only 36 % of the start offsets
+    fit in 3 cm (68 % at 1.5x): the ≥ 99 % target of issue 15 needs a start within ~0.1 m of the trajectory
+    (or a success measure that starts after the join), not only better gains.
 """
 
 from __future__ import annotations
@@ -52,17 +62,22 @@ from .._check import integer
 from .._display import num, summary_html, summary_repr
 from ..errors import InputError
 from ..params import VehicleParams
-from ..state import EULER, POSITION
+from ..state import EULER, POSITION, VELOCITY
 from .sampling import draw_samples
 from .stats import wilson_interval
 from .uncertainty import Uncertainty
 
-__all__ = ["SpecialCampaign", "failure_campaign", "pose_campaign", "RECORD_DT", "POSE_SUCCESS_TOL"]
+__all__ = ["SpecialCampaign", "failure_campaign", "pose_campaign", "pose_rms_floor", "RECORD_DT", "POSE_SUCCESS_TOL",
+           "FULLER_COST"]
 
 #: Sample period of the failure campaign's recorded flights (altitude loss, evaluation time), s.
 RECORD_DT = 0.01
 #: Success of a pose flight: RMS position error at most this, m (issue 15).
 POSE_SUCCESS_TOL = 0.03
+#: ``min ∫ e² dt`` over ``ë = a``, ``|a| <= 1``, from ``e = 1``, ``ė = 0`` (Fuller's problem):
+#: 0.7640 by the discretised convex problem (``tests/test_pose_floor.py`` solves it again), rounded
+#: down; the bang-bang correction with one switch costs 0.7667.
+FULLER_COST = 0.76
 _TARGETS = {"altitude_loss_m": 1.0, "position_error_m": 0.3, "attitude_error_deg": 2.0}
 
 
@@ -290,6 +305,58 @@ def _fly_failures_loop(P, s, has_wind, spec, rotor, t_fault, o):
     return rows, steps
 
 
+def pose_rms_floor(offset, params, wind, *, duration: float, max_reference_speed: float,
+                   max_reference_acceleration: float) -> np.ndarray:
+    """The lowest RMS position error any controller can reach from a start offset, m.
+
+    A vehicle that starts ``e0 = |offset|`` away from its trajectory (at the trajectory's
+    velocity) must accelerate relative to it to close the gap. Its rotors give at most
+    ``F_max = Σ_i kp Ω_max²`` in any direction (the tilts and the attitude taken as free and
+    instantaneous, the actuators as ideal), the drag at most ``kd_max |v - w|`` with
+    ``|v - w| <= max_reference_speed + |w| + v_c``, and ``m δa = F + D + m (g - a_ref)`` bounds
+    the relative acceleration by ``A = (F_max + kd_max (v_ref + |w| + v_c)) / m + g + a_ref,max``.
+    ``v_c = sqrt(2 A e0)`` is the fastest relative speed of a correction under ``A`` that still
+    stops (a fixed point, iterated from ``v_c = 0`` upwards). The best any controller can do is
+    then Fuller's problem along the offset: ``∫ |e|² dt >= C e0^{5/2} / sqrt(A)``
+    (:data:`FULLER_COST` ``C``; the optimal correction takes ~2.2 ``sqrt(e0/A)``, far less than a
+    flight), so ``RMS >= sqrt(C e0^{5/2} / (sqrt(A) duration))``. Every assumption favours the
+    vehicle: the flown RMS is larger (``tests/test_pose_floor.py`` checks it flight by flight).
+
+    Parameters
+    ----------
+    offset : (n, 3) array, m
+        Initial position offsets (the velocity offsets must be zero).
+    params : sequence of n VehicleParams
+    wind : (n, 3) array, m/s
+    duration : float, s
+        The time the RMS is taken over.
+    max_reference_speed, max_reference_acceleration : float, m/s and m/s²
+        Largest ``|ṗ_ref|`` and ``|p̈_ref|`` along the trajectory.
+
+    Returns
+    -------
+    (n,) array, m
+    """
+    e0 = np.linalg.norm(np.asarray(offset, dtype=np.float64).reshape(-1, 3), axis=1)
+    w = np.linalg.norm(np.asarray(wind, dtype=np.float64).reshape(-1, 3), axis=1)
+    m = np.array([p.m for p in params])
+    fmax = np.array([4.0 * p.kp * p.omega_max ** 2 for p in params])
+    kd = np.array([max(p.kdx, p.kdy, p.kdz) for p in params])
+    g = np.array([p.g for p in params])
+    base = g + max_reference_acceleration
+    A = (fmax + kd * (max_reference_speed + w)) / m + base
+    for _ in range(50):  # monotone from below: converges to the smallest fixed point
+        A = (fmax + kd * (max_reference_speed + w + np.sqrt(2.0 * A * e0))) / m + base
+    return np.sqrt(FULLER_COST * e0 ** 2.5 / (np.sqrt(A) * duration))
+
+
+def _reference_extremes(trajectory, t_final: float, dt: float) -> tuple[float, float]:
+    ts = np.arange(0.0, t_final + 0.5 * dt, dt)
+    smp = [trajectory.sample(float(t)) for t in ts]
+    return (max(float(np.linalg.norm(p.velocity)) for p in smp),
+            max(float(np.linalg.norm(p.acceleration)) for p in smp))
+
+
 def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | None = None,
                   uncertainty: Uncertainty | None = None, seed: int = 0, fidelity: str = "full",
                   integral=("xE", "yE", "zE"), tol: float = POSE_SUCCESS_TOL, chunk_size: int = 8192,
@@ -350,8 +417,14 @@ def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | 
                                    "final_position_error_m": np.concatenate(final)}
     cols["success"] = (cols["status"] == "completed") & (cols["rms_position_error_m"] <= tol)
     r = cols["rms_position_error_m"]
+    ceiling = None
+    if not np.any(s.dx0[:, VELOCITY]):  # the floor assumes no velocity offsets
+        vmax, amax = _reference_extremes(pb.trajectory, pb.t_final, pb.controller_dt)
+        cols["rms_floor_m"] = pose_rms_floor(s.dx0[:, POSITION], s.params, s.wind, duration=pb.t_final,
+                                             max_reference_speed=vmax, max_reference_acceleration=amax)
+        ceiling = _rate(cols["rms_floor_m"] <= tol)
     summary = {"n": n, "success_label": "success", **_rate(cols["success"]), "tol_m": float(tol), "fidelity": fidelity,
-               "integral": list(integral), "scenario": name,
+               "integral": list(integral), "scenario": name, "success_ceiling": ceiling,
                "rms_position_error_m": {q: float(np.nanpercentile(r, p)) for q, p in
                                         (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100))},
                "timing": {"wall_s": wall, "setup_s": setup, "batch_s": busy, "vehicle_steps": steps,

@@ -10,7 +10,24 @@ pose-inspect    from level hover, pitch to 30° (0.5–2.5 s, toward a wall ahea
 =============== ==============================================================================
 
 :func:`pose_schedule` is the default gain schedule for them: discrete (controller period) full
-LQR designs on φ ∈ {-20, -10, 0, 10, 20}° × θ ∈ {-40, -30, ..., 40}°, cached per vehicle.
+LQR designs on φ ∈ {-20, -10, 0, 10, 20}° × θ ∈ {-40, -30, ..., 40}°, cached per vehicle, with
+Bryson's maximum position deviation :data:`POSE_MAX_DEVIATION` (4 cm instead of the set-point
+designs' 0.75 m: tracking to a centimetre needs a stiff position loop). Measured on
+``pose-circle`` (``"full"``, LQI, ``uncertainty-default``, 128 flights per row, success = RMS
+position error <= 3 cm):
+
+====================================  =========  =========  =========  =====================
+uncertainty flown                      0.75 m     5 cm       4 cm       3 cm
+====================================  =========  =========  =========  =====================
+parameters only                        22 %       100 %      100 %      100 %
+wind only (disc of 2 m/s)              11 %       100 %      100 %      100 %
+all but the ±0.2 m start offsets        0 %       100 %      100 %      100 % (max 1.2 cm)
+start offsets only                      6 %        28 %       31 %       35 %, some diverge
+all of it                               0 %        22 %       29 %       33 %, some diverge
+====================================  =========  =========  =========  =====================
+
+(0.75 m and 5 cm: 64 flights.) The start offsets are what is left; their floor is
+:func:`tiltquad.montecarlo.special.pose_rms_floor`.
 """
 
 from __future__ import annotations
@@ -26,11 +43,13 @@ from .curves import Harmonic, circle, min_snap
 from .pose import PoseTrajectory, quadcopter_trajectory
 
 __all__ = ["pose_circle", "pose_inspect", "pose_schedule", "pose_metrics", "run_pose", "POSE_SCENARIOS",
-           "SCHEDULE_PHI_DEG", "SCHEDULE_THETA_DEG"]
+           "SCHEDULE_PHI_DEG", "SCHEDULE_THETA_DEG", "POSE_MAX_DEVIATION"]
 
 SCHEDULE_PHI_DEG = (-20.0, -10.0, 0.0, 10.0, 20.0)
 SCHEDULE_THETA_DEG = tuple(float(v) for v in range(-40, 41, 10))
 _CACHE: dict = {}
+#: Bryson maximum deviations of the pose schedules (the rest: the LQR defaults), SI.
+POSE_MAX_DEVIATION = {"xE": 0.04, "yE": 0.04, "zE": 0.04}
 #: The full-pose scenario names.
 POSE_SCENARIOS = ("pose-circle", "pose-inspect")
 
@@ -58,10 +77,10 @@ def pose_schedule(params: VehicleParams, *, dt: float | None = 2e-3, integral=()
     key = (params, dt, tuple(integral), bool(locked_tilts))
     if key not in _CACHE:
         if locked_tilts:
-            _CACHE[key] = GainSchedule.locked_tilt(params, integral=integral, dt=dt)
+            _CACHE[key] = GainSchedule.locked_tilt(params, integral=integral, dt=dt, max_deviation=POSE_MAX_DEVIATION)
         else:
             _CACHE[key] = GainSchedule.build(params, np.radians(SCHEDULE_PHI_DEG), np.radians(SCHEDULE_THETA_DEG),
-                                             integral=integral, dt=dt)
+                                             integral=integral, dt=dt, max_deviation=POSE_MAX_DEVIATION)
         if len(_CACHE) > 8:
             _CACHE.pop(next(iter(_CACHE)))
     return _CACHE[key]

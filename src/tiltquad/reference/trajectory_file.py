@@ -152,7 +152,7 @@ def fly_trajectory(trajectory: PoseTrajectory, params, *, locked_tilts: bool = F
     flown = quadcopter_trajectory(trajectory, params) if locked_tilts else trajectory
     servo = None
     if fidelity != "quasi-static" and actuators != "ideal":  # "full" flies the second-order servo
-        from ..sim import actuators as act
+        from .. import actuators as act
 
         servo = (act.DEFAULT_SERVO_OMEGA_N, act.DEFAULT_SERVO_ZETA)
     ref = TrajectoryReference(params, flown, lead=actuators != "ideal", locked_tilts=locked_tilts,
