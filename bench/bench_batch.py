@@ -20,6 +20,9 @@ Measured, in one run:
   memoised by a first short call and not timed;
 * fidelity "full" (24 states, second-order servos, reaction torques) at N = 1e5 beside the
   quasi-static figure of the same run (target >= 15M vehicle-steps/s);
+* the allocation controller (``AllocationController(allocator="wls")``, issue 14) at 500 Hz,
+  N = 1e4 and 1e5, beside the hover LQR at 500 Hz on the same initial states (ratio; target
+  >= 5M vehicle-steps/s where the LQR makes ~28M);
 * one vehicle, 10 s at 1 kHz: ``simulate_batch(N=1)`` (after compilation, the whole call) and
   ``tq.simulate`` (the pure-Python reference simulator);
 * the fraction of the FP64 peak (166 GFLOP/s: 2 cores x 8 lanes x 2 FMA units x 2 flops x
@@ -130,6 +133,25 @@ def pose_rate(P, n: int, t_final: float, repeat: int, rng) -> dict:
     return best
 
 
+def alloc_rates(P, rng, sizes=(10_000, 100_000), quick: bool = False) -> list[dict]:
+    """The allocation controller (``wls``, issue 14) at 500 Hz beside the hover LQR at 500 Hz, per
+    size, in the same run and on the same random initial states: vehicle-steps/s of each and their
+    ratio (the issue's target: >= 5M/s where the LQR makes ~28M/s, a ratio >= 0.18). Flights of
+    0.2 s (N = 1e4) and 0.05 s (N = 1e5): the allocation step is scalar C (~9 us an update)."""
+    ca = tq.AllocationController(P, allocator="wls")
+    cl = make_controller("lqr", P, dt=2e-3)
+    out = []
+    for n in sizes:
+        t_final = 0.2 if n <= 10_000 else 0.05
+        seed = int(rng.integers(1 << 31))
+        ra = rate(P, ca, n, t_final, 1 if quick else 2, np.random.default_rng(seed), 2e-3)
+        rl = rate(P, cl, n, t_final, 1 if quick else 2, np.random.default_rng(seed), 2e-3)
+        out.append({"n": n, "t_final_s": t_final, "allocation": ra, "lqr": rl,
+                    "ratio": ra["vehicle_steps_per_s"] / rl["vehicle_steps_per_s"],
+                    "ratio_per_cpu_s": ra["vehicle_steps_per_cpu_s"] / rl["vehicle_steps_per_cpu_s"]})
+    return out
+
+
 def startup() -> dict:
     code = ("import json, time; t = time.perf_counter(); from tiltquad.sim import batch; "
             "k = batch.load_batch_kernel(); "
@@ -231,6 +253,7 @@ def main() -> None:
     full = full_model_rate(100_000, 2 if args.quick else 5)
     r_full = rate(P, ctrl, 100_000, 0.2, 1 if args.quick else 3, rng, 1e-3, fidelity="full")
     r_qs = rate(P, ctrl, 100_000, 0.2, 1 if args.quick else 3, rng, 1e-3)  # beside "full", same flight
+    r_alloc = alloc_rates(P, rng, quick=args.quick)
     fl = flops_per_step(1)
     fl500 = flops_per_step(2)
     for r in rows + [r500]:
@@ -263,6 +286,12 @@ def main() -> None:
           f"position error {100 * r_pose['median_rms_position_error_m']:.2f} cm); hover LQR at 500 Hz, same run: "
           f"{r500['vehicle_steps_per_s'] / 1e6:.1f} M/s ({r500['vehicle_steps_per_cpu_s'] / 1e6:.1f} M per CPU-s); "
           f"target >= 5 M/s")
+    for r in r_alloc:
+        a, q = r["allocation"], r["lqr"]
+        print(f"AllocationController(wls) at 500 Hz, N = {r['n']:,}: {a['vehicle_steps_per_s'] / 1e6:.2f} M vehicle-steps/s "
+              f"({a['vehicle_steps_per_cpu_s'] / 1e6:.2f} M per CPU-s, {a['completed']:,} completed); hover LQR at 500 Hz, "
+              f"same states: {q['vehicle_steps_per_s'] / 1e6:.2f} M/s; ratio {r['ratio']:.3f} "
+              f"({r['ratio_per_cpu_s']:.3f} per CPU-s); target >= 0.18 (5 M/s beside 28 M/s)")
     c, w = start["cold"], start["cached"]
     print(f"start-up: cold {c['compile_seconds']:.1f} s compile ({c['process_seconds']:.1f} s process), "
           f"cached {1e3 * w['load_seconds']:.1f} ms load ({w['process_seconds']:.2f} s process incl. Python)")
@@ -275,6 +304,7 @@ def main() -> None:
         "closed_loop": rows, "closed_loop_500hz_1e5": r500, "single_vehicle_10s": one, "startup": start,
         "full_fidelity_model_1e5": full, "full_fidelity_closed_loop_1e5": r_full,
         "quasi_static_closed_loop_1e5_beside_full": r_qs, "pose_circle_scheduled_lqi_1e5": r_pose,
+        "allocation_controller_wls_500hz": r_alloc,
         "flops": {k: v for k, v in fl.items()}, "flops_500hz": fl500["per_step"],
         "bench_seconds": time.perf_counter() - t_start,
     }
