@@ -32,8 +32,10 @@ Measured (default vehicle, ``uncertainty-default``, seed 0, 2 shared cores under
     Loop, relaxed recovery, 24 flights: 0 recovered, 5 survived (rotor 1: 3 of 6, rotor 3: 2 of 6,
     rotors 2 and 4: 0 of 12). ``pose-circle``, scheduled LQI, ``"full"``: with the set-point
     designs' Bryson position deviation (0.75 m) 0.1 % of 1000 flights succeeded (RMS p50
-    12.9 cm); with :data:`~tiltquad.reference.scenarios.POSE_MAX_DEVIATION` (4 cm) 29 % of 128
-    (the table in :mod:`tiltquad.reference.scenarios`): every flight without the ±0.2 m start
+    12.9 cm); with :data:`~tiltquad.reference.scenarios.POSE_MAX_DEVIATION` (4 cm) 218 of 1000
+    (21.8 %, Wilson [19.4, 24.5] %; RMS p50 3.9 cm, p95 5.4 cm, max 6.9 cm; `tiltquad
+    montecarlo-special pose-circle --n 1000`, 1.5 M vehicle-steps/s on the shared machine). The
+    table in :mod:`tiltquad.reference.scenarios` splits it: every flight without the ±0.2 m start
     offsets succeeds (max 1.5 cm), the offsets are what fails.
 
 Floor and ceiling (:func:`pose_rms_floor`)

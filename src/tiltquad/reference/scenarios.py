@@ -26,7 +26,8 @@ start offsets only                      6 %        28 %       31 %       35 %, s
 all of it                               0 %        22 %       29 %       33 %, some diverge
 ====================================  =========  =========  =========  =====================
 
-(0.75 m and 5 cm: 64 flights.) The start offsets are what is left; their floor is
+(0.75 m and 5 cm: 64 flights. At 4 cm over 1000 flights, all of it: 21.8 %, Wilson
+[19.4, 24.5] %.) The start offsets are what is left; their floor is
 :func:`tiltquad.montecarlo.special.pose_rms_floor`.
 """
 
