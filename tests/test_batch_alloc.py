@@ -168,6 +168,29 @@ def test_batch_allocation_controller_is_the_same_alone_and_in_a_batch(batch_kern
     np.testing.assert_array_equal(res.final_z[8], one.final_z[0])
 
 
+def test_batch_allocation_controller_with_faults_flies_as_simulate(batch_kernel):
+    """Faults act on the held command as for an affine law (the controller does not know of them):
+    a stuck servo, a failed rotor and none, pitch-step's first second, each vehicle as tq.simulate
+    to 1e-8 (measured 6e-10: the failed rotor's flight tumbles afterwards, where rounding grows
+    to mm by 1.5 s)."""
+    import tiltquad as tq
+    from tiltquad.sim.faults import RotorFailure, ServoStuck
+    from tiltquad.sim.scenarios import allocation_scenario
+
+    vehicles = _vehicles()
+    spec = allocation_scenario("pitch-step", P)
+    ctrl = AllocationController(P, allocator="wls", backend="c")
+    faults = [[ServoStuck(2, 0.6)], [RotorFailure(3, 0.8)], None]
+    kw = dict(x0=spec.x0, t_final=1.0, dt=1e-3, controller_dt=2e-3, reference=spec.reference)
+    res = tq.simulate_batch(vehicles, ctrl, faults=faults, **kw)
+    for i, p in enumerate(vehicles):
+        tr = tq.simulate(p, ctrl, faults=faults[i], integrator="rk4", **kw)
+        assert res.status[i] == tr.status.value == "completed"
+        np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-8)
+        assert res.max_abs_theta[i] == pytest.approx(np.max(np.abs(tr.x[:, 4])), abs=1e-9)
+        np.testing.assert_allclose(res.saturation_time[i], tr.saturation_time, rtol=0, atol=1e-12)
+
+
 def test_batch_allocation_controller_refusals(batch_kernel):
     import tiltquad as tq
     from tiltquad.sim.faults import RotorFailure
@@ -177,7 +200,8 @@ def test_batch_allocation_controller_refusals(batch_kernel):
     cases = [
         (AllocationController(P), {}, "allocator = 'exact'"),
         (AllocationController(P, allocator="sequential-desaturation"), {}, "'sequential-desaturation'"),
-        (AllocationController(P, allocator="wls"), {"faults": [RotorFailure(1, 0.005)]}, "faults = "),
+        (AllocationController(P, allocator="wls"), {"faults": [RotorFailure(1, 0.005)], "recovery": object()},
+         "recovery = "),
         (AllocationController(P, allocator="wls"), {"fidelity": "full"}, "fidelity = 'full'"),
         (AllocationController(P, allocator="wls"), {"backend": "numpy"}, "backend = 'numpy'"),
         ([AllocationController(P, allocator="wls"), AllocationController(P, allocator="wls",

@@ -115,7 +115,7 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     clist = _controllers(controller)
     alloc = isinstance(clist[0], AllocationController)
     if alloc:
-        _check_alloc(faults, recovery, fidelity)
+        _check_alloc(recovery, fidelity)
     reference = recovery_reference(recovery, reference)
     flists = fault_lists(faults) if faults is not None or recovery is not None else None
     plist = _params(params)
@@ -293,10 +293,9 @@ def _controllers(controller) -> list:
     return items
 
 
-def _check_alloc(faults, recovery, fidelity) -> None:
-    """What the batch does not fly with an AllocationController: one-line InputError."""
-    if faults is not None:
-        raise InputError(f"faults = {shown(faults)}: simulate_batch flies the AllocationController without faults")
+def _check_alloc(recovery, fidelity) -> None:
+    """What the batch does not fly with an AllocationController: one-line InputError (faults act
+    on the held command as for any law; a recovery is an affine law switched in)."""
     if recovery is not None:
         raise InputError(f"recovery = {shown(recovery)}: the AllocationController has no affine recovery in "
                          "simulate_batch")
