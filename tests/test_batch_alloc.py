@@ -191,6 +191,28 @@ def test_batch_allocation_controller_with_faults_flies_as_simulate(batch_kernel)
         np.testing.assert_allclose(res.saturation_time[i], tr.saturation_time, rtol=0, atol=1e-12)
 
 
+def test_batch_allocation_controller_full_fidelity_flies_as_simulate(batch_kernel):
+    """Fidelity "full" (second-order servos; the controller plans with the same actuators): each
+    vehicle as tq.simulate to 1e-8 over 60 ms from a perturbed hover (measured 1.4e-9; the large
+    first errors saturate the wls, whose flat faces take ulps to 1e-10 in 5 ms). Only that long:
+    this closed loop is unstable at hover under the full model (both simulators: a rounding
+    difference grows ~30x per 10 ms there), so a longer flight compares two amplified roundings."""
+    import tiltquad as tq
+    from tiltquad.actuators import ServoModel
+
+    vehicles = _vehicles()
+    hv = hover(P)
+    ctrl = AllocationController(P, allocator="wls", backend="c",
+                                actuators=Actuators.realistic(P, servo=ServoModel.SECOND_ORDER))
+    x0 = hv.x + np.r_[0.1, -0.05, 0.0, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0]
+    kw = dict(x0=x0, t_final=0.06, dt=1e-3, controller_dt=2e-3, reference=Setpoint(x=hv.x, u=hv.u), fidelity="full")
+    res = tq.simulate_batch(vehicles, ctrl, **kw)
+    for i, p in enumerate(vehicles):
+        tr = tq.simulate(p, ctrl, integrator="rk4", actuators=Actuators.realistic(p, servo=ServoModel.SECOND_ORDER), **kw)
+        assert res.status[i] == tr.status.value == "completed"
+        np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-8)
+
+
 def test_batch_allocation_controller_refusals(batch_kernel):
     import tiltquad as tq
     from tiltquad.sim.faults import RotorFailure
@@ -202,7 +224,6 @@ def test_batch_allocation_controller_refusals(batch_kernel):
         (AllocationController(P, allocator="sequential-desaturation"), {}, "'sequential-desaturation'"),
         (AllocationController(P, allocator="wls"), {"faults": [RotorFailure(1, 0.005)], "recovery": object()},
          "recovery = "),
-        (AllocationController(P, allocator="wls"), {"fidelity": "full"}, "fidelity = 'full'"),
         (AllocationController(P, allocator="wls"), {"backend": "numpy"}, "backend = 'numpy'"),
         ([AllocationController(P, allocator="wls"), AllocationController(P, allocator="wls",
           gains=AllocationGains(integral_pole=1.0))], {"x0": np.array([hv.x, hv.x])}, "same state"),

@@ -115,7 +115,7 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     clist = _controllers(controller)
     alloc = isinstance(clist[0], AllocationController)
     if alloc:
-        _check_alloc(recovery, fidelity)
+        _check_alloc(recovery)
     reference = recovery_reference(recovery, reference)
     flists = fault_lists(faults) if faults is not None or recovery is not None else None
     plist = _params(params)
@@ -293,15 +293,13 @@ def _controllers(controller) -> list:
     return items
 
 
-def _check_alloc(recovery, fidelity) -> None:
+def _check_alloc(recovery) -> None:
     """What the batch does not fly with an AllocationController: one-line InputError (faults act
-    on the held command as for any law; a recovery is an affine law switched in)."""
+    on the held command as for any law and either fidelity flies; a recovery is an affine law
+    switched in)."""
     if recovery is not None:
         raise InputError(f"recovery = {shown(recovery)}: the AllocationController has no affine recovery in "
                          "simulate_batch")
-    if Fidelity(fidelity) is not Fidelity.QUASI_STATIC:
-        raise InputError(f"fidelity = {shown(fidelity)}: simulate_batch flies the AllocationController with "
-                         "fidelity 'quasi-static' only")
 
 
 def _alloc_rows(cuniq: list) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:

@@ -87,7 +87,7 @@ def simulate_batch(
         ``allocator="wls"`` (weighted, realistic planning actuators; all with or all without
         integrators): its step in C (:mod:`tiltquad.compiled.c_alloc_ctrl`, the twin of the Python
         step with ``backend="c"``) per vehicle at each update, each controller inverting its own
-        ``params``; compiled backend, fidelity ``"quasi-static"``, faults but no ``recovery``.
+        ``params``; compiled backend, either fidelity, faults but no ``recovery``.
     x0 : array (12,) or (N, 12)
         Initial full states (SI); ``|cos θ| >= COS_THETA_MIN``, ``zE >= 0`` if ``ground``.
     t_final : float, s (a multiple of ``dt``)
