@@ -21,8 +21,8 @@ Measured, in one run:
 * fidelity "full" (24 states, second-order servos, reaction torques) at N = 1e5 beside the
   quasi-static figure of the same run (target >= 15M vehicle-steps/s);
 * the allocation controller (``AllocationController(allocator="wls")``, issue 14) at 500 Hz,
-  N = 1e4 and 1e5, beside the hover LQR at 500 Hz on the same initial states (ratio; target
-  >= 5M vehicle-steps/s where the LQR makes ~28M);
+  N = 1e4 and 1e5, beside the hover LQR at 500 Hz on the same initial states, the random ones
+  above and near hover (ratio; target >= 5M vehicle-steps/s where the LQR makes ~28M);
 * one vehicle, 10 s at 1 kHz: ``simulate_batch(N=1)`` (after compilation, the whole call) and
   ``tq.simulate`` (the pure-Python reference simulator);
 * the fraction of the FP64 peak (166 GFLOP/s: 2 cores x 8 lanes x 2 FMA units x 2 flops x
@@ -97,8 +97,9 @@ def timed(fn):
     return time.perf_counter() - t0, time.process_time() - c0, out
 
 
-def rate(P, ctrl, n: int, t_final: float, repeat: int, rng, cdt: float, fidelity: str = "quasi-static") -> dict:
-    x0 = problem(n, rng)
+def rate(P, ctrl, n: int, t_final: float, repeat: int, rng, cdt: float, fidelity: str = "quasi-static",
+         x0=None) -> dict:
+    x0 = problem(n, rng) if x0 is None else x0
     best = None
     for _ in range(repeat):
         wall, cpu, res = timed(lambda: batch.simulate_batch(P, ctrl, x0=x0, t_final=t_final, dt=1e-3,
@@ -135,20 +136,28 @@ def pose_rate(P, n: int, t_final: float, repeat: int, rng) -> dict:
 
 def alloc_rates(P, rng, sizes=(10_000, 100_000), quick: bool = False) -> list[dict]:
     """The allocation controller (``wls``, issue 14) at 500 Hz beside the hover LQR at 500 Hz, per
-    size, in the same run and on the same random initial states: vehicle-steps/s of each and their
-    ratio (the issue's target: >= 5M/s where the LQR makes ~28M/s, a ratio >= 0.18). Flights of
-    0.2 s (N = 1e4) and 0.05 s (N = 1e5): the allocation step is scalar C (~9 us an update)."""
+    size and initial-state set, in the same run and on the same initial states: vehicle-steps/s of
+    each and their ratio (the issue's target: >= 5M/s where the LQR makes ~28M/s, a ratio >= 0.18).
+    States: ``random`` (:func:`problem`, the LQR rows' states: +-1 m, +-0.2 rad, +-0.5 m/s, about a
+    third of the allocations saturated) and ``near-hover`` (+-5 cm in position only). Flights of
+    0.2 s (N = 1e4) and 0.05 s (N = 1e5): the allocation step is scalar C (~2-9 us an update)."""
     ca = tq.AllocationController(P, allocator="wls")
     cl = make_controller("lqr", P, dt=2e-3)
+    hx = tq.hover(P).x
     out = []
     for n in sizes:
         t_final = 0.2 if n <= 10_000 else 0.05
-        seed = int(rng.integers(1 << 31))
-        ra = rate(P, ca, n, t_final, 1 if quick else 2, np.random.default_rng(seed), 2e-3)
-        rl = rate(P, cl, n, t_final, 1 if quick else 2, np.random.default_rng(seed), 2e-3)
-        out.append({"n": n, "t_final_s": t_final, "allocation": ra, "lqr": rl,
-                    "ratio": ra["vehicle_steps_per_s"] / rl["vehicle_steps_per_s"],
-                    "ratio_per_cpu_s": ra["vehicle_steps_per_cpu_s"] / rl["vehicle_steps_per_cpu_s"]})
+        for states in ("random", "near-hover"):
+            if states == "random":
+                x0 = problem(n, rng)
+            else:
+                x0 = np.tile(hx, (n, 1))
+                x0[:, 9:12] += rng.uniform(-0.05, 0.05, (n, 3))
+            ra = rate(P, ca, n, t_final, 1 if quick else 2, rng, 2e-3, x0=x0)
+            rl = rate(P, cl, n, t_final, 1 if quick else 2, rng, 2e-3, x0=x0)
+            out.append({"n": n, "states": states, "t_final_s": t_final, "allocation": ra, "lqr": rl,
+                        "ratio": ra["vehicle_steps_per_s"] / rl["vehicle_steps_per_s"],
+                        "ratio_per_cpu_s": ra["vehicle_steps_per_cpu_s"] / rl["vehicle_steps_per_cpu_s"]})
     return out
 
 
@@ -288,7 +297,8 @@ def main() -> None:
           f"target >= 5 M/s")
     for r in r_alloc:
         a, q = r["allocation"], r["lqr"]
-        print(f"AllocationController(wls) at 500 Hz, N = {r['n']:,}: {a['vehicle_steps_per_s'] / 1e6:.2f} M vehicle-steps/s "
+        print(f"AllocationController(wls) at 500 Hz, N = {r['n']:,}, {r['states']} states: "
+              f"{a['vehicle_steps_per_s'] / 1e6:.2f} M vehicle-steps/s "
               f"({a['vehicle_steps_per_cpu_s'] / 1e6:.2f} M per CPU-s, {a['completed']:,} completed); hover LQR at 500 Hz, "
               f"same states: {q['vehicle_steps_per_s'] / 1e6:.2f} M/s; ratio {r['ratio']:.3f} "
               f"({r['ratio_per_cpu_s']:.3f} per CPU-s); target >= 0.18 (5 M/s beside 28 M/s)")

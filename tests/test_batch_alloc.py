@@ -131,7 +131,7 @@ def test_batch_flies_the_allocation_controller_as_simulate(batch_kernel, name, i
         ctrls = [AllocationController(P, allocator="wls", backend="c")] * 3
     x0 = np.array([spec.x0, spec.x0 + np.r_[np.zeros(9), 0.05, -0.05, 0.02], spec.x0 + np.r_[0.1, np.zeros(11)]])
     res = tq.simulate_batch(vehicles, ctrls if integral else ctrls[0], x0=x0, t_final=spec.t_final, dt=1e-3,
-                            controller_dt=2e-3, reference=spec.reference, scenario=spec)
+                            controller_dt=2e-3, reference=spec.reference, scenario=spec, record_every=1)
     assert res.backend == "c" and res.z_names == ctrls[0].state_names
     got = res.metrics(spec)
     for i, p in enumerate(vehicles):
@@ -139,6 +139,8 @@ def test_batch_flies_the_allocation_controller_as_simulate(batch_kernel, name, i
                          reference=spec.reference, integrator="rk4")
         assert res.status[i] == tr.status.value == "completed"
         np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(res.x[i], tr.x, rtol=0, atol=1e-9)  # the recorded flight
+        np.testing.assert_allclose(res.z[i][:, :4] / P.omega_max, tr.z[:, :4] / P.omega_max, rtol=0, atol=1e-9)
         for a, b in ((res.final_actuators[i], tr.u[-1]), (res.final_z[i, :8], tr.z[-1, :8])):
             np.testing.assert_allclose(a[:4] / P.omega_max, b[:4] / P.omega_max, rtol=0, atol=1e-9)
             np.testing.assert_allclose(a[4:], b[4:], rtol=0, atol=1e-7)
