@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 import pytest
 
+import tiltquad as tq
 from tiltquad.errors import InputError
 from tiltquad.params import VehicleParams
 from tiltquad.sim import allocation_compare as C
@@ -53,3 +56,22 @@ def test_pitch_step_full_model_wls_beats_exact_by_30_percent(tmp_path):
     assert t["verdict_vs_exact"] == "met"
     path = C.write_comparison(doc, tmp_path)
     assert json.loads(path.read_text(encoding="utf-8")) == json.loads(json.dumps(doc))
+
+
+def test_wls_at_hover_under_the_full_model_settles():
+    """With second-order planning actuators the controller commands the allocated rotor speeds
+    (no motor-lag inversion, controller module docstring): from a 0.57° roll offset the tilts
+    settle (1.1° at 0.1 s, 0.05° at 1 s, measured). Inverting the motor lag there grew the tilt
+    commands to a ±50° limit cycle by 1 s: the spin-up reaction torque the full model adds."""
+    from tiltquad.actuators import Actuators
+    from tiltquad.control.allocation import AllocationController
+
+    act = Actuators.realistic(P, servo="second-order")
+    x0 = np.array(tq.hover(P).x)
+    x0[3] += 0.01
+    tr = tq.simulate(P, AllocationController(P, allocator="wls", actuators=act), x0=x0, t_final=1.0, dt=1e-3,
+                     controller_dt=2e-3, actuators=act, fidelity="full")
+    a = np.degrees(np.abs(np.asarray(tr.u)[:, 4:]).max(axis=1))
+    late = a[tr.t >= 0.8]
+    assert tr.status.value == "completed" and late.max() < 0.15 and late.max() < 0.2 * a[tr.t <= 0.1].max(), late.max()
+    assert np.degrees(np.abs(tr.x[:, 3:5]).max()) < 0.6

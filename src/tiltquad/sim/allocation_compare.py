@@ -5,7 +5,8 @@ ALLOCATION_SCENARIOS`) with the :class:`~tiltquad.control.allocation.AllocationC
 each allocator (``exact`` + the simulator's clip, ``wls``, ``pinv-clip``,
 ``sequential-desaturation``), under the quasi-static model (realistic actuators, first-order
 servo) and the full one (``fidelity="full"``: second-order servo, tilt accelerations in the moment
-balance; the allocators still plan with the first-order reach). Per flight: peak and RMS position
+balance; the allocators still plan with the first-order reach, and command the allocated rotor
+speeds without inverting the motor lag: the controller's "Motor lag under the full model"). Per flight: peak and RMS position
 and attitude error, the fraction of the flight with a command clipped and with a servo at its
 rate limit, whether every command and every actual input stayed within its limits (the full
 model's second-order servo can overshoot a command at ``alpha_max``: ``tilt_overshoot_mrad``).

@@ -41,6 +41,17 @@ controller period: with ``realistic`` actuators the controller keeps that estima
 that takes the actuators to the allocated one at the end of the period (the inverse of the
 motor lag and of the rate-limited servo, within the limits); with ``ideal`` ones the estimate
 is the previous command and only the angle and speed limits bound the step.
+
+Motor lag under the full model
+------------------------------
+With planning actuators that have the second-order servo (``Actuators(servo="second-order")``,
+what ``fidelity="full"`` flies) the controller commands the allocated rotor speeds themselves
+instead of inverting the motor lag. The inverted command overdrives the motors within one period,
+and under the full model the spin-up reaction torque ``J_M Ω̇`` it causes (up to 89 rad/s² per
+rotor, docs/model.md §7) is not in the controller's moment balance: at hover the tilt commands then
+grew from rounding to a ±50° limit cycle within 0.3 s (``wls``, measured), while without the
+inversion they decay (``tests/test_alloc_compare.py``). The servos are still planned by their
+first-order model (rate limit and reach), which the second-order servo follows closely enough.
 """
 
 from __future__ import annotations
@@ -55,7 +66,7 @@ from ...errors import InputError, shown
 from ...model import drag_force, gyroscopic_moment, rotation_rows
 from ...params import VehicleParams
 from ...state import ALPHA, EULER, INPUT_NAMES, N_INPUTS, N_STATES, OMEGA, POSITION, RATES, SPIN_SIGNS, VELOCITY
-from ...actuators import ActuatorModel, Actuators
+from ...actuators import ActuatorModel, Actuators, ServoModel
 from .. import allocators as _inc
 from ..allocators import Method, Priority
 from ..base import Setpoint
@@ -257,9 +268,11 @@ class AllocationController:
         target, now = alloc.u.tolist(), u_now.tolist()
         cmd, est = [0.0] * 8, [0.0] * 8
         wmax, A, r = act.omega_max, act.alpha_max, act.tilt_rate_max
+        invert = act.servo is not ServoModel.SECOND_ORDER  # see "Motor lag under the full model"
         for i in range(4):
             s, w0 = SPIN_SIGNS[i], min(abs(now[i]), wmax)
-            c = _inc.rotor_command(w0, abs(target[i]), dt, act.tau_up, act.tau_down, wmax)
+            c = (_inc.rotor_command(w0, abs(target[i]), dt, act.tau_up, act.tau_down, wmax) if invert
+                 else min(abs(target[i]), wmax))
             tau = act.tau_up if c > w0 else act.tau_down
             cmd[i], est[i] = s * c, s * (c + (w0 - c) * math.exp(-dt / tau))
             a0 = min(max(now[4 + i], -A), A)
