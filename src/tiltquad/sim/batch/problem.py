@@ -9,7 +9,9 @@ row-major ``(8, 12 + n_z)``).
 ``params`` a :class:`VehicleParams` or a sequence of N; ``controller`` an
 :class:`~tiltquad.control.lqr.LQRController` or a sequence of N (all with the same integrated
 states), or one :class:`~tiltquad.control.schedule.TrackingController` /
-:class:`~tiltquad.control.schedule.TimeVaryingLQR` for all (law rows: :mod:`~tiltquad.sim.batch.laws`);
+:class:`~tiltquad.control.schedule.TimeVaryingLQR` for all (law rows: :mod:`~tiltquad.sim.batch.laws`),
+or one or N :class:`~tiltquad.control.allocation.AllocationController` (``allocator="wls"``: rows
+of :data:`tiltquad.compiled.c_alloc_ctrl.CTRL` in place of the law rows, ``Problem.alloc``);
 ``faults`` and ``recovery`` are packed by :mod:`tiltquad.sim.batch.faults`, ``snapshot_time``
 (s, shared or (N,)) into the sample index of each vehicle's kept state; ``x0`` (12,) or (N, 12);
 ``wind`` None, (3,) or (N, 3) steady inertial wind (m/s), a callable ``t -> (3,)`` shared by
