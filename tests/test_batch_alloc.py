@@ -47,8 +47,8 @@ def _states(ctrl, n, seed):
     return np.array(X), np.array(Z), np.array(R)
 
 
-@pytest.mark.parametrize("integral", [False, True])
-def test_c_controller_step_is_the_python_step(kernel, integral):
+@pytest.mark.parametrize("integral,servo", [(False, "first-order"), (True, "first-order"), (False, "second-order")])
+def test_c_controller_step_is_the_python_step(kernel, integral, servo):
     """One step of AllocationController(allocator='wls', backend='c') in C equals the Python step
     on random states (half near hover and met, half far off and saturated): the linearisation
     counts and the saturated flag are the same, the command and the next state (the propagated
@@ -59,7 +59,7 @@ def test_c_controller_step_is_the_python_step(kernel, integral):
     of the demand, from the compiler's contractions, can move a saturated wls optimum along a
     flat face: 1e-10 rad seen with large integrator states; not in these cases.)"""
     gains = AllocationGains(integral_pole=0.8) if integral else None
-    act = Actuators.realistic(P, tau_servo=0.02)
+    act = Actuators.realistic(P, tau_servo=0.02, servo=servo)  # second-order: no motor-lag inversion
     ctrl = AllocationController(P, allocator="wls", actuators=act, gains=gains, backend="c")
     X, Z, R = _states(ctrl, 120, 21 + integral)
     dt = 2e-3

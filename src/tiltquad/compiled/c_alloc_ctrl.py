@@ -6,7 +6,9 @@ combination whose allocator is in C, :mod:`tiltquad.compiled.c_alloc`): the posi
 force the rotors must produce, drag compensated, rotated with the current attitude), the SO(3)
 attitude loop with Euler's equation inverted and the gyroscopic moment of ``u_prev``
 compensated, the ``wls`` allocation around ``u_prev`` (``tqa_wls_one``), the actuator-command
-inversion and the propagated actuator estimate (``tqa_commands``: the next ``u_prev``), the
+inversion and the propagated actuator estimate (``tqa_commands``: the next ``u_prev``; with
+second-order planning servos the allocated rotor speeds themselves, as the controller's "Motor
+lag under the full model"), the
 saturated flag of :func:`~tiltquad.control.allocation.allocate` and the conditional position
 integrators. It is appended after :func:`tiltquad.compiled.c_alloc.source` (it calls its static
 functions), in its own cached kernel here (:func:`load_ctrl_kernel`) and in the batched closed
@@ -50,14 +52,15 @@ __all__ = ["CTRL", "source", "controller_row", "check_controller", "load_ctrl_ke
 
 #: The controller row: the allocator's PRM (11), then the laws' constants, then u_prev at t = 0 (8).
 CTRL = c_alloc.PRM + ("kdx", "kdy", "kdz", "Jxx", "Jyy", "Jzz", "JM", "k_p", "k_d", "k_i", "attitude_omega",
-                      "yaw_omega", "attitude_zeta", "yaw_zeta", "integral", "max_iterations") + tuple(
+                      "yaw_omega", "attitude_zeta", "yaw_zeta", "integral", "max_iterations",
+                      "invert_motor_lag") + tuple(
     f"u0_{k}" for k in range(8))
 
 _C = r"""
 /* ---- tiltquad allocation controller step (tiltquad.compiled.c_alloc_ctrl): twin of
    AllocationController._step, allocator "wls", weighted priority, realistic actuators ---- */
 enum { TQC_KDX = 11, TQC_KDY, TQC_KDZ, TQC_JXX, TQC_JYY, TQC_JZZ, TQC_JM, TQC_KP, TQC_KD, TQC_KI,
-       TQC_WRP, TQC_WY, TQC_ZRP, TQC_ZY, TQC_INT, TQC_ITS, TQC_Z0, TQC_N = TQC_Z0 + 8 };
+       TQC_WRP, TQC_WY, TQC_ZRP, TQC_ZY, TQC_INT, TQC_ITS, TQC_INV, TQC_Z0, TQC_N = TQC_Z0 + 8 };
 
 /* model.rotation_rows: R (row-major) of the Z-Y-X Euler angles, with libm (as math.sin) */
 static void tqc_rot(double phi, double theta, double psi, double R[3][3]) {
@@ -121,6 +124,16 @@ static int tqc_step(const double *restrict cr, const double *restrict x, const d
     int conv;
     const int its = tqa_wls_one(cr, z, wd, dt, (int)cr[TQC_ITS], target, w, &conv, NULL);
     tqa_commands(cr, z, target, dt, u, zn);
+    if (cr[TQC_INV] == 0.0) {  /* second-order planning servos: the allocated speeds, no lag inversion */
+        static const double sg[4] = {1.0, -1.0, 1.0, -1.0};
+        const double wmax = cr[5], up = cr[7], down = cr[8];
+        for (int i = 0; i < 4; i++) {
+            const double w0 = fmin(fabs(z[i]), wmax), c = fmin(fabs(target[i]), wmax);
+            const double tau = c > w0 ? up : down;
+            u[i] = sg[i] * c;
+            zn[i] = sg[i] * (c + (w0 - c) * exp(-dt / tau));
+        }
+    }
     const double scale = 1e-9 * fmax(fmax(m * g, fabs(wd[0])), fmax(fabs(wd[1]), fabs(wd[2])));
     const double mf = fmax(fmax(fabs(wd[0] - w[0]), fabs(wd[1] - w[1])), fabs(wd[2] - w[2]));
     const double mm = fmax(fmax(fabs(wd[3] - w[3]), fabs(wd[4] - w[4])), fabs(wd[5] - w[5]));
@@ -168,12 +181,15 @@ def check_controller(ctrl) -> None:
 def controller_row(ctrl) -> np.ndarray:
     """The :data:`CTRL` row (float64) of an AllocationController (:func:`check_controller`)."""
     check_controller(ctrl)
+    from ..actuators import ServoModel
+
     P, G = ctrl.params, ctrl.gains
     kp, kd, ki = G.position_gains
     row = np.concatenate([
         c_alloc.pack_params(P, ctrl.actuators),
         [P.kdx, P.kdy, P.kdz, P.Jxx, P.Jyy, P.Jzz, P.JM, kp, kd, ki, G.attitude_omega, G.yaw_omega,
-         G.attitude_zeta, G.yaw_zeta, 1.0 if ctrl.integral else 0.0, 8.0],
+         G.attitude_zeta, G.yaw_zeta, 1.0 if ctrl.integral else 0.0, 8.0,
+         0.0 if ctrl.actuators.servo is ServoModel.SECOND_ORDER else 1.0],
         ctrl.initial_state()[:8]]).astype(np.float64)
     return row
 
