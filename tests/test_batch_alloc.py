@@ -194,25 +194,32 @@ def test_batch_allocation_controller_with_faults_flies_as_simulate(batch_kernel)
 
 
 def test_batch_allocation_controller_full_fidelity_flies_as_simulate(batch_kernel):
-    """Fidelity "full" (second-order servos; the controller plans with the same actuators): each
-    vehicle as tq.simulate to 1e-8 over 60 ms from a perturbed hover (measured 1.4e-9; the large
-    first errors saturate the wls, whose flat faces take ulps to 1e-10 in 5 ms). Only that long:
-    this closed loop is unstable at hover under the full model (both simulators: a rounding
-    difference grows ~30x per 10 ms there), so a longer flight compares two amplified roundings."""
+    """Fidelity "full" (second-order servos; the controller plans with them, so it commands the
+    allocated rotor speeds without the motor-lag inversion): pitch-step, 3 perturbed vehicles,
+    each as tq.simulate to 1e-9 on the final state (4e-10 measured) and 1e-8 relative on the
+    metrics (control effort 1.2e-9 measured)."""
     import tiltquad as tq
     from tiltquad.actuators import ServoModel
+    from tiltquad.sim.scenarios import allocation_scenario, metrics
 
     vehicles = _vehicles()
-    hv = hover(P)
+    spec = allocation_scenario("pitch-step", P)
     ctrl = AllocationController(P, allocator="wls", backend="c",
                                 actuators=Actuators.realistic(P, servo=ServoModel.SECOND_ORDER))
-    x0 = hv.x + np.r_[0.1, -0.05, 0.0, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0]
-    kw = dict(x0=x0, t_final=0.06, dt=1e-3, controller_dt=2e-3, reference=Setpoint(x=hv.x, u=hv.u), fidelity="full")
-    res = tq.simulate_batch(vehicles, ctrl, **kw)
+    kw = dict(x0=spec.x0, t_final=spec.t_final, dt=1e-3, controller_dt=2e-3, reference=spec.reference, fidelity="full")
+    res = tq.simulate_batch(vehicles, ctrl, scenario=spec, **kw)
+    got = res.metrics(spec)
     for i, p in enumerate(vehicles):
         tr = tq.simulate(p, ctrl, integrator="rk4", actuators=Actuators.realistic(p, servo=ServoModel.SECOND_ORDER), **kw)
         assert res.status[i] == tr.status.value == "completed"
-        np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-9)
+        for key, value in metrics(tr, spec, p).items():
+            if key == "status":
+                assert got[key][i] == value
+            elif value is None:
+                assert np.isnan(got[key][i]), key
+            else:
+                assert got[key][i] == pytest.approx(value, rel=1e-8, abs=1e-9), key
 
 
 def test_batch_allocation_controller_refusals(batch_kernel):
