@@ -52,6 +52,14 @@ rotor, docs/model.md §7) is not in the controller's moment balance: at hover th
 grew from rounding to a ±50° limit cycle within 0.3 s (``wls``, measured), while without the
 inversion they decay (``tests/test_alloc_compare.py``). The servos are still planned by their
 first-order model (rate limit and reach), which the second-order servo follows closely enough.
+
+C twin
+------
+``allocator="wls"`` (weighted priority, realistic planning actuators) is also written in C
+(:mod:`tiltquad.compiled.c_alloc_ctrl`: this controller step, with the wls of
+:mod:`tiltquad.compiled.c_alloc`), which :func:`tiltquad.simulate_batch` flies. Any change to
+:meth:`AllocationController._step` or ``_incremental`` must be made there too
+(``tests/test_batch_alloc.py`` compares them to 1e-12).
 """
 
 from __future__ import annotations
