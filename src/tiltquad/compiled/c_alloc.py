@@ -34,15 +34,13 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
-import os
 import threading
 
 import numpy as np
 
 from ..errors import InputError
-from .cache import cache_dir
 from .kernel import Backend, Kernel
-from .loader import load_compiled, resolve_backend
+from .loader import load_extra
 from .toolchain import variants as build_variants
 
 __all__ = ["PRM", "source", "load_alloc_kernel", "pack_params", "wls_batch", "wls_one", "step_batch"]
@@ -393,10 +391,6 @@ def source() -> str:
     return _C
 
 
-_loaded: dict = {}
-_lock = threading.RLock()
-
-
 def _variants() -> list:
     return [dataclasses.replace(v, extra=_C) for v in build_variants(None, None)]
 
@@ -422,16 +416,8 @@ def load_alloc_kernel(*, backend: str | None = None, reload: bool = False) -> Ke
     ``backend`` as :func:`~tiltquad.compiled.loader.load_kernel` (``"c"`` explicitly raises
     instead of falling back, with a :class:`RuntimeWarning` otherwise).
     """
-    kind, explicit = resolve_backend(backend)
-    root = cache_dir()
-    memo = ("alloc", kind, explicit, str(root), os.environ.get("CC"))
-    with _lock:
-        if memo in _loaded and not reload:
-            return _loaded[memo]
-        k = load_compiled(memo, _variants, backend=kind, explicit=explicit, root=root, bind=_bind, reload=True,
-                          what="the C allocator", origin="tiltquad.compiled.c_alloc", stacklevel=3)
-        _loaded[memo] = k
-        return k
+    return load_extra("alloc", _variants, backend=backend, reload=reload, bind=_bind, what="the C allocator",
+                      origin="tiltquad.compiled.c_alloc")
 
 
 def pack_params(params, actuators) -> np.ndarray:

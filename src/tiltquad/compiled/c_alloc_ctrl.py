@@ -36,16 +36,13 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
-import os
-import threading
 
 import numpy as np
 
 from ..errors import InputError, shown
 from . import c_alloc
-from .cache import cache_dir
 from .kernel import Backend, Kernel
-from .loader import load_compiled, resolve_backend
+from .loader import load_extra
 from .toolchain import variants as build_variants
 
 __all__ = ["CTRL", "source", "controller_row", "check_controller", "load_ctrl_kernel", "step_batch"]
@@ -194,10 +191,6 @@ def controller_row(ctrl) -> np.ndarray:
     return row
 
 
-_loaded: dict = {}
-_lock = threading.RLock()
-
-
 def _variants() -> list:
     return [dataclasses.replace(v, extra=source()) for v in build_variants(None, None)]
 
@@ -221,16 +214,8 @@ def load_ctrl_kernel(*, backend: str | None = None, reload: bool = False) -> Ker
     """The model kernel with the allocator and this controller step appended (cache, SHA-256
     verified; compiled on first use), or the numpy backend (no C: :func:`step_batch` raises).
     ``backend`` as :func:`~tiltquad.compiled.loader.load_kernel`."""
-    kind, explicit = resolve_backend(backend)
-    root = cache_dir()
-    memo = ("alloc_ctrl", kind, explicit, str(root), os.environ.get("CC"))
-    with _lock:
-        if memo in _loaded and not reload:
-            return _loaded[memo]
-        k = load_compiled(memo, _variants, backend=kind, explicit=explicit, root=root, bind=_bind, reload=True,
-                          what="the C allocation controller", origin="tiltquad.compiled.c_alloc_ctrl", stacklevel=3)
-        _loaded[memo] = k
-        return k
+    return load_extra("alloc_ctrl", _variants, backend=backend, reload=reload, bind=_bind, what="the C allocation controller",
+                      origin="tiltquad.compiled.c_alloc_ctrl")
 
 
 def step_batch(x, z, ref_x, rows, dt: float, *, kernel: Kernel | None = None):

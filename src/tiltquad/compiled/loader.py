@@ -143,6 +143,21 @@ def load_compiled(memo: Hashable, chain: Callable[[], list[Variant]], *, backend
         return k
 
 
+def load_extra(tag: str, chain: Callable[[], list[Variant]], *, backend: str | None, reload: bool, bind: Binder,
+               what: str, origin: str) -> Kernel:
+    """A kernel with extra C appended (an allocator, a controller step), memoised per ``tag``, cache
+    folder and compiler (``$CC``): :func:`load_compiled` after :func:`resolve_backend` ``backend``
+    (``"c"`` explicitly raises instead of falling back with a :class:`RuntimeWarning`); the
+    fallback warning has stack level 3 as seen from the function that calls this one."""
+    from .cache import cache_dir
+
+    kind, explicit = resolve_backend(backend)
+    root = cache_dir()
+    memo = (tag, kind, explicit, str(root), os.environ.get("CC"))
+    return load_compiled(memo, chain, backend=kind, explicit=explicit, root=root, bind=bind, reload=reload,
+                         what=what, origin=origin, stacklevel=4)
+
+
 def _load(chain, backend, explicit, root, bind, rebuild, what, origin, stacklevel, on_compile=None) -> Kernel:
     t0 = time.perf_counter()
     if backend is Backend.NUMPY:
