@@ -141,3 +141,19 @@ def test_cli_rotor_failure(capsys):
     assert code == (0 if ref.summary["rate"] == 1.0 else 1) and f"{ref.summary['k']} of 3 recovered" in out
     code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--hover-kind", "relaxed")
     assert code == 2 and "'relaxed' (engine 'loop')" in err and err.count("\n") == 1, err
+
+
+def test_cli_takes_an_uncertainty_file(capsys, tmp_path):
+    from helpers import run_cli
+
+    f = tmp_path / "u.toml"
+    f.write_text('[params]\nm = { dist = "uniform", rel = 0.05 }\n')
+    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--seed", "1",
+                             "--uncertainty", str(f), "--format", "json")
+    assert code == 0, err
+    ref = sp.failure_campaign(2, seed=1, uncertainty=sp.Uncertainty.from_dict({"params": {"m": {"dist": "uniform", "rel": 0.05}}}))
+    assert __import__("json").loads(out)["k"] == ref.summary["k"]
+    assert set(c for c in ref.columns if c.startswith(("param_", "dx0_", "wind_"))) == {"param_m"}
+    f.write_text('[params]\nm = { dist = "uniform", rel = "x" }\n')
+    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--uncertainty", str(f))
+    assert code == 2 and err.count("\n") == 1 and "u.toml" in err, err

@@ -133,20 +133,27 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
               help="pose flights: the model flown (rotor-failure flies quasi-static).")
 @click.option("--require", type=click.FloatRange(0.0, 1.0), default=None, metavar="RATE",
               help="Exit with status 1 if the recovery/success rate is below RATE.")
+@click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
+              help="Uncertainty TOML (default: the uncertainty-default preset; e.g. one without "
+                   "initial.xE/yE/zE to test pose tracking from the trajectory's start).")
 @format_option
-def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fidelity, require, fmt) -> None:
-    """Fly N flights of FLIGHT on the default uncertainty with a controller designed for the nominal
-    vehicle (tiltquad.montecarlo.special) and print the rate with its Wilson interval."""
+def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fidelity, require, uncertainty_file,
+                           fmt) -> None:
+    """Fly N flights of FLIGHT on the default uncertainty (or --uncertainty) with a controller
+    designed for the nominal vehicle (tiltquad.montecarlo.special) and print the rate with its
+    Wilson interval."""
     import importlib
 
     from .._format import to_json
+    from ..montecarlo.uncertainty import load_uncertainty
 
     special = importlib.import_module("tiltquad.montecarlo.special")
     P = load_vehicle(params_file)
+    unc = None if uncertainty_file is None else load_uncertainty(uncertainty_file)
     if flight == "rotor-failure":
-        res = special.failure_campaign(n, params=P, seed=seed, engine=engine, hover_kind=hover_kind)
+        res = special.failure_campaign(n, params=P, seed=seed, engine=engine, hover_kind=hover_kind, uncertainty=unc)
     else:
-        res = special.pose_campaign(n, name=flight, params=P, seed=seed, fidelity=fidelity)
+        res = special.pose_campaign(n, name=flight, params=P, seed=seed, fidelity=fidelity, uncertainty=unc)
     s = res.summary
     if fmt == "json":
         click.echo(to_json(s))
