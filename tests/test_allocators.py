@@ -82,6 +82,41 @@ def test_actuator_command_inversion_reaches_the_target():
         assert c + (w0 - c) * math.exp(-dt / tau) == pytest.approx(wt, rel=1e-12)
 
 
+def test_servo_command_inverts_the_rate_limited_response():
+    """servo_command (Newton on the rate-limited branch, no bisection) gives the command whose
+    servo_response is the target to 1e-12, over random (a, target, dt) and servo constants: the
+    linear branch, the rate-limited one (down to a hair below the full reach ``rmax dt``, where
+    the response is flat in the command) and out-of-reach targets (the reach's end, ``a ± rmax
+    dt``, commanded by ``a ± (rmax ts + rmax dt)`` exactly); then the clip to ``±amax``."""
+    rng = np.random.default_rng(15)
+    n_linear = n_rate = n_out = 0
+    for k in range(3000):
+        ts, rmax = rng.choice([0.005, 0.02, 0.05]), rng.choice([2.0, 10.0, 30.0])
+        dt = float(rng.choice([0.001, 0.002, 0.01, 0.05, 0.2])) * rng.uniform(0.5, 1.5)
+        a, reach, band = rng.uniform(-1.5, 1.5), rmax * dt, rmax * ts
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        if k % 4 == 3:  # a hair below the full reach
+            target = a + sign * reach * (1.0 - 10.0 ** rng.uniform(-15, -2))
+        else:
+            target = a + sign * reach * rng.uniform(0.0, 1.3)
+        c = A.servo_command(a, target, dt, ts, rmax, math.inf)
+        r = A.servo_response(a, c, dt, ts, rmax)
+        if abs(target - a) >= reach:
+            assert c == a + sign * (band + reach)
+            assert r == pytest.approx(a + sign * reach, abs=1e-12)
+            n_out += 1
+        else:
+            assert r == pytest.approx(target, abs=1e-12)
+            if abs(target - a) <= band * (1.0 - math.exp(-dt / ts)):
+                n_linear += 1
+            else:
+                assert band <= abs(c - a) <= band + reach
+                n_rate += 1
+        amax = rng.uniform(0.2, 1.6)
+        assert A.servo_command(a, target, dt, ts, rmax, amax) == min(max(c, -amax), amax)
+    assert min(n_linear, n_rate, n_out) > 300
+
+
 def test_random_demands_bounds_optimality_and_baselines():
     """Targets of issue 14 on a small sample (the bench runs 10^5): every method within the reach
     box; wls within 1 % of the offline optimum (+1e-9 absolute: the rounding floor) on every

@@ -336,13 +336,20 @@ static double tqa_servo_command(double a, double target, double dt, double ts, d
     if (d == 0.0) return a;
     double s = d > 0.0 ? 1.0 : -1.0, band = rmax * ts, k = 1.0 - exp(-dt / ts);
     if (fabs(d) <= band * k) c = a + d / k;
-    else {
-        double lo = band, hi = band + rmax * dt;
-        for (int it = 0; it < 60; it++) {
-            double mid = 0.5 * (lo + hi);
-            if (fabs(tqa_servo_response(a, a + s * mid, dt, ts, rmax) - a) < fabs(d)) lo = mid; else hi = mid;
+    else {  /* rate limited for dt + ts w, then first order: e^w - 1 - w = rho, by Newton */
+        double rho = (rmax * dt - fabs(d)) / band, lo = -dt / ts, w = 0.0;
+        if (rho > 0.0) {
+            double p = sqrt(2.0 * rho);
+            if (p < 2.0) w = -p * (1.0 + p * (1.0 / 6.0 + p * (1.0 / 36.0 + p * (1.0 / 270.0 + p / 4320.0))));
+            else w = -1.0 - rho + exp(-1.0 - rho);
+            w = fmax(w, lo);
+            for (int it = 0; it < 8; it++) {
+                double em = expm1(w), step = (em - w - rho) / em;
+                w = fmax(w - step, lo);
+                if (fabs(step) <= 1e-15 * (1.0 - w)) break;
+            }
         }
-        c = a + s * hi;
+        c = a + s * (band + rmax * dt + band * w);
     }
     return fmax(-amax, fmin(c, amax));
 }

@@ -162,7 +162,18 @@ def servo_response(a: float, c: float, dt: float, ts: float, rmax: float) -> flo
 
 def servo_command(a: float, target: float, dt: float, ts: float, rmax: float, amax: float) -> float:
     """The constant command (rad, within ``±amax``) that takes the servo from ``a`` to ``target``
-    in ``dt``; the nearest reachable end when ``target`` is out of reach."""
+    in ``dt``; the nearest reachable end when ``target`` is out of reach.
+
+    The inverse of :func:`servo_response`. Below the rate limit it is linear. Above it, with the
+    command ``c = a ± (band + rmax dt + band w)`` (``band = rmax ts``; ``w`` in ``[-dt/ts, 0]``,
+    the rate-limited time ``dt + ts w``), the distance moved is ``rmax dt - band (e^w - 1 - w)``:
+    ``e^w - 1 - w = ρ``, the shortfall ``ρ = (rmax dt - |target - a|) / band`` from the full
+    reach (``ρ <= 0``: out of reach, ``w = 0``). That is solved by Newton from its series at the
+    branch point (``w ≈ -p - p²/6 - ...``, ``p = √(2ρ)``, ``ρ < 2``) or its asymptote
+    (``w ≈ -1 - ρ + e^(-1-ρ)``), at most 4 steps measured (the function is convex and decreasing:
+    after the first step the iterates increase to the root; kept above ``-dt/ts``). Twin of
+    ``tqa_servo_command`` (:mod:`tiltquad.compiled.c_alloc`), line by line.
+    """
     d = target - a
     if d == 0.0:
         return a
@@ -170,15 +181,22 @@ def servo_command(a: float, target: float, dt: float, ts: float, rmax: float, am
     band, k = rmax * ts, 1.0 - math.exp(-dt / ts)
     if abs(d) <= band * k:
         c = a + d / k
-    else:  # the response is increasing in |c - a|: bisect on it over the rate-limited range
-        lo, hi = band, band + rmax * dt
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            if abs(servo_response(a, a + s * mid, dt, ts, rmax) - a) < abs(d):
-                lo = mid
+    else:  # rate limited for dt + ts w, then first order
+        rho, lo, w = (rmax * dt - abs(d)) / band, -dt / ts, 0.0
+        if rho > 0.0:
+            p = math.sqrt(2.0 * rho)
+            if p < 2.0:
+                w = -p * (1.0 + p * (1.0 / 6.0 + p * (1.0 / 36.0 + p * (1.0 / 270.0 + p / 4320.0))))
             else:
-                hi = mid
-        c = a + s * hi
+                w = -1.0 - rho + math.exp(-1.0 - rho)
+            w = max(w, lo)
+            for _ in range(8):
+                em = math.expm1(w)
+                step = (em - w - rho) / em
+                w = max(w - step, lo)
+                if abs(step) <= 1e-15 * (1.0 - w):
+                    break
+        c = a + s * (band + rmax * dt + band * w)
     return max(-amax, min(c, amax))
 
 
