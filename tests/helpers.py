@@ -53,3 +53,19 @@ def run_cli(capsys, *args) -> tuple[int, str, str]:
     code = main(list(args))
     out = capsys.readouterr()
     return code, out.out, out.err
+
+
+def assert_lane_metrics(got: dict, i: int, want: dict, *, rel: float, abs: float) -> None:
+    """Vehicle ``i`` of a batch's metrics ``got`` (name -> array over vehicles) equals one flight's
+    ``want`` (name -> value): the status exactly, a missing value (None) as NaN, the rest to
+    ``rel``/``abs``."""
+    import pytest
+
+    assert got.keys() >= want.keys()
+    for key, value in want.items():
+        if key == "status":
+            assert got[key][i] == value
+        elif value is None:
+            assert np.isnan(got[key][i]), key
+        else:
+            assert got[key][i] == pytest.approx(value, rel=rel, abs=abs), key

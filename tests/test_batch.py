@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 import tiltquad as tq
+from helpers import assert_lane_metrics
 from tiltquad.compiled import toolchain
 from tiltquad.compiled.c_model import Trig
 from tiltquad.compiled.kernel import Backend
@@ -285,13 +286,7 @@ def test_metrics_equal_scenario_metrics_of_simulate(kernel, name, kind):
                          reference=spec.reference, wind=spec.wind)
         want = metrics(tr, spec, p)
         assert got.keys() == want.keys()
-        for key, value in want.items():
-            if key == "status":
-                assert got[key][i] == value
-            elif value is None:
-                assert np.isnan(got[key][i]), key
-            else:
-                assert got[key][i] == pytest.approx(value, rel=1e-11, abs=1e-12), key
+        assert_lane_metrics(got, i, want, rel=1e-11, abs=1e-12)
 
 
 def test_metrics_need_the_scenario(kernel):

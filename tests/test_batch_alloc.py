@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import assert_lane_metrics
 
 from tiltquad.actuators import Actuators
 from tiltquad.compiled import c_alloc_ctrl
@@ -145,14 +146,7 @@ def test_batch_flies_the_allocation_controller_as_simulate(batch_kernel, name, i
             np.testing.assert_allclose(a[:4] / P.omega_max, b[:4] / P.omega_max, rtol=0, atol=1e-9)
             np.testing.assert_allclose(a[4:], b[4:], rtol=0, atol=1e-7)
         np.testing.assert_allclose(res.final_z[i, 8:], tr.z[-1, 8:], rtol=0, atol=1e-9)
-        want = metrics(tr, spec, p)
-        for key, value in want.items():
-            if key == "status":
-                assert got[key][i] == value
-            elif value is None:
-                assert np.isnan(got[key][i]), key
-            else:
-                assert got[key][i] == pytest.approx(value, rel=1e-9, abs=1e-9), key
+        assert_lane_metrics(got, i, metrics(tr, spec, p), rel=1e-9, abs=1e-9)
 
 
 def test_batch_allocation_controller_is_the_same_alone_and_in_a_batch(batch_kernel):
@@ -213,13 +207,7 @@ def test_batch_allocation_controller_full_fidelity_flies_as_simulate(batch_kerne
         tr = tq.simulate(p, ctrl, integrator="rk4", actuators=Actuators.realistic(p, servo=ServoModel.SECOND_ORDER), **kw)
         assert res.status[i] == tr.status.value == "completed"
         np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-9)
-        for key, value in metrics(tr, spec, p).items():
-            if key == "status":
-                assert got[key][i] == value
-            elif value is None:
-                assert np.isnan(got[key][i]), key
-            else:
-                assert got[key][i] == pytest.approx(value, rel=1e-8, abs=1e-9), key
+        assert_lane_metrics(got, i, metrics(tr, spec, p), rel=1e-8, abs=1e-9)
 
 
 def test_batch_allocation_controller_refusals(batch_kernel):
