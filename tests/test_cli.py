@@ -54,6 +54,23 @@ def test_python_dash_m_entry_point(tmp_path):
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
 
 
+def test_console_entry_freezes_the_collector_only_for_a_process_that_ends(monkeypatch, capsys):
+    """``console_main`` (the ``tiltquad`` command, ``python -m tiltquad``) returns main's exit code
+    and then freezes the collector (a faster exit); ``main``, called in-process, does not."""
+    import gc
+
+    from tiltquad import cli as cli_module
+
+    frozen = []
+    monkeypatch.setattr(gc, "freeze", lambda: frozen.append(True))
+    monkeypatch.setattr(sys, "argv", ["tiltquad", "trim", "--attitude-deg", "0,10"])
+    assert cli_module.main(["trim"]) == 0 and frozen == []
+    assert cli_module.console_main() == 2 and frozen == [True]
+    assert "attitude" in capsys.readouterr().err
+    proc = subprocess.run([sys.executable, "-m", "tiltquad", "trim", "--format", "json"], capture_output=True, text=True)
+    assert proc.returncode == 0 and json.loads(proc.stdout)["residual"] <= 1e-9
+
+
 def test_trim_json(capsys):
     code, out, _ = run(capsys, "trim", "--attitude-deg", "0,10,0", "--format", "json")
     d = json.loads(out)

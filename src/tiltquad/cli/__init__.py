@@ -8,6 +8,7 @@ traceback); 130 interrupted. Warnings print as one line ``tiltquad: warning: ...
 
 from __future__ import annotations
 
+import gc
 import warnings
 
 import click
@@ -17,7 +18,7 @@ from . import design, flights, studies  # noqa: F401  (registers the commands)
 from .common import Fail, cli, one_line
 from .flights import montecarlo_command
 
-__all__ = ["cli", "main", "montecarlo_command"]
+__all__ = ["cli", "console_main", "main", "montecarlo_command"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,6 +30,15 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         warnings.showwarning = previous
 
+
+def console_main() -> int:
+    """The ``tiltquad`` command and ``python -m tiltquad``: :func:`main`, then :func:`gc.freeze`, so
+    that the interpreter's exit does not walk every object of matplotlib, scipy and the results
+    once more in its final collections (~0.2 s of every command). Only for a process that ends
+    right after; :func:`main` leaves the collector alone (tests and notebooks call it in-process)."""
+    code = main()
+    gc.freeze()
+    return code
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:

@@ -33,7 +33,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .._check import instance, real_array
 from .._io import atomic_write_bytes, read_bytes
@@ -52,6 +51,15 @@ _MAX_NODES = 64
 _MAX_BYTES = 16 * 2**20
 _INTEGRAL_CHOICES = ((), ("xE", "yE", "zE"))
 
+
+
+def _cubic_spline(x, y, axis: int):
+    """:class:`scipy.interpolate.CubicSpline` of ``y`` over ``x`` along ``axis``, imported on first
+    use: scipy.interpolate costs ~0.2 s to import, which every command would pay (the package
+    imports this module through the batch's law rows)."""
+    from scipy.interpolate import CubicSpline
+
+    return CubicSpline(x, y, axis=axis)
 
 class GainSchedule:
     """LQR gains over a grid of tilted-hover attitudes (module docstring).
@@ -90,7 +98,7 @@ class GainSchedule:
         self.integral, self.dt, self.locked_tilts = integral, None if dt is None else float(dt), bool(locked_tilts)
         # Tensor-product spline: along θ once (precomputed), along φ per query.
         self._data = np.concatenate([self.K.reshape(phi.size, theta.size, -1), self.u0], axis=2)
-        self._along_theta = CubicSpline(theta, self._data, axis=1) if theta.size > 1 else None
+        self._along_theta = _cubic_spline(theta, self._data, axis=1) if theta.size > 1 else None
 
     def __repr__(self) -> str:
         return (f"GainSchedule({self.phi.size}x{self.theta.size} nodes, phi {np.degrees(self.phi[[0, -1]]).round(3).tolist()} deg, "
@@ -130,7 +138,7 @@ class GainSchedule:
         th = min(max(theta, self.theta[0]), self.theta[-1])
         ph = min(max(phi, self.phi[0]), self.phi[-1])
         col = self._along_theta(th) if self._along_theta is not None else self._data[:, 0]
-        return CubicSpline(self.phi, col, axis=0)(ph) if self.phi.size > 1 else col[0]
+        return _cubic_spline(self.phi, col, axis=0)(ph) if self.phi.size > 1 else col[0]
 
     def gains(self, phi: float, theta: float) -> np.ndarray:
         """Interpolated gain ``K`` (8, 12 + n_int) at the attitude ``(φ, θ)`` (rad)."""
@@ -144,8 +152,8 @@ class GainSchedule:
         equal to :meth:`gains` at each point to rounding (~1e-16 relative)."""
         phi = np.clip(np.asarray(phi, dtype=np.float64).reshape(-1), self.phi[0], self.phi[-1])
         theta = np.clip(np.asarray(theta, dtype=np.float64).reshape(-1), self.theta[0], self.theta[-1])
-        wp = CubicSpline(self.phi, np.eye(self.phi.size), axis=0)(phi) if self.phi.size > 1 else np.ones((phi.size, 1))
-        wt = (CubicSpline(self.theta, np.eye(self.theta.size), axis=0)(theta) if self.theta.size > 1
+        wp = _cubic_spline(self.phi, np.eye(self.phi.size), axis=0)(phi) if self.phi.size > 1 else np.ones((phi.size, 1))
+        wt = (_cubic_spline(self.theta, np.eye(self.theta.size), axis=0)(theta) if self.theta.size > 1
               else np.ones((theta.size, 1)))
         K = self.K.reshape(self.phi.size, self.theta.size, -1)
         return np.einsum("si,sj,ijd->sd", wp, wt, K).reshape((phi.size,) + self.K.shape[2:])

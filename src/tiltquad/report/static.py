@@ -280,15 +280,21 @@ class PlotWorker:
             pass
 
     def result(self, expected: Sequence[Path]) -> bool:
-        """Wait for the child; True if it wrote exactly the files ``expected``."""
+        """Wait for the child's answer (not for its exit: :meth:`close` ends it); True if it wrote
+        exactly the files ``expected``."""
         import json
+        import selectors
 
         try:
-            out, _ = self._proc.communicate(timeout=_WORKER_TIMEOUT_S)
-            paths = json.loads(out.strip().splitlines()[-1])["paths"] if self._proc.returncode == 0 else None
+            with selectors.DefaultSelector() as sel:
+                sel.register(self._proc.stdout, selectors.EVENT_READ)
+                ready = sel.select(timeout=_WORKER_TIMEOUT_S)
+            line = self._proc.stdout.readline(1 << 20) if ready else ""
+            paths = json.loads(line)["paths"]
         except Exception:  # noqa: BLE001 - any failure of the child: the caller draws instead
-            self.close()
             paths = None
+        if not isinstance(paths, list):
+            self.close()
         self.ok = (isinstance(paths, list) and sorted(map(str, paths)) == sorted(str(p.resolve()) for p in expected)
                    and all(Path(p).is_file() for p in expected))
         return self.ok
@@ -299,7 +305,10 @@ class PlotWorker:
             self._proc.wait()
         for f in (self._proc.stdin, self._proc.stdout):
             if f is not None and not f.closed:
-                f.close()
+                try:
+                    f.close()
+                except OSError:  # a request still buffered for a child that is gone
+                    pass
 
     def __enter__(self) -> "PlotWorker":
         return self
@@ -319,6 +328,7 @@ def _serve_worker() -> None:
     paths = build_static([req["dir"]], req["out"], formats=tuple(req["formats"]), dpi=float(req["dpi"]),
                          subfolders=False, only=tuple(req["stems"]))
     sys.stdout.write(json.dumps({"paths": [str(p) for p in paths]}) + "\n")
+    sys.stdout.flush()  # the caller reads this line and then ends the process (no need to wait for its exit)
 
 
 def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
@@ -343,11 +353,16 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     """
     from .sections import params_from_summary, slugify
 
-    plt = _plt()
     for fmt in formats:
         if fmt not in ("png", "svg", "pdf"):
             raise ValueError(f"unknown figure format {fmt!r}; expected png, svg or pdf")
     out_dir = Path(out_dir)
+    lend = worker is not None and not worker.used and len(dirs) == 1 and not subfolders and params is None \
+        and only is None and not is_montecarlo_dir(dirs[0])
+    if lend:  # first, so that the worker draws while this process imports matplotlib and reads the run
+        worker.submit({"dir": str(Path(dirs[0]).resolve()), "out": str(out_dir.resolve()), "formats": list(formats),
+                       "dpi": dpi, "stems": list(WORKER_STEMS)})
+    plt = _plt()
     jobs: list[_Job] = []
     used: set[str] = set()
     style = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.fonttype": "none"}
@@ -369,15 +384,11 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
             folder.mkdir(parents=True, exist_ok=True)
             jobs += [_Job(plt, make, draw, folder / f"{prefix}{stem}", formats, dpi)
                      for stem, make, draw in _figures(plt, run, P) if only is None or stem in only]
-        if worker is None or worker.used or len(dirs) != 1 or subfolders or params is not None or only is not None:
+        if not lend:
             return _run_jobs(jobs)
         lent = [j for j in jobs if j.base.name in WORKER_STEMS]
-        request = {"dir": str(Path(dirs[0]).resolve()), "out": str(out_dir.resolve()), "formats": list(formats),
-                   "dpi": dpi, "stems": [j.base.name for j in lent]}
-        if lent:
-            worker.submit(request)
         _run_jobs([j for j in jobs if j not in lent])
-        if lent and not worker.result([p for j in lent for p in j.paths]):
+        if not worker.result([p for j in lent for p in j.paths]):
             _run_jobs(lent)
         return [p for j in jobs for p in j.paths]
 
