@@ -52,3 +52,15 @@ def test_the_worker_loads_no_code_from_pythonpath_or_the_current_folder(tmp_path
         ok = w.ok
     assert not marker.exists()
     assert ok and {p.stem for p in files} >= set(WORKER_STEMS)
+
+
+def test_a_worker_never_recreates_a_run_folder_the_caller_removed(tmp_path):
+    """The worker draws into ``<run folder>/plots``; if the (staged) run folder is gone, it stops
+    instead of creating it again, and the caller hears a failure."""
+    run = make_flight(tmp_path / "flight")
+    gone = tmp_path / "staged-and-removed"
+    with PlotWorker() as w:
+        w.submit({"dir": str(run), "out": str(gone / "plots"), "formats": ["png"], "dpi": 60,
+                  "stems": list(WORKER_STEMS)})
+        assert w.result([gone / "plots" / f"{s}.png" for s in WORKER_STEMS]) is False
+    assert not gone.exists()

@@ -325,6 +325,9 @@ def _serve_worker() -> None:
 
     _plt()
     req = json.loads(sys.stdin.readline())
+    # The output folder's parent is the caller's (staged) run folder: if the caller has given up
+    # and removed it, stop here rather than create it again.
+    Path(req["out"]).mkdir(exist_ok=True)
     paths = build_static([req["dir"]], req["out"], formats=tuple(req["formats"]), dpi=float(req["dpi"]),
                          subfolders=False, only=tuple(req["stems"]))
     sys.stdout.write(json.dumps({"paths": [str(p) for p in paths]}) + "\n")
