@@ -52,7 +52,6 @@ _MAX_BYTES = 16 * 2**20
 _INTEGRAL_CHOICES = ((), ("xE", "yE", "zE"))
 
 
-
 def _cubic_spline(x, y, axis: int):
     """:class:`scipy.interpolate.CubicSpline` of ``y`` over ``x`` along ``axis``, imported on first
     use: scipy.interpolate costs ~0.2 s to import, which every command would pay (the package
@@ -60,6 +59,7 @@ def _cubic_spline(x, y, axis: int):
     from scipy.interpolate import CubicSpline
 
     return CubicSpline(x, y, axis=axis)
+
 
 class GainSchedule:
     """LQR gains over a grid of tilted-hover attitudes (module docstring).
