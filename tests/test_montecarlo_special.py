@@ -92,13 +92,16 @@ class FakePose:
 
     x0 = np.zeros(12)
     calls: list = []
-    t_final, controller_dt = 6.3, 0.1
+    refs: list = []
+    t_final, controller_dt, dt = 6.3, 0.1, 0.1
+    reference = staticmethod(lambda t: None)
     from tiltquad.reference.scenarios import pose_circle
     trajectory = pose_circle()[0]
 
-    def run(self, params, x0=None, wind=None, **kw):
+    def run(self, params, x0=None, wind=None, reference=None, **kw):
         from types import SimpleNamespace
 
+        FakePose.refs.append(reference)
         ps = [params] if isinstance(params, tq.VehicleParams) else list(params)
         FakePose.calls.append((len(ps), None if x0 is None else np.array(x0), None if wind is None else np.array(wind)))
         m = np.array([p.m for p in ps])
@@ -111,8 +114,8 @@ def test_pose_campaign_bookkeeping(monkeypatch):
     """Success = completed and RMS <= tol on every sample, the chunks' samples are the campaign's
     (offsets added to the start, the sampled wind), steps/s over the campaign's calls only."""
     monkeypatch.setattr("tiltquad.sim.batch.pose.pose_batch", lambda *a, **k: FakePose())
-    FakePose.calls = []
-    c = sp.pose_campaign(10, seed=2, tol=0.03, chunk_size=4)
+    FakePose.calls, FakePose.refs = [], []
+    c = sp.pose_campaign(10, seed=2, tol=0.03, chunk_size=4, join=0.0)
     s = sp.draw_samples(sp.Uncertainty.preset(), P, np.zeros(12), seed=2, start=0, stop=10)
     rms = np.abs(np.array([p.m for p in s.params]) / P.m - 1.0)
     last = np.zeros(10, dtype=bool)
@@ -127,6 +130,15 @@ def test_pose_campaign_bookkeeping(monkeypatch):
                               max_reference_acceleration=1.0)  # the circle: 1 m/s, 1 m/s² everywhere
     np.testing.assert_allclose(c.columns["rms_floor_m"], floor, rtol=1e-9)
     assert c.summary["success_ceiling"]["k"] == int(np.sum(floor <= 0.03)) and c.summary["success_ceiling"]["n"] == 10
+    assert c.summary["join_s"] == 0.0 and all(r is None or r is FakePose.reference for r in FakePose.refs)
+    # the default: each chunk's flights joined from their own starts (the floor no longer applies)
+    FakePose.calls, FakePose.refs = [], []
+    j = sp.pose_campaign(10, seed=2, tol=0.03, chunk_size=4)
+    assert j.summary["join_s"] == sp.POSE_JOIN_S == 2.0 and j.summary["success_ceiling"] is None
+    joins = [r for r in FakePose.refs if isinstance(r, tq.reference.JoinedReference)]
+    assert len(joins) == 3 and all(r.base is FakePose.reference and r.duration == 2.0 for r in joins)
+    np.testing.assert_array_equal(joins[1].offset, s.dx0[4:8, 9:12])
+    np.testing.assert_array_equal(j.columns["success"], c.columns["success"])  # the fake ignores the reference
 
 
 def test_cli_rotor_failure(capsys):
@@ -157,3 +169,21 @@ def test_cli_takes_an_uncertainty_file(capsys, tmp_path):
     f.write_text('[params]\nm = { dist = "uniform", rel = "x" }\n')
     code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--uncertainty", str(f))
     assert code == 2 and err.count("\n") == 1 and "u.toml" in err, err
+
+
+def test_cli_pose_campaign_join(capsys, monkeypatch):
+    """--join reaches pose_campaign (default POSE_JOIN_S), and the output says how the flights were commanded."""
+    from helpers import run_cli
+    from tiltquad.cli import cli
+
+    monkeypatch.setattr("tiltquad.sim.batch.pose.pose_batch", lambda *a, **k: FakePose())
+    (opt,) = [o for o in cli.commands["montecarlo-special"].params if o.name == "join"]
+    assert opt.default == sp.POSE_JOIN_S
+    FakePose.refs = []
+    code, out, err = run_cli(capsys, "montecarlo-special", "pose-circle", "--n", "5", "--join", "1.5")
+    assert code == 0 and "joined from each start over 1.5 s" in out
+    assert [r.duration for r in FakePose.refs if r is not None and r is not FakePose.reference] == [1.5]
+    code, out, err = run_cli(capsys, "montecarlo-special", "pose-circle", "--n", "5", "--join", "0")
+    assert code == 0 and "commanded from t = 0 (no join)" in out and "at most" in out
+    code, out, err = run_cli(capsys, "montecarlo-special", "pose-circle", "--n", "5", "--join", "-1")
+    assert code == 2 and "--join" in err and "Traceback" not in err

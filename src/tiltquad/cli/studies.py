@@ -136,9 +136,14 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
 @click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
               help="Uncertainty TOML (default: the uncertainty-default preset; e.g. one without "
                    "initial.xE/yE/zE to test pose tracking from the trajectory's start).")
+@click.option("--join", "join", type=click.FloatRange(0.0, 60.0), default=2.0, show_default=True,  # = montecarlo.special.POSE_JOIN_S (a test checks)
+             
+              metavar="SECONDS", help="pose flights: join the trajectory from each flight's start over this "
+                                      "long (JoinedReference, as a planner would); 0: command the trajectory "
+                                      "from t = 0 and measure the start offset as tracking error.")
 @format_option
 def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fidelity, require, uncertainty_file,
-                           fmt) -> None:
+                           join, fmt) -> None:
     """Fly N flights of FLIGHT on the default uncertainty (or --uncertainty) with a controller
     designed for the nominal vehicle (tiltquad.montecarlo.special) and print the rate with its
     Wilson interval."""
@@ -153,7 +158,8 @@ def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fid
     if flight == "rotor-failure":
         res = special.failure_campaign(n, params=P, seed=seed, engine=engine, hover_kind=hover_kind, uncertainty=unc)
     else:
-        res = special.pose_campaign(n, name=flight, params=P, seed=seed, fidelity=fidelity, uncertainty=unc)
+        res = special.pose_campaign(n, name=flight, params=P, seed=seed, fidelity=fidelity, uncertainty=unc,
+                                    join=join)
     s = res.summary
     if fmt == "json":
         click.echo(to_json(s))
@@ -167,6 +173,8 @@ def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fid
                            f"{r}: {v['survived']['k']}/{v['survived']['n']}" for r, v in s["per_rotor"].items()))
         else:
             q = s["rms_position_error_m"]
+            click.echo(f"joined from each start over {s['join_s']:g} s" if s["join_s"] else
+                       "commanded from t = 0 (no join): the start offsets count as tracking error")
             click.echo(f"RMS position error p50 {100 * q['p50']:.3g} cm, p95 {100 * q['p95']:.3g} cm, max "
                        f"{100 * q['max']:.3g} cm; {s['timing']['vehicle_steps_per_s']:.3g} vehicle-steps/s")
             if s.get("success_ceiling"):

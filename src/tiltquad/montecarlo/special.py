@@ -22,21 +22,28 @@ the rate and its Wilson interval.
 :func:`pose_campaign`
     ``pose-circle`` (or ``pose-inspect``) with the scheduled gains (LQI on the position by default)
     through :func:`~tiltquad.sim.batch.pose.pose_batch`, ``fidelity="full"`` by default, realistic
-    actuators. *Success* = completed with an RMS position error (over the controller updates,
-    :attr:`BatchResult.rms_position_error`) <= ``tol`` (3 cm). The summary gives the throughput in
-    vehicle-steps/s of the compiled batch (integrated steps over the wall time of the calls).
+    actuators. Each flight starts at the trajectory's start plus its sampled offsets and, by
+    default, flies the trajectory joined from there over :data:`POSE_JOIN_S` (2 s,
+    :class:`~tiltquad.reference.JoinedReference`: what a planner commands to a vehicle that is
+    not on its trajectory); ``join=0`` commands the trajectory itself from t = 0, so the start
+    offset counts as tracking error. *Success* = completed with an RMS position error against
+    the commanded reference (over the controller updates, :attr:`BatchResult.rms_position_error`)
+    <= ``tol`` (3 cm). The summary gives the throughput in vehicle-steps/s of the compiled batch
+    (integrated steps over the wall time of the calls).
 
 Measured (default vehicle, ``uncertainty-default``, seed 0, 2 shared cores under load)
     Rotor failure, batch, strict recovery, 1000 flights: 0 recovered, 0 survived (927 ground
     contacts, 73 Euler singularities: the 79° strict hover is not reached from level flight).
     Loop, relaxed recovery, 24 flights: 0 recovered, 5 survived (rotor 1: 3 of 6, rotor 3: 2 of 6,
-    rotors 2 and 4: 0 of 12). ``pose-circle``, scheduled LQI, ``"full"``: with the set-point
-    designs' Bryson position deviation (0.75 m) 0.1 % of 1000 flights succeeded (RMS p50
-    12.9 cm); with :data:`~tiltquad.reference.scenarios.POSE_MAX_DEVIATION` (4 cm) 218 of 1000
-    (21.8 %, Wilson [19.4, 24.5] %; RMS p50 3.9 cm, p95 5.4 cm, max 6.9 cm; `tiltquad
-    montecarlo-special pose-circle --n 1000`, 1.5 M vehicle-steps/s on the shared machine). The
-    table in :mod:`tiltquad.reference.scenarios` splits it: every flight without the ±0.2 m start
-    offsets succeeds (max 1.5 cm), the offsets are what fails.
+    rotors 2 and 4: 0 of 12). ``pose-circle``, scheduled LQI, ``"full"``, 1000 flights
+    (``bench/bench_pose.py --campaign 1000``, 2-core AVX2 machine): joined over 2 s, 1000 of
+    1000 succeed (Wilson [99.6, 100] %; RMS p50 1.01 cm, max 1.87 cm), 5.15 M vehicle-steps/s
+    (median of 4; 5.18 M unjoined in the same run: the join costs nothing measurable). From
+    t = 0 (``join=0``): 218 of 1000 (21.8 %, Wilson [19.4, 24.5] %; RMS p50 3.9 cm, max 6.9 cm)
+    against a ceiling of 99.3 % (below); with the set-point designs' Bryson position deviation
+    (0.75 m) instead of :data:`~tiltquad.reference.scenarios.POSE_MAX_DEVIATION` (4 cm) 0.1 %.
+    The table in :mod:`tiltquad.reference.scenarios` splits the unjoined failures: every flight
+    without the ±0.2 m start offsets succeeds (max 1.5 cm), the offsets are what fails.
 
 Floor and ceiling (:func:`pose_rms_floor`)
     No controller can close a start offset ``e0`` faster than the rotors' whole thrust allows;
@@ -46,8 +53,9 @@ Floor and ceiling (:func:`pose_rms_floor`)
     with ideal actuators and the thrust pointing anywhere at once. Real flights sit at about
     twice their floor (hover LQR from the same offsets, ideal actuators: 1.7-2.3x,
     ``tests/test_pose_floor.py``), and at twice the floor only 36 % of the start offsets
-    fit in 3 cm (68 % at 1.5x): the ≥ 99 % target of issue 15 needs a start within ~0.1 m of the trajectory
-    (or a success measure that starts after the join), not only better gains.
+    fit in 3 cm (68 % at 1.5x): unjoined, the ≥ 99 % target of issue 15 would need a start within
+    ~0.1 m of the trajectory, not better gains. Joined (the default), the start is on the
+    commanded reference and the floor is 0.
 """
 
 from __future__ import annotations
@@ -70,12 +78,15 @@ from .stats import wilson_interval
 from .uncertainty import Uncertainty
 
 __all__ = ["SpecialCampaign", "failure_campaign", "pose_campaign", "pose_rms_floor", "RECORD_DT", "POSE_SUCCESS_TOL",
+           "POSE_JOIN_S",
            "FULLER_COST"]
 
 #: Sample period of the failure campaign's recorded flights (altitude loss, evaluation time), s.
 RECORD_DT = 0.01
 #: Success of a pose flight: RMS position error at most this, m (issue 15).
 POSE_SUCCESS_TOL = 0.03
+#: Default join of a pose campaign: each flight's trajectory joined from its start over this long, s.
+POSE_JOIN_S = 2.0
 #: ``min ∫ e² dt`` over ``ë = a``, ``|a| <= 1``, from ``e = 1``, ``ė = 0`` (Fuller's problem):
 #: 0.7640 by the discretised convex problem (``tests/test_pose_floor.py`` solves it again), rounded
 #: down; the bang-bang correction with one switch costs 0.7667.
@@ -362,7 +373,7 @@ def _reference_extremes(trajectory, t_final: float, dt: float) -> tuple[float, f
 def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | None = None,
                   uncertainty: Uncertainty | None = None, seed: int = 0, fidelity: str = "full",
                   integral=("xE", "yE", "zE"), tol: float = POSE_SUCCESS_TOL, chunk_size: int = 8192,
-                  n_threads: int | None = None) -> SpecialCampaign:
+                  n_threads: int | None = None, join: float = POSE_JOIN_S) -> SpecialCampaign:
     """Monte Carlo of a pose flight with the scheduled gains (module docstring).
 
     Parameters
@@ -382,6 +393,12 @@ def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | 
     chunk_size : int
         Vehicles per :func:`tiltquad.simulate_batch` call.
     n_threads : int, optional
+    join : float, s
+        Each flight flies its trajectory joined from its start over this long
+        (:class:`~tiltquad.reference.JoinedReference`, what a planner commands to a vehicle that
+        starts off the trajectory), and its error is taken against that joined reference; 0: the
+        trajectory from t = 0, so a start offset counts as tracking error (and the summary's
+        ``success_ceiling`` gives the share that :func:`pose_rms_floor` allows at all).
 
     Returns
     -------
@@ -392,8 +409,11 @@ def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | 
         the reference and the gains), ``batch_s`` (the campaign's simulate_batch calls) and
         ``vehicle_steps_per_s`` (integrated steps over ``batch_s``).
     """
+    from ..reference.join import JoinedReference
     from ..sim.batch.pose import pose_batch
 
+    if isinstance(join, bool) or not isinstance(join, (int, float)) or not (math.isfinite(join) and join >= 0):
+        raise InputError(f"join = {join!r:.40}: must be a number of seconds >= 0 (0: no join)")
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (math.isfinite(tol) and tol > 0):
         raise InputError(f"tol = {tol!r:.40}: must be a positive number of metres")
     P = _params(params)
@@ -408,8 +428,9 @@ def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | 
     steps, busy = 0, 0.0
     for a in range(0, n, chunk):
         b = min(a + chunk, n)
+        ref = JoinedReference(pb.reference, s.dx0[a:b, POSITION], join) if join else pb.reference
         res = pb.run(list(s.params[a:b]), x0=pb.x0[None, :] + s.dx0[a:b], wind=s.wind[a:b] if unc.has_wind else None,
-                     **kw)
+                     reference=ref, **kw)
         steps, busy = steps + res.vehicle_steps, busy + res.wall_seconds
         status += [str(v) for v in res.status]
         rms.append(np.asarray(res.rms_position_error, dtype=np.float64))
@@ -420,13 +441,13 @@ def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | 
     cols["success"] = (cols["status"] == "completed") & (cols["rms_position_error_m"] <= tol)
     r = cols["rms_position_error_m"]
     ceiling = None
-    if not np.any(s.dx0[:, VELOCITY]):  # the floor assumes no velocity offsets
+    if not join and not np.any(s.dx0[:, VELOCITY]):  # the floor: no join, no velocity offsets
         vmax, amax = _reference_extremes(pb.trajectory, pb.t_final, pb.controller_dt)
         cols["rms_floor_m"] = pose_rms_floor(s.dx0[:, POSITION], s.params, s.wind, duration=pb.t_final,
                                              max_reference_speed=vmax, max_reference_acceleration=amax)
         ceiling = _rate(cols["rms_floor_m"] <= tol)
     summary = {"n": n, "success_label": "success", **_rate(cols["success"]), "tol_m": float(tol), "fidelity": fidelity,
-               "integral": list(integral), "scenario": name, "success_ceiling": ceiling,
+               "integral": list(integral), "scenario": name, "success_ceiling": ceiling, "join_s": float(join),
                "rms_position_error_m": {q: float(np.nanpercentile(r, p)) for q, p in
                                         (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100))},
                "timing": {"wall_s": wall, "setup_s": setup, "batch_s": busy, "vehicle_steps": steps,

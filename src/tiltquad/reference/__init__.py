@@ -8,14 +8,17 @@
   (:func:`feedforward`), a simulator reference (:class:`TrajectoryReference`) and a
   feasibility check of the allocation (:func:`feasibility`);
 * :mod:`~tiltquad.reference.feasibility` — the needed rotor wrench along a trajectory against
-  the attainable wrench set (:func:`wrench_feasibility`: where and by how much it leaves it).
+  the attainable wrench set (:func:`wrench_feasibility`: where and by how much it leaves it);
+* :mod:`~tiltquad.reference.join` — :class:`JoinedReference`: a trajectory joined smoothly
+  (to snap) from where the vehicle starts.
 """
 
 from .curves import Harmonic, PiecewisePolynomial, circle, lemniscate, min_snap
 from .feasibility import WrenchFeasibility, wrench_feasibility
 from .feedforward import TrajectoryReference, feasibility, feedforward, lead_command, rotor_wrench_needed
+from .join import JoinedReference
 from .pose import MAX_PITCH, PoseSample, PoseTrajectory
 
 __all__ = ["Harmonic", "PiecewisePolynomial", "circle", "lemniscate", "min_snap", "PoseTrajectory", "PoseSample",
            "MAX_PITCH", "feedforward", "lead_command", "TrajectoryReference", "feasibility",
-           "rotor_wrench_needed", "WrenchFeasibility", "wrench_feasibility"]
+           "rotor_wrench_needed", "WrenchFeasibility", "wrench_feasibility", "JoinedReference"]

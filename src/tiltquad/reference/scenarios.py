@@ -27,8 +27,10 @@ all of it                               0 %        22 %       29 %       33 %, s
 ====================================  =========  =========  =========  =====================
 
 (0.75 m and 5 cm: 64 flights. At 4 cm over 1000 flights, all of it: 21.8 %, Wilson
-[19.4, 24.5] %.) The start offsets are what is left; their floor is
-:func:`tiltquad.montecarlo.special.pose_rms_floor`.
+[19.4, 24.5] %.) These flights are commanded the trajectory from t = 0, so the start offsets
+count as tracking error; their floor is :func:`tiltquad.montecarlo.special.pose_rms_floor`.
+Joined from each start over 2 s (:class:`~tiltquad.reference.JoinedReference`, the campaign's
+default), all of it succeeds on 1000 of 1000 (RMS max 1.87 cm).
 """
 
 from __future__ import annotations

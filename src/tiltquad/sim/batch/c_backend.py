@@ -55,7 +55,7 @@ class _Args(ctypes.Structure):
         ("rec_x", _P), ("rec_uc", _P), ("rec_u", _P), ("rec_z", _P),
         ("nlaw", _I), ("gt", _P), ("gt_n", _L), ("gain2", _P), ("g2k", _L), ("g2i", _L), ("ksw", _P), ("kswi", _L),
         ("fs", _P), ("fsk", _L), ("fsi", _L), ("reft", _P), ("rt_n", _L), ("rsel", _P), ("rsk", _L), ("rsi", _L),
-        ("snap", _P), ("snapi", _L), ("alloc", _I),
+        ("snap", _P), ("snapi", _L), ("alloc", _I), ("jt", _P), ("jd", _P), ("jdk", _L), ("jdi", _L),
     ]
 
 
@@ -183,6 +183,10 @@ def run_c(kern: Kernel, P: Problem):
         args.reft, args.rt_n = ptr(np.ascontiguousarray(P.reft, dtype=np.float64)), P.reft.shape[1]
         arr, args.rsk, args.rsi = _rows(P.rsel)
         args.rsel = ptr(arr)
+    if P.jt is not None:
+        args.jt = ptr(P.jt)
+        arr, args.jdk, args.jdi = _rows(P.jd)
+        args.jd = ptr(arr)
     if P.snap is not None:
         arr, _, args.snapi = _rows(P.snap)
         args.snap = ptr(arr)

@@ -99,6 +99,8 @@ typedef struct {
     const double *rsel; long rsk, rsi;      /* (N|1, 2) table and row offset per vehicle */
     const double *snap; long snapi;         /* (N|1,) sample whose state is kept (-1: none), or NULL */
     int alloc;                              /* 1: gain rows are AllocationController rows (c_alloc_ctrl.CTRL) */
+    const double *jt;                       /* (n_steps + 1, 10) join: s, s' R^T per sample, or NULL */
+    const double *jd; long jdk, jdi;        /* (N|1, 3) join offset per vehicle (reference/join.py) */
 } tqb_args;
 
 long tqb_args_size(void) { return (long)sizeof(tqb_args); }
@@ -233,7 +235,7 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     double RUN[B] TQ_ALIGN, FIN[B] TQ_ALIGN, ST[B] TQ_ALIGN, EV[B] TQ_ALIGN, KL[B] TQ_ALIGN;
     double MPE[B] TQ_ALIGN, LOUT[B] TQ_ALIGN, MPHI[B] TQ_ALIGN, MTH[B] TQ_ALIGN, MAL[4 * B] TQ_ALIGN;
     double EFF[B] TQ_ALIGN, EFFC[B] TQ_ALIGN, OS[B] TQ_ALIGN, TPREV[4 * B] TQ_ALIGN, SAT[8 * B] TQ_ALIGN;
-    double HP[TQB_MAXH * B] TQ_ALIGN, HA[TQB_MAXH * B] TQ_ALIGN;
+    double HP[TQB_MAXH * B] TQ_ALIGN, HA[TQB_MAXH * B] TQ_ALIGN, JD[3 * B] TQ_ALIGN;
     static const double zero9[9] = {0.0};
 
     for (int k = 0; k < TQB_NY * B; k++) Y[k] = 0.0;
@@ -246,6 +248,7 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
     if (A->fs) tq_load(FS, A->fs, 8, A->fsk, A->fsi, i0, nb);
     else for (int k = 0; k < 8 * B; k++) FS[k] = INFINITY;
     if (A->reft) tq_load(RSEL, A->rsel, 2, A->rsk, A->rsi, i0, nb);
+    if (A->jt) tq_load(JD, A->jd, 3, A->jdk, A->jdi, i0, nb);
     if (A->snap) tq_load(SNAPK, A->snap, 1, 1, A->snapi, i0, nb);
     else for (int j = 0; j < B; j++) SNAPK[j] = -1.0;
     for (int k = 0; k < 12 * B; k++) SN[k] = NAN;
@@ -278,6 +281,19 @@ static void tqb_block(const tqb_args *restrict A, long i0, int nb)
         } else if (A->rs != 0) {
             if (A->ri == 0) tqb_bcast(REF, A->ref + k * A->rs, 20);
             else tq_load(REF, A->ref + k * A->rs, 20, A->rk, A->ri, i0, nb);
+        }
+        if (A->jt) {  /* the join (reference/join.py apply_join): p += s d, v += (s' R^T) d; ref reloaded each step */
+            const double *jr = A->jt + k * 10;
+            for (int c = 0; c < 3; c++) {
+                #pragma GCC ivdep
+                for (int j = 0; j < B; j++) REF[(9 + c) * B + j] += jr[0] * JD[c * B + j];
+            }
+            for (int r = 0; r < 3; r++) {
+                const double m0 = jr[1 + 3 * r], m1 = jr[2 + 3 * r], m2 = jr[3 + 3 * r];
+                #pragma GCC ivdep
+                for (int j = 0; j < B; j++)
+                    REF[(6 + r) * B + j] += m0 * JD[j] + m1 * JD[B + j] + m2 * JD[2 * B + j];
+            }
         }
         for (int j = 0; j < B; j++) COMMIT[j] = 0.0;
 

@@ -15,6 +15,7 @@ import functools
 import numpy as np
 
 from ...compiled.fallback import numpy_rhs
+from ...reference.join import apply_join
 from ...state import SPIN_SIGNS
 from ..events import COS_THETA_MIN, DIVERGENCE_BOUND
 from ..scenarios import SETTLE_BAND
@@ -279,6 +280,10 @@ def run_numpy(P: Problem):
                 REF = np.broadcast_to(P.reft[P.rsel[:, 0].astype(np.int64), rows], (n, 20)).T
             else:
                 REF = np.broadcast_to(P.ref[k if P.ref.shape[0] > 1 else 0], (n, 20)).T
+            if P.jt is not None:  # the join, as the C loop adds it
+                rows = np.array(REF.T)
+                apply_join(rows, P.jt[k], P.jd)
+                REF = rows.T
             commit = np.zeros(n, dtype=bool)
             if not last and k % P.m == 0:
                 commit = loop.update(k, REF)

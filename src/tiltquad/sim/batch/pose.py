@@ -14,6 +14,7 @@ chunks of a campaign pay for neither again.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +22,11 @@ import numpy as np
 from ...errors import InputError
 from ...params import VehicleParams
 
-__all__ = ["PoseBatch", "pose_batch"]
+__all__ = ["PoseBatch", "pose_batch", "MEMO_SIZE"]
+
+#: How many pose_batch results are kept (by their arguments).
+MEMO_SIZE = 4
+_MEMO: OrderedDict = OrderedDict()
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,10 @@ def pose_batch(name: str, params: VehicleParams, *, fidelity: str = "quasi-stati
     flies them for ``params`` (the design vehicle): the same reference, controller, start and
     grid (``tests/test_batch_tracking.py`` checks the flight against ``run_pose``'s).
 
+    The last :data:`MEMO_SIZE` results are kept by their arguments: the same call returns the same
+    PoseBatch, whose reference table (the batch's ~6,300 feedforward samples, ~10 ms each under
+    ``"full"``) is then sampled once for every campaign along it in this process.
+
     Parameters
     ----------
     name : "pose-circle" or "pose-inspect"
@@ -94,6 +103,28 @@ def pose_batch(name: str, params: VehicleParams, *, fidelity: str = "quasi-stati
         Fly only this long (rounded up to the controller grid); default the whole trajectory
         (6.3 s, 10 s). Also the time-varying LQR's horizon (its design costs ~10 ms a step).
     """
+    if not isinstance(params, VehicleParams):
+        raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+    try:
+        key = (name, params, fidelity, dt, controller_dt, tuple(integral), controller, locked_tilts, actuators, t_final)
+        hash(key)
+    except TypeError:
+        key = None
+    hit = _MEMO.get(key) if key is not None else None
+    if hit is not None:
+        _MEMO.move_to_end(key)
+        return hit
+    pb = _build(name, params, fidelity=fidelity, dt=dt, controller_dt=controller_dt, integral=integral,
+                controller=controller, locked_tilts=locked_tilts, actuators=actuators, t_final=t_final)
+    if key is not None:
+        _MEMO[key] = pb
+        while len(_MEMO) > MEMO_SIZE:
+            _MEMO.popitem(last=False)
+    return pb
+
+
+def _build(name, params, *, fidelity, dt, controller_dt, integral, controller, locked_tilts, actuators,
+           t_final) -> PoseBatch:
     from ...actuators import DEFAULT_SERVO_OMEGA_N, DEFAULT_SERVO_ZETA
     from ...control.schedule import TimeVaryingLQR, TrackingController
     from ...reference.feedforward import TrajectoryReference

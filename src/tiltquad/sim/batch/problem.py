@@ -38,6 +38,7 @@ from ...control.allocation import AllocationController
 from ...control.lqr import LQRController
 from ...errors import InputError, shown
 from ...params import VehicleParams
+from ...reference.join import JoinedReference, join_table
 from ...state import SPIN_SIGNS
 from ...trim import hover
 from ...fidelity import Fidelity
@@ -100,6 +101,8 @@ class Problem:
     fs: np.ndarray | None = None      # (N|1, 8) fault step per actuator (float; inf: none)
     reft: np.ndarray | None = None    # (n_tables, n_steps + 1, 20) per-vehicle reference tables
     rsel: np.ndarray | None = None    # (N|1, 2) table index and row offset of each vehicle
+    jt: np.ndarray | None = None      # (n_steps + 1, 10) the join's s and ṡ Rᵀ per sample (reference/join.py)
+    jd: np.ndarray | None = None      # (N|1, 3) the join's offset per vehicle, m
     snap: np.ndarray | None = None    # (N|1, 1) sample whose state is kept (float; -1: none)
     alloc: bool = False               # gain rows are AllocationController rows (c_alloc_ctrl.CTRL)
 
@@ -167,7 +170,17 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
 
     # shared tables
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
+    joined, jt, jd = _join(reference, n)
+    if joined is not None and flists is not None:
+        raise InputError("a JoinedReference cannot be flown with faults or a recovery (their references are their own)")
+    if joined is not None:  # the join is added in the loop; the gains follow the base (the join keeps its attitude)
+        reference = joined.base
     ref = _reference_table(reference, puniq, pidx, n, t_grid)
+    if joined is not None:
+        if ref.shape[1] != 1:
+            raise InputError("a JoinedReference joins one shared reference (a Setpoint or a callable t -> Setpoint)")
+        ref = np.ascontiguousarray(np.broadcast_to(ref, (t_grid.size, 1, 20)))  # read at every step
+        jt = join_table(ref[:, 0], t_grid, joined.duration)
     gt = None
     if alloc:
         cuniq, cidx = _unique(clist)
@@ -190,7 +203,7 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
                 nlaw=gain.shape[1], x0=x0m, y0=y0, prm=prm, act=act, gain=gain, wc=steady, ref=ref, wt=wt,
                 hold_k=hold_k, hold_sp=hold_sp, os_mode=os_mode, os=os_vec, rec_every=rec_every, n_rec=n_rec,
                 nthreads=nthreads, t_final=t_final, t_rec=t_rec, z_names=tuple(z_names), scenario=scenario, full=full,
-                gt=gt, snap=None if snap is None else _snapshot_steps(snap, dt, n_steps), alloc=alloc)
+                gt=gt, snap=None if snap is None else _snapshot_steps(snap, dt, n_steps), alloc=alloc, jt=jt, jd=jd)
     if flists is not None:
         from .faults import pack_faults
 
@@ -199,6 +212,16 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
 
 
 _REF_MEMO: OrderedDict = OrderedDict()
+
+
+def _join(reference, n: int):
+    """``(JoinedReference or None, None, (N|1, 3) offsets or None)`` of the ``reference`` argument."""
+    if not isinstance(reference, JoinedReference):
+        return None, None, None
+    d = reference.offset.reshape(-1, 3)
+    if d.shape[0] not in (1, n):
+        raise InputError(f"reference has {d.shape[0]} join offsets for {n} vehicles: give one or one per vehicle")
+    return reference, None, np.ascontiguousarray(d)
 
 
 def _reference_table(reference, puniq, pidx, n: int, t_grid: np.ndarray) -> np.ndarray:

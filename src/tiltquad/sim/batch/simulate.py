@@ -35,6 +35,7 @@ from ...errors import InputError
 from ...control.lqr import LQRController
 from ...control.schedule import TimeVaryingLQR, TrackingController
 from ...params import VehicleParams
+from ...reference.join import apply_join
 from ...actuators import ActuatorModel, Actuators
 from ..scenarios import ScenarioSpec
 from . import c_loop
@@ -96,10 +97,14 @@ def simulate_batch(
     controller_dt : float, s, optional
         Controller period, a multiple of ``dt`` (default ``dt``); a discrete design must be run at
         its own ``dt``.
-    reference : Setpoint or callable t -> Setpoint, optional
+    reference : Setpoint, callable t -> Setpoint or JoinedReference, optional
         Shared by all vehicles; default: each vehicle's level hover at the origin. Sampled at
         every sample time (a :class:`~tiltquad.reference.TrajectoryReference` once per grid,
-        memoised: it is pure and costs ~5 ms a sample).
+        memoised: it is pure and costs ~5 ms a sample). A
+        :class:`~tiltquad.reference.JoinedReference` with one offset per vehicle (or one for
+        all) joins the shared base from each start: the loop adds each vehicle's join to the
+        base at every step (what ``tq.simulate`` flies with that vehicle's JoinedReference);
+        not with ``faults`` or ``recovery``.
     wind : None, array (3,) or (N, 3), callable t -> (3,), or (steady, callable)
         Inertial air velocity, m/s (see :mod:`tiltquad.sim.batch.problem`).
     actuators : "ideal", "realistic" or Actuators
@@ -186,7 +191,10 @@ def _reference_rows(P: Problem, k: np.ndarray) -> np.ndarray:
     ref = P.ref
     r_idx = k if ref.shape[0] > 1 else np.zeros(n, dtype=np.int64)
     v_idx = np.arange(n) if ref.shape[1] > 1 else np.zeros(n, dtype=np.int64)
-    return ref[r_idx, v_idx]
+    rows = ref[r_idx, v_idx]
+    if P.jt is not None:
+        apply_join(rows, P.jt[k], P.jd)
+    return rows
 
 
 def _result(P: Problem, y, z, uc, met, rec, loaded, fresh, t_start) -> BatchResult:
@@ -225,7 +233,11 @@ def _result(P: Problem, y, z, uc, met, rec, loaded, fresh, t_start) -> BatchResu
             reference = P.reft[np.broadcast_to(P.rsel[:, :1].astype(np.int64), rows.shape), rows][..., :12]
             reference = np.broadcast_to(reference, (n,) + reference.shape[1:])
         else:
-            reference = ref[ks if ref.shape[0] > 1 else np.zeros(t_rec.size, dtype=np.int64), 0, :12]
+            reference = ref[ks if ref.shape[0] > 1 else np.zeros(t_rec.size, dtype=np.int64), :, :12]
+            if P.jt is not None:  # (T, N, 12): each vehicle's joined reference
+                reference = np.repeat(reference, P.jd.shape[0], axis=1)
+                apply_join(reference, P.jt[ks][:, None, :], P.jd[None])
+            reference = reference[:, 0] if reference.shape[1] == 1 else reference.transpose(1, 0, 2)
         traj = dict(t=t_rec, x=rec[0], u_cmd=rec[1], u=rec[2], z=rec[3][:, :, :P.nz], reference=reference)
     settings = {
         "t_final": t_final, "dt": dt, "controller_dt": P.cdt, "actuators": actuators, "ground": P.ground,
