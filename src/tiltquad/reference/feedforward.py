@@ -7,8 +7,9 @@ For a :class:`~tiltquad.reference.pose.PoseSample` the body must feel (eqs. 1–
 of which the rotors' thrust and drag torque (the allocatable part, :mod:`tiltquad.control.allocation`)
 supply ``F - F_D - F_G`` and ``M - M_G``: drag ``F_D`` on the air-relative velocity
 ``v_B - Rᵀ w`` (``w`` the wind), gravity ``F_G`` and the gyroscopic moment ``M_G``. The
-motion-dependent part is read from :func:`tiltquad.model.body_wrench` itself (total wrench
-minus the allocatable terms), so the feedforward inverts exactly the model the simulator flies.
+motion-dependent part comes from the model's own terms of :func:`tiltquad.model.body_wrench`
+(``drag_force``, ``gravity_force``, ``gyroscopic_moment``), so the feedforward inverts exactly
+the model the simulator flies.
 ``M_G`` depends on the rotor speeds and tilts, i.e. on the answer: a fixed-point iteration
 (allocate, recompute ``M_G``, allocate again) converges in a few steps because the rotors'
 momentum is small (``JM Ω`` against ``J ω̇``); it stops when the input changes by less than
@@ -33,9 +34,9 @@ import numpy as np
 from .._check import instance, positive, real_array
 from ..control.allocation import Allocation, allocate
 from ..control.base import Setpoint
-from ..model import body_wrench, rotor_drag_moment, thrust_force, thrust_moment
+from ..model import drag_force, gravity_force, gyroscopic_moment, rotation_matrix
 from ..params import VehicleParams
-from ..state import ALPHA, OMEGA, RATES
+from ..state import ALPHA, EULER, OMEGA, RATES
 from .pose import PoseSample, PoseTrajectory
 
 __all__ = ["feedforward", "rotor_wrench_needed", "lead_command", "TrajectoryReference", "MAX_ITERATIONS"]
@@ -109,8 +110,9 @@ def rotor_wrench_needed(params: VehicleParams, sample: PoseSample, u, *, wind=No
     """The rotor wrench ``[F, M]`` (6,), body frame, N and N m, that makes the model follow
     ``sample``: ``m (v̇_B + ω × v_B)`` and ``J ω̇ + ω × J ω`` (plus ``moment_offset``) minus what the
     model adds besides the rotors' thrust and drag torque (drag on the air-relative velocity,
-    gravity, the gyroscopic moment of the rotors at the inputs ``u`` (8,)), read from
-    :func:`tiltquad.model.body_wrench` itself."""
+    gravity, the gyroscopic moment of the rotors at the inputs ``u`` (8,)): the terms of
+    :func:`tiltquad.model.body_wrench` other than the thrust and the rotor drag torque, from the
+    model's own functions (``F_D + F_G`` and ``M_G``)."""
     P = params
     x = sample.state()
     w, vb = sample.omega, sample.velocity_body
@@ -120,9 +122,10 @@ def rotor_wrench_needed(params: VehicleParams, sample: PoseSample, u, *, wind=No
     if moment_offset is not None:
         M_need = M_need + moment_offset
     u = np.asarray(u, dtype=np.float64)
-    F, M = body_wrench(x, u, P, wind=wind)
-    F_rest = F - thrust_force(u[OMEGA], u[ALPHA], P)
-    M_rest = M - thrust_moment(u[OMEGA], u[ALPHA], P) - rotor_drag_moment(u[OMEGA], u[ALPHA], P)
+    euler = x[EULER]
+    v_rel = vb if wind is None else vb - rotation_matrix(euler).T @ np.asarray(wind, dtype=np.float64)
+    F_rest = drag_force(v_rel, P) + gravity_force(euler[0], euler[1], P)
+    M_rest = gyroscopic_moment(w, u[OMEGA], u[ALPHA], P)
     return np.concatenate([F_need - F_rest, M_need - M_rest])
 
 
