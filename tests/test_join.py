@@ -10,6 +10,7 @@ import pytest
 import tiltquad as tq
 from test_batch import kernel  # noqa: F401  (the fixture)
 from test_batch_tracking import close, lookup, perturbed
+from tiltquad.control.base import Setpoint
 from tiltquad.errors import InputError
 from tiltquad.model import rotation_matrix
 from tiltquad.reference import JoinedReference
@@ -118,3 +119,36 @@ def test_bad_joins_are_one_line_errors(kernel):
         with pytest.raises(InputError, match=match) as e:
             call()
         assert "\n" not in str(e.value)
+
+
+def test_a_setpoint_base_and_numpy_durations_are_accepted(kernel):
+    sp = Setpoint(x=np.r_[np.zeros(9), 0.0, 0.0, 1.0], u=tq.hover(P0).u)
+    J = JoinedReference(sp, [0.1, 0.0, -0.1], np.float32(1.5))
+    assert J.duration == 1.5 and isinstance(J.duration, float)
+    np.testing.assert_allclose(J(0.0).x[9:12], [0.1, 0.0, 0.9], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(J(2.0).x, sp.x)
+    # flown from the offset start, the constant reference joined: the vehicle glides in to it
+    x0 = sp.x.copy()
+    x0[9:12] += [0.1, 0.0, -0.1]
+    ctrl = tq.LQRController(tq.design_default(P0, tq.hover(P0), dt=2e-3), P0)
+    res = B.simulate_batch(P0, ctrl, x0=x0, t_final=2.0, dt=1e-3, controller_dt=2e-3,
+                           reference=JoinedReference(sp, [0.1, 0.0, -0.1], 1.5))
+    assert res.completed.all() and res.final_position_error[0] < 0.02
+
+
+def test_pose_batch_memo_takes_an_iterator_of_integrators_once(kernel):
+    a = B.pose_batch("pose-circle", P0, integral=(c for c in ("xE", "yE", "zE")), t_final=0.1)
+    assert len(a.controller.state_names) == 3
+    b = B.pose_batch("pose-circle", P0, integral=("xE", "yE", "zE"), t_final=0.1)
+    assert b is a
+    assert B.pose_batch("pose-circle", P0, t_final=0.1).controller.state_names == ()
+
+
+def test_a_join_refuses_a_scenario(kernel):
+    from tiltquad.sim.scenarios import scenario
+
+    pb = B.pose_batch("pose-circle", P0, t_final=0.1)
+    with pytest.raises(InputError, match="scenario's metrics"):
+        B.simulate_batch(P0, pb.controller, x0=pb.x0, t_final=0.1, dt=1e-3, controller_dt=2e-3,
+                         reference=JoinedReference(pb.reference, np.zeros(3), 1.0),
+                         scenario=scenario("hover-recovery", P0))

@@ -136,8 +136,8 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
 @click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
               help="Uncertainty TOML (default: the uncertainty-default preset; e.g. one without "
                    "initial.xE/yE/zE to test pose tracking from the trajectory's start).")
-@click.option("--join", "join", type=click.FloatRange(0.0, 60.0), default=2.0, show_default=True,  # = montecarlo.special.POSE_JOIN_S (a test checks)
-             
+# default = montecarlo.special.POSE_JOIN_S (a test checks; the module is imported only when used)
+@click.option("--join", "join", type=click.FloatRange(0.0, 60.0), default=2.0, show_default=True,
               metavar="SECONDS", help="pose flights: join the trajectory from each flight's start over this "
                                       "long (JoinedReference, as a planner would); 0: command the trajectory "
                                       "from t = 0 and measure the start offset as tracking error.")

@@ -54,8 +54,9 @@ Floor and ceiling (:func:`pose_rms_floor`)
     twice their floor (hover LQR from the same offsets, ideal actuators: 1.7-2.3x,
     ``tests/test_pose_floor.py``), and at twice the floor only 36 % of the start offsets
     fit in 3 cm (68 % at 1.5x): unjoined, the ≥ 99 % target of issue 15 would need a start within
-    ~0.1 m of the trajectory, not better gains. Joined (the default), the start is on the
-    commanded reference and the floor is 0.
+    ~0.1 m of the trajectory, not better gains. Joined (the default), the start position is on
+    the commanded reference (the join does not absorb velocity offsets; the default uncertainty
+    has none), so this floor does not apply.
 """
 
 from __future__ import annotations
@@ -64,6 +65,7 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from numbers import Real
 from typing import Any
 
 import numpy as np
@@ -412,7 +414,7 @@ def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | 
     from ..reference.join import JoinedReference
     from ..sim.batch.pose import pose_batch
 
-    if isinstance(join, bool) or not isinstance(join, (int, float)) or not (math.isfinite(join) and join >= 0):
+    if isinstance(join, (bool, np.bool_)) or not isinstance(join, Real) or not (math.isfinite(join) and join >= 0):
         raise InputError(f"join = {join!r:.40}: must be a number of seconds >= 0 (0: no join)")
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (math.isfinite(tol) and tol > 0):
         raise InputError(f"tol = {tol!r:.40}: must be a positive number of metres")

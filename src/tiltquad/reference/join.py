@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from numbers import Real
 
 import numpy as np
 
 from .._check import real_array
-from ..control.base import Setpoint
+from ..control.base import Setpoint, constant_reference
 from ..errors import InputError
 
 __all__ = ["JoinedReference", "join_blend", "join_table", "apply_join", "MAX_JOIN_OFFSETS"]
@@ -52,8 +53,9 @@ class JoinedReference:
 
     Attributes
     ----------
-    base : callable t -> Setpoint
-        The trajectory's reference (e.g. a :class:`~tiltquad.reference.TrajectoryReference`).
+    base : callable t -> Setpoint, or Setpoint
+        The trajectory's reference (e.g. a :class:`~tiltquad.reference.TrajectoryReference`); a
+        Setpoint is taken as the constant reference.
     offset : ndarray (3,) or (N, 3), m
         Start position minus the base reference's position at t = 0 (inertial frame), per vehicle.
     duration : float, s
@@ -65,8 +67,11 @@ class JoinedReference:
     duration: float
 
     def __post_init__(self) -> None:
+        if isinstance(self.base, Setpoint):  # a constant reference
+            object.__setattr__(self, "base", constant_reference(self.base))
         if not callable(self.base):
-            raise InputError(f"base = {type(self.base).__name__}: must be a reference, a callable t -> Setpoint")
+            raise InputError(f"base = {type(self.base).__name__}: must be a Setpoint or a reference, a callable "
+                             "t -> Setpoint")
         d = real_array(self.offset, "offset")
         if d.shape[-1:] != (3,) or d.ndim > 2 or (d.ndim == 2 and not 1 <= d.shape[0] <= MAX_JOIN_OFFSETS):
             raise InputError(f"offset must have shape (3,) or (N, 3) with 1 <= N <= {MAX_JOIN_OFFSETS}, got {d.shape}")
@@ -74,7 +79,7 @@ class JoinedReference:
         d.setflags(write=False)
         object.__setattr__(self, "offset", d)
         T = self.duration
-        if isinstance(T, bool) or not isinstance(T, (int, float)) or not (math.isfinite(T) and T > 0.0):
+        if isinstance(T, (bool, np.bool_)) or not isinstance(T, Real) or not (math.isfinite(T) and T > 0.0):
             raise InputError(f"duration = {T!r:.40}: must be a positive number of seconds")
         object.__setattr__(self, "duration", float(T))
 

@@ -105,8 +105,9 @@ def pose_batch(name: str, params: VehicleParams, *, fidelity: str = "quasi-stati
     """
     if not isinstance(params, VehicleParams):
         raise InputError(f"params must be a VehicleParams, got {type(params).__name__}")
+    integral = tuple(integral)  # once: an iterator would be used up by the key
     try:
-        key = (name, params, fidelity, dt, controller_dt, tuple(integral), controller, locked_tilts, actuators, t_final)
+        key = (name, params, fidelity, dt, controller_dt, integral, controller, locked_tilts, actuators, t_final)
         hash(key)
     except TypeError:
         key = None

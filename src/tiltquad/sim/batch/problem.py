@@ -171,8 +171,9 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     # shared tables
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
     joined, jt, jd = _join(reference, n)
-    if joined is not None and flists is not None:
-        raise InputError("a JoinedReference cannot be flown with faults or a recovery (their references are their own)")
+    if joined is not None and (flists is not None or scenario is not None):
+        raise InputError("a JoinedReference cannot be flown with faults, a recovery or a scenario's metrics (their "
+                         "references are their own)")
     if joined is not None:  # the join is added in the loop; the gains follow the base (the join keeps its attitude)
         reference = joined.base
     ref = _reference_table(reference, puniq, pidx, n, t_grid)

@@ -107,7 +107,8 @@ class BatchResult:
         NaN after a vehicle's last sample.
     reference : ndarray (T, 12), (N, T, 12) or None
         ``reference(t).x`` at the recorded times: vehicle 0's (T, 12), or each vehicle's
-        (N, T, 12) when the references differ (faults with ``recovery``).
+        (N, T, 12) when the references differ (faults with ``recovery``; a
+        :class:`~tiltquad.reference.JoinedReference` with one offset per vehicle).
     z_names : tuple of str
     backend : str
         ``"c"`` or ``"numpy"``.

@@ -237,7 +237,9 @@ def _result(P: Problem, y, z, uc, met, rec, loaded, fresh, t_start) -> BatchResu
             if P.jt is not None:  # (T, N, 12): each vehicle's joined reference
                 reference = np.repeat(reference, P.jd.shape[0], axis=1)
                 apply_join(reference, P.jt[ks][:, None, :], P.jd[None])
-            reference = reference[:, 0] if reference.shape[1] == 1 else reference.transpose(1, 0, 2)
+                reference = reference[:, 0] if reference.shape[1] == 1 else reference.transpose(1, 0, 2)
+            else:
+                reference = reference[:, 0]
         traj = dict(t=t_rec, x=rec[0], u_cmd=rec[1], u=rec[2], z=rec[3][:, :, :P.nz], reference=reference)
     settings = {
         "t_final": t_final, "dt": dt, "controller_dt": P.cdt, "actuators": actuators, "ground": P.ground,
