@@ -75,3 +75,14 @@ def test_wls_at_hover_under_the_full_model_settles():
     late = a[tr.t >= 0.8]
     assert tr.status.value == "completed" and late.max() < 0.15 and late.max() < 0.2 * a[tr.t <= 0.1].max(), late.max()
     assert np.degrees(np.abs(tr.x[:, 3:5]).max()) < 0.6
+
+
+def test_the_full_dash_error_is_the_tilt_gyroscopic_reaction():
+    """Why no allocator keeps the dash level under fidelity='full' (16-20° peak, against 0.00-0.34°
+    quasi-static): the rotors' angular momentum turned with the tilts, ``-J_M Ω α̇ ∂n/∂α`` (the
+    controller compensates ``-ω × h`` but not ``ḣ``). With J_M = 0 (and J_M,t = 0) the same flights
+    stay within 0.5° (measured 0.50° exact, 0.28° wls); with J_M,t alone at 0 nothing changes."""
+    rows = {a: C.fly_allocation("dash", a, P, fidelity="full") for a in ("exact", "wls")}
+    still = {a: C.fly_allocation("dash", a, P.replace(JM=0.0, JM_t=0.0), fidelity="full") for a in ("exact", "wls")}
+    for a in rows:
+        assert rows[a]["peak_att_deg"] > 10.0 and still[a]["peak_att_deg"] < 0.6, (a, rows[a], still[a])

@@ -15,6 +15,16 @@ met, missed, tie or impossible). A *floor* row per scenario
 flies ``exact`` with ideal actuators: the attitude error the position/attitude loops leave with
 no actuator limit at all (a target below it is physically impossible for any allocator).
 
+Under ``"full"`` the dash is not level for any allocator (peak attitude error 20.1° exact,
+16.6° wls, 16.6° sequential-desaturation, against 0.34 / 0.00 / 0.00° quasi-static): tilting
+spinning rotors turns their angular momentum, and the body feels ``-ḣ = -J_M Ω α̇ ∂n/∂α`` (0.15 N m
+per rotor at hover speed and the servo's 10 rad/s), which the controller's moment balance (it compensates
+``-ω × h`` only) does not know. With ``J_M = 0`` the same flights stay within 0.50° (exact) and
+0.28° (wls); ``J_M,t`` (the assemblies' own inertia) changes nothing
+(``tests/test_alloc_compare.py``). Compensating ``ḣ`` needs the servo rates: a one-period-lagged
+difference of the controller's first-order estimates made every allocator diverge (measured,
+not merged); the controller would have to estimate the second-order servo's rate.
+
 The document (:data:`FORMAT`) is what :func:`write_comparison` stores as
 :data:`COMPARISON_FILE` and the report's allocation section reads.
 """
