@@ -86,3 +86,47 @@ def test_the_full_dash_error_is_the_tilt_gyroscopic_reaction():
     still = {a: C.fly_allocation("dash", a, P.replace(JM=0.0, JM_t=0.0), fidelity="full") for a in ("exact", "wls")}
     for a in rows:
         assert rows[a]["peak_att_deg"] > 10.0 and still[a]["peak_att_deg"] < 0.6, (a, rows[a], still[a])
+
+
+def test_reaction_compensation_estimates_the_actuators_exactly_and_levels_the_dash():
+    """reaction_compensation=True: the controller's estimate of Ω, α (integrated under its own
+    saturated commands) is the simulator's actual input, bitwise, at every controller update;
+    adding the tilt part of ḣ to the allocated moment cuts the full-model dash's peak attitude error
+    by more than half (measured 20.05 -> 7.30° exact, 16.59 -> 5.75° wls)."""
+    from tiltquad.actuators import Actuators
+    from tiltquad.control.allocation import AllocationController
+    from tiltquad.sim.scenarios import allocation_scenario
+
+    act = Actuators.realistic(P, servo="second-order")
+    spec = allocation_scenario("dash", P)
+    peaks = {}
+    for a in ("exact", "wls"):
+        for comp in (False, True):
+            ctrl = AllocationController(P, allocator=a, actuators=act, reaction_compensation=comp)
+            tr = tq.simulate(P, ctrl, x0=spec.x0, t_final=spec.t_final, dt=1e-3, reference=spec.reference,
+                             actuators=act, controller_dt=2e-3, fidelity="full")
+            assert tr.status.value == "completed"
+            peaks[a, comp] = C._attitude_error_deg(tr).max()
+            if comp:
+                k = np.arange(0, tr.t.size, 2)
+                np.testing.assert_array_equal(np.asarray(tr.z)[k, -12:-4], np.asarray(tr.u)[k])
+                assert ctrl.state_names[-1] == "alpha_dot4_est"
+    for a in ("exact", "wls"):
+        assert peaks[a, True] < 0.5 * peaks[a, False], peaks
+
+
+def test_reaction_compensation_needs_second_order_servos_and_is_python_only():
+    from tiltquad.actuators import Actuators
+    from tiltquad.control.allocation import AllocationController
+
+    for bad, match in ((dict(), "second-order planning servos"), (dict(actuators="ideal"), "second-order"),
+                       (dict(reaction_compensation=1), "must be True or False")):
+        kw = {"reaction_compensation": True, **bad}
+        with pytest.raises(InputError, match=match) as e:
+            AllocationController(P, allocator="wls", **kw)
+        assert "\n" not in str(e.value)
+    act = Actuators.realistic(P, servo="second-order")
+    ctrl = AllocationController(P, allocator="wls", actuators=act, reaction_compensation=True)
+    with pytest.raises(InputError, match="reaction_compensation=True: not in the compiled step"):
+        tq.simulate_batch(P, ctrl, x0=tq.hover(P).x, t_final=0.01, dt=1e-3, controller_dt=2e-3, actuators=act,
+                          fidelity="full")

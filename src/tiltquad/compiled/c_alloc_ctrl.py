@@ -173,6 +173,9 @@ def check_controller(ctrl) -> None:
     if ctrl.actuators.kind is not ActuatorModel.REALISTIC:
         raise InputError(f"AllocationController actuators = {ctrl.actuators.kind.value!r}: the compiled step plans "
                          "with realistic actuators only")
+    if ctrl.reaction_compensation:
+        raise InputError("AllocationController reaction_compensation=True: not in the compiled step (tq.simulate "
+                         "flies it)")
 
 
 def controller_row(ctrl) -> np.ndarray:

@@ -23,7 +23,13 @@ per rotor at hover speed and the servo's 10 rad/s), which the controller's momen
 0.28° (wls); ``J_M,t`` (the assemblies' own inertia) changes nothing
 (``tests/test_alloc_compare.py``). Compensating ``ḣ`` needs the servo rates: a one-period-lagged
 difference of the controller's first-order estimates made every allocator diverge (measured,
-not merged); the controller would have to estimate the second-order servo's rate.
+not merged); ``reaction_compensation=True`` estimates the second-order servo's rate instead
+(exactly: the controller integrates the planning actuators under its own commands) and adds
+the tilt part of ``ḣ``: peak attitude error under ``"full"`` (exact / wls /
+sequential-desaturation) dash 7.30 / 5.75 / 7.19°, pitch-step 12.09 / 11.85 / 13.22° (against
+10.41° with ideal actuators: the loops' own lag). Every allocator gains, so wls's margin over
+the others shrinks: 21 % and 20 % on the dash, 2 % and 10 % on the pitch-step, where even the
+ideal-actuator floor is not 30 % below exact's 12.09°.
 
 The document (:data:`FORMAT`) is what :func:`write_comparison` stores as
 :data:`COMPARISON_FILE` and the report's allocation section reads.
@@ -66,10 +72,13 @@ def _attitude_error_deg(traj) -> np.ndarray:
 
 
 def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity: str = "quasi-static",
-                   actuators: str = "realistic", dt: float = 1e-3, controller_dt: float = 2e-3) -> dict:
+                   actuators: str = "realistic", dt: float = 1e-3, controller_dt: float = 2e-3,
+                   reaction_compensation: bool = False) -> dict:
     """One flight of scenario ``name`` with ``allocator``; a row of the comparison (SI, degrees).
 
     ``actuators``: ``"realistic"`` (the servo the fidelity needs) or ``"ideal"`` (the floor).
+    ``reaction_compensation``: the controller's tilt-gyroscopic compensation on the ``"full"``
+    flights (:class:`~tiltquad.control.allocation.AllocationController`; ignored on the others).
     """
     spec = allocation_scenario(name, params)
     if actuators == "ideal":
@@ -81,7 +90,8 @@ def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity
         act = Actuators.realistic(params, servo=servo)
     else:
         raise InputError(f"actuators = {shown(actuators)}: must be 'realistic' or 'ideal'")
-    ctrl = AllocationController(params, allocator=allocator, actuators=act)
+    comp = bool(reaction_compensation) and fidelity == "full" and actuators == "realistic"
+    ctrl = AllocationController(params, allocator=allocator, actuators=act, reaction_compensation=comp)
     traj = simulate(params, ctrl, x0=spec.x0, t_final=spec.t_final, dt=dt, reference=spec.reference,
                     actuators=act, integrator="rk4", controller_dt=controller_dt, fidelity=fidelity)
     m = metrics(traj, spec, params)
@@ -98,7 +108,8 @@ def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity
             "status": m["status"], "peak_pos_m": float(pos.max()), "rms_pos_m": float(np.sqrt(np.mean(pos ** 2))),
             "peak_att_deg": float(att.max()), "rms_att_deg": float(np.sqrt(np.mean(att ** 2))),
             "clipped_frac": float(m["saturated_fraction"]), "rate_limited_frac": limited,
-            "within_limits": ok, "commands_within_limits": cmd_ok, "tilt_overshoot_mrad": 1e3 * over}
+            "within_limits": ok, "commands_within_limits": cmd_ok, "tilt_overshoot_mrad": 1e3 * over,
+            "reaction_compensation": comp}
 
 
 def _targets(rows: list[dict]) -> list[dict]:
@@ -144,9 +155,10 @@ def _verdict(wls: dict, other: dict | None, floor: dict | None) -> str:
 
 def compare_allocators(params: VehicleParams, *, scenarios=ALLOCATION_SCENARIOS, allocators=ALLOCATORS,
                        fidelities=FIDELITIES, floor: bool = True, dt: float = 1e-3,
-                       controller_dt: float = 2e-3) -> dict:
+                       controller_dt: float = 2e-3, reaction_compensation: bool = False) -> dict:
     """Fly every scenario × fidelity × allocator (module docstring); the JSON-ready document
-    ``{"format", "rows", "targets", "target_reduction"}`` (rows as :func:`fly_allocation`)."""
+    ``{"format", "rows", "targets", "target_reduction"}`` (rows as :func:`fly_allocation`;
+    ``reaction_compensation`` on its ``"full"`` flights)."""
     for what, given, allowed in (("scenario", scenarios, ALLOCATION_SCENARIOS), ("allocator", allocators, ALLOCATORS),
                                  ("fidelity", fidelities, FIDELITIES)):
         bad = [g for g in given if g not in allowed]
@@ -158,7 +170,8 @@ def compare_allocators(params: VehicleParams, *, scenarios=ALLOCATION_SCENARIOS,
             rows.append(fly_allocation(s, "exact", params, actuators="ideal", dt=dt, controller_dt=controller_dt))
         for f in fidelities:
             for a in allocators:
-                rows.append(fly_allocation(s, a, params, fidelity=f, dt=dt, controller_dt=controller_dt))
+                rows.append(fly_allocation(s, a, params, fidelity=f, dt=dt, controller_dt=controller_dt,
+                                           reaction_compensation=reaction_compensation))
     return {"format": FORMAT, "target_reduction": TARGET_REDUCTION, "rows": rows, "targets": _targets(rows)}
 
 

@@ -42,6 +42,20 @@ that takes the actuators to the allocated one at the end of the period (the inve
 motor lag and of the rate-limited servo, within the limits); with ``ideal`` ones the estimate
 is the previous command and only the angle and speed limits bound the step.
 
+Tilt-gyroscopic compensation (``reaction_compensation=True``)
+-------------------------------------------------------------
+Under the full model a tilting spinning rotor turns its angular momentum ``h_i = J_M Ω_i n_i``
+and the body feels ``-ḣ``; its tilt part ``-J_M Ω_i α̇_i ∂n_i/∂α_i`` (0.15 N m per rotor at hover
+speed and 10 rad/s) is what keeps every allocator's dash 16-20° off level
+(:mod:`tiltquad.sim.allocation_compare`). With ``reaction_compensation=True`` (second-order
+planning servos only) the controller keeps an estimate of the actual ``Ω, α, α̇`` in ``z``
+(12 more states: the planning actuators' own dynamics integrated under its saturated
+commands, RK4 steps of at most 1 ms over the period; exact when they are the simulator's) and
+adds ``+J_M Σ Ω_i α̇_i ∂n_i/∂α_i`` of that estimate to the moment it allocates. Measured, full
+model (peak attitude error, exact / wls / sequential-desaturation): dash 20.05 / 16.59 / 16.63° ->
+7.30 / 5.75 / 7.19°, pitch-step 20.77 / 12.82 / 142.0° -> 12.09 / 11.85 / 13.22° (near the loops'
+own lag: 10.41° with ideal actuators). Python only: :func:`tiltquad.simulate_batch` refuses it.
+
 Motor lag under the full model
 ------------------------------
 With planning actuators that have the second-order servo (``Actuators(servo="second-order")``,
@@ -128,6 +142,8 @@ class AllocationGains:
 
 
 _INTEGRAL_NAMES = ("int_xE", "int_yE", "int_zE")
+#: The actuator estimate of ``reaction_compensation`` (last in z): Ω, α, α̇.
+_ESTIMATE_NAMES = tuple(f"{n}_est" for n in INPUT_NAMES) + tuple(f"alpha_dot{i}_est" for i in range(1, 5))
 # Layout of the controller state z: the previous command, then the position integrators.
 _U_PREV = slice(0, N_INPUTS)
 _INTEGRATORS = slice(N_INPUTS, N_INPUTS + 3)
@@ -157,10 +173,14 @@ class AllocationController:
         simulator's default; pass the simulator's own :class:`Actuators` when it differs).
     backend : {"python", "c"}
         Where ``allocate`` solves the weighted ``wls`` (its ``backend``).
+    reaction_compensation : bool
+        Compensate the tilt-gyroscopic moment of the full model (module docstring; needs
+        second-order planning servos, ``Actuators.realistic(params, servo="second-order")``).
     """
 
     def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None,
-                 allocator="exact", priority="weighted", actuators="realistic", backend="python") -> None:
+                 allocator="exact", priority="weighted", actuators="realistic", backend="python",
+                 reaction_compensation: bool = False) -> None:
         instance(params, VehicleParams, "params")
         if gains is None:
             gains = AllocationGains()
@@ -176,8 +196,14 @@ class AllocationController:
         if backend not in ("python", "c"):
             raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
         self.backend = backend
+        if not isinstance(reaction_compensation, (bool, np.bool_)):
+            raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True or False")
+        self.reaction_compensation = bool(reaction_compensation)
+        if self.reaction_compensation and self.actuators.servo is not ServoModel.SECOND_ORDER:
+            raise InputError("reaction_compensation needs second-order planning servos (the full model's): "
+                             "actuators=Actuators.realistic(params, servo='second-order')")
         self.state_names: tuple[str, ...] = tuple(f"{n}_prev" for n in INPUT_NAMES) + (
-            _INTEGRAL_NAMES if self.integral else ())
+            _INTEGRAL_NAMES if self.integral else ()) + (_ESTIMATE_NAMES if self.reaction_compensation else ())
 
     def __repr__(self) -> str:
         return f"AllocationController(gains={self.gains!r}, allocator={self.allocator.value!r})"
@@ -187,6 +213,8 @@ class AllocationController:
         w = min(self.params.hover_speed, self.params.omega_max)
         z = np.zeros(len(self.state_names))
         z[_U_PREV][OMEGA] = np.multiply(SPIN_SIGNS, w)
+        if self.reaction_compensation:  # the actuators at hover, at rest
+            z[len(z) - 12:len(z) - 8] = z[_U_PREV][OMEGA]
         return z
 
     def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -252,6 +280,9 @@ class AllocationController:
         p, q, r = omega
         wxJw = (q * Jw[2] - r * Jw[1], r * Jw[0] - p * Jw[2], p * Jw[1] - q * Jw[0])
         M = [J[i] * acc[i] + wxJw[i] - gyro[i] for i in range(3)]
+        if self.reaction_compensation:
+            est = z[len(z) - 12:].tolist()
+            M = [m + h for m, h in zip(M, _tilt_hdot(P.JM, est[0:4], est[4:8], est[8:12]))]
 
         z_next = np.empty_like(z)
         if self.allocator is Method.EXACT:
@@ -263,6 +294,8 @@ class AllocationController:
         if self.integral:
             zi = z[_INTEGRATORS]
             z_next[_INTEGRATORS] = zi if alloc.saturated else zi + dt * np.asarray(ep)
+        if self.reaction_compensation:
+            z_next[len(z) - 12:] = _propagate(self.actuators, est, self.actuators.saturate_command(u_cmd.tolist())[0], dt)
         return alloc, u_cmd, z_next
 
     def _incremental(self, FB, M, u_now, dt):
@@ -287,6 +320,29 @@ class AllocationController:
             cmd[4 + i] = _inc.servo_command(a0, target[4 + i], dt, act.tau_servo, r, A)
             est[4 + i] = _inc.servo_response(a0, cmd[4 + i], dt, act.tau_servo, r)
         return alloc, np.array(cmd), est
+
+
+def _tilt_hdot(JM: float, Om, al, ald) -> list[float]:
+    """``J_M Σ Ω_i α̇_i ∂n_i/∂α_i`` (N m, body frame): the tilt part of ``ḣ``, with the rotor axes
+    ``n_1 = (sin α1, 0, cos α1)``, ``n_2 = (0, sin α2, cos α2)``, ``n_3 = (-sin α3, 0, cos α3)``,
+    ``n_4 = (0, -sin α4, cos α4)`` (``model.rotor_axes``)."""
+    w = [JM * o * d for o, d in zip(Om, ald)]
+    s, c = [math.sin(a) for a in al], [math.cos(a) for a in al]
+    return [w[0] * c[0] - w[2] * c[2], w[1] * c[1] - w[3] * c[3], -(((w[0] * s[0] + w[1] * s[1]) + w[2] * s[2]) + w[3] * s[3])]
+
+
+def _propagate(act: Actuators, y: list[float], c: list[float], dt: float) -> list[float]:
+    """The actuator state ``y`` (12: Ω, α, α̇) after ``dt`` under the saturated command ``c``: RK4
+    steps of at most 1 ms of :meth:`Actuators.rates`."""
+    n = max(1, math.ceil(dt / 1e-3 - 1e-9))
+    h = dt / n
+    for _ in range(n):
+        k1 = act.rates(y, c)
+        k2 = act.rates([a + 0.5 * h * k for a, k in zip(y, k1)], c)
+        k3 = act.rates([a + 0.5 * h * k for a, k in zip(y, k2)], c)
+        k4 = act.rates([a + h * k for a, k in zip(y, k3)], c)
+        y = [a + h / 6.0 * (((p + 2.0 * q) + 2.0 * r) + w) for a, p, q, r, w in zip(y, k1, k2, k3, k4)]
+    return y
 
 
 def _mv(R, v):
