@@ -130,3 +130,23 @@ def test_reaction_compensation_needs_second_order_servos_and_is_python_only():
     with pytest.raises(InputError, match="reaction_compensation=True: not in the compiled step"):
         tq.simulate_batch(P, ctrl, x0=tq.hover(P).x, t_final=0.01, dt=1e-3, controller_dt=2e-3, actuators=act,
                           fidelity="full")
+
+
+def test_the_square_under_the_full_model_stays_level_with_the_default_allocation_controller():
+    """run_scenario('square', controller='allocation', fidelity='full') builds the allocation controller
+    for the model it flies (second-order servos, reaction compensation on): max |φ|, |θ| 0.51°, 0.52°
+    (measured; the scenario's target < 1°), where the uncompensated controller reaches 4.0°."""
+    from tiltquad.sim.scenarios import make_controller, run_scenario
+
+    r = run_scenario("square", P, controller="allocation", fidelity="full")
+    m = r.metrics
+    assert r.controller_object.reaction_compensation and m["status"] == "completed"
+    assert max(m["max_abs_phi_deg"], m["max_abs_theta_deg"]) < 1.0 and m["final_position_error_m"] < 0.02, m
+    off = run_scenario("square", P, controller="allocation", fidelity="full", reaction_compensation=False).metrics
+    assert max(off["max_abs_phi_deg"], off["max_abs_theta_deg"]) > 3.0, off
+    assert not make_controller("allocation", P).reaction_compensation  # quasi-static: nothing to compensate
+    for kw, match in ((dict(reaction_compensation=True), "is for fidelity 'full'"),
+                      (dict(reaction_compensation="yes", fidelity="full"), "must be True, False or None")):
+        with pytest.raises(InputError, match=match) as e:
+            make_controller("allocation", P, **kw)
+        assert "\n" not in str(e.value)

@@ -270,13 +270,17 @@ def compare_scenario(name, params: VehicleParams, *, controller: str = "lqr", **
         ``"peak_position_difference_m"``: ``max_t |p_full(t) - p_qs(t)|``;
         ``"peak_attitude_difference_deg"``: ``max_t max |η_full(t) - η_qs(t)|`` (wrapped);
         ``"quasi-static"`` and ``"full"``: each flight's :class:`~tiltquad.sim.scenarios.ScenarioResult`.
-        ``options`` go to :func:`~tiltquad.sim.scenarios.run_scenario` (e.g. ``tilt_deg``).
+        ``options`` go to :func:`~tiltquad.sim.scenarios.run_scenario` (e.g. ``tilt_deg``). The
+        allocation controller flies both models without its tilt-gyroscopic compensation (the
+        same controller twice) unless ``reaction_compensation=True`` is given.
     """
     from .actuators import Actuators, ServoModel
     from .sim.scenarios import run_scenario
 
     act = Actuators.realistic(params, servo=ServoModel.SECOND_ORDER)
-    runs = {f.value: run_scenario(name, params, controller=controller, actuators=act, fidelity=f.value, **options)
+    comp = options.pop("reaction_compensation", False)
+    runs = {f.value: run_scenario(name, params, controller=controller, actuators=act, fidelity=f.value,
+                                  reaction_compensation=comp if f is Fidelity.FULL else None, **options)
             for f in Fidelity}
     a, b = runs["quasi-static"].trajectory, runs["full"].trajectory
     n = min(len(a.t), len(b.t))

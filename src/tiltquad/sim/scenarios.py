@@ -183,19 +183,36 @@ def scenario(name: Scenario | str, params: VehicleParams, *, tilt_deg: float = 1
 
 
 def make_controller(kind: ControllerKind | str, params: VehicleParams, *, dt: float | None = None,
-                    max_deviation: Mapping[str, float] | None = None) -> Controller:
+                    max_deviation: Mapping[str, float] | None = None, fidelity: str = "quasi-static",
+                    reaction_compensation: bool | None = None, actuators="realistic") -> Controller:
     """A controller by name, designed at the level hover of ``params``.
 
     ``dt`` (s) designs the LQR family for a digital controller at ``1/dt`` Hz (ZOH
     discretization); ``None`` designs in continuous time. ``max_deviation`` overrides Bryson's
     maximum deviations of the LQR family (:func:`tiltquad.lqr`; names of states and inputs, SI).
+    ``fidelity`` is the model the controller will fly: under ``"full"`` the allocation
+    controller plans with the second-order servos and, unless ``reaction_compensation=False``,
+    compensates the tilt-gyroscopic moment (:class:`~tiltquad.control.allocation.AllocationController`;
+    ``None`` = on under ``"full"``, off otherwise), with ``actuators`` (the simulator's, resolved
+    as ``"full"`` resolves them) as its model of the servos and motors.
     """
+    from ..actuators import Actuators, ServoModel
     from ..control.allocation import AllocationController
     from ..control.lqr import LQRController, design_default
+    from ..fidelity import Fidelity
 
     kind = ControllerKind(kind)
     if kind is ControllerKind.ALLOCATION:
-        return AllocationController(params)
+        full = Fidelity(fidelity) is Fidelity.FULL
+        if reaction_compensation is not None and not isinstance(reaction_compensation, bool):
+            raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True, False or None")
+        if not full:
+            if reaction_compensation:
+                raise InputError("reaction_compensation is for fidelity 'full' (the quasi-static model has no "
+                                 "tilt-gyroscopic moment)")
+            return AllocationController(params)
+        act = Actuators.resolve(actuators, params, servo=ServoModel.SECOND_ORDER)
+        return AllocationController(params, actuators=act, reaction_compensation=reaction_compensation is not False)
     integral = ("xE", "yE", "zE") if kind is ControllerKind.LQI else None
     design = design_default(params, hover(params), states="reduced", integral=integral, dt=dt,
                             max_deviation=max_deviation)
@@ -206,17 +223,19 @@ def run_scenario(name: Scenario | str, params: VehicleParams, *, controller: Con
                  actuators="realistic", dt: float = 1e-3, controller_dt: float = 2e-3,
                  integrator="rk4", tilt_deg: float = 10.0, progress: bool = False,
                  max_deviation: Mapping[str, float] | None = None, record_every: int = 1,
-                 fidelity: str = "quasi-static") -> ScenarioResult:
+                 fidelity: str = "quasi-static", reaction_compensation: bool | None = None) -> ScenarioResult:
     """Fly a scenario on the nonlinear model and measure it.
 
     Defaults: RK4 at 1 kHz, a digital controller at 500 Hz designed for that rate, realistic
     actuators (rotor lag, tilt-rate limit, saturation). ``max_deviation`` tunes the LQR family
     (:func:`make_controller`); ``record_every`` keeps every k-th step in the trajectory;
     ``fidelity`` is the model's (:func:`simulate`: ``"full"`` flies realistic actuators with
-    the second-order tilt servo).
+    the second-order tilt servo; the allocation controller then compensates the tilt-gyroscopic
+    moment unless ``reaction_compensation=False``, :func:`make_controller`).
     """
     spec = scenario(name, params, tilt_deg=tilt_deg)
-    ctrl = make_controller(controller, params, dt=controller_dt, max_deviation=max_deviation)
+    ctrl = make_controller(controller, params, dt=controller_dt, max_deviation=max_deviation, fidelity=fidelity,
+                           reaction_compensation=reaction_compensation, actuators=actuators)
     traj = simulate(params, ctrl, x0=spec.x0, t_final=spec.t_final, dt=dt, reference=spec.reference,
                     wind=spec.wind, actuators=actuators, integrator=integrator, controller_dt=controller_dt,
                     progress=progress, record_every=record_every, fidelity=fidelity)

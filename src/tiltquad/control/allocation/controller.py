@@ -206,7 +206,8 @@ class AllocationController:
             _INTEGRAL_NAMES if self.integral else ()) + (_ESTIMATE_NAMES if self.reaction_compensation else ())
 
     def __repr__(self) -> str:
-        return f"AllocationController(gains={self.gains!r}, allocator={self.allocator.value!r})"
+        comp = ", reaction_compensation=True" if self.reaction_compensation else ""
+        return f"AllocationController(gains={self.gains!r}, allocator={self.allocator.value!r}{comp})"
 
     def initial_state(self) -> np.ndarray:
         """``u_prev`` = the level-hover command (speed capped at omega_max), integrators 0."""
