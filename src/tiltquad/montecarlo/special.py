@@ -65,12 +65,11 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from numbers import Real
 from typing import Any
 
 import numpy as np
 
-from .._check import integer
+from .._check import integer, nonnegative
 from .._display import num, summary_html, summary_repr
 from ..errors import InputError
 from ..params import VehicleParams
@@ -414,8 +413,7 @@ def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | 
     from ..reference.join import JoinedReference
     from ..sim.batch.pose import pose_batch
 
-    if isinstance(join, (bool, np.bool_)) or not isinstance(join, Real) or not (math.isfinite(join) and join >= 0):
-        raise InputError(f"join = {join!r:.40}: must be a number of seconds >= 0 (0: no join)")
+    join = nonnegative(join, "join")
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (math.isfinite(tol) and tol > 0):
         raise InputError(f"tol = {tol!r:.40}: must be a positive number of metres")
     P = _params(params)
@@ -449,7 +447,7 @@ def pose_campaign(n: int, *, name: str = "pose-circle", params: VehicleParams | 
                                              max_reference_speed=vmax, max_reference_acceleration=amax)
         ceiling = _rate(cols["rms_floor_m"] <= tol)
     summary = {"n": n, "success_label": "success", **_rate(cols["success"]), "tol_m": float(tol), "fidelity": fidelity,
-               "integral": list(integral), "scenario": name, "success_ceiling": ceiling, "join_s": float(join),
+               "integral": list(integral), "scenario": name, "success_ceiling": ceiling, "join_s": join,
                "rms_position_error_m": {q: float(np.nanpercentile(r, p)) for q, p in
                                         (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100))},
                "timing": {"wall_s": wall, "setup_s": setup, "batch_s": busy, "vehicle_steps": steps,

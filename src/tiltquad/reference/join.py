@@ -22,13 +22,11 @@ gains follow the base reference, whose attitude the join does not change), sampl
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from numbers import Real
 
 import numpy as np
 
-from .._check import real_array
+from .._check import positive, real_array
 from ..control.base import Setpoint, constant_reference
 from ..errors import InputError
 
@@ -78,10 +76,7 @@ class JoinedReference:
         d = d.copy()
         d.setflags(write=False)
         object.__setattr__(self, "offset", d)
-        T = self.duration
-        if isinstance(T, (bool, np.bool_)) or not isinstance(T, Real) or not (math.isfinite(T) and T > 0.0):
-            raise InputError(f"duration = {T!r:.40}: must be a positive number of seconds")
-        object.__setattr__(self, "duration", float(T))
+        object.__setattr__(self, "duration", positive(self.duration, "duration"))
 
     def __repr__(self) -> str:
         d = self.offset.reshape(-1, 3)

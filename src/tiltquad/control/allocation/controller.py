@@ -147,6 +147,7 @@ _ESTIMATE_NAMES = tuple(f"{n}_est" for n in INPUT_NAMES) + tuple(f"alpha_dot{i}_
 # Layout of the controller state z: the previous command, then the position integrators.
 _U_PREV = slice(0, N_INPUTS)
 _INTEGRATORS = slice(N_INPUTS, N_INPUTS + 3)
+_ESTIMATE = slice(-len(_ESTIMATE_NAMES), None)  # last, with reaction_compensation
 
 
 class AllocationController:
@@ -215,7 +216,7 @@ class AllocationController:
         z = np.zeros(len(self.state_names))
         z[_U_PREV][OMEGA] = np.multiply(SPIN_SIGNS, w)
         if self.reaction_compensation:  # the actuators at hover, at rest
-            z[len(z) - 12:len(z) - 8] = z[_U_PREV][OMEGA]
+            z[_ESTIMATE][OMEGA] = z[_U_PREV][OMEGA]
         return z
 
     def __call__(self, t: float, x, z, ref: Setpoint, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -282,7 +283,7 @@ class AllocationController:
         wxJw = (q * Jw[2] - r * Jw[1], r * Jw[0] - p * Jw[2], p * Jw[1] - q * Jw[0])
         M = [J[i] * acc[i] + wxJw[i] - gyro[i] for i in range(3)]
         if self.reaction_compensation:
-            est = z[len(z) - 12:].tolist()
+            est = z[_ESTIMATE].tolist()
             M = [m + h for m, h in zip(M, _tilt_hdot(P.JM, est[0:4], est[4:8], est[8:12]))]
 
         z_next = np.empty_like(z)
@@ -296,7 +297,7 @@ class AllocationController:
             zi = z[_INTEGRATORS]
             z_next[_INTEGRATORS] = zi if alloc.saturated else zi + dt * np.asarray(ep)
         if self.reaction_compensation:
-            z_next[len(z) - 12:] = _propagate(self.actuators, est, self.actuators.saturate_command(u_cmd.tolist())[0], dt)
+            z_next[_ESTIMATE] = _propagate(self.actuators, est, self.actuators.saturate_command(u_cmd.tolist())[0], dt)
         return alloc, u_cmd, z_next
 
     def _incremental(self, FB, M, u_now, dt):

@@ -170,7 +170,8 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
 
     # shared tables
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
-    joined, jt, jd = _join(reference, n)
+    joined, jd = _join(reference, n)
+    jt = None
     if joined is not None and (flists is not None or scenario is not None):
         raise InputError("a JoinedReference cannot be flown with faults, a recovery or a scenario's metrics (their "
                          "references are their own)")
@@ -216,13 +217,13 @@ _REF_MEMO: OrderedDict = OrderedDict()
 
 
 def _join(reference, n: int):
-    """``(JoinedReference or None, None, (N|1, 3) offsets or None)`` of the ``reference`` argument."""
+    """``(JoinedReference or None, (N|1, 3) offsets or None)`` of the ``reference`` argument."""
     if not isinstance(reference, JoinedReference):
-        return None, None, None
+        return None, None
     d = reference.offset.reshape(-1, 3)
     if d.shape[0] not in (1, n):
         raise InputError(f"reference has {d.shape[0]} join offsets for {n} vehicles: give one or one per vehicle")
-    return reference, None, np.ascontiguousarray(d)
+    return reference, np.ascontiguousarray(d)
 
 
 def _reference_table(reference, puniq, pidx, n: int, t_grid: np.ndarray) -> np.ndarray:
