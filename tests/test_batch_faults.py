@@ -134,7 +134,7 @@ def test_fault_inputs_raise_one_line_errors(kernel):
         with pytest.raises(InputError, match=match) as e:
             B.simulate_batch(P0, nominal, **{**kw, **extra})
         assert "\n" not in str(e.value)
-    with pytest.raises(InputError, match="RelaxedHoverLQR"):
+    with pytest.raises(InputError, match="RelaxedHoverController"):
         B.Recovery(P0, LEVEL, hover_kind="relaxed")
     with pytest.raises(InputError, match="fault kind"):
         B.vehicle_faults("motor", 1, 0.0)

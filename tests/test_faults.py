@@ -114,37 +114,6 @@ def test_servo_stuck_scenario_reports_recovery():
         run_failure_scenario("x", P)
 
 
-def test_relaxed_linearization_exact_vs_central_differences():
-    """The regulator's (A, B) on [p q r bx by u v w zE] equal central differences of the model
-    written in those coordinates (b = R^T e_z, bz = sqrt(1 - bx^2 - by^2), bdot = b x w, zEdot = b.v),
-    off the hover (moving, tilted, inputs perturbed)."""
-    from tiltquad.envelope import failed_hover
-    from tiltquad.model import dynamics
-    from tiltquad.sim.faults import relaxed_linearization, relaxed_state
-
-    rh = failed_hover(P, (1,), relaxed=True).relaxed
-    x = np.array(rh.x)
-    x[EULER] += [0.1, -0.2, 0.7]
-    x[6:9] = [0.3, -0.2, 0.1]
-    u = np.array(rh.u) + np.random.default_rng(0).normal(0.0, 1.0, 8) * np.r_[[20.0] * 4, [0.05] * 4]
-
-    def f(s, u):
-        bx, by = s[3], s[4]
-        bz = math.sqrt(1.0 - bx * bx - by * by)
-        xx = np.zeros(12)
-        xx[0:3], xx[6:9], xx[ZE] = s[0:3], s[5:8], s[8]
-        xx[EULER] = [math.atan2(by, bz), -math.asin(bx), 0.3]
-        xd, b = dynamics(xx, u, P), np.array([bx, by, bz])
-        return np.concatenate([xd[0:3], np.cross(b, s[0:3])[:2], xd[6:9], [b @ s[5:8]]])
-
-    A, B = relaxed_linearization(P, x, u)
-    s0, h = relaxed_state(x), 1e-6
-    Af = np.column_stack([(f(s0 + h * e, u) - f(s0 - h * e, u)) / (2 * h) for e in np.eye(9)])
-    Bf = np.column_stack([(f(s0, u + h * e) - f(s0, u - h * e)) / (2 * h) for e in np.eye(8)])
-    assert np.abs(A - Af).max() <= 1e-8 * np.abs(A).max()
-    assert np.abs(B - Bf).max() <= 1e-8 * np.abs(B).max()
-
-
 def test_recovery_attitude_error_is_wrapped():
     """Roll/pitch 2 pi away from the hover's are 0 deg away (was 360 deg unwrapped)."""
     from types import SimpleNamespace
@@ -172,29 +141,59 @@ _S = {2: np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), 3: np.di
       4: np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])}
 
 
-def test_relaxed_regulator_gains_are_conjugate_under_the_symmetries():
-    """The LQR of rotor k's failure is rotor 1's conjugated by the symmetry (states: rates det S * S,
-    b and v by S; inputs: rotor permutation, speeds times det S), to 1e-9 relative."""
+def _relaxed_controller(k=1):
     from tiltquad.envelope import failed_hover
-    from tiltquad.envelope.symmetry import GROUP
-    from tiltquad.sim.faults import RelaxedHoverLQR
+    from tiltquad.sim.faults import RelaxedHoverController
 
-    def gain(k):
-        rh = failed_hover(P, (k,), relaxed=True).relaxed
-        return RelaxedHoverLQR(P, rh, [k - 1], [0.0, 0.0, 3.0], dt=2e-3).K
+    rh = failed_hover(P, (k,), relaxed=True, spin="natural").relaxed
+    return RelaxedHoverController(P, rh, (k,), [0.0, 0.0, 3.0])
 
-    K1 = gain(1)
-    for name, S, perm in GROUP[1:]:
-        k = perm[0] + 1
-        det = round(float(np.linalg.det(S)))
-        Ts = np.zeros((9, 9))
-        Ts[0:3, 0:3], Ts[3:5, 3:5], Ts[5:8, 5:8], Ts[8, 8] = det * S, S[:2, :2], S, 1.0
-        Tu = np.zeros((8, 8))
-        for i in range(4):
-            Tu[perm[i], i], Tu[4 + perm[i], 4 + i] = det, 1.0
-        keep1, keepk = [i for i in range(8) if i != 0], [i for i in range(8) if i != k - 1]
-        expected = (Tu[np.ix_(keepk, keep1)] @ K1 @ Ts.T)
-        assert np.abs(gain(k) - expected).max() <= 1e-9 * np.abs(K1).max(), name
+
+def test_relaxed_allocation_meets_the_five_reachable_components_and_the_fixed_yaw():
+    """Rotor 1 lost: for reachable demands the allocated inputs give the demanded force, Mx and My
+    on the model to 1e-9 N (N m), and the yaw moment is the fixed combination of the reachable set,
+    Mz = c Fz - (2c/l)(My - c Fy), c = b/kp, to rounding. A demand below My = c Fy (the one-sided
+    pitch) is met on Mx, Fz at the cost of lateral force, and still lies in the set."""
+    from tiltquad.model import rotor_drag_moment, thrust_force, thrust_moment
+
+    ctrl = _relaxed_controller(1)
+    c, l = P.b / P.kp, P.l
+    rng = np.random.default_rng(0)
+
+    def wrench(u):
+        return (thrust_force(u[OMEGA], u[ALPHA], P),
+                thrust_moment(u[OMEGA], u[ALPHA], P) + rotor_drag_moment(u[OMEGA], u[ALPHA], P))
+
+    for _ in range(20):
+        F = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(5.0, 8.0)])
+        M = np.array([rng.uniform(-0.1, 0.1), c * F[1] + rng.uniform(0.01, 0.2), rng.uniform(-1, 1)])
+        u = ctrl.allocate(F, M)
+        assert u[0] == 0.0 and np.all(np.abs(u[OMEGA]) <= P.omega_max) and np.all(np.abs(u[ALPHA]) <= P.alpha_max)
+        Fu, Mu = wrench(u)
+        assert np.abs(Fu - F).max() <= 1e-9 and np.abs(Mu[:2] - M[:2]).max() <= 1e-9
+        assert Mu[2] == pytest.approx(c * Fu[2] - 2 * c / l * (Mu[1] - c * Fu[1]), abs=1e-14)
+    # My = -0.05 with Fy = 0 is outside (My >= c Fy): rotor 3 idles (My = c Fy) and the weighted
+    # least squares buys pitch with lateral force, Fy = -wM^2 c My_d / (wM^2 c^2 + wF^2)
+    from tiltquad.sim.faults import RELAXED_WEIGHTS
+
+    wF, wM = RELAXED_WEIGHTS[0], RELAXED_WEIGHTS[3] / l
+    Fu, Mu = wrench(ctrl.allocate([0.0, 0.0, 6.67], [0.0, -0.05, 0.0]))
+    assert Fu[1] == pytest.approx(-wM**2 * c * -0.05 / (wM**2 * c**2 + wF**2) * -1.0, rel=1e-9)
+    assert Mu[1] == pytest.approx(c * Fu[1], abs=1e-12) and abs(Mu[0]) <= 1e-9 and abs(Fu[2] - 6.67) <= 1e-9
+
+
+def test_relaxed_controller_bad_input_one_line():
+    from tiltquad.envelope import failed_hover
+    from tiltquad.sim.faults import RelaxedHoverController
+
+    rh = failed_hover(P, (1,), relaxed=True, spin="natural").relaxed
+    for kw, text in ((dict(weights=(1, 2)), "weights = (1, 2)"), (dict(k_1=-1.0), "k_1"),
+                     (dict(spin_blend=(5.0, 1.0)), "spin_blend = (5.0, 1.0)")):
+        with pytest.raises(InputError) as e:
+            RelaxedHoverController(P, rh, (1,), [0.0, 0.0, 3.0], **kw)
+        assert text in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(InputError, match="at least one failed rotor"):
+        RelaxedHoverController(P, rh, (), [0.0, 0.0, 3.0])
 
 
 @pytest.fixture(scope="module")
@@ -221,20 +220,21 @@ def test_rotor_failure_recoveries_are_symmetric(rotor_flights):
             assert rb[key] == pytest.approx(ra[key], abs=10 * tol), key
 
 
-def test_rotor_failure_relaxed_recovery_rotor_2():
-    """Rotor 2 stops at 1 s (it hit the ground at 2.24 s with the Euler-angle regulator): the
-    relaxed-hover LQR catches it, no ground contact, within 2 deg of the relaxed attitude and
-    spinning at the relaxed hover's rate 5 s later. The altitude and position targets are not met:
-    the transition tumbles (the body z axis passes 127 deg from the vertical), 2.7 m are lost and
-    the vehicle ends 1.6 m away (module docstring: why)."""
+def test_rotor_failure_recovery_meets_the_targets():
+    """Rotor 1 stops at 1 s in hover at 3 m (realistic actuators, 20 ms detection): the relaxed-hover
+    controller spins the vehicle up the way the drag torque turns it and holds the hover point.
+    5 s after the failure: no ground contact, 2.5 mm lost (target 1 m), 0.19 m from the hover point
+    (0.3 m), 0.91 deg from the hover's roll/pitch (2 deg), no tumble (body z at most 34 deg from
+    the vertical), spinning within 5 % of the hover's rate (36.4 against 34.9 rad/s)."""
     from tiltquad.envelope import failed_hover
     from tiltquad.sim.faults import run_failure_scenario
 
-    r = run_failure_scenario("rotor-failure", P, rotor=2, record_every=10)
+    r = run_failure_scenario("rotor-failure", P, rotor=1, record_every=10)
     rec = r.metrics["recovery"]
-    assert r.trajectory.completed and not rec["ground_contact"] and rec["hover_kind"] == "relaxed"
+    assert r.trajectory.completed and rec["hover_kind"] == "relaxed" and rec["targets_met"]
     assert rec["evaluated_at_s"] == pytest.approx(6.0)
-    assert rec["attitude_error_deg"] <= 2.0 and rec["tilt_error_deg"] <= 2.0
-    rh = failed_hover(P, (2,), relaxed=True).relaxed
-    assert rec["spin_rate_rad_s"] == pytest.approx(float(np.linalg.norm(rh.x[0:3])), rel=0.01)
-    assert rec["max_tilt_deg"] > 90.0 and 1.0 < rec["altitude_loss_m"] < 3.0 and not rec["targets_met"]
+    assert rec["altitude_loss_m"] <= 0.02 and rec["position_error_m"] <= 0.25
+    assert rec["attitude_error_deg"] <= 1.2 and rec["max_tilt_deg"] <= 40.0
+    rh = failed_hover(P, (1,), relaxed=True, spin="natural").relaxed
+    assert rh.spin_rate > 0.0
+    assert rec["spin_rate_rad_s"] == pytest.approx(abs(rh.spin_rate), rel=0.05)

@@ -15,7 +15,7 @@ from ..trim import RESIDUAL_TOL, Objective, OperatingPoint, TrimStatus
 from ..errors import InputError
 from ._common import FAILED, FREE, STUCK
 from .hover import best_strict, hover_basis
-from .relaxed import GYRO_RANGE, RelaxedHover, relaxed_point
+from .relaxed import GYRO_RANGE, RelaxedHover, natural_spin_sign, relaxed_point
 from .symmetry import map_inputs, map_state, representative
 from .wrench import WrenchSet, wrench_set
 
@@ -153,9 +153,11 @@ def _message(ws: WrenchSet, strict, sm, relaxed, why: str) -> str:
     return f"{case_label(ws)}: " + "; ".join(parts)
 
 
-def _solve_case(ws: WrenchSet, max_rate: float, search_relaxed: bool = True) -> FailureCase:
+def _solve_case(ws: WrenchSet, max_rate: float, search_relaxed: bool = True, spin: str = "any") -> FailureCase:
     strict, sm = _strict_point(ws)
-    relaxed, why = relaxed_point(ws, max_rate=max_rate) if search_relaxed else (None, "not searched")
+    sign = natural_spin_sign(ws) if spin == "natural" else 0.0
+    relaxed, why = (relaxed_point(ws, max_rate=max_rate, spin_sign=sign or None) if search_relaxed
+                    else (None, "not searched"))
     return FailureCase(failed_rotors=ws.failed_rotors, stuck_tilts=ws.stuck_tilts, strict=strict,
                        strict_margin=sm, relaxed=relaxed,
                        relaxed_margin=math.nan if relaxed is None else relaxed.margin,
@@ -204,7 +206,7 @@ def _mapped(rep: FailureCase, ws: WrenchSet, g: int) -> FailureCase:
 
 
 def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck_tilts=None, *,
-                 max_spin_rate: float = GYRO_RANGE, relaxed: bool = True) -> FailureCase:
+                 max_spin_rate: float = GYRO_RANGE, relaxed: bool = True, spin: str = "any") -> FailureCase:
     """Hover after rotor failures or stuck servos: the largest-margin strict hover, and a relaxed
     (spinning) hover, each where one exists.
 
@@ -223,6 +225,11 @@ def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck
         full scale; see :mod:`tiltquad.envelope.relaxed`).
     relaxed : bool
         Search for a relaxed hover (the slow part); False leaves ``relaxed`` None, "not searched".
+    spin : {"any", "natural"}
+        The relaxed hover's spin direction: the larger margin of either (default), or the
+        direction in which the working rotors' drag torque spins the vehicle up by itself
+        (:func:`~tiltquad.envelope.relaxed.natural_spin_sign`; "any" where they balance), the
+        only one a recovery from level hover reaches without a tumble (docs/failures.md).
 
     Returns
     -------
@@ -238,11 +245,13 @@ def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck
         rate = math.nan
     if not (math.isfinite(rate) and rate > 0.0):
         raise InputError(f"max_spin_rate = {max_spin_rate!r:.80}: must be a positive number (rad/s)")
+    if spin not in ("any", "natural"):
+        raise InputError(f"spin = {spin!r:.40}: must be 'any' or 'natural'")
     g, f_rep, s_rep = representative(ws.failed_rotors, ws.stuck_tilts)
-    key = (params, f_rep, s_rep, rate, bool(relaxed))
+    key = (params, f_rep, s_rep, rate, bool(relaxed), spin)
     rep = _CACHE.get(key)
     if rep is None:
-        rep = _solve_case(wrench_set(params, failed_rotors=f_rep, stuck_tilts=dict(s_rep)), rate, bool(relaxed))
+        rep = _solve_case(wrench_set(params, failed_rotors=f_rep, stuck_tilts=dict(s_rep)), rate, bool(relaxed), spin)
         while len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
         _CACHE[key] = rep

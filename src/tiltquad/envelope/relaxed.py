@@ -28,7 +28,7 @@ from ..state import SPIN_SIGNS
 from ..trim import RESIDUAL_TOL
 from ._common import FAILED, FREE, STUCK
 
-__all__ = ["RelaxedHover", "GYRO_RANGE", "RATE_GRID"]
+__all__ = ["RelaxedHover", "GYRO_RANGE", "RATE_GRID", "natural_spin_sign"]
 
 GYRO_RANGE = math.radians(2000.0)
 RATE_GRID = (1.0, 3.0, 7.0, 12.0, 20.0, 34.9, 60.0, 100.0, 200.0)
@@ -152,9 +152,21 @@ def _solve(pb: _Problem, z0s, lo, hi, objective, maxiter=200):
     return best
 
 
-def relaxed_point(ws, *, max_rate: float = GYRO_RANGE, n_starts: int = 2, refine_iters: int = 30):
+def natural_spin_sign(ws) -> float:
+    """The sign (+1 / -1) of the yaw the working rotors' drag torques give the body when they lift
+    equally at zero tilt, ``-b Σ s_i`` (``s_i`` the spin signs), or 0.0 where they balance
+    (no rotor lost, or a pair of opposite spins left): the direction the vehicle spins up by
+    itself after a failure."""
+    s = -sum(SPIN_SIGNS[i] for i in range(4) if ws._kinds[i] != FAILED)
+    return float(np.sign(s))
+
+
+def relaxed_point(ws, *, max_rate: float = GYRO_RANGE, n_starts: int = 2, refine_iters: int = 30,
+                  spin_sign: float | None = None):
     """The largest-margin relaxed hover with ``|spin rate| <= max_rate``, or ``(None, why)``.
 
+    ``spin_sign`` (+1 or -1) keeps only hovers spinning that way (None: either). The margin is
+    refined from the best scanned member of each allowed sign and the better result kept.
     Returns ``(RelaxedHover | None, why)``; see the module docstring for the method."""
     work = [i for i in range(4) if ws._kinds[i] != FAILED]
     if not work:
@@ -167,6 +179,7 @@ def relaxed_point(ws, *, max_rate: float = GYRO_RANGE, n_starts: int = 2, refine
     P = ws.params
     rng = np.random.default_rng(7)
     thrust = lambda z: float(np.sum(z[:pb.nW] ** 4))  # noqa: E731
+    signs = (1.0, -1.0) if spin_sign is None else (float(spin_sign),)
 
     def fresh(rate):
         return [np.concatenate([rng.uniform(0.3, 0.9, pb.nW), rng.uniform(-1, 1, pb.nF) * min(P.alpha_max, 1.2),
@@ -186,20 +199,30 @@ def relaxed_point(ws, *, max_rate: float = GYRO_RANGE, n_starts: int = 2, refine
             family.append((rate, got[1][5]))
             members.append(got)
     family.sort()
-    inside = [m for m in members if abs(m[1][2]) <= max_rate * (1 + 1e-12)]
+    inside = [m for m in members if abs(m[1][2]) <= max_rate * (1 + 1e-12) and math.copysign(1.0, m[1][2]) in signs]
     if not inside:
         why = "no constant-rate equilibrium found" + (f" with |spin| <= {max_rate:.1f} rad/s" if family else "")
+        if spin_sign is not None:
+            why += f" spinning {'+' if signs[0] > 0 else '-'}"
         if family:
             r_best, m_best = max(family, key=lambda rm: rm[1])
             rates = sorted(abs(r) for r, _ in family)
             why += (f"; the family exists at |spin| {rates[0]:g}..{rates[-1]:g} rad/s, best margin {m_best:.4f} "
                     f"at {r_best:g} rad/s")
         return None, why + f" (SLSQP on the model, rates +-{RATE_GRID[0]:g}..{RATE_GRID[-1]:g} rad/s scanned)"
-    z0, best = max(inside, key=lambda m: m[1][5])
-    if refine_iters:
-        got = _solve(pb, [z0], -max_rate, max_rate, lambda z: -pb.margin(z), maxiter=refine_iters)
-        if got is not None and got[1][5] > best[5]:
-            best = got[1]
+    best = None
+    for sign in signs:
+        mine = [m for m in inside if math.copysign(1.0, m[1][2]) == sign]
+        if not mine:
+            continue
+        z0, cand = max(mine, key=lambda m: m[1][5])
+        if refine_iters:
+            lo, hi = (1e-3, max_rate) if sign > 0 else (-max_rate, -1e-3)
+            got = _solve(pb, [z0], lo, hi, lambda z: -pb.margin(z), maxiter=refine_iters)
+            if got is not None and got[1][5] > cand[5]:
+                cand = got[1]
+        if best is None or cand[5] > best[5]:
+            best = cand
     x, u, rate, axis, residual, m = best
     return RelaxedHover(x=x, u=u, spin_rate=rate, axis=axis, residual=residual, margin=m,
                         family=np.array(family).reshape(-1, 2), max_rate=max_rate), ""

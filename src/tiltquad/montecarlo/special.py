@@ -215,7 +215,8 @@ def failure_campaign(n: int, *, params: VehicleParams | None = None, uncertainty
     -------
     SpecialCampaign
         Columns: the samples, ``rotor``, ``fault_time_s``, ``status``, the measures of the module
-        docstring, ``survived``, ``recovered``. Summary: ``rate`` (recovered), ``survived``,
+        docstring, ``survived``, ``recovered``, and with a wind ``lean_for_wind_deg`` (``atan(kd |w| / (m g))``,
+        the lean a hover needs against the sample's wind). Summary: ``rate`` (recovered), ``survived``,
         ``per_rotor`` (both rates), ``hover_kind``, ``engine``, ``timing``.
     """
     from ..sim.faults import DETECTION_DELAY, failure_scenario
@@ -242,6 +243,11 @@ def failure_campaign(n: int, *, params: VehicleParams | None = None, uncertainty
     cols: dict[str, np.ndarray] = {**s.inputs, "rotor": rotor, "fault_time_s": t_fault}
     for key in rows[0]:
         cols[key] = np.array([r[key] for r in rows])
+    # the tilt a hover needs against the sample's steady wind, atan(kd |w_h| / (m g)): a spinning
+    # (relaxed) hover cannot meet it with the rotor tilts, so its axis leans by that much
+    if unc.has_wind:
+        cols["lean_for_wind_deg"] = np.array([math.degrees(math.atan(0.5 * (q.kdx + q.kdy) * math.hypot(w[0], w[1])
+                                                                     / (q.m * q.g))) for q, w in zip(s.params, s.wind)])
     summary = {"n": n, "success_label": "recovered", **_rate(cols["recovered"]),
                "survived": _rate(cols["survived"]), "hover_kind": hover_kind, "engine": engine,
                "controller": controller, "fault_window_s": [lo, hi], "detection_delay_s": delay, "after_s": after,

@@ -24,17 +24,19 @@ command forced to the fault's value):
 
 * ``hover_kind="strict"``: an LQI designed at the strict hover (the lost actuator's Bryson
   deviation made negligible), the reference attitude moving to it along a minimum-jerk profile;
-* ``hover_kind="relaxed"``: :class:`RelaxedHoverLQR` about the relaxed (spinning) hover.
+* ``hover_kind="relaxed"`` (rotor failures): :class:`RelaxedHoverController` to the relaxed
+  (spinning) hover that spins the way the drag torque turns the vehicle (``failed_hover(...,
+  spin="natural")``).
 
 After a *rotor* failure the only strict hover of the default vehicle is rolled (or pitched) 79.3°
 (the drag torque of the opposite rotor must be balanced by tilting); flown from level hover the
 LQI never reaches it (the vehicle tumbles in yaw and hits the ground ~1.3 s after the failure).
-The relaxed hover (spin ~20 rad/s, attitude ~(6°, 7°), margin 0.29) is reached for all four
-rotors, as mirror images of one flight (:class:`RelaxedHoverLQR` works on the body-frame up axis,
-on which the vehicle's symmetries act linearly): no ground contact and 0.12° from the relaxed
-attitude 5 s after the failure, but 2.70 m lost and 1.65 m from the hover point, through a
-tumble (body z 127° from the vertical). docs/failures.md gives the numbers that limit the
-transition (one-sided pitch authority without spin, the spin direction of the best hover).
+The relaxed hover (rotor 1 lost: +34.9 rad/s, attitude (0.10°, 7.49°), margin 0.291) is
+reached for all four rotors, as images of one flight under the vehicle's symmetries: 5 s after
+the failure 7 mm of altitude lost, 6.6 cm from the hover point and 0.20° from the hover's roll
+and pitch, the body z axis never more than 28° from the vertical (targets 1 m, 0.3 m, 2°).
+docs/failures.md gives the physics (a 5-dimensional reachable wrench, one-sided pitch until the
+vehicle spins) and the Monte Carlo over the default uncertainty.
 """
 
 from __future__ import annotations
@@ -51,9 +53,8 @@ from ..params import VehicleParams
 from ..state import ALPHA, EULER, INPUT_NAMES, POSITION, RATES, VELOCITY, ZE
 
 __all__ = ["RotorFailure", "ServoStuck", "Fault", "check_faults", "apply_faults", "ReconfiguringController",
-           "FAILURE_SCENARIOS", "failure_scenario", "run_failure_scenario", "RelaxedHoverLQR",
-           "recovery_controller", "DETECTION_DELAY", "RELAXED_STATE_NAMES", "body_up", "relaxed_state",
-           "relaxed_linearization"]
+           "FAILURE_SCENARIOS", "failure_scenario", "run_failure_scenario", "RelaxedHoverController",
+           "RELAXED_WEIGHTS", "recovery_controller", "DETECTION_DELAY", "body_up"]
 
 #: Default time between a fault and the controller's reconfiguration, s.
 DETECTION_DELAY = 0.02
@@ -171,100 +172,211 @@ class ReconfiguringController(Controller):
         return u, np.concatenate([z1, np.asarray(z2n, float)], axis=-1)
 
 
-#: States of the relaxed-hover regulator: body rates, the body-frame components ``bx, by`` of the
-#: inertial up axis, body velocity and height (ψ, xE, yE turn with the spin and are left out).
-RELAXED_STATE_NAMES = ("p", "q", "r", "bx", "by", "u", "v", "w", "zE")
-
-
 def body_up(phi: float, theta: float) -> np.ndarray:
     """The inertial up axis in the body frame, ``Rᵀ e_z = [-sin θ, sin φ cos θ, cos φ cos θ]`` (3,)
     (independent of ψ), for roll ``phi`` and pitch ``theta`` in rad."""
     return np.array([-math.sin(theta), math.sin(phi) * math.cos(theta), math.cos(phi) * math.cos(theta)])
 
 
-def relaxed_state(x) -> np.ndarray:
-    """The regulator's state ``[p q r bx by u v w zE]`` (9,) of a full state ``x`` (12,)."""
-    x = np.asarray(x, dtype=np.float64)
-    return np.concatenate([x[RATES], body_up(float(x[EULER][0]), float(x[EULER][1]))[:2], x[VELOCITY], x[ZE:ZE + 1]])
+#: Default weights of :class:`RelaxedHoverController`'s allocation, per N of lateral force, of
+#: vertical force, and per N m / l of the strong and of the weak horizontal moment (module
+#: docstring of the class); the yaw moment has none.
+RELAXED_WEIGHTS = (0.5, 5.0, 30.0, 3.0)
+_INTEGRAL_BOUND = 1.0     # m s and rad s: the integrators' clamp
 
 
-def relaxed_linearization(params: VehicleParams, x, u) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ``(A (9, 9), B (9, 8))`` of the dynamics in :data:`RELAXED_STATE_NAMES` at ``(x, u)``.
+class RelaxedHoverController(Controller):
+    """Flies a vehicle that has lost rotors to a relaxed (spinning) hover and holds it there.
 
-    The body dynamics see the attitude only through gravity, ``-g b`` in ``v̇``; ``ḃ = b × ω``
-    (a fixed inertial axis seen from the body), ``żE = b · v``, with ``bz = sqrt(1 - bx² - by²)``.
-    The Euler-angle columns of the model's exact Jacobian are mapped to ``(bx, by)`` by the chain
-    rule (``∂(bx, by)/∂(φ, θ)`` inverted; needs ``cos φ cos θ != 0``). In these coordinates the
-    vehicle's mirror symmetries act linearly (``ω ↦ det S · S ω``, ``b ↦ S b``, ``v ↦ S v``), so an
-    LQR with symmetric weights flies mirrored failures as mirror images (Euler angles do not)."""
-    from .._generated import model_jacobian
+    After a rotor stops, the wrenches the others reach span 5 of 6 dimensions: one linear
+    combination is fixed by the rest (rotor 1 lost: ``Mz = c Fz - (2c/l)(My - c Fy)``, with
+    ``c = b/kp``), so the yaw moment cannot be commanded and the drag torque spins the vehicle
+    up, and the moment about the axis the lost rotor's thrust acted on (``My`` for rotors 1 and
+    3, ``Mx`` for 2 and 4) is one-sided without spin (``My >= c Fy``: the other sign costs
+    lateral force). The law, every period, in the body frame, with ``b = Rᵀ e_z`` and the spin
+    ``r_s = ω · b``:
 
-    x = np.asarray(x, dtype=np.float64)
-    A12, B12 = model_jacobian()(x, np.asarray(u, dtype=np.float64), params)
-    phi, th = float(x[EULER][0]), float(x[EULER][1])
-    bx, by, bz = body_up(phi, th)
-    p, q, r = (float(c) for c in x[RATES])
-    D = np.array([[0.0, -math.cos(th)], [math.cos(phi) * math.cos(th), -math.sin(phi) * math.sin(th)]])
-    A, B = np.zeros((9, 9)), np.zeros((9, 8))
-    for row, i in zip((0, 1, 2, 5, 6, 7), (0, 1, 2, 6, 7, 8)):      # ω̇ and v̇ rows of the model
-        A[row, 0:3], A[row, 5:8] = A12[i, RATES], A12[i, VELOCITY]
-        A[row, 3:5] = np.linalg.solve(D.T, A12[i, 3:5])
-        B[row] = B12[i]
-    A[3, 0:3], A[4, 0:3] = (0.0, -bz, by), (bz, 0.0, -bx)               # ḃx = by r - bz q
-    A[3, 3:5] = (q * bx / bz, r + q * by / bz)                          # ḃy = bz p - bx r
-    A[4, 3:5] = (-p * bx / bz - r, -p * by / bz)
-    v = x[VELOCITY]
-    A[8, 3:5] = v[:2] - v[2] * np.array([bx, by]) / bz
-    A[8, 5:8] = (bx, by, bz)
-    return A, B
+    * **Position** (inertial): ``a = -ω_p² e - 2 ω_p v`` horizontally (``|a_h| <= a_max``),
+      ``-ω_z² e_z - 2 ω_z v_z`` vertically; ``F_I = m (a + g e_z)``.
+    * **Spin blend** ``s``: the smoothstep of ``|r_s|`` from ``spin_blend[0]`` to
+      ``spin_blend[1]`` (rad/s). At ``s = 0`` (not yet spinning) the rotor tilts point the force
+      anywhere: ``F_B = Rᵀ F_I``, and the body is held level. At ``s = 1`` the force is
+      ``|F_I|`` along the hover's body axis ``b*`` and the attitude loop turns ``b*`` onto
+      ``F_I``: the position is held by tilting the spin axis (Mueller & D'Andrea 2014), and the
+      body-frame tilt commands stay steady instead of turning with the spin (4 Hz at
+      35 rad/s, faster than 10 rad/s servos follow). ``F_B = (1 - s) Rᵀ F_I + s |F_I| b_ref -
+      F_drag(v_B)``.
+    * **Reduced attitude**: target ``b_ref = unit((1 - s) e_z + s b*)``, measured
+      ``n = Rᵀ unit((1 - s) e_z + s F̂_I)``; ``ω_d = r_s n + k_1 b_ref × n`` (the spin left
+      free), ``ω̇_d = k_2 (ω_d - ω)``, ``M = J ω̇_d + ω × J ω - M_G(ω, u_prev)`` (the rotors'
+      gyroscopic moment at the previous command, kept in ``z``).
+    * **Allocation**: the working rotors' forces ``f`` (tangential and axial for a free servo,
+      the thrust along the frozen direction for a stuck one) minimise
+      ``|W (G f - [F_B, M])|² + 1e-12 |f|²`` with axial components in ``[0, T_max]``,
+      tangential in ``[-T_max, T_max]`` (``scipy.optimize.lsq_linear``, bvls), ``G`` the
+      wrench map of :func:`tiltquad.envelope.wrench_set`, and have no component in the null
+      space of ``G`` (forces that cancel, such as opposite tangential forces of rotors 2 and 4:
+      projected out, so the solution is unique); then each rotor's thrust is capped at
+      ``T_max`` and its tilt at ``±alpha_max``. ``W``: :data:`RELAXED_WEIGHTS` (lateral force,
+      vertical force, strong and weak moment; yaw 0). The weak moment's weight is what trades
+      the body's pitch-up just after the failure against lateral force: 6× the lateral force's
+      is the measured sweet spot (2-3× tumbles, 9× drifts; docs/failures.md).
 
+    The relaxed hover is a closed-loop equilibrium (``b = b_ref = b*``, ``ω = r b*``, the force
+    ``m g b*``); its spin settles where the fixed combination gives zero yaw moment. The law is
+    equivariant under the vehicle's symmetries, so the four single failures fly as images of one
+    flight (``tests/test_faults.py``).
 
-class RelaxedHoverLQR(Controller):
-    """Digital LQR about a relaxed (spinning) hover, on the states that do not turn with the spin.
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle the controller is designed for.
+    relaxed : RelaxedHover
+        The post-failure hover (its body-frame axis ``b*`` is the target).
+    failed_rotors : sequence of int
+        Rotor numbers 1..4 that no longer produce thrust.
+    position : 3 floats, m
+        The hover point.
+    stuck_tilts : mapping rotor -> tilt (rad), optional
+    weights : 4 floats, optional
+        :data:`RELAXED_WEIGHTS` by default.
+    omega_p, omega_z : float, rad/s
+        Horizontal and vertical position bandwidths (critically damped).
+    k_1, k_2 : float, 1/s
+        Reduced-attitude and rate gains.
+    spin_blend : (float, float), rad/s
+    a_max : float, m/s²
+    """
 
-    At a relaxed hover the body rates, the body-frame up axis ``b`` and the body velocity are
-    constant while ``ψ`` grows; the body dynamics and ``żE`` do not depend on ``ψ``, ``xE`` or
-    ``yE``, so the linearization on :data:`RELAXED_STATE_NAMES` (:func:`relaxed_linearization`) is
-    time-invariant and an LQR (ZOH at ``dt``, Bryson weights equal across mirror-image axes, the
-    lost actuator's column removed) regulates it. The horizontal position, which turns with ``ψ``,
-    is held by an outer loop: a horizontal inertial velocity ``-k_p (p_I - p_ref)`` (at most
-    1 m/s), rotated into the body frame with the measured attitude, is the body-velocity reference."""
+    def __init__(self, params: VehicleParams, relaxed, failed_rotors: Sequence[int], position, *,
+                 stuck_tilts: dict[int, float] | None = None, weights=RELAXED_WEIGHTS, omega_p: float = 1.5,
+                 omega_z: float = 2.0, k_1: float = 8.0, k_2: float = 35.0, spin_blend=(5.0, 15.0),
+                 a_max: float = 4.0, k_ip: float = 0.5, k_ib: float = 1.0, rate_bound: float = 0.3) -> None:
+        from .._check import nonnegative, positive
+        from ..envelope import wrench_set
 
-    state_names: tuple[str, ...] = ()
-
-    def __init__(self, params: VehicleParams, relaxed, lost: Sequence[int], position, *, dt: float,
-                 k_p: float = 0.3, vertical_deviation: float = 0.7) -> None:
-        from ..control.riccati import solve, zoh
-
-        self.relaxed, self.k_p = relaxed, float(k_p)
-        self.keep = [i for i in range(8) if i not in set(lost)]
-        A, B = relaxed_linearization(params, relaxed.x, relaxed.u)
-        Ad, Bd = zoh(A, B[:, self.keep], dt)
-        tilt = math.radians(5.0)
-        xdev = np.array([0.5, 0.5, 0.5, tilt, tilt, 1.0, 1.0, vertical_deviation, vertical_deviation])
-        udev = np.array([100.0 if i < ALPHA.start else math.radians(20.0) for i in self.keep])
-        self.K, _, self.poles = solve(Ad, Bd, np.diag(xdev**-2), np.diag(udev**-2), True, "the relaxed hover")
-        self.x_ref = np.array(relaxed.x, dtype=np.float64)
-        self.x_ref[POSITION] = np.asarray(position, dtype=np.float64)
-        self.s_ref = relaxed_state(self.x_ref)
+        failed = tuple(sorted(_rotor(k) for k in failed_rotors))
+        if not failed:
+            raise InputError("RelaxedHoverController needs at least one failed rotor")
+        stuck = {_rotor(k): float(v) for k, v in (stuck_tilts or {}).items()}
+        ws = wrench_set(params, failed_rotors=failed, stuck_tilts=stuck or None)
+        w = [float(v) for v in weights] if np.ndim(weights) == 1 and len(weights) == 4 else None
+        if w is None or not all(math.isfinite(v) and v >= 0.0 for v in w):
+            raise InputError(f"weights = {weights!r:.60}: must be 4 numbers >= 0 (lateral force, vertical force, "
+                             "strong moment, weak moment)")
+        self.params, self.relaxed = params, relaxed
+        self.omega_p, self.omega_z = positive(omega_p, "omega_p"), positive(omega_z, "omega_z")
+        self.k_1, self.k_2, self.a_max = positive(k_1, "k_1"), positive(k_2, "k_2"), positive(a_max, "a_max")
+        self.k_ip, self.k_ib = nonnegative(k_ip, "k_ip"), nonnegative(k_ib, "k_ib")
+        self.rate_bound = positive(rate_bound, "rate_bound")
+        lo, hi = (float(v) for v in spin_blend)
+        if not (0.0 <= lo < hi and math.isfinite(hi)):
+            raise InputError(f"spin_blend = {spin_blend!r:.60}: must be 0 <= low < high, rad/s")
+        self.spin_blend = (lo, hi)
+        self.position = np.array(position, dtype=np.float64).reshape(3)
+        self.b_star = np.asarray(relaxed.axis, dtype=np.float64)
+        weak = {0 if k in (2, 4) else 1 for k in failed}      # the moment each lost thrust acted on
+        mw = [w[3] if i in weak else w[2] for i in (0, 1)]
+        self._W = np.array([w[0], w[0], w[1], mw[0] / params.l, mw[1] / params.l, 0.0])
+        Tm = params.kp * params.omega_max ** 2
+        cols, lo_b, hi_b, self._rotors = [], [], [], []
+        for i in range(4):
+            if i + 1 in failed:
+                continue
+            G = np.asarray(ws._G[i], dtype=np.float64)
+            if i + 1 in stuck:
+                a0 = stuck[i + 1]
+                cols.append(G @ np.array([math.sin(a0), math.cos(a0)]))
+                lo_b.append(0.0), hi_b.append(Tm)
+                self._rotors.append((i, a0))
+            else:
+                cols += [G[:, 0], G[:, 1]]
+                lo_b += [-Tm, 0.0]
+                hi_b += [Tm, Tm]
+                self._rotors.append((i, None))
+        self._G = np.column_stack(cols)
+        _, sv, Vt = np.linalg.svd(self._G)
+        self._null = Vt[int(np.sum(sv > 1e-10 * sv[0])):].T        # forces that make no wrench
+        self._A = np.vstack([self._W[:, None] * self._G, 1e-6 * np.eye(self._G.shape[1])])
+        self._bounds = (np.array(lo_b), np.array(hi_b))
+        self._J = np.diag([params.Jxx, params.Jyy, params.Jzz])
+        self._Tm = Tm
+        self.state_names = (tuple(f"u_prev.{n}" for n in INPUT_NAMES) + ("int_xE", "int_yE", "int_zE")
+                            + ("int_p", "int_q", "int_r"))
 
     def initial_state(self) -> np.ndarray:
-        return np.zeros(0)
+        return np.zeros(14)
 
     def __call__(self, t, x, z, ref, dt):
-        from ..model import rotation_matrix
+        FB, M, z_next = self.wrench_demand(x, z, dt)
+        u = self.allocate(FB, M)
+        z_next[:8] = u
+        return u, z_next
 
+    def wrench_demand(self, x, z, dt: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(force (3,) N, moment (3,) N m, z_next (14,))``: what the law asks of the rotors at
+        state ``x`` (12,) with controller state ``z`` (14,: previous command, position and
+        attitude integrals), the integrals advanced by ``dt`` s (class docstring; the yaw moment
+        is not allocated)."""
+        from ..model import drag_force, gyroscopic_moment, rotation_matrix
+
+        P = self.params
         x = np.asarray(x, dtype=np.float64)
-        v = np.zeros(3)
-        v[:2] = -self.k_p * (x[POSITION][:2] - self.x_ref[POSITION][:2])
-        n = float(np.linalg.norm(v))
-        if n > 1.0:
-            v /= n
-        target = self.s_ref.copy()
-        target[5:8] = rotation_matrix(x[EULER]).T @ v
-        u = np.array(self.relaxed.u, dtype=np.float64)
-        u[self.keep] = u[self.keep] - self.K @ (relaxed_state(x) - target)
-        return u, z
+        om, vb = x[RATES], x[VELOCITY]
+        R = rotation_matrix(x[EULER])
+        z = np.array(z, dtype=np.float64)
+        e, v = x[POSITION] - self.position, R @ vb
+        ez = np.array([0.0, 0.0, 1.0])
+        b = R.T @ ez
+        spin = float(om @ b)
+        lo, hi = self.spin_blend
+        s = min(1.0, max(0.0, (abs(spin) - lo) / (hi - lo)))
+        s = s * s * (3.0 - 2.0 * s)
+        z[8:11] = np.clip(z[8:11] + dt * s * e, -_INTEGRAL_BOUND, _INTEGRAL_BOUND)
+        wp, wz = self.omega_p, self.omega_z
+        acc = np.array([-wp * wp * e[0] - 2 * wp * v[0], -wp * wp * e[1] - 2 * wp * v[1],
+                        -wz * wz * e[2] - 2 * wz * v[2]]) - self.k_ip * z[8:11]
+        ah = math.hypot(acc[0], acc[1])
+        if ah > self.a_max:
+            acc[:2] *= self.a_max / ah
+        FI = P.m * (acc + np.array([0.0, 0.0, P.g]))
+        b_ref = (1.0 - s) * ez + s * self.b_star
+        b_ref /= np.linalg.norm(b_ref)
+        nI = (1.0 - s) * ez + s * FI / np.linalg.norm(FI)
+        n = R.T @ (nI / np.linalg.norm(nI))
+        FB = (1.0 - s) * (R.T @ FI) + s * np.linalg.norm(FI) * b_ref - drag_force(vb, P)
+        om_d = spin * n + self.k_1 * np.cross(b_ref, n)
+        de = om_d - om
+        z[11:14] = np.clip(z[11:14] + dt * s * (de - (de @ n) * n), -self.rate_bound, self.rate_bound)
+        M = (self._J @ (self.k_2 * (de + self.k_ib * z[11:14])) + np.cross(om, self._J @ om)
+             - gyroscopic_moment(om, z[:4], z[4:8], P))
+        return FB, M, z
+
+    def allocate(self, force, moment) -> np.ndarray:
+        """Inputs (8,) of the working rotors for the body ``force`` (3,) N and ``moment`` (3,) N m
+        (the weighted bounded least squares of the class docstring); the lost rotors get 0."""
+        from scipy.optimize import lsq_linear
+
+        from ..state import SPIN_SIGNS
+
+        P = self.params
+        w = np.concatenate([np.asarray(force, dtype=np.float64), np.asarray(moment, dtype=np.float64)])
+        rhs = np.concatenate([self._W * w, np.zeros(self._G.shape[1])])
+        f = lsq_linear(self._A, rhs, bounds=self._bounds, method="bvls", tol=1e-14).x
+        f = np.clip(f - self._null @ (self._null.T @ f), *self._bounds)   # least norm: unique, equivariant
+        u = np.zeros(8)
+        k = 0
+        for i, a0 in self._rotors:
+            if a0 is None:
+                ft, fa = float(f[k]), float(f[k + 1])
+                k += 2
+                T, al = math.hypot(ft, fa), math.atan2(ft, fa)
+            else:
+                T, al = float(f[k]), a0
+                k += 1
+            u[i] = SPIN_SIGNS[i] * math.sqrt(min(T, self._Tm) / P.kp)
+            u[ALPHA.start + i] = min(P.alpha_max, max(-P.alpha_max, al))
+        return u
 
 
 def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iterable[Fault], *,
@@ -293,9 +405,9 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
         The reference attitude moves from the level one to the post-failure hover's along a
         minimum-jerk profile over this time after the switch (strict hover).
     hover_kind : {"strict", "relaxed"}
-        Recover to the strict hover (LQI at it) or to the relaxed, spinning one
-        (:class:`RelaxedHoverLQR`; the returned reference is then the relaxed state at the hover
-        point, for the record).
+        Recover to the strict hover (LQI at it) or to the relaxed, spinning one in the direction
+        the drag torque spins the vehicle up (:class:`RelaxedHoverController`; the returned
+        reference is then the relaxed state at the hover point, for the record).
 
     Returns
     -------
@@ -313,15 +425,20 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
              for f in faults if isinstance(f, ServoStuck)}
     if hover_kind not in ("strict", "relaxed"):
         raise InputError(f"hover_kind {hover_kind!r:.80}: must be 'strict' or 'relaxed'")
-    case = failed_hover(params, failed, stuck or None, relaxed=hover_kind == "relaxed")
+    case = failed_hover(params, failed, stuck or None, relaxed=hover_kind == "relaxed",
+                        spin="natural" if hover_kind == "relaxed" else "any")
     forced = {i - 1: 0.0 for i in failed}
     forced.update({ALPHA.start + k - 1: a for k, a in stuck.items()})
     t_switch = min(f.time for f in faults) + delay
     if hover_kind == "relaxed":
         if case.relaxed is None:
             raise InputError(f"no relaxed hover after {case.message[:80]}")
-        ctrl = RelaxedHoverLQR(params, case.relaxed, sorted(forced), position, dt=dt if dt else 2e-3)
-        spin = Setpoint(x=ctrl.x_ref, u=np.array(case.relaxed.u, dtype=np.float64))
+        if not failed:
+            raise InputError("hover_kind 'relaxed' needs a failed rotor (a stuck servo alone leaves a strict hover)")
+        ctrl = RelaxedHoverController(params, case.relaxed, failed, position, stuck_tilts=stuck)
+        x_ref = np.array(case.relaxed.x, dtype=np.float64)
+        x_ref[POSITION] = ctrl.position
+        spin = Setpoint(x=x_ref, u=np.array(case.relaxed.u, dtype=np.float64))
         return (ReconfiguringController(nominal, ctrl, t_switch, forced),
                 lambda t: level if t < t_switch - 1e-12 else spin, case)
     if case.strict is None:

@@ -23,8 +23,8 @@ The recovery reference depends on time only through ``t - t_switch``, so one tab
 case (failed rotors and stuck servos), sampled for the case's faults moved to start at one
 controller period, serves all its vehicles, each reading it at its own row offset (so a
 vehicle's flight does not depend on the others'). Only ``hover_kind="strict"``: the
-relaxed-hover recovery (:class:`~tiltquad.sim.faults.RelaxedHoverLQR`) rotates its position
-error by the measured attitude, which is not affine in the state.
+relaxed-hover recovery (:class:`~tiltquad.sim.faults.RelaxedHoverController`) is a nonlinear law
+with a bounded least-squares allocation, flown by :func:`tiltquad.simulate`.
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ class Recovery:
             raise InputError(f"Recovery.level must be a Setpoint, got {type(self.level).__name__}")
         if self.hover_kind != "strict":
             raise InputError(f"Recovery hover_kind = {str(self.hover_kind)!r:.40}: simulate_batch flies only 'strict' "
-                             "(the relaxed hover's RelaxedHoverLQR is not affine in the state; fly it with tq.simulate)")
+                             "(the relaxed hover's RelaxedHoverController is nonlinear; fly it with tq.simulate)")
         pos = self.level.x[9:12] if self.position is None else np.asarray(self.position, dtype=np.float64)
         if pos.shape != (3,) or not np.all(np.isfinite(pos)):
             raise InputError(f"Recovery.position = {self.position!r:.80}: must be 3 finite numbers, m")
