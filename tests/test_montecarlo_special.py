@@ -56,8 +56,8 @@ def test_measures_of_a_closed_form_flight():
 def test_failure_batch_engine_equals_a_simulate_per_sample():
     """The compiled batch (faults + strict recovery) against one tq.simulate per sample, each
     measure; the summary's rates are the columns' and carry Wilson's interval."""
-    batch = sp.failure_campaign(4, engine="batch", **SHORT)
-    loop = sp.failure_campaign(4, engine="loop", **SHORT)
+    batch = sp.failure_campaign(4, engine="batch", hover_kind="strict", **SHORT)
+    loop = sp.failure_campaign(4, engine="loop", hover_kind="strict", **SHORT)
     np.testing.assert_array_equal(batch.columns["rotor"], loop.columns["rotor"])
     np.testing.assert_array_equal(batch.columns["status"], loop.columns["status"])
     for k in ("altitude_loss_m", "position_error_m", "attitude_error_deg", "evaluated_at_s"):
@@ -73,8 +73,20 @@ def test_failure_batch_engine_equals_a_simulate_per_sample():
     assert "rotor-failure" in repr(batch) and len(repr(batch)) < 400
 
 
+def test_failure_loop_engine_in_worker_processes_equals_one_process():
+    """The relaxed-hover campaign (the default: loop engine) flown in 2 spawned processes gives the
+    same columns, bit for bit, as in this process."""
+    one = sp.failure_campaign(2, **SHORT)
+    two = sp.failure_campaign(2, workers=2, **SHORT)
+    assert one.summary["engine"] == "loop" and one.summary["hover_kind"] == "relaxed"
+    assert one.columns.keys() == two.columns.keys()
+    for k in one.columns:
+        np.testing.assert_array_equal(one.columns[k], two.columns[k], err_msg=k)
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(engine="gpu"), r"engine = 'gpu'"),
+    (dict(workers=0), r"workers"),
     (dict(engine="batch", hover_kind="relaxed"), r"'relaxed' \(engine 'loop'\)"),
     (dict(rotors=(5,)), r"rotor"),
     (dict(fault_window=(1.0, 0.5)), r"fault_window"),
@@ -151,8 +163,9 @@ def test_cli_rotor_failure(capsys):
     assert doc["k"] == ref.summary["k"] and doc["survived"] == ref.summary["survived"] and doc["n"] == 3
     code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "3", "--seed", "4", "--require", "1")
     assert code == (0 if ref.summary["rate"] == 1.0 else 1) and f"{ref.summary['k']} of 3 recovered" in out
-    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--hover-kind", "relaxed")
+    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--engine", "batch")
     assert code == 2 and "'relaxed' (engine 'loop')" in err and err.count("\n") == 1, err
+    assert ref.summary["engine"] == "loop" and ref.summary["hover_kind"] == "relaxed"   # the defaults
 
 
 def test_cli_takes_an_uncertainty_file(capsys, tmp_path):

@@ -125,10 +125,13 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
 @click.option("--n", "n", type=click.IntRange(1, 10**7), required=True, help="Number of flights.")
 @click.option("--seed", type=click.IntRange(0), default=0, show_default=True)
 @params_option
-@click.option("--engine", type=click.Choice(["batch", "loop"]), default="batch", show_default=True,
-              help="rotor-failure: compiled batch (strict hover) or one tq.simulate per flight (strict or relaxed).")
-@click.option("--hover-kind", type=click.Choice(["strict", "relaxed"]), default="strict", show_default=True,
+@click.option("--engine", type=click.Choice(["batch", "loop"]), default=None,
+              help="rotor-failure: compiled batch (strict hover only) or one tq.simulate per flight "
+                   "(default: loop for the relaxed hover, batch for the strict one).")
+@click.option("--hover-kind", type=click.Choice(["strict", "relaxed"]), default="relaxed", show_default=True,
               help="rotor-failure: the post-failure hover (relaxed: --engine loop).")
+@click.option("--workers", type=click.IntRange(1, 256), default=1, show_default=True,
+              help="rotor-failure, loop engine: local worker processes.")
 @click.option("--fidelity", type=click.Choice(["quasi-static", "full"]), default="full", show_default=True,
               help="pose flights: the model flown (rotor-failure flies quasi-static).")
 @click.option("--require", type=click.FloatRange(0.0, 1.0), default=None, metavar="RATE",
@@ -142,8 +145,8 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
                                       "long (JoinedReference, as a planner would); 0: command the trajectory "
                                       "from t = 0 and measure the start offset as tracking error.")
 @format_option
-def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fidelity, require, uncertainty_file,
-                           join, fmt) -> None:
+def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, workers, fidelity, require,
+                           uncertainty_file, join, fmt) -> None:
     """Fly N flights of FLIGHT on the default uncertainty (or --uncertainty) with a controller
     designed for the nominal vehicle (tiltquad.montecarlo.special) and print the rate with its
     Wilson interval."""
@@ -156,7 +159,8 @@ def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, fid
     P = load_vehicle(params_file)
     unc = None if uncertainty_file is None else load_uncertainty(uncertainty_file)
     if flight == "rotor-failure":
-        res = special.failure_campaign(n, params=P, seed=seed, engine=engine, hover_kind=hover_kind, uncertainty=unc)
+        res = special.failure_campaign(n, params=P, seed=seed, engine=engine, hover_kind=hover_kind, uncertainty=unc,
+                                       workers=workers)
     else:
         res = special.pose_campaign(n, name=flight, params=P, seed=seed, fidelity=fidelity, uncertainty=unc,
                                     join=join)

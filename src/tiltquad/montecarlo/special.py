@@ -178,10 +178,10 @@ def _measure(t, x, status: str, event_time: float, t_fault: float, after: float,
 
 
 def failure_campaign(n: int, *, params: VehicleParams | None = None, uncertainty: Uncertainty | None = None,
-                     seed: int = 0, rotors=(1, 2, 3, 4), fault_window=(0.5, 1.5), hover_kind: str = "strict",
-                     engine: str = "batch", controller: str = "lqi", detection_delay: float | None = None,
+                     seed: int = 0, rotors=(1, 2, 3, 4), fault_window=(0.5, 1.5), hover_kind: str = "relaxed",
+                     engine: str | None = None, controller: str = "lqi", detection_delay: float | None = None,
                      after: float = 5.0, dt: float = 1e-3, controller_dt: float = 2e-3, chunk_size: int = 512,
-                     n_threads: int | None = None) -> SpecialCampaign:
+                     n_threads: int | None = None, workers: int = 1) -> SpecialCampaign:
     """Monte Carlo of a rotor failure in hover (module docstring).
 
     Parameters
@@ -198,8 +198,10 @@ def failure_campaign(n: int, *, params: VehicleParams | None = None, uncertainty
     fault_window : (float, float), s
         The failure time is uniform in it (on the 10 ms grid).
     hover_kind : "strict" or "relaxed"
-        The post-failure hover (``"relaxed"``: loop engine only).
-    engine : "batch" or "loop"
+        The post-failure hover: ``"relaxed"`` (default; the only one reached from level flight,
+        loop engine only) or ``"strict"`` (the 79° hover: every flight is lost, module docstring).
+    engine : "batch" or "loop", optional
+        Default: ``"loop"`` for the relaxed hover, ``"batch"`` for the strict one.
     controller : "lqi" or "lqr"
         The nominal controller.
     detection_delay : float, s, optional
@@ -210,6 +212,9 @@ def failure_campaign(n: int, *, params: VehicleParams | None = None, uncertainty
     chunk_size : int
         Vehicles per batch call (bounds the recorded memory, ~60 kB a vehicle).
     n_threads : int, optional
+    workers : int
+        Loop engine: local processes flying the samples (1: in this process). The columns do not
+        depend on it.
 
     Returns
     -------
@@ -220,7 +225,10 @@ def failure_campaign(n: int, *, params: VehicleParams | None = None, uncertainty
         ``per_rotor`` (both rates), ``hover_kind``, ``engine``, ``timing``.
     """
     from ..sim.faults import DETECTION_DELAY, failure_scenario
+    from .entry import WORKERS_MAX
 
+    if engine is None and hover_kind in ("strict", "relaxed"):
+        engine = "loop" if hover_kind == "relaxed" else "batch"
     if engine not in ("batch", "loop"):
         raise InputError(f"engine = {str(engine)!r:.40}: must be 'batch' or 'loop'")
     if hover_kind not in ("strict", "relaxed") or (engine == "batch" and hover_kind != "strict"):
@@ -238,7 +246,8 @@ def failure_campaign(n: int, *, params: VehicleParams | None = None, uncertainty
     fly = _fly_failures_batch if engine == "batch" else _fly_failures_loop
     rows, steps = fly(P, s, unc.has_wind, spec, rotor, t_fault, dict(
         hover_kind=hover_kind, controller=controller, delay=delay, after=after, dt=dt, controller_dt=controller_dt,
-        chunk_size=integer(chunk_size, "chunk_size", minimum=1), n_threads=n_threads, t_final=hi + after))
+        chunk_size=integer(chunk_size, "chunk_size", minimum=1), n_threads=n_threads, t_final=hi + after,
+        workers=integer(workers, "workers", minimum=1, maximum=WORKERS_MAX)))
     wall = time.perf_counter() - t0
     cols: dict[str, np.ndarray] = {**s.inputs, "rotor": rotor, "fault_time_s": t_fault}
     for key in rows[0]:
@@ -264,7 +273,7 @@ def _hover_attitudes(P: VehicleParams, rotors, kind: str) -> dict[int, np.ndarra
 
     out = {}
     for k in sorted(set(int(r) for r in rotors)):
-        case = failed_hover(P, (k,), None, relaxed=kind == "relaxed")
+        case = failed_hover(P, (k,), None, relaxed=kind == "relaxed", spin="natural" if kind == "relaxed" else "any")
         op = case.strict if kind == "strict" else case.relaxed
         if op is None:
             raise InputError(f"no {kind} hover after rotor {k} fails: {case.message[:80]}")
@@ -300,29 +309,49 @@ def _fly_failures_batch(P, s, has_wind, spec, rotor, t_fault, o):
 
 
 def _fly_failures_loop(P, s, has_wind, spec, rotor, t_fault, o):
-    from ..sim.faults import RotorFailure, recovery_controller
+    """One :func:`tiltquad.simulate` per sample, in this process or in ``o["workers"]`` local
+    processes (spawned, each designing its own controllers; the rows come back in sample order)."""
+    att = _hover_attitudes(P, rotor, o["hover_kind"])
+    items = [(s.params[i], spec.x0 + s.dx0[i], tuple(s.wind[i]) if has_wind else None, int(rotor[i]),
+              float(t_fault[i]), att[int(rotor[i])]) for i in range(len(rotor))]
+    if o["workers"] <= 1 or len(items) < 2:
+        out = [_fly_failure(P, o, it) for it in items]
+    else:
+        import concurrent.futures as cf
+        import multiprocessing
+        import os
+
+        from .executors import _worker_init
+
+        ctx = multiprocessing.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=o["workers"], mp_context=ctx, initializer=_worker_init,
+                                    initargs=(os.getpid(),)) as ex:
+            out = list(ex.map(_fly_failure, [P] * len(items), [o] * len(items), items,
+                              chunksize=max(1, len(items) // (4 * o["workers"]))))
+    return [r for r, _ in out], sum(k for _, k in out)
+
+
+def _fly_failure(P, o, item):
+    """``(row, steps)`` of one loop-engine failure flight; ``item`` = (vehicle, x0, wind, rotor,
+    fault time, post-failure roll and pitch)."""
+    from ..sim.faults import RotorFailure, failure_scenario, recovery_controller
     from ..sim.scenarios import make_controller
     from ..sim.simulate import simulate
 
+    vehicle, x0, wind, k, t_f, att = item
+    spec, _ = failure_scenario("rotor-failure", P)
     level, start = spec.reference(0.0), np.asarray(spec.x0[POSITION], dtype=np.float64)
     nominal = make_controller(o["controller"], P, dt=o["controller_dt"])
-    att = _hover_attitudes(P, rotor, o["hover_kind"])
-    rows, steps = [], 0
-    for i in range(len(rotor)):
-        fault = RotorFailure(int(rotor[i]), float(t_fault[i]))
-        ctrl, ref, _ = recovery_controller(P, nominal, [fault], position=start, detection_delay=o["delay"],
-                                           dt=o["controller_dt"], level=level, hover_kind=o["hover_kind"])
-        traj = simulate(s.params[i], ctrl, x0=spec.x0 + s.dx0[i], t_final=o["t_final"], dt=o["dt"],
-                        controller_dt=o["controller_dt"], reference=ref, actuators="realistic", ground=True,
-                        faults=[fault], wind=tuple(s.wind[i]) if has_wind else None,
-                        record_every=round(RECORD_DT / o["dt"]))
-        ends = [e.time for e in traj.events if e.kind.value == traj.status.value]
-        event = ends[-1] if ends else float("nan")
-        steps += int(round(traj.t[-1] / o["dt"]))
-        m = _measure(traj.t, traj.x, traj.status.value, event, float(t_fault[i]), o["after"], start,
-                     att[int(rotor[i])])
-        rows.append({"status": traj.status.value, **m})
-    return rows, steps
+    fault = RotorFailure(k, t_f)
+    ctrl, ref, _ = recovery_controller(P, nominal, [fault], position=start, detection_delay=o["delay"],
+                                       dt=o["controller_dt"], level=level, hover_kind=o["hover_kind"])
+    traj = simulate(vehicle, ctrl, x0=x0, t_final=o["t_final"], dt=o["dt"], controller_dt=o["controller_dt"],
+                    reference=ref, actuators="realistic", ground=True, faults=[fault], wind=wind,
+                    record_every=round(RECORD_DT / o["dt"]))
+    ends = [e.time for e in traj.events if e.kind.value == traj.status.value]
+    event = ends[-1] if ends else float("nan")
+    m = _measure(traj.t, traj.x, traj.status.value, event, t_f, o["after"], start, att)
+    return {"status": traj.status.value, **m}, int(round(traj.t[-1] / o["dt"]))
 
 
 def pose_rms_floor(offset, params, wind, *, duration: float, max_reference_speed: float,
