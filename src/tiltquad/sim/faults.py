@@ -33,8 +33,8 @@ After a *rotor* failure the only strict hover of the default vehicle is rolled (
 LQI never reaches it (the vehicle tumbles in yaw and hits the ground ~1.3 s after the failure).
 The relaxed hover (rotor 1 lost: +34.9 rad/s, attitude (0.10°, 7.49°), margin 0.291) is
 reached for all four rotors, as images of one flight under the vehicle's symmetries: 5 s after
-the failure 7 mm of altitude lost, 6.6 cm from the hover point and 0.20° from the hover's roll
-and pitch, the body z axis never more than 28° from the vertical (targets 1 m, 0.3 m, 2°).
+the failure 2.5 mm of altitude lost, 0.19 m from the hover point and 0.91° from the hover's roll
+and pitch, the body z axis never more than 34° from the vertical (targets 1 m, 0.3 m, 2°).
 docs/failures.md gives the physics (a 5-dimensional reachable wrench, one-sided pitch until the
 vehicle spins) and the Monte Carlo over the default uncertainty.
 """
@@ -182,7 +182,7 @@ def body_up(phi: float, theta: float) -> np.ndarray:
 #: vertical force, and per N m / l of the strong and of the weak horizontal moment (module
 #: docstring of the class); the yaw moment has none.
 RELAXED_WEIGHTS = (0.5, 5.0, 30.0, 3.0)
-_INTEGRAL_BOUND = 1.0     # m s and rad s: the integrators' clamp
+_INTEGRAL_BOUND = 1.0     # m s: the position integrator's clamp
 
 
 class RelaxedHoverController(Controller):
@@ -196,8 +196,10 @@ class RelaxedHoverController(Controller):
     lateral force). The law, every period, in the body frame, with ``b = Rᵀ e_z`` and the spin
     ``r_s = ω · b``:
 
-    * **Position** (inertial): ``a = -ω_p² e - 2 ω_p v`` horizontally (``|a_h| <= a_max``),
-      ``-ω_z² e_z - 2 ω_z v_z`` vertically; ``F_I = m (a + g e_z)``.
+    * **Position** (inertial): ``a = -ω_p² e - 2 ω_p v - k_ip ∫ s e`` horizontally
+      (``|a_h| <= a_max``), ``-ω_z² e_z - 2 ω_z v_z - k_ip ∫ s e_z`` vertically (the integral,
+      clamped at 1 m s, runs only as the vehicle spins: it takes out the wind and the thrust
+      coefficient's error); ``F_I = m (a + g e_z)``.
     * **Spin blend** ``s``: the smoothstep of ``|r_s|`` from ``spin_blend[0]`` to
       ``spin_blend[1]`` (rad/s). At ``s = 0`` (not yet spinning) the rotor tilts point the force
       anywhere: ``F_B = Rᵀ F_I``, and the body is held level. At ``s = 1`` the force is
@@ -208,8 +210,10 @@ class RelaxedHoverController(Controller):
       F_drag(v_B)``.
     * **Reduced attitude**: target ``b_ref = unit((1 - s) e_z + s b*)``, measured
       ``n = Rᵀ unit((1 - s) e_z + s F̂_I)``; ``ω_d = r_s n + k_1 b_ref × n`` (the spin left
-      free), ``ω̇_d = k_2 (ω_d - ω)``, ``M = J ω̇_d + ω × J ω - M_G(ω, u_prev)`` (the rotors'
-      gyroscopic moment at the previous command, kept in ``z``).
+      free), ``ω̇_d = k_2 (ω_d - ω + k_ib ∫ s (ω_d - ω)_⊥)``, ``M = J ω̇_d + ω × J ω -
+      M_G(ω, u_prev)`` (the rotors' gyroscopic moment at the previous command, kept in ``z``;
+      ``⊥``: across ``n``; the integral, clamped at ``rate_bound``, takes out the inversion's
+      error ``r² ΔJ`` of a mis-known inertia, 0.13 N m at 33 rad/s for 10 %).
     * **Allocation**: the working rotors' forces ``f`` (tangential and axial for a free servo,
       the thrust along the frozen direction for a stuck one) minimise
       ``|W (G f - [F_B, M])|² + 1e-12 |f|²`` with axial components in ``[0, T_max]``,
@@ -246,6 +250,13 @@ class RelaxedHoverController(Controller):
         Reduced-attitude and rate gains.
     spin_blend : (float, float), rad/s
     a_max : float, m/s²
+    k_ip : float, 1/s³
+        Position integral gain.
+    k_ib, rate_bound : float, 1/s and rad
+        Gain and clamp of the integral across the spin axis.
+
+    The controller state ``z`` (14,) is the previous command (8), the position integral (3) and
+    the rate integral (3).
     """
 
     def __init__(self, params: VehicleParams, relaxed, failed_rotors: Sequence[int], position, *,
