@@ -300,3 +300,38 @@ def test_report_has_the_envelope_section(tmp_path):
     (tmp_path / "bad" / "envelope.json").write_text('{"kind": "x"}')
     with pytest.raises(InputError, match="kind 'tiltquad envelope'"):
         load_envelope(tmp_path / "bad")
+
+
+def test_natural_spin_direction_and_the_relaxed_hover_that_spins_that_way():
+    """The drag torques of the working rotors lifting equally at zero tilt, -b sum(s_i), set the
+    direction the vehicle spins up by itself: + after rotor 1 or 3 (two - rotors left against one
+    +), - after 2 or 4, none where a + and a - pair is left. failed_hover(spin="natural") returns
+    the hover spinning that way; "any" keeps the larger margin (the same hover, +34.9 rad/s, for the
+    default vehicle: margin 0.2913 against 0.2899 at -20 rad/s)."""
+    from tiltquad.envelope.relaxed import natural_spin_sign
+    from tiltquad.model import rotor_drag_moment
+    from tiltquad.state import SPIN_SIGNS
+
+    for failed in ((1,), (2,), (3,), (4,), (1, 2), ()):
+        u = np.array([0.0 if k + 1 in failed else SPIN_SIGNS[k] * 500.0 for k in range(4)])
+        mz = float(rotor_drag_moment(u, np.zeros(4), P)[2])
+        assert natural_spin_sign(wrench_set(P, failed_rotors=failed)) == (np.sign(mz) if abs(mz) > 1e-12 else 0.0)
+    for k, sign in ((1, 1.0), (2, -1.0)):
+        nat = failed_hover(P, (k,), spin="natural").relaxed
+        assert np.sign(nat.spin_rate) == sign and nat.margin > 0.29
+        assert failed_hover(P, (k,)).relaxed.margin >= nat.margin - 1e-12
+
+
+@pytest.mark.parametrize("spin", ["sideways", np.array(["natural"]), ["any"], None])
+def test_failed_hover_bad_spin_one_line(spin):
+    with pytest.raises(InputError) as e:
+        failed_hover(P, (1,), spin=spin)
+    assert "spin = " in str(e.value) and "\n" not in str(e.value)
+
+
+def test_relaxed_point_bad_spin_sign_one_line():
+    from tiltquad.envelope.relaxed import relaxed_point
+
+    for bad in (0.5, True, "+"):
+        with pytest.raises(InputError, match="spin_sign"):
+            relaxed_point(wrench_set(P, failed_rotors=(1,)), spin_sign=bad)

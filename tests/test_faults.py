@@ -173,13 +173,62 @@ def test_relaxed_allocation_meets_the_five_reachable_components_and_the_fixed_ya
         assert np.abs(Fu - F).max() <= 1e-9 and np.abs(Mu[:2] - M[:2]).max() <= 1e-9
         assert Mu[2] == pytest.approx(c * Fu[2] - 2 * c / l * (Mu[1] - c * Fu[1]), abs=1e-14)
     # My = -0.05 with Fy = 0 is outside (My >= c Fy): rotor 3 idles (My = c Fy) and the weighted
-    # least squares buys pitch with lateral force, Fy = -wM^2 c My_d / (wM^2 c^2 + wF^2)
+    # least squares min wF^2 Fy^2 + wM^2 (c Fy - My_d)^2 buys pitch with lateral force,
+    # Fy = wM^2 c My_d / (wM^2 c^2 + wF^2)
     from tiltquad.sim.faults import RELAXED_WEIGHTS
 
     wF, wM = RELAXED_WEIGHTS[0], RELAXED_WEIGHTS[3] / l
     Fu, Mu = wrench(ctrl.allocate([0.0, 0.0, 6.67], [0.0, -0.05, 0.0]))
-    assert Fu[1] == pytest.approx(-wM**2 * c * -0.05 / (wM**2 * c**2 + wF**2) * -1.0, rel=1e-9)
+    assert Fu[1] == pytest.approx(wM**2 * c * -0.05 / (wM**2 * c**2 + wF**2), rel=1e-9)
     assert Mu[1] == pytest.approx(c * Fu[1], abs=1e-12) and abs(Mu[0]) <= 1e-9 and abs(Fu[2] - 6.67) <= 1e-9
+
+
+def test_relaxed_wrench_demand_closed_form_before_the_spin():
+    """Before the vehicle spins (blend s = 0) the demand is F_B = R^T m (a + g e_z) - F_drag(v_B)
+    with a = -wp^2 e - 2 wp v (vertical: wz), the drag compensated with its sign (+kd v), and
+    M = J k2 k1 (e_z x R^T e_z) at zero rates and zero previous command; a demand that would point
+    the force down is held at a = -g/2."""
+    from tiltquad.model import rotation_matrix
+
+    ctrl = _relaxed_controller(1)
+    J = np.diag([P.Jxx, P.Jyy, P.Jzz])
+    x = np.zeros(12)
+    x[EULER] = [0.05, -0.08, 0.3]
+    x[6:9] = [0.2, -0.1, 0.3]
+    x[POSITION] = [0.4, -0.3, 3.2]
+    F, M, z = ctrl.wrench_demand(x, np.zeros(14), 2e-3)
+    R = rotation_matrix(x[EULER])
+    e, v = x[POSITION] - [0.0, 0.0, 3.0], R @ x[6:9]
+    wp, wz = ctrl.omega_p, ctrl.omega_z
+    a = np.array([-wp**2 * e[0] - 2 * wp * v[0], -wp**2 * e[1] - 2 * wp * v[1], -wz**2 * e[2] - 2 * wz * v[2]])
+    F_ref = R.T @ (P.m * (a + [0.0, 0.0, P.g])) + np.array([P.kdx, P.kdy, P.kdz]) * x[6:9]
+    np.testing.assert_allclose(F, F_ref, rtol=1e-12, atol=1e-12)
+    n = R.T @ [0.0, 0.0, 1.0]
+    np.testing.assert_allclose(M, J @ (ctrl.k_2 * ctrl.k_1 * np.cross([0.0, 0.0, 1.0], n)), rtol=1e-12, atol=1e-15)
+    assert np.array_equal(z[8:], np.zeros(6))          # the integrals wait for the spin
+    x[POSITION][2], x[6:9] = 9.0, 0.0                  # 6 m too high: a = -4 * 6 would point F down
+    F, _, _ = ctrl.wrench_demand(x, np.zeros(14), 2e-3)
+    np.testing.assert_allclose(R @ F, [P.m * (-wp**2 * 0.4), P.m * (-wp**2 * -0.3), P.m * 0.5 * P.g], rtol=1e-12)
+
+
+def test_rate_integral_takes_out_a_mis_known_inertia():
+    """The vehicle's inertia 7 % over (Jxx, Jyy) and 3 % under (Jzz) the design's: without the rate
+    integral the spinning hover settles 8.0 deg from the hover's axis, with it 4.9 deg (6 s)."""
+    from tiltquad.sim.faults import failure_scenario, recovery_metrics
+
+    V = P.replace(Jxx=P.Jxx * 1.07, Jyy=P.Jyy * 1.07, Jzz=P.Jzz * 0.97)
+    spec, faults = failure_scenario("rotor-failure", P)
+    tilt = {}
+    for k_ib in (1.0, 0.0):
+        ctrl, ref, case = recovery_controller(P, make_controller("lqi", P, dt=2e-3), faults, position=spec.x0[POSITION],
+                                              dt=2e-3, level=spec.reference(0.0), hover_kind="relaxed")
+        ctrl.recovery.k_ib = k_ib
+        tr = tq.simulate(V, ctrl, x0=spec.x0, t_final=6.0, dt=1e-3, controller_dt=2e-3, reference=ref,
+                         actuators="realistic", ground=True, faults=faults, record_every=10)
+        m = recovery_metrics(tr, spec.x0[POSITION], case.relaxed.x, 6.0)
+        assert tr.completed and m["altitude_loss_m"] <= 0.1
+        tilt[k_ib] = m["tilt_error_deg"]
+    assert tilt[1.0] <= 0.7 * tilt[0.0] and tilt[0.0] > 6.0
 
 
 def test_relaxed_controller_bad_input_one_line():
@@ -188,10 +237,19 @@ def test_relaxed_controller_bad_input_one_line():
 
     rh = failed_hover(P, (1,), relaxed=True, spin="natural").relaxed
     for kw, text in ((dict(weights=(1, 2)), "weights = (1, 2)"), (dict(k_1=-1.0), "k_1"),
-                     (dict(spin_blend=(5.0, 1.0)), "spin_blend = (5.0, 1.0)")):
+                     (dict(weights=(True, 1, 1, 1)), "weights = (True"), (dict(weights=(0, 0, 0, 0)), "weights"),
+                     (dict(weights=(1, float("nan"), 1, 1)), "weights"),
+                     (dict(spin_blend=(5.0, 1.0)), "spin_blend = (5.0, 1.0)"), (dict(spin_blend="ab"), "spin_blend"),
+                     (dict(spin_blend=(1, 2, 3)), "spin_blend"), (dict(spin_blend=None), "spin_blend"),
+                     (dict(position=[0.0, 3.0]), "position"), (dict(position=[0.0, float("nan"), 3.0]), "position"),
+                     (dict(stuck_tilts=[1]), "stuck_tilts"), (dict(failed_rotors=(1, 2, 3, 4)), "no rotor left"),
+                     (dict(failed_rotors=(5,)), "fault rotor 5"), (dict(failed_rotors=(2,)), "rotor(s) (2,)"),
+                     (dict(relaxed=None), "relaxed must be a RelaxedHover")):
+        args = dict(params=P, relaxed=rh, failed_rotors=(1,), position=[0.0, 0.0, 3.0])
+        args.update(kw)
         with pytest.raises(InputError) as e:
-            RelaxedHoverController(P, rh, (1,), [0.0, 0.0, 3.0], **kw)
-        assert text in str(e.value) and "\n" not in str(e.value)
+            RelaxedHoverController(**args)
+        assert text in str(e.value) and "\n" not in str(e.value), kw
     with pytest.raises(InputError, match="at least one failed rotor"):
         RelaxedHoverController(P, rh, (), [0.0, 0.0, 3.0])
 

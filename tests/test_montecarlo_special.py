@@ -82,6 +82,11 @@ def test_failure_loop_engine_in_worker_processes_equals_one_process():
     assert one.columns.keys() == two.columns.keys()
     for k in one.columns:
         np.testing.assert_array_equal(one.columns[k], two.columns[k], err_msg=k)
+    c = one.columns            # the lean a hover needs against each sample's wind, closed form
+    lean = np.degrees(np.arctan(0.5 * (c["param_kdx"] + c["param_kdy"]) * np.hypot(c["wind_x"], c["wind_y"])
+                                / (c["param_m"] * tq.VehicleParams.default().g)))
+    np.testing.assert_allclose(c["lean_for_wind_deg"], lean, rtol=1e-12)
+    assert np.all(lean > 0.0)
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -245,7 +245,7 @@ def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck
         rate = math.nan
     if not (math.isfinite(rate) and rate > 0.0):
         raise InputError(f"max_spin_rate = {max_spin_rate!r:.80}: must be a positive number (rad/s)")
-    if spin not in ("any", "natural"):
+    if not isinstance(spin, str) or spin not in ("any", "natural"):
         raise InputError(f"spin = {spin!r:.40}: must be 'any' or 'natural'")
     g, f_rep, s_rep = representative(ws.failed_rotors, ws.stuck_tilts)
     key = (params, f_rep, s_rep, rate, bool(relaxed), spin)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import InputError
 from ..model import dynamics
 from ..state import SPIN_SIGNS
 from ..trim import RESIDUAL_TOL
@@ -168,6 +169,9 @@ def relaxed_point(ws, *, max_rate: float = GYRO_RANGE, n_starts: int = 2, refine
     ``spin_sign`` (+1 or -1) keeps only hovers spinning that way (None: either). The margin is
     refined from the best scanned member of each allowed sign and the better result kept.
     Returns ``(RelaxedHover | None, why)``; see the module docstring for the method."""
+    if spin_sign is not None and (isinstance(spin_sign, bool) or not isinstance(spin_sign, (int, float, np.number))
+                                  or float(spin_sign) not in (1.0, -1.0)):
+        raise InputError(f"spin_sign = {spin_sign!r:.40}: must be None, +1 or -1")
     work = [i for i in range(4) if ws._kinds[i] != FAILED]
     if not work:
         return None, "no rotor left"

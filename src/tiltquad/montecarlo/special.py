@@ -321,18 +321,38 @@ def _fly_failures_loop(P, s, has_wind, spec, rotor, t_fault, o):
     if o["workers"] <= 1 or len(items) < 2:
         out = [_fly_failure(P, o, it) for it in items]
     else:
-        import concurrent.futures as cf
-        import multiprocessing
-        import os
-
-        from .executors import _worker_init
-
-        ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=o["workers"], mp_context=ctx, initializer=_worker_init,
-                                    initargs=(os.getpid(),)) as ex:
-            out = list(ex.map(_fly_failure, [P] * len(items), [o] * len(items), items,
-                              chunksize=max(1, len(items) // (4 * o["workers"]))))
+        out = _in_processes(P, o, items)
     return [r for r, _ in out], sum(k for _, k in out)
+
+
+def _in_processes(P, o, items):
+    """``_fly_failure`` of every item in ``o["workers"]`` spawned processes, one flight a task (so
+    Ctrl-C or an error stops within a flight: the pending ones are cancelled and the workers
+    terminated, as :func:`~tiltquad.montecarlo.executors.run_processes` does)."""
+    import concurrent.futures as cf
+    import multiprocessing
+    import os
+
+    from ..errors import MonteCarloError
+    from .executors import _worker_init
+
+    ex = cf.ProcessPoolExecutor(max_workers=o["workers"], mp_context=multiprocessing.get_context("spawn"),
+                                initializer=_worker_init, initargs=(os.getpid(),))
+    try:
+        futures = [ex.submit(_fly_failure, P, o, it) for it in items]
+        try:
+            out = [f.result() for f in futures]
+        except cf.process.BrokenProcessPool:
+            raise MonteCarloError("a worker process died (killed, out of memory, or a script that starts workers "
+                                  "without an `if __name__ == \"__main__\":` guard)") from None
+    except BaseException:
+        procs = list((getattr(ex, "_processes", None) or {}).values())
+        ex.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
+        raise
+    ex.shutdown(wait=True)
+    return out
 
 
 def _fly_failure(P, o, item):

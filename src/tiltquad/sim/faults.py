@@ -197,7 +197,8 @@ class RelaxedHoverController(Controller):
     ``r_s = ω · b``:
 
     * **Position** (inertial): ``a = -ω_p² e - 2 ω_p v - k_ip ∫ s e`` horizontally
-      (``|a_h| <= a_max``), ``-ω_z² e_z - 2 ω_z v_z - k_ip ∫ s e_z`` vertically (the integral,
+      (``|a_h| <= a_max``), ``-ω_z² e_z - 2 ω_z v_z - k_ip ∫ s e_z`` vertically, at least
+      ``-g/2`` (the force never points down: that would turn the vehicle over; the integral,
       clamped at 1 m s, runs only as the vehicle spins: it takes out the wind and the thrust
       coefficient's error); ``F_I = m (a + g e_z)``.
     * **Spin blend** ``s``: the smoothstep of ``|r_s|`` from ``spin_blend[0]`` to
@@ -205,7 +206,7 @@ class RelaxedHoverController(Controller):
       anywhere: ``F_B = Rᵀ F_I``, and the body is held level. At ``s = 1`` the force is
       ``|F_I|`` along the hover's body axis ``b*`` and the attitude loop turns ``b*`` onto
       ``F_I``: the position is held by tilting the spin axis (Mueller & D'Andrea 2014), and the
-      body-frame tilt commands stay steady instead of turning with the spin (4 Hz at
+      body-frame tilt commands stay steady instead of turning with the spin (5.6 Hz at
       35 rad/s, faster than 10 rad/s servos follow). ``F_B = (1 - s) Rᵀ F_I + s |F_I| b_ref -
       F_drag(v_B)``.
     * **Reduced attitude**: target ``b_ref = unit((1 - s) e_z + s b*)``, measured
@@ -224,7 +225,7 @@ class RelaxedHoverController(Controller):
       ``T_max`` and its tilt at ``±alpha_max``. ``W``: :data:`RELAXED_WEIGHTS` (lateral force,
       vertical force, strong and weak moment; yaw 0). The weak moment's weight is what trades
       the body's pitch-up just after the failure against lateral force: 6× the lateral force's
-      is the measured sweet spot (2-3× tumbles, 9× drifts; docs/failures.md).
+      is the measured sweet spot (2× tumbles, 18× tumbles; docs/failures.md).
 
     The relaxed hover is a closed-loop equilibrium (``b = b_ref = b*``, ``ω = r b*``, the force
     ``m g b*``); its spin settles where the fixed combination gives zero yaw moment. The law is
@@ -263,28 +264,47 @@ class RelaxedHoverController(Controller):
                  stuck_tilts: dict[int, float] | None = None, weights=RELAXED_WEIGHTS, omega_p: float = 1.5,
                  omega_z: float = 2.0, k_1: float = 8.0, k_2: float = 35.0, spin_blend=(5.0, 15.0),
                  a_max: float = 4.0, k_ip: float = 0.5, k_ib: float = 1.0, rate_bound: float = 0.3) -> None:
-        from .._check import nonnegative, positive
-        from ..envelope import wrench_set
+        from collections.abc import Mapping
 
-        failed = tuple(sorted(_rotor(k) for k in failed_rotors))
+        from .._check import instance, nonnegative, positive, real_number, real_vector
+        from ..envelope import wrench_set
+        from ..envelope.relaxed import RelaxedHover
+
+        instance(params, VehicleParams, "params")
+        instance(relaxed, RelaxedHover, "relaxed")
+        try:
+            failed = tuple(sorted({_rotor(k) for k in failed_rotors}))
+        except TypeError:
+            raise InputError(f"failed_rotors = {failed_rotors!r:.60}: must be rotor numbers 1..4") from None
         if not failed:
             raise InputError("RelaxedHoverController needs at least one failed rotor")
-        stuck = {_rotor(k): float(v) for k, v in (stuck_tilts or {}).items()}
+        if len(failed) == 4:
+            raise InputError("failed_rotors = (1, 2, 3, 4): no rotor left to fly on")
+        if any(float(relaxed.u[k - 1]) != 0.0 for k in failed):
+            raise InputError(f"relaxed: the hover spins rotor(s) {failed} that failed (a hover of another case)")
+        if stuck_tilts is not None and not isinstance(stuck_tilts, Mapping):
+            raise InputError(f"stuck_tilts = {stuck_tilts!r:.60}: must be a mapping rotor -> tilt (rad)")
+        stuck = {_rotor(k): real_number(v, f"stuck tilt of rotor {k}") for k, v in (stuck_tilts or {}).items()}
         ws = wrench_set(params, failed_rotors=failed, stuck_tilts=stuck or None)
-        w = [float(v) for v in weights] if np.ndim(weights) == 1 and len(weights) == 4 else None
-        if w is None or not all(math.isfinite(v) and v >= 0.0 for v in w):
+        if np.ndim(weights) != 1 or any(isinstance(v, (bool, np.bool_)) for v in weights):
             raise InputError(f"weights = {weights!r:.60}: must be 4 numbers >= 0 (lateral force, vertical force, "
                              "strong moment, weak moment)")
+        w = real_vector(weights, "weights", 4)
+        if min(w) < 0.0 or w[1] == 0.0 or max(w[2], w[3]) == 0.0:
+            raise InputError(f"weights = {weights!r:.60}: must be 4 numbers >= 0 (lateral force, vertical force, "
+                             "strong moment, weak moment), the vertical force's and a moment's > 0")
         self.params, self.relaxed = params, relaxed
         self.omega_p, self.omega_z = positive(omega_p, "omega_p"), positive(omega_z, "omega_z")
         self.k_1, self.k_2, self.a_max = positive(k_1, "k_1"), positive(k_2, "k_2"), positive(a_max, "a_max")
         self.k_ip, self.k_ib = nonnegative(k_ip, "k_ip"), nonnegative(k_ib, "k_ib")
         self.rate_bound = positive(rate_bound, "rate_bound")
-        lo, hi = (float(v) for v in spin_blend)
-        if not (0.0 <= lo < hi and math.isfinite(hi)):
+        if isinstance(spin_blend, str):
+            raise InputError(f"spin_blend = {spin_blend!r:.60}: must be 2 numbers 0 <= low < high, rad/s")
+        lo, hi = real_vector(spin_blend, "spin_blend", 2)
+        if not 0.0 <= lo < hi:
             raise InputError(f"spin_blend = {spin_blend!r:.60}: must be 0 <= low < high, rad/s")
         self.spin_blend = (lo, hi)
-        self.position = np.array(position, dtype=np.float64).reshape(3)
+        self.position = np.array(real_vector(position, "position", 3))
         self.b_star = np.asarray(relaxed.axis, dtype=np.float64)
         weak = {0 if k in (2, 4) else 1 for k in failed}      # the moment each lost thrust acted on
         mw = [w[3] if i in weak else w[2] for i in (0, 1)]
@@ -347,6 +367,7 @@ class RelaxedHoverController(Controller):
         wp, wz = self.omega_p, self.omega_z
         acc = np.array([-wp * wp * e[0] - 2 * wp * v[0], -wp * wp * e[1] - 2 * wp * v[1],
                         -wz * wz * e[2] - 2 * wz * v[2]]) - self.k_ip * z[8:11]
+        acc[2] = max(acc[2], -0.5 * P.g)            # never ask for a force pointing down
         ah = math.hypot(acc[0], acc[1])
         if ah > self.a_max:
             acc[:2] *= self.a_max / ah
@@ -407,7 +428,8 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
         The hover point to hold after the failure.
     detection_delay : float, s
     dt : float, optional
-        Controller period of the recovery LQR (digital design), s.
+        Controller period of the strict hover's LQI (digital design), s (the relaxed hover's
+        controller is a continuous law evaluated every period).
     level : Setpoint
         The reference before the switch.
     actual_tilts : mapping rotor -> tilt (rad), optional
@@ -436,6 +458,8 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
              for f in faults if isinstance(f, ServoStuck)}
     if hover_kind not in ("strict", "relaxed"):
         raise InputError(f"hover_kind {hover_kind!r:.80}: must be 'strict' or 'relaxed'")
+    if hover_kind == "relaxed" and not failed:
+        raise InputError("hover_kind 'relaxed' needs a failed rotor (a stuck servo alone leaves a strict hover)")
     case = failed_hover(params, failed, stuck or None, relaxed=hover_kind == "relaxed",
                         spin="natural" if hover_kind == "relaxed" else "any")
     forced = {i - 1: 0.0 for i in failed}
@@ -444,8 +468,6 @@ def recovery_controller(params: VehicleParams, nominal: Controller, faults: Iter
     if hover_kind == "relaxed":
         if case.relaxed is None:
             raise InputError(f"no relaxed hover after {case.message[:80]}")
-        if not failed:
-            raise InputError("hover_kind 'relaxed' needs a failed rotor (a stuck servo alone leaves a strict hover)")
         ctrl = RelaxedHoverController(params, case.relaxed, failed, position, stuck_tilts=stuck)
         x_ref = np.array(case.relaxed.x, dtype=np.float64)
         x_ref[POSITION] = ctrl.position
