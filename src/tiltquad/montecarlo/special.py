@@ -37,9 +37,9 @@ Measured (default vehicle, ``uncertainty-default``, seed 0, 2 shared cores under
     Loop, relaxed recovery (:class:`~tiltquad.sim.faults.RelaxedHoverController`, the default),
     300 flights: 49 recovered (16.3 %, Wilson [12.6, 20.9] %), 293 survived (97.7 %, [95.3,
     98.9] %); altitude loss p50 0.10 m, p90 0.25 m; position p50 0.31 m; attitude p50 3.3°. The
-    wind limits it: a spinning hover leans its axis by ``atan(kd |w| / (m g))`` (column
-    ``lean_for_wind_deg``, p50 3.0°), and 194 of the 244 survivors that did not recover need more
-    than 2° of it (docs/failures.md). ``pose-circle``, scheduled LQI, ``"full"``, 1000 flights
+    wind and the parameter errors limit it: a spinning hover leans its axis by
+    ``atan(kd |w| / (m g))`` (column ``lean_for_wind_deg``, p50 3.0°); 50 % recover where that
+    is below 1°, none above 4° (docs/failures.md). ``pose-circle``, scheduled LQI, ``"full"``, 1000 flights
     (``bench/bench_pose.py --campaign 1000``, 2-core AVX2 machine): joined over 2 s, 1000 of
     1000 succeed (Wilson [99.6, 100] %; RMS p50 1.01 cm, max 1.87 cm), 5.15 M vehicle-steps/s
     (median of 4; 5.18 M unjoined in the same run: the join costs nothing measurable). From
