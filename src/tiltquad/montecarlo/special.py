@@ -65,6 +65,7 @@ Floor and ceiling (:func:`pose_rms_floor`)
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Mapping
@@ -355,17 +356,24 @@ def _in_processes(P, o, items):
     return out
 
 
+@functools.lru_cache(maxsize=4)
+def _nominal(P: VehicleParams, controller: str, controller_dt: float):
+    """The nominal controller, designed once per process (it keeps its state in ``z``)."""
+    from ..sim.scenarios import make_controller
+
+    return make_controller(controller, P, dt=controller_dt)
+
+
 def _fly_failure(P, o, item):
     """``(row, steps)`` of one loop-engine failure flight; ``item`` = (vehicle, x0, wind, rotor,
     fault time, post-failure roll and pitch)."""
     from ..sim.faults import RotorFailure, failure_scenario, recovery_controller
-    from ..sim.scenarios import make_controller
     from ..sim.simulate import simulate
 
     vehicle, x0, wind, k, t_f, att = item
     spec, _ = failure_scenario("rotor-failure", P)
     level, start = spec.reference(0.0), np.asarray(spec.x0[POSITION], dtype=np.float64)
-    nominal = make_controller(o["controller"], P, dt=o["controller_dt"])
+    nominal = _nominal(P, o["controller"], o["controller_dt"])
     fault = RotorFailure(k, t_f)
     ctrl, ref, _ = recovery_controller(P, nominal, [fault], position=start, detection_delay=o["delay"],
                                        dt=o["controller_dt"], level=level, hover_kind=o["hover_kind"])

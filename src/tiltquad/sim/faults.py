@@ -286,11 +286,9 @@ class RelaxedHoverController(Controller):
             raise InputError(f"stuck_tilts = {stuck_tilts!r:.60}: must be a mapping rotor -> tilt (rad)")
         stuck = {_rotor(k): real_number(v, f"stuck tilt of rotor {k}") for k, v in (stuck_tilts or {}).items()}
         ws = wrench_set(params, failed_rotors=failed, stuck_tilts=stuck or None)
-        if np.ndim(weights) != 1 or any(isinstance(v, (bool, np.bool_)) for v in weights):
-            raise InputError(f"weights = {weights!r:.60}: must be 4 numbers >= 0 (lateral force, vertical force, "
-                             "strong moment, weak moment)")
         w = real_vector(weights, "weights", 4)
-        if min(w) < 0.0 or w[1] == 0.0 or max(w[2], w[3]) == 0.0:
+        if (any(isinstance(v, (bool, np.bool_)) for v in weights) or min(w) < 0.0 or w[1] == 0.0
+                or max(w[2], w[3]) == 0.0):
             raise InputError(f"weights = {weights!r:.60}: must be 4 numbers >= 0 (lateral force, vertical force, "
                              "strong moment, weak moment), the vertical force's and a moment's > 0")
         self.params, self.relaxed = params, relaxed
@@ -298,8 +296,6 @@ class RelaxedHoverController(Controller):
         self.k_1, self.k_2, self.a_max = positive(k_1, "k_1"), positive(k_2, "k_2"), positive(a_max, "a_max")
         self.k_ip, self.k_ib = nonnegative(k_ip, "k_ip"), nonnegative(k_ib, "k_ib")
         self.rate_bound = positive(rate_bound, "rate_bound")
-        if isinstance(spin_blend, str):
-            raise InputError(f"spin_blend = {spin_blend!r:.60}: must be 2 numbers 0 <= low < high, rad/s")
         lo, hi = real_vector(spin_blend, "spin_blend", 2)
         if not 0.0 <= lo < hi:
             raise InputError(f"spin_blend = {spin_blend!r:.60}: must be 0 <= low < high, rad/s")
@@ -309,7 +305,7 @@ class RelaxedHoverController(Controller):
         weak = {0 if k in (2, 4) else 1 for k in failed}      # the moment each lost thrust acted on
         mw = [w[3] if i in weak else w[2] for i in (0, 1)]
         self._W = np.array([w[0], w[0], w[1], mw[0] / params.l, mw[1] / params.l, 0.0])
-        Tm = params.kp * params.omega_max ** 2
+        Tm = ws._Tm
         cols, lo_b, hi_b, self._rotors = [], [], [], []
         for i in range(4):
             if i + 1 in failed:
