@@ -120,7 +120,7 @@ def test_reaction_compensation_needs_second_order_servos_and_is_python_only():
     from tiltquad.control.allocation import AllocationController
 
     for bad, match in ((dict(), "second-order planning servos"), (dict(actuators="ideal"), "second-order"),
-                       (dict(reaction_compensation=1), "must be True or False")):
+                       (dict(reaction_compensation=1), "must be True, False")):
         kw = {"reaction_compensation": True, **bad}
         with pytest.raises(InputError, match=match) as e:
             AllocationController(P, allocator="wls", **kw)
@@ -150,3 +150,36 @@ def test_the_square_under_the_full_model_stays_level_with_the_default_allocation
         with pytest.raises(InputError, match=match) as e:
             make_controller("allocation", P, **kw)
         assert "\n" not in str(e.value)
+
+
+def test_planned_tilt_reaction_levels_the_full_dash_further():
+    """reaction_compensation='planned': wls plans the reaction torque of its own tilt step
+    (allocate(..., tilt_reaction=True)) instead of adding the current one to the moment; on the
+    full-model dash the peak attitude error falls from 5.75° ("rate") to 5.14° (measured), every
+    command within the limits (the second-order servo itself overshoots alpha_max by 2.0 mrad: the
+    plan is first order, the servo model has no end stop), and the controller keeps no
+    second-order estimate."""
+    from tiltquad.actuators import Actuators
+    from tiltquad.control.allocation import AllocationController
+
+    rate = C.fly_allocation("dash", "wls", P, fidelity="full", reaction_compensation=True)
+    planned = C.fly_allocation("dash", "wls", P, fidelity="full", reaction_compensation="planned")
+    assert planned["reaction_compensation"] == "planned" and rate["reaction_compensation"] is True
+    assert planned["status"] == "completed" and planned["commands_within_limits"]
+    assert planned["tilt_overshoot_mrad"] < 2.5, planned
+    assert planned["peak_att_deg"] < 0.92 * rate["peak_att_deg"], (planned, rate)
+    act = Actuators.realistic(P, servo="second-order")
+    ctrl = AllocationController(P, allocator="wls", actuators=act, reaction_compensation="planned")
+    assert ctrl.reaction_compensation and ctrl.reaction_mode == "planned" and len(ctrl.state_names) == 8
+    assert "reaction_compensation='planned'" in repr(ctrl)
+    for kw, match in ((dict(allocator="exact"), "needs allocator 'wls'"), (dict(backend="c"), "backend 'python'"),
+                      (dict(reaction_compensation="later"), "'rate' or 'planned'")):
+        kw = {"allocator": "wls", "actuators": act, "reaction_compensation": "planned", **kw}
+        with pytest.raises(InputError, match=match) as e:
+            AllocationController(P, **kw)
+        assert "\n" not in str(e.value)
+    with pytest.raises(InputError, match="reaction_compensation='planned': not in the compiled step"):
+        tq.simulate_batch(P, ctrl, x0=tq.hover(P).x, t_final=0.01, dt=1e-3, controller_dt=2e-3, actuators=act,
+                          fidelity="full")
+    with pytest.raises(InputError, match="True, False or 'planned'"):
+        C.fly_allocation("dash", "wls", P, reaction_compensation="rate")

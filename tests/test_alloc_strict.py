@@ -94,3 +94,14 @@ def test_unreachable_moments_get_the_best_moment_error_whatever_the_forces():
             a = allocate(F, M, P, u_now=U_HOVER, dt=dt, priority="strict", actuators=ACT, max_iterations=30)
             e = np.linalg.norm(a.unallocated[3:]) / MGL
             assert e <= best * (1 + 1e-9) + 1e-12, (k, e, best)
+
+
+def test_a_reachable_lateral_demand_is_met_in_strict_mode():
+    """A lateral force within one period's reach at hover is met as exactly as by the weighted
+    wls (the second-order correction: without it the curvature of a step's moment, 1e8 times
+    the lateral force in the merit, rejected every step and 0.05 N came out as 4e-5 N after the
+    8 linearisations); the quasi-static dash with strict priorities then flies as the weighted one."""
+    for f in ([0.05, 0.0], [0.0, -0.04], [0.03, 0.03]):
+        a = allocate([*f, P.m * P.g], [0.0, 0.0, 0.0], P, u_now=U_HOVER, dt=0.002, actuators=ACT, priority="strict")
+        assert a.status.value == "exact", a.message
+        np.testing.assert_allclose(a.wrench, [*f, P.m * P.g, 0.0, 0.0, 0.0], rtol=0, atol=1e-9)

@@ -201,3 +201,61 @@ def test_closed_loop_wls_beats_exact_and_never_clips(name):
     assert np.all(np.abs(traj_w.u[:, 4:8]) <= P.alpha_max) and np.all(np.abs(traj_w.u[:, 0:4]) <= P.omega_max)
     if name == "pitch-step":  # exact + clip loses the attitude; wls stays near its actuator-free floor
         assert att_e > 40.0 and att_w < 11.0
+
+
+def test_tilt_reaction_map_is_the_turned_angular_momentum():
+    """``G (α - α_now)`` against the model's rotor axes: ``-J_M Σ Ω_i (n_i(α) - n_i(α_now)) / dt``
+    to first order in the step (central difference), at random speeds, spins and tilts."""
+    from tiltquad.model import rotor_axes
+
+    rng = np.random.default_rng(21)
+    dt = 0.002
+    for _ in range(20):
+        u_now = np.r_[rng.uniform(-900, 900, 4), rng.uniform(-1.2, 1.2, 4)]
+        G = A.tilt_reaction_map(u_now, P, dt)
+        d = rng.normal(size=4)
+        eps = 1e-6
+        h = lambda al: P.JM * (u_now[:4, None] * rotor_axes(al)).sum(axis=0)
+        fd = -(h(u_now[4:] + eps * d) - h(u_now[4:] - eps * d)) / (2 * eps * dt)
+        np.testing.assert_allclose(G @ d, fd, rtol=1e-7, atol=1e-9 * np.abs(G).max())
+
+
+def test_planned_tilt_reaction_is_counted_toward_the_moment():
+    """``allocate(..., tilt_reaction=True)``: the result's ``tilt_reaction`` is ``G (α - α_now)`` of
+    its own tilts, and the rotors' moment plus it meets a reachable request (weighted and strict);
+    the tilts are planned differently from ``tilt_reaction=False``; with ``J_M = 0`` the two agree
+    bitwise."""
+    rng = np.random.default_rng(8)
+    dt = 0.02
+    moved = 0
+    for k in range(8):
+        u_now = A.inputs_of(np.concatenate([rng.uniform(0.2, 0.6, 4), rng.uniform(-0.5, 0.5, 4)]), P)
+        u_t = A.inputs_of(A.y_of(u_now, P) + np.r_[rng.uniform(-0.005, 0.005, 4), rng.uniform(-0.05, 0.05, 4)], P)
+        w = wrench_of(u_t)
+        priority = ("weighted", "strict")[k % 2]
+        a = allocate(w[:3], w[3:], P, u_now=u_now, dt=dt, actuators=ACT, priority=priority, tilt_reaction=True)
+        G = A.tilt_reaction_map(u_now, P, dt)
+        np.testing.assert_allclose(a.tilt_reaction, G @ (a.alpha - u_now[4:]), rtol=1e-12, atol=1e-15)
+        assert not a.saturated, a.message
+        np.testing.assert_allclose(a.moment + a.tilt_reaction, w[3:], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.unallocated, 0.0, atol=1e-9)
+        plain = allocate(w[:3], w[3:], P, u_now=u_now, dt=dt, actuators=ACT, priority=priority)
+        np.testing.assert_array_equal(plain.tilt_reaction, 0.0)
+        moved += float(np.max(np.abs(a.alpha - plain.alpha))) > 1e-4
+        P0 = P.replace(JM=0.0)
+        still = allocate(w[:3], w[3:], P0, u_now=u_now, dt=dt, actuators=ACT, priority=priority, tilt_reaction=True)
+        plain0 = allocate(w[:3], w[3:], P0, u_now=u_now, dt=dt, actuators=ACT, priority=priority)
+        np.testing.assert_array_equal(still.u, plain0.u)
+    assert moved >= 6  # the reaction changes the plan (up to 0.15 N m per rotor at 10 rad/s)
+
+
+def test_tilt_reaction_bad_arguments_are_one_line_errors():
+    u = np.array(hover(P).u)
+    for kwargs, text in (({}, "method 'wls'"), ({"u_now": u}, "a dt"), ({"u_now": u, "dt": 0.002, "backend": "c"},
+                                                                       "backend 'python'"),
+                         ({"u_now": u, "dt": 0.002, "method": "pinv-clip"}, "method 'wls'"),
+                         ({"u_now": u, "dt": 0.002, "tilt_reaction": 1}, "must be True or False")):
+        kwargs = {"tilt_reaction": True, **kwargs}
+        with pytest.raises(InputError, match=text) as e:
+            allocate([0.0, 0.0, 6.0], np.zeros(3), P, **kwargs)
+        assert "\n" not in str(e.value)

@@ -174,8 +174,9 @@ def check_controller(ctrl) -> None:
         raise InputError(f"AllocationController actuators = {ctrl.actuators.kind.value!r}: the compiled step plans "
                          "with realistic actuators only")
     if ctrl.reaction_compensation:
-        raise InputError("AllocationController reaction_compensation=True: not in the compiled step (tq.simulate "
-                         "flies it)")
+        shown_mode = "True" if ctrl.reaction_mode == "rate" else repr(ctrl.reaction_mode)
+        raise InputError(f"AllocationController reaction_compensation={shown_mode}: not in the compiled step "
+                         "(tq.simulate flies it)")
 
 
 def controller_row(ctrl) -> np.ndarray:

@@ -44,6 +44,17 @@ Methods
     pass with half the gain), then the slew-rate limit (PX4 applies it after the allocation:
     here the clip to the reach in ``dt``); re-linearised like ``pinv-clip``.
 
+Planned tilt reaction (``wls``, ``tilt_reaction=True``)
+-----------------------------------------------------
+Under the full model a tilting spinning rotor turns its angular momentum ``h_i = J_M Ω_i n_i``
+and the body feels the tilt part of ``-ḣ``, ``-J_M Ω_i α̇_i ∂n_i/∂α_i``
+(:mod:`tiltquad.control.allocation.controller`). Averaged over the period ``dt`` of a step from
+``α_now`` to the planned ``α`` it is ``G (α - α_now)`` with the 3×4 map
+:func:`tilt_reaction_map` (``G[:, i] = -J_M Ω_i,now ∂n_i/∂α_i(α_i,now) / dt``, N m/rad), and
+``wls`` can plan with it: the allocated moment becomes ``w_M(y) + G (α - α_now)`` (an affine term,
+its Jacobian ``G`` added to ``B``'s tilt columns), so a fast tilt step pays for the reaction
+torque it will cause instead of meeting it one period later. Python only (weighted and strict).
+
 Priorities
 ----------
 ``weighted`` (default): ``S = diag(1, 1, 10, 100, 100, 10)`` over ``(m g, m g, m g, m g l, m g l,
@@ -75,7 +86,7 @@ from ..actuators import Actuators
 from ..state import SPIN_SIGNS
 
 __all__ = ["Method", "Priority", "REGULARISATION", "STRICT_RATIO", "reach_box", "servo_response",
-           "servo_command", "rotor_command", "wrench_map", "solve", "priority_weights"]
+           "servo_command", "rotor_command", "wrench_map", "solve", "priority_weights", "tilt_reaction_map"]
 
 #: Weight of the preference toward the reference input, relative to the weighted wrench error.
 REGULARISATION = 1e-10
@@ -361,10 +372,43 @@ def _wrench_jac(y: np.ndarray, VX: np.ndarray, VZ: np.ndarray, B: np.ndarray) ->
     return Bt @ tau
 
 
+def tilt_reaction_map(u_now, params: VehicleParams, dt: float) -> np.ndarray:
+    """``G`` (3, 4), N m/rad: the period-average tilt reaction moment of a step of the tilts from
+    ``u_now``'s (8,: rad/s, rad) to ``α`` within ``dt`` (s) is ``G (α - α_now)`` (module docstring;
+    the rotor axes ``n_i`` of ``model.rotor_axes``: ``∂n_1/∂α = (cos α1, 0, -sin α1)``,
+    ``∂n_2/∂α = (0, cos α2, -sin α2)``, ``∂n_3/∂α = (-cos α3, 0, -sin α3)``, ``∂n_4/∂α = (0, -cos α4,
+    -sin α4)``)."""
+    un = np.asarray(u_now, float)
+    k = -params.JM * un[:4] / dt
+    s, c = np.sin(un[4:]), np.cos(un[4:])
+    G = np.zeros((3, 4))
+    G[0, 0], G[0, 2] = k[0] * c[0], -k[2] * c[2]
+    G[1, 1], G[1, 3] = k[1] * c[1], -k[3] * c[3]
+    G[2] = -k * s
+    return G
+
+
+def _with_reaction(VX, VZ, G, alpha_now):
+    """``(wrench(y), wrench_jac(y, B))`` of ``w(y) + (0, G (α - α_now))`` (module docstring)."""
+    def wrench(y):
+        w = _wrench(y, VX, VZ)
+        w[3:] += G @ (y[4:] - alpha_now)
+        return w
+
+    def wrench_jac(y, B):
+        w = _wrench_jac(y, VX, VZ, B)
+        B[3:, 4:] += G
+        w[3:] += G @ (y[4:] - alpha_now)
+        return w
+
+    return wrench, wrench_jac
+
+
 def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-          params: VehicleParams, priority: Priority, max_iterations: int):
+          params: VehicleParams, priority: Priority, max_iterations: int, reaction=None):
     """The allocation in ``y``: ``(y, iterations, converged)`` from the feasible start ``y0``
-    within the box ``[lo, hi]`` (:func:`reach_box`)."""
+    within the box ``[lo, hi]`` (:func:`reach_box`). ``reaction`` (``wls`` only): ``(G, α_now)``,
+    the planned tilt reaction (:func:`tilt_reaction_map`, (3, 4) and (4,))."""
     V, Tm, S, VX, VZ = _constants(params, priority)
     y = np.minimum(np.maximum(y0, lo), hi)
     if method is not Method.WLS:
@@ -381,13 +425,16 @@ def solve(method: Method, w_des: np.ndarray, y0: np.ndarray, lo: np.ndarray, hi:
                 return y, k, True
         return y, max_iterations, False
     ref = _reference(w_des, lo, hi, params)
+    if reaction is not None:
+        wrench, wrench_jac = _with_reaction(VX, VZ, *reaction)
+    else:
+        wrench, wrench_jac = (lambda yy: _wrench(yy, VX, VZ)), (lambda yy, B: _wrench_jac(yy, VX, VZ, B))
     if priority is Priority.STRICT:
         from .allocation.strict import solve_strict  # (allocation imports this module)
 
-        return solve_strict(w_des, y, lo, hi, params, S, lambda yy: _wrench(yy, VX, VZ),
-                            lambda yy, B: _wrench_jac(yy, VX, VZ, B), ref, max_iterations,
+        return solve_strict(w_des, y, lo, hi, params, S, wrench, wrench_jac, ref, max_iterations,
                             REGULARISATION, PROXIMAL)
-    return _wls(w_des, y, lo, hi, S, VX, VZ, ref, max_iterations)
+    return _wls(w_des, y, lo, hi, S, wrench, wrench_jac, ref, max_iterations)
 
 
 def _reference(w_des, lo, hi, params) -> np.ndarray:
@@ -400,8 +447,9 @@ def _reference(w_des, lo, hi, params) -> np.ndarray:
     return np.minimum(np.maximum(ref, lo), hi)
 
 
-def _wls(w_des, y, lo, hi, S, VX, VZ, ref, max_iterations):
-    """The sequential QP of ``wls`` (module docstring) from the feasible ``y``."""
+def _wls(w_des, y, lo, hi, S, wrench, wrench_jac, ref, max_iterations):
+    """The sequential QP of ``wls`` (module docstring) from the feasible ``y``; ``wrench(y)`` → ``w``
+    (6,), ``wrench_jac(y, B)`` → ``w`` with ``B`` (6, 8) filled."""
 
     def cost(yy, w):  # (wrench part, reference part)
         r = S * (w - w_des)
@@ -409,7 +457,7 @@ def _wls(w_des, y, lo, hi, S, VX, VZ, ref, max_iterations):
         return float(r @ r), float(q @ q)
 
     B = np.empty((6, 8))
-    w = _wrench_jac(y, VX, VZ, B)
+    w = wrench_jac(y, B)
     J = cost(y, w)
     # γ |y - ref|² + μ |y - y_k|² = (γ + μ) |y - (γ ref + μ y_k) / (γ + μ)|² + const: one block.
     # Fortran order: the active-set solver hands column subsets to LAPACK without a copy.
@@ -431,11 +479,11 @@ def _wls(w_des, y, lo, hi, S, VX, VZ, ref, max_iterations):
         step = y_try - y
         moved = float(abs(step).max())
         if moved <= 1e-10:  # the QP (nearly) stays put: a stationary point of the linearisation
-            w_try = _wrench(y_try, VX, VZ)
+            w_try = wrench(y_try)
             return (y_try if cost(y_try, w_try)[0] < J[0] else y), k, True
         for t in (1.0, 0.5, 0.25):  # a short backtracking first: cheaper than a new QP
             y_try = y + t * step if t < 1.0 else y_try  # the box is convex: still inside it
-            w_try = _wrench(y_try, VX, VZ)
+            w_try = wrench(y_try)
             J_try = cost(y_try, w_try)
             # The wrench error comes first: a step toward the reference may not raise it (beyond
             # the rounding floor), whatever the regularisation would trade.
@@ -464,7 +512,7 @@ def _wls(w_des, y, lo, hi, S, VX, VZ, ref, max_iterations):
             return y, k, True
         if t == 1.0 and J[0] > 1e6 * _FLOOR and abs(J[0] - J_pred) <= 1e-6 * J[0]:
             return y, k, True  # out of reach and the linearisation held: another QP would not move
-        w = _wrench_jac(y, VX, VZ, B)
+        w = wrench_jac(y, B)
     return y, max_iterations, False
 
 
@@ -486,12 +534,15 @@ def y_of(u, params: VehicleParams) -> np.ndarray:
 
 
 def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: VehicleParams, dt: float | None,
-                         priority: Priority, act, max_iterations: int, backend: str = "python"):
-    """Solve one incremental allocation: ``(u, iterations, converged, active, wrench, X, Z)``.
+                         priority: Priority, act, max_iterations: int, backend: str = "python",
+                         tilt_reaction: bool = False):
+    """Solve one incremental allocation: ``(u, iterations, converged, active, wrench, X, Z, reaction)``.
 
     ``wrench`` (6,) is ``w(y)`` of the result (the model's allocated wrench, to rounding);
     ``X``, ``Z`` (4,) its virtual inputs, N. ``backend="c"``: the weighted ``wls`` in C
     (:mod:`tiltquad.compiled.c_alloc`, the twin of this module), where it is built.
+    ``tilt_reaction`` (``wls`` in Python, ``dt`` given): plan with the tilt reaction of the step
+    (module docstring); ``reaction`` (3,) is its moment ``G (α - α_now)``, N m (zeros otherwise).
 
     ``active`` is, per rotor, a tuple of the limit names it ends on among ``"omega_max"``,
     ``"alpha_max"``, ``"stopped"``, ``"omega_reach"`` and ``"tilt_reach"``.
@@ -505,8 +556,12 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
         y = y_of(u, params)
     else:
         lo, hi = reach_box(u_now, params, dt, act)
+        reaction = None
+        if tilt_reaction:
+            alpha_now = np.minimum(np.maximum(np.asarray(u_now, float)[4:], lo[4:]), hi[4:])
+            reaction = (tilt_reaction_map(u_now, params, dt), alpha_now)
         y, iterations, converged = solve(method, w_des, y_of(u_now, params), lo, hi, params, priority,
-                                         max_iterations)
+                                         max_iterations, reaction)
         u, w = inputs_of(y, params), None
     tol = 1e-9
     active = []
@@ -532,7 +587,8 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
     X, Z = Tm * tau * sa, Tm * tau * ca
     if w is None:
         w = VX @ (tau * sa) + VZ @ (tau * ca)
-    return u, iterations, converged, tuple(active), w, X, Z
+    m_reaction = np.zeros(3) if not tilt_reaction else reaction[0] @ (y[4:] - reaction[1])
+    return u, iterations, converged, tuple(active), w, X, Z, m_reaction
 
 
 _C_KERNEL: list = []

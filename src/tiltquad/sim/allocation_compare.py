@@ -73,13 +73,18 @@ def _attitude_error_deg(traj) -> np.ndarray:
 
 def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity: str = "quasi-static",
                    actuators: str = "realistic", dt: float = 1e-3, controller_dt: float = 2e-3,
-                   reaction_compensation: bool = False) -> dict:
+                   reaction_compensation: bool | str = False, priority: str = "weighted") -> dict:
     """One flight of scenario ``name`` with ``allocator``; a row of the comparison (SI, degrees).
 
     ``actuators``: ``"realistic"`` (the servo the fidelity needs) or ``"ideal"`` (the floor).
     ``reaction_compensation``: the controller's tilt-gyroscopic compensation on the ``"full"``
-    flights (:class:`~tiltquad.control.allocation.AllocationController`; ignored on the others).
+    flights (:class:`~tiltquad.control.allocation.AllocationController`; ignored on the others):
+    ``False``, ``True`` (the estimated current reaction added to the moment) or ``"planned"``
+    (``wls`` plans the reaction of its own tilt step; the other allocators, which cannot, get
+    ``True``). ``priority``: the ``wls`` priority (the other allocators ignore it).
     """
+    if not (isinstance(reaction_compensation, bool) or reaction_compensation == "planned"):
+        raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True, False or 'planned'")
     spec = allocation_scenario(name, params)
     if actuators == "ideal":
         if fidelity != "quasi-static":
@@ -90,8 +95,12 @@ def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity
         act = Actuators.realistic(params, servo=servo)
     else:
         raise InputError(f"actuators = {shown(actuators)}: must be 'realistic' or 'ideal'")
-    comp = bool(reaction_compensation) and fidelity == "full" and actuators == "realistic"
-    ctrl = AllocationController(params, allocator=allocator, actuators=act, reaction_compensation=comp)
+    comp: bool | str = bool(reaction_compensation) and fidelity == "full" and actuators == "realistic"
+    if comp and reaction_compensation == "planned" and allocator == "wls":
+        comp = "planned"
+    prio = priority if allocator == "wls" else "weighted"
+    ctrl = AllocationController(params, allocator=allocator, actuators=act, reaction_compensation=comp,
+                                priority=prio)
     traj = simulate(params, ctrl, x0=spec.x0, t_final=spec.t_final, dt=dt, reference=spec.reference,
                     actuators=act, integrator="rk4", controller_dt=controller_dt, fidelity=fidelity)
     m = metrics(traj, spec, params)
@@ -109,7 +118,7 @@ def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity
             "peak_att_deg": float(att.max()), "rms_att_deg": float(np.sqrt(np.mean(att ** 2))),
             "clipped_frac": float(m["saturated_fraction"]), "rate_limited_frac": limited,
             "within_limits": ok, "commands_within_limits": cmd_ok, "tilt_overshoot_mrad": 1e3 * over,
-            "reaction_compensation": comp}
+            "reaction_compensation": comp, "priority": ctrl.priority.value}
 
 
 def _targets(rows: list[dict]) -> list[dict]:
@@ -155,10 +164,11 @@ def _verdict(wls: dict, other: dict | None, floor: dict | None) -> str:
 
 def compare_allocators(params: VehicleParams, *, scenarios=ALLOCATION_SCENARIOS, allocators=ALLOCATORS,
                        fidelities=FIDELITIES, floor: bool = True, dt: float = 1e-3,
-                       controller_dt: float = 2e-3, reaction_compensation: bool = False) -> dict:
+                       controller_dt: float = 2e-3, reaction_compensation: bool | str = False,
+                       priority: str = "weighted") -> dict:
     """Fly every scenario × fidelity × allocator (module docstring); the JSON-ready document
     ``{"format", "rows", "targets", "target_reduction"}`` (rows as :func:`fly_allocation`;
-    ``reaction_compensation`` on its ``"full"`` flights)."""
+    ``reaction_compensation`` on its ``"full"`` flights, ``priority`` on its ``wls`` ones)."""
     for what, given, allowed in (("scenario", scenarios, ALLOCATION_SCENARIOS), ("allocator", allocators, ALLOCATORS),
                                  ("fidelity", fidelities, FIDELITIES)):
         bad = [g for g in given if g not in allowed]
@@ -171,7 +181,7 @@ def compare_allocators(params: VehicleParams, *, scenarios=ALLOCATION_SCENARIOS,
         for f in fidelities:
             for a in allocators:
                 rows.append(fly_allocation(s, a, params, fidelity=f, dt=dt, controller_dt=controller_dt,
-                                           reaction_compensation=reaction_compensation))
+                                           reaction_compensation=reaction_compensation, priority=priority))
     return {"format": FORMAT, "target_reduction": TARGET_REDUCTION, "rows": rows, "targets": _targets(rows)}
 
 

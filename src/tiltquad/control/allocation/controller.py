@@ -56,6 +56,16 @@ model (peak attitude error, exact / wls / sequential-desaturation): dash 20.05 /
 7.30 / 5.75 / 7.19°, pitch-step 20.77 / 12.82 / 142.0° -> 12.09 / 11.85 / 13.22° (near the loops'
 own lag: 10.41° with ideal actuators). Python only: :func:`tiltquad.simulate_batch` refuses it.
 
+``reaction_compensation="planned"`` (``allocator="wls"`` only) moves the compensation into the
+allocation instead: the tilt part of ``-ḣ`` over the *coming* period depends on the tilt step
+being allocated, so ``wls`` plans with its period average ``G (α - α_now)``
+(``allocate(..., tilt_reaction=True)``, :mod:`tiltquad.control.allocators` "Planned tilt
+reaction", around the same first-order actuator estimate ``u_prev`` the step is planned from)
+and nothing is added to the moment; the controller keeps no second-order estimate. ``True`` is
+``"rate"``, the compensation above. Measured, full-model dash, peak attitude error: wls 5.75°
+("rate") -> 5.14° ("planned"; exact and sequential-desaturation with "rate": 7.30°, 7.19°;
+:mod:`tiltquad.sim.allocation_compare`).
+
 Motor lag under the full model
 ------------------------------
 With planning actuators that have the second-order servo (``Actuators(servo="second-order")``,
@@ -174,9 +184,11 @@ class AllocationController:
         simulator's default; pass the simulator's own :class:`Actuators` when it differs).
     backend : {"python", "c"}
         Where ``allocate`` solves the weighted ``wls`` (its ``backend``).
-    reaction_compensation : bool
+    reaction_compensation : bool or {"rate", "planned"}
         Compensate the tilt-gyroscopic moment of the full model (module docstring; needs
-        second-order planning servos, ``Actuators.realistic(params, servo="second-order")``).
+        second-order planning servos, ``Actuators.realistic(params, servo="second-order")``):
+        ``True`` / ``"rate"`` adds the estimated actuators' current reaction to the moment;
+        ``"planned"`` (``wls``) lets the allocation plan the reaction of its own tilt step.
     """
 
     def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None,
@@ -197,17 +209,29 @@ class AllocationController:
         if backend not in ("python", "c"):
             raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
         self.backend = backend
-        if not isinstance(reaction_compensation, (bool, np.bool_)):
-            raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True or False")
-        self.reaction_compensation = bool(reaction_compensation)
+        if isinstance(reaction_compensation, str) and reaction_compensation in ("rate", "planned"):
+            mode = reaction_compensation
+        elif isinstance(reaction_compensation, (bool, np.bool_)):
+            mode = "rate" if reaction_compensation else ""
+        else:
+            raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True, False, "
+                             "'rate' or 'planned'")
+        if mode == "planned" and (self.allocator is not Method.WLS or backend != "python"):
+            raise InputError(f"reaction_compensation='planned' needs allocator 'wls' and backend 'python' (got "
+                             f"{self.allocator.value!r}, {backend!r})")
+        #: ``""`` (none), ``"rate"`` or ``"planned"``; ``reaction_compensation`` is its truth.
+        self.reaction_mode = mode
+        self.reaction_compensation = bool(mode)
         if self.reaction_compensation and self.actuators.servo is not ServoModel.SECOND_ORDER:
             raise InputError("reaction_compensation needs second-order planning servos (the full model's): "
                              "actuators=Actuators.realistic(params, servo='second-order')")
+        self._estimate = mode == "rate"
         self.state_names: tuple[str, ...] = tuple(f"{n}_prev" for n in INPUT_NAMES) + (
-            _INTEGRAL_NAMES if self.integral else ()) + (_ESTIMATE_NAMES if self.reaction_compensation else ())
+            _INTEGRAL_NAMES if self.integral else ()) + (_ESTIMATE_NAMES if self._estimate else ())
 
     def __repr__(self) -> str:
-        comp = ", reaction_compensation=True" if self.reaction_compensation else ""
+        comp = {"": "", "rate": ", reaction_compensation=True", "planned": ", reaction_compensation='planned'"}[
+            self.reaction_mode]
         return f"AllocationController(gains={self.gains!r}, allocator={self.allocator.value!r}{comp})"
 
     def initial_state(self) -> np.ndarray:
@@ -215,7 +239,7 @@ class AllocationController:
         w = min(self.params.hover_speed, self.params.omega_max)
         z = np.zeros(len(self.state_names))
         z[_U_PREV][OMEGA] = np.multiply(SPIN_SIGNS, w)
-        if self.reaction_compensation:  # the actuators at hover, at rest
+        if self._estimate:  # the actuators at hover, at rest
             z[_ESTIMATE][OMEGA] = z[_U_PREV][OMEGA]
         return z
 
@@ -282,7 +306,7 @@ class AllocationController:
         p, q, r = omega
         wxJw = (q * Jw[2] - r * Jw[1], r * Jw[0] - p * Jw[2], p * Jw[1] - q * Jw[0])
         M = [J[i] * acc[i] + wxJw[i] - gyro[i] for i in range(3)]
-        if self.reaction_compensation:
+        if self._estimate:
             est = z[_ESTIMATE].tolist()
             M = [m + h for m, h in zip(M, _tilt_hdot(P.JM, est[0:4], est[4:8], est[8:12]))]
 
@@ -296,7 +320,7 @@ class AllocationController:
         if self.integral:
             zi = z[_INTEGRATORS]
             z_next[_INTEGRATORS] = zi if alloc.saturated else zi + dt * np.asarray(ep)
-        if self.reaction_compensation:
+        if self._estimate:
             z_next[_ESTIMATE] = _propagate(self.actuators, est, self.actuators.saturate_command(u_cmd.tolist())[0], dt)
         return alloc, u_cmd, z_next
 
@@ -307,7 +331,7 @@ class AllocationController:
             alloc = allocate(FB, M, P, u_now=u_now, method=self.allocator, priority=self.priority)
             return alloc, np.array(alloc.u), alloc.u
         alloc = allocate(FB, M, P, u_now=u_now, dt=dt, method=self.allocator, priority=self.priority,
-                         actuators=act, backend=self.backend)
+                         actuators=act, backend=self.backend, tilt_reaction=self.reaction_mode == "planned")
         target, now = alloc.u.tolist(), u_now.tolist()
         cmd, est = [0.0] * 8, [0.0] * 8
         wmax, A, r = act.omega_max, act.alpha_max, act.tilt_rate_max

@@ -165,9 +165,13 @@ class Allocation:
         Linearisations (incremental methods; 0 for ``exact``).
     status : AllocationStatus
         ``exact``, ``saturated`` (``saturated`` true) or ``iteration limit``.
+    tilt_reaction : ndarray (3,)
+        The planned tilt reaction moment ``G (α - α_now)``, N m, that ``wls`` with
+        ``tilt_reaction=True`` counts toward the requested moment (:mod:`tiltquad.control.
+        allocators`); zeros otherwise; read-only.
 
-    ``wrench`` (6,) is ``(force, moment)``; ``unallocated`` (6,) the request minus it (never
-    silent: non-zero exactly when the request was not met). ``force`` and ``moment`` (the achieved values) are evaluated on first access on the
+    ``wrench`` (6,) is ``(force, moment)``; ``unallocated`` (6,) the request minus it and minus
+    ``tilt_reaction`` (never silent: non-zero exactly when the request was not met). ``force`` and ``moment`` (the achieved values) are evaluated on first access on the
     nonlinear model functions, so that :func:`allocate` stays cheap inside a control loop.
     """
 
@@ -183,11 +187,13 @@ class Allocation:
     method: Method = Method.EXACT
     iterations: int = 0
     status: AllocationStatus | None = None
+    tilt_reaction: np.ndarray = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.status is None:
             object.__setattr__(self, "status", AllocationStatus.SATURATED if self.saturated else AllocationStatus.EXACT)
-        for name, size in (("u", 8), ("X", 4), ("Z", 4), ("force_requested", 3), ("moment_requested", 3)):
+        for name, size in (("u", 8), ("X", 4), ("Z", 4), ("force_requested", 3), ("moment_requested", 3),
+                           ("tilt_reaction", 3)):
             a = np.array(real_array(getattr(self, name), f"Allocation.{name}", size, finite=False))
             a.setflags(write=False)
             object.__setattr__(self, name, a)
@@ -216,8 +222,8 @@ class Allocation:
 
     @cached_property
     def unallocated(self) -> np.ndarray:
-        """Requested minus achieved wrench (6,), N and N m."""
-        a = np.concatenate([self.force_requested, self.moment_requested]) - self.wrench
+        """Requested minus achieved wrench (6,), N and N m (the achieved moment with ``tilt_reaction``)."""
+        a = np.concatenate([self.force_requested, self.moment_requested - self.tilt_reaction]) - self.wrench
         a.setflags(write=False)
         return a
 
@@ -235,7 +241,7 @@ class Allocation:
 # ---------------------------------------------------------------------------------- allocate
 def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=None, u_now=None,
              dt=None, method=None, priority="weighted", actuators=None,
-             max_iterations: int = 8, backend: str = "python") -> Allocation:
+             max_iterations: int = 8, backend: str = "python", tilt_reaction: bool = False) -> Allocation:
     """Rotor speeds and tilts producing a body force and moment, within the actuator limits.
 
     Parameters
@@ -272,6 +278,11 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         the twin of the Python solver: same iterates up to rounding; built on first use, ~8 s;
         Python where no compiler works, with the loader's warning). Other methods, ``strict``
         and ``dt=None`` stay in Python.
+    tilt_reaction : bool
+        ``wls`` with ``dt`` only, Python: count the tilt reaction moment of the planned step,
+        ``-J_M Σ Ω_i (α_i - α_i,now)/dt ∂n_i/∂α_i`` (its period average under the full model),
+        toward the requested moment (:mod:`tiltquad.control.allocators`, "Planned tilt
+        reaction"); the result's ``tilt_reaction``.
 
     Returns
     -------
@@ -293,7 +304,10 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     method = Method.EXACT if method is None and u_now is None else Method(method or "wls")
     if method is not Method.EXACT:
         return _incremental(method, (fx, fy, fz, mx, my, mz), params, u_now, dt, priority, actuators,
-                            max_iterations, backend)
+                            max_iterations, backend, tilt_reaction)
+    if tilt_reaction is not False:
+        raise InputError(f"tilt_reaction = {shown(tilt_reaction)}: only method 'wls' with u_now and dt plans the "
+                         "tilt reaction")
     if backend not in ("python", "c"):
         raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
     w = _DEFAULT_WEIGHTS if weights is None else check_weights(weights)
@@ -338,7 +352,8 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
 _DEFAULT_WEIGHTS = (1.0,) * 8
 
 
-def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend="python") -> Allocation:
+def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend="python",
+                 tilt_reaction=False) -> Allocation:
     """:func:`allocate` for the methods of :mod:`tiltquad.control.allocators`."""
     if u_now is None:
         raise InputError(f"method {method.value!r} needs u_now (the actual inputs)")
@@ -354,16 +369,23 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend
     priority = Priority(priority)
     if backend not in ("python", "c"):
         raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
+    if not isinstance(tilt_reaction, (bool, np.bool_)):
+        raise InputError(f"tilt_reaction = {shown(tilt_reaction)}: must be True or False")
+    if tilt_reaction and (method is not Method.WLS or dt is None or backend != "python"):
+        raise InputError(f"tilt_reaction=True needs method 'wls', a dt and backend 'python' (got {method.value!r}, "
+                         f"dt = {shown(dt)}, backend {backend!r})")
     in_c = backend == "c" and method is Method.WLS and priority is Priority.WEIGHTED and dt is not None
     w_des = np.array(w, dtype=float)
-    u, its, converged, names, w_got, X, Z = _inc.allocate_incremental(method, w_des, u_now, P, dt, priority,
-                                                                      act, max_iterations,
-                                                                      "c" if in_c else "python")
+    u, its, converged, names, w_got, X, Z, m_re = _inc.allocate_incremental(
+        method, w_des, u_now, P, dt, priority, act, max_iterations, "c" if in_c else "python", bool(tilt_reaction))
     active = tuple(tuple(_LIMIT_NAMES[n] for n in r) for r in names)
     a = Allocation(u=u, X=X, Z=Z, force_requested=w_des[:3], moment_requested=w_des[3:], saturated=False,
-                   active_limits=active, message="", params=P, method=method, iterations=its)
+                   active_limits=active, message="", params=P, method=method, iterations=its, tilt_reaction=m_re)
     # the model's value to rounding; ``a.unallocated`` evaluates the model
-    miss = [r - g for r, g in zip(w, w_got.tolist())]
+    got = w_got.tolist()
+    if tilt_reaction:
+        got[3:] = [g + r for g, r in zip(got[3:], m_re.tolist())]
+    miss = [r - g for r, g in zip(w, got)]
     scale = 1e-9 * max(P.m * P.g, abs(w[0]), abs(w[1]), abs(w[2]))
     saturated = max(abs(v) for v in miss[:3]) > scale or max(abs(v) for v in miss[3:]) > scale * P.l
     status = (AllocationStatus.SATURATED if saturated else AllocationStatus.EXACT) if converged \

@@ -22,8 +22,11 @@ equality rows (SVD, rank tolerance 1e-10 on unit-scaled rows) and is the minimum
 step there; fixed variables are released by their multipliers (equality multipliers by least
 squares). The linearisation is re-solved at the new point (sequential QP); a step is accepted
 when it lowers the strict priority-weighted error (:func:`~tiltquad.control.allocators.
-priority_weights`, 1e4 per level: the merit only, the solution is lexicographic), else halved
-(a box trust region around ``y_k``). At a fixed point the moments are met as well as the box
+priority_weights`, 1e4 per level: the merit only, the solution is lexicographic); if it does not,
+the levels are solved once more at the trial point (a second-order correction: the curvature
+error a step leaves in a higher level weighs 1e4-1e8 times a lower level's gain in the merit,
+although the next linearisation removes it) and that point is taken if it lowers the error; else
+the box trust region around ``y_k`` shrinks. At a fixed point the moments are met as well as the box
 allows on the nonlinear model, the vertical force as well as that leaves, and so on.
 """
 
@@ -127,24 +130,40 @@ def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max
     J = merit(y, w)
     radius = float(np.max(hi - lo))
     mu, pull = proximal[0], True
-    for k in range(1, max_iterations + 1):
-        tlo, thi = np.maximum(lo, y - radius), np.minimum(hi, y + radius)
-        A = S0[:, None] * B
-        b = S0 * (w_des - w) + A @ y
-        x, E = y.copy(), None
+
+    def qp(y0, w0, B0, tlo, thi, gamma):
+        """The levels and the tie-break of the linearisation at ``y0`` (module docstring)."""
+        A = S0[:, None] * B0
+        b = S0 * (w_des - w0) + A @ y0
+        x, E = y0.copy(), None
         for rows in LEVELS:
             rows = list(rows)
             x = lsei_box(A[rows], b[rows], E, tlo, thi, x)
             E = A[rows] if E is None else np.vstack([E, A[rows]])
-        gamma = regularisation if pull else 0.0
         sm = math.sqrt(gamma + mu)
-        x = lsei_box(sm * np.eye(8), (gamma * ref + mu * y) / sm, E, tlo, thi, x)
+        return lsei_box(sm * np.eye(8), (gamma * ref + mu * y0) / sm, E, tlo, thi, x)
+
+    B2 = np.empty((6, 8))
+    for k in range(1, max_iterations + 1):
+        tlo, thi = np.maximum(lo, y - radius), np.minimum(hi, y + radius)
+        x = qp(y, w, B, tlo, thi, regularisation if pull else 0.0)
         step = x - y
         moved = float(np.max(np.abs(step)))
         if moved <= 1e-12:
             return y, k, True
         w_try = wrench(x)
         J_try = merit(x, w_try)
+        if not (J_try[0] < J[0] or (J_try[0] <= max(J[0], _FLOOR) and J_try[1] < J[1])):
+            # Second-order correction: the step's curvature error in a higher level (1e4 per level
+            # in the merit) can outweigh a lower level's gain although the next linearisation
+            # removes it; re-solve at the trial point within the same region before shrinking.
+            w2 = wrench_jac(x, B2)
+            x2 = qp(x, w2, B2, tlo, thi, 0.0)
+            w2 = wrench(x2)
+            J2 = merit(x2, w2)
+            if J2[0] < J[0] or (J2[0] <= max(J[0], _FLOOR) and J2[1] < J[1]):
+                x, w_try, J_try = x2, w2, J2
+                moved = float(np.max(np.abs(x - y)))
         if J_try[0] < J[0] or (J_try[0] <= max(J[0], _FLOOR) and J_try[1] < J[1]):
             y, w, J_prev, J = x, w_try, J, J_try
             pull = False
