@@ -10,7 +10,8 @@
    each allocation measured in C (p50, p99, ns), and its agreement with Python on a subsample.
 4. ``scenarios``: ``dash`` and ``pitch-step`` flown with each allocator under both fidelities
    (:func:`tiltquad.sim.allocation_compare.compare_allocators`: RK4 at 1 kHz, controller at
-   500 Hz; peak and RMS errors, time clipped and at the rate limit, verdicts against the 30 %
+   500 Hz; under "full" every allocator adds the current tilt reaction, and ``wls`` is flown once more
+   planning the reaction of its own tilt step, ``planned``; peak and RMS errors, time clipped and at the rate limit, verdicts against the 30 %
    target); also written as ``out/bench/allocation_comparison.json`` (the report section reads it).
 
 Usage: ``python bench/bench_allocation.py [--n 100000] [--n-best 2000] [--part timing,excess,c,scenarios]``
@@ -29,7 +30,7 @@ from tiltquad.control import allocators as A
 from tiltquad.control.allocation import allocate
 from tiltquad.params import VehicleParams
 from tiltquad.actuators import Actuators
-from tiltquad.sim.allocation_compare import compare_allocators, write_comparison
+from tiltquad.sim.allocation_compare import compare_allocators, fly_allocation, write_comparison
 from tiltquad._io import atomic_write_text  # temporary file + rename
 
 P = VehicleParams.default()
@@ -125,19 +126,29 @@ def c_twin(n: int, n_check: int = 2000) -> dict:
 
 
 def scenarios() -> dict:
-    """:func:`tiltquad.sim.allocation_compare.compare_allocators`: both scenarios, both fidelities."""
-    return compare_allocators(P)
+    """:func:`tiltquad.sim.allocation_compare.compare_allocators`: both scenarios, both fidelities,
+    every allocator adding the current tilt reaction on the full model (``reaction_compensation=True``)."""
+    return compare_allocators(P, reaction_compensation=True)
+
+
+def planned() -> list[dict]:
+    """The full-model flights of ``wls`` planning its own tilt reaction (``"planned"``), to set
+    beside the ``wls`` rows of :func:`scenarios` (``True``: the current reaction added)."""
+    return [fly_allocation(s, "wls", P, fidelity="full", reaction_compensation="planned")
+            for s in ("dash", "pitch-step")]
 
 
 def table(doc: dict) -> str:
     head = ("| scenario | fidelity | allocator | actuators | peak pos (m) | RMS pos (m) | peak att (deg) | RMS att (deg) "
-            "| clipped | rate-limited | commands in limits | actual in limits | status |")
-    lines = [head, "|" + " --- |" * 13]
+            "| clipped | rate-limited | commands in limits | actual in limits | reaction | status |")
+    lines = [head, "|" + " --- |" * 14]
     for r in doc["rows"]:
         lines.append(f"| {r['scenario']} | {r['fidelity']} | {r['allocator']} | {r['actuators']} | {r['peak_pos_m']:.3f} | "
                      f"{r['rms_pos_m']:.3f} | {r['peak_att_deg']:.2f} | {r['rms_att_deg']:.2f} | {r['clipped_frac']:.3f} | "
                      f"{r['rate_limited_frac']:.3f} | {r['commands_within_limits']} | {r['within_limits']} "
-                     f"({r['tilt_overshoot_mrad']:.1f} mrad over) | {r['status']} |")
+                     f"({r['tilt_overshoot_mrad']:.1f} mrad over) | {r.get('reaction_compensation')} | {r['status']} |")
+    if not doc["targets"]:
+        return "\n".join(lines)
     lines += ["", "| scenario | fidelity | wls peak att | floor | vs exact | verdict | vs seq-desat | verdict |", "|" + " --- |" * 8]
     pct = lambda v: "—" if v is None else f"{100 * v:.0f} %"
     for t in doc["targets"]:
@@ -169,6 +180,8 @@ def main() -> None:
         result["scenarios"] = scenarios()
         print(table(result["scenarios"]))
         write_comparison(result["scenarios"], Path("out/bench"))
+        result["planned"] = planned()
+        print(table({"rows": result["planned"], "targets": []}))
     out = Path("out/bench")
     atomic_write_text(out / "allocation.json", json.dumps(result, indent=1, default=str))
     print(f"wrote {out / 'allocation.json'}")

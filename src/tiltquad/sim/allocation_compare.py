@@ -29,7 +29,13 @@ the tilt part of ``ḣ``: peak attitude error under ``"full"`` (exact / wls /
 sequential-desaturation) dash 7.30 / 5.75 / 7.19°, pitch-step 12.09 / 11.85 / 13.22° (against
 10.41° with ideal actuators: the loops' own lag). Every allocator gains, so wls's margin over
 the others shrinks: 21 % and 20 % on the dash, 2 % and 10 % on the pitch-step, where even the
-ideal-actuator floor is not 30 % below exact's 12.09°.
+ideal-actuator floor is not 30 % below exact's 12.09°. ``reaction_compensation="planned"``
+lets ``wls`` plan the reaction of its own tilt step instead (the others keep ``True``): dash
+5.75 -> 5.14° (30 % and 28 % below exact and sequential-desaturation, the target missed by
+0.03° and 0.11°) with its peak position error 0.54 -> 0.42 m; pitch-step 11.85 -> 11.69°, but its
+peak position error 0.054 -> 0.58 m: counted in the moment, a fast tilt step costs moment
+accuracy (weighted 100 against the lateral force's 1), and the allocator keeps the tilts slower
+at the position's expense.
 
 The document (:data:`FORMAT`) is what :func:`write_comparison` stores as
 :data:`COMPARISON_FILE` and the report's allocation section reads.

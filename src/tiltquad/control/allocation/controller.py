@@ -62,9 +62,11 @@ being allocated, so ``wls`` plans with its period average ``G (α - α_now)``
 (``allocate(..., tilt_reaction=True)``, :mod:`tiltquad.control.allocators` "Planned tilt
 reaction", around the same first-order actuator estimate ``u_prev`` the step is planned from)
 and nothing is added to the moment; the controller keeps no second-order estimate. ``True`` is
-``"rate"``, the compensation above. Measured, full-model dash, peak attitude error: wls 5.75°
-("rate") -> 5.14° ("planned"; exact and sequential-desaturation with "rate": 7.30°, 7.19°;
-:mod:`tiltquad.sim.allocation_compare`).
+``"rate"``, the compensation above. Measured, full model, peak attitude error (peak position
+error): dash 5.75° (0.54 m) with "rate" -> 5.14° (0.42 m) with "planned" (exact and
+sequential-desaturation with "rate": 7.30°, 7.19°); pitch-step 11.85° (0.054 m) -> 11.69°
+(0.58 m): planning the reaction makes fast tilt steps expensive in the moment, so the position
+pays (:mod:`tiltquad.sim.allocation_compare`).
 
 Motor lag under the full model
 ------------------------------
