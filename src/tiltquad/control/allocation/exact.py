@@ -305,7 +305,7 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     if method is not Method.EXACT:
         return _incremental(method, (fx, fy, fz, mx, my, mz), params, u_now, dt, priority, actuators,
                             max_iterations, backend, tilt_reaction)
-    if tilt_reaction is not False:
+    if not isinstance(tilt_reaction, (bool, np.bool_)) or tilt_reaction:
         raise InputError(f"tilt_reaction = {shown(tilt_reaction)}: only method 'wls' with u_now and dt plans the "
                          "tilt reaction")
     if backend not in ("python", "c"):

@@ -127,6 +127,9 @@ def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max
         q = yy - ref
         return float(r @ r), float(q @ q)
 
+    def better(Jn, Jo):  # the wrench error first; the reference only where that holds (at the floor)
+        return Jn[0] < Jo[0] or (Jn[0] <= max(Jo[0], _FLOOR) and Jn[1] < Jo[1])
+
     J = merit(y, w)
     radius = float(np.max(hi - lo))
     mu, pull = proximal[0], True
@@ -153,7 +156,7 @@ def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max
             return y, k, True
         w_try = wrench(x)
         J_try = merit(x, w_try)
-        if not (J_try[0] < J[0] or (J_try[0] <= max(J[0], _FLOOR) and J_try[1] < J[1])):
+        if not better(J_try, J):
             # Second-order correction: the step's curvature error in a higher level (1e4 per level
             # in the merit) can outweigh a lower level's gain although the next linearisation
             # removes it; re-solve at the trial point within the same region before shrinking.
@@ -161,10 +164,10 @@ def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max
             x2 = qp(x, w2, B2, tlo, thi, 0.0)
             w2 = wrench(x2)
             J2 = merit(x2, w2)
-            if J2[0] < J[0] or (J2[0] <= max(J[0], _FLOOR) and J2[1] < J[1]):
+            if better(J2, J):
                 x, w_try, J_try = x2, w2, J2
                 moved = float(np.max(np.abs(x - y)))
-        if J_try[0] < J[0] or (J_try[0] <= max(J[0], _FLOOR) and J_try[1] < J[1]):
+        if better(J_try, J):
             y, w, J_prev, J = x, w_try, J, J_try
             pull = False
             radius = max(radius, 2.0 * moved)
