@@ -156,9 +156,9 @@ def test_planned_tilt_reaction_levels_the_full_dash_further():
     """reaction_compensation='planned': wls plans the reaction torque of its own tilt step
     (allocate(..., tilt_reaction=True)) instead of adding the current one to the moment; on the
     full-model dash the peak attitude error falls from 5.75° ("rate") to 5.14° (measured), every
-    command within the limits (the second-order servo itself overshoots alpha_max by 2.0 mrad: the
-    plan is first order, the servo model has no end stop), and the controller keeps no
-    second-order estimate."""
+    command within the limits (the second-order servo itself, driven at its rate limit more
+    often, overshoots alpha_max by 2.0 mrad: the plan is first order, the servo model has no end
+    stop), and the controller keeps no second-order estimate."""
     from tiltquad.actuators import Actuators
     from tiltquad.control.allocation import AllocationController
 
@@ -181,5 +181,11 @@ def test_planned_tilt_reaction_levels_the_full_dash_further():
     with pytest.raises(InputError, match="reaction_compensation='planned': not in the compiled step"):
         tq.simulate_batch(P, ctrl, x0=tq.hover(P).x, t_final=0.01, dt=1e-3, controller_dt=2e-3, actuators=act,
                           fidelity="full")
-    with pytest.raises(InputError, match="True, False or 'planned'"):
-        C.fly_allocation("dash", "wls", P, reaction_compensation="rate")
+    for kw, match in ((dict(reaction_compensation="later"), "True, False, 'rate' or 'planned'"),
+                      (dict(reaction_compensation=np.array([1, 2])), "True, False, 'rate' or 'planned'"),
+                      (dict(priority="bogus"), "allocation priority")):
+        for fly in (lambda: C.fly_allocation("dash", "exact", P, **kw), lambda: C.compare_allocators(P, **kw)):
+            with pytest.raises(InputError, match=match) as e:  # before anything flies
+                fly()
+            assert "\n" not in str(e.value)
+    assert C._options(np.True_, "strict") == (True, "strict") and C._options("rate", "weighted") == (True, "weighted")

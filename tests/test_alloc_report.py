@@ -87,3 +87,20 @@ def test_hostile_folders_are_refused_or_escaped(tmp_path):
         with pytest.raises(InputError, match=text) as e:
             S.load_allocation(tmp_path / name)
         assert "\n" not in str(e.value)
+
+
+def test_reaction_compensation_and_priority_are_shown(tmp_path):
+    """Rows carry how each flight met the tilt reaction (none / rate / planned) and wls's priority."""
+    rows = _rows()
+    full = [r for r in rows if r["fidelity"] == "full"]
+    for r in full:
+        r["reaction_compensation"] = "planned" if r["allocator"] == "wls" else True
+        r["priority"] = "strict" if r["allocator"] == "wls" else "weighted"
+    rows[1]["reaction_compensation"] = False
+    rows[2]["reaction_compensation"] = "<b>x</b>"  # unknown: shown as a dash, never echoed
+    d = S.allocation_section(0, S.load_allocation(_folder(tmp_path, rows)), lambda f: "fig")
+    got = {(r["scenario"], r["fidelity"], r["allocator"]): (r["reaction"], r["priority"]) for r in d["rows"]}
+    assert got[("dash", "full", "wls")] == ("planned", "strict") and got[("dash", "full", "exact")] == ("rate", "weighted")
+    assert d["rows"][1]["reaction"] == "none" and d["rows"][2]["reaction"] == "—"
+    html = _env().get_template("allocation.html.j2").render(allocation=[d])
+    assert "<td>planned</td>" in html and "(strict)" in html and "<b>x</b>" not in html

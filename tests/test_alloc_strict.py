@@ -105,3 +105,17 @@ def test_a_reachable_lateral_demand_is_met_in_strict_mode():
         a = allocate([*f, P.m * P.g], [0.0, 0.0, 0.0], P, u_now=U_HOVER, dt=0.002, actuators=ACT, priority="strict")
         assert a.status.value == "exact", a.message
         np.testing.assert_allclose(a.wrench, [*f, P.m * P.g, 0.0, 0.0, 0.0], rtol=0, atol=1e-9)
+
+
+def test_the_correction_never_ends_the_solve_on_its_own_start():
+    """A second-order correction that lands back on the start (better by rounding alone) is not
+    taken: it would pass for a stall and end the solve (this demand stopped at a moment error of
+    0.0505 m g l, reported converged; it gets the 0.0143 it had without the correction, below
+    the weighted wls's 0.053)."""
+    u_now = [441.81919339742893, -744.8774219153653, 776.8336542906294, -140.52531046839474,
+             -0.8549796453219166, -1.3743757626283943, 1.0909437217157962, -0.12970383395743745]
+    w = [3.8956591953162136, 3.2211968797755497, 9.342653963124965, -0.3719614121489863, 0.16549895240670448,
+         0.08396825840271395]
+    err = {p: np.linalg.norm(allocate(w[:3], w[3:], P, u_now=u_now, dt=0.02, actuators=ACT, priority=p).unallocated[3:])
+           / MGL for p in ("strict", "weighted")}
+    assert err["strict"] < 0.015 and err["strict"] < 0.3 * err["weighted"], err

@@ -249,8 +249,26 @@ def test_planned_tilt_reaction_is_counted_toward_the_moment():
     assert moved >= 6  # the reaction changes the plan (up to 0.15 N m per rotor at 10 rad/s)
 
 
+def test_tilt_reaction_is_planned_from_the_actual_tilts():
+    """An actual tilt past alpha_max (the second-order servo's overshoot): the reported reaction is
+    ``G (α - α_now)`` from that tilt, not from its clip to the reach box."""
+    u_now = np.array(hover(P).u)
+    u_now[4] = P.alpha_max + 0.01
+    a = allocate([0.0, 0.0, P.m * P.g], [0.3, -0.2, 0.05], P, u_now=u_now, dt=0.002, actuators=ACT,
+                 tilt_reaction=True)
+    G = A.tilt_reaction_map(u_now, P, 0.002)
+    np.testing.assert_allclose(a.tilt_reaction, G @ (a.alpha - u_now[4:]), rtol=1e-12, atol=1e-15)
+    assert abs(a.alpha[0]) <= P.alpha_max
+
+
 def test_tilt_reaction_bad_arguments_are_one_line_errors():
     u = np.array(hover(P).u)
+    for dt in (0.0, -1.0, float("nan")):
+        with pytest.raises(InputError, match="dt") as e:
+            A.tilt_reaction_map(u, P, dt)
+        assert "\n" not in str(e.value)
+    with pytest.raises(InputError, match="u_now"):
+        A.tilt_reaction_map(u[:7], P, 0.002)
     for kwargs, text in (({}, "method 'wls'"), ({"u_now": u}, "a dt"), ({"u_now": u, "dt": 0.002, "backend": "c"},
                                                                        "backend 'python'"),
                          ({"u_now": u, "dt": 0.002, "method": "pinv-clip"}, "method 'wls'"),

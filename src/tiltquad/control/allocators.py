@@ -377,8 +377,17 @@ def tilt_reaction_map(u_now, params: VehicleParams, dt: float) -> np.ndarray:
     ``u_now``'s (8,: rad/s, rad) to ``α`` within ``dt`` (s) is ``G (α - α_now)`` (module docstring;
     the rotor axes ``n_i`` of ``model.rotor_axes``: ``∂n_1/∂α = (cos α1, 0, -sin α1)``,
     ``∂n_2/∂α = (0, cos α2, -sin α2)``, ``∂n_3/∂α = (-cos α3, 0, -sin α3)``, ``∂n_4/∂α = (0, -cos α4,
-    -sin α4)``)."""
-    un = np.asarray(u_now, float)
+    -sin α4)``); to first order in the step (``∂n/∂α`` at ``α_now``, ``Ω`` held at ``Ω_now``).
+
+    Raises
+    ------
+    InputError
+        ``u_now`` not 8 finite reals, ``dt`` not a finite number > 0.
+    """
+    from .._check import positive, real_number, real_vector
+
+    un = np.array(real_vector(u_now, "u_now", 8))
+    dt = positive(real_number(dt, "dt"), "dt")
     k = -params.JM * un[:4] / dt
     s, c = np.sin(un[4:]), np.cos(un[4:])
     G = np.zeros((3, 4))
@@ -557,9 +566,8 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
     else:
         lo, hi = reach_box(u_now, params, dt, act)
         reaction = None
-        if tilt_reaction:
-            alpha_now = np.minimum(np.maximum(np.asarray(u_now, float)[4:], lo[4:]), hi[4:])
-            reaction = (tilt_reaction_map(u_now, params, dt), alpha_now)
+        if tilt_reaction:  # from the actual tilts (an overshoot past alpha_max included)
+            reaction = (tilt_reaction_map(u_now, params, dt), np.asarray(u_now, float)[4:].copy())
         y, iterations, converged = solve(method, w_des, y_of(u_now, params), lo, hi, params, priority,
                                          max_iterations, reaction)
         u, w = inputs_of(y, params), None

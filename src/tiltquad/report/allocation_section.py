@@ -76,13 +76,20 @@ def _flag(v: Any) -> bool | None:
     return v if isinstance(v, bool) else None
 
 
+_REACTION = {True: "rate", False: "none"}
+
+
 def _row(r: Mapping) -> dict | None:
     s, f, a = _choice(r.get("scenario"), _SCENARIOS), _choice(r.get("fidelity"), _FIDELITIES), _choice(r.get("allocator"), _ALLOCATORS)
     if s is None or f is None or a is None:
         return None
     out = {"scenario": s, "fidelity": f, "allocator": a, "actuators": _choice(r.get("actuators"), _ACTUATORS) or "—",
            "status": str(r.get("status", ""))[:80], "within_limits": _flag(r.get("within_limits")),
-           "commands_within_limits": _flag(r.get("commands_within_limits"))}
+           "commands_within_limits": _flag(r.get("commands_within_limits")),
+           "priority": _choice(r.get("priority"), ("weighted", "strict")) or "weighted",
+           # True: the current rate added to the moment; "planned": wls plans its tilt step's reaction
+           "reaction": _REACTION.get(_flag(r.get("reaction_compensation")),
+                                     _choice(r.get("reaction_compensation"), ("planned",)) or "—")}
     out.update({k: finite_or_none(r.get(k)) for k in _NUMBERS})
     return out
 

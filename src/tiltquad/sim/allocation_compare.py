@@ -30,12 +30,12 @@ sequential-desaturation) dash 7.30 / 5.75 / 7.19°, pitch-step 12.09 / 11.85 / 1
 10.41° with ideal actuators: the loops' own lag). Every allocator gains, so wls's margin over
 the others shrinks: 21 % and 20 % on the dash, 2 % and 10 % on the pitch-step, where even the
 ideal-actuator floor is not 30 % below exact's 12.09°. ``reaction_compensation="planned"``
-lets ``wls`` plan the reaction of its own tilt step instead (the others keep ``True``): dash
-5.75 -> 5.14° (30 % and 28 % below exact and sequential-desaturation, the target missed by
-0.03° and 0.11°) with its peak position error 0.54 -> 0.42 m; pitch-step 11.85 -> 11.69°, but its
-peak position error 0.054 -> 0.58 m: counted in the moment, a fast tilt step costs moment
-accuracy (weighted 100 against the lateral force's 1), and the allocator keeps the tilts slower
-at the position's expense.
+lets ``wls`` plan the reaction of its own tilt step instead (the others keep ``True``), and so
+use it as a moment source (faster tilts, at the rate limit 16 % and 23 % of the time against 4 %
+and 3 %): dash 5.75 -> 5.14° (30 % and 28 % below exact and sequential-desaturation, the target
+missed by 0.03° and 0.11°) with its peak position error 0.54 -> 0.42 m; pitch-step 11.85 ->
+11.69°, but its peak position error 0.054 -> 0.58 m; and the second-order servo overshoots
+alpha_max by 2.0 and 7.0 mrad (``within_limits`` false; the commands stay within).
 
 The document (:data:`FORMAT`) is what :func:`write_comparison` stores as
 :data:`COMPARISON_FILE` and the report's allocation section reads.
@@ -89,8 +89,7 @@ def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity
     (``wls`` plans the reaction of its own tilt step; the other allocators, which cannot, get
     ``True``). ``priority``: the ``wls`` priority (the other allocators ignore it).
     """
-    if not (isinstance(reaction_compensation, bool) or reaction_compensation == "planned"):
-        raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True, False or 'planned'")
+    reaction_compensation, priority = _options(reaction_compensation, priority)
     spec = allocation_scenario(name, params)
     if actuators == "ideal":
         if fidelity != "quasi-static":
@@ -101,7 +100,7 @@ def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity
         act = Actuators.realistic(params, servo=servo)
     else:
         raise InputError(f"actuators = {shown(actuators)}: must be 'realistic' or 'ideal'")
-    comp: bool | str = bool(reaction_compensation) and fidelity == "full" and actuators == "realistic"
+    comp: bool | str = reaction_compensation is not False and fidelity == "full" and actuators == "realistic"
     if comp and reaction_compensation == "planned" and allocator == "wls":
         comp = "planned"
     prio = priority if allocator == "wls" else "weighted"
@@ -125,6 +124,21 @@ def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity
             "clipped_frac": float(m["saturated_fraction"]), "rate_limited_frac": limited,
             "within_limits": ok, "commands_within_limits": cmd_ok, "tilt_overshoot_mrad": 1e3 * over,
             "reaction_compensation": comp, "priority": ctrl.priority.value}
+
+
+def _options(reaction_compensation, priority) -> tuple[bool | str, str]:
+    """``reaction_compensation`` as ``False``, ``True`` or ``"planned"`` (``"rate"`` is ``True``) and
+    the ``priority`` checked, before anything flies."""
+    from ..control.allocators import Priority
+
+    if isinstance(reaction_compensation, (bool, np.bool_)):
+        comp: bool | str = bool(reaction_compensation)
+    elif isinstance(reaction_compensation, str) and reaction_compensation in ("rate", "planned"):
+        comp = True if reaction_compensation == "rate" else "planned"
+    else:
+        raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True, False, 'rate' or "
+                         "'planned'")
+    return comp, Priority(priority).value
 
 
 def _targets(rows: list[dict]) -> list[dict]:
@@ -180,6 +194,7 @@ def compare_allocators(params: VehicleParams, *, scenarios=ALLOCATION_SCENARIOS,
         bad = [g for g in given if g not in allowed]
         if bad or not given:
             raise InputError(f"{what}s = {shown(list(given))}: each must be one of {list(allowed)}")
+    reaction_compensation, priority = _options(reaction_compensation, priority)
     rows = []
     for s in scenarios:
         if floor:

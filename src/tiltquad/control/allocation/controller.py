@@ -62,11 +62,16 @@ being allocated, so ``wls`` plans with its period average ``G (α - α_now)``
 (``allocate(..., tilt_reaction=True)``, :mod:`tiltquad.control.allocators` "Planned tilt
 reaction", around the same first-order actuator estimate ``u_prev`` the step is planned from)
 and nothing is added to the moment; the controller keeps no second-order estimate. ``True`` is
-``"rate"``, the compensation above. Measured, full model, peak attitude error (peak position
-error): dash 5.75° (0.54 m) with "rate" -> 5.14° (0.42 m) with "planned" (exact and
-sequential-desaturation with "rate": 7.30°, 7.19°); pitch-step 11.85° (0.054 m) -> 11.69°
-(0.58 m): planning the reaction makes fast tilt steps expensive in the moment, so the position
-pays (:mod:`tiltquad.sim.allocation_compare`).
+``"rate"``, the compensation above. Once the reaction is in its model, the allocator also uses
+it: a tilt step is a moment source (at hover, 0.297 of a requested 0.3 N m roll moment comes
+from it within one 2 ms period; one period ahead only, the allocator does not see that the tilt
+must stop again), so the tilts move faster and spend less on the lateral force.
+Measured, full model (peak attitude error, peak position error, time at the tilt-rate limit):
+dash 5.75°, 0.54 m, 4 % with "rate" -> 5.14°, 0.42 m, 16 % with "planned" (exact and
+sequential-desaturation with "rate": 7.30°, 7.19°); pitch-step 11.85°, 0.054 m, 3 % -> 11.69°,
+0.58 m, 23 %. The commands stay within the limits, but the second-order servo, driven at its rate
+limit more often, overshoots alpha_max by 2.0 mrad (dash) and 7.0 mrad (pitch-step) where
+"rate" keeps it within (:mod:`tiltquad.sim.allocation_compare`).
 
 Motor lag under the full model
 ------------------------------
@@ -195,7 +200,7 @@ class AllocationController:
 
     def __init__(self, params: VehicleParams, *, gains: AllocationGains | None = None, weights=None,
                  allocator="exact", priority="weighted", actuators="realistic", backend="python",
-                 reaction_compensation: bool = False) -> None:
+                 reaction_compensation: bool | str = False) -> None:
         instance(params, VehicleParams, "params")
         if gains is None:
             gains = AllocationGains()
@@ -212,7 +217,7 @@ class AllocationController:
             raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
         self.backend = backend
         if isinstance(reaction_compensation, str) and reaction_compensation in ("rate", "planned"):
-            mode = reaction_compensation
+            mode = str(reaction_compensation)
         elif isinstance(reaction_compensation, (bool, np.bool_)):
             mode = "rate" if reaction_compensation else ""
         else:

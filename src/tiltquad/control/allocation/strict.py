@@ -160,13 +160,16 @@ def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max
             # Second-order correction: the step's curvature error in a higher level (1e4 per level
             # in the merit) can outweigh a lower level's gain although the next linearisation
             # removes it; re-solve at the trial point within the same region before shrinking.
+            # Taken only where it leaves y (a correction back onto y, better by rounding alone,
+            # would pass for a stall below and end the solve).
             w2 = wrench_jac(x, B2)
             x2 = qp(x, w2, B2, tlo, thi, 0.0)
-            w2 = wrench(x2)
-            J2 = merit(x2, w2)
-            if better(J2, J):
-                x, w_try, J_try = x2, w2, J2
-                moved = float(np.max(np.abs(x - y)))
+            moved2 = float(np.max(np.abs(x2 - y)))
+            if moved2 > 1e-9:
+                w2 = wrench(x2)
+                J2 = merit(x2, w2)
+                if better(J2, J):
+                    x, w_try, J_try, moved = x2, w2, J2, moved2
         if better(J_try, J):
             y, w, J_prev, J = x, w_try, J, J_try
             pull = False
