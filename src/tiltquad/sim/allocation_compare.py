@@ -129,15 +129,10 @@ def fly_allocation(name: str, allocator: str, params: VehicleParams, *, fidelity
 def _options(reaction_compensation, priority) -> tuple[bool | str, str]:
     """``reaction_compensation`` as ``False``, ``True`` or ``"planned"`` (``"rate"`` is ``True``) and
     the ``priority`` checked, before anything flies."""
+    from ..control.allocation.controller import reaction_mode
     from ..control.allocators import Priority
 
-    if isinstance(reaction_compensation, (bool, np.bool_)):
-        comp: bool | str = bool(reaction_compensation)
-    elif isinstance(reaction_compensation, str) and reaction_compensation in ("rate", "planned"):
-        comp = True if reaction_compensation == "rate" else "planned"
-    else:
-        raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True, False, 'rate' or "
-                         "'planned'")
+    comp = {"": False, "rate": True, "planned": "planned"}[reaction_mode(reaction_compensation)]
     return comp, Priority(priority).value
 
 

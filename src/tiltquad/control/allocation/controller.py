@@ -216,13 +216,7 @@ class AllocationController:
         if backend not in ("python", "c"):
             raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
         self.backend = backend
-        if isinstance(reaction_compensation, str) and reaction_compensation in ("rate", "planned"):
-            mode = str(reaction_compensation)
-        elif isinstance(reaction_compensation, (bool, np.bool_)):
-            mode = "rate" if reaction_compensation else ""
-        else:
-            raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True, False, "
-                             "'rate' or 'planned'")
+        mode = reaction_mode(reaction_compensation)
         if mode == "planned" and (self.allocator is not Method.WLS or backend != "python"):
             raise InputError(f"reaction_compensation='planned' needs allocator 'wls' and backend 'python' (got "
                              f"{self.allocator.value!r}, {backend!r})")
@@ -353,6 +347,16 @@ class AllocationController:
             cmd[4 + i] = _inc.servo_command(a0, target[4 + i], dt, act.tau_servo, r, A)
             est[4 + i] = _inc.servo_response(a0, cmd[4 + i], dt, act.tau_servo, r)
         return alloc, np.array(cmd), est
+
+
+def reaction_mode(value) -> str:
+    """``reaction_compensation`` (True, False, ``"rate"``, ``"planned"``; numpy bools too) as
+    ``""`` (none), ``"rate"`` or ``"planned"``; anything else a one-line :class:`InputError`."""
+    if isinstance(value, str) and value in ("rate", "planned"):
+        return str(value)
+    if isinstance(value, (bool, np.bool_)):
+        return "rate" if value else ""
+    raise InputError(f"reaction_compensation = {shown(value)}: must be True, False, 'rate' or 'planned'")
 
 
 def _tilt_hdot(JM: float, Om, al, ald) -> list[float]:
