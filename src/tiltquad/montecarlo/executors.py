@@ -32,7 +32,7 @@ from typing import Any
 from ..errors import InputError, MonteCarloError, shown
 from .campaign import Task, run_chunk
 
-__all__ = ["run_processes", "run_dask", "scheduler_address", "connect", "CONNECT_TIMEOUT_S"]
+__all__ = ["spawn_pool", "run_processes", "run_dask", "scheduler_address", "connect", "CONNECT_TIMEOUT_S"]
 
 #: Seconds to reach a Dask scheduler (TCP connect, its greeting, then the client's handshake).
 CONNECT_TIMEOUT_S = 5.0
@@ -55,20 +55,34 @@ def _worker_init(parent: int) -> None:
     threading.Thread(target=watch, name="tiltquad-parent-watch", daemon=True).start()
 
 
+@contextlib.contextmanager
+def spawn_pool(workers: int):
+    """A ``ProcessPoolExecutor`` of ``workers`` spawned local processes (:func:`_worker_init`);
+    on any exception, Ctrl-C included, the pending tasks are cancelled and the workers terminated
+    before it propagates (a running task would otherwise finish before the interpreter exits)."""
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                initializer=_worker_init, initargs=(os.getpid(),))
+    try:
+        yield ex
+    except BaseException:
+        procs = list((getattr(ex, "_processes", None) or {}).values())  # shutdown forgets them
+        ex.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            p.terminate()
+        raise
+    ex.shutdown(wait=True)
+
+
 def run_processes(tasks, workers: int, accept) -> None:
     """Run the ``Task`` iterable on ``workers`` local processes, at most two chunks per worker
     in flight; ``accept(chunk, bytes)`` each result as it comes."""
-    ctx = multiprocessing.get_context("spawn")
-    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                initargs=(os.getpid(),))
     tasks = iter(tasks)
     pending: set[cf.Future] = set()
+    with spawn_pool(workers) as ex:
+        def fill() -> None:
+            for t in itertools.islice(tasks, max(0, 2 * workers - len(pending))):
+                pending.add(ex.submit(run_chunk, t))
 
-    def fill() -> None:
-        for t in itertools.islice(tasks, max(0, 2 * workers - len(pending))):
-            pending.add(ex.submit(run_chunk, t))
-
-    try:
         fill()
         while pending:
             finished, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
@@ -81,13 +95,6 @@ def run_processes(tasks, workers: int, accept) -> None:
                                           "written so far are kept: resume to continue") from None
                 accept(c, data)
             fill()
-    except BaseException:
-        procs = list((getattr(ex, "_processes", None) or {}).values())  # shutdown forgets them
-        ex.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            p.terminate()  # a running chunk would otherwise finish before the interpreter exits
-        raise
-    ex.shutdown(wait=True)
 
 
 def scheduler_address(scheduler: Any) -> str | None:

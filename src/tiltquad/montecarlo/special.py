@@ -328,32 +328,20 @@ def _fly_failures_loop(P, s, has_wind, spec, rotor, t_fault, o):
 
 def _in_processes(P, o, items):
     """``_fly_failure`` of every item in ``o["workers"]`` spawned processes, one flight a task (so
-    Ctrl-C or an error stops within a flight: the pending ones are cancelled and the workers
-    terminated, as :func:`~tiltquad.montecarlo.executors.run_processes` does)."""
+    Ctrl-C or an error stops within a flight: :func:`~tiltquad.montecarlo.executors.spawn_pool`
+    cancels the pending ones and terminates the workers)."""
     import concurrent.futures as cf
-    import multiprocessing
-    import os
 
     from ..errors import MonteCarloError
-    from .executors import _worker_init
+    from .executors import spawn_pool
 
-    ex = cf.ProcessPoolExecutor(max_workers=o["workers"], mp_context=multiprocessing.get_context("spawn"),
-                                initializer=_worker_init, initargs=(os.getpid(),))
-    try:
+    with spawn_pool(o["workers"]) as ex:
         futures = [ex.submit(_fly_failure, P, o, it) for it in items]
         try:
-            out = [f.result() for f in futures]
+            return [f.result() for f in futures]
         except cf.process.BrokenProcessPool:
             raise MonteCarloError("a worker process died (killed, out of memory, or a script that starts workers "
                                   "without an `if __name__ == \"__main__\":` guard)") from None
-    except BaseException:
-        procs = list((getattr(ex, "_processes", None) or {}).values())
-        ex.shutdown(wait=False, cancel_futures=True)
-        for proc in procs:
-            proc.terminate()
-        raise
-    ex.shutdown(wait=True)
-    return out
 
 
 @functools.lru_cache(maxsize=4)
