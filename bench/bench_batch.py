@@ -4,7 +4,7 @@ Prints a table and writes JSON (default out/bench/batch.json). Not part of `make
 
 Measured, in one run:
 * closed-loop vehicle-steps/s of ``simulate_batch`` at N = 1, 1e3, 1e4, 1e5, 1e6: dt = 1 ms, RK4,
-  realistic actuators (rotor lag, servo rate limit, saturation), the default seed LQR designed for
+  realistic actuators (rotor lag, servo rate limit, saturation), the default reduced-layout LQR designed for
   and run at **1 kHz** (a controller update every step: the harder case; the scenarios' 500 Hz is
   also given at N = 1e5), random initial states around hover, still air; per-vehicle metrics
   reduced on the fly, no trajectories. Each size runs a flight long enough for ~1e7-1e8
@@ -271,7 +271,7 @@ def main() -> None:
         r["fraction_of_peak"] = r["gflops"] * 1e9 / PEAK_FLOPS
         r["gflops_per_cpu_s"] = r["vehicle_steps_per_cpu_s"] * f["per_step"] / 1e9
 
-    print(f"simulate_batch, closed loop (RK4, dt = 1 ms, realistic actuators, seed LQR at 1 kHz), "
+    print(f"simulate_batch, closed loop (RK4, dt = 1 ms, realistic actuators, reduced-layout LQR at 1 kHz), "
           f"{loaded.kernel.max_threads} threads, {platform.processor() or platform.machine()}")
     print(f"{'N':>9} {'flight':>7} {'vehicle-steps/s':>16} {'per CPU-s':>12} {'GFLOP/s':>8} {'of peak':>8}")
     for r in rows + [r500]:
@@ -309,7 +309,7 @@ def main() -> None:
     out = {
         "machine": {"processor": platform.processor(), "machine": platform.machine(), "cpus": os.cpu_count(),
                     "threads": loaded.kernel.max_threads, "peak_flops": PEAK_FLOPS},
-        "settings": {"dt": 1e-3, "actuators": "realistic", "controller": "seed LQR (design_default, discrete)",
+        "settings": {"dt": 1e-3, "actuators": "realistic", "controller": "reduced-layout LQR (design_default, discrete)",
                      "integrator": "rk4", "block": batch.BATCH_BLOCK},
         "closed_loop": rows, "closed_loop_500hz_1e5": r500, "single_vehicle_10s": one, "startup": start,
         "full_fidelity_model_1e5": full, "full_fidelity_closed_loop_1e5": r_full,

@@ -1,4 +1,4 @@
-"""The errata must cite tests that exist, and cover every equation of the seed."""
+"""The errata must cite tests that exist, and cover every equation of the source document."""
 
 from __future__ import annotations
 

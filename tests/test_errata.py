@@ -1,4 +1,4 @@
-"""The seed's printed equations that tiltquad does not use as printed, and why (docs/model.md).
+"""The source document's printed equations that tiltquad does not use as printed, and why (docs/model.md).
 
 Each test writes the printed form out numerically, shows the physical law it violates, and shows
 that tiltquad's form satisfies it.
@@ -143,7 +143,7 @@ def test_eq12_14_printed_gyroscopic_breaks_momentum_conservation():
     assert drift["printed"] > 0.1
 
 
-def test_eq15_printed_matches_for_seed_spins():
+def test_eq15_printed_matches_for_the_source_spins():
     """Eq. 15 as printed equals -b Σ Ωi|Ωi| n_i when Ω1, Ω3 ≥ 0 and Ω2, Ω4 ≤ 0; its x and y rows
     (Ωi² without sign) do not hold for reversed spins, where tiltquad's form still does."""
     rng = np.random.default_rng(12)

@@ -81,8 +81,8 @@ def test_symbolic_hover_model_evaluates_to_numeric():
     S = symbolic.symbols()
     vals = S.param_values(P)
     red = tq.linearize(P, tq.hover(P), states="reduced")
-    np.testing.assert_allclose(np.array(hv.A_seed.subs(vals), dtype=float), red.A, rtol=1e-12, atol=0)
-    np.testing.assert_allclose(np.array(hv.B_seed.subs(vals), dtype=float), red.B, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(np.array(hv.A_reduced.subs(vals), dtype=float), red.A, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(np.array(hv.B_reduced.subs(vals), dtype=float), red.B, rtol=1e-12, atol=0)
 
 
 def test_linear_system_returns_its_own_matrices():

@@ -1,4 +1,4 @@
-"""The SymPy twin (tiltquad.symbolic) against the numeric model and against the seed as printed."""
+"""The SymPy twin (tiltquad.symbolic) against the numeric model and against the source document as printed."""
 
 import subprocess
 import sys
@@ -28,7 +28,7 @@ def T():
 
 @pytest.fixture(scope="module")
 def printed():
-    return symbolic.seed_printed()
+    return symbolic.source_printed()
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +127,7 @@ def test_eq4_drag_is_printed_in_still_air(T, printed, S):
     assert not is_zero(T["4"] - printed["4"])  # the wind extension
 
 
-def test_eq15_rotor_drag_holds_for_the_seed_spins(T, printed, S):
+def test_eq15_rotor_drag_holds_for_the_source_spins(T, printed, S):
     """Eq. 15 as printed assumes Ω1, Ω3 ≥ 0 and Ω2, Ω4 ≤ 0 in its x and y rows."""
     w = sp.symbols("w_1:5", positive=True)
     spins = {Om: s * wi for Om, s, wi in zip(S.inputs[:4], (1, -1, 1, -1), w)}
@@ -264,15 +264,26 @@ def test_hover_linear_model_equals_numeric_jacobian(S, jac, P_default):
     B_sym = np.array(H.B.xreplace(values).evalf(17), dtype=float)
     np.testing.assert_allclose(A_sym, A_num, rtol=1e-12, atol=0)
     np.testing.assert_allclose(B_sym, B_num, rtol=1e-12, atol=0)
-    seed = list(REDUCED_INDEX)
-    assert H.A_seed == H.A[seed, seed] and H.A_seed.shape == (10, 10)
-    assert H.B_seed == H.B[seed, :] and H.B_seed.shape == (10, 8)
+    red = list(REDUCED_INDEX)
+    assert H.A_reduced == H.A[red, red] and H.A_reduced.shape == (10, 10)
+    assert H.B_reduced == H.B[red, :] and H.B_reduced.shape == (10, 8)
     assert float(H.Omega_hover.xreplace(values)) == pytest.approx(P_default.hover_speed, rel=1e-15)
+
+
+def test_seed_names_are_deprecated_aliases():
+    # "the seed" was the source document's old name (issue 11): the old names still answer, with a warning
+    H = symbolic.hover_linear_model()
+    with pytest.warns(DeprecationWarning, match="use A_reduced"):
+        assert H.A_seed is H.A_reduced
+    with pytest.warns(DeprecationWarning, match="use B_reduced"):
+        assert H.B_seed is H.B_reduced
+    with pytest.warns(DeprecationWarning, match="use source_printed"):
+        assert symbolic.seed_printed is symbolic.source_printed
 
 
 # ---------------------------------------------------------------------------- rendering
 @pytest.mark.parametrize("fmt", ["latex", "text"])
-def test_equations_cover_the_seed(fmt):
+def test_equations_cover_the_source_document(fmt):
     eqs = symbolic.equations(fmt)
     assert [label for label, _, _ in eqs] == EXPECTED_LABELS
     assert all(title and rendered.strip() for _, title, rendered in eqs)

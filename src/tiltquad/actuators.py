@@ -3,7 +3,7 @@
 Two kinds (:class:`ActuatorModel`):
 
 ``ideal``
-    The seed's assumption: the actual input *is* the (saturated) command, with no lag, and it is
+    The source document's assumption: the actual input *is* the (saturated) command, with no lag, and it is
     constant between controller updates (``Ω̇ = α̇ = 0`` within each hold interval; the input
     jumps at the update times). No actuator states are integrated.
 
@@ -45,7 +45,7 @@ and is not counted.
 The time derivative of the rotors' angular momentum (the ``H`` of eqs. 8–11, non-zero when
 ``Ω`` or ``α`` change) enters the body's moment balance only with ``fidelity="full"``
 (:mod:`tiltquad.fidelity`), which takes ``Ω̇``, ``α̇`` and ``α̈`` from these rates; the default
-``"quasi-static"`` keeps the seed's assumption (docs/model.md, eqs. 8–11).
+``"quasi-static"`` keeps the source document's assumption (docs/model.md, eqs. 8–11).
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ class ActuatorModel(Choice):
 
     __label__ = "actuator model"
 
-    #: Actual input = saturated command, no lag (the seed's ``Ω̇ = α̇ = 0``).
+    #: Actual input = saturated command, no lag (the source document's ``Ω̇ = α̇ = 0``).
     IDEAL = "ideal"
     #: First-order rotors (tau_up / tau_down) and rate-limited tilt servos (first or second order).
     REALISTIC = "realistic"

@@ -1,6 +1,6 @@
 """The ``"full"`` fidelity of the model: rotor and tilt reaction torques, tilt-dependent inertia.
 
-:func:`tiltquad.model.dynamics` with ``fidelity="quasi-static"`` (the default) is the seed's
+:func:`tiltquad.model.dynamics` with ``fidelity="quasi-static"`` (the default) is the source document's
 model: rotor speeds and tilts are treated as constant (``Ω̇ = α̇ = 0``), so the ``H`` of eqs. 9–11
 vanishes. ``fidelity="full"`` (this module, :func:`dynamics_full`) keeps everything the angular
 momentum of body + tilting assemblies + rotors about the centre of mass gives (docs/model.md,
@@ -43,7 +43,7 @@ class Fidelity(Choice):
 
     __label__ = "fidelity"
 
-    #: The seed's model: ``Ω̇ = α̇ = 0`` in the moment balance (today's model, the default).
+    #: The source document's model: ``Ω̇ = α̇ = 0`` in the moment balance (today's model, the default).
     QUASI_STATIC = "quasi-static"
     #: Rotor and tilt reaction torques and the tilt-dependent inertia; needs the input rates.
     FULL = "full"

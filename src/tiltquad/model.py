@@ -1,6 +1,6 @@
 """The nonlinear model: the numeric source of truth (pure numpy, float64).
 
-One pure function per term of the seed document (equation numbers cite it), then
+One pure function per term of the source document (its equation numbers are cited), then
 :func:`dynamics` for the full 12-state right-hand side. Conventions (DESIGN.md §1): body frame
 x_B along arm 1, y_B along arm 2, z_B up; inertial z up, gravity ``-g e_z``; Z-Y-X Euler angles,
 ``R = Rz(ψ) Ry(θ) Rx(φ)`` maps body to inertial; rotor i sits at ``l [cos γi, sin γi, 0]`` with
@@ -8,7 +8,7 @@ x_B along arm 1, y_B along arm 2, z_B up; inertial z up, gravity ``-g e_z``; Z-Y
 ``n_i = [cos γi sin αi, sin γi sin αi, cos αi]``; rotor speeds are signed (positive = counter-
 clockwise about ``n_i``).
 
-Where the seed's printed equations are not physically consistent (eqs. 6, 12–14, 16, 18, and
+Where the source document's printed equations are not physically consistent (eqs. 6, 12–14, 16, 18, and
 the typesetting of 5), these functions implement the derivation from vectors; ``docs/model.md``
 records each difference and the test that shows it.
 
@@ -119,8 +119,8 @@ def drag_force(v_rel, params: VehicleParams) -> np.ndarray:
 def gravity_force(phi, theta, params: VehicleParams) -> np.ndarray:
     """Weight in the body frame, N, shape (..., 3) — eq. 5.
 
-    ``F_G = Rᵀ [0, 0, -m g] = m g [sin θ, -sin φ cos θ, -cos φ cos θ]`` (the seed's eq. 5 with its
-    bracket closed; it follows from the Z-Y-X rotation, not from the seed's printed eq. 18).
+    ``F_G = Rᵀ [0, 0, -m g] = m g [sin θ, -sin φ cos θ, -cos φ cos θ]`` (the source document's eq. 5 with its
+    bracket closed; it follows from the Z-Y-X rotation, not from its printed eq. 18).
     """
     phi, theta = _f64(phi), _f64(theta)
     mg = params.m * params.g
@@ -162,7 +162,7 @@ def rotor_angular_momentum(Omega, alpha, params: VehicleParams) -> np.ndarray:
 def gyroscopic_moment(omega, Omega, alpha, params: VehicleParams) -> np.ndarray:
     """Gyroscopic moment of the spinning rotors on the body, N m, shape (..., 3) — eqs. 8–14.
 
-    With constant Ωi and αi (the seed's assumption, so eqs. 9–11 vanish) the rotors' momentum
+    With constant Ωi and αi (the source document's assumption, so eqs. 9–11 vanish) the rotors' momentum
     ``h`` is fixed in the body, and the angular-momentum balance of body plus rotors,
     ``d/dt (J ω + h) + ω × (J ω + h) = M_ext``, leaves on the body the moment ``-ω × h``:
 
@@ -178,7 +178,7 @@ def gyroscopic_moment(omega, Omega, alpha, params: VehicleParams) -> np.ndarray:
 def rotor_drag_moment(Omega, alpha, params: VehicleParams) -> np.ndarray:
     """Reaction of the rotors' aerodynamic drag torque on the body, N m, shape (..., 3) — eq. 15.
 
-    ``M_F = -Σ b Ωi |Ωi| n_i``, valid for either spin sign; with the seed's spins (Ω1, Ω3 ≥ 0,
+    ``M_F = -Σ b Ωi |Ωi| n_i``, valid for either spin sign; with the source document's spins (Ω1, Ω3 ≥ 0,
     Ω2, Ω4 ≤ 0) it is eq. 15 as printed.
     """
     Omega, alpha = _f64(Omega), _f64(alpha)
@@ -228,7 +228,7 @@ def rotation_matrix(euler) -> np.ndarray:
     """Body-to-inertial rotation ``R = Rz(ψ) Ry(θ) Rx(φ)``, shape (..., 3, 3) — eq. 18.
 
     ``euler = [φ, θ, ψ]`` (..., 3), rad. A body vector ``v_B`` is ``R v_B`` in the inertial frame.
-    (The seed prints the factors in the order Rx Ry Rz; see docs/model.md.) Anything but real
+    (The source document prints the factors in the order Rx Ry Rz; see docs/model.md.) Anything but real
     finite numbers with a trailing axis of 3 raises :class:`~tiltquad.errors.InputError`.
     """
     euler = real_array(euler, "euler")
@@ -386,7 +386,7 @@ def dynamics(x, u, params: VehicleParams, *, wind=None, fidelity="quasi-static",
     wind : array (..., 3), optional
         Inertial air velocity, m/s; the drag acts on the air-relative velocity.
     fidelity : {"quasi-static", "full"}
-        ``"quasi-static"`` (default): the seed's model below, ``Ω̇ = α̇ = 0`` in the moment
+        ``"quasi-static"`` (default): the source document's model below, ``Ω̇ = α̇ = 0`` in the moment
         balance (``u_rate`` and ``alpha_accel`` are not used). ``"full"``: adds the motor reaction
         and tilt gyroscopic torques, the tilting assemblies' own inertia and ``J(α)``
         (:func:`tiltquad.fidelity.dynamics_full`, docs/model.md "Full fidelity").

@@ -1,6 +1,6 @@
 """Vehicle parameters: the frozen, validated :class:`VehicleParams`, presets and TOML files.
 
-The field names are the seed document's symbols (``m g l kp b Jxx Jyy Jzz JM kdx kdy kdz``) plus
+The field names are the source document's symbols (``m g l kp b Jxx Jyy Jzz JM kdx kdy kdz``) plus
 the actuator limits. Every value is SI (kg, m, s, rad). A parameter file is a flat TOML table
 with exactly these keys; reading is strict (unknown, missing, mistyped or out-of-range values
 raise :class:`~tiltquad.errors.ParamsError` naming the file, the key and the value).

@@ -7,7 +7,7 @@ DESIGN.md §1: body frame x_B along arm 1, y_B along arm 2, z_B up; inertial z u
 ``n_i = [cos γi sin αi, sin γi sin αi, cos αi]`` and signed speed ``Ωi``.
 
 * :func:`symbols`, :func:`terms` and :func:`rhs` give the implemented equations, keyed by the
-  seed's equation numbers; :func:`seed_printed` transcribes the seed's equations exactly as
+  source document's equation numbers; :func:`source_printed` transcribes its equations exactly as
   printed, so tests can show where the two agree and where they differ (docs/model.md).
 * :func:`dynamics_function` and :func:`jacobian_function` compile the symbolic right-hand side
   and its exact Jacobians to numeric functions (proven equal to :func:`tiltquad.model.dynamics`
@@ -32,11 +32,11 @@ import sympy as sp
 
 from .compiled.pycode import load_jacobian_code, model_jacobian_from
 from .params import VehicleParams
-from .state import MODEL_PARAM_NAMES, REDUCED_INDEX, SPIN_SIGNS
+from .state import MODEL_PARAM_NAMES, REDUCED_INDEX, SPIN_SIGNS, warn_deprecated
 
 __all__ = [
     "MODEL_PARAM_NAMES", "Format", "Symbols", "HoverLinearModel",
-    "symbols", "terms", "seed_printed", "rhs", "jacobians", "dynamics_function",
+    "symbols", "terms", "source_printed", "rhs", "jacobians", "dynamics_function",
     "jacobian_function", "full_terms", "rhs_full", "full_dynamics_function", "full_jacobian_code",
     "hover_linear_model",
     "equations", "hover_linear_model_text",  # noqa: F822 (module __getattr__, from symbolic_render)
@@ -142,7 +142,7 @@ def rot_z(a):
 
 @functools.lru_cache(maxsize=None)
 def terms() -> dict[str, sp.Expr | sp.ImmutableMatrix]:
-    """Every seed equation as implemented, derived from vectors, keyed by equation number.
+    """Every equation of the source document as implemented, derived from vectors, keyed by equation number.
 
     Returns
     -------
@@ -201,8 +201,8 @@ def terms() -> dict[str, sp.Expr | sp.ImmutableMatrix]:
 
 
 @functools.lru_cache(maxsize=None)
-def seed_printed() -> dict[str, sp.Expr | sp.ImmutableMatrix]:
-    """The seed's equations exactly as printed, in the same form as :func:`terms`.
+def source_printed() -> dict[str, sp.Expr | sp.ImmutableMatrix]:
+    """The source document's equations exactly as printed, in the same form as :func:`terms`.
 
     Transcriptions, typos included, so that tests can show each agreement and each
     difference: ``"1"`` (right side), ``"2"`` (= ``"3" + "4" + "5"``), ``"3"``, ``"4"`` (still
@@ -512,8 +512,8 @@ class HoverLinearModel:
         Input at the operating point.
     A, B : ImmutableMatrix (12, 12), (12, 8)
         ``∂f/∂x`` and ``∂f/∂u`` there, full state order (:data:`tiltquad.state.STATE_NAMES`).
-    A_seed, B_seed : ImmutableMatrix (10, 10), (10, 8)
-        The same for the seed's state of eq. 19 (:data:`tiltquad.state.REDUCED_STATE_NAMES`): the
+    A_reduced, B_reduced : ImmutableMatrix (10, 10), (10, 8)
+        The same for the reduced state of eq. 19 (:data:`tiltquad.state.REDUCED_STATE_NAMES`): the
         rows and columns of ``r`` and ``ψ`` removed.
     """
 
@@ -522,8 +522,20 @@ class HoverLinearModel:
     u0: sp.ImmutableMatrix
     A: sp.ImmutableMatrix
     B: sp.ImmutableMatrix
-    A_seed: sp.ImmutableMatrix
-    B_seed: sp.ImmutableMatrix
+    A_reduced: sp.ImmutableMatrix
+    B_reduced: sp.ImmutableMatrix
+
+    @property
+    def A_seed(self) -> sp.ImmutableMatrix:
+        """Deprecated name of :attr:`A_reduced`."""
+        warn_deprecated("HoverLinearModel.A_seed is deprecated; use A_reduced")
+        return self.A_reduced
+
+    @property
+    def B_seed(self) -> sp.ImmutableMatrix:
+        """Deprecated name of :attr:`B_reduced`."""
+        warn_deprecated("HoverLinearModel.B_seed is deprecated; use B_reduced")
+        return self.B_reduced
 
 
 @functools.lru_cache(maxsize=None)
@@ -536,10 +548,10 @@ def hover_linear_model() -> HoverLinearModel:
     u0 = sp.Matrix([int(s) * Om_h for s in SPIN_SIGNS] + [0] * 4)
     point = dict(zip(S.state + S.inputs + S.wind, list(x0) + list(u0) + [0] * 3))
     A, B = (J.xreplace(point).applyfunc(sp.simplify) for J in jacobians())
-    seed = list(REDUCED_INDEX)
+    red = list(REDUCED_INDEX)
     return HoverLinearModel(Omega_hover=Om_h, x0=sp.ImmutableMatrix(x0), u0=sp.ImmutableMatrix(u0),
                             A=sp.ImmutableMatrix(A), B=sp.ImmutableMatrix(B),
-                            A_seed=sp.ImmutableMatrix(A[seed, seed]), B_seed=sp.ImmutableMatrix(B[seed, :]))
+                            A_reduced=sp.ImmutableMatrix(A[red, red]), B_reduced=sp.ImmutableMatrix(B[red, :]))
 
 
 # ---------------------------------------------------------------------------- rendering
@@ -553,4 +565,7 @@ def __getattr__(name: str):
         from . import symbolic_render
 
         return getattr(symbolic_render, name)
+    if name == "seed_printed":  # renamed: "the seed" is the source document (issue 11)
+        warn_deprecated("tiltquad.symbolic.seed_printed is deprecated; use source_printed")
+        return source_printed
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,6 +1,6 @@
 """Rendering of :mod:`tiltquad.symbolic`'s equations as LaTeX or Unicode text.
 
-:func:`equations` gives the seed's equations 1–18 as implemented, :func:`hover_linear_model_text`
+:func:`equations` gives the source document's equations 1–18 as implemented, :func:`hover_linear_model_text`
 the level-hover linearization; both are also reachable as ``tiltquad.symbolic.equations`` and
 ``tiltquad.symbolic.hover_linear_model_text``. Importing this module imports SymPy.
 """
@@ -84,7 +84,7 @@ def _equation_objects() -> tuple[tuple[str, str, tuple[sp.Basic, ...]], ...]:
 
 
 def equations(fmt: Format | str = Format.LATEX) -> list[tuple[str, str, str]]:
-    """The seed's equations 1–18 as implemented, rendered for display.
+    """The source document's equations 1–18 as implemented, rendered for display.
 
     Parameters
     ----------
@@ -94,7 +94,7 @@ def equations(fmt: Format | str = Format.LATEX) -> list[tuple[str, str, str]]:
     Returns
     -------
     list of (label, title, rendered)
-        One entry per seed equation, labelled like the seed: ``"1"`` … ``"8"``, ``"9-11"``,
+        One entry per equation of the source document, labelled like it: ``"1"`` … ``"8"``, ``"9-11"``,
         ``"12"`` … ``"18"``. An entry with several relations (e.g. eq. 16 and its solution for the
         Euler rates) joins them with ``,\\qquad`` (LaTeX) or blank lines (text).
     """
@@ -104,10 +104,10 @@ def equations(fmt: Format | str = Format.LATEX) -> list[tuple[str, str, str]]:
 
 def hover_linear_model_text(fmt: Format | str = Format.LATEX) -> str:
     """:func:`hover_linear_model` rendered: ``Ω_h``, then ``A``, ``B`` (full state) and
-    ``A_seed``, ``B_seed`` (seed state of eq. 19), as LaTeX or Unicode text (see :func:`equations`)."""
+    ``A_reduced``, ``B_reduced`` (reduced state of eq. 19), as LaTeX or Unicode text (see :func:`equations`)."""
     fmt = Format(fmt)
     H = hover_linear_model()
-    names = sp.symbols("A B A_seed B_seed")
+    names = sp.symbols("A B A_reduced B_reduced")
     chains = [sp.Eq(sp.Symbol("Omega_h"), H.Omega_hover)]
-    chains += [sp.Eq(n, M, evaluate=False) for n, M in zip(names, (H.A, H.B, H.A_seed, H.B_seed))]
+    chains += [sp.Eq(n, M, evaluate=False) for n, M in zip(names, (H.A, H.B, H.A_reduced, H.B_reduced))]
     return _render(chains, fmt)

@@ -75,7 +75,7 @@ ERRATA: tuple[Erratum, ...] = (
         eq='15',
         used='yes, generalized',
         finding="correct for the source's spin directions; tiltquad's form holds for any sign",
-        tests='`test_errata.py::test_eq15_printed_matches_for_seed_spins`; `test_symbolic.py::test_eq15_rotor_drag_holds_for_the_seed_spins`',
+        tests='`test_errata.py::test_eq15_printed_matches_for_the_source_spins`; `test_symbolic.py::test_eq15_rotor_drag_holds_for_the_source_spins`',
     ),
     Erratum(
         eq='16',

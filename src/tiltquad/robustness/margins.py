@@ -6,7 +6,7 @@ The loop is broken at the 8 actuator commands (``at="input"``) or at the 12 meas
 (``at="output"``) of the linear closed loop at the design's operating point:
 
 * plant: the exact full 12-state Jacobians ``A, B`` of :func:`tiltquad.model.dynamics` at the
-  design's ``(x0, u0)`` (a seed design's ``r = ψ = 0``), for the vehicle ``params`` given;
+  design's ``(x0, u0)`` (a reduced-layout design's ``r = ψ = 0``), for the vehicle ``params`` given;
 * actuators (``actuators="realistic"``, the default): each rotor speed a first-order lag with
   the **mean** time constant ``τ_m = (tau_up + tau_down) / 2`` (the motor switches between
   the two with the sign of the change, so a small sinusoid sees each half of the time), each
@@ -18,7 +18,7 @@ The loop is broken at the 8 actuator commands (``at="input"``) or at the 12 meas
   with ``tau_up = tau_down`` set to it. ``actuators="ideal"``: no lag;
 * controller: the whole law of :class:`~tiltquad.control.lqr.LQRController` as one gain on the
   full state and the integrators (:meth:`tiltquad.LQRController.gain_matrix`: the design's
-  ``K`` and, for seed designs, the yaw loop along the yaw direction), with LQI integrators
+  ``K`` and, for reduced-layout designs, the yaw loop along the yaw direction), with LQI integrators
   ``ż = x_I - x_ref,I``;
 * discrete designs (``design.dt``): sample-and-hold. Plant and actuator states are discretised
   exactly by zero-order hold over ``dt``; the controller samples the state, holds its command
@@ -291,7 +291,7 @@ def margins(design_or_controller, params: VehicleParams, *, at: LoopAt | str = L
     Parameters
     ----------
     design_or_controller : LQRDesign or LQRController
-        Continuous or discrete LQR/LQI, seed (with its yaw loop) or full layout.
+        Continuous or discrete LQR/LQI, reduced (with its yaw loop) or full layout.
     params : VehicleParams
         The vehicle linearised at the design's operating point.
     at : {"input", "output"}

@@ -2,7 +2,7 @@
 ``V(ξ) = ξᵀ P ξ`` on the closed-loop state ``ξ = [x - x0 (12); z]``, ``P`` the cost-to-go of the
 linear closed loop under the design's weights, ``A_clᵀ P + P A_cl = -(Q + Kᵀ R K)`` (discrete:
 ``A_clᵀ P A_cl - P = -(Q + Kᵀ R K)``): for a full design ``P`` *is* the Riccati solution ``S``; a
-seed design adds ``r`` and ``ψ`` with their Bryson weights (the yaw loop's). The nonlinear
+reduced-layout design adds ``r`` and ``ψ`` with their Bryson weights (the yaw loop's). The nonlinear
 closed loop is ``ẋ = f(x, sat(u))`` (ideal actuators, commands clipped to the limits with the
 spin sign kept), ``ż = e_I``; for a discrete design the check is ``V(F(ξ)) < V(ξ)`` for the
 one-period map ``F`` (command held, RK4). See :func:`certified_region` for the bound.
@@ -116,7 +116,7 @@ class ClosedLoop:
         n_i = C_I.shape[0]
         n = 12 + n_i
         self.names = STATE_NAMES + tuple(ctrl.state_names)
-        # Weights on ξ: the design's Q on its states, Bryson weights on r, ψ for a seed design.
+        # Weights on ξ: the design's Q on its states, Bryson weights on r, ψ for a reduced-layout design.
         idx = [STATE_NAMES.index(s) for s in d.linear_model.state_names] + list(range(12, n))
         Q = np.zeros((n, n))
         Q[np.ix_(idx, idx)] = d.Q

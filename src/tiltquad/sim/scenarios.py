@@ -63,7 +63,7 @@ class Scenario(Choice):
 class ControllerKind(Choice):
 
     __label__ = "controller"
-    LQR = "lqr"                #: seed-model LQR at hover + separate yaw loop
+    LQR = "lqr"                #: reduced-layout LQR at hover + separate yaw loop
     LQI = "lqi"                #: the same with integral action on xE, yE, zE
     ALLOCATION = "allocation"  #: position/attitude loops + exact virtual-input allocation
 
