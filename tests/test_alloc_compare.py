@@ -35,8 +35,9 @@ def test_verdicts(wls, other, floor, verdict):
 
 
 def test_bad_choices_are_one_line_errors():
-    for kw in ({"scenarios": ("hover",)}, {"allocators": ("magic",)}, {"fidelities": ()}):
-        with pytest.raises(InputError, match="each must be one of") as e:
+    for kw in ({"scenarios": ("hover",)}, {"allocators": ("magic",)}, {"fidelities": ()}, {"scenarios": None},
+               {"scenarios": 5}, {"scenarios": "dash"}, {"allocators": (["wls"],)}):
+        with pytest.raises(InputError, match="must be a non-empty list of") as e:
             C.compare_allocators(P, **kw)
         assert "\n" not in str(e.value)
     with pytest.raises(InputError, match="quasi-static"):

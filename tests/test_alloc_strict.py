@@ -119,3 +119,26 @@ def test_the_correction_never_ends_the_solve_on_its_own_start():
     err = {p: np.linalg.norm(allocate(w[:3], w[3:], P, u_now=u_now, dt=0.02, actuators=ACT, priority=p).unallocated[3:])
            / MGL for p in ("strict", "weighted")}
     assert err["strict"] < 0.015 and err["strict"] < 0.3 * err["weighted"], err
+
+
+def test_a_lateral_demand_never_stops_the_moments_short_at_a_stationary_point():
+    """All levels solved at once stopped here at a stationary point of the nonlinear path with
+    the roll/yaw moment 2.3e-4 / 2.4e-3 N m short (found by a hostile review), though the moments
+    alone are met: the staged re-solve (moments, then + vertical, then all) meets them, and over
+    random near-hover demands a lateral request never costs moment accuracy."""
+    u_now = [437.9729097590239, -450.48504481002834, 416.1313323502666, -465.2579340147977,
+             -0.5766849671136071, -0.6006705672852597, -0.4914433241240503, 0.01940338703106507]
+    M, fz = [0.14033148279484278, 0.09443626830421611, -0.006451633525037862], 4.103051808951493
+    alone = allocate([0.0, 0.0, fz], M, P, u_now=u_now, priority="strict")
+    both = allocate([-10.889467019662064, -16.775562822978316, fz], M, P, u_now=u_now, priority="strict")
+    assert np.max(np.abs(alone.unallocated[3:])) < 1e-12
+    assert np.max(np.abs(both.unallocated[3:])) < 1e-12, both.message
+    assert np.linalg.norm(both.unallocated[:2]) > 1.0  # the lateral force is what gives way
+    rng = np.random.default_rng(3)
+    for k in range(24):
+        un = U_HOVER + np.r_[rng.normal(size=4) * 30 * np.array([1, -1, 1, -1]), rng.normal(size=4) * 0.3]
+        dt = (None, 0.002, 0.01)[k % 3]
+        fz, M, lat = P.m * P.g + rng.normal() * 2, rng.normal(size=3) * [0.2, 0.2, 0.05], rng.normal(size=2) * 15
+        e0 = np.max(np.abs(allocate([0, 0, fz], M, P, u_now=un, dt=dt, priority="strict").unallocated[3:]))
+        e1 = np.max(np.abs(allocate([*lat, fz], M, P, u_now=un, dt=dt, priority="strict").unallocated[3:]))
+        assert e1 <= e0 + 1e-9, (k, e0, e1)

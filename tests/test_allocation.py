@@ -264,6 +264,26 @@ def test_bad_inputs_raise():
         allocate(np.zeros(3), np.zeros(3), P, weights=[1.0] * 7 + [0.0])
     with pytest.raises(InputError):
         AllocationGains(attitude_omega=-1.0)
+    u0 = hover_u()
+    # an option of another method is refused, in one line naming it (never silently ignored)
+    for kw, match in (({"dt": "x", "priority": "bogus", "actuators": "x", "max_iterations": -3},
+                       "dt, actuators, max_iterations: options of the incremental methods"),
+                      ({"priority": "strict"}, "priority 'strict' is an option of method 'wls'"),
+                      ({"u_now": u0, "method": "exact"}, "u_now: options of the incremental methods"),
+                      ({"u_now": u0, "weights": "garbage"}, "weights: options of method 'exact' only"),
+                      ({"u_now": u0, "idle_alpha": [0.0] * 4}, "idle_alpha: options of method 'exact' only"),
+                      ({"method": 0}, "unknown allocation method 0"), ({"method": ""}, "unknown allocation method ''"),
+                      ({"method": []}, r"unknown allocation method \[\]"),
+                      ({"u_now": u0, "priority": {}}, "unknown allocation priority"),
+                      ({"u_now": u0, "max_iterations": 0}, "max_iterations = 0: must be an integer >= 1")):
+        with pytest.raises(InputError, match=match) as e:
+            allocate([0.0, 0.0, 6.0], np.zeros(3), P, **kw)
+        assert "\n" not in str(e.value)
+    assert allocate([0.0, 0.0, 6.0], np.zeros(3), P, u_now=u0, max_iterations=np.int64(3)).iterations <= 3
+    a = allocate([0.0, 0.0, 6.0], np.zeros(3), P, u_now=[1e300] * 8)  # no overflow warning: the box clips
+    assert np.all(np.abs(a.u[:4]) <= P.omega_max)
+    with pytest.raises(InputError, match=r"allocator = \['wls'\]|unknown allocation method \['wls'\]"):
+        AllocationController(P, allocator=["wls"])
     with pytest.raises(InputError):
         AllocationController(P, gains=AllocationGains(integral_pole=1.0))(
             0.0, np.zeros(12), np.zeros(8), Setpoint(x=np.zeros(12), u=np.zeros(8)), 0.005)

@@ -277,3 +277,47 @@ def test_tilt_reaction_bad_arguments_are_one_line_errors():
         with pytest.raises(InputError, match=text) as e:
             allocate([0.0, 0.0, 6.0], np.zeros(3), P, **kwargs)
         assert "\n" not in str(e.value)
+
+
+def test_a_step_the_damping_holds_short_is_not_taken_for_out_of_reach():
+    """A pure thrust change is exactly linear, so the first damped QP's prediction matched the
+    model and the solver stopped as if out of reach, 1e-8 N short, and reported 'saturated' (a
+    hostile review): now it goes on while the damping, not the box, holds the step short."""
+    u_hover = np.array(hover(P).u)
+    for u_now, F, M, dt in ((u_hover, [0, 0, 10.0], [0, 0, 0], None), (u_hover, [0, 0, 12.0], [0, 0, 0], 0.5),
+                            (u_hover, [0, 0, 10.0], [0.5, 0, 0], 0.5), (np.zeros(8), [0, 0, P.m * P.g], [0, 0, 0], None)):
+        a = allocate(F, M, P, u_now=u_now, dt=dt, actuators=ACT)
+        assert a.status is AllocationStatus.EXACT, a.message
+        assert np.max(np.abs(a.unallocated)) < 1e-9
+    # a demand out of reach still stops early, as saturated
+    a = allocate([0, 0, 40.0], [0, 0, 0], P, u_now=u_hover, dt=0.002, actuators=ACT)
+    assert a.status is AllocationStatus.SATURATED and a.iterations <= 3, a.message
+
+
+def test_the_allocation_plans_within_the_actuators_own_limits():
+    """Actuators with a lower omega_max and alpha_max than the vehicle's: the allocation stays
+    within theirs (it planned within the vehicle's: 772 rad/s and 0.876 rad, reported exact)."""
+    act = ACT.replace(omega_max=600.0, alpha_max=0.3)
+    u_hover = np.array(hover(P).u)
+    for F, M in (([2, 0, 20.0], [0, 0, 0]), ([6, 0, 9.0], [0, 0, 0.1])):
+        a = allocate(F, M, P, u_now=u_hover, dt=0.05, actuators=act)
+        assert np.all(np.abs(a.Omega) <= 600.0 + 1e-9) and np.all(np.abs(a.alpha) <= 0.3 + 1e-15), a.u
+        assert a.saturated, a.message
+    assert A.planning_params(P, ACT) is P
+    Q = A.planning_params(P, act)
+    assert (Q.omega_max, Q.alpha_max, Q.m, Q.kp) == (600.0, 0.3, P.m, P.kp)
+
+
+def test_the_planned_tilt_reaction_stays_within_the_servo_rate():
+    """A tilt past alpha_max that the servo cannot bring back within a tiny dt: the box is the
+    limit itself and the planned reaction is that of a step at the rate limit, not of a jump
+    (it was -1e8 N m at dt = 1e-12)."""
+    u_now = np.array(hover(P).u)
+    u_now[4] = P.alpha_max + 0.007
+    bound = P.JM * np.sum(np.abs(u_now[:4])) * ACT.tilt_rate_max  # every servo at its rate limit
+    for dt in (1e-12, 1e-6, 0.002):
+        a = allocate([0.0, 0.0, P.m * P.g], [0.0, 0.0, 0.0], P, u_now=u_now, dt=dt, actuators=ACT, tilt_reaction=True)
+        assert np.all(np.isfinite(a.tilt_reaction)) and np.max(np.abs(a.tilt_reaction)) <= bound * (1 + 1e-9), (dt, a.tilt_reaction)
+        assert abs(a.alpha[0]) <= P.alpha_max
+        lo, hi = A.reach_box(u_now, P, dt, ACT)
+        assert np.all(lo <= hi) and hi[4] == P.alpha_max

@@ -229,3 +229,18 @@ def test_batch_allocation_controller_refusals(batch_kernel):
         with pytest.raises(InputError, match=text) as e:
             tq.simulate_batch(P, ctrl, **{**kw, **extra})
         assert "\n" not in str(e.value)
+
+
+def test_c_controller_step_plans_within_the_actuators_limits(kernel):
+    """Planning actuators with their own omega_max and alpha_max (below the vehicle's): the C step
+    commands within them as the Python step does (it clipped at the vehicle's 838 rad/s)."""
+    act = Actuators.realistic(P, tau_servo=0.02).replace(omega_max=600.0, alpha_max=0.3)
+    ctrl = AllocationController(P, allocator="wls", actuators=act)
+    X, Z, R = _states(ctrl, 40, 5)
+    row = c_alloc_ctrl.controller_row(ctrl)
+    u, zn, its, sat = c_alloc_ctrl.step_batch(X, Z, R, row, 2e-3, kernel=kernel)
+    assert np.all(np.abs(u[:, :4]) <= 600.0) and np.all(np.abs(u[:, 4:]) <= 0.3)
+    for i in range(len(X)):
+        _, u_py, z_py = ctrl._step(0.0, X[i], Z[i], Setpoint(x=R[i], u=np.zeros(8)), 2e-3)
+        np.testing.assert_allclose(u[i, :4], u_py[:4], rtol=0, atol=1e-9, err_msg=str(i))
+        np.testing.assert_allclose(zn[i, :8], z_py[:8], rtol=0, atol=1e-9, err_msg=str(i))

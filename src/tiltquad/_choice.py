@@ -15,7 +15,7 @@ class Choice(StrEnum):
     @classmethod
     def _missing_(cls, value: object):
         aliases = getattr(cls, "__aliases__", {})
-        if value in aliases:
+        if isinstance(value, str) and value in aliases:
             return cls(aliases[value])
         label = getattr(cls, "__label__", cls.__name__)
         choices = ", ".join([repr(m.value) for m in cls] + [repr(a) for a in aliases])

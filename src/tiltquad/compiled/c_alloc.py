@@ -6,7 +6,10 @@ loaded by :func:`~tiltquad.compiled.loader.load_compiled`, like the batched clos
 line-by-line twin of the Python ``wls`` with ``priority="weighted"`` (``reach_box``, the
 least-norm reference, the primal active-set solver ``_bvls`` with a Householder QR in place of
 LAPACK ``dgels``, the damping and stopping rules, the iteration bound): the same iterates up to
-rounding. The strict priorities and the baselines stay Python-only.
+rounding, which a flat or degenerate problem can amplify (a stopped rotor, a long ``dt``: an optimum
+along a flat face, or a stopping test decided the other way, iteration limit against saturated).
+Measured by ``bench/bench_allocation.py`` on random demands: 99.5 % within 1e-12 in ``y``, the
+weighted wrench error always within 6e-14. The strict priorities and the baselines stay Python-only.
 
 Exported C::
 
@@ -209,7 +212,7 @@ static int tqa_sqp(const double *wd, double *y, const double *lo, const double *
     tqa_wrench_jac(y, K, w, B);
     tqa_cost(y, w, wd, ref, K, J);
     memset(A, 0, sizeof A);
-    double mu = TQA_MU0, J_pred = 0.0; int pull = 1;
+    double mu = TQA_MU0, J_pred = 0.0, J_damp = 0.0; int pull = 1;
     *conv = 1;
     for (int k = 1; k <= max_iterations; k++) {
         for (int r = 0; r < 6; r++) {
@@ -254,6 +257,9 @@ static int tqa_sqp(const double *wd, double *y, const double *lo, const double *
                 s -= b[r]; s2 += s * s;
             }
             J_pred = s2;
+            double d2 = 0.0;
+            for (int i = 0; i < 8; i++) { double d = sm * yfull[i] - b[6 + i]; d2 += d * d; }
+            J_damp = d2;
         }
         double Jp0 = J[0];
         memcpy(y, yt, sizeof yt); memcpy(w, wt, sizeof wt); J[0] = Jt[0]; J[1] = Jt[1];
@@ -261,7 +267,7 @@ static int tqa_sqp(const double *wd, double *y, const double *lo, const double *
         if (t == 1.0) mu = fmax(0.1 * mu, TQA_MUMIN);
         if (J[0] <= TQA_FLOOR) return k;
         if (mu <= TQA_MU0 && Jp0 - J[0] <= 1e-9 * Jp0) return k;
-        if (t == 1.0 && J[0] > 1e6 * TQA_FLOOR && fabs(J[0] - J_pred) <= 1e-6 * J[0]) return k;
+        if (t == 1.0 && J[0] > 1e6 * TQA_FLOOR && fabs(J[0] - J_pred) <= 1e-6 * J[0] && J_damp <= 1e-3 * J[0]) return k;
         tqa_wrench_jac(y, K, w, B);
     }
     *conv = 0;
@@ -288,9 +294,9 @@ static int tqa_wls_one(const double *p, const double *un, const double *wd, doub
         double w0 = fmin(fabs(un[i]), wmax), q;
         q = w0 * kd / wmax; lo[i] = q * q;
         q = (wmax - (wmax - w0) * ku) / wmax; hi[i] = fmin(q * q, 1.0);
-        double a0 = fmin(fmax(un[4 + i], -A), A);
-        lo[4 + i] = fmax(-A, tqa_servo_response(a0, -A, dt, ts, rmax));
-        hi[4 + i] = fmin(A, tqa_servo_response(a0, A, dt, ts, rmax));
+        const double a0 = un[4 + i];  /* the actual tilt, past alpha_max too (reach_box) */
+        lo[4 + i] = fmin(fmax(-A, tqa_servo_response(a0, -A, dt, ts, rmax)), A);
+        hi[4 + i] = fmax(fmin(A, tqa_servo_response(a0, A, dt, ts, rmax)), -A);
     }
     /* start: y_of(u_now) clipped */
     for (int i = 0; i < 4; i++) { double q = un[i] / wmax; y[i] = q * q; y[4 + i] = un[4 + i]; }
@@ -429,8 +435,9 @@ def load_alloc_kernel(*, backend: str | None = None, reload: bool = False) -> Ke
 
 def pack_params(params, actuators) -> np.ndarray:
     """One ``prm`` row (11,) (:data:`PRM`) of a :class:`~tiltquad.params.VehicleParams` and a
-    realistic :class:`~tiltquad.actuators.Actuators`."""
-    v = [params.kp, params.b, params.l, params.m, params.g, params.omega_max, params.alpha_max,
+    realistic :class:`~tiltquad.actuators.Actuators` (whose ``omega_max`` and ``alpha_max`` are the
+    limits planned within: :func:`~tiltquad.control.allocators.planning_params`)."""
+    v = [params.kp, params.b, params.l, params.m, params.g, actuators.omega_max, actuators.alpha_max,
          actuators.tau_up, actuators.tau_down, actuators.tau_servo, actuators.tilt_rate_max]
     return np.array(v, dtype=float)
 

@@ -30,7 +30,10 @@ Methods
     method (Härkegård 2002, the WLS of aircraft allocation: at most 8 variables, bounds only),
     accept the step (or its half or quarter) only if it lowers the *nonlinear* cost, else damp
     and solve again, re-linearise;
-    at most ``max_iterations`` linearisations. ``S`` = the priority weights over the wrench
+    at most ``max_iterations`` linearisations. It stops when the demand is met (to the rounding
+    floor), when an undamped step stalls, or out of reach: the linearisation held (the model gave
+    the predicted error to 1e-6) and neither the damping nor the pull held the step short (their
+    cost at most 1e-3 of the error). ``S`` = the priority weights over the wrench
     scales, ``y_ref`` = the least-norm virtual inputs of the demand (the minimum-thrust
     split), ``γ`` = :data:`REGULARISATION`, ``μ`` = :data:`PROXIMAL`.
 ``pinv-clip``
@@ -85,7 +88,7 @@ from ..params import VehicleParams
 from ..actuators import Actuators
 from ..state import SPIN_SIGNS
 
-__all__ = ["Method", "Priority", "REGULARISATION", "STRICT_RATIO", "reach_box", "servo_response",
+__all__ = ["Method", "Priority", "REGULARISATION", "STRICT_RATIO", "reach_box", "planning_params", "servo_response",
            "servo_command", "rotor_command", "wrench_map", "solve", "priority_weights", "tilt_reaction_map"]
 
 #: Weight of the preference toward the reference input, relative to the weighted wrench error.
@@ -246,10 +249,21 @@ def reach_box(u_now, params: VehicleParams, dt: float | None, act=None):
         w0 = min(abs(un[i]), wmax)
         lo[i] = (w0 * kd / wmax) ** 2
         hi[i] = min(((wmax - (wmax - w0) * ku) / wmax) ** 2, 1.0)
-        a0 = min(max(un[4 + i], -A), A)
-        lo[4 + i] = max(-A, servo_response(a0, -A, dt, ts, r))
-        hi[4 + i] = min(A, servo_response(a0, A, dt, ts, r))
+        # from the actual tilt, past alpha_max too (a second-order servo's overshoot), within the
+        # limits; one the servo cannot bring back within dt leaves the limit itself
+        a0 = un[4 + i]
+        lo[4 + i] = min(max(-A, servo_response(a0, -A, dt, ts, r)), A)
+        hi[4 + i] = max(min(A, servo_response(a0, A, dt, ts, r)), -A)
     return np.array(lo), np.array(hi)
+
+
+def planning_params(params: VehicleParams, act) -> VehicleParams:
+    """``params`` with the actuators' ``omega_max`` and ``alpha_max``: the limits an allocation
+    plans within are the actuators' (:class:`~tiltquad.actuators.Actuators`; by default the
+    vehicle's own). ``act`` None: ``params``."""
+    if act is None or (act.omega_max == params.omega_max and act.alpha_max == params.alpha_max):
+        return params
+    return params.replace(omega_max=act.omega_max, alpha_max=act.alpha_max)
 
 
 # ------------------------------------------------------------------------ solvers
@@ -508,9 +522,12 @@ def _wls(w_des, y, lo, hi, S, wrench, wrench_jac, ref, max_iterations):
             continue
         if t < 1.0:
             mu *= 10.0
-        else:  # the linearised wrench error the QP predicted, to judge the linearisation
+        else:  # the linearised wrench error the QP predicted, to judge the linearisation, and
+            # what its damping (and pull) cost there: a step held short by them is no sign of reach
             r = As @ y_try - b[:6]
             J_pred = float(r @ r)
+            q = sm * y_try - b[6:]
+            J_damp = float(q @ q)
         y, w, J, J_prev = y_try, w_try, J_try, J
         pull = False
         if t == 1.0:
@@ -519,7 +536,7 @@ def _wls(w_des, y, lo, hi, S, wrench, wrench_jac, ref, max_iterations):
             return y, k, True
         if mu <= PROXIMAL[0] and J_prev[0] - J[0] <= 1e-9 * J_prev[0]:  # undamped and stalled
             return y, k, True
-        if t == 1.0 and J[0] > 1e6 * _FLOOR and abs(J[0] - J_pred) <= 1e-6 * J[0]:
+        if t == 1.0 and J[0] > 1e6 * _FLOOR and abs(J[0] - J_pred) <= 1e-6 * J[0] and J_damp <= 1e-3 * J[0]:
             return y, k, True  # out of reach and the linearisation held: another QP would not move
         w = wrench_jac(y, B)
     return y, max_iterations, False
@@ -537,7 +554,8 @@ def y_of(u, params: VehicleParams) -> np.ndarray:
     """``y = (τ, α)`` (8,) of ``u = (Ω, α)`` (8,)."""
     u = np.asarray(u, float)
     y = np.empty(8)
-    y[:4] = (u[:4] / params.omega_max) ** 2
+    with np.errstate(over="ignore"):  # a speed past 1e154 rad/s: inf, which the box then clips
+        y[:4] = (u[:4] / params.omega_max) ** 2
     y[4:] = u[4:]
     return y
 
@@ -566,8 +584,13 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
     else:
         lo, hi = reach_box(u_now, params, dt, act)
         reaction = None
-        if tilt_reaction:  # from the actual tilts (an overshoot past alpha_max included)
-            reaction = (tilt_reaction_map(u_now, params, dt), np.asarray(u_now, float)[4:].copy())
+        if tilt_reaction:
+            # from the actual tilts (an overshoot past alpha_max included), the box from them too;
+            # but no nearer the box than the servo's rate limit moves in dt, where it cannot return
+            # within dt (the box then is the limit itself): the planned rate stays within tilt_rate_max
+            reach = (act if act is not None else default_actuators(params)).tilt_rate_max * dt
+            a_now = np.clip(np.asarray(u_now, float)[4:], lo[4:] - reach, hi[4:] + reach)
+            reaction = (tilt_reaction_map(u_now, params, dt), a_now)
         y, iterations, converged = solve(method, w_des, y_of(u_now, params), lo, hi, params, priority,
                                          max_iterations, reaction)
         u, w = inputs_of(y, params), None

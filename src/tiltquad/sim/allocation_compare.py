@@ -186,9 +186,9 @@ def compare_allocators(params: VehicleParams, *, scenarios=ALLOCATION_SCENARIOS,
     ``reaction_compensation`` on its ``"full"`` flights, ``priority`` on its ``wls`` ones)."""
     for what, given, allowed in (("scenario", scenarios, ALLOCATION_SCENARIOS), ("allocator", allocators, ALLOCATORS),
                                  ("fidelity", fidelities, FIDELITIES)):
-        bad = [g for g in given if g not in allowed]
-        if bad or not given:
-            raise InputError(f"{what}s = {shown(list(given))}: each must be one of {list(allowed)}")
+        ok = isinstance(given, (list, tuple)) and given and all(isinstance(g, str) and g in allowed for g in given)
+        if not ok:
+            raise InputError(f"{what}s = {shown(given)}: must be a non-empty list of {list(allowed)}")
     reaction_compensation, priority = _options(reaction_compensation, priority)
     rows = []
     for s in scenarios:

@@ -188,7 +188,8 @@ class AllocationController:
         Priority of the incremental allocators (``"weighted"`` or ``"strict"``).
     actuators : Actuators or "realistic" / "ideal"
         The actuator model the incremental allocators plan with (default ``"realistic"``, the
-        simulator's default; pass the simulator's own :class:`Actuators` when it differs).
+        simulator's default; pass the simulator's own :class:`Actuators` when it differs). Every
+        allocator allocates within its ``omega_max`` and ``alpha_max`` (by default the vehicle's).
     backend : {"python", "c"}
         Where ``allocate`` solves the weighted ``wls`` (its ``backend``).
     reaction_compensation : bool or {"rate", "planned"}
@@ -213,6 +214,7 @@ class AllocationController:
         self.allocator = Method(allocator)
         self.priority = Priority(priority)
         self.actuators = Actuators.resolve(actuators, params)
+        self._plan = _inc.planning_params(params, self.actuators)  # allocated within the actuators' limits
         if backend not in ("python", "c"):
             raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
         self.backend = backend
@@ -237,7 +239,7 @@ class AllocationController:
 
     def initial_state(self) -> np.ndarray:
         """``u_prev`` = the level-hover command (speed capped at omega_max), integrators 0."""
-        w = min(self.params.hover_speed, self.params.omega_max)
+        w = min(self.params.hover_speed, self._plan.omega_max)
         z = np.zeros(len(self.state_names))
         z[_U_PREV][OMEGA] = np.multiply(SPIN_SIGNS, w)
         if self._estimate:  # the actuators at hover, at rest
@@ -313,7 +315,7 @@ class AllocationController:
 
         z_next = np.empty_like(z)
         if self.allocator is Method.EXACT:
-            alloc = allocate(FB, M, P, weights=self.weights, idle_alpha=u_prev[ALPHA])
+            alloc = allocate(FB, M, self._plan, weights=self.weights, idle_alpha=u_prev[ALPHA])
             u_cmd = np.array(alloc.u)
             z_next[_U_PREV] = alloc.u
         else:
@@ -329,7 +331,7 @@ class AllocationController:
         """Allocation, command and estimated actual input at ``t + dt`` (module docstring)."""
         P, act = self.params, self.actuators
         if act.kind is ActuatorModel.IDEAL:
-            alloc = allocate(FB, M, P, u_now=u_now, method=self.allocator, priority=self.priority)
+            alloc = allocate(FB, M, self._plan, u_now=u_now, method=self.allocator, priority=self.priority)
             return alloc, np.array(alloc.u), alloc.u
         alloc = allocate(FB, M, P, u_now=u_now, dt=dt, method=self.allocator, priority=self.priority,
                          actuators=act, backend=self.backend, tilt_reaction=self.reaction_mode == "planned")

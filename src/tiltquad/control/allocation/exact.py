@@ -89,7 +89,7 @@ import numpy as np
 
 from ..._choice import Choice
 from ..._virtual import inputs, limits, nearest, pair_set, z_of
-from ..._check import instance, positive, real_array, real_number, real_vector
+from ..._check import instance, integer, positive, real_array, real_number, real_vector
 from ...errors import InputError, shown
 from ...model import rotor_drag_moment, thrust_force, thrust_moment
 from ...params import VehicleParams
@@ -241,7 +241,7 @@ class Allocation:
 # ---------------------------------------------------------------------------------- allocate
 def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=None, u_now=None,
              dt=None, method=None, priority="weighted", actuators=None,
-             max_iterations: int = 8, backend: str = "python", tilt_reaction: bool = False) -> Allocation:
+             max_iterations: int | None = None, backend: str = "python", tilt_reaction: bool = False) -> Allocation:
     """Rotor speeds and tilts producing a body force and moment, within the actuator limits.
 
     Parameters
@@ -271,11 +271,13 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     actuators : Actuators, optional
         The actuator dynamics behind the reach in ``dt`` (``tau_up``, ``tau_down``,
         ``tau_servo``, ``tilt_rate_max``); default ``Actuators.realistic(params)``.
-    max_iterations : int
-        Bound on the linearisations of the incremental methods (≥ 1).
+    max_iterations : int, optional
+        Bound on the linearisations of the incremental methods (1 to 10000); default 8 with a
+        ``dt`` (a step the actuators make in ``dt``), 30 without (a step across the whole range:
+        from hover, 5 % of reachable demands need more than 8).
     backend : {"python", "c"}
         ``"c"``: the weighted ``wls`` with a ``dt`` runs in C (:mod:`tiltquad.compiled.c_alloc`,
-        the twin of the Python solver: same iterates up to rounding; built on first use, ~8 s;
+        the twin of the Python solver: same iterates up to rounding, see there; built on first use, ~8 s;
         Python where no compiler works, with the loader's warning). Other methods, ``strict``
         and ``dt=None`` stay in Python.
     tilt_reaction : bool
@@ -296,13 +298,18 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     ------
     InputError
         Malformed ``force``, ``moment``, ``weights`` or ``idle_alpha``; ``params`` not a
-        :class:`VehicleParams`.
+        :class:`VehicleParams`; an option of another method (``weights``/``idle_alpha`` with an
+        incremental method; ``u_now``, ``dt``, ``actuators``, ``max_iterations`` or ``priority=
+        "strict"`` with ``"exact"``).
     """
     instance(params, VehicleParams, "params")
     fx, fy, fz = real_vector(force, "force", 3)
     mx, my, mz = real_vector(moment, "moment", 3)
-    method = Method.EXACT if method is None and u_now is None else Method(method or "wls")
+    method = Method.EXACT if method is None and u_now is None else Method("wls" if method is None else method)
     if method is not Method.EXACT:
+        if weights is not None or idle_alpha is not None:
+            given = " and ".join(n for n, v in (("weights", weights), ("idle_alpha", idle_alpha)) if v is not None)
+            raise InputError(f"{given}: options of method 'exact' only (method {method.value!r})")
         return _incremental(method, (fx, fy, fz, mx, my, mz), params, u_now, dt, priority, actuators,
                             max_iterations, backend, tilt_reaction)
     if not isinstance(tilt_reaction, (bool, np.bool_)) or tilt_reaction:
@@ -310,6 +317,12 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
                          "tilt reaction")
     if backend not in ("python", "c"):
         raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
+    given = [n for n, v in (("u_now", u_now), ("dt", dt), ("actuators", actuators), ("max_iterations", max_iterations))
+             if v is not None]
+    if given:
+        raise InputError(f"{', '.join(given)}: options of the incremental methods, not of method 'exact'")
+    if Priority(priority) is not Priority.WEIGHTED:
+        raise InputError("priority 'strict' is an option of method 'wls'; 'exact' reduces by its own fixed order")
     w = _DEFAULT_WEIGHTS if weights is None else check_weights(weights)
     idle = (0.0, 0.0, 0.0, 0.0) if idle_alpha is None else real_vector(idle_alpha, "idle_alpha", 4)
     P = params
@@ -364,8 +377,9 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend
         act = _inc.default_actuators(P)
     elif not isinstance(act, Actuators) or act.kind is not ActuatorModel.REALISTIC:
         raise InputError(f"actuators = {shown(act)}: must be a realistic Actuators (its lags bound the step)")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
-        raise InputError(f"max_iterations = {shown(max_iterations)}: must be an int >= 1")
+    plan = _inc.planning_params(P, act)  # the actuators' omega_max and alpha_max
+    max_iterations = ((8 if dt is not None else 30) if max_iterations is None
+                      else integer(max_iterations, "max_iterations", minimum=1, maximum=10_000))
     priority = Priority(priority)
     if backend not in ("python", "c"):
         raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
@@ -377,7 +391,7 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend
     in_c = backend == "c" and method is Method.WLS and priority is Priority.WEIGHTED and dt is not None
     w_des = np.array(w, dtype=float)
     u, its, converged, names, w_got, X, Z, m_re = _inc.allocate_incremental(
-        method, w_des, u_now, P, dt, priority, act, max_iterations, "c" if in_c else "python", bool(tilt_reaction))
+        method, w_des, u_now, plan, dt, priority, act, max_iterations, "c" if in_c else "python", bool(tilt_reaction))
     active = tuple(tuple(_LIMIT_NAMES[n] for n in r) for r in names)
     a = Allocation(u=u, X=X, Z=Z, force_requested=w_des[:3], moment_requested=w_des[3:], saturated=False,
                    active_limits=active, message="", params=P, method=method, iterations=its, tilt_reaction=m_re)

@@ -106,8 +106,23 @@ def lsei_box(A: np.ndarray, b: np.ndarray, E: np.ndarray | None, lo: np.ndarray,
     return x
 
 
-def _level_costs(r: np.ndarray) -> tuple[float, float, float]:
+def _scales(params) -> np.ndarray:
+    f, m = params.m * params.g, params.m * params.g * params.l
+    return np.array([1.0 / f, 1.0 / f, 1.0 / f, 1.0 / m, 1.0 / m, 1.0 / m])
+
+
+def _level_costs(y, w_des, wrench, S0) -> tuple[float, ...]:
+    """Squared scaled error of each level (:data:`LEVELS`) at ``y``, on the nonlinear model."""
+    r = S0 * (wrench(y) - w_des)
     return tuple(float(np.sum(r[list(rows)] ** 2)) for rows in LEVELS)
+
+
+def _lexically_better(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    """Level costs ``a`` better than ``b``: the first level that differs beyond rounding decides."""
+    for ca, cb in zip(a, b):
+        if abs(ca - cb) > 1e-9 * max(ca, cb) + _FLOOR:
+            return ca < cb
+    return False
 
 
 def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max_iterations: int,
@@ -116,9 +131,40 @@ def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max
 
     ``S_merit`` (6,) the strict priority weights (step acceptance); ``wrench(y)`` → ``w`` (6,),
     ``wrench_jac(y, B)`` → ``w`` with ``B`` (6, 8) filled; ``ref`` (8,) the reference input.
+
+    All levels are solved at once (:func:`_sequential_qp`). Where that leaves the moments or the
+    vertical force unmet, the sequential QP can have stopped where a lower level's demand led it
+    (a stationary point of the nonlinear path, not of the levels above): the levels are then
+    solved once more in stages, the moments alone, then with the vertical force, then all, each
+    from the last, and the lexically best of the four ends is returned (its level costs on the
+    nonlinear model compared from the moments down). At most ``4 max_iterations``
+    linearisations; ``iterations`` counts them all.
     """
-    f, m = params.m * params.g, params.m * params.g * params.l
-    S0 = np.array([1.0 / f, 1.0 / f, 1.0 / f, 1.0 / m, 1.0 / m, 1.0 / m])
+    args = (lo, hi, params, wrench, wrench_jac, ref, max_iterations, regularisation, proximal)
+    y1, its, conv = _sequential_qp(w_des, y, S_merit, LEVELS, *args)
+    S0 = _scales(params)
+    best = (_level_costs(y1, w_des, wrench, S0), y1, conv)
+    if best[0][0] <= _FLOOR and best[0][1] <= _FLOOR:
+        return y1, its, conv
+    ys = y
+    for n in (1, 2, 3):
+        levels = LEVELS[:n]
+        kept = [i for rows in levels for i in rows]
+        S_n = np.zeros(6)
+        S_n[kept] = S_merit[kept]
+        ys, k, c = _sequential_qp(w_des, ys, S_n, levels, *args)
+        its += k
+        costs = _level_costs(ys, w_des, wrench, S0)
+        if _lexically_better(costs, best[0]):
+            best = (costs, ys, c)
+    return best[1], its, best[2]
+
+
+def _sequential_qp(w_des, y, S_merit, levels, lo, hi, params, wrench, wrench_jac, ref, max_iterations: int,
+                   regularisation: float, proximal: tuple[float, float, float]):
+    """The sequential QP of ``levels`` (a leading part of :data:`LEVELS`) from ``y``; the merit
+    ``S_merit`` (zero on the rows of the levels left out)."""
+    S0 = _scales(params)
     B = np.empty((6, 8))
     w = wrench_jac(y, B)
 
@@ -139,7 +185,7 @@ def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max
         A = S0[:, None] * B0
         b = S0 * (w_des - w0) + A @ y0
         x, E = y0.copy(), None
-        for rows in LEVELS:
+        for rows in levels:
             rows = list(rows)
             x = lsei_box(A[rows], b[rows], E, tlo, thi, x)
             E = A[rows] if E is None else np.vstack([E, A[rows]])
