@@ -89,6 +89,10 @@ def test_linearize_formats(capsys, tmp_path):
     assert code == 0 and (tmp_path / "a.mat").stat().st_size > 0
     code, out, _ = run(capsys, "linearize", "--symbolic", "--format", "text")
     assert code == 0 and "k_p" in out or "kₚ" in out
+    assert out.startswith("states (A, B): p q r phi theta psi u v w xE yE zE\n")
+    assert run(capsys, "linearize", "--symbolic")[1] == out  # text by default
+    code, _, err = run(capsys, "linearize", "--symbolic", "--attitude-deg", "0,10,0", "--states", "full")
+    assert code == 2 and "it takes no --attitude-deg, --states" in err and err.count("\n") == 1, err
 
 
 @pytest.mark.parametrize("args, fragment", [
@@ -196,6 +200,8 @@ def test_a_saved_design_flies_again_and_weights_come_from_the_cli(capsys, tmp_pa
     (["--max-deviation", "xE=0.2", "--design", "lqr.json"], "give either --design or --max-deviation"),
     (["--design", "missing.json"], "missing.json: cannot read result file"),
     (["--record-every", "0"], "record_every"),
+    (["--design", "lqr.json", "--controller", "lqi"], "give either --design or --controller"),
+    (["--design", "lqr.json", "--controller-dt", "0.004"], "give either --design or --controller-dt"),
 ])
 def test_design_options_errors_one_line(capsys, tmp_path, args, fragment):
     code, _, err = run(capsys, "simulate", "hover-recovery", "-o", str(tmp_path / "x"), "--no-plots", *args)
@@ -214,3 +220,26 @@ def test_a_design_for_another_vehicle_is_refused(capsys, tmp_path):
                        str(heavy), "-o", str(tmp_path / "x"), "--no-plots")
     assert code == 2 and "its gains differ from this vehicle's redesign" in err and err.count("\n") == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_report_from_runs_shows_their_vehicle_and_keeps_foreign_files(capsys, tmp_path):
+    """``report --from`` shows the vehicle that flew (its summary.json), not the default preset;
+    a report.html that is not a tiltquad report is never replaced without --force."""
+    data = P.to_dict()
+    data["m"] = 0.8
+    heavy = tmp_path / "heavy.toml"
+    heavy.write_text("\n".join(f"{k} = {v!r}" for k, v in data.items()))
+    run_dir = tmp_path / "heavy_run"
+    assert run(capsys, "simulate", "hover-recovery", "--params", str(heavy), "-o", str(run_dir), "--no-plots")[0] == 0
+    code, _, err = run(capsys, "report", "--from", str(run_dir), "-o", str(tmp_path / "rep"))
+    assert code == 0, err
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert f"vehicle from {run_dir / 'summary.json'}" in page
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.html").write_text("my notes")
+    code, _, err = run(capsys, "report", "--from", str(run_dir), "-o", str(mine))
+    assert code == 2 and "is not a tiltquad report" in err and err.count("\n") == 1, err
+    assert (mine / "report.html").read_text() == "my notes"
+    assert run(capsys, "report", "--from", str(run_dir), "-o", str(mine), "--force")[0] == 0
+    assert "tiltquad" in (mine / "report.html").read_text()[:4096]

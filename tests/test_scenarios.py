@@ -100,3 +100,29 @@ def test_linear_and_nonlinear_agree_for_small_perturbations(kind):
     cmp = linear_vs_nonlinear(P, ctrl, 0.25 * base, t_final=2.0)
     assert cmp.max_error < 0.05 * np.abs(cmp.x_linear).max()  # within 5 % at 7.5 cm / 3 deg
     np.testing.assert_array_equal(cmp.x_linear[0], cmp.x_nonlinear[0])
+
+
+def test_a_flight_that_ended_early_holds_nothing():
+    """Rotors off from 0.1 m: the flight hits the ground before any hold window. Its hold errors
+    are None (as settling_time_s), never the perfect 0.0 they read before (a walkthrough found
+    'hold_position_error_m: 0.0' for a rotor failure that crashed)."""
+    from tiltquad.sim.scenarios import metrics
+
+    class Off:
+        state_names = ()
+
+        def initial_state(self):
+            return np.zeros(0)
+
+        def __call__(self, t, x, z, ref, dt):
+            return np.zeros(8), z
+
+    Pd = tq.VehicleParams.default()
+    spec = scenario("hover-recovery", Pd)
+    x0 = spec.x0.copy()
+    x0[11] = 0.1
+    tr = tq.simulate(Pd, Off(), x0=x0, t_final=spec.t_final, dt=1e-3, actuators="ideal", ground=True,
+                     reference=spec.reference)
+    m = metrics(tr, spec, Pd)
+    assert m["status"] == "ground" and m["settling_time_s"] is None
+    assert m["hold_position_error_m"] is None and m["hold_attitude_error_deg"] is None

@@ -99,16 +99,31 @@ def render_op(op, fmt: str) -> str:
 @states_option
 @click.option("--format", "fmt", type=click.Choice(["table", "json", "latex", "mat", "text"]), default="table",
               show_default=True, help="'mat' needs -o; 'text' only with --symbolic.")
-@click.option("--symbolic", is_flag=True, help="Print the level-hover A and B in terms of the parameters.")
+@click.option("--symbolic", is_flag=True, help="Print the level-hover A, B (12 states) and A_reduced, B_reduced "
+                                               "(10) in terms of the parameters (no point options).")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, help="Write to this file.")
 def linearize_cmd(params_file, attitude_deg, velocity, objective, states, fmt, symbolic, output) -> None:
     """Exact linear model (A, B) at an operating point."""
     if symbolic:
         from .. import symbolic as sym
 
+        ctx = click.get_current_context()
+        if ctx.get_parameter_source("fmt") is click.core.ParameterSource.DEFAULT:
+            fmt = "text"
         if fmt not in ("latex", "text"):
-            raise Fail(f"--format {fmt!r} with --symbolic: expected 'latex' or 'text'")
-        emit(sym.hover_linear_model_text(fmt), output)
+            raise Fail(f"--format {fmt!r} with --symbolic: expected 'latex' or 'text' (default text)")
+        given = [f"--{o.replace('_file', '').replace('_', '-')}" for o in
+                 ("params_file", "attitude_deg", "velocity", "objective", "states")
+                 if ctx.get_parameter_source(o) is not click.core.ParameterSource.DEFAULT]
+        if given:
+            raise Fail(f"--symbolic is the level hover in terms of the parameters, in both layouts; "
+                       f"it takes no {', '.join(given)}")
+        from ..state import INPUT_NAMES, REDUCED_STATE_NAMES, STATE_NAMES
+
+        c = "% " if fmt == "latex" else ""
+        head = (f"{c}states (A, B): {' '.join(STATE_NAMES)}\n{c}states (A_reduced, B_reduced): "
+                f"{' '.join(REDUCED_STATE_NAMES)}\n{c}inputs: {' '.join(INPUT_NAMES)}\n")
+        emit(head + sym.hover_linear_model_text(fmt), output)
         return
     from ..linearize import linearize
 

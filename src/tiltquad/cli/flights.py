@@ -159,6 +159,11 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     if design_file is not None:
         if max_deviation is not None:
             raise Fail("--design carries its own weights; give either --design or --max-deviation")
+        ctx = click.get_current_context()
+        given = [f"--{o.replace('_', '-')}" for o in ("controller", "controller_dt")
+                 if ctx.get_parameter_source(o) is not click.core.ParameterSource.DEFAULT]
+        if given:
+            raise Fail(f"--design carries its own controller and period; give either --design or {' and '.join(given)}")
         saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
     target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
     # A second process imports matplotlib while this one flies, then draws half of the plots.
@@ -261,8 +266,11 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
     """Write OUT/report.html: one self-contained page (offline) with the whole design and its flights."""
     from ..report import build_report, build_static, is_montecarlo_dir
 
+    from ..report.html import check_report_target
+
     out = Path(out_dir)
     P = load_vehicle(params_file)
+    check_report_target(out, force=force)  # before anything flies
     if from_dirs:
         if scenarios:
             raise Fail("--from rebuilds from files; give either --from or --scenario")
@@ -287,7 +295,8 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
         for name, target in zip(names, targets):
             result = run_scenario(name, P, controller=controller, progress=True)
             folders.append(write_run(result, P, target, force=force))
-    path = build_report(folders, params=params_file or P, out=out)
+    # the vehicle of the runs (their summary.json), or of the --params file, never the default silently
+    path = build_report(folders, params=params_file, out=out, force=force)
     if static:
         build_static(folders, out / "figures")
     click.echo(str(path))

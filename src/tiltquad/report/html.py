@@ -32,6 +32,7 @@ from markupsafe import Markup
 
 from .._format import complex_str
 from .._io import atomic_write_text
+from ..errors import InputError
 from ..params import VehicleParams
 from . import labels
 from ._errata import errata_rows
@@ -54,7 +55,8 @@ REPORT_NAME = "report.html"
 
 # ------------------------------------------------------------------------------ public API
 def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | str | os.PathLike | None = None,
-                 out: str | os.PathLike, title: str | None = None, max_frames: int = MAX_FRAMES) -> Path:
+                 out: str | os.PathLike, title: str | None = None, max_frames: int = MAX_FRAMES,
+                 force: bool = False) -> Path:
     """Write the flight report of the simulation folders ``dirs`` to ``out/report.html``.
 
     Parameters
@@ -73,6 +75,9 @@ def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | s
     title : str, optional
     max_frames : int
         Largest number of animation frames per 3D viewer.
+    force : bool
+        Replace the file even where it is not a tiltquad report (its ``<meta name="generator">``):
+        without it, someone else's file of that name is refused (:func:`check_report_target`).
 
     Returns
     -------
@@ -82,16 +87,34 @@ def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | s
     Raises
     ------
     InputError
-        A folder is missing or a result file is malformed (the message names it).
+        A folder is missing or a result file is malformed (the message names it); the report
+        file exists and is not a tiltquad report (and ``force`` is false).
     ParamsError
         ``params`` is not a valid vehicle.
     """
+    path = check_report_target(out, force=force)
     runs = [load_envelope(d) if is_envelope_dir(d) else load_robustness(d) if is_robustness_dir(d)
             else load_allocation(d) if is_allocation_dir(d) else load_folder(d) for d in dirs]
     text = render_report(runs, params=params, title=title, max_frames=max_frames)
+    return atomic_write_text(path, text)
+
+
+def check_report_target(out: str | os.PathLike, *, force: bool = False) -> Path:
+    """The report file of ``out`` (:func:`build_report`), refused in one line (:class:`InputError`)
+    where it is a symbolic link, not a regular file, or (unless ``force``) a file that is not a
+    tiltquad report: only a page whose first 4 kB hold ``<meta name="generator" content="tiltquad``
+    is replaced."""
     out = Path(out)
     path = out if out.suffix.lower() in (".html", ".htm") else out / REPORT_NAME
-    return atomic_write_text(path, text)
+    if path.is_symlink() or (path.exists() and not path.is_file()):
+        raise InputError(f"{str(path)!r}: is a symbolic link or not a regular file; give another output folder")
+    if path.exists() and not force:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+        if b'<meta name="generator" content="tiltquad' not in head:
+            raise InputError(f"{str(path)!r}: exists and is not a tiltquad report; choose another folder or pass "
+                             "--force to replace it")
+    return path
 
 
 def render_report(runs: Sequence[Run | MonteCarloRun], *, params: VehicleParams | str | os.PathLike | None = None,
@@ -211,7 +234,7 @@ def _version() -> str:
 
 def _resolve_params(params, runs: Sequence[Run]) -> tuple[VehicleParams, str | None, str]:
     if isinstance(params, VehicleParams):
-        return params, None, "given to the report"
+        return params, None, "the VehicleParams given to build_report"
     if params is not None:
         from .vehicle import read_params_file
 

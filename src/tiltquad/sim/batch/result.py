@@ -231,7 +231,7 @@ class BatchResult:
         -------
         dict
             The same keys as :func:`tiltquad.sim.scenarios.metrics`, each an array (N,):
-            floats (``settling_time_s`` NaN where that function returns None) and ``status`` as
+            floats (``settling_time_s`` and the hold errors NaN where that function returns None) and ``status`` as
             str. Equal to ``metrics(tq.simulate(...), spec, params_i)`` for each vehicle to
             rounding.
 
@@ -268,8 +268,10 @@ class BatchResult:
             "max_abs_phi_deg": np.degrees(self.max_abs_phi),
             "max_abs_theta_deg": np.degrees(self.max_abs_theta),
             "max_abs_alpha_deg": np.degrees(np.max(self.max_abs_alpha, axis=1)),
-            "hold_position_error_m": self.hold_position_error.copy(),
-            "hold_attitude_error_deg": np.degrees(self.hold_attitude_error),
+            # NaN where sim.scenarios.metrics says None: ended early, or no hold window
+            "hold_position_error_m": np.where(completed & bool(used.holds), self.hold_position_error, np.nan),
+            "hold_attitude_error_deg": np.where(completed & bool(used.holds), np.degrees(self.hold_attitude_error),
+                                                np.nan),
             "peak_position_error_m": self.max_position_error.copy(),
             "control_effort_Ns": self.thrust_impulse.copy(),
             "saturated_fraction": fraction,
