@@ -34,7 +34,7 @@ from .actuators import ServoModel
 from .sim.faults import RotorFailure, ServoStuck, recovery_controller, run_failure_scenario
 from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
                   SimStatus, Trajectory, simulate, simulate_batch)
-from .sim.scenarios import ControllerKind, Scenario, run_scenario
+from .sim.scenarios import ControllerKind, Scenario, run_pose_scenario, run_scenario
 from .state import INPUT_NAMES, REDUCED_STATE_NAMES, STATE_NAMES
 from .trim import Objective, OperatingPoint, TrimStatus, hover, trim
 
@@ -50,7 +50,7 @@ __all__ = [
     "lqr", "design_default", "LQRDesign", "LQRController", "allocate", "AllocationController", "AllocationStatus", "AllocationMethod", "AllocationPriority", "Setpoint",
     "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "ServoModel", "Integrator", "SimStatus",
     "ConstantWind", "Gust1Cosine", "DrydenTurbulence",
-    "Scenario", "ControllerKind", "run_scenario",
+    "Scenario", "ControllerKind", "run_scenario", "run_pose_scenario",
     "RotorFailure", "ServoStuck", "run_failure_scenario", "recovery_controller",
     "PoseTrajectory", "GainSchedule", "TrackingController", "TimeVaryingLQR",
     "wrench_set", "WrenchSet", "hover_envelope", "HoverEnvelope", "failed_hover", "failure_table", "FailureCase",

@@ -152,7 +152,13 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
         click.echo(f"wrote {folder}", err=True)
         exit_on_early_end(result)
         return
+    if scenario not in {s.value for s in Scenario}:
+        raise Fail(f"unknown scenario {scenario!r}; choices: {', '.join(repr(s.value) for s in Scenario)}, "
+                   f"{', '.join(repr(s) for s in SPECIAL_SCENARIOS)}")
     name = Scenario(scenario)
+    if name is not Scenario.TILTED_HOVER and (click.get_current_context().get_parameter_source("tilt_deg")
+                                              is not click.core.ParameterSource.DEFAULT):
+        raise Fail(f"--tilt-deg: only tilted-hover flies a tilt (not {scenario})")
     P = load_vehicle(params_file)
     weights = _weights(max_deviation)
     saved = None
@@ -354,6 +360,10 @@ def montecarlo_command(scenario, n, uncertainty_file, seed, controller, params_f
     or an unreachable scheduler (one line on stderr, nothing written); 130 interrupted (the
     chunks so far are kept: continue with --resume).
     """
+    from .special_flights import SPECIAL_SCENARIOS
+
+    if scenario in SPECIAL_SCENARIOS and scenario != "servo-stuck":
+        raise Fail(f"{scenario}: its campaign is `tiltquad montecarlo-special {scenario}`")
     name = Scenario(scenario).value
     if require is not None and not 0.0 <= require <= 1.0:  # also refuses NaN
         raise InputError(f"--require {shown(require)}: must be a success rate in [0, 1]")

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from .common import (
+    Fail,
     cli,
     force_option,
     format_option,
@@ -108,10 +109,11 @@ def fly_cmd(trajectory_file, params_file, actuators, locked_tilts, out_dir, no_p
 def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
     """Print the hover-after-failure table (strict / relaxed / none, margin, attitude, inputs) and
     optionally write the strict-hover margin maps."""
-    from ..envelope.export import cases_for, parse_stuck_tilts, render_cases, write_maps
+    from ..envelope.export import cases_for, check_stuck_tilts, parse_stuck_tilts, render_cases, write_maps
 
     P = load_vehicle(params_file)
     tilts = parse_stuck_tilts(stuck)
+    check_stuck_tilts(tilts, P)
     cases = cases_for(P, failed, tilts)
     click.echo(render_cases(cases, P, fmt))
     if out_dir is not None:
@@ -155,6 +157,13 @@ def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, wor
     from .._format import to_json
     from ..montecarlo.uncertainty import load_uncertainty
 
+    ctx = click.get_current_context()
+    theirs = ("engine", "hover_kind", "workers") if flight != "rotor-failure" else ("fidelity", "join")
+    given = [f"--{o.replace('_', '-')}" for o in theirs
+             if ctx.get_parameter_source(o) is not click.core.ParameterSource.DEFAULT]
+    if given:
+        raise Fail(f"{flight}: {', '.join(given)} {'is' if len(given) == 1 else 'are'} for "
+                   f"{'rotor-failure' if flight != 'rotor-failure' else 'the pose flights'} only")
     special = importlib.import_module("tiltquad.montecarlo.special")
     P = load_vehicle(params_file)
     unc = None if uncertainty_file is None else load_uncertainty(uncertainty_file)

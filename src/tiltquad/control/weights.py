@@ -73,8 +73,11 @@ def default_input_deviation(u0, *, omega_max: float, alpha_max: float) -> np.nda
     bad = [i for i in range(8) if not dev[i] > 0.0]
     if bad:
         i = bad[0]
-        raise InputError(f"no actuator headroom for a default weight on {INPUT_NAMES[i]} = {u0[i]!r} "
-                         f"(omega_max={omega_max!r}, alpha_max={alpha_max!r}); give R or max_deviation")
+        why = ("the rotor is stopped there (at hover: g = 0 or no weight to carry)" if i < 4 and speed[i] == 0.0
+               else "it is at its limit there")
+        raise InputError(f"no actuator headroom for a default weight on {INPUT_NAMES[i]} = {float(u0[i])!r}: {why} "
+                         f"(omega_max = {float(omega_max)!r}, alpha_max = {float(alpha_max)!r}); give R or "
+                         f"max_deviation (--max-deviation {INPUT_NAMES[i]}=...)")
     return dev
 
 

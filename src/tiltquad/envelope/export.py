@@ -31,8 +31,18 @@ def parse_stuck_tilts(items) -> dict[int, float]:
             rotor, value = 0, math.nan
         if not sep or not 1 <= rotor <= 4 or not math.isfinite(value):
             raise InputError(f"--stuck-tilt {text[:80]!r}: must be K=DEG with K in 1..4 and DEG a number")
+        if rotor in out:
+            raise InputError(f"--stuck-tilt {text[:80]!r}: servo {rotor} is given twice")
         out[rotor] = math.radians(value)
     return out
+
+
+def check_stuck_tilts(tilts: dict[int, float], params: VehicleParams) -> None:
+    """One-line InputError, in degrees as the option is, for a stuck tilt beyond ``alpha_max``."""
+    for k, a in tilts.items():
+        if abs(a) > params.alpha_max:
+            raise InputError(f"--stuck-tilt {k}={math.degrees(a):g}: beyond alpha_max = "
+                             f"{math.degrees(params.alpha_max):g} deg")
 
 
 def cases_for(params: VehicleParams, failed=(), stuck=None) -> list[FailureCase]:

@@ -94,7 +94,7 @@ def steady_error_warning(controller: str, uncertainty: Uncertainty) -> str | Non
     if not causes:
         return None
     return (f"controller {controller!r} has no integral action, but the uncertainty has {' and '.join(causes)}: "
-            "every flight keeps a steady position error and many will fail the success criterion; "
+            "every flight keeps a steady position error, which may fail the success criterion; "
             f"controller {DEFAULT_CONTROLLER!r} (the default) is designed for it")
 
 
