@@ -102,6 +102,14 @@ def test_linearize_formats(capsys, tmp_path):
     (["linearize", "--attitude-deg", "0,10,0"], "use states='full'"),
     (["linearize", "--format", "mat"], "give -o FILE"),
     (["analyze", "--outputs", "xE,nope"], "'nope' is not a state"),
+    # options that do not apply are refused, never silently ignored
+    (["simulate", "gust", "--tilt-deg", "30", "--no-plots"], "--tilt-deg: only tilted-hover flies a tilt"),
+    (["simulate", "nosuch"], "'gust', 'rotor-failure', 'servo-stuck', 'pose-circle', 'pose-inspect'"),
+    (["montecarlo", "rotor-failure", "--n", "3"], "its campaign is `tiltquad montecarlo-special rotor-failure`"),
+    (["montecarlo-special", "rotor-failure", "--n", "3", "--join", "3"], "--join is for the pose flights only"),
+    (["montecarlo-special", "pose-circle", "--n", "3", "--workers", "2"], "--workers is for rotor-failure only"),
+    (["envelope", "--stuck-tilt", "1=10", "--stuck-tilt", "1=20"], "servo 1 is given twice"),
+    (["envelope", "--stuck-tilt", "1=200"], "--stuck-tilt 1=200: beyond alpha_max = 90 deg"),
 ])
 def test_point_errors_one_line(capsys, args, fragment):
     code, _, err = run(capsys, *args)
