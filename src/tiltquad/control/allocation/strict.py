@@ -28,6 +28,13 @@ error a step leaves in a higher level weighs 1e4-1e8 times a lower level's gain 
 although the next linearisation removes it) and that point is taken if it lowers the error; else
 the box trust region around ``y_k`` shrinks. At a fixed point the moments are met as well as the box
 allows on the nonlinear model, the vertical force as well as that leaves, and so on.
+
+That fixed point is one of the nonlinear path the lower levels' demands led to: where it leaves
+the moments or the vertical force unmet, the levels are solved once more in stages (the moments
+alone, then with the vertical force, then all, each from the last) and the lexically best end is
+kept (:func:`solve_strict`). A hostile review found a lateral demand that had stopped the yaw
+moment 2.4e-3 N m short although the moments alone were reachable
+(``tests/test_alloc_strict.py``).
 """
 
 from __future__ import annotations
