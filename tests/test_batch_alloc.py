@@ -118,8 +118,11 @@ def test_batch_flies_the_allocation_controller_as_simulate(batch_kernel, name, i
     vehicle's batch flight equals tq.simulate with the same controller (backend='c') to 1e-9 on
     the final state, the integrators and the scenario's metrics (measured: the state within
     3e-10 over the whole flight, 5e-12 at the end; metrics 1.3e-9 deg, 5e-10 rel). The actual
-    inputs and u_prev to 1e-9 of omega_max and 1e-7 rad: ulp differences move the tilts along the
-    squeeze modes, which change no wrench (1.1e-8 rad, 1e-10 of omega_max measured)."""
+    inputs to 1e-9 of omega_max and u_prev to 2e-9, both to 1e-7 rad: ulp differences move the
+    tilts along the squeeze modes, which change no wrench (1.1e-8 rad measured), and the rotor
+    speeds of the saturated steps, where wls polishes to 1e-7 of its error (1.1e-9 of omega_max
+    measured, since its out-of-reach test was tightened from 1e-6 so that it is never worse than
+    the baselines)."""
     import tiltquad as tq
     from tiltquad.sim.scenarios import allocation_scenario, metrics
 
@@ -141,7 +144,7 @@ def test_batch_flies_the_allocation_controller_as_simulate(batch_kernel, name, i
         assert res.status[i] == tr.status.value == "completed"
         np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-9)
         np.testing.assert_allclose(res.x[i], tr.x, rtol=0, atol=1e-9)  # the recorded flight
-        np.testing.assert_allclose(res.z[i][:, :4] / P.omega_max, tr.z[:, :4] / P.omega_max, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(res.z[i][:, :4] / P.omega_max, tr.z[:, :4] / P.omega_max, rtol=0, atol=2e-9)
         for a, b in ((res.final_actuators[i], tr.u[-1]), (res.final_z[i, :8], tr.z[-1, :8])):
             np.testing.assert_allclose(a[:4] / P.omega_max, b[:4] / P.omega_max, rtol=0, atol=1e-9)
             np.testing.assert_allclose(a[4:], b[4:], rtol=0, atol=1e-7)

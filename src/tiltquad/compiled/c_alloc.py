@@ -267,7 +267,7 @@ static int tqa_sqp(const double *wd, double *y, const double *lo, const double *
         if (t == 1.0) mu = fmax(0.1 * mu, TQA_MUMIN);
         if (J[0] <= TQA_FLOOR) return k;
         if (mu <= TQA_MU0 && Jp0 - J[0] <= 1e-9 * Jp0) return k;
-        if (t == 1.0 && J[0] > 1e6 * TQA_FLOOR && fabs(J[0] - J_pred) <= 1e-6 * J[0] && J_damp <= 1e-3 * J[0]) return k;
+        if (t == 1.0 && J[0] > 1e6 * TQA_FLOOR && fabs(J[0] - J_pred) <= 1e-7 * J[0] && J_damp <= 1e-3 * J[0]) return k;
         tqa_wrench_jac(y, K, w, B);
     }
     *conv = 0;

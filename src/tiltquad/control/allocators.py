@@ -32,7 +32,7 @@ Methods
     and solve again, re-linearise;
     at most ``max_iterations`` linearisations. It stops when the demand is met (to the rounding
     floor), when an undamped step stalls, or out of reach: the linearisation held (the model gave
-    the predicted error to 1e-6) and neither the damping nor the pull held the step short (their
+    the predicted error to 1e-7) and neither the damping nor the pull held the step short (their
     cost at most 1e-3 of the error). ``S`` = the priority weights over the wrench
     scales, ``y_ref`` = the least-norm virtual inputs of the demand (the minimum-thrust
     split), ``γ`` = :data:`REGULARISATION`, ``μ`` = :data:`PROXIMAL`.
@@ -536,7 +536,7 @@ def _wls(w_des, y, lo, hi, S, wrench, wrench_jac, ref, max_iterations):
             return y, k, True
         if mu <= PROXIMAL[0] and J_prev[0] - J[0] <= 1e-9 * J_prev[0]:  # undamped and stalled
             return y, k, True
-        if t == 1.0 and J[0] > 1e6 * _FLOOR and abs(J[0] - J_pred) <= 1e-6 * J[0] and J_damp <= 1e-3 * J[0]:
+        if t == 1.0 and J[0] > 1e6 * _FLOOR and abs(J[0] - J_pred) <= 1e-7 * J[0] and J_damp <= 1e-3 * J[0]:
             return y, k, True  # out of reach and the linearisation held: another QP would not move
         w = wrench_jac(y, B)
     return y, max_iterations, False
