@@ -93,7 +93,7 @@ def test_reaction_compensation_estimates_the_actuators_exactly_and_levels_the_da
     """reaction_compensation=True: the controller's estimate of Ω, α (integrated under its own
     saturated commands) is the simulator's actual input, bitwise, at every controller update;
     adding the tilt part of ḣ to the allocated moment cuts the full-model dash's peak attitude error
-    by more than half (measured 20.05 -> 7.30° exact, 16.59 -> 5.75° wls)."""
+    by more than half (measured 20.05 -> 7.30° exact, 16.59 -> 5.80° wls)."""
     from tiltquad.actuators import Actuators
     from tiltquad.control.allocation import AllocationController
     from tiltquad.sim.scenarios import allocation_scenario
@@ -156,7 +156,7 @@ def test_the_square_under_the_full_model_stays_level_with_the_default_allocation
 def test_planned_tilt_reaction_levels_the_full_dash_further():
     """reaction_compensation='planned': wls plans the reaction torque of its own tilt step
     (allocate(..., tilt_reaction=True)) instead of adding the current one to the moment; on the
-    full-model dash the peak attitude error falls from 5.75° ("rate") to 5.14° (measured), every
+    full-model dash the peak attitude error falls from 5.80° ("rate") to 5.14° (measured), every
     command within the limits (the second-order servo itself, driven at its rate limit more
     often, overshoots alpha_max by 2.0 mrad: the plan is first order, the servo model has no end
     stop), and the controller keeps no second-order estimate."""

@@ -26,13 +26,13 @@ difference of the controller's first-order estimates made every allocator diverg
 not merged); ``reaction_compensation=True`` estimates the second-order servo's rate instead
 (exactly: the controller integrates the planning actuators under its own commands) and adds
 the tilt part of ``ḣ``: peak attitude error under ``"full"`` (exact / wls /
-sequential-desaturation) dash 7.30 / 5.75 / 7.19°, pitch-step 12.09 / 11.85 / 13.22° (against
+sequential-desaturation) dash 7.30 / 5.80 / 7.19°, pitch-step 12.09 / 11.85 / 13.22° (against
 10.41° with ideal actuators: the loops' own lag). Every allocator gains, so wls's margin over
-the others shrinks: 21 % and 20 % on the dash, 2 % and 10 % on the pitch-step, where even the
+the others shrinks: 20 % and 19 % on the dash, 2 % and 10 % on the pitch-step, where even the
 ideal-actuator floor is not 30 % below exact's 12.09°. ``reaction_compensation="planned"``
 lets ``wls`` plan the reaction of its own tilt step instead (the others keep ``True``), and so
 use it as a moment source (faster tilts, at the rate limit 16 % and 23 % of the time against 4 %
-and 3 %): dash 5.75 -> 5.14° (30 % and 28 % below exact and sequential-desaturation, the target
+and 3 %): dash 5.80 -> 5.14° (30 % and 28 % below exact and sequential-desaturation, the target
 missed by 0.03° and 0.11°) with its peak position error 0.54 -> 0.42 m; pitch-step 11.85 ->
 11.69°, but its peak position error 0.054 -> 0.58 m; and the second-order servo overshoots
 alpha_max by 2.0 and 7.0 mrad (``within_limits`` false; the commands stay within).

@@ -53,7 +53,7 @@ planning servos only) the controller keeps an estimate of the actual ``Ω, α, �
 commands, RK4 steps of at most 1 ms over the period; exact when they are the simulator's) and
 adds ``+J_M Σ Ω_i α̇_i ∂n_i/∂α_i`` of that estimate to the moment it allocates. Measured, full
 model (peak attitude error, exact / wls / sequential-desaturation): dash 20.05 / 16.59 / 16.63° ->
-7.30 / 5.75 / 7.19°, pitch-step 20.77 / 12.82 / 142.0° -> 12.09 / 11.85 / 13.22° (near the loops'
+7.30 / 5.80 / 7.19°, pitch-step 20.77 / 12.82 / 142.0° -> 12.09 / 11.85 / 13.22° (near the loops'
 own lag: 10.41° with ideal actuators). Python only: :func:`tiltquad.simulate_batch` refuses it.
 
 ``reaction_compensation="planned"`` (``allocator="wls"`` only) moves the compensation into the
@@ -67,7 +67,7 @@ it: a tilt step is a moment source (at hover, 0.297 of a requested 0.3 N m roll 
 from it within one 2 ms period; one period ahead only, the allocator does not see that the tilt
 must stop again), so the tilts move faster and spend less on the lateral force.
 Measured, full model (peak attitude error, peak position error, time at the tilt-rate limit):
-dash 5.75°, 0.54 m, 4 % with "rate" -> 5.14°, 0.42 m, 16 % with "planned" (exact and
+dash 5.80°, 0.54 m, 4 % with "rate" -> 5.14°, 0.42 m, 16 % with "planned" (exact and
 sequential-desaturation with "rate": 7.30°, 7.19°); pitch-step 11.85°, 0.054 m, 3 % -> 11.69°,
 0.58 m, 23 %. The commands stay within the limits, but the second-order servo, driven at its rate
 limit more often, overshoots alpha_max by 2.0 mrad (dash) and 7.0 mrad (pitch-step) where
