@@ -369,6 +369,8 @@ def montecarlo_command(scenario, n, uncertainty_file, seed, controller, params_f
         raise InputError(f"--require {shown(require)}: must be a success rate in [0, 1]")
     P = load_vehicle(params_file)
     out = Path(out_dir or f"out/montecarlo-{name}")
+    if resume and not out.exists():
+        click.echo(f"note: --resume: nothing to resume in {str(out)!r}; starting a new campaign there", err=True)
     try:
         res = montecarlo(name, n=n, uncertainty=uncertainty_file, seed=seed, controller=controller, params=P,
                          out_dir=out, chunk_size=chunk_size, workers=workers, scheduler=scheduler, resume=resume,
