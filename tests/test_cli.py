@@ -110,6 +110,9 @@ def test_linearize_formats(capsys, tmp_path):
     (["montecarlo-special", "pose-circle", "--n", "3", "--workers", "2"], "--workers is for rotor-failure only"),
     (["envelope", "--stuck-tilt", "1=10", "--stuck-tilt", "1=20"], "servo 1 is given twice"),
     (["envelope", "--stuck-tilt", "1=200"], "--stuck-tilt 1=200: beyond alpha_max = 90 deg"),
+    (["montecarlo", "hover-recovery", "--n", "4", "--tilt-deg", "45"], "only tilted-hover flies a tilt (not hover-recovery)"),
+    (["simulate", "rotor-failure", "--rotor", "1", "--tilt-deg", "30"], "only tilted-hover flies a tilt (not rotor-failure)"),
+    (["linearize", "--format", "json", "-o", "/proc/x.json"], "No such file or directory: /proc/x.json"),
 ])
 def test_point_errors_one_line(capsys, args, fragment):
     code, _, err = run(capsys, *args)
@@ -251,3 +254,15 @@ def test_report_from_runs_shows_their_vehicle_and_keeps_foreign_files(capsys, tm
     assert (mine / "report.html").read_text() == "my notes"
     assert run(capsys, "report", "--from", str(run_dir), "-o", str(mine), "--force")[0] == 0
     assert "tiltquad" in (mine / "report.html").read_text()[:4096]
+
+
+def test_demo_refuses_a_foreign_report_before_flying_and_force_replaces_it(capsys, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.html").write_text("mine")
+    code, _, err = run(capsys, "demo", "-o", str(out))
+    assert code == 2 and "is not a tiltquad report" in err and err.count("\n") == 1, err
+    assert not (out / "translate-level").exists() and (out / "report.html").read_text() == "mine"  # nothing flown
+    code, _, err = run(capsys, "demo", "-o", str(out), "--force")
+    assert code == 0, err
+    assert '<meta name="generator" content="tiltquad' in (out / "report.html").read_text()[:4096]

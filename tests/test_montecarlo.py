@@ -404,6 +404,14 @@ def test_foreign_chunks_and_manifests_are_refused(tmp_path):
         mc.montecarlo("hover-recovery", out_dir=b, **kw)
     with pytest.raises(MonteCarloError, match="chunk_size: manifest 5, this run 6"):
         mc.montecarlo("hover-recovery", out_dir=a, **{**kw, "chunk_size": 6})
+    # a campaign of an earlier results revision (other metric definitions): never mixed in
+    old = tmp_path / "old"
+    shutil.copytree(a, old)
+    doc = json.loads((old / "manifest.json").read_text())
+    doc["run"]["results_revision"] = 1
+    (old / "manifest.json").write_text(json.dumps(doc))
+    with pytest.raises(MonteCarloError, match=r"belongs to another run \(results_revision: manifest 1, this run 2\)"):
+        mc.montecarlo("hover-recovery", out_dir=old, **kw)
 
     # another run's chunk under a listed name: refused, not "repaired"
     c = tmp_path / "c"

@@ -126,3 +126,24 @@ def test_a_flight_that_ended_early_holds_nothing():
     m = metrics(tr, spec, Pd)
     assert m["status"] == "ground" and m["settling_time_s"] is None
     assert m["hold_position_error_m"] is None and m["hold_attitude_error_deg"] is None
+
+
+def test_a_hold_window_never_reached_holds_nothing():
+    """A flight cut before its hold window (t_final 2 s, the window is 5-6 s): None in Python,
+    NaN in the batch, as the settled errors of a flight that ended early (both read 0.0)."""
+    from tiltquad.sim.scenarios import metrics
+
+    Pd = tq.VehicleParams.default()
+    spec = scenario("hover-recovery", Pd)
+    ctrl = make_controller("lqr", Pd, dt=2e-3)
+    tr = tq.simulate(Pd, ctrl, x0=spec.x0, t_final=2.0, dt=1e-3, controller_dt=2e-3, reference=spec.reference,
+                     integrator="rk4")
+    m = metrics(tr, spec, Pd)
+    assert m["status"] == "completed" and m["hold_position_error_m"] is None and m["hold_attitude_error_deg"] is None
+    full = metrics(tq.simulate(Pd, ctrl, x0=spec.x0, t_final=spec.t_final, dt=1e-3, controller_dt=2e-3,
+                               reference=spec.reference, integrator="rk4"), spec, Pd)
+    assert 0.0 < full["hold_position_error_m"] < 0.01
+    res = tq.simulate_batch(Pd, ctrl, x0=np.tile(spec.x0, (2, 1)), t_final=2.0, dt=1e-3, controller_dt=2e-3,
+                            reference=spec.reference, scenario=spec)
+    got = res.metrics(spec)
+    assert np.all(np.isnan(got["hold_position_error_m"])) and np.all(np.isnan(got["hold_attitude_error_deg"]))

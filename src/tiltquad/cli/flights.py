@@ -55,6 +55,9 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
     out = Path(out_dir)
     flights = ("translate-level", "hover-recovery")
     targets = [check_target(out / name, "simulate", force=force) for name in flights]
+    from ..report.html import check_report_target
+
+    check_report_target(out, force=force)  # before anything flies
     name = params_file or "the default vehicle (hummingbird-tilt)"
     click.echo(f"tiltquad demo: {name}: m = {P.m:g} kg, l = {P.l:g} m, thrust/weight {P.thrust_to_weight:.3g}")
     op = hover(P)
@@ -83,7 +86,7 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
                                            "max |phi|,|theta| [deg]", "saturated [%]")))
     from ..report import build_report
 
-    report = build_report(folders, params=params_file or P, out=out)
+    report = build_report(folders, params=params_file, out=out, force=force)  # the runs' vehicle
     click.echo(f"5. report     {report} ({report.stat().st_size / 1e6:.1f} MB; run folders: "
                f"{', '.join(str(f) for f in folders)})")
 
@@ -132,6 +135,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     from ..sim.scenarios import Scenario, run_scenario
     from .special_flights import SPECIAL_SCENARIOS, check_special_options, fly_special
 
+    _check_tilt_deg(scenario)
     actuator = check_special_options(scenario, rotor=rotor, servo=servo, detection_delay=detection_delay,
                                      hover_kind=hover_kind, locked_tilts=locked_tilts)
     if scenario in SPECIAL_SCENARIOS:
@@ -156,9 +160,6 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
         raise Fail(f"unknown scenario {scenario!r}; choices: {', '.join(repr(s.value) for s in Scenario)}, "
                    f"{', '.join(repr(s) for s in SPECIAL_SCENARIOS)}")
     name = Scenario(scenario)
-    if name is not Scenario.TILTED_HOVER and (click.get_current_context().get_parameter_source("tilt_deg")
-                                              is not click.core.ParameterSource.DEFAULT):
-        raise Fail(f"--tilt-deg: only tilted-hover flies a tilt (not {scenario})")
     P = load_vehicle(params_file)
     weights = _weights(max_deviation)
     saved = None
@@ -183,6 +184,13 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     click.echo(render_metrics(result, fmt))
     click.echo(f"wrote {folder}", err=True)
     exit_on_early_end(result)
+
+
+def _check_tilt_deg(scenario: str) -> None:
+    """``--tilt-deg`` given for a scenario that flies no tilt: a one-line error (never ignored)."""
+    given = click.get_current_context().get_parameter_source("tilt_deg") is not click.core.ParameterSource.DEFAULT
+    if given and scenario != Scenario.TILTED_HOVER.value:
+        raise Fail(f"--tilt-deg: only tilted-hover flies a tilt (not {scenario})")
 
 
 def _weights(text: str | None) -> dict[str, float] | None:
@@ -365,6 +373,7 @@ def montecarlo_command(scenario, n, uncertainty_file, seed, controller, params_f
     if scenario in SPECIAL_SCENARIOS and scenario != "servo-stuck":
         raise Fail(f"{scenario}: its campaign is `tiltquad montecarlo-special {scenario}`")
     name = Scenario(scenario).value
+    _check_tilt_deg(name)
     if require is not None and not 0.0 <= require <= 1.0:  # also refuses NaN
         raise InputError(f"--require {shown(require)}: must be a success rate in [0, 1]")
     P = load_vehicle(params_file)

@@ -41,8 +41,8 @@ def check_stuck_tilts(tilts: dict[int, float], params: VehicleParams) -> None:
     """One-line InputError, in degrees as the option is, for a stuck tilt beyond ``alpha_max``."""
     for k, a in tilts.items():
         if abs(a) > params.alpha_max:
-            raise InputError(f"--stuck-tilt {k}={math.degrees(a):g}: beyond alpha_max = "
-                             f"{math.degrees(params.alpha_max):g} deg")
+            raise InputError(f"--stuck-tilt {k}={math.degrees(a):.12g}: beyond alpha_max = "
+                             f"{math.degrees(params.alpha_max):.12g} deg")
 
 
 def cases_for(params: VehicleParams, failed=(), stuck=None) -> list[FailureCase]:

@@ -46,6 +46,11 @@ import numpy as np
 
 from .._choice import Choice
 from .._version import __version__
+
+#: Revision of what one flight's row means (metric definitions, the solvers that fly it): part of
+#: the run key, so that ``--resume`` never mixes chunks of two revisions in one table.
+#: 2 (2026-12-25): hold errors None for a flight that ended early (they read 0.0); the wls stops.
+RESULTS_REVISION = 2
 from ..params import VehicleParams
 from .sampling import Samples, draw_samples
 from .stats import METRIC_NAMES
@@ -143,6 +148,7 @@ class Run:
             "controller_dt": self.controller_dt, "actuators": self.actuators, "tilt_deg": self.tilt_deg,
             "engine": self.engine, "fidelity": self.fidelity, "params": dict(self.params), "uncertainty_sha256": self.uncertainty.sha256(),
             "uncertainty": self.uncertainty.to_dict(), "tiltquad_version": __version__, "columns": list(self.columns()),
+            "results_revision": RESULTS_REVISION,
         }
 
     def key(self) -> str:

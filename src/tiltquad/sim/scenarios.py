@@ -258,7 +258,8 @@ def metrics(traj: Trajectory, spec: ScenarioSpec, params: VehicleParams) -> dict
         Largest ``|φ|``, ``|θ|`` and tilt ``|α_i|`` (actual actuator values) over the flight.
     hold_position_error_m, hold_attitude_error_deg
         Largest position / Euler-angle error inside the scenario's hold windows (settled
-        behaviour); ``None`` where the flight ended early or the scenario has no hold window.
+        behaviour); ``None`` where the flight ended early, did not reach a window (a shorter
+        ``t_final``) or the scenario has none.
     peak_position_error_m
         Largest position error over the whole flight.
     control_effort_Ns
@@ -281,16 +282,16 @@ def metrics(traj: Trajectory, spec: ScenarioSpec, params: VehicleParams) -> dict
         e0 = spec.x0[POSITION] - ref[0, POSITION]
         n0 = np.linalg.norm(e0)
         overshoot = max(0.0, float(np.max(-(x[:, POSITION] - ref[:, POSITION]) @ (e0 / n0)))) if n0 > 0 else 0.0
-    # a flight that ended early (or has no hold window) holds nothing: None, never a perfect 0
+    # a flight that ended early, a hold window it never reached (a shorter t_final) or no window:
+    # nothing held, None, never a perfect 0
     hold_pos = hold_att = None
-    if traj.completed and spec.holds:
+    windows = [(t >= t0 - 1e-12) & (t <= t1 + 1e-12) for t0, t1, _ in spec.holds]
+    if traj.completed and windows and all(w.any() for w in windows):
         hold_pos, hold_att = 0.0, 0.0
-        for t0, t1, sp in spec.holds:
-            w = (t >= t0 - 1e-12) & (t <= t1 + 1e-12)
-            if w.any():
-                hold_pos = max(hold_pos, float(np.max(np.linalg.norm(x[w, POSITION] - sp.x[POSITION], axis=1))))
-                att = np.abs((x[w, EULER] - sp.x[EULER] + np.pi) % (2 * np.pi) - np.pi)
-                hold_att = max(hold_att, float(np.degrees(att.max())))
+        for w, (_, _, sp) in zip(windows, spec.holds):
+            hold_pos = max(hold_pos, float(np.max(np.linalg.norm(x[w, POSITION] - sp.x[POSITION], axis=1))))
+            att = np.abs((x[w, EULER] - sp.x[EULER] + np.pi) % (2 * np.pi) - np.pi)
+            hold_att = max(hold_att, float(np.degrees(att.max())))
     T = params.kp * traj.u[:, OMEGA] ** 2
     effort = float(np.sum(0.5 * (T[1:] + T[:-1]).sum(axis=1) * np.diff(t))) if len(t) > 1 else 0.0
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0

@@ -274,7 +274,10 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     max_iterations : int, optional
         Bound on the linearisations of the incremental methods (1 to 10000); default 8 with a
         ``dt`` (a step the actuators make in ``dt``), 30 without (a step across the whole range:
-        from hover, 5 % of reachable demands need more than 8).
+        from hover, 5 % of reachable demands need more than 8). ``priority="strict"``: the bound of
+        each of its solves; where the moments or the vertical force stay unmet it solves three
+        more stages (:func:`~tiltquad.control.allocation.strict.solve_strict`), so ``iterations``
+        can reach ``4 max_iterations``.
     backend : {"python", "c"}
         ``"c"``: the weighted ``wls`` with a ``dt`` runs in C (:mod:`tiltquad.compiled.c_alloc`,
         the twin of the Python solver: same iterates up to rounding, see there; built on first use, ~8 s;

@@ -252,6 +252,9 @@ class BatchResult:
             raise InputError("BatchResult.metrics(): pass scenario=spec to simulate_batch to reduce the "
                              "scenario's hold windows and overshoot")
         completed = self.completed
+        # every hold window holds a sample: its start at or before the last one (as metrics' mask)
+        held = completed & bool(used.holds) & np.all(
+            [self.last_time >= t0 - 1e-12 for t0, _, _ in used.holds] or [False], axis=0)
         none_outside = np.isnan(self.last_outside_time)
         settled = completed & (none_outside | (self.last_outside_time < self.last_time))
         # sim.scenarios.metrics: t[outside[-1] + 1], the product (k + 1) * dt
@@ -268,10 +271,9 @@ class BatchResult:
             "max_abs_phi_deg": np.degrees(self.max_abs_phi),
             "max_abs_theta_deg": np.degrees(self.max_abs_theta),
             "max_abs_alpha_deg": np.degrees(np.max(self.max_abs_alpha, axis=1)),
-            # NaN where sim.scenarios.metrics says None: ended early, or no hold window
-            "hold_position_error_m": np.where(completed & bool(used.holds), self.hold_position_error, np.nan),
-            "hold_attitude_error_deg": np.where(completed & bool(used.holds), np.degrees(self.hold_attitude_error),
-                                                np.nan),
+            # NaN where sim.scenarios.metrics says None: ended early, a window not reached, no window
+            "hold_position_error_m": np.where(held, self.hold_position_error, np.nan),
+            "hold_attitude_error_deg": np.where(held, np.degrees(self.hold_attitude_error), np.nan),
             "peak_position_error_m": self.max_position_error.copy(),
             "control_effort_Ns": self.thrust_impulse.copy(),
             "saturated_fraction": fraction,
