@@ -19,6 +19,14 @@ class Fail(Exception):
 SCENARIO_LIST = ", ".join(s.value for s in Scenario)
 
 
+def given_options(*names: str) -> list[str]:
+    """The flags (``--tilt-deg``) of the parameters ``names`` (``tilt_deg``) the user gave on the
+    command line of the running command, in the order of ``names`` (not those left at their default)."""
+    ctx = click.get_current_context()
+    flags = {p.name: p.opts[0] for p in ctx.command.params}
+    return [flags[n] for n in names if ctx.get_parameter_source(n) is not click.core.ParameterSource.DEFAULT]
+
+
 def load_vehicle(path: str | None) -> VehicleParams:
     return load_params(path) if path else VehicleParams.default()
 

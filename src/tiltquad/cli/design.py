@@ -13,6 +13,7 @@ from .common import (
     cli,
     emit,
     format_option,
+    given_options,
     load_vehicle,
     one_line,
     operating_point,
@@ -107,14 +108,11 @@ def linearize_cmd(params_file, attitude_deg, velocity, objective, states, fmt, s
     if symbolic:
         from .. import symbolic as sym
 
-        ctx = click.get_current_context()
-        if ctx.get_parameter_source("fmt") is click.core.ParameterSource.DEFAULT:
+        if not given_options("fmt"):
             fmt = "text"
         if fmt not in ("latex", "text"):
             raise Fail(f"--format {fmt!r} with --symbolic: expected 'latex' or 'text' (default text)")
-        given = [f"--{o.replace('_file', '').replace('_', '-')}" for o in
-                 ("params_file", "attitude_deg", "velocity", "objective", "states")
-                 if ctx.get_parameter_source(o) is not click.core.ParameterSource.DEFAULT]
+        given = given_options("params_file", "attitude_deg", "velocity", "objective", "states")
         if given:
             raise Fail(f"--symbolic is the level hover in terms of the parameters, in both layouts; "
                        f"it takes no {', '.join(given)}")

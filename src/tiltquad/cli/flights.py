@@ -30,6 +30,7 @@ from .common import (
     controller_option,
     force_option,
     format_option,
+    given_options,
     load_vehicle,
     params_option,
 )
@@ -139,7 +140,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     actuator = check_special_options(scenario, rotor=rotor, servo=servo, detection_delay=detection_delay,
                                      hover_kind=hover_kind, locked_tilts=locked_tilts)
     if scenario in SPECIAL_SCENARIOS:
-        given = click.get_current_context().get_parameter_source("controller") is not click.core.ParameterSource.DEFAULT
+        given = bool(given_options("controller"))
         if max_deviation is not None or design_file is not None or (given and scenario.startswith("pose")):
             raise Fail(f"{scenario}: flies its own controller design (no --max-deviation, --design"
                        f"{', --controller' if scenario.startswith('pose') else ''})")
@@ -166,9 +167,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     if design_file is not None:
         if max_deviation is not None:
             raise Fail("--design carries its own weights; give either --design or --max-deviation")
-        ctx = click.get_current_context()
-        given = [f"--{o.replace('_', '-')}" for o in ("controller", "controller_dt")
-                 if ctx.get_parameter_source(o) is not click.core.ParameterSource.DEFAULT]
+        given = given_options("controller", "controller_dt")
         if given:
             raise Fail(f"--design carries its own controller and period; give either --design or {' and '.join(given)}")
         saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
@@ -188,8 +187,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
 
 def _check_tilt_deg(scenario: str) -> None:
     """``--tilt-deg`` given for a scenario that flies no tilt: a one-line error (never ignored)."""
-    given = click.get_current_context().get_parameter_source("tilt_deg") is not click.core.ParameterSource.DEFAULT
-    if given and scenario != Scenario.TILTED_HOVER.value:
+    if given_options("tilt_deg") and scenario != Scenario.TILTED_HOVER.value:
         raise Fail(f"--tilt-deg: only tilted-hover flies a tilt (not {scenario})")
 
 
@@ -279,7 +277,6 @@ def render_metrics(result, fmt: str) -> str:
 def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, force) -> None:
     """Write OUT/report.html: one self-contained page (offline) with the whole design and its flights."""
     from ..report import build_report, build_static, is_montecarlo_dir
-
     from ..report.html import check_report_target
 
     out = Path(out_dir)

@@ -9,6 +9,7 @@ import click
 from .common import (
     Fail,
     cli,
+    given_options,
     force_option,
     format_option,
     load_vehicle,
@@ -157,10 +158,7 @@ def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, wor
     from .._format import to_json
     from ..montecarlo.uncertainty import load_uncertainty
 
-    ctx = click.get_current_context()
-    theirs = ("engine", "hover_kind", "workers") if flight != "rotor-failure" else ("fidelity", "join")
-    given = [f"--{o.replace('_', '-')}" for o in theirs
-             if ctx.get_parameter_source(o) is not click.core.ParameterSource.DEFAULT]
+    given = given_options(*(("engine", "hover_kind", "workers") if flight != "rotor-failure" else ("fidelity", "join")))
     if given:
         raise Fail(f"{flight}: {', '.join(given)} {'is' if len(given) == 1 else 'are'} for "
                    f"{'rotor-failure' if flight != 'rotor-failure' else 'the pose flights'} only")

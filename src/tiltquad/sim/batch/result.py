@@ -252,9 +252,10 @@ class BatchResult:
             raise InputError("BatchResult.metrics(): pass scenario=spec to simulate_batch to reduce the "
                              "scenario's hold windows and overshoot")
         completed = self.completed
-        # every hold window holds a sample: its start at or before the last one (as metrics' mask)
-        held = completed & bool(used.holds) & np.all(
-            [self.last_time >= t0 - 1e-12 for t0, _, _ in used.holds] or [False], axis=0)
+        # held: every hold window holds a sample, its start at or before the last one (metrics' mask)
+        held = completed & bool(used.holds)
+        for t0, _, _ in used.holds:
+            held = held & (self.last_time >= t0 - 1e-12)
         none_outside = np.isnan(self.last_outside_time)
         settled = completed & (none_outside | (self.last_outside_time < self.last_time))
         # sim.scenarios.metrics: t[outside[-1] + 1], the product (k + 1) * dt
