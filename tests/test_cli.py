@@ -99,7 +99,7 @@ def test_linearize_formats(capsys, tmp_path):
     (["trim", "--attitude-deg", "0,100"], "--attitude-deg '0,100': expected three finite numbers"),
     (["trim", "--attitude-deg", "0,89.9,0"], "alpha_max"),
     (["trim", "--objective", "fastest"], "'fastest' is not one of"),
-    (["linearize", "--attitude-deg", "0,10,0"], "use states='full'"),
+    (["linearize", "--attitude-deg", "0,10,0"], "--states full"),
     (["linearize", "--format", "mat"], "give -o FILE"),
     (["analyze", "--outputs", "xE,nope"], "'nope' is not a state"),
     # options that do not apply are refused, never silently ignored
@@ -134,6 +134,10 @@ def test_lqr_command(capsys):
     assert all(p[0] < 0 for p in d["poles"])
     code, out, _ = run(capsys, "lqr", "--dt", "0.002")
     assert code == 0 and "closed-loop poles" in out
+    # --integral none is the LQR, as robustness reads it (both through cli.common.integral_names)
+    plain = run(capsys, "lqr", "--format", "json")[1]
+    code, out, _ = run(capsys, "lqr", "--integral", " None ", "--format", "json")
+    assert code == 0 and out == plain and len(json.loads(out)["K"][0]) == 10
 
 
 def test_simulate_writes_outputs(capsys, tmp_path):
@@ -266,3 +270,14 @@ def test_demo_refuses_a_foreign_report_before_flying_and_force_replaces_it(capsy
     code, _, err = run(capsys, "demo", "-o", str(out), "--force")
     assert code == 0, err
     assert '<meta name="generator" content="tiltquad' in (out / "report.html").read_text()[:4096]
+
+
+def test_metric_table_prints_number_lists_like_numbers():
+    """A metric that is a list of numbers (the post-failure attitude pair) prints with 6 significant
+    digits per element, as the scalars do, not as Python's 17-digit repr."""
+    from tiltquad._format import table
+
+    out = table([("post_failure_attitude_deg", [0.10357338214942917, 7.49196823970203]), ("n", 3)],
+                header=("metric", "value"))
+    assert "[0.103573, 7.49197]" in out and "0.10357338" not in out
+    assert table([("labels", ["a", "b"])]).split() == ["labels", "['a',", "'b']"]  # not numbers: as given

@@ -101,6 +101,14 @@ def test_flying_through_a_stuck_servo_meets_the_targets():
     assert np.all(tr.u[tr.t >= 1.0][:, ALPHA][:, 0] == tr.u[tr.t >= 1.0][0, ALPHA][0])
 
 
+def _hold_attitude_deg(r, n_angles: int) -> float:
+    """Largest |Euler error| (first ``n_angles``), wrapped by atan2, over the last second."""
+    t0, t1, sp = r.spec.holds[0]
+    w = (r.trajectory.t >= t0 - 1e-12) & (r.trajectory.t <= t1 + 1e-12)
+    d = r.trajectory.x[w][:, EULER] - sp.x[EULER]
+    return float(np.degrees(np.abs(np.arctan2(np.sin(d), np.cos(d)))[:, :n_angles].max()))
+
+
 def test_servo_stuck_scenario_reports_recovery():
     from tiltquad.sim.faults import run_failure_scenario
 
@@ -110,6 +118,8 @@ def test_servo_stuck_scenario_reports_recovery():
     assert rec["evaluated_at_s"] == pytest.approx(6.0)
     assert rec["altitude_loss_m"] <= 1e-3 and rec["position_error_m"] <= 1e-2
     assert r.spec.name == "servo-stuck" and "servo 2 freezes" in r.spec.description
+    assert r.spec.hold_yaw  # a strict hover holds yaw: its hold error counts all three angles
+    assert r.metrics["hold_attitude_error_deg"] == pytest.approx(_hold_attitude_deg(r, 3), rel=1e-12)
     with pytest.raises(InputError, match="unknown failure scenario 'x'"):
         run_failure_scenario("x", P)
 
@@ -295,4 +305,9 @@ def test_rotor_failure_recovery_meets_the_targets():
     assert rec["attitude_error_deg"] <= 1.2 and rec["max_tilt_deg"] <= 40.0
     rh = failed_hover(P, (1,), relaxed=True, spin="natural").relaxed
     assert rh.spin_rate > 0.0
+    # the hold attitude error of a spinning hover is roll and pitch (yaw is not held: counted, it
+    # read 179.8 deg): 2.76 deg at most from the hover's over the last second (0.91 at its end)
+    assert not r.spec.hold_yaw
+    assert r.metrics["hold_attitude_error_deg"] == pytest.approx(_hold_attitude_deg(r, 2), rel=1e-12)
+    assert r.metrics["hold_attitude_error_deg"] <= 3.0 < 90.0 < _hold_attitude_deg(r, 3)
     assert rec["spin_rate_rad_s"] == pytest.approx(abs(rh.spin_rate), rel=0.05)

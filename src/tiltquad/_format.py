@@ -62,4 +62,6 @@ def _is_number(v) -> bool:
 def _cell(v) -> str:
     if isinstance(v, float) or isinstance(v, np.floating):
         return f"{v:.6g}"
+    if isinstance(v, (list, tuple)) and v and all(isinstance(e, (int, float, np.number)) for e in v):
+        return "[" + ", ".join(_cell(e) for e in v) + "]"  # a pair of angles, not 17 digits each
     return str(v)

@@ -348,7 +348,7 @@ def _check_reduced(A: np.ndarray, names, what: str) -> None:
     if big.any():
         coupling = [f"d({names[rows[i]]}_dot)/d({('r', 'psi')[j]}) = {feed[i, j]:.4g}" for i, j in zip(*np.nonzero(big))]
         raise LinearizationError(f"{what} does not hold here: r and psi feed the other states ("
-                                 + ", ".join(coupling) + "); use states='full'")
+                                 + ", ".join(coupling) + "); use states='full' (command line: --states full)")
 
 
 def _full_actuators(actuators, params: VehicleParams):

@@ -46,6 +46,13 @@ def triple(text: str, flag: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
+def integral_names(text: str | None) -> tuple[str, ...] | None:
+    """``--integral``: comma-separated state names, or ``none`` (or not given: None) for no integral."""
+    if text is None or text.strip().lower() == "none":
+        return None
+    return tuple(n.strip() for n in text.split(","))
+
+
 def point_options(f):
     """--params, --attitude-deg, --velocity and --objective: an operating point."""
     from ..trim import Objective

@@ -14,6 +14,7 @@ from .common import (
     emit,
     format_option,
     given_options,
+    integral_names,
     load_vehicle,
     one_line,
     operating_point,
@@ -189,7 +190,7 @@ def render_analysis(an, fmt: str) -> str:
 @cli.command("lqr", short_help="LQR / LQI gains and closed-loop poles.")
 @point_options
 @states_option
-@click.option("--integral", default=None, metavar="NAMES", help="Comma-separated states to integrate (LQI), e.g. xE,yE,zE.")
+@click.option("--integral", default=None, metavar="NAMES", help="Comma-separated states to integrate (LQI), e.g. xE,yE,zE; 'none' (the default) for LQR.")
 @click.option("--dt", type=float, default=None, help="Design a digital controller for this period, s (ZOH).")
 @format_option
 def lqr_cmd(params_file, attitude_deg, velocity, objective, states, integral, dt, fmt) -> None:
@@ -197,8 +198,7 @@ def lqr_cmd(params_file, attitude_deg, velocity, objective, states, integral, dt
     from ..control.lqr import design_default
 
     P, op = operating_point(params_file, attitude_deg, velocity, objective)
-    names = None if integral is None else tuple(n.strip() for n in integral.split(","))
-    design = design_default(P, op, states=states, integral=names, dt=dt)
+    design = design_default(P, op, states=states, integral=integral_names(integral), dt=dt)
     click.echo(render_lqr(design, fmt))
 
 

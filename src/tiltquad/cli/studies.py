@@ -10,6 +10,7 @@ from .common import (
     Fail,
     cli,
     given_options,
+    integral_names,
     force_option,
     format_option,
     load_vehicle,
@@ -49,8 +50,7 @@ def robustness_cmd(params_file, states, integral, dt, uncertainty_file, flights,
     from ..trim import hover
 
     P = load_vehicle(params_file)
-    names = None if integral.strip().lower() == "none" else tuple(n.strip() for n in integral.split(","))
-    design = design_default(P, hover(P), states=states, integral=names, dt=dt)
+    design = design_default(P, hover(P), states=states, integral=integral_names(integral), dt=dt)
     unc = None if uncertainty_file is None else load_uncertainty(uncertainty_file)
     doc = robustness_run(design, P, out_dir, uncertainty=unc, flights=flights, worst_samples=worst_samples,
                          worst_generations=worst_generations, certified_samples=certified_samples, force=force)

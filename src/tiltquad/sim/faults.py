@@ -593,7 +593,8 @@ def run_failure_scenario(name: str, params: VehicleParams, *, rotor: int = 1, co
     traj = simulate(params, ctrl, x0=spec.x0, t_final=spec.t_final, dt=dt, controller_dt=controller_dt,
                     reference=ref, actuators=actuators, ground=True, faults=faults, record_every=record_every)
     spec = type(spec)(name=spec.name, description=spec.description, x0=spec.x0, t_final=spec.t_final,
-                      reference=ref, holds=((t_final - 1.0, t_final, ref(t_final)),))
+                      reference=ref, holds=((t_final - 1.0, t_final, ref(t_final)),),
+                      hold_yaw=kind == "strict")  # a relaxed hover spins: yaw is not held
     m = metrics(traj, spec, params)
     m["recovery"] = recovery_metrics(traj, spec.x0[POSITION], case.strict.x if kind == "strict" else case.relaxed.x,
                                      faults[0].time + 5.0)

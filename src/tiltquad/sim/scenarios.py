@@ -72,7 +72,8 @@ class ControllerKind(Choice):
 class ScenarioSpec:
     """A scenario: initial state ``x0`` (12,), ``reference(t) -> Setpoint``, wind, duration (s),
     and ``holds``: time windows ``(t0, t1, setpoint)`` in which the reference is constant and
-    settled behaviour is judged."""
+    settled behaviour is judged (``hold_yaw=False``: yaw is not held there, e.g. a relaxed hover
+    spinning about the vertical, and the hold attitude error counts roll and pitch only)."""
 
     name: Scenario
     description: str
@@ -82,6 +83,7 @@ class ScenarioSpec:
     wind: Any = None
     holds: tuple[tuple[float, float, Setpoint], ...] = ()
     move: np.ndarray | None = None  # commanded displacement (3,), m, for overshoot
+    hold_yaw: bool = True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -258,8 +260,9 @@ def metrics(traj: Trajectory, spec: ScenarioSpec, params: VehicleParams) -> dict
         Largest ``|φ|``, ``|θ|`` and tilt ``|α_i|`` (actual actuator values) over the flight.
     hold_position_error_m, hold_attitude_error_deg
         Largest position / Euler-angle error inside the scenario's hold windows (settled
-        behaviour); ``None`` where the flight ended early, did not reach a window (a shorter
-        ``t_final``) or the scenario has none.
+        behaviour; roll and pitch only where the scenario leaves yaw free, ``spec.hold_yaw``);
+        ``None`` where the flight ended early, did not reach a window (a shorter ``t_final``) or
+        the scenario has none.
     peak_position_error_m
         Largest position error over the whole flight.
     control_effort_Ns
@@ -290,7 +293,7 @@ def metrics(traj: Trajectory, spec: ScenarioSpec, params: VehicleParams) -> dict
         hold_pos, hold_att = 0.0, 0.0
         for w, (_, _, sp) in zip(windows, spec.holds):
             hold_pos = max(hold_pos, float(np.max(np.linalg.norm(x[w, POSITION] - sp.x[POSITION], axis=1))))
-            att = np.abs((x[w, EULER] - sp.x[EULER] + np.pi) % (2 * np.pi) - np.pi)
+            att = np.abs((x[w, EULER] - sp.x[EULER] + np.pi) % (2 * np.pi) - np.pi)[:, :3 if spec.hold_yaw else 2]
             hold_att = max(hold_att, float(np.degrees(att.max())))
     T = params.kp * traj.u[:, OMEGA] ** 2
     effort = float(np.sum(0.5 * (T[1:] + T[:-1]).sum(axis=1) * np.diff(t))) if len(t) > 1 else 0.0
