@@ -60,9 +60,14 @@ _C = r"""
 #define TQA_MUMAX 1e6
 #define TQA_FLOOR 1e-22
 
-static double tqa_servo_response(double a, double c, double dt, double ts, double rmax) {
+/* fmin / fmax without the libm call (the same result, NaN arguments included) */
+static inline double tqa_fmin(double a, double b) { return (b < a || a != a) ? b : a; }
+static inline double tqa_fmax(double a, double b) { return (b > a || a != a) ? b : a; }
+
+/* es = exp(-dt / ts), computed once by the caller */
+static double tqa_servo_response(double a, double c, double dt, double ts, double rmax, double es) {
     double e = c - a, band = rmax * ts;
-    if (fabs(e) <= band) return c - e * exp(-dt / ts);
+    if (fabs(e) <= band) return c - e * es;
     double t1 = (fabs(e) - band) / rmax, s = e > 0.0 ? 1.0 : -1.0;
     if (t1 >= dt) return a + s * rmax * dt;
     return c - s * band * exp(-(dt - t1) / ts);
@@ -70,9 +75,10 @@ static double tqa_servo_response(double a, double c, double dt, double ts, doubl
 
 typedef struct { double VX[6][4], VZ[6][4], S[6], Tm, wmax; } tqa_consts;
 
-static void tqa_wrench(const double *y, const tqa_consts *k, double *w) {
+/* w (6) at y; sin and cos of its tilts in sa, ca (4 each: tqa_wrench_jac at the same y reuses them) */
+static void tqa_wrench(const double *y, const tqa_consts *k, double *w, double *sa, double *ca) {
     double ts[4], tc[4];
-    for (int j = 0; j < 4; j++) { ts[j] = y[j] * sin(y[4 + j]); tc[j] = y[j] * cos(y[4 + j]); }
+    for (int j = 0; j < 4; j++) { sa[j] = sin(y[4 + j]); ca[j] = cos(y[4 + j]); ts[j] = y[j] * sa[j]; tc[j] = y[j] * ca[j]; }
     for (int r = 0; r < 6; r++) {
         double a = 0.0, b = 0.0;
         for (int j = 0; j < 4; j++) { a += k->VX[r][j] * ts[j]; b += k->VZ[r][j] * tc[j]; }
@@ -80,10 +86,9 @@ static void tqa_wrench(const double *y, const tqa_consts *k, double *w) {
     }
 }
 
-/* w (6) and B (6x8, row-major) */
-static void tqa_wrench_jac(const double *y, const tqa_consts *k, double *w, double B[6][8]) {
-    double sa[4], ca[4];
-    for (int j = 0; j < 4; j++) { sa[j] = sin(y[4 + j]); ca[j] = cos(y[4 + j]); }
+/* w (6) and B (6x8, row-major) at y, from the sin and cos of its tilts (sa, ca) */
+static void tqa_wrench_jac(const double *y, const double *sa, const double *ca, const tqa_consts *k, double *w,
+                           double B[6][8]) {
     for (int r = 0; r < 6; r++) {
         double acc = 0.0;
         for (int j = 0; j < 4; j++) {
@@ -116,15 +121,16 @@ static void tqa_qr_ls(double *M, int nf, double *r, double *sol) {
         for (int i = j + 1; i < m; i++) vnorm2 += c[i] * c[i];
         c[j] = v0;            /* v stored in c[j..m-1] */
         if (vnorm2 > 0.0) {
+            const double beta = 2.0 / vnorm2;
             for (int q = j + 1; q < nf; q++) {
                 double *d = M + 14 * q, s = 0.0;
                 for (int i = j; i < m; i++) s += c[i] * d[i];
-                s = 2.0 * s / vnorm2;
+                s *= beta;
                 for (int i = j; i < m; i++) d[i] -= s * c[i];
             }
             double s = 0.0;
             for (int i = j; i < m; i++) s += c[i] * r[i];
-            s = 2.0 * s / vnorm2;
+            s *= beta;
             for (int i = j; i < m; i++) r[i] -= s * c[i];
         }
         c[j] = alpha;         /* R's diagonal; below it the reflector, no longer needed */
@@ -174,12 +180,12 @@ static int tqa_bvls(const double *A, const double *b, const double *lo, const do
             continue;
         }
         if (k >= 0) {
-            for (int i = 0; i < n; i++) x[i] = fmin(fmax(x[i] + t_min * p[i], lo[i]), hi[i]);
+            for (int i = 0; i < n; i++) x[i] = tqa_fmin(tqa_fmax(x[i] + t_min * p[i], lo[i]), hi[i]);
             state[k] = p[k] > 0.0 ? 1 : -1;
             x[k] = p[k] > 0.0 ? hi[k] : lo[k];
             continue;
         }
-        for (int i = 0; i < n; i++) x[i] = fmin(fmax(x[i] + p[i], lo[i]), hi[i]);
+        for (int i = 0; i < n; i++) x[i] = tqa_fmin(tqa_fmax(x[i] + p[i], lo[i]), hi[i]);
         if (nf == n) return it;
         double res[14], g[8], gmax = 0.0;
         for (int row = 0; row < m; row++) {
@@ -208,8 +214,9 @@ static int tqa_bvls(const double *A, const double *b, const double *lo, const do
 /* twin of allocators._wls; y feasible in, solution out; returns iterations, *conv */
 static int tqa_sqp(const double *wd, double *y, const double *lo, const double *hi, const double *ref,
                    const tqa_consts *K, int max_iterations, int *conv) {
-    double B[6][8], w[6], J[2], A[14 * 8], b[14];
-    tqa_wrench_jac(y, K, w, B);
+    double B[6][8], w[6], J[2], A[14 * 8], b[14], sa[4], ca[4], sat[4], cat[4];
+    for (int j = 0; j < 4; j++) { sa[j] = sin(y[4 + j]); ca[j] = cos(y[4 + j]); }
+    tqa_wrench_jac(y, sa, ca, K, w, B);
     tqa_cost(y, w, wd, ref, K, J);
     memset(A, 0, sizeof A);
     double mu = TQA_MU0, J_pred = 0.0, J_damp = 0.0; int pull = 1;
@@ -228,7 +235,7 @@ static int tqa_sqp(const double *wd, double *y, const double *lo, const double *
         for (int i = 0; i < 8; i++) { step[i] = yt[i] - y[i]; if (fabs(step[i]) > moved) moved = fabs(step[i]); }
         double wt[6], Jt[2];
         if (moved <= 1e-10) {
-            tqa_wrench(yt, K, wt);
+            tqa_wrench(yt, K, wt, sat, cat);
             tqa_cost(yt, wt, wd, ref, K, Jt);
             if (Jt[0] < J[0]) memcpy(y, yt, sizeof yt);
             return k;
@@ -239,9 +246,9 @@ static int tqa_sqp(const double *wd, double *y, const double *lo, const double *
         for (int s = 0; s < 3; s++) {
             t = s == 0 ? 1.0 : (s == 1 ? 0.5 : 0.25);
             if (t < 1.0) for (int i = 0; i < 8; i++) yt[i] = y[i] + t * step[i];
-            tqa_wrench(yt, K, wt);
+            tqa_wrench(yt, K, wt, sat, cat);
             tqa_cost(yt, wt, wd, ref, K, Jt);
-            if (Jt[0] < J[0] || (Jt[0] <= fmax(J[0], TQA_FLOOR) && Jt[1] < J[1])) { ok = 1; break; }
+            if (Jt[0] < J[0] || (Jt[0] <= tqa_fmax(J[0], TQA_FLOOR) && Jt[1] < J[1])) { ok = 1; break; }
         }
         if (!ok) {
             mu *= 10.0; pull = 0;
@@ -263,12 +270,13 @@ static int tqa_sqp(const double *wd, double *y, const double *lo, const double *
         }
         double Jp0 = J[0];
         memcpy(y, yt, sizeof yt); memcpy(w, wt, sizeof wt); J[0] = Jt[0]; J[1] = Jt[1];
+        memcpy(sa, sat, sizeof sat); memcpy(ca, cat, sizeof cat);
         pull = 0;
-        if (t == 1.0) mu = fmax(0.1 * mu, TQA_MUMIN);
+        if (t == 1.0) mu = tqa_fmax(0.1 * mu, TQA_MUMIN);
         if (J[0] <= TQA_FLOOR) return k;
         if (mu <= TQA_MU0 && Jp0 - J[0] <= 1e-9 * Jp0) return k;
         if (t == 1.0 && J[0] > 1e6 * TQA_FLOOR && fabs(J[0] - J_pred) <= 1e-7 * J[0] && J_damp <= 1e-3 * J[0]) return k;
-        tqa_wrench_jac(y, K, w, B);
+        tqa_wrench_jac(y, sa, ca, K, w, B);
     }
     *conv = 0;
     return max_iterations;
@@ -289,18 +297,18 @@ static int tqa_wls_one(const double *p, const double *un, const double *wd, doub
     K.S[0] = 1.0 / f; K.S[1] = 1.0 / f; K.S[2] = 10.0 / f; K.S[3] = 100.0 / mm; K.S[4] = 100.0 / mm; K.S[5] = 10.0 / mm;
     /* reach box */
     double lo[8], hi[8], y[8], ref[8];
-    const double kd = exp(-dt / tau_down), ku = exp(-dt / tau_up);
+    const double kd = exp(-dt / tau_down), ku = exp(-dt / tau_up), es = exp(-dt / ts);
     for (int i = 0; i < 4; i++) {
-        double w0 = fmin(fabs(un[i]), wmax), q;
+        double w0 = tqa_fmin(fabs(un[i]), wmax), q;
         q = w0 * kd / wmax; lo[i] = q * q;
-        q = (wmax - (wmax - w0) * ku) / wmax; hi[i] = fmin(q * q, 1.0);
+        q = (wmax - (wmax - w0) * ku) / wmax; hi[i] = tqa_fmin(q * q, 1.0);
         const double a0 = un[4 + i];  /* the actual tilt, past alpha_max too (reach_box) */
-        lo[4 + i] = fmin(fmax(-A, tqa_servo_response(a0, -A, dt, ts, rmax)), A);
-        hi[4 + i] = fmax(fmin(A, tqa_servo_response(a0, A, dt, ts, rmax)), -A);
+        lo[4 + i] = tqa_fmin(tqa_fmax(-A, tqa_servo_response(a0, -A, dt, ts, rmax, es)), A);
+        hi[4 + i] = tqa_fmax(tqa_fmin(A, tqa_servo_response(a0, A, dt, ts, rmax, es)), -A);
     }
     /* start: y_of(u_now) clipped */
     for (int i = 0; i < 4; i++) { double q = un[i] / wmax; y[i] = q * q; y[4 + i] = un[4 + i]; }
-    for (int i = 0; i < 8; i++) y[i] = fmin(fmax(y[i], lo[i]), hi[i]);
+    for (int i = 0; i < 8; i++) y[i] = tqa_fmin(tqa_fmax(y[i], lo[i]), hi[i]);
     /* reference: least-norm virtual inputs (tiltquad._virtual.least_norm), clipped */
     {
         const double fx = wd[0], fy = wd[1], fz = wd[2], mx = wd[3], my = wd[4], mz = wd[5];
@@ -309,15 +317,16 @@ static int tqa_wls_one(const double *p, const double *un, const double *wd, doub
         const double e = c > 0.0 ? -0.25 * mz / c : 0.0;
         const double Z[4] = {q + e - h31, q - e + h24, q + e + h31, q - e - h24};
         for (int i = 0; i < 4; i++) {
-            ref[i] = fmin(fmax(hypot(X[i], Z[i]) / K.Tm, lo[i]), hi[i]);
-            ref[4 + i] = fmin(fmax(atan2(X[i], Z[i]), lo[4 + i]), hi[4 + i]);
+            ref[i] = tqa_fmin(tqa_fmax(hypot(X[i], Z[i]) / K.Tm, lo[i]), hi[i]);
+            ref[4 + i] = tqa_fmin(tqa_fmax(atan2(X[i], Z[i]), lo[4 + i]), hi[4 + i]);
         }
     }
     if (box) { memcpy(box, lo, 8 * sizeof(double)); memcpy(box + 8, hi, 8 * sizeof(double)); }
     int its = tqa_sqp(wd, y, lo, hi, ref, &K, max_iterations, conv);
     static const double sg[4] = {1.0, -1.0, 1.0, -1.0};
-    for (int i = 0; i < 4; i++) { u[i] = sg[i] * wmax * sqrt(fmin(fmax(y[i], 0.0), 1.0)); u[4 + i] = y[4 + i]; }
-    tqa_wrench(y, &K, w);
+    for (int i = 0; i < 4; i++) { u[i] = sg[i] * wmax * sqrt(tqa_fmin(tqa_fmax(y[i], 0.0), 1.0)); u[4 + i] = y[4 + i]; }
+    double sa[4], ca[4];
+    tqa_wrench(y, &K, w, sa, ca);
     return its;
 }
 
@@ -337,10 +346,11 @@ void tqa_wls_batch(long n, const double *prm, long pi, const double *u_now, cons
 }
 
 /* twins of allocators.servo_command / rotor_command and AllocationController._incremental's loop */
-static double tqa_servo_command(double a, double target, double dt, double ts, double rmax, double amax) {
+/* es = exp(-dt / ts), eu / ed = exp(-dt / tau_up / tau_down), computed once by the caller */
+static double tqa_servo_command(double a, double target, double dt, double ts, double rmax, double amax, double es) {
     double d = target - a, c;
     if (d == 0.0) return a;
-    double s = d > 0.0 ? 1.0 : -1.0, band = rmax * ts, k = 1.0 - exp(-dt / ts);
+    double s = d > 0.0 ? 1.0 : -1.0, band = rmax * ts, k = 1.0 - es;
     if (fabs(d) <= band * k) c = a + d / k;
     else {  /* rate limited for dt + ts w, then first order: e^w - 1 - w = rho, by Newton */
         double rho = (rmax * dt - fabs(d)) / band, lo = -dt / ts, w = 0.0;
@@ -348,37 +358,36 @@ static double tqa_servo_command(double a, double target, double dt, double ts, d
             double p = sqrt(2.0 * rho);
             if (p < 2.0) w = -p * (1.0 + p * (1.0 / 6.0 + p * (1.0 / 36.0 + p * (1.0 / 270.0 + p / 4320.0))));
             else w = -1.0 - rho + exp(-1.0 - rho);
-            w = fmax(w, lo);
+            w = tqa_fmax(w, lo);
             for (int it = 0; it < 8; it++) {
                 double em = expm1(w), step = (em - w - rho) / em;
-                w = fmax(w - step, lo);
+                w = tqa_fmax(w - step, lo);
                 if (fabs(step) <= 1e-15 * (1.0 - w)) break;
             }
         }
         c = a + s * (band + rmax * dt + band * w);
     }
-    return fmax(-amax, fmin(c, amax));
+    return tqa_fmax(-amax, tqa_fmin(c, amax));
 }
 
-static double tqa_rotor_command(double w_now, double w_target, double dt, double up, double down, double wmax) {
-    double tau = w_target > w_now ? up : down;
-    double c = w_now + (w_target - w_now) / (1.0 - exp(-dt / tau));
-    return fmax(0.0, fmin(c, wmax));
+static double tqa_rotor_command(double w_now, double w_target, double eu, double ed, double wmax) {
+    double c = w_now + (w_target - w_now) / (1.0 - (w_target > w_now ? eu : ed));
+    return tqa_fmax(0.0, tqa_fmin(c, wmax));
 }
 
 /* commands (8) reaching target (8) from u_now in dt, and the actual inputs they give (est, 8) */
 void tqa_commands(const double *p, const double *un, const double *target, double dt, double *cmd, double *est) {
     static const double sg[4] = {1.0, -1.0, 1.0, -1.0};
     const double wmax = p[5], A = p[6], up = p[7], down = p[8], ts = p[9], r = p[10];
+    const double eu = exp(-dt / up), ed = exp(-dt / down), es = exp(-dt / ts);
     for (int i = 0; i < 4; i++) {
-        double w0 = fmin(fabs(un[i]), wmax);
-        double c = tqa_rotor_command(w0, fabs(target[i]), dt, up, down, wmax);
-        double tau = c > w0 ? up : down;
+        double w0 = tqa_fmin(fabs(un[i]), wmax);
+        double c = tqa_rotor_command(w0, fabs(target[i]), eu, ed, wmax);
         cmd[i] = sg[i] * c;
-        est[i] = sg[i] * (c + (w0 - c) * exp(-dt / tau));
-        double a0 = fmin(fmax(un[4 + i], -A), A);
-        cmd[4 + i] = tqa_servo_command(a0, target[4 + i], dt, ts, r, A);
-        est[4 + i] = tqa_servo_response(a0, cmd[4 + i], dt, ts, r);
+        est[i] = sg[i] * (c + (w0 - c) * (c > w0 ? eu : ed));
+        double a0 = tqa_fmin(tqa_fmax(un[4 + i], -A), A);
+        cmd[4 + i] = tqa_servo_command(a0, target[4 + i], dt, ts, r, A, es);
+        est[4 + i] = tqa_servo_response(a0, cmd[4 + i], dt, ts, r, es);
     }
 }
 
