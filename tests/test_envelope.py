@@ -222,6 +222,20 @@ def test_bad_input_one_line(kwargs, text):
     assert text in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.parametrize("method", ["margin", "contains", "support"])
+@pytest.mark.parametrize("w,text", [
+    ([0, 0, np.nan, 0, 0, 0], "[2] = nan: must be finite"),
+    ([[0, 0, 1, 0, 0, 0], [np.inf, 0, 0, 0, 0, 0]], "[1, 0] = inf: must be finite"),
+    ("abc", "= 'abc': must be an array (..., 6) of numbers"),
+    ([1.0, 2.0], "has shape (2,): must be (..., 6)"),
+])
+def test_wrench_queries_refuse_bad_wrenches_in_one_line(method, w, text):
+    """A NaN gave an IndexError from the margin's sample table, an inf a margin of -inf."""
+    with pytest.raises(InputError) as e:
+        getattr(wrench_set(P), method)(w)
+    assert text in str(e.value) and "\n" not in str(e.value)
+
+
 def test_slices_are_on_the_boundary():
     ws = wrench_set(P)
     F = ws.force_slice(40, n_arc=64)
@@ -283,6 +297,31 @@ def test_cli_envelope_table_json_and_maps(tmp_path, capsys):
     assert main(["envelope", "--stuck-tilt", "9=1"]) == 2
     err = capsys.readouterr().err
     assert "--stuck-tilt '9=1'" in err and err.count("\n") == 1
+
+
+def test_cli_envelope_folder_is_a_run_replaced_whole(tmp_path, capsys):
+    """-o is a run folder: a folder of someone else's files is refused before anything is computed
+    (it overwrote margin_nominal.csv), a rerun replaces the whole run (a case map of an earlier run
+    does not survive), and --step-deg without -o is refused (it was ignored)."""
+    from tiltquad.cli import main
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "margin_nominal.csv").write_text("my data\n")
+    assert main(["envelope", "--failed-rotor", "1", "--step-deg", "30", "-o", str(mine)]) == 2
+    assert "is not empty and is not a tiltquad envelope run" in capsys.readouterr().err
+    assert (mine / "margin_nominal.csv").read_text() == "my data\n" and len(list(mine.iterdir())) == 1
+    run = tmp_path / "run"
+    assert main(["envelope", "--failed-rotor", "2", "--step-deg", "30", "-o", str(run)]) == 0
+    assert (run / "margin_case.npz").is_file()
+    assert main(["envelope", "--step-deg", "30", "-o", str(run)]) == 0
+    assert sorted(p.name for p in run.iterdir()) == ["envelope.json", "margin_nominal.csv", "margin_nominal.npz",
+                                                       "margin_nominal.png", "tiltquad-run.json"]
+    assert [p for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no staging folder left
+    capsys.readouterr()
+    assert main(["envelope", "--failed-rotor", "1", "--step-deg", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "--step-deg applies to the margin maps: give -o DIR too" in err and err.count("\n") == 1
 
 
 def test_report_has_the_envelope_section(tmp_path):

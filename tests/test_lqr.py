@@ -299,6 +299,17 @@ def test_yaw_direction_at_hover(lin_full):
                                rtol=1e-9, atol=1e-12 * np.abs(expected).max())
 
 
+def test_yaw_direction_without_drag_torque_says_why_in_one_line():
+    """b = 0: nothing yaws the vehicle at hover; the message names the likely cause and where to
+    look (it advised a full design, which fails there too: r is uncontrollable)."""
+    P0 = P.replace(b=0.0)
+    B = tq.linearize(P0, tq.hover(P0), states="full").B
+    with pytest.raises(InputError) as e:
+        yaw_direction(B)
+    msg = str(e.value)
+    assert "b = 0" in msg and "analyze --states full" in msg and "\n" not in msg
+
+
 def test_yaw_direction_at_tilted_hover():
     op = tq.trim(P, attitude=(0.0, 10 * DEG, 0.0))
     B = tq.linearize(P, op, states="full").B

@@ -13,6 +13,7 @@ import scipy.io
 import scipy.linalg
 
 import tiltquad as tq
+from tiltquad.errors import InputError
 from tiltquad.control import riccati
 from tiltquad.linearize import to_nlsys
 from tiltquad.sim.batch import simulate_batch
@@ -140,6 +141,16 @@ def test_save_mat_round_trips(flight, tmp_path):
     assert [str(s[0]) for s in m["columns"].ravel()] == tr.column_names()
     assert [str(s[0]) for s in m["state_names"].ravel()] == list(tq.STATE_NAMES)
     assert str(m["status"][0]) == "completed"
+
+
+def test_save_to_a_folder_is_one_line_and_writes_nothing(flight, tmp_path):
+    """A folder given for a file: an InputError naming it (the rename failed with a bare
+    IsADirectoryError), and no temporary file left in it."""
+    lin = tq.linearize(P, tq.hover(P))
+    for save in (flight.trajectory.save_mat, lin.save_mat, lin.save_json):
+        with pytest.raises(InputError, match="is a folder; give a file name"):
+            save(tmp_path)
+    assert list(tmp_path.iterdir()) == []
 
 
 # ------------------------------------------------------------------------------ python-control

@@ -360,3 +360,12 @@ def test_scaled_gain_controller_scales_the_batch_law():
     lo, _ = rb.linear_gain_interval(lm)
     assert 0.01 < lo < 0.5
 
+
+
+def test_certified_region_of_a_loop_nothing_certifies_is_zero_not_a_crash():
+    """A 0.1 Hz digital design (dt = 10 s) certifies no ball: the level search stops at 1e-12 of
+    the scan's radius with c = 0 (it halved until the radius underflowed, then crashed)."""
+    d = tq.design_default(P, OP, states="reduced", integral=XYZ, dt=10.0)
+    R = rb.certified_region(d, P, n_samples=2**8, n_probes=64, tol=0.1)
+    assert R.c == 0.0 and R.c_sampled >= 0.0 and math.isnan(R.worst_rate)
+    assert all(v == 0.0 for v in R.extents.values())

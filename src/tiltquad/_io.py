@@ -8,11 +8,15 @@ import tempfile
 import tomllib
 from pathlib import Path
 
+from .errors import InputError
+
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename, so a
     reader never sees a half-written file and an existing file survives a failed write."""
     path = Path(path)
+    if path.is_dir():  # the rename would fail with EISDIR after the data is written
+        raise InputError(f"{path}: is a folder; give a file name to write")
     path.parent.mkdir(parents=True, exist_ok=True)  # its error names the folder at fault
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")

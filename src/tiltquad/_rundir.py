@@ -1,7 +1,7 @@
 """Run folders: what kind of tiltquad run a folder holds, and replacing one atomically.
 
 Every run folder carries a marker file ``tiltquad-run.json`` (``{"kind": "simulate" |
-"montecarlo" | "robustness", "tiltquad": VERSION}``). A writer calls :func:`check_target` before it computes
+"montecarlo" | "robustness" | "envelope", "tiltquad": VERSION}``). A writer calls :func:`check_target` before it computes
 anything: a folder that exists, is not empty and is not a run of the same kind is refused with one
 line unless ``force`` is given, so a user's own files (or another kind of run) are never
 overwritten. :func:`staged_folder` writes a whole run into a temporary sibling and swaps it into
@@ -26,7 +26,7 @@ from .errors import InputError
 __all__ = ["MARKER", "KINDS", "run_kind", "check_target", "write_marker", "staged_folder"]
 
 MARKER = "tiltquad-run.json"
-KINDS = ("simulate", "montecarlo", "robustness")
+KINDS = ("simulate", "montecarlo", "robustness", "envelope")
 _MARKER_MAX_BYTES = 4096
 
 

@@ -106,19 +106,25 @@ def fly_cmd(trajectory_file, params_file, actuators, locked_tilts, out_dir, no_p
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Write the (phi, theta) margin maps here (.npz, .csv, .png).")
 @click.option("--step-deg", type=click.FloatRange(0.1, 90.0), default=1.0, show_default=True,
-              help="Grid step of the margin maps, degrees.")
-def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg) -> None:
+              help="Grid step of the margin maps (with -o), degrees.")
+@force_option
+def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg, force) -> None:
     """Print the hover-after-failure table (strict / relaxed / none, margin, attitude, inputs) and
     optionally write the strict-hover margin maps."""
+    from .._rundir import check_target
     from ..envelope.export import cases_for, check_stuck_tilts, parse_stuck_tilts, render_cases, write_maps
 
+    if out_dir is None and given_options("step_deg", "force"):
+        raise Fail(f"{', '.join(given_options('step_deg', 'force'))} applies to the margin maps: give -o DIR too")
     P = load_vehicle(params_file)
     tilts = parse_stuck_tilts(stuck)
     check_stuck_tilts(tilts, P)
+    if out_dir is not None:
+        check_target(out_dir, "envelope", force=force)  # before the table is computed
     cases = cases_for(P, failed, tilts)
     click.echo(render_cases(cases, P, fmt))
     if out_dir is not None:
-        for path in write_maps(out_dir, P, failed, tilts, step_deg=step_deg, cases=cases):
+        for path in write_maps(out_dir, P, failed, tilts, step_deg=step_deg, cases=cases, force=force):
             click.echo(f"wrote {path}", err=True)
 
 

@@ -413,8 +413,10 @@ def yaw_direction(B_full, *, input_scale=None) -> np.ndarray:
     # Fails when the r row lies in the span of the reduced-state rows: then pinv returns a compromise.
     if not np.all(np.isfinite(d)) or abs(B_full[YAW_RATE] @ d - 1.0) > 1e-9 or \
             np.abs(M[:-1] @ d).max() > 1e-9 * max(1.0, np.abs(M[:-1] * w).max() * np.abs(d / w).max()):
-        raise InputError("no input direction changes the yaw acceleration without disturbing the "
-                         "reduced states here; use a full (12-state) design")
+        raise InputError("the reduced design's yaw loop needs an input that changes the yaw acceleration "
+                         "without disturbing the reduced states, and none does here (no yaw authority? b = 0 "
+                         "removes the rotors' drag torque; `tiltquad analyze --states full` shows what is "
+                         "controllable)")
     return d
 
 

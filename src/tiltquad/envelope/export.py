@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import atomic_write_bytes, atomic_write_text
+from .._io import atomic_write_bytes
+from .._rundir import check_target, staged_folder
 from ..errors import InputError
 from ..params import VehicleParams
 from .failures import FailureCase, case_label, failed_hover, failure_table
@@ -103,38 +104,43 @@ ENVELOPE_FILE = "envelope.json"
 
 
 def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_deg: float = 1.0,
-               cases: list[FailureCase] | None = None) -> list[Path]:
-    """Write the strict-hover margin map of the nominal vehicle (and of the asked case) to
-    ``out_dir``: ``<name>.npz`` (phi, theta rad; feasible; margin), ``<name>.csv`` (phi_deg,
-    theta_deg, feasible, margin; NaN where infeasible) and ``<name>.png``; and ``envelope.json``
-    (the report's input: the maps, the failure ``cases`` and the zero-moment force body's
-    boundary points, N). Each file atomically."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = [("margin_nominal", (), None)]
-    if failed or stuck:
-        jobs.append(("margin_case", tuple(failed), stuck or None))
-    written = []
+               cases: list[FailureCase] | None = None, force: bool = False) -> list[Path]:
+    """Write the strict-hover margin map of the nominal vehicle (and of the asked case) to the
+    run folder ``out_dir``: ``<name>.npz`` (phi, theta rad; feasible; margin), ``<name>.csv``
+    (phi_deg, theta_deg, feasible, margin; NaN where infeasible) and ``<name>.png``; and
+    ``envelope.json`` (the report's input: the maps, the failure ``cases`` and the zero-moment
+    force body's boundary points, N).
+
+    ``out_dir`` must be absent, empty or an earlier envelope run (``force``: any folder); it is
+    checked before anything is computed, written whole into a temporary sibling and swapped in
+    (:func:`tiltquad._rundir.staged_folder`), so no file of an earlier run survives and an
+    interrupted run leaves the old folder as it was. Returns the files' final paths."""
+    out = check_target(out_dir, "envelope", force=force)
+    files: dict[str, bytes] = {}
     doc = {"kind": "tiltquad envelope", "step_deg": float(step_deg), "maps": {},
            "cases": [c.to_dict() for c in (cases or [])],
            "force_body": wrench_set(params, failed_rotors=tuple(failed), stuck_tilts=stuck or None)
            .force_slice(300).tolist()}
+    jobs = [("margin_nominal", (), None)]
+    if failed or stuck:
+        jobs.append(("margin_case", tuple(failed), stuck or None))
     for name, f, s in jobs:
         env = hover_envelope(params, failed_rotors=f, stuck_tilts=s, step_deg=step_deg)
         buf = io.BytesIO()
         np.savez(buf, phi=env.phi, theta=env.theta, feasible=env.feasible, margin=env.margin)
-        atomic_write_bytes(out / f"{name}.npz", buf.getvalue())
+        files[f"{name}.npz"] = buf.getvalue()
         PH, TH = np.meshgrid(np.degrees(env.phi), np.degrees(env.theta), indexing="ij")
         lines = ["phi_deg,theta_deg,feasible,margin"]
         lines += [f"{p:.6g},{t:.6g},{int(ok)},{m:.9g}" for p, t, ok, m in
                   zip(PH.ravel(), TH.ravel(), env.feasible.ravel(), env.margin.ravel())]
-        atomic_write_text(out / f"{name}.csv", "\n".join(lines) + "\n")
+        files[f"{name}.csv"] = ("\n".join(lines) + "\n").encode()
         label = case_label(wrench_set(params, failed_rotors=f, stuck_tilts=s))
-        atomic_write_bytes(out / f"{name}.png", _map_png(env, f"strict-hover margin, {label}"))
-        written += [out / f"{name}.{e}" for e in ("npz", "csv", "png")]
+        files[f"{name}.png"] = _map_png(env, f"strict-hover margin, {label}")
         doc["maps"][name] = {"label": label, "phi_deg": np.degrees(env.phi).tolist(),
                              "theta_deg": np.degrees(env.theta).tolist(),
                              "margin": [[None if not np.isfinite(v) else float(v) for v in row] for row in env.margin]}
-    atomic_write_text(out / ENVELOPE_FILE, json.dumps(doc, default=float))
-    written.append(out / ENVELOPE_FILE)
-    return written
+    files[ENVELOPE_FILE] = json.dumps(doc, default=float).encode()
+    with staged_folder(out, "envelope") as tmp:
+        for fname, data in files.items():
+            atomic_write_bytes(tmp / fname, data)
+    return [out / fname for fname in files]

@@ -18,6 +18,21 @@ from .margin import margin_scaled
 __all__ = ["WrenchSet", "wrench_set"]
 
 
+def _wrenches(w, name: str) -> np.ndarray:
+    """``w`` as a float64 array (..., 6) of finite values, else a one-line InputError naming it."""
+    try:
+        w = np.asarray(w, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} = {shown(w)}: must be an array (..., 6) of numbers") from None
+    if w.shape[-1:] != (6,):
+        raise InputError(f"{name} has shape {w.shape}: must be (..., 6)")
+    bad = np.argwhere(~np.isfinite(w))
+    if bad.size:
+        i = tuple(int(k) for k in bad[0])
+        raise InputError(f"{name}[{', '.join(map(str, i))}] = {float(w[i])!r}: must be finite")
+    return w
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class WrenchSet:
     """The attainable rotor wrench set of a vehicle, possibly with failed rotors or stuck servos.
@@ -174,9 +189,7 @@ class WrenchSet:
         d : array (..., 6)
             Directions in wrench space (1/N, 1/(N m)); need not be unit.
         """
-        d = np.asarray(d, dtype=np.float64)
-        if d.shape[-1:] != (6,):
-            raise InputError(f"d has shape {d.shape}: must be (..., 6)")
+        d = _wrenches(d, "d")
         ds = (d * self.scale).reshape(-1, 6)
         h = np.empty(ds.shape[0])
         for s in range(0, ds.shape[0], 16384):   # cache-sized blocks
@@ -263,9 +276,7 @@ class WrenchSet:
         tol : float
             Slack: scaled-metric distance to the span, and N per rotor over ``Tm``.
         """
-        w = np.asarray(w, dtype=np.float64)
-        if w.shape[-1:] != (6,):
-            raise InputError(f"w has shape {w.shape}: must be (..., 6)")
+        w = _wrenches(w, "w")
         flat = w.reshape(-1, 6)
         if self._N is None:
             ok = np.array([self._lp_contains(x, tol) for x in flat], dtype=bool)
@@ -326,11 +337,8 @@ class WrenchSet:
         return V, nv
 
     # ------------------------------------------------------------------ margin
-    # ------------------------------------------------------------------ margin
     def _margin_split(self, w):
-        w = np.asarray(w, dtype=np.float64)
-        if w.shape[-1:] != (6,):
-            raise InputError(f"w has shape {w.shape}: must be (..., 6)")
+        w = _wrenches(w, "w")
         flat = w.reshape(-1, 6) / self.scale
         out, dirs = np.empty(flat.shape[0]), np.zeros(flat.shape)
         if self.dim == 0:

@@ -238,9 +238,10 @@ def _run_jobs(jobs: list[_Job]) -> list[Path]:
     return [p for job in jobs for p in job()]
 
 
-#: Figures a :class:`PlotWorker` draws while the calling process draws the others (about half
-#: the drawing time each).
-WORKER_STEMS = ("states", "inputs")
+#: Figures a :class:`PlotWorker` draws while the calling process draws the others. The worker has
+#: imported matplotlib while the caller simulated and starts at once; the caller imports it first
+#: (~0.6 s), so the worker takes the larger share (~1.9 of the ~2.6 CPU-s of ``simulate``'s plots).
+WORKER_STEMS = ("states", "inputs", "linear_vs_nonlinear")
 _WORKER_TIMEOUT_S = 120.0
 _WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
                 "from tiltquad.report.static import _serve_worker; _serve_worker()")

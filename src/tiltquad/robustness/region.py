@@ -306,7 +306,8 @@ def certified_region(controller_or_design, params: VehicleParams, *, n_samples: 
     if ok:
         lo, best = hi, st
     else:
-        while hi - lo > tol * hi:
+        # (nothing certified down to 1e-12 of the scan's radius: c = 0, not an endless halving)
+        while hi - lo > tol * hi and hi > 1e-12 * s_fail:
             mid = 0.5 * (lo + hi)
             ok, st, _ = check(mid)
             if ok:
