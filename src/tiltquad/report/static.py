@@ -238,10 +238,9 @@ def _run_jobs(jobs: list[_Job]) -> list[Path]:
     return [p for job in jobs for p in job()]
 
 
-#: Figures a :class:`PlotWorker` draws while the calling process draws the others. The worker has
-#: imported matplotlib while the caller simulated and starts at once; the caller imports it first
-#: (~0.6 s), so the worker takes the larger share (~1.9 of the ~2.6 CPU-s of ``simulate``'s plots).
-WORKER_STEMS = ("states", "inputs", "linear_vs_nonlinear")
+#: Figures a :class:`PlotWorker` draws while the calling process draws the others (about half
+#: the drawing time each).
+WORKER_STEMS = ("states", "inputs")
 _WORKER_TIMEOUT_S = 120.0
 _WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
                 "from tiltquad.report.static import _serve_worker; _serve_worker()")
@@ -249,7 +248,8 @@ _WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
 
 class PlotWorker:
     """A second Python process that draws some figures of one :func:`build_static` call, so that
-    two cores draw at once (``tiltquad simulate``: 3.2 s -> under 2 s with its plots).
+    two cores draw at once (``tiltquad simulate``: the two figures it takes cost the caller nothing;
+    the split was measured, a third figure for the worker made it the slower of the two).
 
     Started early (``PlotWorker()``: the child imports matplotlib while the caller still
     simulates), used by at most one :func:`build_static` call, then closed (a context manager).
