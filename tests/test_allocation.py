@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import re
+
 import numpy as np
 import pytest
 
@@ -280,8 +282,15 @@ def test_bad_inputs_raise():
             allocate([0.0, 0.0, 6.0], np.zeros(3), P, **kw)
         assert "\n" not in str(e.value)
     assert allocate([0.0, 0.0, 6.0], np.zeros(3), P, u_now=u0, max_iterations=np.int64(3)).iterations <= 3
-    a = allocate([0.0, 0.0, 6.0], np.zeros(3), P, u_now=[1e300] * 8)  # no overflow warning: the box clips
-    assert np.all(np.abs(a.u[:4]) <= P.omega_max)
+    # actual speeds of the wrong sign are refused (reversed motors read as able to reach hover in
+    # 10 ms); speeds above omega_max read as omega_max, tilts past alpha_max (an overshoot) as a start
+    w = P.hover_speed
+    for un, bad in (([-w, w, -w, w, 0, 0, 0, 0], "u_now[0] = -441.68"), ([1e300] * 8, "u_now[1] = 1e+300")):
+        with pytest.raises(InputError, match=re.escape(bad)) as e:
+            allocate([0.0, 0.0, 6.0], np.zeros(3), P, u_now=un, dt=0.01)
+        assert "spins" in str(e.value) and "\n" not in str(e.value)
+    a = allocate([0.0, 0.0, 6.0], np.zeros(3), P, u_now=[1e300, -1e300, 1e300, -1e300] * 2)  # no overflow warning
+    assert np.all(np.abs(a.u[:4]) <= P.omega_max) and np.all(np.abs(a.u[4:]) <= P.alpha_max)
     with pytest.raises(InputError, match=r"allocator = \['wls'\]|unknown allocation method \['wls'\]"):
         AllocationController(P, allocator=["wls"])
     with pytest.raises(InputError):

@@ -299,6 +299,17 @@ def test_cli_envelope_table_json_and_maps(tmp_path, capsys):
     assert "--stuck-tilt '9=1'" in err and err.count("\n") == 1
 
 
+def test_hovers_need_a_weight():
+    """g = 0: every hover is the zero wrench and a margin in units of m g means nothing (the table
+    printed 'strict+relaxed 0.0000'); the hover functions refuse in one line."""
+    P0 = P.replace(g=0.0)
+    for call in (lambda: failed_hover(P0, (1,)), lambda: hover_envelope(P0, step_deg=30.0)):
+        with pytest.raises(InputError, match=r"g = 0.0 m/s\^2: a hover .* needs g > 0") as e:
+            call()
+        assert "\n" not in str(e.value)
+    assert wrench_set(P0).margin([0, 0, 1.0, 0, 0, 0]) > 0  # the wrench set itself is defined
+
+
 def test_cli_envelope_folder_is_a_run_replaced_whole(tmp_path, capsys):
     """-o is a run folder: a folder of someone else's files is refused before anything is computed
     (it overwrote margin_nominal.csv), a rerun replaces the whole run (a case map of an earlier run

@@ -219,7 +219,8 @@ attitude_deg = [0.0, 10.0, 20.0]
     (_TOML.replace("duration", "durtion"), "unknown key 'durtion'"),
     (_TOML.replace("t = 1.0", "t = 0.0"), "strictly increase"),
     (_TOML.replace("[0.3, 0.0, 1.0]", "[0.3, 1.0]"), "waypoint[1].position"),
-    (_TOML.replace("[0.0, 10.0, 20.0]", "[0.0, 85.0, 20.0]"), "pitch = 85.0"),
+    (_TOML.replace("[0.0, 10.0, 20.0]", "[0.0, 85.0, 20.0]"), "pitch = 85.0: |pitch| must be < 80 deg"),
+    (_TOML.replace("[0.0, 10.0, 20.0]", "[0.0, 10.0, 3600.5]"), "yaw = 3600.5: |yaw| must be <= 3600 deg"),
     (_TOML.replace("t = 1.0", "t = true"), "waypoint[1].t"),
     ("[[waypoint]]\nt = 0.0\nposition = [0, 0, 1]\n", "2 to 200"),
     ("duration = [", "not valid TOML"),
@@ -233,6 +234,19 @@ def test_fly_refuses_a_bad_trajectory_file_in_one_line(tmp_path, capsys, text, m
     err = capsys.readouterr().err
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_trajectory_file_limits_are_as_documented(tmp_path):
+    """|yaw| <= 3600 deg is allowed (it was refused at exactly 3600 with 'must be within ±3600');
+    |roll| < 180 deg strictly."""
+    from tiltquad.reference.trajectory_file import load_trajectory
+
+    f = tmp_path / "t.toml"
+    f.write_text(_TOML.replace("[0.0, 10.0, 20.0]", "[0.0, 10.0, -3600.0]"))
+    load_trajectory(f)
+    f.write_text(_TOML.replace("[0.0, 10.0, 20.0]", "[180.0, 10.0, 0.0]"))
+    with pytest.raises(InputError, match=r"roll = 180.0: \|roll\| must be < 180 deg"):
+        load_trajectory(f)
 
 
 def test_fly_writes_a_run_folder(tmp_path, capsys):

@@ -71,3 +71,11 @@ def stuck_items(stuck_tilts) -> tuple[tuple[int, float], ...]:
     return tuple(stuck_tilts.items())
 
 
+
+
+def require_weight(params) -> None:
+    """A hover needs a weight to hold: with ``m g = 0`` every hover is the zero wrench and the
+    margins, in units of ``m g``, mean nothing; a one-line InputError."""
+    if not params.m * params.g > 0.0:
+        raise InputError(f"g = {params.g!r} m/s^2: a hover (and its margin, in units of the weight m g) needs "
+                         "g > 0")

@@ -13,7 +13,7 @@ from ..params import VehicleParams
 from ..state import SPIN_SIGNS
 from ..trim import RESIDUAL_TOL, Objective, OperatingPoint, TrimStatus
 from ..errors import InputError
-from ._common import FAILED, FREE, STUCK
+from ._common import FAILED, FREE, STUCK, require_weight
 from .hover import best_strict, hover_basis
 from .relaxed import GYRO_RANGE, RelaxedHover, natural_spin_sign, relaxed_point
 from .symmetry import map_inputs, map_state, representative
@@ -239,6 +239,7 @@ def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck
         exist and, if neither, why.
     """
     ws = wrench_set(params, failed_rotors=failed_rotors, stuck_tilts=stuck_tilts)
+    require_weight(params)
     try:
         rate = float(max_spin_rate)
     except (TypeError, ValueError):

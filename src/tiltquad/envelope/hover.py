@@ -10,7 +10,7 @@ import numpy as np
 
 from ..errors import InputError, shown
 from ..params import VehicleParams
-from ._common import fibonacci
+from ._common import fibonacci, require_weight
 from .wrench import WrenchSet, wrench_set
 
 __all__ = ["HoverEnvelope", "hover_envelope"]
@@ -116,6 +116,7 @@ def hover_envelope(params: VehicleParams, *, failed_rotors: Iterable[int] = (), 
     if not (math.isfinite(step) and 0.0 < step <= 90.0):
         raise InputError(f"step_deg = {step!r}: must be in (0, 90]")
     ws = wrench_set(params, failed_rotors=failed_rotors, stuck_tilts=stuck_tilts)
+    require_weight(params)
     n = int(round(90.0 / step))
     grid = np.radians(np.linspace(-n * step, n * step, 2 * n + 1))
     PH, TH = np.meshgrid(grid, grid, indexing="ij")

@@ -104,8 +104,10 @@ def parse_trajectory(data: dict, source: str = "trajectory") -> PoseTrajectory:
             raise InputError(f"{where}.position = {p!r:.80}: each coordinate must be within ±{_MAX_POS:g} m")
         a = _triple(wp["attitude_deg"], f"{where}.attitude_deg") if "attitude_deg" in wp else previous
         for name, v, lim in zip(("roll", "pitch", "yaw"), a, _LIMITS_DEG):
-            if not abs(v) < lim:
-                raise InputError(f"{where}.attitude_deg {name} = {v!r}: must be within ±{lim:g} deg")
+            strict = name != "yaw"  # |roll| < 180 and |pitch| < 80, |yaw| <= 3600 (module docstring)
+            if not (abs(v) < lim if strict else abs(v) <= lim):
+                raise InputError(f"{where}.attitude_deg {name} = {v!r}: |{name}| must be {'<' if strict else '<='} "
+                                 f"{lim:g} deg")
         times.append(t)
         pos.append(p)
         att.append(a)

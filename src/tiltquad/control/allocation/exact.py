@@ -94,7 +94,7 @@ from ...errors import InputError, shown
 from ...model import rotor_drag_moment, thrust_force, thrust_moment
 from ...params import VehicleParams
 from ...actuators import ActuatorModel, Actuators
-from ...state import ALPHA, OMEGA
+from ...state import ALPHA, OMEGA, SPIN_SIGNS
 from .. import allocators as _inc
 from ..allocators import Method, Priority
 
@@ -258,6 +258,9 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         Tilts, rad, given to rotors with zero thrust (their tilt is undefined); default 0.
     u_now : array (8,), optional
         The actual inputs now (rad/s, rad): the linearisation point of the incremental methods.
+        Each speed has its rotor's spin sign (``SPIN_SIGNS``) or is 0; one above the actuators'
+        ``omega_max`` is read as ``omega_max`` (no actual speed exceeds it). A tilt may lie past
+        ``alpha_max`` (a servo's overshoot): the step starts from it.
     dt : float, optional
         Time, s, the incremental methods may use to move the actuators (servo rate and lag,
         motor lag); ``None``: only the angle and speed limits bound them.
@@ -381,6 +384,10 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend
     elif not isinstance(act, Actuators) or act.kind is not ActuatorModel.REALISTIC:
         raise InputError(f"actuators = {shown(act)}: must be a realistic Actuators (its lags bound the step)")
     plan = _inc.planning_params(P, act)  # the actuators' omega_max and alpha_max
+    for i in range(4):  # actual speeds turn each rotor its own way (reversed ones read as reachable)
+        if SPIN_SIGNS[i] * float(u_now[i]) < -1e-9 * plan.omega_max:
+            raise InputError(f"u_now[{i}] = {float(u_now[i])!r} rad/s: rotor {i + 1} spins "
+                             f"{'+-'[SPIN_SIGNS[i] < 0]} (SPIN_SIGNS); an actual speed of the other sign cannot be")
     max_iterations = ((8 if dt is not None else 30) if max_iterations is None
                       else integer(max_iterations, "max_iterations", minimum=1, maximum=10_000))
     priority = Priority(priority)
