@@ -97,7 +97,10 @@ def test_recovery_equals_simulate_with_recovery_controller(kernel):
             k = int(round((fl[0].time + 0.02) / 1e-3))
             j = fl[0].rotor - 1 + (4 if isinstance(fl[0], ServoStuck) else 0)
             assert np.all(res.u_cmd[i, k:, j] == tr.u_cmd[k:, j]) and res.u_cmd[i, k - 2, j] != res.u_cmd[i, k, j]
-            assert np.ptp(res.reference[i, k:, 3:6]) > 1e-3  # the attitude reference moves
+            if isinstance(fl[0], RotorFailure):
+                assert np.ptp(res.reference[i, k:, 3:6]) > 1e-3  # the attitude reference moves
+            else:  # frozen at its hover tilt, 0: the level hover stays the best one (by symmetry)
+                assert np.abs(res.reference[i, k:, 3:6]).max() <= 1e-7
     np.testing.assert_array_equal(res.reference[4], np.broadcast_to(LEVEL.x, res.reference[4].shape))
 
 

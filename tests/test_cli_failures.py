@@ -55,12 +55,13 @@ def test_servo_stuck_run_folder_records_the_fault(capsys, tmp_path):
     assert "recovery" not in summary["metrics"] and summary["recovery"] == printed["metrics"]["recovery"]
     run_ = load_run(out)
     t, X, U = run_.t, run_.states(), run_.inputs()
-    # The servo freezes at 1 s (at the level hover's 0): its tilt stays there while the others move
-    # the vehicle to the post-failure hover, whose attitude it holds at the end.
+    # The servo freezes at 1 s at the level hover's tilt, 0: its tilt stays there, and the level hover
+    # stays the largest-margin one (by symmetry; the search finds it to 1e-6 deg), which the vehicle holds.
     after = t >= 1.0
-    assert np.all(U[after, 5] == U[after, 5][0]) and np.all(np.ptp(U[after][:, [4, 6, 7]], axis=0) > 1e-3)
+    assert np.all(U[after, 5] == U[after, 5][0])
     att = np.degrees(X[-1, 3:5])
-    assert np.allclose(att, summary["recovery"]["post_failure_attitude_deg"], atol=1e-3) and np.abs(att).max() > 0.05
+    assert np.abs(summary["recovery"]["post_failure_attitude_deg"]).max() <= 1e-5
+    assert np.allclose(att, summary["recovery"]["post_failure_attitude_deg"], atol=1e-3)
     # The summary's recovery measures are those of the recorded trajectory.
     rec = summary["recovery"]
     assert rec["altitude_loss_m"] == 3.0 - X[:, 11].min()

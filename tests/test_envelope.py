@@ -299,6 +299,17 @@ def test_cli_envelope_table_json_and_maps(tmp_path, capsys):
     assert "--stuck-tilt '9=1'" in err and err.count("\n") == 1
 
 
+def test_largest_margin_strict_hover_of_the_symmetric_vehicle_is_level():
+    """By the vehicle's symmetry the nominal optimum is the level hover: found to 1e-5 deg, its margin
+    that of the exactly level hover's wrench to 1e-9 (the sample grids alone stopped at
+    (-0.058, -0.122) deg with 0.092049 against the level 0.092086); a servo stuck at 0 the same."""
+    ws = wrench_set(P)
+    level = float(ws.margin([0.0, 0.0, P.m * P.g, 0.0, 0.0, 0.0]))
+    for case in (failed_hover(P), failed_hover(P, (), {1: 0.0}, relaxed=False)):
+        assert np.abs(case.strict.attitude[:2]).max() <= np.radians(1e-5)
+        assert case.strict_margin == pytest.approx(level, abs=1e-9) and level == pytest.approx(0.0920863, abs=1e-7)
+
+
 def test_hovers_need_a_weight():
     """g = 0: every hover is the zero wrench and a margin in units of m g means nothing (the table
     printed 'strict+relaxed 0.0000'); the hover functions refuse in one line."""

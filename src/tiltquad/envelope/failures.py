@@ -208,7 +208,8 @@ def _mapped(rep: FailureCase, ws: WrenchSet, g: int) -> FailureCase:
 def failed_hover(params: VehicleParams, failed_rotors: Iterable[int] = (), stuck_tilts=None, *,
                  max_spin_rate: float = GYRO_RANGE, relaxed: bool = True, spin: str = "any") -> FailureCase:
     """Hover after rotor failures or stuck servos: the largest-margin strict hover, and a relaxed
-    (spinning) hover, each where one exists.
+    (spinning) hover (the best margin a local search finds, :mod:`tiltquad.envelope.relaxed`),
+    each where one exists.
 
     The case is solved once per symmetry orbit (:mod:`tiltquad.envelope.symmetry`: rotor 1's
     failure stands for all four) and mapped; results are cached per (params, orbit, rate bound).

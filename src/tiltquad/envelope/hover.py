@@ -165,8 +165,8 @@ def _attitude_of(Fhat: np.ndarray) -> tuple[float, float]:
 
 def best_strict(ws: WrenchSet):
     """``((φ, θ), margin)`` of the largest-margin strict hover, searched over the unit hover
-    forces in the span (a point pair, a circle of 1440 or a sphere of 3,000 samples, then a
-    finer local sample around the best), or None."""
+    forces in the span (a point pair, a circle of 1440 or a sphere of 3,000 samples, a finer local
+    sample around the best, then a pattern search on the sphere down to 1e-8 rad), or None."""
     Bf = hover_basis(ws)
     q = Bf.shape[1]
     if q == 0:
@@ -201,6 +201,32 @@ def best_strict(ws: WrenchSet):
         j = int(np.argmax(ml))
         if ml[j] > m[k]:
             Fh, m, k = loc, ml, j
+        best, m_best = _pattern_search(evaluate, Fh[k], float(m[k]), Bf, rng)
+        return _attitude_of(best), m_best
     return _attitude_of(Fh[k]), float(m[k])
+
+
+def _pattern_search(evaluate, F0, m0, Bf, rng, *, step=0.01, stop=1e-8, n_random=8, max_rounds=200):
+    """Maximise ``evaluate`` (batched, unit hover forces in the span of ``Bf``) from ``F0``: each
+    round tries the tangent axes both ways and ``n_random`` random tangent directions at radius
+    ``step`` (rad), moves to the best if it improves, else halves ``step``; stops below ``stop``.
+    (The sample grids alone left the nominal vehicle's optimum, level by symmetry, 0.13° off.)"""
+    F, m = F0 / np.linalg.norm(F0), m0
+    for _ in range(max_rounds):
+        if step < stop:
+            break
+        T = Bf - np.outer(F, F @ Bf)                      # the span's directions tangent at F
+        U, sv, _ = np.linalg.svd(T, full_matrices=False)
+        T = U[:, sv > 1e-9]
+        dirs = np.concatenate([T.T, -T.T, rng.standard_normal((n_random, T.shape[1])) @ T.T])
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        cand = np.cos(step) * F + np.sin(step) * dirs
+        mc = evaluate(cand)
+        j = int(np.argmax(mc))
+        if mc[j] > m:
+            F, m = cand[j] / np.linalg.norm(cand[j]), float(mc[j])
+        else:
+            step *= 0.5
+    return F, m
 
 

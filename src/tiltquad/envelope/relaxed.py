@@ -10,6 +10,12 @@ vanish (6). After one failure that leaves a family of dimension 2 at every spin 
 2. **maximise the margin** from the best scanned member over all the unknowns, rate included, with
    ``|r| <= max_rate`` (SLSQP on ``-margin`` of the rotor wrench, equality constraints on the model).
 
+This is a local search: its result is a valid relaxed hover (residual <= ``RESIDUAL_TOL``, inputs
+within their limits) with the best margin *it finds*, not a certified maximum. The margin over the
+2-dimensional family at each rate is multimodal: rotor 1 lost, the search returns +34.9 rad/s,
+margin 0.2913, while a margin maximisation held at +20 rad/s from that hover finds 0.3174 (attitude
+2.0°, 29.0°; docs/failures.md). The recovery flights are tuned on the hover returned here.
+
 The default ``max_rate`` is the full scale of a typical MEMS rate gyroscope, 2000 °/s
 (34.9 rad/s): a controller cannot stabilise a motion its rate sensor saturates on. It replaces the
 artificial ±200 rad/s box of the first version; the scan goes beyond it (to 200 rad/s) so the
@@ -164,7 +170,8 @@ def natural_spin_sign(ws) -> float:
 
 def relaxed_point(ws, *, max_rate: float = GYRO_RANGE, n_starts: int = 2, refine_iters: int = 30,
                   spin_sign: float | None = None):
-    """The largest-margin relaxed hover with ``|spin rate| <= max_rate``, or ``(None, why)``.
+    """The best-margin relaxed hover this local search finds with ``|spin rate| <= max_rate``
+    (module docstring: not a certified maximum), or ``(None, why)``.
 
     ``spin_sign`` (+1 or -1) keeps only hovers spinning that way (None: either). The margin is
     refined from the best scanned member of each allowed sign and the better result kept.
