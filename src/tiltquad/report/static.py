@@ -238,9 +238,9 @@ def _run_jobs(jobs: list[_Job]) -> list[Path]:
     return [p for job in jobs for p in job()]
 
 
-#: Figures a :class:`PlotWorker` draws while the calling process draws the others (about half
-#: the drawing time each).
-WORKER_STEMS = ("states", "inputs")
+#: Figures a :class:`PlotWorker` draws while the calling process draws the others (the worker has
+#: matplotlib imported when the request comes; the caller imports it then, ~0.5 s).
+WORKER_STEMS = ("states", "inputs", "path3d")
 _WORKER_TIMEOUT_S = 120.0
 _WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
                 "from tiltquad.report.static import _serve_worker; _serve_worker()")
@@ -248,8 +248,9 @@ _WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
 
 class PlotWorker:
     """A second Python process that draws some figures of one :func:`build_static` call, so that
-    two cores draw at once (``tiltquad simulate``: the two figures it takes cost the caller nothing;
-    the split was measured, a third figure for the worker made it the slower of the two).
+    two cores draw at once (``tiltquad simulate``: it takes :data:`WORKER_STEMS`, measured to finish
+    with the caller, which imports matplotlib first: ~4.0 -> 3.7 s with path3d moved to it; moving
+    linear_vs_nonlinear instead made the worker the slower by 1.4 s).
 
     Started early (``PlotWorker()``: the child imports matplotlib while the caller still
     simulates), used by at most one :func:`build_static` call, then closed (a context manager).
