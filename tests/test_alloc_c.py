@@ -78,9 +78,12 @@ def test_c_allocator_per_vehicle_parameters_and_checks(kernel):
         one, *_ = c_alloc.wls_batch(W[i:i + 1], U[i:i + 1], prm[i], 0.002, kernel=kernel)
         np.testing.assert_array_equal(u[i], one[0])
     for bad, text in (((W[:, :5], U, prm[0], 0.002), "w_des"), ((W, U, prm[0, :10], 0.002), "prm"),
-                      ((W, U, prm[0], -1.0), "dt"), ((W * np.nan, U, prm[0], 0.002), "finite")):
+                      ((W, U, prm[0], -1.0), "dt"), ((W * np.nan, U, prm[0], 0.002), "finite"),
+                      ((W, U * np.array([1, 1, 1, -1, 1, 1, 1, 1]), prm[0], 0.002), r"u_now\[0, 3\] = .*rotor 4 spins -")):
         with pytest.raises(InputError, match=text):
             c_alloc.wls_batch(*bad, kernel=kernel)
+    with pytest.raises(InputError, match=r"u_now\[0, 0\] = .* rotor 1 spins \+"):  # as allocate() refuses it
+        c_alloc.step_batch(W, -U, prm[0], 0.002, kernel=kernel)
 
 
 def test_c_allocator_cache_entry_is_verified(kernel):

@@ -357,6 +357,10 @@ def test_report_has_the_envelope_section(tmp_path):
     assert len(run.doc["force_body"]) == 300 and set(run.doc["maps"]) == {"margin_nominal", "margin_case"}
     page = build_report([tmp_path / "env"], out=tmp_path / "report.html").read_text()
     assert "8. Envelope and failures" in page and "servo 2 stuck at 0.0 deg: strict hover" in page
+    # static figures are of flights: an envelope folder (a JSON document) has none and is skipped
+    # (it read as a simulate folder without trajectory.csv and failed after the page was written)
+    from tiltquad.report.static import build_static
+    assert build_static([tmp_path / "env"], tmp_path / "figures") == []
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "envelope.json").write_text('{"kind": "x"}')
     with pytest.raises(InputError, match="kind 'tiltquad envelope'"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 import tiltquad as tq
+from tiltquad import _rundir
 from tiltquad import robustness as rb
 
 P = tq.VehicleParams.default()
@@ -29,12 +30,17 @@ def test_cli_robustness_writes_the_run_and_refuses_a_foreign_folder(tmp_path, ca
     assert doc["worst_case"]["value"] <= doc["worst_case"]["start_value"]
     assert doc["sampled_region"]["n_flights"] == 1000
     assert "all" in capsys.readouterr().out
-    assert main(args) == 2                          # not empty and no --force (refused before computing)
-    assert "not empty" in capsys.readouterr().err
+    # the run-folder rule of every command (tiltquad._rundir.check_target): an earlier robustness
+    # run is replaced, a foreign folder refused before anything is computed unless --force
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("keep")
-    assert main(args[:-1] + [str(foreign), "--force"]) == 2 and (foreign / "notes.txt").read_text() == "keep"
+    assert main(args[:-1] + [str(foreign)]) == 2 and (foreign / "notes.txt").read_text() == "keep"
+    assert "is not empty and is not a tiltquad robustness run" in capsys.readouterr().err
+    sim = tmp_path / "sim"
+    _rundir.write_marker(sim.mkdir() or sim, "simulate")
+    assert main(args[:-1] + [str(sim)]) == 2 and "holds a tiltquad simulate run" in capsys.readouterr().err
+    assert main(args) == 0 and (out / "robustness.json").read_text() != ""   # its own earlier run: replaced
     capsys.readouterr()
     bad = tmp_path / "bad.toml"
     bad.write_text("[params]\nm = 3\n")

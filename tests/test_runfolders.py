@@ -5,6 +5,7 @@ one-line warnings."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -87,6 +88,46 @@ def test_check_target_kinds(tmp_path):
         _rundir.check_target(empty, "simulate")
     with pytest.raises(InputError, match="run kind 'other'"):
         _rundir.check_target(empty, "other")
+
+
+def test_check_target_refuses_the_current_folder_and_its_parents(tmp_path, monkeypatch):
+    """A run replaces its folder whole: the current folder (or one above it) would be pulled from
+    under the process (the rename failed after the work, or the old run went into a hidden folder
+    and the new one was stranded); refused in one line before anything runs, --force or not."""
+    here = tmp_path / "a" / "b"
+    here.mkdir(parents=True)
+    monkeypatch.chdir(here)
+    for target in (".", "..", str(here), "../b", str(tmp_path)):
+        for force in (False, True):
+            with pytest.raises(InputError, match="is the current folder or holds it") as e:
+                _rundir.check_target(target, "envelope", force=force)
+            assert "\n" not in str(e.value)
+    assert _rundir.check_target("c", "simulate") == Path("c")  # below it: fine
+
+
+def test_staged_folder_uses_absolute_paths(tmp_path, monkeypatch):
+    """A relative target replaced from another current folder: the swap does not depend on it."""
+    (tmp_path / "x").mkdir()
+    monkeypatch.chdir(tmp_path / "x")
+    with _rundir.staged_folder("../run", "simulate") as tmp:
+        (tmp / "f").write_text("1")
+    assert (tmp_path / "run" / "f").read_text() == "1"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "x"]
+
+
+def test_envelope_folder_from_before_markers_is_an_envelope_run(tmp_path):
+    """A folder holding only the envelope's own files (written before run markers) is replaced
+    without --force; one with anything else in it is not."""
+    from tiltquad.envelope.export import is_envelope_file
+
+    old = tmp_path / "old"
+    old.mkdir()
+    for name in ("envelope.json", "margin_nominal.npz", "margin_nominal.csv", "margin_case.png"):
+        (old / name).write_text("x")
+    assert _rundir.check_target(old, "envelope", legacy=is_envelope_file) == old
+    (old / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="is not empty and is not a tiltquad envelope run"):
+        _rundir.check_target(old, "envelope", legacy=is_envelope_file)
 
 
 def test_flight_that_ends_early_exits_1(capsys, tmp_path):

@@ -16,7 +16,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from ._io import atomic_write_text, umask
@@ -46,8 +46,14 @@ def run_kind(folder: str | os.PathLike) -> str | None:
     return kind if kind in KINDS else None
 
 
-def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, option: str = "-o") -> Path:
-    """Refuse ``folder`` unless it is absent, empty, a run of ``kind``, or ``force`` is true.
+def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, option: str = "-o",
+                 legacy: Callable[[str], bool] | None = None) -> Path:
+    """Refuse ``folder`` unless it is absent, empty, a run of ``kind``, or ``force`` is true; and
+    always the current folder or one above it (replacing it would pull the folder from under the
+    process: the rename fails, or relative paths go astray).
+
+    ``legacy(name)``: whether a file name is one a run of ``kind`` writes; a folder with no marker
+    holding only such files (and at least one) is an older run of ``kind``, from before markers.
 
     Raises :class:`~tiltquad.errors.InputError` naming the folder and what is in it."""
     if kind not in KINDS:
@@ -55,6 +61,11 @@ def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, o
     folder = Path(folder)
     if folder.is_symlink():
         raise InputError(f"{option} {str(folder)!r}: is a symbolic link; give the real folder")
+    here = Path.cwd().resolve()
+    there = folder.resolve()
+    if there == here or there in here.parents:
+        raise InputError(f"{option} {str(folder)!r}: is the current folder or holds it; give a folder below it "
+                         "(a run replaces its folder whole)")
     if not folder.exists():
         return folder
     if not folder.is_dir():
@@ -64,6 +75,10 @@ def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, o
     found = run_kind(folder)
     if found == kind:
         return folder
+    if found is None and legacy is not None:
+        names = [p.name for p in folder.iterdir()]
+        if names and all(legacy(n) for n in names):
+            return folder
     if found is not None:
         raise InputError(f"{option} {str(folder)!r}: holds a tiltquad {found} run, not a {kind} run; "
                          "choose another folder or pass --force to replace it")
@@ -85,7 +100,7 @@ def staged_folder(folder: str | os.PathLike, kind: str) -> Iterator[Path]:
     error the sibling is removed and ``folder`` is left as it was.
 
     The caller checks the target with :func:`check_target` first."""
-    folder = Path(folder)
+    folder = Path(folder).absolute()  # renames that do not depend on the current folder
     parent = folder.parent
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=parent))

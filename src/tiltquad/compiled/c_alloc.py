@@ -42,6 +42,7 @@ import threading
 import numpy as np
 
 from ..errors import InputError
+from ..state import SPIN_SIGNS
 from .kernel import Backend, Kernel
 from .loader import load_extra
 from .toolchain import variants as build_variants
@@ -487,6 +488,7 @@ def wls_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, timed: b
         raise InputError(f"prm must be ({len(PRM)},) or ({n}, {len(PRM)}), got {prm.shape}")
     if not (np.isfinite(w_des).all() and np.isfinite(u_now).all() and np.isfinite(prm).all()):
         raise InputError("w_des, u_now and prm must be finite")
+    _check_spins(u_now, prm)
     if not (isinstance(dt, (int, float)) and dt > 0.0 and np.isfinite(dt)):
         raise InputError(f"dt = {dt!r}: must be a finite number > 0")
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
@@ -501,6 +503,16 @@ def wls_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, timed: b
                         max_iterations, ptr(u), ptr(w), ptr(its), ptr(conv), ptr(ns), None)
     out = (u, w, its, conv.astype(bool))
     return out + (ns,) if timed else out
+
+
+def _check_spins(u_now: np.ndarray, prm: np.ndarray) -> None:
+    """The Python ``allocate``'s refusal of actual speeds of the wrong spin sign, per vehicle."""
+    wmax = prm[..., PRM.index("omega_max")]
+    bad = np.argwhere(u_now[:, :4] * np.asarray(SPIN_SIGNS) < -1e-9 * np.reshape(wmax, (-1, 1)))
+    if bad.size:
+        v, i = (int(k) for k in bad[0])
+        raise InputError(f"u_now[{v}, {i}] = {float(u_now[v, i])!r} rad/s: rotor {i + 1} spins "
+                         f"{'+-'[SPIN_SIGNS[i] < 0]} (SPIN_SIGNS); an actual speed of the other sign cannot be")
 
 
 _buffers = threading.local()
@@ -537,6 +549,7 @@ def step_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, kernel:
     if w_des.shape != (n, 6) or u_now.shape != (n, 8) or prm.shape not in ((len(PRM),), (n, len(PRM))):
         raise InputError(f"w_des (N, 6), u_now (N, 8), prm ({len(PRM)},) or (N, {len(PRM)}); got "
                          f"{w_des.shape}, {u_now.shape}, {prm.shape}")
+    _check_spins(u_now, prm)
     cmd, est, w = np.empty((n, 8)), np.empty((n, 8)), np.empty((n, 6))
     its, conv = np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int32)
     k.lib.tqa_step_batch(n, prm.ctypes.data, 0 if prm.ndim == 1 else len(PRM), u_now.ctypes.data, w_des.ctypes.data,

@@ -103,6 +103,13 @@ def _map_png(env: HoverEnvelope, title: str) -> bytes:
 ENVELOPE_FILE = "envelope.json"
 
 
+def is_envelope_file(name: str) -> bool:
+    """Whether ``name`` is a file :func:`write_maps` writes (an envelope folder from before run
+    markers holds only those)."""
+    stem, _, ext = name.rpartition(".")
+    return name == ENVELOPE_FILE or (stem in ("margin_nominal", "margin_case") and ext in ("npz", "csv", "png"))
+
+
 def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_deg: float = 1.0,
                cases: list[FailureCase] | None = None, force: bool = False) -> list[Path]:
     """Write the strict-hover margin map of the nominal vehicle (and of the asked case) to the
@@ -115,7 +122,7 @@ def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_de
     checked before anything is computed, written whole into a temporary sibling and swapped in
     (:func:`tiltquad._rundir.staged_folder`), so no file of an earlier run survives and an
     interrupted run leaves the old folder as it was. Returns the files' final paths."""
-    out = check_target(out_dir, "envelope", force=force)
+    out = check_target(out_dir, "envelope", force=force, legacy=is_envelope_file)
     files: dict[str, bytes] = {}
     doc = {"kind": "tiltquad envelope", "step_deg": float(step_deg), "maps": {},
            "cases": [c.to_dict() for c in (cases or [])],

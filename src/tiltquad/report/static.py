@@ -373,8 +373,8 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     style = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.fonttype": "none"}
     with plt.rc_context(style):
         for d in dirs:
-            if is_montecarlo_dir(d):
-                continue  # a Monte Carlo folder has its own plots/*.png
+            if is_montecarlo_dir(d) or _is_document_dir(d):
+                continue  # a Monte Carlo folder has its own plots/*.png; the others have no flight
             run = load_run(d)
             P = params or (params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
                            else None) or VehicleParams.default()
@@ -396,6 +396,15 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
         if not worker.result([p for j in lent for p in j.paths]):
             _run_jobs(lent)
         return [p for j in jobs for p in j.paths]
+
+
+def _is_document_dir(d) -> bool:
+    """An envelope, robustness or allocation-comparison folder (one JSON document, no flight)."""
+    from .allocation_section import is_allocation_dir
+    from .envelope_section import is_envelope_dir
+    from .robustness_section import is_robustness_dir
+
+    return is_envelope_dir(d) or is_robustness_dir(d) or is_allocation_dir(d)
 
 
 def _figures(plt, run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]:

@@ -8,8 +8,9 @@ Files
     against frequency (simultaneous and loop-at-a-time); ``region_maps.png``: the recovered pair maps.
 
 The whole folder is written into a temporary sibling and renamed into place at the end
-(:func:`tiltquad._rundir.staged_folder`, marker kind ``"robustness"``); an existing non-empty
-folder is replaced only with ``force``, and only if it holds ``robustness.json``.
+(:func:`tiltquad._rundir.staged_folder`, marker kind ``"robustness"``); the folder must be absent,
+empty or an earlier robustness run, or ``force`` given (:func:`tiltquad._rundir.check_target`,
+checked before anything is computed).
 """
 
 from __future__ import annotations
@@ -21,8 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .._io import atomic_write_text
-from .._rundir import staged_folder
-from ..errors import InputError
+from .._rundir import check_target, staged_folder
 from ..params import VehicleParams
 from .margins import Margins, margins
 from .region import certified_region
@@ -86,7 +86,7 @@ def robustness_run(controller, params: VehicleParams, out_dir, *, uncertainty=No
     controller : LQRController or LQRDesign
     params : VehicleParams
     out_dir : path
-        Absent, empty, or (with ``force``) an earlier robustness run.
+        Absent, empty, an earlier robustness run, or any folder with ``force``.
     uncertainty : Uncertainty, optional
         Default: the ``uncertainty-default`` preset.
     flights : int
@@ -102,12 +102,7 @@ def robustness_run(controller, params: VehicleParams, out_dir, *, uncertainty=No
     dict
         What ``robustness.json`` holds.
     """
-    out = Path(out_dir)
-    if out.is_symlink() or (out.exists() and not out.is_dir()):
-        raise InputError(f"-o {str(out)!r}: is not a folder")
-    if out.exists() and any(out.iterdir()) and not (force and (out / "robustness.json").is_file()):
-        raise InputError(f"-o {str(out)!r}: is not empty" + ("" if force else "; pass --force to replace a robustness run")
-                         + (" (and holds no robustness.json)" if force else ""))
+    out = check_target(out_dir, "robustness", force=force)  # the run-folder rule, before computing
     m_in = margins(controller, params)
     w = worst_case(controller, params, uncertainty, n_samples=worst_samples, n_seeds=min(16, worst_samples),
                    maxiter=worst_generations)
