@@ -357,6 +357,12 @@ def test_report_has_the_envelope_section(tmp_path):
     assert len(run.doc["force_body"]) == 300 and set(run.doc["maps"]) == {"margin_nominal", "margin_case"}
     page = build_report([tmp_path / "env"], out=tmp_path / "report.html").read_text()
     assert "8. Envelope and failures" in page and "servo 2 stuck at 0.0 deg: strict hover" in page
+    from tiltquad.report.envelope_section import _case_row
+    row = _case_row(run.doc["cases"][0])  # the attitude is {"phi", "theta", "psi"}: the columns were empty
+    att = run.doc["cases"][0]["strict"]["attitude"]
+    assert row["phi_deg"] == pytest.approx(np.degrees(att["phi"])) and row["theta_deg"] == pytest.approx(
+        np.degrees(att["theta"]))
+    assert _case_row({"strict": {"attitude": [0.1, -0.2, 0.0]}})["theta_deg"] == pytest.approx(np.degrees(-0.2))
     # static figures are of flights: an envelope folder (a JSON document) has none and is skipped
     # (it read as a simulate folder without trajectory.csv and failed after the page was written)
     from tiltquad.report.static import build_static

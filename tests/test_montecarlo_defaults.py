@@ -154,6 +154,17 @@ def test_drivers_of_a_known_table():
     top = d["ranking"][0]
     assert top["rho_abs"] > 0.95 and abs(top["rho"]) < 0.2
     assert mc.drivers({k: v[:2] for k, v in table.items()}, success_tol=0.05)["ranking"] == []
+    # a flight that stopped with a *finite* error (singular, ground) is also ranked the largest
+    # (it was ranked by its raw error: here the smallest)
+    k = 6
+    z = np.arange(k, dtype=float)
+    st = np.array(["singular", "ground"] + ["completed"] * (k - 2), dtype=object)
+    e = np.array([0.0, 0.001] + [1.0 - 0.1 * i for i in range(k - 2)])  # stopped early, small errors
+    d = mc.drivers({"param_m": z, "status": st, "final_position_error_m": e}, success_tol=0.05)
+    raw = d["ranking"][0]["rho"]
+    from scipy.stats import spearmanr
+    expect = spearmanr(z, np.where(st == "completed", e, np.inf)).statistic
+    assert raw == pytest.approx(expect, abs=1e-12) and raw != pytest.approx(spearmanr(z, e).statistic, abs=1e-3)
 
 
 def test_percentile_table_counts_finite_values():

@@ -168,7 +168,14 @@ def test_cli_rotor_failure(capsys):
     assert doc["k"] == ref.summary["k"] and doc["survived"] == ref.summary["survived"] and doc["n"] == 3
     code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "3", "--seed", "4", "--require", "1")
     assert code == (0 if ref.summary["rate"] == 1.0 else 1) and f"{ref.summary['k']} of 3 recovered" in out
-    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--engine", "batch")
+    # --engine batch alone flies the strict hover, its only one (it was refused: the CLI defaulted
+    # --hover-kind to relaxed); asking for both is refused in one line
+    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--engine", "batch",
+                             "--format", "json")
+    doc = __import__("json").loads(out)
+    assert code in (0, 1) and doc["engine"] == "batch" and doc["hover_kind"] == "strict", err
+    code, out, err = run_cli(capsys, "montecarlo-special", "rotor-failure", "--n", "2", "--engine", "batch",
+                             "--hover-kind", "relaxed")
     assert code == 2 and "'relaxed' (engine 'loop')" in err and err.count("\n") == 1, err
     assert ref.summary["engine"] == "loop" and ref.summary["hover_kind"] == "relaxed"   # the defaults
 

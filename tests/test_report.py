@@ -624,6 +624,14 @@ def test_criteria_check_the_scenario_targets():
     bad = check("translate-level", ok | {"final_position_error_m": 0.03, "max_abs_alpha_deg": float("nan")}, "diverged")
     assert [r["ok"] for r in bad] == [False, False, True, True, None]
     assert check("no-such-scenario", ok, "completed") == []
+    # square's 2 cm is the allocation controller's target (its test); the LQR (11 cm) is not judged
+    sq = {"final_position_error_m": 0.1136, "max_abs_phi_deg": 0.3}
+    rows = check("square", sq, "completed", controller="lqr")
+    assert [r["ok"] for r in rows] == [True, None, None] and not any(r["judged"] for r in rows[1:])
+    assert "target of the allocation controller" in rows[1]["why"] and "flew lqr: not judged" in rows[1]["why"]
+    assert [r["ok"] for r in check("square", sq, "completed", controller="allocation")] == [True, False, True]
+    assert [r["ok"] for r in check("gust", {"final_position_error_m": 0.01}, "completed",
+                                   controller="lqi + reconfiguration")] == [True, True]
 
 
 def test_report_polish_sections(report):

@@ -138,8 +138,9 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg, force) -> N
 @click.option("--engine", type=click.Choice(["batch", "loop"]), default=None,
               help="rotor-failure: compiled batch (strict hover only) or one tq.simulate per flight "
                    "(default: loop for the relaxed hover, batch for the strict one).")
-@click.option("--hover-kind", type=click.Choice(["strict", "relaxed"]), default="relaxed", show_default=True,
-              help="rotor-failure: the post-failure hover (relaxed: --engine loop).")
+@click.option("--hover-kind", type=click.Choice(["strict", "relaxed"]), default=None,
+              help="rotor-failure: the post-failure hover (default: strict with --engine batch, else relaxed; "
+                   "relaxed needs --engine loop).")
 @click.option("--workers", type=click.IntRange(1, 256), default=1, show_default=True,
               help="rotor-failure, loop engine: local worker processes.")
 @click.option("--fidelity", type=click.Choice(["quasi-static", "full"]), default="full", show_default=True,
@@ -173,7 +174,8 @@ def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, wor
     P = load_vehicle(params_file)
     unc = None if uncertainty_file is None else load_uncertainty(uncertainty_file)
     if flight == "rotor-failure":
-        res = special.failure_campaign(n, params=P, seed=seed, engine=engine, hover_kind=hover_kind, uncertainty=unc,
+        kind = hover_kind or ("strict" if engine == "batch" else "relaxed")  # the engine's own hover by default
+        res = special.failure_campaign(n, params=P, seed=seed, engine=engine, hover_kind=kind, uncertainty=unc,
                                        workers=workers)
     else:
         res = special.pose_campaign(n, name=flight, params=P, seed=seed, fidelity=fidelity, uncertainty=unc,
@@ -186,7 +188,7 @@ def montecarlo_special_cmd(flight, n, seed, params_file, engine, hover_kind, wor
         click.echo(f"{flight}: {s['k']} of {s['n']} {s['success_label']} ({100 * s['rate']:.2f} %, 95 % Wilson "
                    f"[{100 * lo:.2f}, {100 * hi:.2f}] %)")
         if "survived" in s:
-            click.echo(f"survived (no ground contact {s['after_s']:g} s after the failure): "
+            click.echo(f"survived (flying, no ground contact, {s['after_s']:g} s after the failure): "
                        f"{s['survived']['k']} of {s['n']}; per rotor: " + ", ".join(
                            f"{r}: {v['survived']['k']}/{v['survived']['n']}" for r, v in s["per_rotor"].items()))
         else:

@@ -216,8 +216,8 @@ def montecarlo(
         A progress line (rate, ETA) on stderr if it is a terminal.
     engine : "auto", "batch" or "loop"
     t_final : float, s, optional
-        Override the scenario's duration (a multiple of ``dt``); metrics of hold windows past it
-        are 0.
+        Override the scenario's duration (a multiple of ``dt``); metrics of hold windows it does
+        not reach are NaN (not counted as finite in the percentiles).
     dt, controller_dt : float, s
         RK4 step and controller period (defaults: 1 kHz and 500 Hz, as ``run_scenario``).
     actuators : "realistic" or "ideal"

@@ -173,7 +173,8 @@ def _measure(t, x, status: str, event_time: float, t_fault: float, after: float,
     reached = bool(t[-1] >= t_eval - 1e-9)
     contact = status == "ground" and event_time <= t_eval + 1e-9
     pos = float(np.linalg.norm(x[i, POSITION] - start))
-    att = float(np.degrees(np.abs(x[i, EULER][:2] - hover_att)).max())
+    d = x[i, EULER][:2] - hover_att
+    att = float(np.degrees(np.abs((d + math.pi) % (2.0 * math.pi) - math.pi)).max())  # wrapped, as recovery_metrics
     loss = float(start[2] - x[upto, 11].min())
     survived = reached and not contact
     ok = (survived and loss <= _TARGETS["altitude_loss_m"] and pos <= _TARGETS["position_error_m"]

@@ -98,7 +98,8 @@ def drivers(table, success_tol: float) -> dict[str, Any]:
     cols = table_columns(table)
     ok = success_mask(cols, success_tol)
     err = np.asarray(cols["final_position_error_m"], dtype=np.float64)
-    e = rankdata(np.where(np.isfinite(err), err, np.inf))  # a flight that stopped: the largest error
+    done = np.asarray(cols["status"]).astype(str) == "completed"
+    e = rankdata(np.where(done & np.isfinite(err), err, np.inf))  # a flight that stopped: the largest error
     xs = {c: np.asarray(a, dtype=np.float64) for c, a in cols.items() if c.startswith(INPUT_PREFIXES)}
     if all(f"wind_{k}" in xs for k in "xyz"):
         xs["wind_speed"] = np.sqrt(xs["wind_x"] ** 2 + xs["wind_y"] ** 2 + xs["wind_z"] ** 2)
@@ -196,7 +197,7 @@ def render_summary(s: Mapping[str, Any]) -> str:
     if tm.get("flights_flown"):
         rate = tm.get("flights_per_s")
         lines.append(f"flew {tm['flights_flown']} flights in {tm['elapsed_s']:.1f} s"
-                     + (f" ({rate:.0f} flights/s)" if rate else "")
+                     + (f" ({rate:.3g} flights/s)" if rate else "")
                      + (f"; reused {tm['chunks_reused']} chunks" if tm.get("chunks_reused") else ""))
     lo, hi = sc["ci95"]
     lines.append(f"success: {sc['k']}/{s['n']} = {100 * sc['rate']:.2f} % (95 % CI {100 * lo:.2f}-{100 * hi:.2f} %, "

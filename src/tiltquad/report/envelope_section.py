@@ -85,8 +85,10 @@ def _body_figure(points: Any):
 def _case_row(c: Mapping) -> dict:
     strict = c.get("strict") if isinstance(c.get("strict"), Mapping) else {}
     relaxed = c.get("relaxed") if isinstance(c.get("relaxed"), Mapping) else {}
-    att = strict.get("attitude") if isinstance(strict.get("attitude"), list) else None
-    att = [finite_or_none(a) for a in att[:2]] if att and len(att) >= 2 else [None, None]
+    att = strict.get("attitude")  # {"phi", "theta", "psi"} rad (OperatingPoint.to_dict); a list also read
+    if isinstance(att, Mapping):
+        att = [att.get("phi"), att.get("theta")]
+    att = [finite_or_none(a) for a in att[:2]] if isinstance(att, list) and len(att) >= 2 else [None, None]
     return {"message": str(c.get("message", ""))[:300], "kind": str(c.get("kind", ""))[:40],
             "strict_margin": finite_or_none(c.get("strict_margin")),
             "relaxed_margin": finite_or_none(c.get("relaxed_margin")),

@@ -285,7 +285,7 @@ def flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, c
     extra = _settings_rows(s)
     lvn_err = finite_or_none(s.get("linear_vs_nonlinear_max_error"))
     criteria = check(str(s.get("scenario", run.name)), run.metrics(), s.get("status") if isinstance(s.get("status"), str)
-                     else None)
+                     else None, controller=s.get("controller") if isinstance(s.get("controller"), str) else None)
     own_lin = run.linear if (run.linear is not None and design_lin is not None and dict(run.linear) != dict(design_lin)) else None
     own_lqr = run.lqr if (run.lqr is not None and design_lqr is not None and dict(run.lqr) != dict(design_lqr)) else None
     t = run.t
@@ -296,7 +296,7 @@ def flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, c
         "ok": str(s.get("status", "")).lower() in ("completed", "ok", "success", "converged"),
         "duration": float(t[-1] - t[0]), "samples": len(t), "note": note,
         "metrics": metrics, "events": run.events(), "extra": extra, "criteria": criteria,
-        "passed": None if not criteria else all(c["ok"] for c in criteria),
+        "passed": None if not criteria or not all(c["judged"] for c in criteria) else all(c["ok"] for c in criteria),
         "lvn_max_error": lvn_err, "lvn_perturbation": _perturbation_text(),
         "viewer": viewer_id, "viewer_frames": 0 if viewer is None else len(viewer.times),
         "viewer_scale": None if viewer is None else viewer.scale,
