@@ -558,6 +558,11 @@ def test_montecarlo_section_shows_the_summary(mc_dir, flights, tmp_path, monkeyp
     assert (f"<tr><td class=\"num\">{w['sample']}</td><td class=\"num\">{w['status']}</td>"
             f"<td class=\"num\">{w['final_position_error_m']:.5g}</td>") in text
     assert s["run"]["uncertainty"]["description"] in text and "<dt>controller</dt><dd>lqi</dd>" in text
+    # the fidelity flown, and what drives the failures (the summary's ranking, strongest first)
+    assert f"<dt>fidelity</dt><dd>{s['run']['fidelity']}</dd>" in text
+    top = s["drivers"]["ranking"][0]
+    assert "What drives the failures" in text and f"<td><code>{top['variable']}</code>" in text
+    assert f"{top['rho']:.3g}" in text
     # Plotly: the histogram with the tolerance line, error vs mass and vs wind speed.
     figs = [f for f in _figures(text).values() if "final position error" in str(f["layout"].get("title"))]
     titles = [f["layout"]["title"]["text"] for f in figs]
@@ -571,6 +576,21 @@ def test_montecarlo_section_shows_the_summary(mc_dir, flights, tmp_path, monkeyp
     assert sum(1 for t, a in tags if t == "script" and not a.get("type")) == 1
     assert sum(1 for t, a in tags if t == "script" and a.get("id") == "tq-plotly-js") == 1
     assert not any(t == "script" and "src" in a for t, a in tags)
+
+
+def test_montecarlo_warnings_reach_the_report_escaped(mc_dir, tmp_path):
+    """The campaign's warnings (e.g. no integral action under steady wind) are in its section,
+    escaped like every string read from a file."""
+    import shutil
+
+    mc = tmp_path / "mc"
+    shutil.copytree(mc_dir, mc)
+    s = json.loads((mc / "summary.json").read_text())
+    s["warnings"] = ["controller 'lqr' has no integral action <script>alert(1)</script>"]
+    (mc / "summary.json").write_text(json.dumps(s))
+    text = build_report([mc], out=tmp_path / "out").read_text("utf-8")
+    assert "<b>Warning:</b> controller &#39;lqr&#39; has no integral action &lt;script&gt;" in text
+    assert "<script>alert(1)" not in text
 
 
 def test_flight_only_report_has_no_montecarlo_section(report):

@@ -392,8 +392,9 @@ def montecarlo_section(k: int, mc: MonteCarloRun, ctx: Context) -> dict:
              + [c for c in wcols if c.startswith(_MC_INPUT_PREFIX) and c not in _MC_WORST_FIRST])
     unc = run.get("uncertainty") if isinstance(run.get("uncertainty"), Mapping) else None
     run_rows = [{"key": key, "value": num(run[key]) if not isinstance(run[key], str) else run[key]}
-                for key in ("scenario", "controller", "n", "seed", "engine", "t_final", "dt", "controller_dt",
-                            "actuators", "tilt_deg", "chunk_size", "tiltquad_version", "uncertainty_sha256")
+                for key in ("scenario", "controller", "n", "seed", "engine", "fidelity", "t_final", "dt",
+                            "controller_dt", "actuators", "tilt_deg", "chunk_size", "tiltquad_version",
+                            "uncertainty_sha256")
                 if key in run and not isinstance(run[key], (Mapping, list))]
     uf = mc.manifest.get("uncertainty_file")
     if isinstance(uf, str) and uf:
@@ -416,7 +417,17 @@ def montecarlo_section(k: int, mc: MonteCarloRun, ctx: Context) -> dict:
     elif R is not None:
         note = "results.parquet has no final_position_error_m column"
     timing = s.get("timing") if isinstance(s.get("timing"), Mapping) else {}
+    warnings = [str(w)[:600] for w in (s.get("warnings") or [])[:10] if isinstance(w, str)] \
+        if isinstance(s.get("warnings"), list) else []
+    drv = s.get("drivers") if isinstance(s.get("drivers"), Mapping) else {}
+    drivers = [{"variable": str(r.get("variable", ""))[:60], "unit": _mc_input_unit(str(r.get("variable", ""))),
+                **{key: finite_or_none(r.get(key)) for key in ("rho", "rho_abs", "success_rate_low",
+                                                               "success_rate_high")}}
+               for r in (drv.get("ranking") or [])[:8] if isinstance(r, Mapping)] \
+        if isinstance(drv.get("ranking"), list) else []
     return {
+        "warnings": warnings, "drivers": drivers,
+        "drivers_method": str(drv.get("method", ""))[:400] if drivers else None,
         "index": k, "name": mc.name, "slug": f"montecarlo-{k + 1}-{slugify(mc.name)}", "path": str(mc.path),
         "format": mc.format, "n": n, "k": succ.get("k"), "rate": finite_or_none(succ.get("rate")),
         "ci": [finite_or_none(ci[0]), finite_or_none(ci[1])] if ci else None,
