@@ -218,6 +218,8 @@ attitude_deg = [0.0, 10.0, 20.0]
 @pytest.mark.parametrize("text, message", [
     (_TOML.replace("duration", "durtion"), "unknown key 'durtion'"),
     (_TOML.replace("t = 1.0", "t = 0.0"), "strictly increase"),
+    (_TOML.replace("t = 1.0", "t = 1e-9").replace("duration = 1.0", "duration = 0.5"),
+     "1e-09 s after the previous waypoint; waypoints must be at least 0.01 s apart"),
     (_TOML.replace("[0.3, 0.0, 1.0]", "[0.3, 1.0]"), "waypoint[1].position"),
     (_TOML.replace("[0.0, 10.0, 20.0]", "[0.0, 85.0, 20.0]"), "pitch = 85.0: |pitch| must be < 80 deg"),
     (_TOML.replace("[0.0, 10.0, 20.0]", "[0.0, 10.0, 3600.5]"), "yaw = 3600.5: |yaw| must be <= 3600 deg"),

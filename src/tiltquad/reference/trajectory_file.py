@@ -20,9 +20,9 @@ Format
 2 to 200 waypoints. Position and attitude each follow a minimum-snap spline through the
 waypoints (:func:`~tiltquad.reference.curves.min_snap`), at rest at the first and last one and
 held after the last. ``attitude_deg`` may be left out of a waypoint: the attitude then keeps the
-previous waypoint's (level at the first). Limits: times in [0, 600] s, ``|position|`` ≤ 1000 m,
-``|roll|`` < 180°, ``|pitch|`` < 80° everywhere along the spline (the Euler angles'
-singularity), ``|yaw|`` ≤ 3600°. Any other key, a wrong type or size, a non-finite number raises
+previous waypoint's (level at the first). Limits: times in [0, 600] s, at least 10 ms apart,
+``|position|`` ≤ 1000 m, ``|roll|`` < 180°, ``|pitch|`` < 80° everywhere along the spline (the
+Euler angles' singularity), ``|yaw|`` ≤ 3600°. Any other key, a wrong type or size, a non-finite number raises
 :class:`~tiltquad.errors.InputError` in one line naming the file and the key. The flight starts
 at rest at the first waypoint.
 """
@@ -45,6 +45,9 @@ __all__ = ["load_trajectory", "parse_trajectory", "fly_trajectory", "PoseScenari
 _TOP = {"duration", "waypoint"}
 _WAYPOINT = {"t", "position", "attitude_deg"}
 _MAX_T = 600.0
+#: Least time between waypoints, s: a spline through waypoints closer than a few controller
+#: periods is a step the flight cannot resolve (1 ns apart, it "completed" with 2 samples).
+MIN_SPACING = 0.01
 _MAX_POS = 1000.0
 _LIMITS_DEG = (180.0, 80.0, 3600.0)
 
@@ -97,6 +100,9 @@ def parse_trajectory(data: dict, source: str = "trajectory") -> PoseTrajectory:
             raise InputError(f"{where}.t = {t!r}: must be in [0, {_MAX_T:g}] s")
         if times and t <= times[-1]:
             raise InputError(f"{where}.t = {t!r}: times must strictly increase (previous {times[-1]!r})")
+        if times and t - times[-1] < MIN_SPACING:
+            raise InputError(f"{where}.t = {t!r}: {t - times[-1]:.3g} s after the previous waypoint; waypoints must "
+                             f"be at least {MIN_SPACING:g} s apart (5 controller periods at 500 Hz)")
         if not times and t != 0.0:
             raise InputError(f"{where}.t = {t!r}: the first waypoint must be at t = 0")
         p = _triple(wp["position"], f"{where}.position")
