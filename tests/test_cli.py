@@ -106,6 +106,13 @@ def test_linearize_formats(capsys, tmp_path):
     (["simulate", "gust", "--tilt-deg", "30", "--no-plots"], "--tilt-deg: only tilted-hover flies a tilt"),
     (["simulate", "nosuch"], "'gust', 'rotor-failure', 'servo-stuck', 'pose-circle', 'pose-inspect'"),
     (["montecarlo", "rotor-failure", "--n", "3"], "its campaign is `tiltquad montecarlo-special rotor-failure`"),
+    (["montecarlo", "servo-stuck", "--n", "3"], "servo-stuck: no Monte Carlo campaign flies it"),
+    (["montecarlo", "hover-recovery", "--n", "3", "--resume", "--force"], "either --resume (continue"),
+    # the command line's errors name its flags, not the API's parameters
+    (["montecarlo", "hover-recovery", "--n", "0"], "Invalid value for '--n': 0"),
+    (["montecarlo", "hover-recovery", "--n", "3", "--workers", "0"], "Invalid value for '--workers': 0"),
+    (["montecarlo", "hover-recovery", "--n", "3", "--success-tol", "-1"], "Invalid value for '--success-tol'"),
+    (["montecarlo", "hover-recovery", "--n", "3", "--t-final", "0"], "Invalid value for '--t-final'"),
     (["montecarlo-special", "rotor-failure", "--n", "3", "--join", "3"], "--join is for the pose flights only"),
     (["montecarlo-special", "pose-circle", "--n", "3", "--workers", "2"], "--workers is for rotor-failure only"),
     (["envelope", "--stuck-tilt", "1=10", "--stuck-tilt", "1=20"], "servo 1 is given twice"),

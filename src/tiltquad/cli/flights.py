@@ -316,7 +316,7 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
 @cli.command("montecarlo", short_help="Fly N flights of a scenario on uncertain vehicles.",
              epilog=f"Scenarios: {SCENARIO_LIST}.")
 @click.argument("scenario")
-@click.option("--n", "n", type=int, required=True, help=f"Number of flights (at most {N_MAX:.0e}).")
+@click.option("--n", "n", type=click.IntRange(1, N_MAX), required=True, help=f"Number of flights (at most {N_MAX:.0e}).")
 @click.option("--uncertainty", "uncertainty_file", type=click.Path(dir_okay=False), default=None,
               help="Uncertainty TOML file (default: the shipped uncertainty-default preset).")
 @click.option("--seed", type=int, default=0, show_default=True,
@@ -327,11 +327,11 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
                    "says why such a campaign fails).")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False), default=None,
               help="Nominal vehicle TOML file (default: the hummingbird-tilt preset).")
-@click.option("--workers", type=int, default=1, show_default=True,
+@click.option("--workers", type=click.IntRange(1, WORKERS_MAX), default=1, show_default=True,
               help=f"Local worker processes (at most {WORKERS_MAX}).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Run the chunks on this Dask scheduler (tcp://HOST:PORT).")
-@click.option("--chunk-size", type=int, default=None,
+@click.option("--chunk-size", type=click.IntRange(1, CHUNK_SIZE_MAX), default=None,
               help=f"Flights per chunk (default 8192; 16 with --engine loop; at most {CHUNK_SIZE_MAX:.0e} "
                    f"and {CHUNKS_MAX} chunks).")
 @click.option("--resume", is_flag=True, help="Continue the run in -o DIR, reusing its complete chunks.")
@@ -342,13 +342,15 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default out/montecarlo-SCENARIO).")
 @click.option("--engine", type=click.Choice([e.value for e in Engine]), default="auto", show_default=True)
-@click.option("--t-final", type=float, default=None, help="Override the scenario's duration, s.")
+@click.option("--t-final", type=click.FloatRange(0.0, min_open=True), default=None,
+              help="Override the scenario's duration, s (a multiple of --dt).")
 @click.option("--dt", type=float, default=1e-3, show_default=True, help="RK4 step, s.")
 @click.option("--controller-dt", type=float, default=2e-3, show_default=True, help="Controller period, s.")
 @click.option("--actuators", type=click.Choice([a.value for a in ActuatorModel]), default="realistic",
               show_default=True)
 @click.option("--tilt-deg", type=float, default=10.0, show_default=True, help="Attitude of tilted-hover, deg.")
-@click.option("--success-tol", type=float, default=None, help="Success: final position error below this, m.")
+@click.option("--success-tol", type=click.FloatRange(0.0, min_open=True), default=None,
+              help="Success: final position error below this, m.")
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @click.option("--fidelity", type=click.Choice(["quasi-static", "full"]), default="quasi-static", show_default=True,
               help="full: rotor and tilt reaction torques, J(alpha), second-order tilt servos (docs/model.md); "
@@ -369,6 +371,11 @@ def montecarlo_command(scenario, n, uncertainty_file, seed, controller, params_f
 
     if scenario in SPECIAL_SCENARIOS and scenario != "servo-stuck":
         raise Fail(f"{scenario}: its campaign is `tiltquad montecarlo-special {scenario}`")
+    if scenario == "servo-stuck":
+        raise Fail("servo-stuck: no Monte Carlo campaign flies it (montecarlo-special has rotor-failure and the "
+                   "pose flights); fly it once with `tiltquad simulate servo-stuck --servo K`")
+    if resume and force:
+        raise Fail("give either --resume (continue the run in -o DIR) or --force (replace what is in it), not both")
     name = Scenario(scenario).value
     _check_tilt_deg(name)
     if require is not None and not 0.0 <= require <= 1.0:  # also refuses NaN
