@@ -639,7 +639,7 @@ def test_cli_json_and_table(capsys, tmp_path):
 
 @pytest.mark.parametrize("args, fragment", [
     (["montecarlo", "hover", "--n", "2"], "unknown scenario 'hover'"),
-    (["montecarlo", "gust", "--n", "0"], "n = 0: must be an integer >= 1"),
+    (["montecarlo", "gust", "--n", "0"], "Invalid value for '--n': 0 is not in the range"),
     (["montecarlo", "gust", "--n", "2", "--uncertainty", "missing.toml"], "missing.toml: cannot read uncertainty file"),
     (["montecarlo", "gust", "--n", "2", "--engine", "loop", "--t-final", "0.0005"], "t_final"),
     (["montecarlo", "gust"], "Missing option '--n'"),

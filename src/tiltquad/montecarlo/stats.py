@@ -31,6 +31,23 @@ __all__ = ["SUCCESS_TOL", "METRIC_NAMES", "wilson_interval", "success_mask", "su
 #: Prefixes of the sampled input columns of a result table.
 INPUT_PREFIXES = ("param_", "dx0_", "wind_")
 
+
+def input_unit(name: str) -> str:
+    """The SI unit of a sampled-input column (``param_m`` kg, ``dx0_phi`` rad, ``wind_x`` m/s), or ''."""
+    from ..params import PARAM_UNITS
+    from ..state import STATE_NAMES, STATE_UNITS
+
+    if name.startswith("param_"):
+        return PARAM_UNITS.get(name[6:], "")
+    if name.startswith("dx0_"):
+        return dict(zip(STATE_NAMES, STATE_UNITS)).get(name[4:], "")
+    return "m/s" if name.startswith("wind_") else ""
+
+
+def _with_unit(name: str) -> str:
+    u = input_unit(name)
+    return f"{name} [{u}]" if u else name
+
 #: Per-scenario success tolerance on ``final_position_error_m``, m (see the module docstring).
 SUCCESS_TOL: Mapping[str, float] = {
     "hover-recovery": 0.05, "translate-level": 0.05, "translate-level-x": 0.05,
@@ -213,7 +230,7 @@ def render_summary(s: Mapping[str, Any]) -> str:
         def dash(v, fmt, scale=1.0):
             return "-" if v is None else format(scale * v, fmt)
 
-        rows = [(r["variable"], dash(r["rho"], "+.2f"), dash(r["rho_abs"], "+.2f"),
+        rows = [(_with_unit(r["variable"]), dash(r["rho"], "+.2f"), dash(r["rho_abs"], "+.2f"),
                  dash(r["success_rate_low"], ".1f", 100.0), dash(r["success_rate_high"], ".1f", 100.0)) for r in top]
         lines += ["", "what drives final_position_error_m (Spearman rank correlation; success % in the lower/upper "
                       "half of each input):",
@@ -221,5 +238,5 @@ def render_summary(s: Mapping[str, Any]) -> str:
     if s["worst"]:
         keys = ["sample", "status", "final_position_error_m"] + [k for k in s["worst"][0] if k.startswith(INPUT_PREFIXES)]
         rows = [tuple("-" if w.get(k) is None else w.get(k) for k in keys) for w in s["worst"]]
-        lines += ["", "worst samples:", text_table(rows, header=keys)]
+        lines += ["", "worst samples:", text_table(rows, header=[_with_unit(k) for k in keys])]
     return "\n".join(lines)

@@ -354,13 +354,9 @@ _MC_INPUT_PREFIX = ("param_", "dx0_", "wind_")
 
 
 def _mc_input_unit(c: str) -> str:
-    if c.startswith("param_"):
-        return PARAM_UNITS.get(c[6:], "")
-    if c.startswith("dx0_"):
-        return _UNITS.get(c[4:], "")
-    if c.startswith("wind_"):
-        return "m/s"
-    return _metric_unit(c)
+    from ..montecarlo.stats import INPUT_PREFIXES, input_unit
+
+    return input_unit(c) if c.startswith(INPUT_PREFIXES) else _metric_unit(c)
 
 
 def _mc_stats_rows(stats: Any) -> list[dict]:
