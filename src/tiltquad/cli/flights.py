@@ -308,8 +308,8 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
             folders.append(write_run(result, P, target, force=force))
     # the vehicle of the runs (their summary.json), or of the --params file, never the default silently
     path = build_report(folders, params=params_file, out=out, force=force)
-    if static:
-        build_static(folders, out / "figures")
+    if static and not build_static(folders, out / "figures"):
+        click.echo("note: --static: none of the folders is a flight (simulate or fly run); no figures drawn", err=True)
     click.echo(str(path))
 
 
