@@ -77,7 +77,7 @@ def test_the_largest_n_passes_the_bounds_with_the_default_chunk_size():
 def test_cli_huge_n_is_one_line(capsys, tmp_path):
     code, out, err = run_cli(capsys, "montecarlo", "gust", "--n", "99999999999999999999", "-o", str(tmp_path / "x"))
     assert code == 2 and one_line(err), err
-    assert "n = 99999999999999999999: must be an integer >= 1 and <= 1000000000" in err
+    assert "Invalid value for '--n': 99999999999999999999 is not in the range 1<=x<=1000000000" in err
     assert not (tmp_path / "x").exists()
 
 

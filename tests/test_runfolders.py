@@ -116,18 +116,26 @@ def test_staged_folder_uses_absolute_paths(tmp_path, monkeypatch):
 
 
 def test_envelope_folder_from_before_markers_is_an_envelope_run(tmp_path):
-    """A folder holding only the envelope's own files (written before run markers) is replaced
-    without --force; one with anything else in it is not."""
-    from tiltquad.envelope.export import is_envelope_file
+    """A folder holding only the envelope's own files, its envelope.json of kind "tiltquad envelope"
+    (written before run markers), is replaced without --force; a user's own margin_nominal.csv,
+    a foreign envelope.json or any other file in it is not."""
+    from tiltquad.envelope.export import is_envelope_folder
 
     old = tmp_path / "old"
     old.mkdir()
-    for name in ("envelope.json", "margin_nominal.npz", "margin_nominal.csv", "margin_case.png"):
+    (old / "margin_nominal.csv").write_text("x")
+    with pytest.raises(InputError, match="is not empty and is not a tiltquad envelope run"):
+        _rundir.check_target(old, "envelope", legacy=is_envelope_folder)   # no envelope.json: a user's file
+    (old / "envelope.json").write_text('{"kind": "mine"}')
+    with pytest.raises(InputError, match="is not empty and is not a tiltquad envelope run"):
+        _rundir.check_target(old, "envelope", legacy=is_envelope_folder)
+    for name in ("margin_nominal.npz", "margin_case.png"):
         (old / name).write_text("x")
-    assert _rundir.check_target(old, "envelope", legacy=is_envelope_file) == old
+    (old / "envelope.json").write_text('{"kind": "tiltquad envelope", "maps": {}}')
+    assert _rundir.check_target(old, "envelope", legacy=is_envelope_folder) == old
     (old / "notes.txt").write_text("mine")
     with pytest.raises(InputError, match="is not empty and is not a tiltquad envelope run"):
-        _rundir.check_target(old, "envelope", legacy=is_envelope_file)
+        _rundir.check_target(old, "envelope", legacy=is_envelope_folder)
 
 
 def test_flight_that_ends_early_exits_1(capsys, tmp_path):

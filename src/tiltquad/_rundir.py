@@ -47,13 +47,13 @@ def run_kind(folder: str | os.PathLike) -> str | None:
 
 
 def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, option: str = "-o",
-                 legacy: Callable[[str], bool] | None = None) -> Path:
+                 legacy: Callable[[Path], bool] | None = None) -> Path:
     """Refuse ``folder`` unless it is absent, empty, a run of ``kind``, or ``force`` is true; and
     always the current folder or one above it (replacing it would pull the folder from under the
     process: the rename fails, or relative paths go astray).
 
-    ``legacy(name)``: whether a file name is one a run of ``kind`` writes; a folder with no marker
-    holding only such files (and at least one) is an older run of ``kind``, from before markers.
+    ``legacy(folder)``: whether a folder with no marker is an older run of ``kind``, from before
+    markers (e.g. only the files such a run writes, its main file among them and of its kind).
 
     Raises :class:`~tiltquad.errors.InputError` naming the folder and what is in it."""
     if kind not in KINDS:
@@ -75,10 +75,8 @@ def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, o
     found = run_kind(folder)
     if found == kind:
         return folder
-    if found is None and legacy is not None:
-        names = [p.name for p in folder.iterdir()]
-        if names and all(legacy(n) for n in names):
-            return folder
+    if found is None and legacy is not None and legacy(folder):
+        return folder
     if found is not None:
         raise InputError(f"{option} {str(folder)!r}: holds a tiltquad {found} run, not a {kind} run; "
                          "choose another folder or pass --force to replace it")

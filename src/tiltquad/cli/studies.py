@@ -112,8 +112,8 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg, force) -> N
     """Print the hover-after-failure table (strict / relaxed / none, margin, attitude, inputs) and
     optionally write the strict-hover margin maps."""
     from .._rundir import check_target
-    from ..envelope.export import (cases_for, check_stuck_tilts, is_envelope_file, parse_stuck_tilts, render_cases,
-                                   write_maps)
+    from ..envelope.export import (cases_for, check_stuck_tilts, is_envelope_folder, parse_stuck_tilts,
+                                   render_cases, write_maps)
 
     if out_dir is None and given_options("step_deg", "force"):
         raise Fail(f"{', '.join(given_options('step_deg', 'force'))} applies to the margin maps: give -o DIR too")
@@ -121,7 +121,7 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg, force) -> N
     tilts = parse_stuck_tilts(stuck)
     check_stuck_tilts(tilts, P)
     if out_dir is not None:
-        check_target(out_dir, "envelope", force=force, legacy=is_envelope_file)  # before the table is computed
+        check_target(out_dir, "envelope", force=force, legacy=is_envelope_folder)  # before the table is computed
     cases = cases_for(P, failed, tilts)
     click.echo(render_cases(cases, P, fmt))
     if out_dir is not None:

@@ -61,7 +61,8 @@ _C = r"""
 #define TQA_MUMAX 1e6
 #define TQA_FLOOR 1e-22
 
-/* fmin / fmax without the libm call (the same result, NaN arguments included) */
+/* fmin / fmax without the libm call: C99's result, NaN arguments included (on a tie of +0 and -0
+   either zero may come back, as C99 allows) */
 static inline double tqa_fmin(double a, double b) { return (b < a || a != a) ? b : a; }
 static inline double tqa_fmax(double a, double b) { return (b > a || a != a) ? b : a; }
 

@@ -103,11 +103,20 @@ def _map_png(env: HoverEnvelope, title: str) -> bytes:
 ENVELOPE_FILE = "envelope.json"
 
 
-def is_envelope_file(name: str) -> bool:
-    """Whether ``name`` is a file :func:`write_maps` writes (an envelope folder from before run
-    markers holds only those)."""
-    stem, _, ext = name.rpartition(".")
-    return name == ENVELOPE_FILE or (stem in ("margin_nominal", "margin_case") and ext in ("npz", "csv", "png"))
+def is_envelope_folder(folder: Path) -> bool:
+    """Whether ``folder`` (no run marker) is an envelope run from before markers: only files
+    :func:`write_maps` writes, among them an ``envelope.json`` of kind "tiltquad envelope" (read
+    if at most 64 MiB; a user's own ``margin_nominal.csv`` alone is not a run)."""
+    names = [p.name for p in folder.iterdir()]
+    own = all(n == ENVELOPE_FILE or (n.rpartition(".")[0] in ("margin_nominal", "margin_case")
+                                      and n.rpartition(".")[2] in ("npz", "csv", "png")) for n in names)
+    doc = folder / ENVELOPE_FILE
+    if not (own and ENVELOPE_FILE in names) or doc.is_symlink() or not doc.is_file() or doc.stat().st_size > 1 << 26:
+        return False
+    try:
+        return json.loads(doc.read_bytes()).get("kind") == "tiltquad envelope"
+    except (ValueError, AttributeError, OSError, RecursionError):
+        return False
 
 
 def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_deg: float = 1.0,
@@ -122,7 +131,7 @@ def write_maps(out_dir, params: VehicleParams, failed=(), stuck=None, *, step_de
     checked before anything is computed, written whole into a temporary sibling and swapped in
     (:func:`tiltquad._rundir.staged_folder`), so no file of an earlier run survives and an
     interrupted run leaves the old folder as it was. Returns the files' final paths."""
-    out = check_target(out_dir, "envelope", force=force, legacy=is_envelope_file)
+    out = check_target(out_dir, "envelope", force=force, legacy=is_envelope_folder)
     files: dict[str, bytes] = {}
     doc = {"kind": "tiltquad envelope", "step_deg": float(step_deg), "maps": {},
            "cases": [c.to_dict() for c in (cases or [])],
