@@ -11,6 +11,7 @@ from scipy.optimize import least_squares, lsq_linear, minimize
 from tiltquad.control import allocators as A
 from tiltquad.control.allocation import allocate
 from tiltquad.control.allocation.strict import lsei_box
+from tiltquad.errors import InputError
 from tiltquad.params import VehicleParams
 from tiltquad.actuators import Actuators
 from tiltquad.trim import hover
@@ -142,3 +143,18 @@ def test_a_lateral_demand_never_stops_the_moments_short_at_a_stationary_point():
         e0 = np.max(np.abs(allocate([0, 0, fz], M, P, u_now=un, dt=dt, priority="strict").unallocated[3:]))
         e1 = np.max(np.abs(allocate([*lat, fz], M, P, u_now=un, dt=dt, priority="strict").unallocated[3:]))
         assert e1 <= e0 + 1e-9, (k, e0, e1)
+
+
+def test_strict_priority_is_refused_where_it_would_be_ignored():
+    """pinv-clip and sequential-desaturation have their own fixed order: priority='strict' gave the
+    same u as without it (moments unmet by 0.04 N m), now a one-line InputError; exact refused it
+    already; the allocation controller refuses the pair when built, not mid-flight."""
+    from tiltquad.control.allocation import AllocationController
+
+    for method in ("pinv-clip", "sequential-desaturation"):
+        with pytest.raises(InputError, match=f"priority = 'strict': only method 'wls'.*'{method}'") as e:
+            allocate([1.0, -0.5, 8.0], [0.03, -0.02, 0.01], P, method=method, u_now=U_HOVER, dt=0.02,
+                     priority="strict")
+        assert "\n" not in str(e.value)
+        with pytest.raises(InputError, match="only allocator 'wls' solves the levels in order"):
+            AllocationController(P, allocator=method, priority="strict")

@@ -415,3 +415,19 @@ def test_controllers_must_be_affine_and_alike(kernel):
         B.simulate_batch(P0, [controller(P0, "lqr"), controller(P0, "lqi")], x0=np.zeros(12), t_final=0.01, dt=1e-3)
     with pytest.raises(InputError, match="discrete design"):
         B.simulate_batch(P0, controller(P0, "lqr", 2e-3), x0=np.zeros(12), t_final=0.01, dt=1e-3)
+
+
+def test_snapshot_time_is_a_number_or_one_per_vehicle_within_the_flight():
+    """A (2, 2) table was reshaped into 4 times; a time outside [0, t_final] gave an all-NaN snapshot."""
+    ctrl = make_controller("lqr", P0, dt=2e-3)
+    x0 = np.tile(tq.hover(P0).x, (4, 1))
+    kw = dict(x0=x0, t_final=0.1, dt=1e-3, controller_dt=2e-3, backend="numpy")
+    for st, text in ((np.array([[0.0, 0.1], [0.05, 0.02]]), r"snapshot_time has shape \(2, 2\)"),
+                     (-1.0, "snapshot_time -1.0 s: must be within the flight"),
+                     (1e9, r"snapshot_time 1000000000.0 s: must be within the flight, \[0, t_final = 0.1\] s")):
+        with pytest.raises(InputError, match=text) as e:
+            B.simulate_batch(P0, ctrl, snapshot_time=st, **kw)
+        assert "\n" not in str(e.value)
+    r = B.simulate_batch(P0, ctrl, snapshot_time=[0.0, 0.05, 0.1, 0.1], **kw)
+    assert np.isfinite(r.snapshot_state).all()
+    np.testing.assert_array_equal(r.snapshot_state[0], x0[0])

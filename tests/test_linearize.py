@@ -199,3 +199,19 @@ def test_cli_states_seed_still_reads_as_reduced(capsys):
     assert old.err.strip() == "warning: --states seed is deprecated; use --states reduced (the same 10 states)"
     assert main(["linearize", "--help"]) == 0
     assert "seed" not in capsys.readouterr().out
+
+
+def test_metadata_residual_is_measured_on_the_model_linearized():
+    """The residual is max |x_dot - x_dot_required| of these params at this point (it was copied from
+    the operating point: 0.0 for a hover trimmed for a 3x heavier vehicle, where it is 3.14)."""
+    import dataclasses
+
+    P = tq.VehicleParams.default()
+    op = tq.hover(P)
+    light = dataclasses.replace(P, m=1.0)
+    expect = float(np.abs(tq.dynamics(op.x, op.u, light)).max())
+    assert expect > 1.0
+    for states in ("reduced", "full"):
+        assert tq.linearize(light, op, states=states).metadata["residual"] == expect
+    moving = tq.trim(P, attitude=(0.0, 0.2, 0.0), velocity=(1.0, 0.0, 0.0))
+    assert tq.linearize(P, moving, states="full").metadata["residual"] <= 1e-12  # position rates = velocity

@@ -328,7 +328,14 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     if actuators is not None:
         raise InputError("linearize: actuators are used by fidelity='full' only (the quasi-static model has none)")
     A, B = model_jacobian()(op.x, op.u, params)
-    meta = {"residual": float(op.residual), "status": str(getattr(op.status, "value", op.status))}
+    # the residual on the model linearized, at this point with these params (not op's own: a point
+    # trimmed for another vehicle, or an edited one, is not an equilibrium here)
+    from .model import dynamics
+
+    required = np.zeros(12)
+    required[9:12] = op.velocity
+    residual = float(np.abs(dynamics(op.x, op.u, params) - required).max())
+    meta = {"residual": residual, "status": str(getattr(op.status, "value", op.status))}
     if layout is Layout.FULL:
         return LinearModel._trusted(A=A, B=B, C=_C12, D=_D12, state_names=STATE_NAMES,
                                     input_names=INPUT_NAMES, output_names=STATE_NAMES, x0=_frozen(op.x),

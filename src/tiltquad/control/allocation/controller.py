@@ -213,6 +213,9 @@ class AllocationController:
         self.integral = gains.integral_pole > 0.0
         self.allocator = Method(allocator)
         self.priority = Priority(priority)
+        if self.priority is not Priority.WEIGHTED and self.allocator is not Method.WLS:
+            raise InputError(f"priority = {self.priority.value!r}: only allocator 'wls' solves the levels in order "
+                             f"(got allocator {self.allocator.value!r})")
         self.actuators = Actuators.resolve(actuators, params)
         self._plan = _inc.planning_params(params, self.actuators)  # allocated within the actuators' limits
         if backend not in ("python", "c"):

@@ -391,6 +391,9 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend
     max_iterations = ((8 if dt is not None else 30) if max_iterations is None
                       else integer(max_iterations, "max_iterations", minimum=1, maximum=10_000))
     priority = Priority(priority)
+    if priority is not Priority.WEIGHTED and method is not Method.WLS:
+        raise InputError(f"priority = {priority.value!r}: only method 'wls' solves the levels in order "
+                         f"({method.value!r} is a baseline with its own fixed order)")
     if backend not in ("python", "c"):
         raise InputError(f"backend = {shown(backend)}: must be 'python' or 'c'")
     if not isinstance(tilt_reaction, (bool, np.bool_)):

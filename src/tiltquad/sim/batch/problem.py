@@ -134,9 +134,12 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
     sizes["wind"] = steady.shape[0]
     if flists is not None:
         sizes["faults"] = len(flists)
-    snap = None if snapshot_time is None else vehicle_rows(np.reshape(snapshot_time, (-1, 1)), 1, "snapshot_time",
-                                                           None, finite=True, empty=False)
-    if snap is not None:
+    snap = None
+    if snapshot_time is not None:
+        st = np.asarray(snapshot_time, dtype=object)
+        if st.ndim > 1:  # a scalar or one time per vehicle, not a table reshaped into a column
+            raise InputError(f"snapshot_time has shape {st.shape}: must be a number or an array (N,) of times, s")
+        snap = vehicle_rows(np.reshape(snapshot_time, (-1, 1)), 1, "snapshot_time", None, finite=True, empty=False)
         sizes["snapshot_time"] = snap.shape[0]
     ns = {v for v in sizes.values() if v > 1}  # one row / one object is shared by all vehicles
     if len(ns) > 1:
@@ -257,9 +260,14 @@ def _reference_table(reference, puniq, pidx, n: int, t_grid: np.ndarray) -> np.n
 
 
 def _snapshot_steps(t: np.ndarray, dt: float, n_steps: int) -> np.ndarray:
-    """(N|1, 1) sample index of each snapshot time (N|1, 1) s, nearest sample; -1 outside [0, t_final]."""
+    """(N|1, 1) sample index of each snapshot time (N|1, 1) s, nearest sample; a time outside
+    [0, t_final] is a one-line InputError (it gave an all-NaN snapshot)."""
     k = np.rint(t / dt)
-    return np.where((k >= 0) & (k <= n_steps), k, -1.0)
+    out = (k < 0) | (k > n_steps)
+    if out.any():
+        raise InputError(f"snapshot_time {float(t[out][0])!r} s: must be within the flight, "
+                         f"[0, t_final = {n_steps * dt:g}] s")
+    return k
 
 
 def _initial_state(x0: np.ndarray, u: np.ndarray, act: np.ndarray, realistic: bool) -> np.ndarray:
