@@ -115,6 +115,11 @@ def test_exports_round_trip(tmp_path):
     np.testing.assert_array_equal(m["u0"].ravel(), lin.u0)
     assert [str(s[0]) for s in m["state_names"].ravel()] == list(tq.STATE_NAMES)
     assert [str(s[0]) for s in m["input_names"].ravel()] == list(tq.INPUT_NAMES)
+    assert json.loads(str(m["metadata_json"][0])) == dict(lin.metadata)  # residual and status kept
+    full = tq.linearize(P, tq.hover(P), states="full", fidelity="full")
+    m = scipy.io.loadmat(full.save_mat(tmp_path / "full.mat"))
+    meta = json.loads(str(m["metadata_json"][0]))
+    assert meta == pytest.approx(dict(full.metadata)) and meta["fidelity"] == "full"
     # JSON
     back = tq.LinearModel.from_json(lin.to_json())
     for k in ("A", "B", "C", "D", "x0", "u0"):

@@ -42,11 +42,19 @@ def results(flight):
                        controller="lqi", engine="loop")
     return {"OperatingPoint": OP, "LinearModel": lin, "Analysis": tq.analyze(lin), "LQRDesign": design,
             "LQRController": ctrl, "Trajectory": flight.trajectory, "ScenarioResult": flight,
-            "BatchResult": batch, "MonteCarloResult": mc}
+            "BatchResult": batch, "MonteCarloResult": mc,
+            "Allocation": tq.allocate([1.0, -0.5, 8.0], [0.03, -0.02, 0.01], P, u_now=hv.u, dt=0.02)}
 
 
 NAMES = ["OperatingPoint", "LinearModel", "Analysis", "LQRDesign", "LQRController", "Trajectory",
-         "ScenarioResult", "BatchResult", "MonteCarloResult"]
+         "ScenarioResult", "BatchResult", "MonteCarloResult", "Allocation"]
+
+
+def test_scenario_spec_repr_has_no_function_address(flight):
+    """It printed the reference function's <... at 0x7f...> and the state arrays (649 characters)."""
+    text = repr(flight.spec)
+    assert text.startswith("ScenarioSpec(name=hover-recovery, t_final=6 s") and len(text) < 400
+    assert "0x" not in text and "<function" not in text and "array(" not in text
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -147,3 +147,11 @@ def test_a_hold_window_never_reached_holds_nothing():
                             reference=spec.reference, scenario=spec)
     got = res.metrics(spec)
     assert np.all(np.isnan(got["hold_position_error_m"])) and np.all(np.isnan(got["hold_attitude_error_deg"]))
+
+
+def test_reaction_compensation_is_refused_for_the_lqr():
+    """The LQR has no tilt-gyroscopic compensation to switch: the option was silently ignored."""
+    for value in (True, False):
+        with pytest.raises(tq.InputError, match="only the allocation controller compensates") as e:
+            run_scenario("hover-recovery", P, controller="lqr", fidelity="full", reaction_compensation=value)
+        assert "\n" not in str(e.value)

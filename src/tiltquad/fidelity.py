@@ -277,10 +277,13 @@ def compare_scenario(name, params: VehicleParams, *, controller: str = "lqr", **
     from .actuators import Actuators, ServoModel
     from .sim.scenarios import run_scenario
 
+    from .sim.scenarios import ControllerKind
+
     act = Actuators.realistic(params, servo=ServoModel.SECOND_ORDER)
     comp = options.pop("reaction_compensation", False)
+    alloc = ControllerKind(controller) is ControllerKind.ALLOCATION  # the only one with the option
     runs = {f.value: run_scenario(name, params, controller=controller, actuators=act, fidelity=f.value,
-                                  reaction_compensation=comp if f is Fidelity.FULL else None, **options)
+                                  reaction_compensation=comp if f is Fidelity.FULL and alloc else None, **options)
             for f in Fidelity}
     a, b = runs["quasi-static"].trajectory, runs["full"].trajectory
     n = min(len(a.t), len(b.t))

@@ -227,8 +227,11 @@ class LinearModel:
                    x0=d["x0"], u0=d["u0"], states=d["states"], metadata=d.get("metadata", {}))
 
     def save_mat(self, path: str | os.PathLike) -> Path:
-        """Write A, B, C, D, x0, u0 and the names to a MATLAB ``.mat`` file (v5), atomically."""
+        """Write A, B, C, D, x0, u0, the names and ``metadata`` (as the JSON text ``metadata_json``:
+        residual, status, a full model's actuator parameters) to a MATLAB ``.mat`` file (v5),
+        atomically."""
         import io
+        import json
 
         import scipy.io
 
@@ -240,6 +243,7 @@ class LinearModel:
             "input_names": np.array(self.input_names, dtype=object),
             "output_names": np.array(self.output_names, dtype=object),
             "states": self.states.value,
+            "metadata_json": json.dumps(dict(self.metadata), default=float),
         }, do_compression=False, oned_as="column")
         return atomic_write_bytes(path, buf.getvalue())
 

@@ -128,9 +128,9 @@ def make_plan(params, controller, *, x0, t_final, dt, reference, wind, actuators
             raise InputError("u0 (initial actuator values) applies to realistic actuators only")
         u0 = real_array(u0, "u0", N_INPUTS)
     if abs(math.cos(x0[THETA])) < COS_THETA_MIN:
-        raise InputError(f"x0 theta = {x0[THETA]!r} rad: |cos theta| < {COS_THETA_MIN} (Euler-angle singularity)")
+        raise InputError(f"x0 theta = {float(x0[THETA])!r} rad: |cos theta| < {COS_THETA_MIN} (Euler-angle singularity)")
     if ground and x0[ZE] < 0.0:
-        raise InputError(f"x0 zE = {x0[ZE]!r} m is below the ground (ground=True)")
+        raise InputError(f"x0 zE = {float(x0[ZE])!r} m is below the ground (ground=True)")
     ref_fn, ref_const = _reference(reference, params)
     wind_fn = _wind(wind)
     z_names = tuple(str(s) for s in controller.state_names)

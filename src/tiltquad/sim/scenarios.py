@@ -85,6 +85,14 @@ class ScenarioSpec:
     move: np.ndarray | None = None  # commanded displacement (3,), m, for overshoot
     hold_yaw: bool = True
 
+    def __repr__(self) -> str:  # no reference-function address, no arrays
+        from .._display import MAX_REPR
+
+        text = (f"ScenarioSpec(name={getattr(self.name, 'value', self.name)}, t_final={self.t_final:g} s, "
+                f"holds={len(self.holds)}, wind={'yes' if self.wind is not None else 'no'}, "
+                f"description={self.description!r})")
+        return text if len(text) <= MAX_REPR else text[:MAX_REPR - 4] + "...)"
+
 
 @dataclass(frozen=True, kw_only=True)
 class ScenarioResult:
@@ -215,6 +223,9 @@ def make_controller(kind: ControllerKind | str, params: VehicleParams, *, dt: fl
             return AllocationController(params)
         act = Actuators.resolve(actuators, params, servo=ServoModel.SECOND_ORDER)
         return AllocationController(params, actuators=act, reaction_compensation=reaction_compensation is not False)
+    if reaction_compensation is not None:  # the LQR has none to switch (it was silently ignored)
+        raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: only the allocation controller "
+                         f"compensates the tilt-gyroscopic moment (controller {kind.value!r})")
     integral = ("xE", "yE", "zE") if kind is ControllerKind.LQI else None
     design = design_default(params, hover(params), states="reduced", integral=integral, dt=dt,
                             max_deviation=max_deviation)

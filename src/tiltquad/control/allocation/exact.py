@@ -198,6 +198,22 @@ class Allocation:
             a.setflags(write=False)
             object.__setattr__(self, name, a)
 
+    def _summary(self) -> list[tuple[str, str]]:
+        from ..._display import num
+
+        return [("method", self.method.value), ("status", self.status.value), ("iterations", str(self.iterations)),
+                ("max |unallocated|", num(float(np.max(np.abs(self.unallocated))), 3)),
+                ("Omega", "(" + ", ".join(num(float(v), 4) for v in self.u[OMEGA]) + ") rad/s"),
+                ("alpha", "(" + ", ".join(num(float(np.degrees(v)), 3) for v in self.u[ALPHA]) + ") deg")]
+
+    def __repr__(self) -> str:
+        from ..._display import summary_repr
+        return summary_repr(self)
+
+    def _repr_html_(self) -> str:
+        from ..._display import summary_html
+        return summary_html(self)
+
     @cached_property
     def force(self) -> np.ndarray:
         """Achieved thrust force, body frame, N (3,): ``model.thrust_force(Ω, α)``."""

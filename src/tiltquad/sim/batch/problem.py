@@ -165,11 +165,11 @@ def pack(params, controller, *, x0, t_final, dt, controller_dt, reference, wind,
         raise InputError("u0 (initial actuator values) applies to realistic actuators only")
     bad = np.nonzero(np.abs(np.cos(x0m[:, 4])) < COS_THETA_MIN)[0]
     if bad.size:
-        raise InputError(f"x0 theta = {x0m[bad[0], 4]!r} rad (vehicle {bad[0]}): |cos theta| < {COS_THETA_MIN} "
+        raise InputError(f"x0 theta = {float(x0m[bad[0], 4])!r} rad (vehicle {bad[0]}): |cos theta| < {COS_THETA_MIN} "
                          "(Euler-angle singularity)")
     if ground and np.any(x0m[:, 11] < 0.0):
         i = int(np.nonzero(x0m[:, 11] < 0.0)[0][0])
-        raise InputError(f"x0 zE = {x0m[i, 11]!r} m (vehicle {i}) is below the ground (ground=True)")
+        raise InputError(f"x0 zE = {float(x0m[i, 11])!r} m (vehicle {i}) is below the ground (ground=True)")
 
     # shared tables
     t_grid = np.arange(n_steps + 1, dtype=np.float64) * dt
