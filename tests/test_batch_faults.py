@@ -141,3 +141,23 @@ def test_fault_inputs_raise_one_line_errors(kernel):
         B.Recovery(P0, LEVEL, hover_kind="relaxed")
     with pytest.raises(InputError, match="fault kind"):
         B.vehicle_faults("motor", 1, 0.0)
+
+
+def test_a_vehicle_stopping_between_kept_samples_says_where_its_record_ends():
+    """record_every = 10 and a ground contact at 0.093 s: the trajectory ends at the kept sample
+    0.09 s and its message says so (it claimed its last sample at 0.093 s); the state at the stop
+    is final_state, equal to tq.simulate's last sample."""
+    from tiltquad.control.lqr import LQRController, design_default
+
+    op = tq.hover(P0)
+    ctrl = LQRController(design_default(P0, op, dt=2e-3), P0)
+    x0 = np.zeros(12)
+    x0[9], x0[11] = 0.1, 0.01
+    kw = dict(x0=x0, t_final=1.0, dt=1e-3, controller_dt=2e-3, ground=True, faults=[RotorFailure(1, 0.0)])
+    res = B.simulate_batch(P0, ctrl, record_every=10, **{**kw, "x0": x0[None]})
+    tr = res.trajectory(0)
+    ref = tq.simulate(P0, ctrl, **kw)
+    assert ref.status.value == "ground" and res.last_time[0] == pytest.approx(ref.t[-1], abs=1e-12)
+    assert tr.t[-1] == pytest.approx(0.09) and tr.t[-1] < res.last_time[0]
+    assert f"recorded to t = {tr.t[-1]:.6g} s" in tr.message
+    np.testing.assert_allclose(res.final_state[0], ref.x[-1], rtol=1e-9, atol=1e-12)

@@ -311,3 +311,18 @@ def test_rotor_failure_recovery_meets_the_targets():
     assert r.metrics["hold_attitude_error_deg"] == pytest.approx(_hold_attitude_deg(r, 2), rel=1e-12)
     assert r.metrics["hold_attitude_error_deg"] <= 3.0 < 90.0 < _hold_attitude_deg(r, 3)
     assert rec["spin_rate_rad_s"] == pytest.approx(abs(rh.spin_rate), rel=0.05)
+
+
+def test_saturation_event_of_a_failed_rotor_reports_the_clip_not_the_fault():
+    """Rotor 2 (spin -) fails at 0.1 s and the LQR asks it for -844 rad/s: the event reads 'clipped
+    to -838 rad/s (limit)', the saturation, not '0 rad/s (wrong spin sign)', the fault's forcing."""
+    from tiltquad.control.lqr import LQRController, design_default
+    from tiltquad.sim.faults import RotorFailure
+    from tiltquad.sim.simulate import simulate
+
+    op = tq.hover(P)
+    ctrl = LQRController(design_default(P, op, dt=2e-3), P)
+    tr = simulate(P, ctrl, x0=op.x, t_final=0.3, dt=1e-3, controller_dt=2e-3, faults=[RotorFailure(2, 0.1)])
+    msgs = [e.message for e in tr.events if e.message.startswith("Omega2 command")]
+    assert msgs and all("wrong spin sign" not in m for m in msgs)
+    assert f"clipped to {-P.omega_max:.6g} rad/s (limit)" in msgs[0]

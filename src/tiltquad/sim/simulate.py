@@ -369,6 +369,7 @@ class _Run:
         self.u_cmd, self.z_next = u_cmd, z_next
         c_new, self.clipped = p.act.saturate_command(u_cmd)
         self.c[:] = c_new
+        saturated = list(self.c)  # before faults force a lost actuator's command (not a clip)
         if k == 0 and p.realistic:
             a0 = p.act.saturate_command(ref_now.u if p.u0 is None else p.u0)[0]
             rest = [0.0] * (TILT_RATE.stop - TILT_RATE.start) if p.act.servo is ServoModel.SECOND_ORDER else []
@@ -387,7 +388,7 @@ class _Run:
             if self.clipped[i] and not self.ever_clipped[i]:
                 self.ever_clipped[i] = True
                 self.events.append(Event(time=t, kind=EventKind.SATURATION,
-                                         message=_clip_message(i, float(u_cmd[i]), self.c[i], t)))
+                                         message=_clip_message(i, float(u_cmd[i]), saturated[i], t)))
         if p.method.adaptive:
             self.solve_period(k)
         return ref_now

@@ -210,8 +210,11 @@ class BatchResult:
         if status is not SimStatus.COMPLETED:
             events = (Event(time=float(self.event_time[i]), kind=EventKind(status.value),
                             message=f"{status.value} at t = {self.event_time[i]:.6g} s (simulate_batch)"),)
+        t_kept = self.t[keep]
         message = (f"{status.value}: vehicle {i} of {self.n} (simulate_batch), last sample at "
                    f"t = {self.last_time[i]:.6g} s")
+        if t_kept.size and t_kept[-1] < self.last_time[i] - 0.5 * self.dt:  # between two kept samples
+            message += f" (recorded to t = {t_kept[-1]:.6g} s; the state at the stop: BatchResult.final_state)"
         return Trajectory(t=self.t[keep], x=self.x[i, keep], u_cmd=self.u_cmd[i, keep], u=self.u[i, keep],
                           reference=(self.reference[i] if self.reference.ndim == 3 else self.reference)[keep],
                           z=self.z[i, keep], events=events, status=status,

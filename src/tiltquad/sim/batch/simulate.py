@@ -120,7 +120,10 @@ def simulate_batch(
         Reduce this scenario's overshoot and hold-window metrics on the fly (for
         :meth:`BatchResult.metrics`); it sets nothing else of the run.
     record_every : int, optional
-        Keep the trajectories at every n-th sample (and the last); default: none (O(N) memory).
+        Keep the trajectories at every n-th sample (and the flight's last); default: none (O(N)
+        memory). A vehicle that stops early between two kept samples ends at the one before its
+        stop (unlike ``tq.simulate``, which keeps the stop sample): its state at the stop is
+        ``final_state``, its time ``last_time``.
     max_memory : int, bytes
         Largest memory the recorded trajectories may take (checked before running).
     n_threads : int, optional
