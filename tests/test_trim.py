@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tiltquad import model
-from tiltquad.errors import TiltquadError, TrimError
+from tiltquad.errors import InputError, TiltquadError, TrimError
 from tiltquad.params import VehicleParams
 from tiltquad._virtual import least_norm as _least_norm
 from tiltquad.state import SPIN_SIGNS
@@ -254,6 +254,18 @@ def test_operating_point_is_frozen_validated_and_copied():
                        objective_value=1.0, status="converged", message="m", attitude=(0, 0, 0),
                        velocity=(0, 0, 0))
     json.dumps(trim(P, **CASES["combined"]).to_dict())
+    # one point: attitude = the state's Euler angles (wrapped), objective >= 0, speeds of their spin signs
+    kw = dict(x=np.zeros(12), u=u, residual=0.0, objective="min-thrust", objective_value=1.0, status="converged",
+              message="m", attitude=(0, 0, 0), velocity=(0, 0, 0))
+    xt = np.zeros(12)
+    xt[3] = 0.3
+    for bad, text in ((dict(x=xt), r"attitude = \(0.0, 0.0, 0.0\) rad differs from the state's Euler angles \(0.3,"),
+                      (dict(objective_value=-3.0), "objective_value = -3.0: must be >= 0"),
+                      (dict(u=-u), r"u\[0\] = -441.6.* rotor 1 spins \+")):
+        with pytest.raises(InputError, match=text) as e:
+            OperatingPoint(**{**kw, **bad})
+        assert "\n" not in str(e.value)
+    OperatingPoint(**{**kw, "x": xt, "attitude": (0.3 - 2 * np.pi, 0, 0)})  # the same angle, wrapped
 
 
 def test_polish_recovers_a_perturbed_point():

@@ -75,7 +75,8 @@ from ._check import instance, real_array, real_number, real_vector
 from .errors import InputError, TrimError, TrimInputError, shown
 from .model import dynamics, rotation_rows
 from .params import VehicleParams
-from .state import ALPHA, EULER, INPUT_NAMES, N_STATES, OMEGA, POSITION, PSI, RATES, STATE_NAMES, VELOCITY
+from .state import (ALPHA, EULER, INPUT_NAMES, N_STATES, OMEGA, POSITION, PSI, RATES, SPIN_SIGNS, STATE_NAMES,
+                    VELOCITY)
 
 __all__ = ["Objective", "TrimStatus", "OperatingPoint", "TrimInputError", "RESIDUAL_TOL", "trim", "hover"]
 
@@ -174,6 +175,19 @@ class OperatingPoint:
             raise InputError(f"OperatingPoint.message = {shown(self.message)}: must be a string")
         object.__setattr__(self, "attitude", _vec3(self.attitude, "OperatingPoint.attitude"))
         object.__setattr__(self, "velocity", _vec3(self.velocity, "OperatingPoint.velocity"))
+        # the point is one: its attitude is the state's, its objective a magnitude, each speed of its
+        # rotor's spin sign (the limits and the residual need the vehicle: tq.linearize measures it)
+        d = np.asarray(self.attitude) - self.x[EULER]
+        if np.abs((d + math.pi) % (2.0 * math.pi) - math.pi).max() > 1e-9:
+            raise InputError(f"OperatingPoint.attitude = {tuple(round(a, 12) for a in self.attitude)} rad differs from "
+                             f"the state's Euler angles {tuple(round(float(a), 12) for a in self.x[EULER])}")
+        if self.objective_value < 0.0:
+            raise InputError(f"OperatingPoint.objective_value = {self.objective_value!r}: must be >= 0 "
+                             "(a sum of squared thrusts or a largest |tilt|)")
+        for i in range(4):
+            if SPIN_SIGNS[i] * self.u[i] < 0.0:
+                raise InputError(f"OperatingPoint.u[{i}] = {float(self.u[i])!r} rad/s: rotor {i + 1} spins "
+                                 f"{'+-'[SPIN_SIGNS[i] < 0]} (SPIN_SIGNS)")
 
     @property
     def Omega(self) -> np.ndarray:
