@@ -271,7 +271,9 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
     weights : array (8,), optional
         Positive weights of ``X1..X4, Z1..Z4`` in the least-squares cost (default all 1).
     idle_alpha : array (4,), optional
-        Tilts, rad, given to rotors with zero thrust (their tilt is undefined); default 0.
+        Tilts, rad, given to rotors with zero thrust (their tilt is undefined); default 0; clipped to
+        ``±alpha_max`` (the allocation controller passes the previous tilts, which a servo's
+        overshoot may carry past it).
     u_now : array (8,), optional
         The actual inputs now (rad/s, rad): the linearisation point of the incremental methods.
         Each speed has its rotor's spin sign (``SPIN_SIGNS``) or is 0; one above the actuators'
