@@ -566,14 +566,3 @@ def test_enums_accept_their_values():
     with pytest.raises(InputError, match="unknown simulation status"):
         SimStatus("fine")
 
-
-def test_initial_actuator_values_of_the_wrong_spin_sign_are_refused():
-    """u0 = -hover: the rotors would start at 0 rad/s (saturated to their spin sign), silently."""
-    from tiltquad.control.lqr import LQRController, design_default
-
-    op = tq.hover(P)
-    ctrl = LQRController(design_default(P, op, dt=2e-3), P)
-    with pytest.raises(tq.InputError, match=r"u0\[0\] = -441.6.*rotor 1 spins \+") as e:
-        tq.simulate(P, ctrl, x0=op.x, t_final=0.01, dt=1e-3, controller_dt=2e-3, u0=-np.asarray(op.u))
-    assert "\n" not in str(e.value)
-    assert tq.simulate(P, ctrl, x0=op.x, t_final=0.01, dt=1e-3, controller_dt=2e-3, u0=op.u).completed

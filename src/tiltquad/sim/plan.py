@@ -15,7 +15,7 @@ from .._check import flag, instance, integer, positive, real_array, time_grid
 from ..errors import InputError, shown
 from ..fidelity import Fidelity
 from ..params import VehicleParams
-from ..state import N_INPUTS, N_STATES, SPIN_SIGNS, THETA, ZE
+from ..state import N_INPUTS, N_STATES, THETA, ZE
 from ..trim import hover
 from ..actuators import ActuatorModel, Actuators, ServoModel
 from .events import COS_THETA_MIN
@@ -127,10 +127,6 @@ def make_plan(params, controller, *, x0, t_final, dt, reference, wind, actuators
         if act.kind is not ActuatorModel.REALISTIC:
             raise InputError("u0 (initial actuator values) applies to realistic actuators only")
         u0 = real_array(u0, "u0", N_INPUTS)
-        for i in range(4):  # as allocate's u_now: a speed of the other sign is not an actuator value
-            if SPIN_SIGNS[i] * u0[i] < 0.0:
-                raise InputError(f"u0[{i}] = {float(u0[i])!r} rad/s: rotor {i + 1} spins "
-                                 f"{'+-'[SPIN_SIGNS[i] < 0]} (SPIN_SIGNS); it would start at 0 rad/s")
     if abs(math.cos(x0[THETA])) < COS_THETA_MIN:
         raise InputError(f"x0 theta = {float(x0[THETA])!r} rad: |cos theta| < {COS_THETA_MIN} (Euler-angle singularity)")
     if ground and x0[ZE] < 0.0:

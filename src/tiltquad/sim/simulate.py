@@ -172,7 +172,7 @@ def simulate(
         Tolerances of the adaptive integrators (unused by ``rk4``).
     u0 : 8 floats, optional
         Initial actual actuator values ``Ω1..Ω4`` (rad/s), ``α1..α4`` (rad) (realistic actuators
-        only; saturated); default: the input of the reference at ``t = 0``, ``reference(0).u``
+        only; saturated as a command is: a speed of the other spin sign starts at 0); default: the input of the reference at ``t = 0``, ``reference(0).u``
         saturated (the operating point: for a scenario, its trim input).
     record_every : int
         Keep every n-th sample (and always the last); at most :data:`MAX_SAMPLES` = 10^6 samples.
