@@ -9,10 +9,10 @@ import click
 from .common import (
     Fail,
     cli,
-    given_options,
-    integral_names,
     force_option,
     format_option,
+    given_options,
+    integral_names,
     load_vehicle,
     params_option,
     states_option,
