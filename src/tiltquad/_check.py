@@ -208,3 +208,18 @@ def time_grid(t_final, dt, controller_dt) -> tuple[float, float, int, float, int
     n_steps = steps_of(t_final, dt, "t_final")
     cdt = dt if controller_dt is None else positive(controller_dt, "controller_dt")
     return t_final, dt, n_steps, cdt, steps_of(cdt, dt, "controller_dt")
+
+
+def spin_signs(speeds, name: str, *, tol=0.0, what: str = "") -> None:
+    """One-line InputError for the first rotor speed of the other spin sign than its rotor's
+    (``state.SPIN_SIGNS``; 0 passes): ``speeds`` (..., 4) rad/s, ``tol`` (broadcast, rad/s) the
+    slack, ``what`` appended to the message."""
+    from .state import SPIN_SIGNS
+
+    w = np.asarray(speeds, dtype=np.float64)
+    bad = np.argwhere(w * np.asarray(SPIN_SIGNS) < -np.asarray(tol))
+    if bad.size:
+        idx = tuple(int(k) for k in bad[0])
+        r = idx[-1]
+        raise InputError(f"{name}[{', '.join(map(str, idx))}] = {float(w[idx])!r} rad/s: rotor {r + 1} spins "
+                         f"{'+-'[SPIN_SIGNS[r] < 0]} (SPIN_SIGNS)" + (f"; {what}" if what else ""))

@@ -71,12 +71,11 @@ import numpy as np
 from ._choice import Choice
 from ._display import num, span, summary_html, summary_repr
 from ._virtual import inputs, least_norm, limits, nearest, pair_set
-from ._check import instance, real_array, real_number, real_vector
+from ._check import instance, real_array, real_number, real_vector, spin_signs
 from .errors import InputError, TrimError, TrimInputError, shown
 from .model import dynamics, rotation_rows
 from .params import VehicleParams
-from .state import (ALPHA, EULER, INPUT_NAMES, N_STATES, OMEGA, POSITION, PSI, RATES, SPIN_SIGNS, STATE_NAMES,
-                    VELOCITY)
+from .state import ALPHA, EULER, INPUT_NAMES, N_STATES, OMEGA, POSITION, PSI, RATES, STATE_NAMES, VELOCITY
 
 __all__ = ["Objective", "TrimStatus", "OperatingPoint", "TrimInputError", "RESIDUAL_TOL", "trim", "hover"]
 
@@ -184,10 +183,7 @@ class OperatingPoint:
         if self.objective_value < 0.0:
             raise InputError(f"OperatingPoint.objective_value = {self.objective_value!r}: must be >= 0 "
                              "(a sum of squared thrusts or a largest |tilt|)")
-        for i in range(4):
-            if SPIN_SIGNS[i] * self.u[i] < 0.0:
-                raise InputError(f"OperatingPoint.u[{i}] = {float(self.u[i])!r} rad/s: rotor {i + 1} spins "
-                                 f"{'+-'[SPIN_SIGNS[i] < 0]} (SPIN_SIGNS)")
+        spin_signs(self.u[OMEGA], "OperatingPoint.u")
 
     @property
     def Omega(self) -> np.ndarray:

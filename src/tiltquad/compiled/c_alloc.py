@@ -41,8 +41,8 @@ import threading
 
 import numpy as np
 
+from .._check import spin_signs
 from ..errors import InputError
-from ..state import SPIN_SIGNS
 from .kernel import Backend, Kernel
 from .loader import load_extra
 from .toolchain import variants as build_variants
@@ -508,12 +508,8 @@ def wls_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, timed: b
 
 def _check_spins(u_now: np.ndarray, prm: np.ndarray) -> None:
     """The Python ``allocate``'s refusal of actual speeds of the wrong spin sign, per vehicle."""
-    wmax = prm[..., PRM.index("omega_max")]
-    bad = np.argwhere(u_now[:, :4] * np.asarray(SPIN_SIGNS) < -1e-9 * np.reshape(wmax, (-1, 1)))
-    if bad.size:
-        v, i = (int(k) for k in bad[0])
-        raise InputError(f"u_now[{v}, {i}] = {float(u_now[v, i])!r} rad/s: rotor {i + 1} spins "
-                         f"{'+-'[SPIN_SIGNS[i] < 0]} (SPIN_SIGNS); an actual speed of the other sign cannot be")
+    wmax = np.reshape(prm[..., PRM.index("omega_max")], (-1, 1))
+    spin_signs(u_now[:, :4], "u_now", tol=1e-9 * wmax, what="an actual speed of the other sign cannot be")
 
 
 _buffers = threading.local()

@@ -89,12 +89,12 @@ import numpy as np
 
 from ..._choice import Choice
 from ..._virtual import inputs, limits, nearest, pair_set, z_of
-from ..._check import instance, integer, positive, real_array, real_number, real_vector
+from ..._check import instance, integer, positive, real_array, real_number, real_vector, spin_signs
 from ...errors import InputError, shown
 from ...model import rotor_drag_moment, thrust_force, thrust_moment
 from ...params import VehicleParams
 from ...actuators import ActuatorModel, Actuators
-from ...state import ALPHA, OMEGA, SPIN_SIGNS
+from ...state import ALPHA, OMEGA
 from .. import allocators as _inc
 from ..allocators import Method, Priority
 
@@ -402,10 +402,8 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend
     elif not isinstance(act, Actuators) or act.kind is not ActuatorModel.REALISTIC:
         raise InputError(f"actuators = {shown(act)}: must be a realistic Actuators (its lags bound the step)")
     plan = _inc.planning_params(P, act)  # the actuators' omega_max and alpha_max
-    for i in range(4):  # actual speeds turn each rotor its own way (reversed ones read as reachable)
-        if SPIN_SIGNS[i] * float(u_now[i]) < -1e-9 * plan.omega_max:
-            raise InputError(f"u_now[{i}] = {float(u_now[i])!r} rad/s: rotor {i + 1} spins "
-                             f"{'+-'[SPIN_SIGNS[i] < 0]} (SPIN_SIGNS); an actual speed of the other sign cannot be")
+    # actual speeds turn each rotor its own way (reversed ones read as reachable)
+    spin_signs(u_now[:4], "u_now", tol=1e-9 * plan.omega_max, what="an actual speed of the other sign cannot be")
     max_iterations = ((8 if dt is not None else 30) if max_iterations is None
                       else integer(max_iterations, "max_iterations", minimum=1, maximum=10_000))
     priority = Priority(priority)
