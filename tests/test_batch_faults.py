@@ -126,6 +126,7 @@ def test_fault_inputs_raise_one_line_errors(kernel):
     cases = [
         (dict(faults=[[RotorFailure(1, 0.01)]] * 3), "inconsistent numbers of vehicles"),
         (dict(faults=[RotorFailure(1, 0.003)]), "multiple of the controller period"),
+        (dict(faults=[RotorFailure(1, 0.05)]), r"0\.05 s: at or after the end of the flight \(t_final = 0\.05 s\)"),
         (dict(faults=["rotor 1"]), "must be None, a fault or a list"),
         (dict(faults=[RotorFailure(1, 0.01)], recovery=B.Recovery(P0, LEVEL), reference=tq.hover(P0)), "leave reference None"),
         (dict(faults=None, recovery="strict"), "recovery must be"),

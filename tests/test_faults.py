@@ -67,6 +67,8 @@ def test_no_fault_run_is_unchanged():
 
 @pytest.mark.parametrize("faults,text", [
     ([RotorFailure(1, 0.0015)], "fault time 0.0015 s"),
+    ([ServoStuck(2, 0.01)], "fault time 0.01 s: at or after the end of the flight (t_final = 0.01 s)"),
+    ([RotorFailure(1, 5.0)], "fault time 5.0 s: at or after the end"),
     (["x"], "fault 'x'"),
     (3, "faults = 3"),
 ])

@@ -103,8 +103,9 @@ class ServoStuck:
 Fault = RotorFailure | ServoStuck
 
 
-def check_faults(faults, dt: float, M: int) -> tuple[tuple[Fault, int], ...]:
-    """Validated ``(fault, step)`` pairs; each fault's step a multiple of ``M`` (controller grid)."""
+def check_faults(faults, dt: float, M: int, n_steps: int) -> tuple[tuple[Fault, int], ...]:
+    """Validated ``(fault, step)`` pairs; each fault's step a multiple of ``M`` (controller grid)
+    and before the flight's last step ``n_steps`` (a fault at or after ``t_final`` would never act)."""
     if faults is None:
         return ()
     if isinstance(faults, (RotorFailure, ServoStuck)):
@@ -120,6 +121,9 @@ def check_faults(faults, dt: float, M: int) -> tuple[tuple[Fault, int], ...]:
         k = round(f.time / dt)
         if abs(k * dt - f.time) > 1e-9 * max(1.0, f.time) or k % M:
             raise InputError(f"fault time {f.time!r} s: must be a multiple of the controller period {M * dt!r} s")
+        if k >= n_steps:
+            raise InputError(f"fault time {f.time!r} s: at or after the end of the flight (t_final = "
+                             f"{n_steps * dt:.6g} s), so it would never act")
         out.append((f, k))
     return tuple(out)
 

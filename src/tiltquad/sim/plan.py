@@ -139,14 +139,14 @@ def make_plan(params, controller, *, x0, t_final, dt, reference, wind, actuators
     return Plan(params=params, controller=controller, x0=x0, t_final=t_final, dt=dt, n_steps=n_steps, cdt=cdt,
                  M=M, act=act, method=method, ground=ground, progress=progress, rtol=rtol, atol=atol,
                  record_every=record_every, u0=u0, reference=ref_fn, ref_const=ref_const, wind=wind_fn,
-                 z_names=z_names, z0=z0, fidelity=fidelity, faults=_faults(faults, dt, M, act, fidelity))
+                 z_names=z_names, z0=z0, fidelity=fidelity, faults=_faults(faults, dt, M, n_steps, act, fidelity))
 
 
-def _faults(faults, dt: float, M: int, act: Actuators, fidelity: Fidelity) -> tuple:
+def _faults(faults, dt: float, M: int, n_steps: int, act: Actuators, fidelity: Fidelity) -> tuple:
     """Validated faults (:func:`tiltquad.sim.faults.check_faults`); first-order servos only."""
     from .faults import check_faults
 
-    out = check_faults(faults, dt, M)
+    out = check_faults(faults, dt, M, n_steps)
     if out and act.servo is ServoModel.SECOND_ORDER:
         raise InputError("faults need the first-order tilt servo (a stuck second-order servo would keep its rate)")
     return out

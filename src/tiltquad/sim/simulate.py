@@ -185,7 +185,7 @@ def simulate(
         state is ``y = [x, Ω, α, α̇]``, 24 values).
     faults : list of RotorFailure / ServoStuck, optional
         Actuator faults (:mod:`tiltquad.sim.faults`): from its time (a multiple of the controller
-        period) a failed rotor is commanded 0 (it spins down with the motor lag) and a stuck
+        period, before ``t_final``) a failed rotor is commanded 0 (it spins down with the motor lag) and a stuck
         servo its actual tilt at that time; the recorded raw command is the controller's.
 
     Returns

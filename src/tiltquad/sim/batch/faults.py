@@ -162,7 +162,7 @@ def pack_faults(P, lists: list[tuple], recovery: Recovery | None, clist: list):
     steps = []
     for key in uniq:
         row = np.full(8, np.inf)
-        for f, k in check_faults(key, P.dt, P.m):
+        for f, k in check_faults(key, P.dt, P.m, P.n_steps):
             j = f.rotor - 1 + (4 if isinstance(f, ServoStuck) else 0)
             row[j] = min(row[j], float(k))
         steps.append(row)
