@@ -226,7 +226,8 @@ def test_bad_input_one_line(kwargs, text):
 @pytest.mark.parametrize("w,text", [
     ([0, 0, np.nan, 0, 0, 0], "[2] = nan: must be finite"),
     ([[0, 0, 1, 0, 0, 0], [np.inf, 0, 0, 0, 0, 0]], "[1, 0] = inf: must be finite"),
-    ("abc", "= 'abc': must be an array (..., 6) of numbers"),
+    ("abc", "= 'abc': must be real numbers, not str"),
+    ([[True] * 6], "must be real numbers, not bool"),
     ([1.0, 2.0], "has shape (2,): must be (..., 6)"),
 ])
 def test_wrench_queries_refuse_bad_wrenches_in_one_line(method, w, text):

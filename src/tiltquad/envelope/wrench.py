@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._check import real_array
 from ..errors import InputError, shown
 from ..model import COS_GAMMA, SIN_GAMMA
 from ..params import VehicleParams
@@ -20,10 +21,7 @@ __all__ = ["WrenchSet", "wrench_set"]
 
 def _wrenches(w, name: str) -> np.ndarray:
     """``w`` as a float64 array (..., 6) of finite values, else a one-line InputError naming it."""
-    try:
-        w = np.asarray(w, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} = {shown(w)}: must be an array (..., 6) of numbers") from None
+    w = real_array(w, name, finite=False)
     if w.shape[-1:] != (6,):
         raise InputError(f"{name} has shape {w.shape}: must be (..., 6)")
     bad = np.argwhere(~np.isfinite(w))
