@@ -38,11 +38,12 @@ from . import labels
 from ._errata import errata_rows
 from ._load import MonteCarloRun, Run, load_folder
 from ._pack import pack_figures, plotly_js_packed, sha256_source
-from .allocation_section import AllocationRun, allocation_section, is_allocation_dir, load_allocation
-from .envelope_section import EnvelopeRun, envelope_section, is_envelope_dir, load_envelope, recovery_rows
+from .allocation_section import AllocationRun, allocation_section
+from .documents import document_loader
+from .envelope_section import EnvelopeRun, envelope_section, recovery_rows
 from .mathml import inline_markdown, to_mathml
 from .fidelity_section import fidelity_sections
-from .robustness_section import RobustnessRun, is_robustness_dir, load_robustness, robustness_section
+from .robustness_section import RobustnessRun, robustness_section
 from .sections import (Context, analyze_dict, as_complex, controller_section, flight_section, linear_section,
                        montecarlo_section, num, params_from_summary, slugify)
 from .vehicle import derived_quantities, parameter_rows
@@ -93,8 +94,7 @@ def build_report(dirs: Sequence[str | os.PathLike], *, params: VehicleParams | s
         ``params`` is not a valid vehicle.
     """
     path = check_report_target(out, force=force)
-    runs = [load_envelope(d) if is_envelope_dir(d) else load_robustness(d) if is_robustness_dir(d)
-            else load_allocation(d) if is_allocation_dir(d) else load_folder(d) for d in dirs]
+    runs = [(document_loader(d) or load_folder)(d) for d in dirs]
     text = render_report(runs, params=params, title=title, max_frames=max_frames)
     return atomic_write_text(path, text)
 

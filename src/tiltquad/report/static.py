@@ -21,6 +21,7 @@ from ..params import VehicleParams
 from ..state import INPUT_NAMES
 from . import labels
 from ._load import Run, Table, is_montecarlo_dir, load_run
+from .documents import document_loader
 from .figures import LIMIT_SHOWN
 from .geometry import ROTOR_RADIUS, vehicle_pose
 
@@ -373,7 +374,7 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     style = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.fonttype": "none"}
     with plt.rc_context(style):
         for d in dirs:
-            if is_montecarlo_dir(d) or _is_document_dir(d):
+            if is_montecarlo_dir(d) or document_loader(d) is not None:
                 continue  # a Monte Carlo folder has its own plots/*.png; the others have no flight
             run = load_run(d)
             P = params or (params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
@@ -396,15 +397,6 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
         if not worker.result([p for j in lent for p in j.paths]):
             _run_jobs(lent)
         return [p for j in jobs for p in j.paths]
-
-
-def _is_document_dir(d) -> bool:
-    """An envelope, robustness or allocation-comparison folder (one JSON document, no flight)."""
-    from .allocation_section import is_allocation_dir
-    from .envelope_section import is_envelope_dir
-    from .robustness_section import is_robustness_dir
-
-    return is_envelope_dir(d) or is_robustness_dir(d) or is_allocation_dir(d)
 
 
 def _figures(plt, run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]:
