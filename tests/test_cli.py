@@ -159,6 +159,13 @@ def test_simulate_writes_outputs(capsys, tmp_path):
     assert summary["scenario"] == "hover-recovery" and summary["params"] == P.to_dict()
     assert (out_dir / "plots" / "states.png").stat().st_size > 10_000
     assert tq.Trajectory.load(out_dir / "trajectory.npz").n_samples == 6001
+    # The command's second process started drawing before the design files and the final
+    # summary were written: its figures are the ones one process draws from the finished folder.
+    from tiltquad.report.static import build_static
+
+    again = build_static([out_dir], tmp_path / "again", formats=("png",), subfolders=False)
+    assert sorted(p.name for p in again) == sorted(p.name for p in (out_dir / "plots").iterdir())
+    assert len(again) == 5 and all(p.read_bytes() == (out_dir / "plots" / p.name).read_bytes() for p in again)
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -105,6 +105,13 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
         "saturation_time_s": dict(zip(traj.input_names, traj.saturation_time.tolist())),
         "params": params.to_dict(), "settings": dict(traj.settings),
     }
+    fault_records = {"faults": _fault_records(result, faults)} if faults else {}
+    _write_pose(result, folder)
+    if plots and plot_worker is not None:  # its figures read the files so far: it starts now
+        from .static import lend_worker
+
+        atomic_write_text(folder / "summary.json", to_json({**summary, **fault_records}))
+        lend_worker(plot_worker, folder, folder / "plots", formats=("png",))
     ctrl = result.controller_object
     if isinstance(ctrl, LQRController):
         d = ctrl.design
@@ -120,9 +127,7 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
                    fmt="%.17g")
         atomic_write_text(folder / "linear_vs_nonlinear.csv", buf.getvalue())
         summary["linear_vs_nonlinear_max_error"] = cmp.max_error
-    if faults:
-        summary["faults"] = _fault_records(result, faults)
-    _write_pose(result, folder)
+    summary.update(fault_records)
     atomic_write_text(folder / "summary.json", to_json(summary))
     if plots:
         from .static import build_static

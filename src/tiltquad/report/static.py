@@ -269,6 +269,7 @@ class PlotWorker:
         self._proc = subprocess.Popen([sys.executable, "-I", "-c", _WORKER_CODE, root], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         self.used = False
+        self.request: dict | None = None  # the one request sent
         self.ok: bool | None = None  # did the child draw its share (None: not asked yet)
 
     def submit(self, request: dict) -> None:
@@ -276,6 +277,7 @@ class PlotWorker:
         import json
 
         self.used = True
+        self.request = request
         try:
             self._proc.stdin.write(json.dumps(request) + "\n")
             self._proc.stdin.flush()
@@ -337,6 +339,22 @@ def _serve_worker() -> None:
     sys.stdout.flush()  # the caller reads this line and then ends the process (no need to wait for its exit)
 
 
+def _request(folder, out_dir, formats: Sequence[str], dpi: float) -> dict:
+    """The request of a :class:`PlotWorker` for its share of ``folder``'s figures."""
+    return {"dir": str(Path(folder).resolve()), "out": str(Path(out_dir).resolve()), "formats": list(formats),
+            "dpi": dpi, "stems": list(WORKER_STEMS)}
+
+
+def lend_worker(worker: PlotWorker, folder: str | os.PathLike, out_dir: str | os.PathLike, *,
+                formats: Sequence[str] = FORMATS, dpi: float = 150) -> None:
+    """Have ``worker`` start on its share (:data:`WORKER_STEMS`) of ``folder``'s figures now, once
+    the files those read are written (``trajectory.csv``, ``summary.json``'s parameters, the pose
+    reference); the :func:`build_static` call with the same folder, ``out_dir``, ``formats`` and
+    ``dpi`` draws the others and collects them (the files are the same)."""
+    if not worker.used:
+        worker.submit(_request(folder, out_dir, formats, dpi))
+
+
 def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
                  params: VehicleParams | None = None, formats: Sequence[str] = FORMATS,
                  dpi: float = 150, subfolders: bool = True, only: Sequence[str] | None = None,
@@ -350,7 +368,8 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     ``linear_vs_nonlinear`` and ``gains`` when those files are present (only those named in
     ``only``, if given); each as every format in ``formats`` (default PNG and SVG; PDF too), PNG at
     ``dpi``. With a :class:`PlotWorker` (one folder, ``subfolders=False``, parameters read from
-    the folder), the worker draws :data:`WORKER_STEMS` meanwhile; the files are the same.
+    the folder), the worker draws :data:`WORKER_STEMS` meanwhile (from now, or since
+    :func:`lend_worker` gave it this folder); the files are the same.
 
     Returns
     -------
@@ -363,11 +382,13 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
         if fmt not in ("png", "svg", "pdf"):
             raise ValueError(f"unknown figure format {fmt!r}; expected png, svg or pdf")
     out_dir = Path(out_dir)
-    lend = worker is not None and not worker.used and len(dirs) == 1 and not subfolders and params is None \
-        and only is None and not is_montecarlo_dir(dirs[0])
-    if lend:  # first, so that the worker draws while this process imports matplotlib and reads the run
-        worker.submit({"dir": str(Path(dirs[0]).resolve()), "out": str(out_dir.resolve()), "formats": list(formats),
-                       "dpi": dpi, "stems": list(WORKER_STEMS)})
+    lend = worker is not None and len(dirs) == 1 and not subfolders and params is None and only is None \
+        and not is_montecarlo_dir(dirs[0])
+    if lend:
+        request = _request(dirs[0], out_dir, formats, dpi)
+        lend = not worker.used or worker.request == request  # lent already by lend_worker
+        if not worker.used:  # first, so that the worker draws while this process imports matplotlib
+            worker.submit(request)
     plt = _plt()
     jobs: list[_Job] = []
     used: set[str] = set()
