@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -142,6 +143,51 @@ def test_frozen_and_validated():
                        x0=np.zeros(2), u0=np.zeros(1))
     with pytest.raises(tq.LinearizationError, match="'half'"):
         tq.linearize(P, tq.hover(P), states="half")
+    # the reduced layout's operating point is read-only too (it was a writable copy)
+    with pytest.raises(ValueError):
+        lin.x0[0] = 99.0
+
+
+def test_models_compare_and_hash_by_value():
+    """== raised "truth value of an array is ambiguous" and hash() "unhashable ndarray"."""
+    lin = tq.linearize(P, tq.hover(P))
+    back = tq.LinearModel.from_json(lin.to_json())
+    assert back == lin and hash(back) == hash(lin) and lin in [back] and len({lin, back}) == 1
+    other = tq.linearize(dataclasses.replace(P, m=1.1 * P.m), tq.hover(P))
+    assert other != lin and lin != "model"
+    assert tq.linearize(P, tq.hover(P), states="full") != lin
+
+
+@pytest.mark.parametrize("edit, text", [
+    (dict(state_names="pqrabcdefghi"), "'state_names' = 'pqrabcdefghi': must be a list of strings"),
+    (dict(state_names=5), "'state_names' = 5: must be a list of strings"),
+    (dict(input_names=None), "'input_names' = None: must be a list of strings"),
+    (dict(state_names=["p"] * 12), "LinearModel.state_names: 'p' appears twice"),
+    (dict(states="reduced"), "LinearModel.states = 'reduced' needs the states p q phi theta"),
+])
+def test_malformed_model_json_is_refused_in_one_line(edit, text):
+    """A string of names was split into characters, None or a number gave a TypeError, 12 states
+    labelled 'reduced' failed later inside the LQR controller."""
+    d = json.loads(tq.linearize(P, tq.hover(P), states="full").to_json())
+    with pytest.raises(tq.InputError) as e:
+        tq.LinearModel.from_json(json.dumps({**d, **edit}))
+    assert text in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(tq.InputError, match="must be an object"):
+        tq.LinearModel.from_json("null")
+
+
+def test_exports_refuse_bad_arguments_in_one_line(tmp_path):
+    lin = tq.linearize(P, tq.hover(P))
+    cases = [(lambda: lin.save_mat(5), "path = 5: must be a file name"),
+             (lambda: lin.save_json(""), "path = '': must be a file name"),
+             (lambda: lin.to_latex(digits=-1), "digits = -1: must be an integer >= 1"),
+             (lambda: dataclasses.replace(lin, metadata={"a": float("nan")}).to_json(),
+              "LinearModel.metadata cannot be written as JSON"),
+             (lambda: dataclasses.replace(lin, metadata={"a": object()}).to_json(),
+              "LinearModel.metadata cannot be written as JSON")]
+    for call, text in cases:
+        with pytest.raises(tq.InputError, match=text):
+            call()
 
 
 def test_generated_jacobian_cache(tmp_path):

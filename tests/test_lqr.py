@@ -159,6 +159,7 @@ def test_default_hover_reduced_design_is_well_damped(designs):
     assert zeta.min() > 0.8                         # well damped
     assert -1.5 < d.slowest_pole.real < -0.8          # settles a 1 m error in ~4 s
     assert np.abs(cp).max() < 1 / P.tau_down          # below the motor bandwidth
+    assert 19.0 < np.abs(cp).max() < 19.6             # the module docstring's "~19 rad/s" (it said 22)
     assert d.slowest_pole == d.poles[0] and d.poles[0].real == d.poles.real.max()
 
 
@@ -250,12 +251,17 @@ def test_design_default_matches_lqr(lin_full):
     (dict(dt=math.inf), r"dt=inf"),
     (dict(dt="0.01"), r"dt='0\.01'"),
     (dict(dt=True), r"dt=True"),
+    (dict(dt=1000.0), r"dt=1000\.0: the sample time must be from 1e-06 to 1 s"),
+    (dict(dt=1e-300), r"dt=1e-300: the sample time must be from"),
     (dict(integral=("xE", "psi")), r"integral: 'psi' is not a state of this model"),
     (dict(integral=("xE", "xE")), r"integral: 'xE' is named twice"),
     (dict(integral=("bogus",)), r"'bogus' is not a state"),
     (dict(max_deviation={"bogus": 1.0}), r"max_deviation: unknown name 'bogus'"),
     (dict(max_deviation={"xE": 0.0}), r"max_deviation\['xE'\] = 0\.0"),
     (dict(max_deviation={"xE": -1}), r"max_deviation\['xE'\] = -1"),
+    (dict(max_deviation={"xE": 1e-300}), r"max_deviation\['xE'\] = 1e-300: must be a number from 1e-09 to 1e\+09"),
+    (dict(max_deviation={"phi": 1e300}), r"max_deviation\['phi'\] = 1e\+300: must be a number from"),
+    (dict(R=np.diag([1e16] + [1.0] * 7)), r"R is too ill-conditioned: eigenvalues from 1 to 1e\+16"),
     (dict(Q=np.eye(10), max_deviation={"xE": 1.0}), r"max_deviation\['xE'\] has no effect: Q is given"),
     (dict(R=np.eye(8), max_deviation={"Omega1": 1.0}), r"max_deviation\['Omega1'\] has no effect: R is given"),
 ])
@@ -263,6 +269,24 @@ def test_bad_arguments_raise(lin_reduced, kw, match):
     with pytest.raises(InputError, match=match) as info:
         lqr(lin_reduced, **kw)
     assert "\n" not in str(info.value)
+
+
+def test_small_or_spread_definite_weights_are_accepted(lin_reduced):
+    """R = 1e-11 I and diag(1e7, 1e-3, ...) are positive definite: they were refused (the test was
+    relative to max(1, |R|)). Both solve the Riccati equation (relative residual; python-control's
+    own solution of the cheap-control case has 4.7e-6) with a stable loop; the well-scaled one
+    gives python-control's gains."""
+    import control
+
+    A, B = lin_reduced.A, lin_reduced.B
+    for R, tol in ((1e-11 * np.eye(8), 2e-6), (np.diag([1e7] + [1e-3] * 7), 1e-11)):
+        d = lqr(lin_reduced, R=R, params=P)
+        S = d.S
+        res = A.T @ S + S @ A - S @ B @ np.linalg.solve(R, B.T @ S) + d.Q
+        assert np.abs(res).max() < tol * np.abs(d.Q).max()
+        assert np.linalg.eigvals(A - B @ d.K).real.max() < -0.5
+    K, _, _ = control.lqr(A, B, d.Q, R)
+    np.testing.assert_allclose(d.K, K, rtol=1e-8, atol=1e-10 * np.abs(K).max())
 
 
 def test_not_stabilizable_raises():

@@ -14,6 +14,8 @@ from .errors import InputError
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename, so a
     reader never sees a half-written file and an existing file survives a failed write."""
+    if not isinstance(path, (str, os.PathLike)) or not str(path):
+        raise InputError(f"path = {path!r:.80}: must be a file name (str or path)")
     path = Path(path)
     if path.is_dir():  # the rename would fail with EISDIR after the data is written
         raise InputError(f"{path}: is a folder; give a file name to write")

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,7 +42,7 @@ import numpy as np
 
 from ._generated import model_jacobian
 from ._io import atomic_write_bytes, atomic_write_text
-from ._check import instance, real_array
+from ._check import instance, integer, real_array
 from ._choice import Choice
 from ._display import num, summary_html, summary_repr
 from .errors import InputError, LinearizationError, shown
@@ -61,6 +62,10 @@ COMMAND_NAMES: tuple[str, ...] = tuple(f"{n}_cmd" for n in INPUT_NAMES)
 # |entry| (relative to the largest entry of A) above which a dropped (r, ψ) column counts as
 # coupling into the reduced states.
 _COUPLING_TOL = 1e-12
+#: The state names of a reduced model: quasi-static, and fidelity "full" (with the actuator states).
+_REDUCED_LAYOUTS = (REDUCED_STATE_NAMES, REDUCED_STATE_NAMES + ACTUATOR_STATE_NAMES)
+_NAME_FIELDS = ("state_names", "input_names", "output_names")
+_ARRAY_FIELDS = ("A", "B", "C", "D", "x0", "u0")
 _REDUCED = np.array(REDUCED_INDEX)
 _REDUCED_IX = np.ix_(_REDUCED, _REDUCED)
 
@@ -138,9 +143,15 @@ class LinearModel:
     def __post_init__(self) -> None:
         for name in ("state_names", "input_names", "output_names"):
             names = getattr(self, name)
-            if isinstance(names, str) or not all(isinstance(v, str) for v in names):
+            if isinstance(names, (str, bytes)) or not isinstance(names, Iterable):
                 raise InputError(f"LinearModel.{name} = {shown(names)}: must be a sequence of strings")
-            object.__setattr__(self, name, tuple(names))
+            names = tuple(names)
+            if not all(isinstance(v, str) for v in names):
+                raise InputError(f"LinearModel.{name} = {shown(names)}: must be a sequence of strings")
+            twice = next((v for k, v in enumerate(names) if v in names[:k]), None)
+            if twice is not None:
+                raise InputError(f"LinearModel.{name}: {shown(twice)} appears twice")
+            object.__setattr__(self, name, names)
         n, m, p = len(self.state_names), len(self.input_names), len(self.output_names)
         for name, shape in (("A", (n, n)), ("B", (n, m)), ("C", (p, n)), ("D", (p, m)), ("x0", (n,)), ("u0", (m,))):
             a = np.array(real_array(getattr(self, name), f"LinearModel.{name}", finite=False))  # a private copy
@@ -154,6 +165,9 @@ class LinearModel:
             object.__setattr__(self, "states", Layout(self.states))
         except (ValueError, TypeError):
             raise InputError(f"LinearModel.states = {shown(self.states)}: expected one of 'reduced', 'full'") from None
+        if self.states is Layout.REDUCED and self.state_names not in _REDUCED_LAYOUTS:
+            raise InputError(f"LinearModel.states = 'reduced' needs the states {' '.join(REDUCED_STATE_NAMES)} "
+                             f"(then, for fidelity 'full', the actuator states), got {shown(self.state_names)}")
         if not isinstance(self.metadata, dict):
             raise InputError(f"LinearModel.metadata = {shown(self.metadata)}: must be a dict")
 
@@ -172,6 +186,16 @@ class LinearModel:
         for name, value in fields.items():
             object.__setattr__(self, name, value)
         return self
+
+    def __eq__(self, other) -> bool:
+        """The same layout, names and arrays, element by element (``metadata`` is not compared)."""
+        if not isinstance(other, LinearModel):
+            return NotImplemented
+        return (self.states is other.states and all(getattr(self, n) == getattr(other, n) for n in _NAME_FIELDS)
+                and all(np.array_equal(getattr(self, a), getattr(other, a)) for a in _ARRAY_FIELDS))
+
+    def __hash__(self) -> int:  # the arrays are read-only; equal models have equal names
+        return hash((self.states, *(getattr(self, n) for n in _NAME_FIELDS)))
 
     # ------------------------------------------------------------------ exports
     def to_statespace(self, name: str | None = None):
@@ -206,8 +230,12 @@ class LinearModel:
         }
 
     def to_json(self) -> str:
-        """JSON text; :meth:`from_json` reads it back to an equal model (floats round-trip)."""
-        return json.dumps(self.to_dict(), indent=2, allow_nan=False)
+        """JSON text; :meth:`from_json` reads it back to an equal model (floats round-trip).
+        Raises :class:`InputError` when ``metadata`` holds what JSON cannot (NaN, objects)."""
+        try:
+            return json.dumps(self.to_dict(), indent=2, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"LinearModel.metadata cannot be written as JSON ({shown(str(exc), 100)})") from None
 
     @classmethod
     def from_json(cls, text: str) -> "LinearModel":
@@ -222,8 +250,11 @@ class LinearModel:
         missing = [k for k in keys if k not in d]
         if missing:
             raise InputError(f"linear model JSON: missing key {missing[0]!r}")
-        return cls(A=d["A"], B=d["B"], C=d["C"], D=d["D"], state_names=tuple(d["state_names"]),
-                   input_names=tuple(d["input_names"]), output_names=tuple(d["output_names"]),
+        for k in _NAME_FIELDS:
+            if not isinstance(d[k], list):
+                raise InputError(f"linear model JSON: {k!r} = {shown(d[k])}: must be a list of strings")
+        return cls(A=d["A"], B=d["B"], C=d["C"], D=d["D"], state_names=d["state_names"],
+                   input_names=d["input_names"], output_names=d["output_names"],
                    x0=d["x0"], u0=d["u0"], states=d["states"], metadata=d.get("metadata", {}))
 
     def save_mat(self, path: str | os.PathLike) -> Path:
@@ -251,7 +282,9 @@ class LinearModel:
         return atomic_write_text(path, self.to_json())
 
     def to_latex(self, digits: int = 4) -> str:
-        """``A`` and ``B`` as LaTeX ``bmatrix`` environments with the state/input order stated."""
+        """``A`` and ``B`` as LaTeX ``bmatrix`` environments with the state/input order stated,
+        ``digits`` (1 to 17) significant digits."""
+        digits = integer(digits, "digits", minimum=1, maximum=17)
         def bm(M):
             rows = [" & ".join("0" if v == 0 else f"{v:.{digits}g}" for v in r) for r in M]
             return "\\begin{bmatrix}\n" + " \\\\\n".join(rows) + "\n\\end{bmatrix}"
@@ -275,8 +308,12 @@ def _latex_name(name: str) -> str:
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
-    """``a`` itself when already read-only (an OperatingPoint's arrays), else a frozen copy."""
-    return a if not a.flags.writeable else np.array(a, dtype=np.float64)
+    """``a`` itself when already read-only (an OperatingPoint's arrays), else a read-only copy."""
+    if not a.flags.writeable:
+        return a
+    a = np.array(a, dtype=np.float64)
+    a.flags.writeable = False
+    return a
 
 
 def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str = Layout.REDUCED,
@@ -347,7 +384,7 @@ def linearize(params: VehicleParams, op: OperatingPoint, *, states: Layout | str
     _check_reduced(A, STATE_NAMES, "the reduced 10-state model (eq. 19)")
     return LinearModel._trusted(A=A[_REDUCED_IX], B=B[_REDUCED], C=_C10, D=_D10,
                                 state_names=REDUCED_STATE_NAMES, input_names=INPUT_NAMES,
-                                output_names=REDUCED_STATE_NAMES, x0=op.x[_REDUCED], u0=_frozen(op.u), states=layout,
+                                output_names=REDUCED_STATE_NAMES, x0=_frozen(op.x[_REDUCED]), u0=_frozen(op.u), states=layout,
                                 metadata=meta)
 
 

@@ -24,7 +24,7 @@ them by name). The defaults, and why:
 name           x_max        reason
 =============  ===========  ============================================================
 p, q, r        0.5 rad/s    ~29°/s: brisk, and slow enough that the fastest closed-loop
-                            poles (~22 rad/s) stay below the motors' bandwidth
+                            poles (~19 rad/s) stay below the motors' bandwidth
                             (``1/tau_down`` = 40 rad/s) and the tilt-servo rate limit
 phi, theta     2°           thrust vectoring: translate with the body level (a 2 m
                             repositioning step tilts the body < 1°), lateral force comes
@@ -48,7 +48,7 @@ alpha_i        20°          ``min(20°, alpha_max - |α0_i|)``: ``sin`` and ``c
 =============  ===========  ============================================================
 
 With these the default level-hover reduced design (default vehicle) is well damped (every mode
-ζ ≥ 0.85), its fastest pole is at ~22 rad/s and its slowest at ``-1.03 ± 0.63j`` rad/s (the
+ζ ≥ 0.85), its fastest pole is at ~19 rad/s (``-18.8 ± 4.2j``) and its slowest at ``-1.03 ± 0.63j`` rad/s (the
 vertical channel). LQI adds integrator modes near ``-0.86 ± 0.80j``. Note that LQI necessarily
 overshoots a *step* of the reference: the integrator state must return to its trim value, so
 the error's integral over the manoeuvre is zero; use it to hold a point against disturbances,
@@ -187,7 +187,7 @@ class LQRDesign:
                 "R": (m, m), "poles": (n_d,)}
         for name, shape in want.items():
             if getattr(self, name).shape != shape:
-                raise ValueError(f"LQRDesign.{name} has shape {getattr(self, name).shape}, expected {shape}")
+                raise InputError(f"LQRDesign.{name} has shape {getattr(self, name).shape}, expected {shape}")
 
     def __repr__(self) -> str:
         p = self.slowest_pole
@@ -236,13 +236,21 @@ class LQRDesign:
         }
 
 
+#: Sample times a discrete design accepts, s: beyond them the zero-order hold of the vehicle's
+#: modes (~1 to 20 rad/s) overflows or rounds to the identity, and the Riccati solver fails.
+DT_RANGE = (1e-6, 1.0)
+
+
 def _check_dt(dt) -> float | None:
     if dt is None:
         return None
     try:
-        return positive(dt, "dt")
+        dt = positive(dt, "dt")
     except InputError:
         raise InputError(f"dt={shown(dt)}: the sample time must be a finite number of seconds > 0") from None
+    if not DT_RANGE[0] <= dt <= DT_RANGE[1]:
+        raise InputError(f"dt={shown(dt)}: the sample time must be from {DT_RANGE[0]:g} to {DT_RANGE[1]:g} s")
+    return dt
 
 
 def _check_integral(integral, state_names: tuple[str, ...]) -> tuple[str, ...]:

@@ -39,8 +39,11 @@ SPEED_HEADROOM_FRACTION: float = 0.125
 #: Largest default tilt deviation, rad (20°), further capped by ``alpha_max - |α0|``.
 DEFAULT_TILT_DEVIATION: float = 20.0 * _DEG
 
-_SYM_RTOL = 1e-10   # |M - Mᵀ| / max(1, |M|) accepted as symmetric
-_PSD_RTOL = 1e-10   # smallest eigenvalue >= -tol·max(1, |M|) accepted as semidefinite
+_SYM_RTOL = 1e-10   # |M - Mᵀ| / max|M| accepted as symmetric
+_PSD_RTOL = 1e-10   # smallest eigenvalue >= -tol·max|M| accepted as semidefinite
+_COND_MAX = 1e14    # largest / smallest eigenvalue of a definite weight (beyond: round-off)
+#: Range of a Bryson maximum deviation, SI (its weight 1/x² stays a normal float, 1e-18 to 1e18).
+DEVIATION_RANGE = (1e-9, 1e9)
 
 
 def default_input_deviation(u0, *, omega_max: float, alpha_max: float) -> np.ndarray:
@@ -98,9 +101,12 @@ def deviation_table(lin: LinearModel, integral: tuple[str, ...], params: Vehicle
         if name not in known:
             raise InputError(f"max_deviation: unknown name {shown(name)}; known: {', '.join(known)}")
         try:
-            positive(value, "max_deviation")
+            ok = DEVIATION_RANGE[0] <= positive(value, "max_deviation") <= DEVIATION_RANGE[1]
         except InputError:
-            raise InputError(f"max_deviation[{name!r}] = {shown(value)}: must be a finite number > 0") from None
+            ok = False
+        if not ok:
+            raise InputError(f"max_deviation[{name!r}] = {shown(value)}: must be a number from "
+                             f"{DEVIATION_RANGE[0]:g} to {DEVIATION_RANGE[1]:g} (SI)")
         if Q_given and (name in lin.state_names or name in int_names):
             raise InputError(f"max_deviation[{name!r}] has no effect: Q is given explicitly")
         if R is not None and name in lin.input_names:
@@ -139,15 +145,19 @@ def check_weight(M, n: int, name: str, *, definite: bool) -> np.ndarray:
         raise InputError(f"{name} has shape {M.shape}, expected ({n}, {n})")
     if not np.all(np.isfinite(M)):
         raise InputError(f"{name} has non-finite entries")
-    scale = max(1.0, float(np.abs(M).max()))
-    asym = float(np.abs(M - M.T).max())
+    scale = float(np.abs(M).max()) if M.size else 0.0
+    asym = float(np.abs(M - M.T).max()) if M.size else 0.0
     if asym > _SYM_RTOL * scale:
         raise InputError(f"{name} is not symmetric (max |{name} - {name}ᵀ| = {asym:.3g})")
     M = 0.5 * (M + M.T)
-    lam = float(np.linalg.eigvalsh(M).min())
+    eig = np.linalg.eigvalsh(M)
+    lam = float(eig.min()) if eig.size else 0.0
     if definite:
-        if not lam > _PSD_RTOL * scale:
+        if not lam > 0.0:
             raise InputError(f"{name} is not positive definite (smallest eigenvalue {lam:.3g})")
+        if eig.max() > _COND_MAX * lam:
+            raise InputError(f"{name} is too ill-conditioned: eigenvalues from {lam:.3g} to {eig.max():.3g} "
+                             f"(a ratio above {_COND_MAX:.0e})")
     elif lam < -_PSD_RTOL * scale:
         raise InputError(f"{name} is not positive semidefinite (smallest eigenvalue {lam:.3g})")
     return M
