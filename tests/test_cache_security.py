@@ -130,6 +130,13 @@ def _unsafe(kind: str, base):
         (base / "elsewhere").mkdir(mode=0o700)
         d.symlink_to(base / "elsewhere")
         return d, "symbolic link"
+    if kind == "foreign-link":  # another user's link in a sticky shared folder: theirs to swap after the check
+        (base / "shared").mkdir()
+        os.chmod(base / "shared", 0o1777)
+        (base / "mine").mkdir(mode=0o700)
+        (base / "shared" / "link").symlink_to(base / "mine")
+        os.lchown(base / "shared" / "link", 65534, 65534)
+        return base / "shared" / "link" / "cache", "link owned by uid 65534"
     if kind == "open-parent":
         (base / "open").mkdir()
         os.chmod(base / "open", 0o777)  # not sticky: anyone may rename the cache away and plant one
@@ -139,9 +146,10 @@ def _unsafe(kind: str, base):
     raise AssertionError(kind)
 
 
-@pytest.mark.parametrize("kind", ["world-writable", "group-writable", "other-owner", "symlink", "open-parent"])
+@pytest.mark.parametrize("kind", ["world-writable", "group-writable", "other-owner", "symlink", "open-parent",
+                                  "foreign-link"])
 def test_an_unsafe_cache_named_by_the_environment_is_refused(isolated, monkeypatch, kind):
-    if kind == "other-owner" and UID != 0:
+    if kind in ("other-owner", "foreign-link") and UID != 0:
         pytest.skip("only root can give a folder to another user")
     bad, why = _unsafe(kind, isolated)
     monkeypatch.setenv("TILTQUAD_CACHE", str(bad))

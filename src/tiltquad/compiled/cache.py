@@ -5,7 +5,8 @@ is a real directory (not a symbolic link) owned by the user, not writable by gro
 below folders that only the user or root can change (a world-writable parent must be sticky, as
 ``/tmp`` is); it creates folders with mode 0700. A refused folder (also one named by
 ``TILTQUAD_CACHE``) falls back, with a warning, to ``$TMPDIR/tiltquad-cache-<uid>`` if that
-passes the same checks, else to a fresh :func:`tempfile.mkdtemp` folder.
+passes the same checks, else to a fresh :func:`tempfile.mkdtemp` folder (removed when the process
+exits).
 
 Every artefact's SHA-256 is recorded when it is written (:func:`write_digests`); it is used only
 from bytes read once and matched against that digest (:func:`read_verified`). An entry is built
@@ -18,6 +19,7 @@ Environment: ``TILTQUAD_CACHE`` (default ``$XDG_CACHE_HOME/tiltquad``, else ``~/
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
 import os
@@ -67,8 +69,9 @@ def _uid() -> int | None:
 def _unsafe_chain(folder: Path) -> str | None:
     """Why ``folder`` or one of its parents lets another user replace what lies below it (None if
     none does): each must be owned by root or the user and, if writable by group or others, sticky.
-    Both the path as given and its resolved form are walked, so a symbolic link is judged by the
-    folder that holds it and by the folders it leads to."""
+    Both the path as given and its resolved form are walked, each part inspected itself (never
+    through a link): a symbolic link must be owned by root or the user too (another user's link in
+    a sticky folder is theirs to swap after this check), and the folders it leads to are walked."""
     uid = _uid()
     if uid is None:  # pragma: no cover  (no POSIX ownership to check)
         return None
@@ -76,11 +79,13 @@ def _unsafe_chain(folder: Path) -> str | None:
     real = Path(os.path.realpath(given))
     for p in dict.fromkeys([given, *given.parents, real, *real.parents]):
         try:
-            st = os.stat(p)
+            st = os.lstat(p)
         except OSError as exc:
             return f"{p} cannot be inspected ({exc.strerror or exc})"
         if st.st_uid not in (0, uid):
-            return f"{p} is owned by uid {st.st_uid}"
+            return f"{p} is {'a symbolic link ' if stat.S_ISLNK(st.st_mode) else ''}owned by uid {st.st_uid}"
+        if stat.S_ISLNK(st.st_mode):
+            continue  # a link's own mode means nothing; what it leads to is walked with the resolved path
         if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
             return f"{p} is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
     return None
@@ -157,6 +162,7 @@ def private_cache(root: str | os.PathLike | None = None) -> Path:
             folder, note = fixed, ""
         else:
             folder = Path(tempfile.mkdtemp(prefix=f"{fixed.name}-", dir=tmpdir))
+            atexit.register(shutil.rmtree, folder, True)  # this process's own: not left behind
             note = f" ({fixed} is refused: it {fixed_why})"
         warnings.warn(f"tiltquad.compiled: cache folder {root} {why}; using {folder}{note}", RuntimeWarning,
                       stacklevel=4)
