@@ -94,3 +94,17 @@ def test_report_refuses_a_malformed_robustness_json(tmp_path):
     (folder / "robustness.json").write_text("[" * 100_000 + "]" * 100_000)  # nested past Python's recursion limit
     with pytest.raises(tq.errors.InputError, match="not valid UTF-8 JSON"):
         build_report([folder], out=tmp_path / "rep")
+
+
+def test_file_strings_in_map_titles_are_escaped():
+    """plotly renders <a href> and style in titles: the map keys of robustness.json and the label
+    of an envelope map reached them as markup (a live external link in the report)."""
+    from tiltquad.report.envelope_section import _map_figure as envelope_map
+    from tiltquad.report.robustness_section import _map_figure as robustness_map
+
+    evil = '<a href="https://evil.example/x" style="font-size:80px">CLICK</a>'
+    fig = robustness_map("k", {evil: [0.0, 1.0], "m": [0.0, 1.0, 2.0], "recovered": [[True] * 3, [False] * 3]})
+    texts = [fig.layout.title.text, fig.layout.xaxis.title.text, fig.layout.yaxis.title.text]
+    assert all("<a" not in t for t in texts) and "&lt;a href=" in texts[0] + texts[2]
+    fig = envelope_map({"label": evil, "phi_deg": [0.0, 1.0], "theta_deg": [0.0], "margin": [[0.1], [0.2]]})
+    assert "<a" not in fig.layout.title.text and "&lt;a href=" in fig.layout.title.text

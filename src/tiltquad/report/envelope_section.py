@@ -17,6 +17,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from markupsafe import escape
+
 from ._load import DocumentRun, finite_or_none, has_result_file, read_json_document
 
 __all__ = ["ENVELOPE_FILE", "EnvelopeRun", "is_envelope_dir", "load_envelope", "envelope_section", "recovery_rows"]
@@ -60,7 +62,7 @@ def _map_figure(mp: Mapping):
     if any(r is None or len(r) != len(theta) for r in rows):
         return None
     fig = go.Figure(go.Heatmap(x=theta, y=phi, z=rows, colorscale="Viridis", colorbar={"title": "margin"}))
-    fig.update_layout(title=f"Strict-hover margin: {str(mp.get('label', ''))[:120]}", height=420,
+    fig.update_layout(title=f"Strict-hover margin: {escape(str(mp.get('label', ''))[:120])}", height=420,
                       xaxis={"title": "pitch θ [deg]"}, yaxis={"title": "roll φ [deg]"})
     return fig
 

@@ -13,6 +13,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from markupsafe import escape
+
 from ._load import DocumentRun, finite_or_none, has_result_file, read_json_document
 
 __all__ = ["ROBUSTNESS_FILE", "RobustnessRun", "is_robustness_dir", "load_robustness", "robustness_section"]
@@ -76,6 +78,7 @@ def _map_figure(key: str, mp: Mapping):
     if a is None or b is None or len(rec) != len(a) or any(not isinstance(r, list) or len(r) != len(b) for r in rec):
         return None
     z = [[1.0 if v is True else 0.0 for v in row] for row in rec]
+    names = [escape(str(n)[:60]) for n in names]  # keys of the file: plotly reads tags in its text
     fig = go.Figure(go.Heatmap(x=b, y=a, z=z, zmin=0, zmax=1, colorscale=[[0, "#d62728"], [1, "#2ca02c"]],
                                showscale=False))
     fig.update_layout(title=f"Recovered in 3 s: {names[0]} vs {names[1]} (green)", height=340,
