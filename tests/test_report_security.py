@@ -380,3 +380,24 @@ def test_static_figures_take_names_as_plain_text(flight, tmp_path):
     files = build_static([d], tmp_path / "fig", formats=("svg",))
     gains = next(p for p in files if p.name == "gains.svg").read_text()
     assert "cost $x^{2$ run: gains K" in gains and "$\\frac{$" in gains  # shown as typed, not parsed
+
+
+def test_text_columns_of_results_parquet_are_never_decoded(tmp_path):
+    """A text column decompresses to any size (400 cells of 1 MiB took a 21 kB file to 1.5 GB of
+    memory): only numeric and boolean columns are read; a used column of text is refused."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from tiltquad.report import load_folder
+
+    d = make_montecarlo(tmp_path / "mc")
+    n = 64
+    pq.write_table(pa.table({"blob": pa.array(["a" * (1 << 20)] * n), "sample": pa.array(range(n)),
+                             "final_position_error_m": pa.array([0.1] * n), "success": pa.array([True] * n)}),
+                   d / "results.parquet", compression="zstd", use_dictionary=False)
+    assert (d / "results.parquet").stat().st_size < 100_000
+    mc = load_folder(d)
+    assert set(mc.results) == {"sample", "final_position_error_m", "success"} and len(mc.results["sample"]) == n
+    pq.write_table(pa.table({"param_m": pa.array(["1.0"] * n)}), d / "results.parquet")
+    with pytest.raises(InputError, match="column 'param_m': expected numbers, got string"):
+        load_folder(d)

@@ -433,7 +433,8 @@ class MonteCarloRun:
     manifest, summary : dict
         ``manifest.json`` and ``summary.json`` as read.
     results : dict of numpy arrays or None
-        ``results.parquet``'s columns by name; ``None`` when the file is absent or pyarrow is not
+        ``results.parquet``'s numeric and boolean columns by name (text columns, e.g. ``status``,
+        are not read); ``None`` when the file is absent or pyarrow is not
         installed (``results_note`` says which).
     plots : tuple of Path
         ``plots/*.png``, sorted.
@@ -510,7 +511,8 @@ _RESULT_NUMERIC = ("sample", "final_position_error_m", "success", "param_m", "wi
 
 
 def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
-    """``results.parquet``'s columns (regular file, bounded size and cell count)."""
+    """``results.parquet``'s numeric and boolean columns (regular file, bounded size and cell count;
+    a column of :data:`_RESULT_NUMERIC` of another type is refused)."""
     data = read_regular_file(rp, MAX_TABLE_BYTES)
     try:
         meta = pq.ParquetFile(pa.BufferReader(data)).metadata
@@ -518,15 +520,21 @@ def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
         if cells > MAX_RESULT_CELLS:
             raise InputError(f"{rp}: {meta.num_rows} rows x {meta.num_columns} columns, more than "
                              f"{MAX_RESULT_CELLS} cells")
-        table = pq.read_table(pa.BufferReader(data))
+        # numbers only: a text column is never computed with, and its cells decompress to any size
+        # (a 21 kB file of repeated text took 1.5 GB); fixed-width cells are bounded by the count
+        schema = meta.schema.to_arrow_schema()
+        numeric = [f.name for f in schema if pa.types.is_integer(f.type) or pa.types.is_floating(f.type)
+                   or pa.types.is_boolean(f.type)]
+        table = pq.read_table(pa.BufferReader(data), columns=numeric)
         results = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
     except InputError:
         raise
     except Exception as exc:  # noqa: BLE001 - any reader failure is a malformed file
         raise InputError(f"{rp}: cannot read ({type(exc).__name__}: {shown(str(exc))})") from None
     for c in _RESULT_NUMERIC:
-        if c in results and (results[c].ndim != 1 or results[c].dtype.kind not in "biuf"):
-            raise InputError(f"{rp}: column {c!r}: expected numbers, got {results[c].dtype}")
+        kind = results[c].dtype if c in results else next((f.type for f in schema if f.name == c), None)
+        if kind is not None and (c not in results or results[c].ndim != 1):
+            raise InputError(f"{rp}: column {c!r}: expected numbers, got {kind}")
     return results
 
 
