@@ -652,6 +652,30 @@ def test_criteria_check_the_scenario_targets():
     assert [r["ok"] for r in check("square", sq, "completed", controller="allocation")] == [True, False, True]
     assert [r["ok"] for r in check("gust", {"final_position_error_m": 0.01}, "completed",
                                    controller="lqi + reconfiguration")] == [True, True]
+    # a blank controller name (a hand-edited summary.json) raised IndexError
+    assert [r["ok"] for r in check("gust", {"final_position_error_m": 0.01}, "completed", controller=" ")] == [True, True]
+
+
+def test_the_viewer_cuts_positions_beyond_drawing_like_non_finite_ones(tmp_path):
+    """xE = 1e300 (or a flight from -1.7e308 to +1.7e308) overflowed the scene's grid (OverflowError)."""
+    from tiltquad.report import load_run
+    from tiltquad.report.viewer import DRAWN_M, viewer_figure
+
+    src = make_flight(tmp_path / "f", files="summary", t_final=1.0, dt=0.05)
+    lines = (src / "trajectory.csv").read_text().splitlines()
+    col = lines[0].split(",").index("xE [m]")
+
+    def with_x(values):
+        rows = [line.split(",") for line in lines[1:]]
+        for r, v in zip(rows, values):
+            r[col] = repr(v)
+        (src / "trajectory.csv").write_text("\n".join([lines[0], *(",".join(r) for r in rows)]) + "\n")
+        return viewer_figure(load_run(src), P)
+
+    n = len(lines) - 1
+    assert with_x([1e300] * n) is None                                 # nothing drawable
+    v = with_x([0.0] * (n // 2) + [1.7e308] * (n - n // 2))            # drawn up to the divergence
+    assert v is not None and max(abs(x) for x in v.figure["layout"]["scene"]["xaxis"]["range"]) < DRAWN_M
 
 
 def test_report_polish_sections(report):

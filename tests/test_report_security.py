@@ -401,3 +401,13 @@ def test_text_columns_of_results_parquet_are_never_decoded(tmp_path):
     pq.write_table(pa.table({"param_m": pa.array(["1.0"] * n)}), d / "results.parquet")
     with pytest.raises(InputError, match="column 'param_m': expected numbers, got string"):
         load_folder(d)
+
+
+def test_an_integer_beyond_the_float_range_is_one_line(tmp_path):
+    """10**400 in a result file (any number field) raised OverflowError deep in the report."""
+    from tiltquad.report import load_folder
+
+    d = make_montecarlo(tmp_path / "mc")
+    (d / "summary.json").write_text((d / "summary.json").read_text().replace('"elapsed_s": 0.5', '"elapsed_s": 1' + "0" * 400))
+    with pytest.raises(InputError, match="summary.json: not valid JSON .*integer of 401 digits is beyond the float range"):
+        load_folder(d)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 import tempfile
@@ -145,3 +146,18 @@ def _kind(mode: int) -> str:
         if test(mode):
             return name
     return "a special file"
+
+
+def _json_int(text: str) -> int:
+    value = int(text)  # more than 4300 digits: ValueError
+    try:
+        float(value)
+    except OverflowError:
+        raise ValueError(f"integer of {len(text.lstrip('-'))} digits is beyond the float range") from None
+    return value
+
+
+def loads_json(text: str | bytes):
+    """``json.loads`` for untrusted text: an integer beyond the float range (10**400) is a
+    ``ValueError`` here, as a malformed number is, instead of an OverflowError wherever it is used."""
+    return json.loads(text, parse_int=_json_int)

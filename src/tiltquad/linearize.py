@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ._generated import model_jacobian
-from ._io import atomic_write_bytes, atomic_write_text
+from ._io import atomic_write_bytes, atomic_write_text, loads_json
 from ._check import instance, integer, real_array
 from ._choice import Choice
 from ._display import num, summary_html, summary_repr
@@ -241,7 +241,7 @@ class LinearModel:
     def from_json(cls, text: str) -> "LinearModel":
         """The model that :meth:`to_json` wrote; malformed text raises :class:`InputError` in one line."""
         try:
-            d = json.loads(text)
+            d = loads_json(text)
         except (ValueError, RecursionError) as exc:
             raise InputError(f"linear model JSON: not valid JSON ({shown(str(exc), 120)})") from None
         if not isinstance(d, dict):

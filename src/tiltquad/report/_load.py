@@ -45,7 +45,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .._rundir import MARKER, run_kind
-from .._io import read_bytes, read_text
+from .._io import loads_json, read_bytes, read_text
 from ..errors import InputError, shown
 from ..state import INPUT_NAMES, STATE_NAMES
 from . import _schema
@@ -215,7 +215,7 @@ def _read_json(path: Path, check=None) -> dict:
     by ``check(path, data)`` (one of the :mod:`._schema` functions) when given."""
     text = _read_text(path, MAX_JSON_BYTES)
     try:
-        data = json.loads(text)
+        data = loads_json(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
     except (ValueError, RecursionError) as exc:  # e.g. an integer of 5000 digits, [[[[...]]]]
@@ -256,7 +256,7 @@ def read_json_document(path: str | Path, accept, expected: str) -> dict:
     """
     f = Path(path)
     try:
-        doc = json.loads(read_regular_file(f, MAX_JSON_BYTES).decode("utf-8"))
+        doc = loads_json(read_regular_file(f, MAX_JSON_BYTES).decode("utf-8"))
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise InputError(f"{f}: not valid UTF-8 JSON ({str(exc)[:80]})") from None
     if not isinstance(doc, dict) or not accept(doc):

@@ -68,7 +68,7 @@ def check(scenario: str, metrics: Mapping, status: str | None, controller: str |
     if not crit:
         return []
     target = TARGET_CONTROLLER.get(str(scenario))
-    flown = str(controller).split()[0] if controller else None
+    flown = (str(controller).split() or [None])[0] if controller else None
     judged = flown is None or target is None or flown == target
     note = "" if judged else f"target of the {target} controller (its test); this flight flew {flown}: not judged"
     rows = [{"metric": "status", "op": "=", "limit": "completed", "unit": "", "value": status,

@@ -44,6 +44,15 @@ def _f32(a) -> np.ndarray:
     return np.asarray(a, dtype=np.float32)
 
 
+#: Farthest position drawn, m: beyond it a flight has diverged (and the scene's grid would overflow).
+DRAWN_M = 1e6
+
+
+def _drawable(pos: np.ndarray) -> np.ndarray:
+    """Which positions (N, 3) are finite and within :data:`DRAWN_M` of the origin (N,)."""
+    return np.all(np.abs(pos) <= DRAWN_M, axis=1)
+
+
 def _nice_step(extent: float) -> float:
     raw = max(extent, 1e-9) / 8.0
     p = 10 ** math.floor(math.log10(raw))
@@ -212,8 +221,9 @@ def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAM
     X, U = run.states(), run.inputs()
     if X is None or U is None:
         return None
-    # Samples after a divergence (non-finite) are not drawn: the flight ends where it was last finite.
-    finite = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(U), axis=1)
+    # Samples after a divergence (non-finite, or beyond DRAWN_M from the origin) are not drawn: the
+    # flight ends where it was last drawable.
+    finite = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(U), axis=1) & _drawable(X[:, 9:12])
     n_ok = int(np.argmin(finite)) if not finite.all() else len(finite)
     if n_ok == 0:
         return None
@@ -225,7 +235,7 @@ def viewer_figure(run: Run, params: VehicleParams, *, max_frames: int = MAX_FRAM
     idx = frame_indices(t, max_frames)
     pos = X[:, 9:12]
     pts = pos if ref is None else np.vstack([pos, ref[:, 9:12]])
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    pts = pts[_drawable(pts)]
     if len(pts) == 0:  # nothing finite to draw (a run that diverged at once)
         return None
     lo, hi = pts.min(axis=0), pts.max(axis=0)
