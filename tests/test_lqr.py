@@ -251,7 +251,7 @@ def test_design_default_matches_lqr(lin_full):
     (dict(dt=math.inf), r"dt=inf"),
     (dict(dt="0.01"), r"dt='0\.01'"),
     (dict(dt=True), r"dt=True"),
-    (dict(dt=1000.0), r"dt=1000\.0: the sample time must be from 1e-06 to 1 s"),
+    (dict(dt=1000.0), r"dt=1000\.0: the sample time must be from 1e-06 to 100 s"),
     (dict(dt=1e-300), r"dt=1e-300: the sample time must be from"),
     (dict(integral=("xE", "psi")), r"integral: 'psi' is not a state of this model"),
     (dict(integral=("xE", "xE")), r"integral: 'xE' is named twice"),

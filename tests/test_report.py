@@ -661,7 +661,7 @@ def test_the_viewer_cuts_positions_beyond_drawing_like_non_finite_ones(tmp_path)
     from tiltquad.report import load_run
     from tiltquad.report.viewer import DRAWN_M, viewer_figure
 
-    src = make_flight(tmp_path / "f", files="summary", t_final=1.0, dt=0.05)
+    src = make_flight(tmp_path / "f", files="summary")
     lines = (src / "trajectory.csv").read_text().splitlines()
     col = lines[0].split(",").index("xE [m]")
 
@@ -673,6 +673,11 @@ def test_the_viewer_cuts_positions_beyond_drawing_like_non_finite_ones(tmp_path)
         return viewer_figure(load_run(src), P)
 
     n = len(lines) - 1
+    # a flight 8 m or more across: the grid step was an int, its NaN separators cast to int garbage
+    v = with_x(np.linspace(0.0, 100.0, n).tolist())
+    grid = next(tr for tr in v.figure.data if tr.name == "ground grid")
+    x = np.asarray(grid.x, dtype=float)
+    assert np.isnan(x).any() and 100.0 <= np.nanmax(x) < 1e3
     assert with_x([1e300] * n) is None                                 # nothing drawable
     v = with_x([0.0] * (n // 2) + [1.7e308] * (n - n // 2))            # drawn up to the divergence
     assert v is not None and max(abs(x) for x in v.figure["layout"]["scene"]["xaxis"]["range"]) < DRAWN_M

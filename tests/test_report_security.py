@@ -411,3 +411,25 @@ def test_an_integer_beyond_the_float_range_is_one_line(tmp_path):
     (d / "summary.json").write_text((d / "summary.json").read_text().replace('"elapsed_s": 0.5', '"elapsed_s": 1' + "0" * 400))
     with pytest.raises(InputError, match="summary.json: not valid JSON .*integer of 401 digits is beyond the float range"):
         load_folder(d)
+
+
+def test_long_tables_and_names_from_files_are_capped(tmp_path):
+    """200k events took 11.5 s and 12.9 MB of page, a 5 MB loop name was pasted whole: each table
+    from a file shows its first MAX_TABLE_ROWS rows and says how many more there are; a name or a
+    message is cut at MAX_TEXT characters."""
+    from tiltquad.report.sections import MAX_TABLE_ROWS, MAX_TEXT
+
+    d = make_flight(tmp_path / "flight", files="summary", t_final=1.0, dt=0.05)
+    s = json.loads((d / "summary.json").read_text())
+    s["events"] = [{"time": 0.1, "kind": "saturation", "message": f"event {k} " + "x" * 1000} for k in range(1000)]
+    s["metrics"] = {f"m{k}": 1.0 for k in range(1000)}
+    (d / "summary.json").write_text(json.dumps(s))
+    m = make_montecarlo(tmp_path / "mc")
+    s = json.loads((m / "summary.json").read_text())
+    s["status"] = {f"kind{k}": 1 for k in range(1000)}
+    (m / "summary.json").write_text(json.dumps(s))
+    page = build_report([d, m], out=tmp_path / "rep").read_text()
+    assert f"… {1000 - MAX_TABLE_ROWS} more events not shown" in page and "event 199 " in page and "event 200 " not in page
+    assert f"… {1000 - MAX_TABLE_ROWS} more metrics not shown" in page and "m199" in page and "m200<" not in page
+    assert f"… {1000 - MAX_TABLE_ROWS} more statuses not shown" in page
+    assert "x" * (MAX_TEXT + 1) not in page and "x" * (MAX_TEXT - 20) in page

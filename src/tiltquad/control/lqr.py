@@ -238,7 +238,7 @@ class LQRDesign:
 
 #: Sample times a discrete design accepts, s: beyond them the zero-order hold of the vehicle's
 #: modes (~1 to 20 rad/s) overflows or rounds to the identity, and the Riccati solver fails.
-DT_RANGE = (1e-6, 1.0)
+DT_RANGE = (1e-6, 100.0)
 
 
 def _check_dt(dt) -> float | None:

@@ -16,6 +16,7 @@ from typing import Any
 from markupsafe import escape
 
 from ._load import DocumentRun, finite_or_none, has_result_file, read_json_document
+from .sections import MAX_TEXT, _rows
 
 __all__ = ["ROBUSTNESS_FILE", "RobustnessRun", "is_robustness_dir", "load_robustness", "robustness_section"]
 
@@ -91,9 +92,10 @@ def robustness_section(k: int, run: RobustnessRun, add: Callable[[Any], str | No
     d = run.doc
     m = d["margins_input"]
     loops = m.get("loops") if isinstance(m.get("loops"), Mapping) else {}
-    rows = [{"name": str(n), "alpha": finite_or_none(v.get("alpha")), "gain": _gain(v.get("gain")),
-             "phase": finite_or_none(v.get("phase_deg")), "omega": finite_or_none(v.get("omega"))}
-            for n, v in loops.items() if isinstance(v, Mapping)]
+    rows = _rows(loops, lambda kv: {"name": str(kv[0])[:MAX_TEXT], "alpha": finite_or_none(kv[1].get("alpha")),
+                                    "gain": _gain(kv[1].get("gain")), "phase": finite_or_none(kv[1].get("phase_deg")),
+                                    "omega": finite_or_none(kv[1].get("omega"))} if isinstance(kv[1], Mapping) else None,
+                 "loops", name="", alpha=None, gain=None, phase=None, omega=None)
     mimo = {"alpha": finite_or_none(m.get("alpha")), "alpha_upper": finite_or_none(m.get("alpha_upper")),
             "gain": _gain(m.get("gain")), "phase": finite_or_none(m.get("phase_deg")),
             "omega": finite_or_none(m.get("omega")), "dt": finite_or_none(m.get("dt")),
@@ -101,19 +103,24 @@ def robustness_section(k: int, run: RobustnessRun, add: Callable[[Any], str | No
     w = d.get("worst_case") if isinstance(d.get("worst_case"), Mapping) else {}
     box = w.get("box") if isinstance(w.get("box"), Mapping) else {}
     vertex = w.get("vertex") if isinstance(w.get("vertex"), Mapping) else {}
-    worst = [{"name": str(n), "value": finite_or_none(v),
-              "lo": finite_or_none(box[n][0]) if isinstance(box.get(n), list) and len(box[n]) == 2 else None,
-              "hi": finite_or_none(box[n][1]) if isinstance(box.get(n), list) and len(box[n]) == 2 else None}
-             for n, v in vertex.items()]
+    def bound(n, k):
+        return finite_or_none(box[n][k]) if isinstance(box.get(n), list) and len(box[n]) == 2 else None
+
+    worst = _rows(vertex, lambda kv: {"name": str(kv[0])[:MAX_TEXT], "value": finite_or_none(kv[1]),
+                                      "lo": bound(kv[0], 0), "hi": bound(kv[0], 1)},
+                  "parameters", name="", value=None, lo=None, hi=None)
     s = d.get("sampled_region") if isinstance(d.get("sampled_region"), Mapping) else {}
     reach = s.get("axis_reach") if isinstance(s.get("axis_reach"), Mapping) else {}
     cert = d.get("certified_region") if isinstance(d.get("certified_region"), Mapping) else {}
     offs = cert.get("axis_offsets") if isinstance(cert.get("axis_offsets"), Mapping) else {}
     ratio = d.get("ratio_certified_to_sampled") if isinstance(d.get("ratio_certified_to_sampled"), Mapping) else {}
-    region = [{"name": str(n), "lo": finite_or_none(v[0]) if isinstance(v, list) and len(v) == 2 else None,
-               "hi": finite_or_none(v[1]) if isinstance(v, list) and len(v) == 2 else None,
-               "certified": finite_or_none(offs.get(n)), "ratio": finite_or_none(ratio.get(n))}
-              for n, v in reach.items()]
+    def pair(v, k):
+        return finite_or_none(v[k]) if isinstance(v, list) and len(v) == 2 else None
+
+    region = _rows(reach, lambda kv: {"name": str(kv[0])[:MAX_TEXT], "lo": pair(kv[1], 0), "hi": pair(kv[1], 1),
+                                      "certified": finite_or_none(offs.get(kv[0])),
+                                      "ratio": finite_or_none(ratio.get(kv[0]))},
+                   "parameters", name="", lo=None, hi=None, certified=None, ratio=None)
     figs = [add(_disk_figure(m))]
     maps = s.get("maps") if isinstance(s.get("maps"), Mapping) else {}
     figs += [add(_map_figure(str(key), mp)) for key, mp in list(maps.items())[:8] if isinstance(mp, Mapping)]

@@ -233,7 +233,31 @@ _SETTING_UNITS = {"t_final": "s", "dt": "s", "controller_dt": "s", "omega_max": 
                   "tilt_rate_max": "rad/s", "tau_up": "s", "tau_down": "s", "tau_servo": "s"}
 
 
-def _settings_rows(s: Mapping, *, max_rows: int = 200) -> list[dict]:
+#: Rows of one table read from a file, and characters of one name or message, shown in the page
+#: (a file's thousands more are counted in a last row, not drawn: the page stays its own size).
+MAX_TABLE_ROWS, MAX_TEXT = 200, 300
+
+
+def capped(items, what: str, **blank) -> tuple[list, dict | None]:
+    """The first :data:`MAX_TABLE_ROWS` of ``items`` (a mapping's items, or a list) and, when
+    more were given, a last row ``{**blank, <first key>: "… N more <what> not shown"}``."""
+    items = list(items.items()) if isinstance(items, Mapping) else list(items)
+    more = len(items) - MAX_TABLE_ROWS
+    if more <= 0:
+        return items, None
+    key = next(iter(blank))
+    return items[:MAX_TABLE_ROWS], {**blank, key: f"… {more} more {what} not shown"}
+
+
+def _rows(items, make, what: str, **blank) -> list:
+    """``[make(item) ...]`` for the first :data:`MAX_TABLE_ROWS` items (None results dropped), and
+    the "more not shown" row of :func:`capped`."""
+    head, note = capped(items, what, **blank)
+    rows = [r for r in (make(x) for x in head) if r is not None]
+    return rows + ([note] if note else [])
+
+
+def _settings_rows(s: Mapping, *, max_rows: int = MAX_TABLE_ROWS) -> list[dict]:
     """The summary's other entries as (key, value, unit) rows: nested objects flattened to dotted
     keys (``settings.actuators.tau_up``), lists of numbers joined, angles also in degrees."""
     rows: list[dict] = []
@@ -281,7 +305,10 @@ def flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, c
         viewer_id = ctx.add(viewer.figure, kind="viewer",
                             extra={"frames": viewer.frames, "times": [round(float(t), 6) for t in viewer.times],
                                    "info": viewer.info})
-    metrics = [{"name": n, "value": v, "unit": _metric_unit(n)} for n, v in run.metrics().items()]
+    metrics = _rows(run.metrics(), lambda kv: {"name": str(kv[0])[:MAX_TEXT], "value": kv[1],
+                                                "unit": _metric_unit(kv[0])}, "metrics", name="", value=None, unit="")
+    events = _rows(run.events(), lambda e: {**e, "kind": e["kind"][:60], "message": e["message"][:MAX_TEXT]},
+                   "events", message="", time=None, kind="")
     extra = _settings_rows(s)
     lvn_err = finite_or_none(s.get("linear_vs_nonlinear_max_error"))
     criteria = check(str(s.get("scenario", run.name)), run.metrics(), s.get("status") if isinstance(s.get("status"), str)
@@ -295,7 +322,7 @@ def flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, c
         "description": s.get("description") if isinstance(s.get("description"), str) else None,
         "ok": str(s.get("status", "")).lower() in ("completed", "ok", "success", "converged"),
         "duration": float(t[-1] - t[0]), "samples": len(t), "note": note,
-        "metrics": metrics, "events": run.events(), "extra": extra, "criteria": criteria,
+        "metrics": metrics, "events": events, "extra": extra, "criteria": criteria,
         "passed": None if not criteria or not all(c["judged"] for c in criteria) else all(c["ok"] for c in criteria),
         "lvn_max_error": lvn_err, "lvn_perturbation": _perturbation_text(),
         "viewer": viewer_id, "viewer_frames": 0 if viewer is None else len(viewer.times),
@@ -362,12 +389,9 @@ def _mc_input_unit(c: str) -> str:
 def _mc_stats_rows(stats: Any) -> list[dict]:
     if not isinstance(stats, Mapping):
         return []
-    rows = []
-    for name, st in stats.items():
-        if isinstance(st, Mapping):
-            rows.append({"name": str(name), "unit": _mc_input_unit(str(name)),
-                         "cells": [st.get(key) for key in _MC_PCT]})
-    return rows
+    return _rows(stats, lambda kv: {"name": str(kv[0])[:MAX_TEXT], "unit": _mc_input_unit(str(kv[0])),
+                                    "cells": [kv[1].get(key) for key in _MC_PCT]} if isinstance(kv[1], Mapping)
+                 else None, "rows", name="", unit="", cells=[None] * len(_MC_PCT))
 
 
 def montecarlo_section(k: int, mc: MonteCarloRun, ctx: Context) -> dict:
@@ -378,14 +402,15 @@ def montecarlo_section(k: int, mc: MonteCarloRun, ctx: Context) -> dict:
     ci = succ.get("ci95") if isinstance(succ.get("ci95"), (list, tuple)) and len(succ.get("ci95")) == 2 else None
     status = s.get("status") if isinstance(s.get("status"), Mapping) else {}
     n = s.get("n")
-    worst = [w for w in (s.get("worst") or []) if isinstance(w, Mapping)]
+    worst = [w for w in (s.get("worst") or [])[:MAX_TABLE_ROWS] if isinstance(w, Mapping)] \
+        if isinstance(s.get("worst"), list) else []
     wcols: list[str] = []
     for w in worst:
         for c in w:
             if c not in wcols:
                 wcols.append(c)
     wcols = ([c for c in _MC_WORST_FIRST if c in wcols]
-             + [c for c in wcols if c.startswith(_MC_INPUT_PREFIX) and c not in _MC_WORST_FIRST])
+             + [c for c in wcols if c.startswith(_MC_INPUT_PREFIX) and c not in _MC_WORST_FIRST])[:40]
     unc = run.get("uncertainty") if isinstance(run.get("uncertainty"), Mapping) else None
     run_rows = [{"key": key, "value": num(run[key]) if not isinstance(run[key], str) else run[key]}
                 for key in ("scenario", "controller", "n", "seed", "engine", "fidelity", "t_final", "dt",
@@ -428,9 +453,10 @@ def montecarlo_section(k: int, mc: MonteCarloRun, ctx: Context) -> dict:
         "format": mc.format, "n": n, "k": succ.get("k"), "rate": finite_or_none(succ.get("rate")),
         "ci": [finite_or_none(ci[0]), finite_or_none(ci[1])] if ci else None,
         "ci_method": succ.get("ci_method"), "criterion": succ.get("criterion"), "tol": tol,
-        "status": [{"status": str(st), "count": c,
-                    "share": (c / n) if isinstance(c, int) and isinstance(n, int) and n > 0 else None,
-                    "ok": str(st) == "completed"} for st, c in status.items()],
+        "status": _rows(status, lambda kv: {"status": str(kv[0])[:MAX_TEXT], "count": kv[1],
+                                            "share": (kv[1] / n) if isinstance(kv[1], int) and isinstance(n, int)
+                                            and n > 0 else None, "ok": str(kv[0]) == "completed"},
+                        "statuses", status="", count=None, share=None, ok=None),
         "metrics": _mc_stats_rows(s.get("percentiles")), "inputs": _mc_stats_rows(s.get("inputs")),
         "pct_cols": _MC_PCT, "redraws": s.get("redraws"),
         "worst_cols": [{"name": c, "unit": _mc_input_unit(c) if c not in ("sample", "status") else ""} for c in wcols],

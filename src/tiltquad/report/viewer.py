@@ -55,7 +55,7 @@ def _drawable(pos: np.ndarray) -> np.ndarray:
 
 def _nice_step(extent: float) -> float:
     raw = max(extent, 1e-9) / 8.0
-    p = 10 ** math.floor(math.log10(raw))
+    p = 10.0 ** math.floor(math.log10(raw))  # a float: the grid is NaN-separated
     return next(m * p for m in (1, 2, 5, 10) if m * p >= raw)
 
 
