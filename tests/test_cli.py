@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import tiltquad as tq
@@ -295,3 +296,20 @@ def test_metric_table_prints_number_lists_like_numbers():
                 header=("metric", "value"))
     assert "[0.103573, 7.49197]" in out and "0.10357338" not in out
     assert table([("labels", ["a", "b"])]).split() == ["labels", "['a',", "'b']"]  # not numbers: as given
+
+
+def test_lqr_takes_the_max_deviation_its_error_advises(capsys, tmp_path):
+    """The headroom error says "--max-deviation Omega1=..."; lqr had no such option. Now it has,
+    with simulate's meaning: the gains are those of the API with the same weights."""
+    code, out, _ = run(capsys, "lqr", "--max-deviation", "xE=0.5,phi=0.05", "--format", "json")
+    assert code == 0
+    ref = tq.design_default(P, tq.hover(P), max_deviation={"xE": 0.5, "phi": 0.05})
+    np.testing.assert_array_equal(np.array(json.loads(out)["K"]), ref.K)
+    assert json.loads(run(capsys, "lqr", "--format", "json")[1])["K"] != json.loads(out)["K"]
+    code, _, err = run(capsys, "lqr", "--max-deviation", "xE=1e-300")
+    assert code == 2 and err.count("\n") == 1 and "max_deviation['xE'] = 1e-300" in err
+
+
+def test_deprecated_states_name_warns_in_the_documented_format(capsys):
+    code, _, err = run(capsys, "analyze", "--states", "seed")
+    assert code == 0 and err.startswith("tiltquad: warning: --states seed is deprecated")

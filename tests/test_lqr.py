@@ -504,3 +504,15 @@ def test_reduced_design_regulates_yaw_on_the_linear_full_model(designs, lin_full
     Acl = lin_full.A - lin_full.B @ K_full
     assert np.linalg.eigvals(Acl).real.max() < -0.5
     assert np.linalg.norm(sla.expm(Acl * 8.0), 2) < 0.05
+
+
+def test_a_given_input_deviation_needs_no_default_headroom():
+    """At a stopped rotor the default Ω deviation has no headroom to come from; one the caller
+    gives (--max-deviation Omega1=...) was still refused with the advice to give it."""
+    from tiltquad.control.weights import default_input_deviation
+
+    u0 = np.array([0.0, -400.0, 400.0, -400.0, 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="no actuator headroom for a default weight on Omega1"):
+        default_input_deviation(u0, omega_max=838.0, alpha_max=1.0)
+    dev = default_input_deviation(u0, omega_max=838.0, alpha_max=1.0, given=("Omega1",))
+    assert dev[1] == pytest.approx(0.125 * 400.0) and dev[4] == pytest.approx(np.radians(20.0))

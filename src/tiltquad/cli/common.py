@@ -87,6 +87,29 @@ def emit(text: str | bytes, output: str | None) -> None:
     click.echo(f"wrote {output}", err=True)
 
 
+max_deviation_option = click.option(
+    "--max-deviation", default=None, metavar="NAME=VALUE,...",
+    help="LQR/LQI tuning: Bryson maximum deviations of states or inputs, SI units "
+         "(e.g. xE=0.2,phi=0.1,Omega1=150); the others keep their defaults.")
+
+
+def parse_max_deviation(text: str | None) -> dict[str, float] | None:
+    """``"xE=0.2,phi=0.1"`` -> ``{"xE": 0.2, "phi": 0.1}`` (names and values checked by the design)."""
+    if text is None:
+        return None
+    out = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not name.strip() or not math.isfinite(number):
+            raise Fail(f"--max-deviation {item!r}: expected NAME=VALUE with a finite number, e.g. xE=0.2")
+        out[name.strip()] = number
+    return out
+
+
 format_option = click.option("--format", "fmt", type=click.Choice(["table", "json"]), default="table", show_default=True,
                              help="table for people; json for programs (SI units, names with every vector).")
 class _StatesChoice(click.Choice):
@@ -94,7 +117,7 @@ class _StatesChoice(click.Choice):
 
     def convert(self, value, param, ctx):
         if value == "seed":
-            click.echo("warning: --states seed is deprecated; use --states reduced (the same 10 states)", err=True)
+            one_line("warning", "--states seed is deprecated; use --states reduced (the same 10 states)")
             value = "reduced"
         return super().convert(value, param, ctx)
 

@@ -16,8 +16,10 @@ from .common import (
     given_options,
     integral_names,
     load_vehicle,
+    max_deviation_option,
     one_line,
     operating_point,
+    parse_max_deviation,
     point_options,
     states_option,
 )
@@ -192,13 +194,15 @@ def render_analysis(an, fmt: str) -> str:
 @states_option
 @click.option("--integral", default=None, metavar="NAMES", help="Comma-separated states to integrate (LQI), e.g. xE,yE,zE; 'none' (the default) for LQR.")
 @click.option("--dt", type=float, default=None, help="Design a digital controller for this period, s (ZOH).")
+@max_deviation_option
 @format_option
-def lqr_cmd(params_file, attitude_deg, velocity, objective, states, integral, dt, fmt) -> None:
+def lqr_cmd(params_file, attitude_deg, velocity, objective, states, integral, dt, max_deviation, fmt) -> None:
     """LQR / LQI gains and closed-loop poles at an operating point (Bryson weights)."""
     from ..control.lqr import design_default
 
     P, op = operating_point(params_file, attitude_deg, velocity, objective)
-    design = design_default(P, op, states=states, integral=integral_names(integral), dt=dt)
+    design = design_default(P, op, states=states, integral=integral_names(integral), dt=dt,
+                            max_deviation=parse_max_deviation(max_deviation))
     click.echo(render_lqr(design, fmt))
 
 

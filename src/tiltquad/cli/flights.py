@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import math
 from pathlib import Path
 
 import click
@@ -32,7 +31,9 @@ from .common import (
     format_option,
     given_options,
     load_vehicle,
+    max_deviation_option,
     params_option,
+    parse_max_deviation,
 )
 from .special_flights import SPECIAL_LIST
 
@@ -107,9 +108,7 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
               help="Folder for trajectory.csv, summary.json and plots (default out/SCENARIO).")
 @format_option
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
-@click.option("--max-deviation", default=None, metavar="NAME=VALUE,...",
-              help="LQR/LQI tuning: Bryson maximum deviations of states or inputs, SI units "
-                   "(e.g. xE=0.2,phi=0.1,Omega1=150); the others keep their defaults.")
+@max_deviation_option
 @click.option("--design", "design_file", type=click.Path(dir_okay=False), default=None, metavar="LQR.JSON",
               help="Fly a saved design again (the lqr.json of a run folder): its layout, integral states, "
                    "period and weights are redesigned for this vehicle and must give the saved gains.")
@@ -162,7 +161,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
                    f"{', '.join(repr(s) for s in SPECIAL_SCENARIOS)}")
     name = Scenario(scenario)
     P = load_vehicle(params_file)
-    weights = _weights(max_deviation)
+    weights = parse_max_deviation(max_deviation)
     saved = None
     if design_file is not None:
         if max_deviation is not None:
@@ -189,23 +188,6 @@ def _check_tilt_deg(scenario: str) -> None:
     """``--tilt-deg`` given for a scenario that flies no tilt: a one-line error (never ignored)."""
     if given_options("tilt_deg") and scenario != Scenario.TILTED_HOVER.value:
         raise Fail(f"--tilt-deg: only tilted-hover flies a tilt (not {scenario})")
-
-
-def _weights(text: str | None) -> dict[str, float] | None:
-    """``"xE=0.2,phi=0.1"`` -> ``{"xE": 0.2, "phi": 0.1}`` (names and values checked by the design)."""
-    if text is None:
-        return None
-    out = {}
-    for item in text.split(","):
-        name, sep, value = item.partition("=")
-        try:
-            number = float(value)
-        except ValueError:
-            number = math.nan
-        if not sep or not name.strip() or not math.isfinite(number):
-            raise Fail(f"--max-deviation {item!r}: expected NAME=VALUE with a finite number, e.g. xE=0.2")
-        out[name.strip()] = number
-    return out
 
 
 def _saved_design(path: str, controller_dt: float):

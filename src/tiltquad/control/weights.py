@@ -46,7 +46,7 @@ _COND_MAX = 1e14    # largest / smallest eigenvalue of a definite weight (beyond
 DEVIATION_RANGE = (1e-9, 1e9)
 
 
-def default_input_deviation(u0, *, omega_max: float, alpha_max: float) -> np.ndarray:
+def default_input_deviation(u0, *, omega_max: float, alpha_max: float, given: tuple[str, ...] = ()) -> np.ndarray:
     """Bryson maximum input deviations at an operating input.
 
     Parameters
@@ -66,14 +66,15 @@ def default_input_deviation(u0, *, omega_max: float, alpha_max: float) -> np.nda
     ------
     InputError
         If a rotor is stopped or at its speed limit, or a tilt at its limit, at ``u0`` (no
-        headroom to base a default on: give ``R`` or ``max_deviation`` explicitly).
+        headroom to base a default on: give ``R`` or ``max_deviation`` explicitly), unless the
+        input is named in ``given`` (its deviation is the caller's).
     """
     u0 = real_array(u0, "u0", 8)
     speed = np.abs(u0[OMEGA])
     head = np.minimum(omega_max - speed, speed)
     tilt = np.minimum(DEFAULT_TILT_DEVIATION, alpha_max - np.abs(u0[ALPHA]))
     dev = np.concatenate([SPEED_HEADROOM_FRACTION * head, tilt])
-    bad = [i for i in range(8) if not dev[i] > 0.0]
+    bad = [i for i in range(8) if not dev[i] > 0.0 and INPUT_NAMES[i] not in given]
     if bad:
         i = bad[0]
         why = ("the rotor is stopped there (at hover: g = 0 or no weight to carry)" if i < 4 and speed[i] == 0.0
@@ -124,7 +125,8 @@ def deviation_table(lin: LinearModel, integral: tuple[str, ...], params: Vehicle
     if tuple(lin.input_names) == INPUT_NAMES and not all(n in overrides for n in INPUT_NAMES):
         limits = params if params is not None else VehicleParams.default()
         table.update(zip(INPUT_NAMES, default_input_deviation(
-            lin.u0, omega_max=limits.omega_max, alpha_max=limits.alpha_max).tolist()))
+            lin.u0, omega_max=limits.omega_max, alpha_max=limits.alpha_max,
+            given=tuple(n for n in INPUT_NAMES if n in overrides)).tolist()))
     table.update({k: float(v) for k, v in overrides.items() if k in lin.input_names})
     return table
 
