@@ -74,3 +74,32 @@ def test_tilted_hover_is_fully_controllable_by_all_inputs():
     an = tq.analyze(lin)
     assert an.controllability["all"].controllable
     assert an.to_dict()["controllability"]["all"]["rank"] == 12
+
+
+def test_the_full_model_is_analysed_by_its_own_inputs_and_its_rank_agrees_with_pbh():
+    """fidelity="full" (22 states, inputs Omega1_cmd ...): the default groups named Omega1 and
+    failed; the unscaled Kalman matrix gave rank 12 of 22 while the PBH test finds no
+    unreachable mode. The speeds cannot move the 8 tilt states (alpha, alpha_dot): 14."""
+    full = tq.linearize(P, tq.hover(P), fidelity="full")
+    a = tq.analyze(full)
+    assert a.controllability["all"].inputs == full.input_names
+    assert {g: c.rank for g, c in a.controllability.items()} == {"all": 22, "speeds": 14, "tilts": 16}
+    assert a.controllability["all"].uncontrollable_modes == ()
+    speeds = a.controllability["speeds"].uncontrollable_states
+    assert set(speeds) == {f"alpha{i}" for i in range(1, 5)} | {f"alpha_dot{i}" for i in range(1, 5)}
+
+
+@pytest.mark.parametrize("kw, text", [
+    (dict(lin="x"), "lin = 'x': must be a LinearModel"),
+    (dict(outputs=5), "outputs = 5: must be a name or a sequence of names"),
+    (dict(groups=[("a",)]), "groups = [('a',)]: must be a dict"),
+    (dict(groups={"g": 3}), "groups['g'] = 3: must be a name or a sequence"),
+])
+def test_bad_analyze_arguments_are_one_line(kw, text):
+    lin = kw.pop("lin", tq.linearize(P, tq.hover(P), states="full"))
+    with pytest.raises(tq.InputError) as e:
+        tq.analyze(lin, **kw)
+    assert text in str(e.value) and "\n" not in str(e.value)
+    # one name is a group or an output of one (it was iterated letter by letter)
+    ok = tq.analyze(tq.linearize(P, tq.hover(P), states="full"), outputs="xE", groups={"g": "Omega1"})
+    assert ok.observability.outputs == ("xE",) and ok.controllability["g"].inputs == ("Omega1",)

@@ -247,7 +247,7 @@ def test_cli_states_seed_still_reads_as_reduced(capsys):
     assert main(["linearize", "--states", "seed", "--format", "json"]) == 0
     old = capsys.readouterr()
     assert old.out == new.out and json.loads(old.out)["states"] == "reduced"
-    assert old.err.strip() == "warning: --states seed is deprecated; use --states reduced (the same 10 states)"
+    assert old.err.strip() == "tiltquad: warning: --states seed is deprecated; use --states reduced (the same 10 states)"
     assert main(["linearize", "--help"]) == 0
     assert "seed" not in capsys.readouterr().out
 

@@ -18,12 +18,13 @@ state entirely out of reach, 0 for one fully reachable). Observability is the du
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from ._display import num, summary_html, summary_repr
-from .errors import InputError
+from .errors import InputError, shown
 from .linearize import LinearModel
 
 __all__ = ["INPUT_GROUPS", "Controllability", "Observability", "Analysis", "analyze"]
@@ -127,15 +128,22 @@ def analyze(lin: LinearModel, *, groups: dict[str, tuple[str, ...]] | None = Non
     ----------
     lin : LinearModel
     groups : dict of name -> input names, optional
-        Input groups to test (default :data:`INPUT_GROUPS`).
-    outputs : tuple of state names, optional
+        Input groups to test (default :data:`INPUT_GROUPS`, by the model's own input names: the
+        commands of a ``fidelity="full"`` model).
+    outputs : tuple of state names (or one name), optional
         Measured states for the observability test (default: position and attitude, i.e.
         ``xE yE zE φ θ`` and ``ψ`` when the model has it).
     """
-    groups = INPUT_GROUPS if groups is None else groups
+    if not isinstance(lin, LinearModel):
+        raise InputError(f"lin = {shown(lin)}: must be a LinearModel (tiltquad.linearize)")
+    groups = _default_groups(lin) if groups is None else groups
+    if not isinstance(groups, Mapping):
+        raise InputError(f"groups = {shown(groups)}: must be a dict of group name -> input names")
+    groups = {str(g): _names(v, f"groups[{g!r}]") for g, v in groups.items()}
     names = lin.state_names
     if outputs is None:
         outputs = tuple(n for n in ("phi", "theta", "psi", "xE", "yE", "zE") if n in names)
+    outputs = _names(outputs, "outputs")
     for o in outputs:
         if o not in names:
             raise InputError(f"output {o!r} is not a state of this model ({', '.join(names)})")
@@ -158,12 +166,35 @@ def analyze(lin: LinearModel, *, groups: dict[str, tuple[str, ...]] | None = Non
     return Analysis(state_names=names, eigenvalues=eig, controllability=ctrb, observability=obs)
 
 
+def _names(value, what: str) -> tuple[str, ...]:
+    """One name or a sequence of names, as a tuple of str; a one-line InputError otherwise."""
+    if isinstance(value, str):
+        return (value,)
+    if isinstance(value, Iterable) and not isinstance(value, (bytes, Mapping)):
+        value = tuple(value)
+        if all(isinstance(v, str) for v in value):
+            return value
+    raise InputError(f"{what} = {shown(value)}: must be a name or a sequence of names")
+
+
+def _default_groups(lin: LinearModel) -> dict[str, tuple[str, ...]]:
+    """:data:`INPUT_GROUPS`, by the model's own input names (a ``fidelity="full"`` model's are
+    the commands ``Omega1_cmd ...``)."""
+    return {g: tuple(lin.input_names[INPUT_GROUPS["all"].index(n)] for n in v) for g, v in INPUT_GROUPS.items()} \
+        if len(lin.input_names) == 8 else {"all": tuple(lin.input_names)}
+
+
 def _reach(A: np.ndarray, B: np.ndarray) -> tuple[int, float, float, np.ndarray]:
-    """Kalman rank, tolerance, condition number, and per-state weight outside the reachable space."""
+    """Kalman rank, tolerance, condition number, and per-state weight outside the reachable space.
+
+    Each block ``A^k B`` is scaled to unit norm (the column space, hence the rank and the reachable
+    space, is the same): unscaled, the 22-state ``fidelity="full"`` model's blocks grow by ~1e3
+    per power and the high powers drowned the rest (rank 12 of 22 where the PBH test finds every
+    mode reachable)."""
     n = A.shape[0]
-    blocks = [B]
+    blocks = [_unit(B)]
     for _ in range(n - 1):
-        blocks.append(A @ blocks[-1])
+        blocks.append(_unit(A @ blocks[-1]))
     K = np.hstack(blocks)
     U, s, _ = np.linalg.svd(K)
     tol = max(K.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
@@ -171,6 +202,11 @@ def _reach(A: np.ndarray, B: np.ndarray) -> tuple[int, float, float, np.ndarray]
     cond = float(s[0] / s[n - 1]) if rank == n else float("inf")
     complement = U[:, rank:]
     return rank, float(tol), cond, np.sum(complement**2, axis=1)
+
+
+def _unit(M: np.ndarray) -> np.ndarray:
+    norm = float(np.linalg.norm(M))
+    return M / norm if norm > 0.0 else M
 
 
 def _pbh(A: np.ndarray, B: np.ndarray, eig: np.ndarray) -> tuple[complex, ...]:
