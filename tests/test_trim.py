@@ -214,7 +214,7 @@ def test_too_heavy_vehicle_names_omega_max():
     for call in (lambda: hover(Q), lambda: trim(Q)):
         with pytest.raises(TrimError, match=rf"{needed:.1f} rad/s.*omega_max = 838\.0 rad/s"):
             call()
-    with pytest.raises(TrimError, match=r"need \|Omega\| = \d+\.\d rad/s but omega_max = 838\.0 rad/s"):
+    with pytest.raises(TrimError, match=r"need \|Omega\| = \d+\.\d+ rad/s but omega_max = 838\.0 rad/s"):
         trim(Q, attitude=(0.0, d(10), 0.0))
 
 
@@ -288,3 +288,14 @@ def test_degenerate_vehicles():
     # g = 0 at rest: nothing to hold, every rotor stopped and upright.
     op = trim(P.replace(g=0.0), attitude=att)
     assert np.all(op.u == 0.0) and op.residual == 0.0
+
+
+def test_trim_messages_keep_the_digits_that_matter():
+    """89.9999 deg was printed "theta=90.0" (as if the < 90 deg rule were ignored); a velocity of
+    1e300 m/s printed a capped 80-digit speed: it is refused as faster than MAX_SPEED."""
+    from tiltquad.trim import MAX_SPEED
+
+    with pytest.raises(TrimError, match=r"theta=89\.9999 psi=0 deg"):
+        trim(P, attitude=(0.0, math.radians(89.9999), 0.0))
+    with pytest.raises(InputError, match=rf"velocity = \[1e\+300, 0, 0\] m/s: faster than {MAX_SPEED:g} m/s"):
+        trim(P, velocity=(1e300, 0.0, 0.0))

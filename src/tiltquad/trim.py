@@ -262,7 +262,8 @@ def trim(
     Raises
     ------
     TrimInputError
-        Malformed attitude or velocity, ``|θ| >= 90°``, or an unknown objective.
+        Malformed attitude or velocity, ``|θ| >= 90°``, a speed above :data:`MAX_SPEED`, or an
+        unknown objective.
     TrimError
         No input within ``alpha_max`` and ``omega_max`` holds the point; the one-line message
         names the binding limit, the required value and the limit. Also if the residual cannot
@@ -274,6 +275,9 @@ def trim(
     objective = Objective(objective)
     att = _vec3(attitude, "attitude", error=TrimInputError)
     vel = _vec3(velocity, "velocity", error=TrimInputError)
+    if math.hypot(*vel) > MAX_SPEED:
+        raise TrimInputError(f"velocity = [{vel[0]:g}, {vel[1]:g}, {vel[2]:g}] m/s: faster than {MAX_SPEED:g} m/s "
+                             "(the drag model and the thrust limits lose meaning long before)")
     phi, theta, psi = att
     if not abs(theta) < _HALF_PI:
         raise TrimInputError(
@@ -328,8 +332,12 @@ def _check_params(params: Any) -> VehicleParams:
     return instance(params, VehicleParams, "params")
 
 
+#: Fastest trim velocity, m/s (a bound on the input: beyond it the forces overflow the search).
+MAX_SPEED = 1000.0
+
+
 def _describe(att, vel) -> str:
-    a = " ".join(f"{n}={math.degrees(v):.1f}" for n, v in zip(("phi", "theta", "psi"), att))
+    a = " ".join(f"{n}={math.degrees(v):.6g}" for n, v in zip(("phi", "theta", "psi"), att))
     s = f"trim at attitude {a} deg"
     if any(vel):
         s += f", velocity [{vel[0]:g}, {vel[1]:g}, {vel[2]:g}] m/s"
@@ -411,7 +419,7 @@ def _pair_failure(i, j, f, Zi, Zj, P: VehicleParams, Tmax: float) -> str:
     t_hi = max(math.hypot(0.5 * f, Zi), math.hypot(0.5 * f, Zj))
     t_free = _bisect(lambda t: bool(pair_set(f, Zi, Zj, limits(math.pi, t))), 0.0, t_hi)
     if t_free > Tmax:
-        return (f"{rotors} need |Omega| = {math.sqrt(t_free / P.kp):.1f} rad/s but "
+        return (f"{rotors} need |Omega| = {math.sqrt(t_free / P.kp):.6g} rad/s but "
                 f"omega_max = {P.omega_max:.1f} rad/s")
     a_lim = _bisect(lambda a: bool(pair_set(f, Zi, Zj, limits(a, Tmax))), 0.0, math.pi)
     return (f"{rotors} need a tilt of {math.degrees(a_lim):.1f} deg to stay within omega_max = "
