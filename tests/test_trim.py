@@ -202,7 +202,7 @@ def test_infeasible_attitude_names_alpha_max_and_required_tilt():
     Q = P.replace(alpha_max=d(30))
     with pytest.raises(TrimError, match="alpha_max") as exc:
         trim(Q, attitude=(0.0, d(89), 0.0))
-    assert "theta=89.0" in str(exc.value) and "\n" not in str(exc.value)
+    assert "theta=89 psi=0 deg" in str(exc.value) and "\n" not in str(exc.value)
     needed = math.degrees(math.atan(2.0 * math.tan(d(30))))  # 49.1 deg on rotors 1 and 3
     with pytest.raises(TrimError, match=rf"rotors 1 and 3 need a tilt of {needed:.1f} deg but alpha_max = 30\.0 deg"):
         trim(Q, attitude=(0.0, d(30), 0.0))
