@@ -14,7 +14,8 @@
    planning the reaction of its own tilt step, ``planned``; peak and RMS errors, time clipped and at the rate limit, verdicts against the 30 %
    target); also written as ``out/bench/allocation_comparison.json`` (the report section reads it).
 
-Usage: ``python bench/bench_allocation.py [--n 100000] [--n-best 2000] [--part timing,excess,c,scenarios]``
+Usage: ``python bench/bench_allocation.py [--n 100000] [--n-best 2000] [--part timing,excess,c,scenarios]``;
+all parts write ``out/bench/allocation.json``, fewer ``out/bench/allocation-<parts>.json``.
 """
 
 from __future__ import annotations
@@ -33,11 +34,14 @@ from tiltquad.actuators import Actuators
 from tiltquad.sim.allocation_compare import compare_allocators, fly_allocation, write_comparison
 from tiltquad._io import atomic_write_text  # temporary file + rename
 
+from _timing import choice_list, kv_table, positive_int
+
 P = VehicleParams.default()
 TS = 0.02
 ACT = Actuators.realistic(P, tau_servo=TS)
 METHODS = ("wls", "pinv-clip", "sequential-desaturation")
 DT = 0.002
+PARTS = ("timing", "excess", "c", "scenarios")
 
 
 def cases(n: int, seed: int = 14):
@@ -160,31 +164,34 @@ def table(doc: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=100_000)
-    ap.add_argument("--n-best", type=int, default=2000)
-    ap.add_argument("--part", default="timing,excess,c,scenarios")
+    ap.add_argument("--n", type=positive_int, default=100_000)
+    ap.add_argument("--n-best", type=positive_int, default=2000)
+    ap.add_argument("--part", type=choice_list(*PARTS), default=",".join(PARTS))
     args = ap.parse_args()
-    parts = args.part.split(",")
+    parts = args.part
     result: dict = {"n": args.n, "n_best": args.n_best}
     if "timing" in parts:
         result["timing"] = timing(min(args.n, 20000))
         result["timing_c_backend"] = timing(min(args.n, 20000), backend="c")
-        print(json.dumps({"timing": result["timing"], "timing_c_backend": result["timing_c_backend"]}))
+        print(kv_table("one wls allocation (tq.allocate), µs", {"python": result["timing"],
+                                                                "backend c": result["timing_c_backend"]}))
     if "excess" in parts:
         result["excess"] = excess(args.n, args.n_best)
-        print(json.dumps({"excess": result["excess"]}, indent=1))
+        print(kv_table("excess of the priority-weighted wrench error over the best", result["excess"]))
     if "c" in parts:
         result["c"] = c_twin(args.n)
-        print(json.dumps({"c": result["c"]}))
+        print(kv_table("the C twin", result["c"]))
     if "scenarios" in parts:
         result["scenarios"] = scenarios()
         print(table(result["scenarios"]))
         write_comparison(result["scenarios"], Path("out/bench"))
         result["planned"] = planned()
         print(table({"rows": result["planned"], "targets": []}))
+    # a partial run has its own file: the full run's results are never replaced by fewer, or mixed
+    name = "allocation.json" if set(parts) == set(PARTS) else f"allocation-{'-'.join(sorted(set(parts)))}.json"
     out = Path("out/bench")
-    atomic_write_text(out / "allocation.json", json.dumps(result, indent=1, default=str))
-    print(f"wrote {out / 'allocation.json'}")
+    atomic_write_text(out / name, json.dumps(result, indent=1, default=str))
+    print(f"wrote {out / name}")
 
 
 if __name__ == "__main__":

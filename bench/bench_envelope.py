@@ -21,14 +21,14 @@ import numpy as np
 import tiltquad as tq
 from tiltquad import envelope
 from tiltquad.envelope.failures import case_label
-from _timing import median_time
+from _timing import median_time, positive_int
 from tiltquad._io import atomic_write_text  # temporary file + rename
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("-o", "--output", default="out/bench/envelope.json")
-    ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--repeat", type=positive_int, default=7)
     args = ap.parse_args(argv)
 
     P = tq.VehicleParams.default()

@@ -41,6 +41,9 @@ from tiltquad import model
 from tiltquad.compiled import c_model, loader
 from tiltquad.compiled.c_model import Trig
 from tiltquad.compiled.toolchain import Variant
+from tiltquad._io import atomic_write_text  # temporary file + rename
+
+from _timing import int_list, positive_int
 
 PEAK_FLOPS = 166e9
 TRIG_PAIR_FLOPS = 41
@@ -156,8 +159,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-o", "--output", default="out/bench/kernel.json")
     ap.add_argument("--seconds", type=float, default=1.0, help="length of each timed run")
-    ap.add_argument("--repeat", type=int, default=3, help="timed runs per case (best is kept)")
-    ap.add_argument("--sizes", default="1000,10000,100000")
+    ap.add_argument("--repeat", type=positive_int, default=3, help="timed runs per case (best is kept)")
+    ap.add_argument("--sizes", type=int_list, default="1000,10000,100000")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     load_before = os.getloadavg()
@@ -178,7 +181,7 @@ def main(argv=None) -> int:
             except RuntimeError as exc:
                 print(f"({trig.value} build unavailable: {str(exc).splitlines()[-1]})", file=sys.stderr)
 
-        sizes = [int(s) for s in args.sizes.split(",")]
+        sizes = args.sizes
         rows = []
         for n in sizes:
             for threads in (1, 2):
@@ -230,7 +233,7 @@ def main(argv=None) -> int:
     }
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1), encoding="utf-8")
+    atomic_write_text(out, json.dumps(result, indent=1))
 
     s = result["startup"]
     print(f"tiltquad codegen kernel: {result['kernel']['compiler']}, trig={result['kernel']['trig']}, "

@@ -83,11 +83,9 @@ def _timed(fn):
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        json.dump(data, fh, indent=1)
-    os.replace(tmp, path)
+    from tiltquad._io import atomic_write_text  # temporary file + rename, removed on failure
+
+    atomic_write_text(path, json.dumps(data, indent=1))
 
 
 def _version(dist: str) -> str | None:

@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 from tiltquad._io import atomic_write_text  # temporary file + rename
 
+from _timing import positive_int
+
 OUT = Path("out/bench")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -104,7 +106,7 @@ def open_once(browser, path: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--report", type=Path, default=None, help="an existing report.html (default: build the demo's)")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=positive_int, default=3)
     a = ap.parse_args()
     from playwright.sync_api import sync_playwright
 

@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 from tiltquad._io import atomic_write_text  # temporary file + rename
 
+from _timing import positive_int
+
 OUT = Path("out/bench")
 
 
@@ -97,9 +99,9 @@ def cli_times(scenario: str, repeat: int) -> dict[str, dict[str, float]]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="hover-recovery")
-    ap.add_argument("--number", type=int, default=2000, help="calls per timeit run of the single point")
-    ap.add_argument("--repeat", type=int, default=15, help="timeit runs (the median is reported)")
-    ap.add_argument("--cli-repeat", type=int, default=3, help="runs of the CLI per variant (the median is reported)")
+    ap.add_argument("--number", type=positive_int, default=2000, help="calls per timeit run of the single point")
+    ap.add_argument("--repeat", type=positive_int, default=15, help="timeit runs (the median is reported)")
+    ap.add_argument("--cli-repeat", type=positive_int, default=3, help="runs of the CLI per variant (the median is reported)")
     a = ap.parse_args()
 
     dyn = dynamics_times(a.number, a.repeat)

@@ -331,10 +331,10 @@ def test_numpy_fallback_equals_the_compiled_loop(kernel):
 def test_no_compiler_falls_back_to_numpy_with_a_warning(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", "/nonexistent/tq-cc")
     monkeypatch.setenv("TILTQUAD_CACHE", str(tmp_path))
-    with pytest.warns(RuntimeWarning, match="numpy fallback.*no C compiler"):
+    with pytest.warns(RuntimeWarning, match="numpy fallback.*the compiler CC = '/nonexistent/tq-cc' does not run"):
         res = B.simulate_batch(P0, controller(P0, "lqr"), x0=np.zeros(12), t_final=0.005, dt=1e-3)
     assert res.backend == "numpy" and res.completed.all()
-    with pytest.raises(RuntimeError, match="no C compiler"):
+    with pytest.raises(tq.errors.BuildError, match="CC = '/nonexistent/tq-cc' does not run"):
         B.simulate_batch(P0, controller(P0, "lqr"), x0=np.zeros(12), t_final=0.005, dt=1e-3, backend="c")
 
 

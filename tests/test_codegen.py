@@ -25,6 +25,7 @@ import pytest
 
 import tiltquad as tq
 from tiltquad import model
+from tiltquad.errors import BuildError, InputError, TiltquadError
 from tiltquad.compiled import c_model, c_source, loader, toolchain
 from tiltquad.compiled.c_model import Trig
 from tiltquad.compiled.kernel import Backend
@@ -259,11 +260,16 @@ def test_fallback_forced_by_env(monkeypatch, cache):
 
 def test_no_compiler_falls_back_with_a_warning(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", "/nonexistent/tq-cc")
-    with pytest.warns(RuntimeWarning, match="numpy fallback.*no C compiler"):
+    with pytest.warns(RuntimeWarning, match="numpy fallback.*the compiler CC = '/nonexistent/tq-cc' does not run"):
         k = loader.load_kernel(cache=tmp_path, reload=True)
     assert k.backend is Backend.NUMPY
-    with pytest.raises(RuntimeError, match="no C compiler"):
+    with pytest.raises(BuildError, match="CC = '/nonexistent/tq-cc' does not run") as e:
         loader.load_kernel(cache=tmp_path, backend="c", reload=True)
+    assert isinstance(e.value, RuntimeError) and isinstance(e.value, TiltquadError)
+    monkeypatch.delenv("CC")
+    monkeypatch.setenv("TILTQUAD_BACKEND", "bogus")
+    with pytest.raises(InputError, match=r"got 'bogus' \(from \$TILTQUAD_BACKEND\)"):
+        loader.load_kernel(cache=tmp_path, reload=True)
 
 
 def test_cold_load_compiles_and_reports_vectorisation(cold):

@@ -16,7 +16,7 @@ from .control import (AllocationController, LQRController, LQRDesign, Setpoint, 
                       design_default, lqr)
 from .envelope import (FailureCase, HoverEnvelope, RelaxedHover, WrenchSet, failed_hover, failure_table,
                        hover_envelope, wrench_set)
-from .errors import (InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
+from .errors import (BuildError, InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
                      TrimInputError, UncertaintyError)
 from .montecarlo import MonteCarloResult, Uncertainty, load_uncertainty, montecarlo
 from .control.allocation import AllocationStatus
@@ -59,7 +59,7 @@ __all__ = [
     "worst_case", "WorstCase", "WorstMetric", "sampled_region", "SampledRegion", "gain_flights", "GainFlights",
     "linear_gain_interval",
     "montecarlo", "MonteCarloResult", "Uncertainty", "load_uncertainty",
-    "TiltquadError", "InputError", "UncertaintyError", "MonteCarloError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
+    "TiltquadError", "InputError", "UncertaintyError", "MonteCarloError", "BuildError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
 ]
 
 

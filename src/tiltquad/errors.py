@@ -39,6 +39,11 @@ class MonteCarloError(TiltquadError):
     """A Monte Carlo output folder cannot be used: another run's manifest or a foreign chunk."""
 
 
+class BuildError(TiltquadError, RuntimeError):
+    """The compiled backend was asked for explicitly and cannot be built here (no working compiler,
+    a failed build, no private cache folder)."""
+
+
 #: Characters of an echoed value kept in a message (a longer one is cut and ends in '…').
 SHOWN_MAX = 80
 

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import BuildError, InputError, shown
 from .c_model import Trig
 from .c_source import ABI_VERSION, generate_c_source
 from .cache import (FAILED, CacheIntegrityError, build_entry, cache_dir, digest_of, discard, private_cache, read_verified,
@@ -63,7 +63,8 @@ def resolve_backend(backend: Backend | str | None) -> tuple[Backend, bool]:
         return Backend(backend if explicit else (env or "c")), explicit
     except ValueError:
         got = backend if explicit else env
-        raise InputError(f"backend must be one of {[b.value for b in Backend]}, got {got!r}") from None
+        raise InputError(f"backend must be one of {[b.value for b in Backend]}, got {shown(got)}"
+                         + ("" if explicit else " (from $TILTQUAD_BACKEND)")) from None
 
 
 def load_kernel(*, backend: Backend | str | None = None, cache: str | os.PathLike | None = None,
@@ -165,7 +166,7 @@ def _load(chain, backend, explicit, root, bind, rebuild, what, origin, stackleve
     compiler = find_compiler(os.environ.get("CC"))
     errors = []
     if compiler is None:
-        errors.append("no C compiler found (set CC, or install gcc)")
+        errors.append(_no_compiler())
     else:
         try:
             root = private_cache(root)  # refuses a folder others can write to
@@ -186,7 +187,7 @@ def _load(chain, backend, explicit, root, bind, rebuild, what, origin, stackleve
                           load_seconds=time.perf_counter() - t0, variant=variant)
     reason = "; ".join(errors)
     if explicit:
-        raise RuntimeError(f"cannot build {what}: {reason}")
+        raise BuildError(f"cannot build {what}: {reason}")
     warnings.warn(f"{origin}: using the numpy fallback ({reason})", RuntimeWarning, stacklevel=stacklevel)
     return Kernel(backend=Backend.NUMPY, reason=reason, load_seconds=time.perf_counter() - t0)
 
@@ -195,11 +196,19 @@ def load_variant(variant: Variant, *, cache: str | os.PathLike | None = None, bi
     """A kernel for one explicit build (benchmarks compare builds; not memoised); raises if it fails."""
     compiler = find_compiler(os.environ.get("CC"))
     if compiler is None:
-        raise RuntimeError("no C compiler found (set CC, or install gcc)")
+        raise BuildError(_no_compiler())
     t0 = time.perf_counter()
     lib, folder, compiled, seconds = _load_or_build(private_cache(cache), variant, compiler, bind)
     return Kernel(backend=Backend.C, lib=lib, path=folder, compiled=compiled, compile_seconds=seconds,
                   load_seconds=time.perf_counter() - t0, variant=variant)
+
+
+def _no_compiler() -> str:
+    """Why no compiler runs: the ``CC`` given (named), or none of cc, gcc, clang found."""
+    cc = os.environ.get("CC")
+    if cc:
+        return f"the compiler CC = {shown(cc)} does not run ('$CC --version' failed)"
+    return "no C compiler found (set CC, or install gcc)"
 
 
 def first_error(exc: BaseException) -> str:
