@@ -417,7 +417,7 @@ def test_long_tables_and_names_from_files_are_capped(tmp_path):
     """200k events took 11.5 s and 12.9 MB of page, a 5 MB loop name was pasted whole: each table
     from a file shows its first MAX_TABLE_ROWS rows and says how many more there are; a name or a
     message is cut at MAX_TEXT characters."""
-    from tiltquad.report.sections import MAX_TABLE_ROWS, MAX_TEXT
+    from tiltquad.report._tables import MAX_TABLE_ROWS, MAX_TEXT
 
     d = make_flight(tmp_path / "flight", files="summary", t_final=1.0, dt=0.05)
     s = json.loads((d / "summary.json").read_text())

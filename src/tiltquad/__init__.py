@@ -11,67 +11,88 @@ Nothing runs at import beyond defining names; SymPy loads only when ``tiltquad.s
     print(tq.analyze(lin).controllability["tilts"])
 """
 
-from .analysis import Analysis, analyze
-from .control import (AllocationController, LQRController, LQRDesign, Setpoint, allocate,
-                      design_default, lqr)
-from .envelope import (FailureCase, HoverEnvelope, RelaxedHover, WrenchSet, failed_hover, failure_table,
-                       hover_envelope, wrench_set)
-from .errors import (BuildError, InputError, LinearizationError, MonteCarloError, ParamsError, TiltquadError, TrimError,
-                     TrimInputError, UncertaintyError)
-from .montecarlo import MonteCarloResult, Uncertainty, load_uncertainty, montecarlo
-from .control.allocation import AllocationStatus
-from .control.allocators import Method as AllocationMethod, Priority as AllocationPriority
-from .control.schedule import GainSchedule, TimeVaryingLQR, TrackingController
-from .fidelity import Fidelity
-from .linearize import Layout, LinearModel, linearize, to_nlsys
-from .model import body_wrench, dynamics, rotation_matrix
-from .params import VehicleParams, load_params
-from .reference import PoseTrajectory
-from .robustness import (GainFlights, LoopModel, Margins, Region, SampledRegion, WorstCase, WorstMetric,
-                         certified_region, gain_flights, linear_gain_interval, loop_margins, loop_model, margins,
-                         sampled_region, worst_case)
-from .actuators import ServoModel
-from .sim.faults import RotorFailure, ServoStuck, recovery_controller, run_failure_scenario
-from .sim import (ActuatorModel, Actuators, BatchResult, ConstantWind, DrydenTurbulence, Gust1Cosine, Integrator,
-                  SimStatus, Trajectory, simulate, simulate_batch)
-from .sim.scenarios import ControllerKind, Scenario, run_pose_scenario, run_scenario
-from .state import INPUT_NAMES, REDUCED_STATE_NAMES, STATE_NAMES
-from .trim import Objective, OperatingPoint, TrimStatus, hover, trim
+import importlib
+import sys
+import types
 
 from ._version import __version__
 
-__all__ = [
-    "VehicleParams", "load_params",
-    "STATE_NAMES", "REDUCED_STATE_NAMES", "INPUT_NAMES",
-    "dynamics", "body_wrench", "rotation_matrix", "Fidelity",
-    "trim", "hover", "OperatingPoint", "Objective", "TrimStatus",
-    "linearize", "LinearModel", "Layout", "to_nlsys",
-    "analyze", "Analysis",
-    "lqr", "design_default", "LQRDesign", "LQRController", "allocate", "AllocationController", "AllocationStatus", "AllocationMethod", "AllocationPriority", "Setpoint",
-    "simulate", "Trajectory", "simulate_batch", "BatchResult", "Actuators", "ActuatorModel", "ServoModel", "Integrator", "SimStatus",
-    "ConstantWind", "Gust1Cosine", "DrydenTurbulence",
-    "Scenario", "ControllerKind", "run_scenario", "run_pose_scenario",
-    "RotorFailure", "ServoStuck", "run_failure_scenario", "recovery_controller",
-    "PoseTrajectory", "GainSchedule", "TrackingController", "TimeVaryingLQR",
-    "wrench_set", "WrenchSet", "hover_envelope", "HoverEnvelope", "failed_hover", "failure_table", "FailureCase",
-    "RelaxedHover",
-    "margins", "Margins", "loop_margins", "loop_model", "LoopModel", "certified_region", "Region",
-    "worst_case", "WorstCase", "WorstMetric", "sampled_region", "SampledRegion", "gain_flights", "GainFlights",
-    "linear_gain_interval",
-    "montecarlo", "MonteCarloResult", "Uncertainty", "load_uncertainty",
-    "TiltquadError", "InputError", "UncertaintyError", "MonteCarloError", "BuildError", "ParamsError", "TrimError", "TrimInputError", "LinearizationError",
-]
+# Names are imported on first use (PEP 562), each from the module that defines it: a command or a
+# worker process loads what it uses (the plotting worker of ``tiltquad simulate`` needs neither
+# SciPy nor the controllers, ~0.6 s of imports), and ``import tiltquad`` costs little.
+# ``name: "module"`` or ``name: "module:attribute"`` (a name exported under another one).
+_WHERE = {
+    "VehicleParams": ".params", "load_params": ".params",
+    "STATE_NAMES": ".state", "REDUCED_STATE_NAMES": ".state", "INPUT_NAMES": ".state",
+    "dynamics": ".model", "body_wrench": ".model", "rotation_matrix": ".model", "Fidelity": ".fidelity",
+    "trim": ".trim", "hover": ".trim", "OperatingPoint": ".trim", "Objective": ".trim", "TrimStatus": ".trim",
+    "linearize": ".linearize", "LinearModel": ".linearize", "Layout": ".linearize", "to_nlsys": ".linearize",
+    "analyze": ".analysis", "Analysis": ".analysis",
+    "lqr": ".control", "design_default": ".control", "LQRDesign": ".control", "LQRController": ".control",
+    "allocate": ".control", "AllocationController": ".control", "AllocationStatus": ".control.allocation",
+    "AllocationMethod": ".control.allocators:Method", "AllocationPriority": ".control.allocators:Priority",
+    "Setpoint": ".control",
+    "simulate": ".sim", "Trajectory": ".sim", "simulate_batch": ".sim", "BatchResult": ".sim", "Actuators": ".sim",
+    "ActuatorModel": ".sim", "ServoModel": ".actuators", "Integrator": ".sim", "SimStatus": ".sim",
+    "ConstantWind": ".sim", "Gust1Cosine": ".sim", "DrydenTurbulence": ".sim",
+    "Scenario": ".sim.scenarios", "ControllerKind": ".sim.scenarios", "run_scenario": ".sim.scenarios",
+    "run_pose_scenario": ".sim.scenarios",
+    "RotorFailure": ".sim.faults", "ServoStuck": ".sim.faults", "run_failure_scenario": ".sim.faults",
+    "recovery_controller": ".sim.faults",
+    "PoseTrajectory": ".reference", "GainSchedule": ".control.schedule", "TrackingController": ".control.schedule",
+    "TimeVaryingLQR": ".control.schedule",
+    "wrench_set": ".envelope", "WrenchSet": ".envelope", "hover_envelope": ".envelope", "HoverEnvelope": ".envelope",
+    "failed_hover": ".envelope", "failure_table": ".envelope", "FailureCase": ".envelope", "RelaxedHover": ".envelope",
+    "margins": ".robustness", "Margins": ".robustness", "loop_margins": ".robustness", "loop_model": ".robustness",
+    "LoopModel": ".robustness", "certified_region": ".robustness", "Region": ".robustness",
+    "worst_case": ".robustness", "WorstCase": ".robustness", "WorstMetric": ".robustness",
+    "sampled_region": ".robustness", "SampledRegion": ".robustness", "gain_flights": ".robustness",
+    "GainFlights": ".robustness", "linear_gain_interval": ".robustness",
+    "montecarlo": ".montecarlo", "MonteCarloResult": ".montecarlo", "Uncertainty": ".montecarlo",
+    "load_uncertainty": ".montecarlo",
+    "TiltquadError": ".errors", "InputError": ".errors", "UncertaintyError": ".errors", "MonteCarloError": ".errors",
+    "BuildError": ".errors", "ParamsError": ".errors", "TrimError": ".errors", "TrimInputError": ".errors",
+    "LinearizationError": ".errors",
+}
+
+__all__ = list(_WHERE)
+
+
+class _Package(types.ModuleType):
+    """Importing a submodule binds it in its package under its own name: ``tiltquad.trim``, the
+    module, would then hide ``tiltquad.trim``, the function (likewise ``linearize``,
+    ``montecarlo``). The exported name wins, as it did when it was imported eagerly."""
+
+    def __setattr__(self, name: str, value) -> None:
+        if isinstance(value, types.ModuleType) and name in _WHERE:
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name: str):
-    # `tq.symbolic` without importing SymPy at `import tiltquad`.
+    where = _WHERE.get(name)
+    if where is not None:
+        module, _, attr = where.partition(":")
+        value = getattr(importlib.import_module(module, __name__), attr or name)
+        globals()[name] = value
+        return value
     if name == "SEED_STATE_NAMES":  # deprecated: the 10-state layout of eq. 19 is "reduced"
         from .state import REDUCED_STATE_NAMES, warn_deprecated
 
         warn_deprecated("tiltquad.SEED_STATE_NAMES is deprecated; use REDUCED_STATE_NAMES")
         return REDUCED_STATE_NAMES
-    if name == "symbolic":
-        import importlib
-
-        return importlib.import_module(".symbolic", __name__)
+    if name in _SUBMODULES:  # tq.symbolic, tq.sim, ...: imported on first use, as the names are
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'tiltquad' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_WHERE, *_SUBMODULES})
+
+
+_SUBMODULES = ("actuators", "analysis", "compiled", "control", "envelope", "errors", "fidelity", "linearize",
+               "model", "montecarlo", "params", "reference", "report", "robustness", "sim", "state", "symbolic",
+               "symbolic_render", "trim", "cli")

@@ -37,7 +37,7 @@ import math
 import os
 import re
 import stat
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
@@ -46,7 +46,8 @@ import numpy as np
 
 from .._rundir import MARKER, run_kind
 from .._io import loads_json, read_bytes, read_text
-from ..errors import InputError, shown
+from ..errors import InputError, TiltquadError, shown
+from ..params import VehicleParams
 from ..state import INPUT_NAMES, STATE_NAMES
 from . import _schema
 
@@ -551,3 +552,12 @@ def load_folder(path: str | Path) -> Run | MonteCarloRun:
     if kind is None:
         kind = "montecarlo" if is_montecarlo_dir(path) else "simulate"
     return load_montecarlo(path) if kind == "montecarlo" else load_run(path)
+
+
+def params_from_summary(d: Mapping) -> VehicleParams | None:
+    """The vehicle recorded in a ``summary.json`` ``params`` object, or None if it is not a valid one."""
+    names = [f.name for f in fields(VehicleParams)]
+    try:
+        return VehicleParams.from_dict({k: d[k] for k in names if k in d}, source="summary.json params")
+    except (TiltquadError, TypeError, ValueError, OverflowError):
+        return None

@@ -13,6 +13,7 @@ from plotly.subplots import make_subplots
 from ..params import VehicleParams
 from ..state import INPUT_NAMES
 from . import labels
+from .labels import LIMIT_SHOWN
 from ._load import Run, Table
 
 __all__ = ["decimate", "tracking_errors", "tracking_figure", "states_figure", "inputs_figure", "linear_vs_nonlinear_figure", "gains_figure",
@@ -25,8 +26,6 @@ MAX_POINTS = 1500
 MAX_TRACKING_POINTS = 600
 #: Largest number of samples drawn in a Monte Carlo scatter plot (evenly strided by sample).
 MAX_SCATTER = 5000
-#: An input's limit is drawn once the input exceeds this fraction of it.
-LIMIT_SHOWN = 0.8
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
 FONT = dict(family="system-ui, -apple-system, 'Segoe UI', Roboto, sans-serif", size=12)
 

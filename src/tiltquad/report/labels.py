@@ -7,6 +7,8 @@ state) are given markup; every other name is escaped and shown as it is.
 
 from __future__ import annotations
 
+import re
+
 from markupsafe import escape
 
 from ..state import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
@@ -86,3 +88,12 @@ def unit(name: str, units: dict[str, str] | None = None) -> str:
         return units[name]
     base = name.split("_")[0]
     return _UNITS.get(name, _UNITS.get(base, ""))
+
+
+#: An input's limit is drawn once the input exceeds this fraction of it (the page and the PNGs).
+LIMIT_SHOWN = 0.8
+
+
+def slugify(s: str) -> str:
+    """``s`` as an HTML id fragment: lower-case ASCII letters and digits joined by ``-`` (``run`` if none)."""
+    return re.sub(r"[^a-z0-9]+", "-", str(s).lower()).strip("-") or "run"

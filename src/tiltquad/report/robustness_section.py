@@ -16,7 +16,7 @@ from typing import Any
 from markupsafe import escape
 
 from ._load import DocumentRun, finite_or_none, has_result_file, read_json_document
-from .sections import MAX_TEXT, _rows
+from ._tables import MAX_TEXT, rows as _rows
 
 __all__ = ["ROBUSTNESS_FILE", "RobustnessRun", "is_robustness_dir", "load_robustness", "robustness_section"]
 

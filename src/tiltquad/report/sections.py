@@ -7,10 +7,8 @@ statistics. Strings read from folders are left as they are (the templates escape
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
-import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -19,11 +17,13 @@ import plotly.graph_objects as go
 from markupsafe import Markup
 
 from .._format import complex_str
-from ..errors import InputError, TiltquadError
+from ..errors import InputError
 from ..params import PARAM_UNITS, VehicleParams
 from ..state import INPUT_UNITS, REDUCED_STATE_NAMES, STATE_NAMES, STATE_UNITS
 from . import figures, labels
-from ._load import MonteCarloRun, Run, finite_or_none
+from .labels import slugify
+from ._load import MonteCarloRun, Run, finite_or_none, params_from_summary
+from ._tables import MAX_TABLE_ROWS, MAX_TEXT, rows as _rows
 from .criteria import check
 from .viewer import viewer_figure
 
@@ -53,11 +53,6 @@ class Context:
         return fid
 
 
-def slugify(s: str) -> str:
-    """``s`` as an HTML id fragment: lower-case ASCII letters and digits joined by ``-`` (``run`` if none)."""
-    return re.sub(r"[^a-z0-9]+", "-", str(s).lower()).strip("-") or "run"
-
-
 def num(v: Any, digits: int = 6) -> str:
     """A value as table text: ``digits`` significant digits, ``yes``/``no``, ``NaN``, ``∞``, ``—`` for None."""
     if isinstance(v, bool):
@@ -85,15 +80,6 @@ def as_complex(v) -> complex:
     if isinstance(v, Mapping):
         return complex(float(v.get("re", v.get("real", 0.0))), float(v.get("im", v.get("imag", 0.0))))
     return complex(v)
-
-
-def params_from_summary(d: Mapping) -> VehicleParams | None:
-    """The vehicle recorded in a ``summary.json`` ``params`` object, or None if it is not a valid one."""
-    names = [f.name for f in dataclasses.fields(VehicleParams)]
-    try:
-        return VehicleParams.from_dict({k: d[k] for k in names if k in d}, source="summary.json params")
-    except (TiltquadError, TypeError, ValueError, OverflowError):
-        return None
 
 
 def analyze_dict(lin: Mapping) -> dict | None:
@@ -231,30 +217,6 @@ _KNOWN_SUMMARY = {"scenario", "description", "controller", "status", "message", 
                   "linear_vs_nonlinear_max_error", "faults"}   # faults: told under the 3D viewer
 _SETTING_UNITS = {"t_final": "s", "dt": "s", "controller_dt": "s", "omega_max": "rad/s", "alpha_max": "rad",
                   "tilt_rate_max": "rad/s", "tau_up": "s", "tau_down": "s", "tau_servo": "s"}
-
-
-#: Rows of one table read from a file, and characters of one name or message, shown in the page
-#: (a file's thousands more are counted in a last row, not drawn: the page stays its own size).
-MAX_TABLE_ROWS, MAX_TEXT = 200, 300
-
-
-def capped(items, what: str, **blank) -> tuple[list, dict | None]:
-    """The first :data:`MAX_TABLE_ROWS` of ``items`` (a mapping's items, or a list) and, when
-    more were given, a last row ``{**blank, <first key>: "… N more <what> not shown"}``."""
-    items = list(items.items()) if isinstance(items, Mapping) else list(items)
-    more = len(items) - MAX_TABLE_ROWS
-    if more <= 0:
-        return items, None
-    key = next(iter(blank))
-    return items[:MAX_TABLE_ROWS], {**blank, key: f"… {more} more {what} not shown"}
-
-
-def _rows(items, make, what: str, **blank) -> list:
-    """``[make(item) ...]`` for the first :data:`MAX_TABLE_ROWS` items (None results dropped), and
-    the "more not shown" row of :func:`capped`."""
-    head, note = capped(items, what, **blank)
-    rows = [r for r in (make(x) for x in head) if r is not None]
-    return rows + ([note] if note else [])
 
 
 def _settings_rows(s: Mapping, *, max_rows: int = MAX_TABLE_ROWS) -> list[dict]:

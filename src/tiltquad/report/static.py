@@ -20,9 +20,9 @@ import numpy as np
 from ..params import VehicleParams
 from ..state import INPUT_NAMES
 from . import labels
-from ._load import Run, Table, is_montecarlo_dir, load_run
+from .labels import LIMIT_SHOWN, slugify
+from ._load import Run, Table, is_montecarlo_dir, load_run, params_from_summary
 from .documents import document_loader
-from .figures import LIMIT_SHOWN
 from .geometry import ROTOR_RADIUS, vehicle_pose
 
 __all__ = ["build_static", "states_plot", "inputs_plot", "path3d_plot", "linear_vs_nonlinear_plot", "gains_plot",
@@ -376,8 +376,6 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     list of Path
         The files written.
     """
-    from .sections import params_from_summary, slugify
-
     for fmt in formats:
         if fmt not in ("png", "svg", "pdf"):
             raise ValueError(f"unknown figure format {fmt!r}; expected png, svg or pdf")

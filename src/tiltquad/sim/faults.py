@@ -50,7 +50,7 @@ import numpy as np
 from ..control.base import Controller, Setpoint
 from ..errors import InputError
 from ..params import VehicleParams
-from ..state import ALPHA, EULER, INPUT_NAMES, POSITION, RATES, VELOCITY, ZE
+from ..state import ALPHA, EULER, INPUT_NAMES, POSITION, RATES, VELOCITY
 
 __all__ = ["RotorFailure", "ServoStuck", "Fault", "check_faults", "apply_faults", "ReconfiguringController",
            "FAILURE_SCENARIOS", "failure_scenario", "run_failure_scenario", "RelaxedHoverController",

@@ -1,0 +1,44 @@
+"""The package's public names: curated, imported on first use (PEP 562), each the object of the
+module that defines it."""
+
+from __future__ import annotations
+
+import importlib
+import subprocess
+import sys
+
+import tiltquad as tq
+
+
+def test_every_exported_name_resolves_to_its_defining_module():
+    for name in tq.__all__:
+        value = getattr(tq, name)
+        where = tq._WHERE[name]
+        module, _, attr = where.partition(":")
+        assert value is getattr(importlib.import_module(module, "tiltquad"), attr or name), name
+    assert set(tq.__all__) <= set(dir(tq)) and "sim" in dir(tq) and tq.AllocationMethod.__name__ == "Method"
+
+
+def test_star_import_gives_the_curated_names():
+    ns: dict = {}
+    exec("from tiltquad import *", ns)
+    assert set(tq.__all__) <= set(ns) and callable(ns["simulate"])
+
+
+def test_a_submodule_import_never_hides_the_function_of_the_same_name():
+    """``import tiltquad.trim`` binds the module as ``tiltquad.trim``; the function stays."""
+    code = ("import tiltquad.trim, tiltquad.linearize, tiltquad.montecarlo, tiltquad as tq; "
+            "import sys; sys.exit(0 if all(callable(f) and not isinstance(f, type(sys)) "
+            "for f in (tq.trim, tq.linearize, tq.montecarlo)) else 1)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+    assert callable(tq.trim) and tq.sim.faults.RotorFailure is tq.RotorFailure  # submodules by attribute
+
+
+def test_import_is_light_and_the_plot_worker_needs_no_scipy():
+    """``import tiltquad`` imported everything (SciPy, the controllers: ~0.8 s); the plotting
+    worker of ``tiltquad simulate`` paid for it too."""
+    code = ("import sys, tiltquad; import tiltquad.report.static; "
+            "heavy = [m for m in ('scipy', 'sympy', 'plotly', 'control', 'tiltquad.control', 'tiltquad.sim') "
+            "if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout
