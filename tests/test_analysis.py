@@ -103,3 +103,39 @@ def test_bad_analyze_arguments_are_one_line(kw, text):
     # one name is a group or an output of one (it was iterated letter by letter)
     ok = tq.analyze(tq.linearize(P, tq.hover(P), states="full"), outputs="xE", groups={"g": "Omega1"})
     assert ok.observability.outputs == ("xE",) and ok.controllability["g"].inputs == ("Omega1",)
+
+
+def test_default_groups_follow_the_input_names_not_their_order():
+    """An 8-input model with the tilts listed first got its groups by position (speeds = alpha1..4)."""
+    lin = tq.linearize(P, tq.hover(P), states="full")
+    order = [4, 5, 6, 7, 0, 1, 2, 3]
+    swapped = tq.LinearModel(A=lin.A, B=lin.B[:, order], C=lin.C, D=lin.D[:, order], state_names=lin.state_names,
+                             input_names=tuple(lin.input_names[k] for k in order), output_names=lin.output_names,
+                             x0=lin.x0, u0=lin.u0[order])
+    a, b = tq.analyze(lin), tq.analyze(swapped)
+    for g in ("all", "speeds", "tilts"):
+        assert set(a.controllability[g].inputs) == set(b.controllability[g].inputs)
+        assert a.controllability[g].rank == b.controllability[g].rank
+    assert b.controllability["speeds"].inputs == ("Omega1", "Omega2", "Omega3", "Omega4")
+    other = tq.LinearModel(A=lin.A, B=lin.B, C=lin.C, D=lin.D, state_names=lin.state_names,
+                           input_names=tuple(f"u{k}" for k in range(8)), output_names=lin.output_names,
+                           x0=lin.x0, u0=lin.u0)
+    assert list(tq.analyze(other).controllability) == ["all"]
+
+
+def test_a_zero_block_stays_zero_in_the_rank():
+    """A nilpotent chain e3 -> e2 -> e1 and a lone zero mode, in random coordinates: A^3 B is zero
+    but for round-off; scaling each Kalman block to unit norm counted it (rank 4). Rank 3, as the
+    PBH test and the exact Kalman rank say."""
+    rng = np.random.default_rng(0)
+    N = np.zeros((4, 4))
+    N[0, 1] = N[1, 2] = 1.0
+    T = rng.normal(size=(4, 4))
+    A, B = T @ N @ np.linalg.inv(T), T[:, [2]]
+    names = tuple(f"s{i}" for i in range(4))
+    lin = tq.LinearModel(A=A, B=np.hstack([B, np.zeros((4, 7))]), C=np.eye(4), D=np.zeros((4, 8)), state_names=names,
+                         input_names=tuple(f"u{i}" for i in range(8)), output_names=names, x0=np.zeros(4),
+                         u0=np.zeros(8))
+    c = tq.analyze(lin, groups={"u0": ("u0",)}, outputs=names).controllability["u0"]
+    assert c.rank == 3 and len(c.uncontrollable_modes) == 1
+    assert np.linalg.matrix_rank(control.ctrb(A, B)) == 3

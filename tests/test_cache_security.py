@@ -137,6 +137,14 @@ def _unsafe(kind: str, base):
         (base / "shared" / "link").symlink_to(base / "mine")
         os.lchown(base / "shared" / "link", 65534, 65534)
         return base / "shared" / "link" / "cache", "link owned by uid 65534"
+    if kind == "foreign-link-behind-own-link":  # my link -> another user's link -> my folder
+        (base / "shared").mkdir()
+        os.chmod(base / "shared", 0o1777)
+        (base / "mine").mkdir(mode=0o700)
+        (base / "shared" / "evil").symlink_to(base / "mine")
+        os.lchown(base / "shared" / "evil", 65534, 65534)
+        (base / "ours").symlink_to(base / "shared" / "evil")
+        return base / "ours" / "cache", "shared/evil is a symbolic link owned by uid 65534"
     if kind == "open-parent":
         (base / "open").mkdir()
         os.chmod(base / "open", 0o777)  # not sticky: anyone may rename the cache away and plant one
@@ -147,9 +155,9 @@ def _unsafe(kind: str, base):
 
 
 @pytest.mark.parametrize("kind", ["world-writable", "group-writable", "other-owner", "symlink", "open-parent",
-                                  "foreign-link"])
+                                  "foreign-link", "foreign-link-behind-own-link"])
 def test_an_unsafe_cache_named_by_the_environment_is_refused(isolated, monkeypatch, kind):
-    if kind in ("other-owner", "foreign-link") and UID != 0:
+    if kind.startswith(("other-owner", "foreign-link")) and UID != 0:
         pytest.skip("only root can give a folder to another user")
     bad, why = _unsafe(kind, isolated)
     monkeypatch.setenv("TILTQUAD_CACHE", str(bad))
@@ -288,3 +296,30 @@ def test_the_compile_notice_comes_only_when_a_build_must_be_compiled(compiler, i
     assert k.compiled and said == ["the test kernel"]
     again = loader.load_compiled(("notice", str(root)), lambda: [CHEAP], reload=True, **args)
     assert not again.compiled and said == ["the test kernel"]
+
+
+def test_the_fallback_folder_is_removed_at_exit_only_by_the_process_that_made_it(tmp_path):
+    """A forked child inherits the exit hook: it removed its parent's live fallback cache."""
+    from tiltquad.compiled.cache import _remove_own
+
+    d = tmp_path / "fallback"
+    d.mkdir()
+    _remove_own(d, os.getpid() + 1)  # another process's exit (a forked child)
+    assert d.exists()
+    _remove_own(d, os.getpid())
+    assert not d.exists()
+
+
+def test_a_users_own_links_to_their_folders_are_fine(isolated, monkeypatch):
+    """The walk follows links by hand: a home reached through the user's own link (and a link to
+    a link) is still a private cache."""
+    (isolated / "real").mkdir(mode=0o700)
+    (isolated / "hop").symlink_to(isolated / "real")
+    (isolated / "home-link").symlink_to(isolated / "hop")
+    monkeypatch.setenv("TILTQUAD_CACHE", str(isolated / "home-link" / "cache"))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = private_cache()
+    assert got == isolated / "home-link" / "cache" and (isolated / "real" / "cache").is_dir()

@@ -4,8 +4,10 @@ per input group, observability for chosen outputs.
 Numerical rank: a matrix ``M`` has rank ``#{σ_i > tol}`` with ``tol = max(M.shape) · ε · σ_max``
 (ε the float64 machine epsilon), numpy's default, stated in every result. Two tests are given:
 
-* the Kalman rank of ``[B, AB, …, A^{n-1}B]`` (and its condition number ``σ_1/σ_n``, infinite when
-  rank-deficient; it depends on the units of the states, here SI);
+* the rank of the reachable space, the span of ``[B, AB, …, A^{n-1}B]``, built as an orthonormal
+  Krylov basis (:func:`_reach`; its tolerance ``n ε ‖A‖₂``), and the condition number ``σ_1/σ_n``
+  of that Kalman matrix (infinite when rank-deficient; it depends on the units of the states,
+  here SI);
 * the PBH test per distinct eigenvalue λ: the mode is uncontrollable iff
   ``rank [λI - A, B] < n``; here the tolerance is ``√ε · max(1, σ_max)``, because a defective
   eigenvalue (a Jordan chain, e.g. the double integrators at hover) is computed only to about
@@ -43,7 +45,8 @@ _WEIGHT_NAMED = 1e-2  # a state is named as (un)reachable when its weight exceed
 class Controllability:
     """Controllability of ``(A, B[:, inputs])``.
 
-    ``rank`` of the Kalman matrix (of ``n``) at tolerance ``tolerance``; ``condition_number``
+    ``rank`` of the reachable space, the span of the Kalman matrix (of ``n``), at tolerance
+    ``tolerance`` (:func:`_reach`); ``condition_number``
     ``σ_1/σ_n`` of it; ``uncontrollable_modes``: eigenvalues failing the PBH test;
     ``uncontrollable_states``: ``{state: weight}`` for weights > 0.01 (see module docstring).
     """
@@ -178,35 +181,56 @@ def _names(value, what: str) -> tuple[str, ...]:
 
 
 def _default_groups(lin: LinearModel) -> dict[str, tuple[str, ...]]:
-    """:data:`INPUT_GROUPS`, by the model's own input names (a ``fidelity="full"`` model's are
-    the commands ``Omega1_cmd ...``)."""
-    return {g: tuple(lin.input_names[INPUT_GROUPS["all"].index(n)] for n in v) for g, v in INPUT_GROUPS.items()} \
-        if len(lin.input_names) == 8 else {"all": tuple(lin.input_names)}
+    """:data:`INPUT_GROUPS` by name, in the model's own input names (a ``fidelity="full"``
+    model's are the commands ``Omega1_cmd ...``); a model with other inputs: one group of all."""
+    for suffix in ("", "_cmd"):
+        if sorted(lin.input_names) == sorted(n + suffix for n in INPUT_GROUPS["all"]):
+            return {g: tuple(n + suffix for n in v) for g, v in INPUT_GROUPS.items()}
+    return {"all": tuple(lin.input_names)}
 
 
 def _reach(A: np.ndarray, B: np.ndarray) -> tuple[int, float, float, np.ndarray]:
-    """Kalman rank, tolerance, condition number, and per-state weight outside the reachable space.
+    """Rank of the reachable space, its tolerance, the Kalman matrix's condition number, and the
+    per-state weight outside the reachable space.
 
-    Each block ``A^k B`` is scaled to unit norm (the column space, hence the rank and the reachable
-    space, is the same): unscaled, the 22-state ``fidelity="full"`` model's blocks grow by ~1e3
-    per power and the high powers drowned the rest (rank 12 of 22 where the PBH test finds every
-    mode reachable)."""
+    The reachable space is built as an orthonormal Krylov basis (the controllability staircase):
+    ``Q_0`` spans ``B``, each ``Q_{k+1}`` spans ``A Q_k`` with the directions already found taken
+    out (twice, for orthogonality), a new direction kept where its singular value exceeds
+    ``tol = n ε ‖A‖₂`` (ε the float64 epsilon; ``n ε ‖B‖₂`` for ``B``). The rank of
+    ``[B, AB, …]`` itself is not used: its blocks grow like ‖A‖^k, and on the 22-state
+    ``fidelity="full"`` model the high powers drowned the rest (rank 12 of 22 where the PBH test
+    finds every mode reachable); scaling each block to unit norm instead turned round-off into
+    rank (a block that is zero but for 1e-16). ``condition_number``: ``σ_1/σ_n`` of the unscaled
+    ``[B, AB, …, A^{n-1} B]`` when the rank is full, else infinite.
+    """
     n = A.shape[0]
-    blocks = [_unit(B)]
-    for _ in range(n - 1):
-        blocks.append(_unit(A @ blocks[-1]))
-    K = np.hstack(blocks)
-    U, s, _ = np.linalg.svd(K)
-    tol = max(K.shape) * np.finfo(float).eps * (s[0] if s.size else 0.0)
-    rank = int(np.sum(s > tol))
-    cond = float(s[0] / s[n - 1]) if rank == n else float("inf")
-    complement = U[:, rank:]
-    return rank, float(tol), cond, np.sum(complement**2, axis=1)
+    eps = np.finfo(float).eps
+    tol_a = n * eps * max(float(np.linalg.norm(A, 2)) if A.size else 0.0, np.finfo(float).tiny)
+    basis = _orth(B, n * eps * max(float(np.linalg.norm(B, 2)) if B.size else 0.0, np.finfo(float).tiny))
+    last = basis
+    while last.shape[1] and basis.shape[1] < n:
+        W = A @ last
+        for _ in range(2):
+            W = W - basis @ (basis.T @ W)
+        last = _orth(W, tol_a)
+        basis = np.hstack([basis, last])
+    rank = basis.shape[1]
+    cond = float("inf")
+    if rank == n:
+        blocks = [B]
+        for _ in range(n - 1):
+            blocks.append(A @ blocks[-1])
+        s = np.linalg.svd(np.hstack(blocks), compute_uv=False)
+        cond = float(s[0] / s[n - 1]) if s[n - 1] > 0.0 else float("inf")
+    return rank, float(tol_a), cond, np.clip(1.0 - np.sum(basis ** 2, axis=1), 0.0, 1.0)
 
 
-def _unit(M: np.ndarray) -> np.ndarray:
-    norm = float(np.linalg.norm(M))
-    return M / norm if norm > 0.0 else M
+def _orth(W: np.ndarray, tol: float) -> np.ndarray:
+    """Orthonormal columns spanning ``W``'s directions of singular value above ``tol``."""
+    if W.shape[1] == 0:
+        return W
+    U, s, _ = np.linalg.svd(W, full_matrices=False)
+    return U[:, s > tol]
 
 
 def _pbh(A: np.ndarray, B: np.ndarray, eig: np.ndarray) -> tuple[complex, ...]:

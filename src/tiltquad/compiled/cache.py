@@ -68,16 +68,28 @@ def _uid() -> int | None:
 
 def _unsafe_chain(folder: Path) -> str | None:
     """Why ``folder`` or one of its parents lets another user replace what lies below it (None if
-    none does): each must be owned by root or the user and, if writable by group or others, sticky.
-    Both the path as given and its resolved form are walked, each part inspected itself (never
-    through a link): a symbolic link must be owned by root or the user too (another user's link in
-    a sticky folder is theirs to swap after this check), and the folders it leads to are walked."""
+    none does): each folder on the way must be owned by root or the user and, if writable by
+    group or others, sticky. The path is walked part by part, each part inspected itself (never
+    through a link) and every symbolic link on the way followed by hand: a link must be owned by
+    root or the user too (another user's link in a sticky folder is theirs to swap after this
+    check), and the path it leads to is walked the same way (a link reached through a link too)."""
     uid = _uid()
     if uid is None:  # pragma: no cover  (no POSIX ownership to check)
         return None
-    given = Path(os.path.abspath(folder))
-    real = Path(os.path.realpath(given))
-    for p in dict.fromkeys([given, *given.parents, real, *real.parents]):
+    todo = list(Path(os.path.abspath(folder)).parts[1:])  # the parts still to walk, below cur
+    cur = Path(os.path.abspath(folder)).anchor or "/"
+    links = 0
+    why = _unsafe_part(Path(cur), uid)
+    if why:
+        return why
+    while todo:
+        part = todo.pop(0)
+        if part in ("", "."):
+            continue
+        if part == "..":
+            cur = os.path.dirname(cur) or cur
+            continue
+        p = Path(cur) / part
         try:
             st = os.lstat(p)
         except OSError as exc:
@@ -85,9 +97,35 @@ def _unsafe_chain(folder: Path) -> str | None:
         if st.st_uid not in (0, uid):
             return f"{p} is {'a symbolic link ' if stat.S_ISLNK(st.st_mode) else ''}owned by uid {st.st_uid}"
         if stat.S_ISLNK(st.st_mode):
-            continue  # a link's own mode means nothing; what it leads to is walked with the resolved path
-        if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
-            return f"{p} is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+            links += 1
+            if links > 40:
+                return f"{p}: too many symbolic links"
+            target = Path(os.readlink(p))
+            if target.is_absolute():
+                cur = target.anchor or "/"
+                why = _unsafe_part(Path(cur), uid)
+                if why:
+                    return why
+            todo = list(target.parts[1:] if target.is_absolute() else target.parts) + todo
+            continue
+        why = _unsafe_part(p, uid, st)
+        if why:
+            return why
+        cur = str(p)
+    return None
+
+
+def _unsafe_part(p: Path, uid: int, st=None) -> str | None:
+    """Why the folder ``p`` (not a link) lets others replace its entries, or None."""
+    if st is None:
+        try:
+            st = os.lstat(p)
+        except OSError as exc:
+            return f"{p} cannot be inspected ({exc.strerror or exc})"
+    if st.st_uid not in (0, uid):
+        return f"{p} is owned by uid {st.st_uid}"
+    if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
+        return f"{p} is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
     return None
 
 
@@ -162,12 +200,19 @@ def private_cache(root: str | os.PathLike | None = None) -> Path:
             folder, note = fixed, ""
         else:
             folder = Path(tempfile.mkdtemp(prefix=f"{fixed.name}-", dir=tmpdir))
-            atexit.register(shutil.rmtree, folder, True)  # this process's own: not left behind
+            atexit.register(_remove_own, folder, os.getpid())  # this process's own: not left behind
             note = f" ({fixed} is refused: it {fixed_why})"
         warnings.warn(f"tiltquad.compiled: cache folder {root} {why}; using {folder}{note}", RuntimeWarning,
                       stacklevel=4)
         _private[memo] = folder
         return folder
+
+
+def _remove_own(folder: Path, pid: int) -> None:
+    """Remove ``folder`` at exit in the process that made it (a forked child inherits the exit
+    hook, and the folder is its parent's, still in use)."""
+    if os.getpid() == pid:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 #: Largest cached file read (the kernel library is ~0.3 MB).
