@@ -306,8 +306,18 @@ def test_lqr_takes_the_max_deviation_its_error_advises(capsys, tmp_path):
     ref = tq.design_default(P, tq.hover(P), max_deviation={"xE": 0.5, "phi": 0.05})
     np.testing.assert_array_equal(np.array(json.loads(out)["K"]), ref.K)
     assert json.loads(run(capsys, "lqr", "--format", "json")[1])["K"] != json.loads(out)["K"]
-    code, _, err = run(capsys, "lqr", "--max-deviation", "xE=1e-300")
-    assert code == 2 and err.count("\n") == 1 and "max_deviation['xE'] = 1e-300" in err
+    for value, text in (("xE=1e-300", "max_deviation['xE'] = 1e-300"), ("xE=0.2,xE=0.3", "'xE' is given twice"),
+                        ("Omega1=1e9", "R's eigenvalues span 8.21e+18x")):
+        code, _, err = run(capsys, "lqr", "--max-deviation", value)
+        assert code == 2 and err.count("\n") == 1 and text in err, err
+    # at a stopped rotor (g = 0) the default weight has no headroom; given, the design goes on
+    # (to the honest Riccati failure: no thrust authority there)
+    g0 = tmp_path / "g0.toml"
+    g0.write_text("\n".join("g = 0.0" if line.startswith("g =") else line
+                            for line in run(capsys, "params", "--format", "toml")[1].splitlines()))
+    assert "no actuator headroom" in run(capsys, "lqr", "--params", str(g0))[2]
+    err = run(capsys, "lqr", "--params", str(g0), "--max-deviation", "Omega1=10,Omega2=10,Omega3=10,Omega4=10")[2]
+    assert "no actuator headroom" not in err and "no stabilizing Riccati solution" in err
 
 
 def test_deprecated_states_name_warns_in_the_documented_format(capsys):

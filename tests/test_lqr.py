@@ -261,7 +261,6 @@ def test_design_default_matches_lqr(lin_full):
     (dict(max_deviation={"xE": -1}), r"max_deviation\['xE'\] = -1"),
     (dict(max_deviation={"xE": 1e-300}), r"max_deviation\['xE'\] = 1e-300: must be a number from 1e-09 to 1e\+09"),
     (dict(max_deviation={"phi": 1e300}), r"max_deviation\['phi'\] = 1e\+300: must be a number from"),
-    (dict(R=np.diag([1e16] + [1.0] * 7)), r"R is too ill-conditioned: eigenvalues from 1 to 1e\+16"),
     (dict(Q=np.eye(10), max_deviation={"xE": 1.0}), r"max_deviation\['xE'\] has no effect: Q is given"),
     (dict(R=np.eye(8), max_deviation={"Omega1": 1.0}), r"max_deviation\['Omega1'\] has no effect: R is given"),
 ])

@@ -31,7 +31,20 @@ def test_a_submodule_import_never_hides_the_function_of_the_same_name():
             "import sys; sys.exit(0 if all(callable(f) and not isinstance(f, type(sys)) "
             "for f in (tq.trim, tq.linearize, tq.montecarlo)) else 1)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
-    assert callable(tq.trim) and tq.sim.faults.RotorFailure is tq.RotorFailure  # submodules by attribute
+
+
+def test_submodules_are_attributes_whatever_was_imported_before():
+    """In a fresh process (in this one everything is imported already): tq.control.schedule and
+    tq.compiled.cache raised AttributeError after a plain ``import tiltquad``."""
+    code = ("import tiltquad as tq; tq.control.schedule.GainSchedule; tq.compiled.cache.private_cache; "
+            "tq.sim.faults.RotorFailure; tq.sim.batch.c_backend; tq.report.static.build_static; "
+            "tq.envelope.wrench; tq.robustness; tq.montecarlo; tq.control.allocation.strict\n"
+            "for bad in ('nosuch', 'sim.nosuch'):\n"
+            "    obj, name = (tq.sim, 'nosuch') if '.' in bad else (tq, bad)\n"
+            "    try:\n        getattr(obj, name)\n    except AttributeError:\n        pass\n"
+            "    else:\n        raise SystemExit(bad)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-500:]
 
 
 def test_import_is_light_and_the_plot_worker_needs_no_scipy():

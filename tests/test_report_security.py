@@ -393,11 +393,17 @@ def test_text_columns_of_results_parquet_are_never_decoded(tmp_path):
     d = make_montecarlo(tmp_path / "mc")
     n = 64
     pq.write_table(pa.table({"blob": pa.array(["a" * (1 << 20)] * n), "sample": pa.array(range(n)),
-                             "final_position_error_m": pa.array([0.1] * n), "success": pa.array([True] * n)}),
+                             "final_position_error_m": pa.array([0.1] * n), "success": pa.array([True] * n),
+                             "status": pa.array(["completed"] * n)}),
                    d / "results.parquet", compression="zstd", use_dictionary=False)
     assert (d / "results.parquet").stat().st_size < 100_000
     mc = load_folder(d)
-    assert set(mc.results) == {"sample", "final_position_error_m", "success"} and len(mc.results["sample"]) == n
+    assert set(mc.results) == {"sample", "final_position_error_m", "success", "status"}
+    assert len(mc.results["sample"]) == n and list(mc.results["status"]) == ["completed"] * n
+    pq.write_table(pa.table({"status": pa.array(["x" * 100_000] * n)}), d / "results.parquet",
+                   compression="zstd", use_dictionary=False)
+    with pytest.raises(InputError, match="column 'status' holds 6400... bytes of text, more than 64 per row"):
+        load_folder(d)
     pq.write_table(pa.table({"param_m": pa.array(["1.0"] * n)}), d / "results.parquet")
     with pytest.raises(InputError, match="column 'param_m': expected numbers, got string"):
         load_folder(d)
@@ -427,9 +433,12 @@ def test_long_tables_and_names_from_files_are_capped(tmp_path):
     m = make_montecarlo(tmp_path / "mc")
     s = json.loads((m / "summary.json").read_text())
     s["status"] = {f"kind{k}": 1 for k in range(1000)}
+    s["worst"] = [{"sample": k, "status": "completed", "final_position_error_m": 0.1,
+                   **{f"param_p{j}": 1.0 for j in range(50)}} for k in range(300)]
     (m / "summary.json").write_text(json.dumps(s))
     page = build_report([d, m], out=tmp_path / "rep").read_text()
     assert f"… {1000 - MAX_TABLE_ROWS} more events not shown" in page and "event 199 " in page and "event 200 " not in page
     assert f"… {1000 - MAX_TABLE_ROWS} more metrics not shown" in page and "m199" in page and "m200<" not in page
     assert f"… {1000 - MAX_TABLE_ROWS} more statuses not shown" in page
+    assert f"… {300 - MAX_TABLE_ROWS} more worst samples not shown (the first 40 of 53 columns shown)" in page
     assert "x" * (MAX_TEXT + 1) not in page and "x" * (MAX_TEXT - 20) in page

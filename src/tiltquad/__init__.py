@@ -84,9 +84,9 @@ def __getattr__(name: str):
 
         warn_deprecated("tiltquad.SEED_STATE_NAMES is deprecated; use REDUCED_STATE_NAMES")
         return REDUCED_STATE_NAMES
-    if name in _SUBMODULES:  # tq.symbolic, tq.sim, ...: imported on first use, as the names are
-        return importlib.import_module(f".{name}", __name__)
-    raise AttributeError(f"module 'tiltquad' has no attribute {name!r}")
+    from ._lazy import submodule  # tq.symbolic, tq.sim, ...: imported on first use, as the names are
+
+    return submodule(__name__, name)
 
 
 def __dir__() -> list[str]:

@@ -68,3 +68,8 @@ def _run(argv: list[str] | None) -> int:
         return 2
     return 0
 
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from .._lazy import submodule
+
+    return submodule(__name__, name)

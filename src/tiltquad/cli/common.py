@@ -106,6 +106,8 @@ def parse_max_deviation(text: str | None) -> dict[str, float] | None:
             number = math.nan
         if not sep or not name.strip() or not math.isfinite(number):
             raise Fail(f"--max-deviation {item!r}: expected NAME=VALUE with a finite number, e.g. xE=0.2")
+        if name.strip() in out:
+            raise Fail(f"--max-deviation: {name.strip()!r} is given twice")
         out[name.strip()] = number
     return out
 

@@ -15,3 +15,9 @@ Modules (import them by name; this package imports nothing, so the symbolic twin
 
 Measured design notes: ``docs/performance.md``.
 """
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from .._lazy import submodule
+
+    return submodule(__name__, name)

@@ -7,3 +7,9 @@ from .lqr import LQRController, LQRDesign, design_default, lqr, yaw_direction
 __all__ = ["Controller", "Reference", "Setpoint", "angle_error", "constant_reference",
            "Allocation", "AllocationController", "AllocationGains", "Limit", "allocate",
            "LQRController", "LQRDesign", "design_default", "lqr", "yaw_direction"]
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from .._lazy import submodule
+
+    return submodule(__name__, name)

@@ -20,6 +20,10 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     return E[:n, :n], E[:n, n:]
 
 
+#: A spread of R's eigenvalues beyond which a failed solve is blamed on R first.
+_R_SPREAD = 1e14
+
+
 def solve(A, B, Q, R, discrete: bool, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(K, S, poles)`` of the regulator ``u = -K x``, or InputError if there is no stabilizing solution.
 
@@ -31,6 +35,10 @@ def solve(A, B, Q, R, discrete: bool, what: str) -> tuple[np.ndarray, np.ndarray
 
     hint = (f"no stabilizing Riccati solution for {what}: (A, B) must be stabilizable and (Q, A) "
             "have no unobservable mode on the stability boundary")
+    r = np.linalg.eigvalsh(0.5 * (R + R.T)) if np.size(R) else np.ones(1)
+    if r[0] > 0.0 and r[-1] > _R_SPREAD * r[0]:  # a likelier cause, said first
+        hint = (f"no stabilizing Riccati solution for {what}: R's eigenvalues span {r[-1] / r[0]:.3g}x "
+                f"({r[0]:.3g} to {r[-1]:.3g}; maximum deviations that far apart), or (A, B) is not stabilizable")
     try:
         with np.errstate(all="ignore"):
             if discrete:

@@ -41,7 +41,6 @@ DEFAULT_TILT_DEVIATION: float = 20.0 * _DEG
 
 _SYM_RTOL = 1e-10   # |M - Mᵀ| / max|M| accepted as symmetric
 _PSD_RTOL = 1e-10   # smallest eigenvalue >= -tol·max|M| accepted as semidefinite
-_COND_MAX = 1e14    # largest / smallest eigenvalue of a definite weight (beyond: round-off)
 #: Range of a Bryson maximum deviation, SI (its weight 1/x² stays a normal float, 1e-18 to 1e18).
 DEVIATION_RANGE = (1e-9, 1e9)
 
@@ -157,9 +156,6 @@ def check_weight(M, n: int, name: str, *, definite: bool) -> np.ndarray:
     if definite:
         if not lam > 0.0:
             raise InputError(f"{name} is not positive definite (smallest eigenvalue {lam:.3g})")
-        if eig.max() > _COND_MAX * lam:
-            raise InputError(f"{name} is too ill-conditioned: eigenvalues from {lam:.3g} to {eig.max():.3g} "
-                             f"(a ratio above {_COND_MAX:.0e})")
     elif lam < -_PSD_RTOL * scale:
         raise InputError(f"{name} is not positive semidefinite (smallest eigenvalue {lam:.3g})")
     return M

@@ -59,3 +59,9 @@ from .wrench import WrenchSet, wrench_set
 
 __all__ = ["WrenchSet", "wrench_set", "HoverEnvelope", "hover_envelope", "RelaxedHover",
            "FailureCase", "failed_hover", "failure_table"]
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from .._lazy import submodule
+
+    return submodule(__name__, name)

@@ -53,3 +53,9 @@ __all__ = [
     "CHUNK_SIZE_MAX", "CHUNKS_MAX", "WORKERS_MAX", "CONNECT_TIMEOUT_S", "DEFAULT_CONTROLLER", "NoIntegralActionWarning",
     "steady_error_warning", "drivers", "SpecialCampaign", "failure_campaign", "pose_campaign",
 ]
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from .._lazy import submodule
+
+    return submodule(__name__, name)

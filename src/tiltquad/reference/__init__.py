@@ -22,3 +22,9 @@ from .pose import MAX_PITCH, PoseSample, PoseTrajectory
 __all__ = ["Harmonic", "PiecewisePolynomial", "circle", "lemniscate", "min_snap", "PoseTrajectory", "PoseSample",
            "MAX_PITCH", "feedforward", "lead_command", "TrajectoryReference", "feasibility",
            "rotor_wrench_needed", "WrenchFeasibility", "wrench_feasibility", "JoinedReference"]
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from .._lazy import submodule
+
+    return submodule(__name__, name)

@@ -37,7 +37,9 @@ def __getattr__(name: str):
         value = getattr(importlib.import_module(_WHERE[name], __name__), name)
         globals()[name] = value
         return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from .._lazy import submodule
+
+    return submodule(__name__, name)
 
 
 def __dir__() -> list[str]:

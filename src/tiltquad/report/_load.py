@@ -434,8 +434,8 @@ class MonteCarloRun:
     manifest, summary : dict
         ``manifest.json`` and ``summary.json`` as read.
     results : dict of numpy arrays or None
-        ``results.parquet``'s numeric and boolean columns by name (text columns, e.g. ``status``,
-        are not read); ``None`` when the file is absent or pyarrow is not
+        ``results.parquet``'s numeric and boolean columns and its per-sample ``status`` by name
+        (other text columns are not read); ``None`` when the file is absent or pyarrow is not
         installed (``results_note`` says which).
     plots : tuple of Path
         ``plots/*.png``, sorted.
@@ -509,11 +509,13 @@ def load_montecarlo(path: str | Path) -> MonteCarloRun:
 
 #: Columns of results.parquet the report computes with; each must be numeric (or boolean).
 _RESULT_NUMERIC = ("sample", "final_position_error_m", "success", "param_m", "wind_x", "wind_y")
+#: Text columns of results.parquet that are read (the per-sample outcome), and their size bound.
+_RESULT_TEXT, _TEXT_BYTES_PER_ROW = ("status",), 64
 
 
 def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
-    """``results.parquet``'s numeric and boolean columns (regular file, bounded size and cell count;
-    a column of :data:`_RESULT_NUMERIC` of another type is refused)."""
+    """``results.parquet``'s numeric and boolean columns and its ``status`` (regular file, bounded
+    size, cell count and text size; a column of :data:`_RESULT_NUMERIC` of another type is refused)."""
     data = read_regular_file(rp, MAX_TABLE_BYTES)
     try:
         meta = pq.ParquetFile(pa.BufferReader(data)).metadata
@@ -521,12 +523,20 @@ def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
         if cells > MAX_RESULT_CELLS:
             raise InputError(f"{rp}: {meta.num_rows} rows x {meta.num_columns} columns, more than "
                              f"{MAX_RESULT_CELLS} cells")
-        # numbers only: a text column is never computed with, and its cells decompress to any size
-        # (a 21 kB file of repeated text took 1.5 GB); fixed-width cells are bounded by the count
+        # numbers, and the short text of _RESULT_TEXT: other text is never read, its cells decompress
+        # to any size (a 21 kB file of repeated text took 1.5 GB); fixed-width cells are bounded by
+        # the count, the text columns by their size as the file's metadata states it
         schema = meta.schema.to_arrow_schema()
         numeric = [f.name for f in schema if pa.types.is_integer(f.type) or pa.types.is_floating(f.type)
                    or pa.types.is_boolean(f.type)]
-        table = pq.read_table(pa.BufferReader(data), columns=numeric)
+        text = [f.name for f in schema if f.name in _RESULT_TEXT and pa.types.is_string(f.type)]
+        for name in text:
+            j = schema.get_field_index(name)
+            size = sum(meta.row_group(i).column(j).total_uncompressed_size for i in range(meta.num_row_groups))
+            if size > _TEXT_BYTES_PER_ROW * meta.num_rows + (1 << 16):
+                raise InputError(f"{rp}: column {name!r} holds {size} bytes of text, more than "
+                                 f"{_TEXT_BYTES_PER_ROW} per row")
+        table = pq.read_table(pa.BufferReader(data), columns=numeric + text)
         results = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
     except InputError:
         raise

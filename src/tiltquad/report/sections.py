@@ -23,7 +23,7 @@ from ..state import INPUT_UNITS, REDUCED_STATE_NAMES, STATE_NAMES, STATE_UNITS
 from . import figures, labels
 from .labels import slugify
 from ._load import MonteCarloRun, Run, finite_or_none, params_from_summary
-from ._tables import MAX_TABLE_ROWS, MAX_TEXT, rows as _rows
+from ._tables import MAX_TABLE_ROWS, MAX_TEXT, capped, rows as _rows
 from .criteria import check
 from .viewer import viewer_figure
 
@@ -348,6 +348,10 @@ def _mc_input_unit(c: str) -> str:
     return input_unit(c) if c.startswith(INPUT_PREFIXES) else _metric_unit(c)
 
 
+#: Columns of the worst-samples table shown (the first ones: outcome, then the sampled inputs).
+_MC_WORST_COLUMNS = 40
+
+
 def _mc_stats_rows(stats: Any) -> list[dict]:
     if not isinstance(stats, Mapping):
         return []
@@ -364,15 +368,19 @@ def montecarlo_section(k: int, mc: MonteCarloRun, ctx: Context) -> dict:
     ci = succ.get("ci95") if isinstance(succ.get("ci95"), (list, tuple)) and len(succ.get("ci95")) == 2 else None
     status = s.get("status") if isinstance(s.get("status"), Mapping) else {}
     n = s.get("n")
-    worst = [w for w in (s.get("worst") or [])[:MAX_TABLE_ROWS] if isinstance(w, Mapping)] \
-        if isinstance(s.get("worst"), list) else []
+    worst_all = [w for w in s.get("worst") if isinstance(w, Mapping)] if isinstance(s.get("worst"), list) else []
+    worst, more = capped(worst_all, "worst samples", note="")
     wcols: list[str] = []
     for w in worst:
         for c in w:
             if c not in wcols:
                 wcols.append(c)
     wcols = ([c for c in _MC_WORST_FIRST if c in wcols]
-             + [c for c in wcols if c.startswith(_MC_INPUT_PREFIX) and c not in _MC_WORST_FIRST])[:40]
+             + [c for c in wcols if c.startswith(_MC_INPUT_PREFIX) and c not in _MC_WORST_FIRST])
+    worst_note = " ".join(([more["note"]] if more else [])
+                          + ([f"(the first {_MC_WORST_COLUMNS} of {len(wcols)} columns shown)"]
+                             if len(wcols) > _MC_WORST_COLUMNS else []))
+    wcols = wcols[:_MC_WORST_COLUMNS]
     unc = run.get("uncertainty") if isinstance(run.get("uncertainty"), Mapping) else None
     run_rows = [{"key": key, "value": num(run[key]) if not isinstance(run[key], str) else run[key]}
                 for key in ("scenario", "controller", "n", "seed", "engine", "fidelity", "t_final", "dt",
@@ -422,7 +430,7 @@ def montecarlo_section(k: int, mc: MonteCarloRun, ctx: Context) -> dict:
         "metrics": _mc_stats_rows(s.get("percentiles")), "inputs": _mc_stats_rows(s.get("inputs")),
         "pct_cols": _MC_PCT, "redraws": s.get("redraws"),
         "worst_cols": [{"name": c, "unit": _mc_input_unit(c) if c not in ("sample", "status") else ""} for c in wcols],
-        "worst": [[w.get(c) for c in wcols] for w in worst],
+        "worst": [[w.get(c) for c in wcols] for w in worst], "worst_note": worst_note,
         "description": unc.get("description") if unc and isinstance(unc.get("description"), str) else None,
         "uncertainty_json": json.dumps(unc, indent=1, default=str)[:6000] if unc else None,
         "run": run_rows, "elapsed": finite_or_none(timing.get("elapsed_s")),

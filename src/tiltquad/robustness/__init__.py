@@ -18,3 +18,9 @@ from .worst_case import WorstCase, WorstMetric, worst_case
 __all__ = ["LoopAt", "LoopModel", "Margins", "Region", "loop_model", "loop_margins", "margins", "worst_perturbation",
            "disk_gain", "certified_region", "WorstCase", "WorstMetric", "worst_case",
            "SampledRegion", "sampled_region", "GainFlights", "gain_flights", "linear_gain_interval"]
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from .._lazy import submodule
+
+    return submodule(__name__, name)

@@ -21,3 +21,9 @@ __all__ = [
     "Wind", "ConstantWind", "Gust1Cosine", "DrydenTurbulence", "WindSum",
     "Progress",
 ]
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from .._lazy import submodule
+
+    return submodule(__name__, name)

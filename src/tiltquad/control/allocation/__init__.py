@@ -13,3 +13,9 @@ from .exact import Allocation, AllocationStatus, Limit, allocate
 
 __all__ = ["Limit", "AllocationStatus", "Method", "Priority", "Allocation", "allocate", "AllocationGains",
            "AllocationController"]
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from ..._lazy import submodule
+
+    return submodule(__name__, name)

@@ -16,3 +16,9 @@ from .simulate import DEFAULT_MAX_MEMORY, simulate_batch
 
 __all__ = ["simulate_batch", "BatchResult", "BatchStatus", "full_gain_matrix", "load_batch_kernel",
            "BatchKernel", "BATCH_BLOCK", "DEFAULT_MAX_MEMORY", "pose_batch", "PoseBatch", "Recovery", "vehicle_faults"]
+
+
+def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
+    from ..._lazy import submodule
+
+    return submodule(__name__, name)
