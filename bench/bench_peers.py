@@ -82,12 +82,6 @@ def _timed(fn):
     return time.perf_counter() - t0, time.process_time() - c0, out
 
 
-def _write_json_atomic(path: Path, data: dict) -> None:
-    from tiltquad._io import atomic_write_text  # temporary file + rename, removed on failure
-
-    atomic_write_text(path, json.dumps(data, indent=1))
-
-
 def _version(dist: str) -> str | None:
     from importlib import metadata
     try:
@@ -473,8 +467,10 @@ def main(argv=None) -> int:
     result = run(args.quick)
     sys.stderr.flush()
     print_report(result)
+    from tiltquad._io import atomic_write_text  # here: the crazyflow worker runs without tiltquad
+
     path = Path(args.output)
-    _write_json_atomic(path, result)
+    atomic_write_text(path, json.dumps(result, indent=1))  # temporary file + rename
     print(f"wrote {path}")
     return 0
 

@@ -76,13 +76,11 @@ def _unsafe_chain(folder: Path) -> str | None:
     uid = _uid()
     if uid is None:  # pragma: no cover  (no POSIX ownership to check)
         return None
-    todo = list(Path(os.path.abspath(folder)).parts[1:])  # the parts still to walk, below cur
-    cur = Path(os.path.abspath(folder)).anchor or "/"
+    parts = Path(os.path.abspath(folder)).parts
+    todo, cur = list(parts[1:]), parts[0]  # the parts still to walk, below the folder cur
     links = 0
-    why = _unsafe_part(Path(cur), uid)
-    if why:
-        return why
-    while todo:
+    why, _ = _unsafe_part(Path(cur), uid)
+    while todo and not why:
         part = todo.pop(0)
         if part in ("", "."):
             continue
@@ -90,43 +88,35 @@ def _unsafe_chain(folder: Path) -> str | None:
             cur = os.path.dirname(cur) or cur
             continue
         p = Path(cur) / part
-        try:
-            st = os.lstat(p)
-        except OSError as exc:
-            return f"{p} cannot be inspected ({exc.strerror or exc})"
-        if st.st_uid not in (0, uid):
-            return f"{p} is {'a symbolic link ' if stat.S_ISLNK(st.st_mode) else ''}owned by uid {st.st_uid}"
-        if stat.S_ISLNK(st.st_mode):
-            links += 1
-            if links > 40:
-                return f"{p}: too many symbolic links"
-            target = Path(os.readlink(p))
-            if target.is_absolute():
-                cur = target.anchor or "/"
-                why = _unsafe_part(Path(cur), uid)
-                if why:
-                    return why
-            todo = list(target.parts[1:] if target.is_absolute() else target.parts) + todo
+        why, link = _unsafe_part(p, uid)
+        if why or not link:
+            cur = str(p)
             continue
-        why = _unsafe_part(p, uid, st)
-        if why:
-            return why
-        cur = str(p)
-    return None
+        links += 1
+        if links > 40:
+            return f"{p}: too many symbolic links"
+        target = Path(os.readlink(p))
+        if target.is_absolute():
+            cur = target.anchor
+            why, _ = _unsafe_part(Path(cur), uid)
+        todo = list(target.parts[1:] if target.is_absolute() else target.parts) + todo
+    return why
 
 
-def _unsafe_part(p: Path, uid: int, st=None) -> str | None:
-    """Why the folder ``p`` (not a link) lets others replace its entries, or None."""
-    if st is None:
-        try:
-            st = os.lstat(p)
-        except OSError as exc:
-            return f"{p} cannot be inspected ({exc.strerror or exc})"
+def _unsafe_part(p: Path, uid: int) -> tuple[str | None, bool]:
+    """``(why p lets others replace what lies below it, or None; whether p is a symbolic link)``,
+    ``p`` inspected itself: owned by root or the user, and a folder (not a link, whose mode means
+    nothing) not writable by group or others unless sticky."""
+    try:
+        st = os.lstat(p)
+    except OSError as exc:
+        return f"{p} cannot be inspected ({exc.strerror or exc})", False
+    link = stat.S_ISLNK(st.st_mode)
     if st.st_uid not in (0, uid):
-        return f"{p} is owned by uid {st.st_uid}"
-    if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
-        return f"{p} is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
-    return None
+        return f"{p} is {'a symbolic link ' if link else ''}owned by uid {st.st_uid}", link
+    if not link and st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
+        return f"{p} is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})", link
+    return None, link
 
 
 def _unsafe_folder(folder: Path) -> str | None:

@@ -543,9 +543,8 @@ def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
     except Exception as exc:  # noqa: BLE001 - any reader failure is a malformed file
         raise InputError(f"{rp}: cannot read ({type(exc).__name__}: {shown(str(exc))})") from None
     for c in _RESULT_NUMERIC:
-        kind = results[c].dtype if c in results else next((f.type for f in schema if f.name == c), None)
-        if kind is not None and (c not in results or results[c].ndim != 1):
-            raise InputError(f"{rp}: column {c!r}: expected numbers, got {kind}")
+        if c in schema.names and c not in numeric:  # the columns read are 1-D numbers by their type
+            raise InputError(f"{rp}: column {c!r}: expected numbers, got {schema.field(c).type}")
     return results
 
 
