@@ -7,9 +7,11 @@ and a batch of 1000 points per point for comparison.
 
 ``tiltquad simulate SCENARIO`` is run ``--cli-repeat`` times in a fresh interpreter (``python -m
 tiltquad.cli``, into a temporary folder), with its PNG plots and with ``--no-plots``; reported are
-the median wall time, the CPU time (user + sys) of the command with the process that draws half
-of the figures, and that of the command's own process alone: the critical path, which is the wall
-time on an idle machine with two free cores. On a loaded machine the CPU times are the better
+the median wall time, the CPU time (user + sys) of the command with the process that draws the
+figures (:class:`tiltquad.report.static.PlotWorker`, whose forked children draw two shares at
+once), and that of the command's own process alone (it flies, writes the files and waits; it
+never imports matplotlib). With plots the total CPU over the two cores is the floor of the wall
+time: the figures cost matplotlib ~2.4 CPU-s. On a loaded machine the CPU times are the better
 figures (the load average is printed next to them). Prints a table and writes
 out/bench/single.json.
 
@@ -91,8 +93,8 @@ def cli_times(scenario: str, repeat: int) -> dict[str, dict[str, float]]:
                 cpus.append((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))
                 own.append(float(p.stderr.rsplit("TQ_SELF_CPU", 1)[1]))
             out[label] = {"wall_s": statistics.median(walls), "cpu_s": statistics.median(cpus),
-                          "critical_path_cpu_s": statistics.median(own), "wall_all_s": walls, "cpu_all_s": cpus,
-                          "critical_path_cpu_all_s": own}
+                          "own_cpu_s": statistics.median(own), "wall_all_s": walls, "cpu_all_s": cpus,
+                          "own_cpu_all_s": own}
     return out
 
 
@@ -110,11 +112,11 @@ def main() -> int:
     print(f"\n{'tq.dynamics, one point':<48} {'us/call':>10}")
     for name, s in dyn.items():
         print(f"{name:<48} {s * 1e6:>10.2f}")
-    print(f"\n{'tiltquad simulate ' + a.scenario:<36} {'wall [s]':>10} {'cpu [s]':>10} {'critical path cpu [s]':>22}")
+    print(f"\n{'tiltquad simulate ' + a.scenario:<36} {'wall [s]':>10} {'cpu [s]':>10} {'own process cpu [s]':>20}")
     for name, r in cli.items():
-        print(f"{name:<36} {r['wall_s']:>10.2f} {r['cpu_s']:>10.2f} {r['critical_path_cpu_s']:>22.2f}")
+        print(f"{name:<36} {r['wall_s']:>10.2f} {r['cpu_s']:>10.2f} {r['own_cpu_s']:>20.2f}")
     print(f"(load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs; cpu = user + sys of "
-          "the command and its figure process; critical path = the command's own process)")
+          "the command and its figure processes; own process = the command's, which flies and writes the files)")
 
     result = {"dynamics_us": {k: v * 1e6 for k, v in dyn.items()}, "simulate_cli": cli, "scenario": a.scenario,
               "number": a.number, "repeat": a.repeat, "cli_repeat": a.cli_repeat, "load_average": load,

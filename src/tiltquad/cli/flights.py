@@ -171,7 +171,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
             raise Fail(f"--design carries its own controller and period; give either --design or {' and '.join(given)}")
         saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
     target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
-    # A second process imports matplotlib while this one flies, then draws half of the plots.
+    # Another process imports matplotlib while this one flies, then draws the plots (two at once).
     with contextlib.nullcontext() if no_plots else PlotWorker() as worker:
         result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
                               tilt_deg=tilt_deg, progress=True, max_deviation=weights, record_every=record_every,

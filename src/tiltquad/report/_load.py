@@ -53,7 +53,7 @@ from . import _schema
 
 __all__ = ["Table", "Run", "MonteCarloRun", "load_run", "load_montecarlo", "load_folder", "is_montecarlo_dir",
            "read_csv", "split_header", "read_regular_file", "MAX_JSON_BYTES", "MAX_TABLE_BYTES", "MAX_COLUMNS",
-           "MAX_RESULT_CELLS", "DocumentRun", "has_result_file", "read_json_document"]
+           "MAX_RESULT_CELLS", "DocumentRun", "has_result_file", "read_json_document", "trajectory_table"]
 
 TRAJECTORY = "trajectory.csv"
 SUMMARY = "summary.json"
@@ -184,12 +184,7 @@ def read_csv(path: str | Path) -> Table:
             raise InputError(f"{path}: empty file, expected a header row") from None
         if len(header) > MAX_COLUMNS:
             raise InputError(f"{path}: {len(header)} columns, more than {MAX_COLUMNS}")
-        names, units = zip(*(split_header(c) for c in header)) if header else ((), ())
-        seen: set[str] = set()
-        for n in names:
-            if n in seen:
-                raise InputError(f"{path}: column {shown(n)} appears twice")
-            seen.add(n)
+        names, units = _names_units(header, path)
         data = array.array("d")
         n_rows = 0
         for row in rows:
@@ -204,11 +199,34 @@ def read_csv(path: str | Path) -> Table:
             n_rows += 1
     except csv.Error as exc:
         raise InputError(f"{path}, line {rows.line_num}: not a valid CSV row ({exc})") from None
-    arr = np.frombuffer(data, dtype=np.float64).reshape(n_rows, len(names))
+    return _table(names, units, np.frombuffer(data, dtype=np.float64).reshape(n_rows, len(names)), path)
+
+
+def _names_units(header, path) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The names and units of header cells ``name [unit]``; a name given twice is refused."""
+    names, units = zip(*(split_header(c) for c in header)) if header else ((), ())
+    seen: set[str] = set()
+    for n in names:
+        if n in seen:
+            raise InputError(f"{path}: column {shown(n)} appears twice")
+        seen.add(n)
+    return names, units
+
+
+def _table(names, units, arr: np.ndarray, path) -> Table:
+    """A :class:`Table` of the columns of ``arr`` (rows, len(names)), read-only copies."""
     cols = {n: arr[:, k].copy() for k, n in enumerate(names)}
     for a in cols.values():
         a.setflags(write=False)
     return Table(columns=MappingProxyType(cols), units=MappingProxyType(dict(zip(names, units))), path=path)
+
+
+def trajectory_table(trajectory, path: str | Path | None = None) -> Table:
+    """The :class:`Table` that :func:`read_csv` reads from ``trajectory.to_csv(path)``: the same
+    names, units and values (the CSV's ``%.17g`` round-trips every float), without the file.
+    ``trajectory``: a :class:`~tiltquad.sim.result.Trajectory`."""
+    names, units = _names_units(trajectory.columns(), path)
+    return _table(names, units, np.asarray(trajectory.table(), dtype=np.float64), None if path is None else Path(path))
 
 
 def _read_json(path: Path, check=None) -> dict:
@@ -353,8 +371,11 @@ class Run:
         return np.column_stack([np.interp(t, tp, self.pose[n]) for n in POSE_NAMES[1:]])
 
 
-def load_run(path: str | Path) -> Run:
+def load_run(path: str | Path, *, trajectory: Table | None = None) -> Run:
     """Read a simulation folder (see the module docstring).
+
+    ``trajectory``: the table of the folder's ``trajectory.csv`` in hand (:func:`trajectory_table`:
+    the process that writes it), used instead of reading the file (which need not be written yet).
 
     Raises
     ------
@@ -366,9 +387,9 @@ def load_run(path: str | Path) -> Run:
     if not path.is_dir():
         raise InputError(f"{path}: not a folder (expected the output folder of `tiltquad simulate`)")
     _check_entries(path)
-    if not _present(path / TRAJECTORY):
+    if trajectory is None and not _present(path / TRAJECTORY):
         raise InputError(f"{path}: no {TRAJECTORY} (expected the output folder of `tiltquad simulate`)")
-    traj = read_csv(path / TRAJECTORY)
+    traj = read_csv(path / TRAJECTORY) if trajectory is None else trajectory
     if "t" not in traj:
         raise InputError(f"{path / TRAJECTORY}: no time column 't [s]'")
     if traj.n_rows == 0:

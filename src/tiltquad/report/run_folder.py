@@ -49,8 +49,8 @@ def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.Pa
     """Write ``result`` as the run folder ``folder`` (replacing an earlier ``simulate`` run there);
     returns the folder. ``faults`` (RotorFailure / ServoStuck, :mod:`tiltquad.sim.faults`) are the
     actuator faults the flight went through, recorded for the report. ``plot_worker``: a
-    :class:`~tiltquad.report.static.PlotWorker` that draws some of the plots meanwhile (the command
-    line lends one; the files are the same).
+    :class:`~tiltquad.report.static.PlotWorker` that draws the plots meanwhile, the flight's from
+    the moment the trajectory is written (the command line lends one; the files are the same).
 
     Raises :class:`~tiltquad.errors.InputError` when ``folder`` exists, is not empty and is not a
     ``simulate`` run, unless ``force``."""
@@ -93,7 +93,6 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
     from ..sim.linear import linear_vs_nonlinear
 
     traj = result.trajectory
-    traj.to_csv(folder / "trajectory.csv")
     traj.save(folder / "trajectory.npz")
     # Nested measures (a failure flight's "recovery") sit beside the scalar metrics.
     metrics = {k: v for k, v in result.metrics.items() if not isinstance(v, dict)}
@@ -107,11 +106,12 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
     }
     fault_records = {"faults": _fault_records(result, faults)} if faults else {}
     _write_pose(result, folder)
-    if plots and plot_worker is not None:  # its figures read the files so far: it starts now
+    if plots and plot_worker is not None:  # the flight's figures read the files so far: they start now
         from .static import lend_worker
 
         atomic_write_text(folder / "summary.json", to_json({**summary, **fault_records}))
-        lend_worker(plot_worker, folder, folder / "plots", formats=("png",))
+        lend_worker(plot_worker, folder, folder / "plots", formats=("png",), npz=True)
+    traj.to_csv(folder / "trajectory.csv")  # after: the worker reads the .npz (~0.2 s sooner)
     ctrl = result.controller_object
     if isinstance(ctrl, LQRController):
         d = ctrl.design
@@ -130,6 +130,9 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
     summary.update(fault_records)
     atomic_write_text(folder / "summary.json", to_json(summary))
     if plots:
+        from ._load import TRAJECTORY, trajectory_table
         from .static import build_static
 
-        build_static([folder], folder / "plots", formats=("png",), subfolders=False, worker=plot_worker)
+        # the table of the trajectory.csv just written, as read_csv would read it
+        build_static([folder], folder / "plots", formats=("png",), subfolders=False, worker=plot_worker,
+                     trajectory=trajectory_table(traj, folder / TRAJECTORY))

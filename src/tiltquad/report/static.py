@@ -21,7 +21,7 @@ from ..params import VehicleParams
 from ..state import INPUT_NAMES
 from . import labels
 from .labels import LIMIT_SHOWN, slugify
-from ._load import Run, Table, is_montecarlo_dir, load_run, params_from_summary
+from ._load import TRAJECTORY, Run, Table, is_montecarlo_dir, load_run, params_from_summary, trajectory_table
 from .documents import document_loader
 from .geometry import ROTOR_RADIUS, vehicle_pose
 
@@ -213,20 +213,26 @@ def _save(fig, base: Path, formats: Sequence[str], dpi: float) -> list[Path]:
     return out
 
 
-class _Job:
-    """One figure: ``draw(fig)`` on a new figure made by ``make()``, saved as ``base`` in ``formats``."""
+#: The rcParams every figure is drawn with.
+_STYLE = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.fonttype": "none"}
 
-    def __init__(self, plt, make, draw, base: Path, formats: Sequence[str], dpi: float) -> None:
-        self.plt, self.make, self.draw, self.base, self.formats, self.dpi = plt, make, draw, base, formats, dpi
+
+class _Job:
+    """One figure: ``draw(fig)`` on a new figure made by ``make(plt)``, saved as ``base`` in ``formats``."""
+
+    def __init__(self, make, draw, base: Path, formats: Sequence[str], dpi: float) -> None:
+        self.make, self.draw, self.base, self.formats, self.dpi = make, draw, base, formats, dpi
         self.paths = [base.with_suffix("." + fmt) for fmt in formats]
 
     def __call__(self) -> list[Path]:
-        fig = self.make()
-        try:
-            self.draw(fig)
-            return _save(fig, self.base, self.formats, self.dpi)
-        finally:
-            self.plt.close(fig)
+        plt = _plt()  # imported by the first job a process runs (~0.5 s), not before
+        with plt.rc_context(_STYLE):
+            fig = self.make(plt)
+            try:
+                self.draw(fig)
+                return _save(fig, self.base, self.formats, self.dpi)
+            finally:
+                plt.close(fig)
 
 
 def _run_jobs(jobs: list[_Job]) -> list[Path]:
@@ -234,32 +240,41 @@ def _run_jobs(jobs: list[_Job]) -> list[Path]:
 
     (No fork here: forking inside a library call is unsafe in a process with other threads — a
     notebook, a Dask worker, the OpenMP pool of the compiled batch. A caller that owns its process,
-    the command line, may lend a :class:`PlotWorker` instead.)
+    the command line, may lend :class:`PlotWorker` processes instead.)
     """
     return [p for job in jobs for p in job()]
 
 
-#: Figures a :class:`PlotWorker` draws while the calling process draws the others (the worker has
-#: matplotlib imported when the request comes; the caller imports it then, ~0.5 s).
-WORKER_STEMS = ("states", "inputs", "path3d")
+#: How a :class:`PlotWorker` splits the figures of one flight: each share is drawn by its own forked
+#: child, at once, from the moment the files it reads are written: the flight's (trajectory,
+#: parameters, pose reference) for the first, the design's (``linear_vs_nonlinear.csv``,
+#: ``lqr.json``, ~0.3 s later in ``tiltquad simulate``) for the second. Measured to end together.
+WORKER_SHARES = (("states", "inputs", "path3d"), ("linear_vs_nonlinear", "gains"))
 _WORKER_TIMEOUT_S = 120.0
 _WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
                 "from tiltquad.report.static import _serve_worker; _serve_worker()")
+#: The child runs single-threaded (no BLAS or OpenMP pool), so that it may fork.
+_WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+_MAX_LINE = 1 << 20
 
 
 class PlotWorker:
-    """A second Python process that draws some figures of one :func:`build_static` call, so that
-    two cores draw at once (``tiltquad simulate``: it takes :data:`WORKER_STEMS`, measured to finish
-    with the caller, which imports matplotlib first: ~4.0 -> 3.7 s with path3d moved to it; moving
-    linear_vs_nonlinear instead made the worker the slower by 1.4 s).
+    """A Python process that draws figures for :func:`build_static`, so that the caller's process
+    never imports matplotlib and both cores draw at once (``tiltquad simulate``).
 
-    Started early (``PlotWorker()``: the child imports matplotlib while the caller still
-    simulates), used by at most one :func:`build_static` call, then closed (a context manager).
-    The child is a fresh interpreter (``subprocess``, never a fork), run isolated (``python -I``:
-    no ``PYTHONPATH``, no current folder, no user site on its path) with the folder of the very
-    ``tiltquad`` package that is running put first, so it loads no code the caller would not.
-    It gets one JSON line on stdin and answers one on stdout; whatever goes wrong in it (it dies,
-    times out, answers garbage), the caller draws those figures itself, so the files are the same.
+    Started early (``PlotWorker()``: the child imports matplotlib and draws a first small figure,
+    which loads the fonts, while the caller still simulates). Each request (:meth:`submit`, one
+    share of one folder's figures) is drawn by a child it forks for it, so two requests are drawn
+    at once, each with matplotlib loaded already. Used for one folder, then closed (a context
+    manager), which ends it and its children.
+
+    The process is a fresh interpreter (``subprocess``; the caller never forks), run isolated
+    (``python -I``: no ``PYTHONPATH``, no current folder, no user site on its path) with the folder
+    of the very ``tiltquad`` package that is running put first, so it loads no code the caller would
+    not; single-threaded (:data:`_WORKER_ENV`), so its forks are safe. It reads one JSON request a
+    line on stdin and answers each with one line on stdout; whatever goes wrong in it (it or a child
+    dies, times out, answers garbage), the caller draws those figures itself, so the files are the
+    same.
     """
 
     def __init__(self) -> None:
@@ -267,52 +282,87 @@ class PlotWorker:
 
         root = str(Path(__file__).resolve().parents[2])
         self._proc = subprocess.Popen([sys.executable, "-I", "-c", _WORKER_CODE, root], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        self.used = False
-        self.request: dict | None = None  # the one request sent
-        self.ok: bool | None = None  # did the child draw its share (None: not asked yet)
+                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                      env={**os.environ, **_WORKER_ENV}, start_new_session=True)
+        self.requests: dict[int, dict] = {}  # by id, as sent
+        self._answers: dict[int, object] = {}
+        self.ok: bool | None = None  # did every answer so far bring its files (None: none yet)
 
-    def submit(self, request: dict) -> None:
-        """Send ``request`` (see :func:`_serve_worker`) and return at once; the child draws."""
+    @property
+    def used(self) -> bool:
+        return bool(self.requests)
+
+    def submit(self, request: dict) -> int:
+        """Send ``request`` (see :func:`_serve_worker`; its ``id`` is set here) and return its id at
+        once; a child draws it."""
         import json
 
-        self.used = True
-        self.request = request
+        rid = len(self.requests)
+        self.requests[rid] = request = {**request, "id": rid}
         try:
             self._proc.stdin.write(json.dumps(request) + "\n")
             self._proc.stdin.flush()
-        except OSError:  # the child is gone: result() says so
+        except OSError:  # the process is gone: result() says so
             pass
+        return rid
 
-    def result(self, expected: Sequence[Path]) -> bool:
-        """Wait for the child's answer (not for its exit: :meth:`close` ends it); True if it wrote
-        exactly the files ``expected``."""
+    def lent(self, request: dict) -> int | None:
+        """The id of the request sent that equals ``request`` (its id aside), or None."""
+        return next((k for k, r in self.requests.items() if {**r, "id": None} == {**request, "id": None}), None)
+
+    def result(self, rid: int, expected: Sequence[Path]) -> bool:
+        """Wait for the answer to request ``rid`` (at most :data:`_WORKER_TIMEOUT_S`); True if it
+        wrote exactly the files ``expected``."""
         import json
         import selectors
+        import time
 
+        deadline = time.monotonic() + _WORKER_TIMEOUT_S
         try:
             with selectors.DefaultSelector() as sel:
                 sel.register(self._proc.stdout, selectors.EVENT_READ)
-                ready = sel.select(timeout=_WORKER_TIMEOUT_S)
-            line = self._proc.stdout.readline(1 << 20) if ready else ""
-            paths = json.loads(line)["paths"]
-        except Exception:  # noqa: BLE001 - any failure of the child: the caller draws instead
-            paths = None
-        if not isinstance(paths, list):
+                while rid not in self._answers:
+                    if not sel.select(timeout=max(0.0, deadline - time.monotonic())):
+                        break
+                    line = self._proc.stdout.readline(_MAX_LINE)
+                    if not line:
+                        break
+                    answer = json.loads(line)
+                    self._answers[int(answer["id"])] = answer["paths"]
+        except Exception:  # noqa: BLE001 - any failure of the process: the caller draws instead
+            pass
+        paths = self._answers.get(rid)
+        if rid not in self._answers:
             self.close()
-        self.ok = (isinstance(paths, list) and sorted(map(str, paths)) == sorted(str(p.resolve()) for p in expected)
-                   and all(Path(p).is_file() for p in expected))
-        return self.ok
+        ok = (isinstance(paths, list) and sorted(map(str, paths)) == sorted(str(p.resolve()) for p in expected)
+              and all(Path(p).is_file() for p in expected))
+        self.ok = ok and self.ok is not False
+        return ok
 
     def close(self) -> None:
+        """End the process: at once (with its children) unless every request has been answered;
+        then it is let end by itself (its children are gone, it reaps them: their CPU time is
+        counted), for at most 2 s."""
+        import signal
+        import subprocess
+
+        if self._proc.poll() is None and self.requests and set(self.requests) <= set(self._answers):
+            try:
+                self._proc.stdin.close()
+                self._proc.wait(timeout=2.0)
+            except (OSError, subprocess.TimeoutExpired):
+                pass
         if self._proc.poll() is None:
-            self._proc.kill()
+            try:
+                os.killpg(self._proc.pid, signal.SIGKILL)  # the process and the children it forked
+            except OSError:
+                self._proc.kill()
             self._proc.wait()
         for f in (self._proc.stdin, self._proc.stdout):
             if f is not None and not f.closed:
                 try:
                     f.close()
-                except OSError:  # a request still buffered for a child that is gone
+                except OSError:  # a request still buffered for a process that is gone
                     pass
 
     def __enter__(self) -> "PlotWorker":
@@ -322,43 +372,124 @@ class PlotWorker:
         self.close()
 
 
+def _warm_up(plt) -> None:
+    """Draw one small figure with the fonts, mathtext and tick labels of the real ones, to memory:
+    the first figure a process draws loads its fonts and glyph caches (~0.2 s)."""
+    import io
+
+    with plt.rc_context(_STYLE):
+        fig, ax = plt.subplots(figsize=(2, 1.5))
+        try:
+            ax.plot([0.0, 1.0], [0.0, 1.0])
+            ax.set_xlabel("t [s]")
+            ax.set_ylabel(r"$\Omega_1$ [rad/s]")
+            fig.suptitle("warm-up: 0123456789")
+            fig.savefig(io.BytesIO(), format="png", dpi=150)
+        finally:
+            plt.close(fig)
+
+
 def _serve_worker() -> None:
-    """The child of :class:`PlotWorker`: import matplotlib, then draw the figures ``stems`` of the
-    one folder of the request ``{"dir", "out", "stems", "formats", "dpi"}`` (one JSON line on
-    stdin) and answer ``{"paths": [...]}`` on stdout."""
+    """The process of :class:`PlotWorker`: import matplotlib (and :func:`_warm_up`), then, for
+    each request line ``{"id", "dir", "out", "stems", "formats", "dpi", "npz"}`` on stdin, fork a
+    child that draws the figures ``stems`` of the folder ``dir`` into ``out`` and answers
+    ``{"id", "paths": [...]}`` on stdout (``paths`` null where it failed; this process answers so
+    for a child that died). ``npz``: the trajectory is read from the folder's ``trajectory.npz``
+    (exact, ~100 times faster than parsing ``trajectory.csv``), which the caller has just written
+    beside the CSV with the same values. Ends when stdin closes and its children have."""
+    import json
+    import selectors
+    import time
+
+    from ..sim.result import Trajectory  # before the forks, as matplotlib
+
+    _warm_up(_plt())
+    children: dict[int, object] = {}
+    buf, reading = b"", True
+    with selectors.DefaultSelector() as sel:
+        sel.register(0, selectors.EVENT_READ)
+        while reading or children:
+            if reading and sel.select(timeout=0.02):
+                data = os.read(0, 65536)
+                reading = bool(data) and len(buf) < _MAX_LINE
+                buf += data
+                while reading and b"\n" in buf:
+                    line, buf = buf.split(b"\n", 1)
+                    rid = _rid(line)
+                    pid = os.fork()
+                    if pid == 0:
+                        _draw_request(line, rid, Trajectory)
+                    children[pid] = rid
+            elif not reading:
+                time.sleep(0.02)
+            for pid in list(children):
+                done, status = os.waitpid(pid, os.WNOHANG)
+                if done:
+                    rid = children.pop(pid)
+                    if status != 0:
+                        os.write(1, (json.dumps({"id": rid, "paths": None}) + "\n").encode())
+    os._exit(0)  # nothing left to flush or close; the interpreter's teardown of matplotlib takes ~0.25 s
+
+
+def _rid(line: bytes):
     import json
 
-    _plt()
-    req = json.loads(sys.stdin.readline())
-    # The output folder's parent is the caller's (staged) run folder: if the caller has given up
-    # and removed it, stop here rather than create it again.
-    Path(req["out"]).mkdir(exist_ok=True)
-    paths = build_static([req["dir"]], req["out"], formats=tuple(req["formats"]), dpi=float(req["dpi"]),
-                         subfolders=False, only=tuple(req["stems"]))
-    sys.stdout.write(json.dumps({"paths": [str(p) for p in paths]}) + "\n")
-    sys.stdout.flush()  # the caller reads this line and then ends the process (no need to wait for its exit)
+    try:
+        return json.loads(line)["id"]
+    except Exception:  # noqa: BLE001 - the child answers for a request it cannot read
+        return None
 
 
-def _request(folder, out_dir, formats: Sequence[str], dpi: float) -> dict:
-    """The request of a :class:`PlotWorker` for its share of ``folder``'s figures."""
+def _draw_request(line: bytes, rid, Trajectory) -> None:
+    """A forked child of :func:`_serve_worker`: draw one request, answer it, exit."""
+    import json
+
+    try:
+        req = json.loads(line)
+        # The output folder's parent is the caller's (staged) run folder: if the caller has given
+        # up and removed it, stop here rather than create it again.
+        Path(req["out"]).mkdir(exist_ok=True)
+        table = None
+        if req["npz"]:
+            folder = Path(req["dir"])
+            table = trajectory_table(Trajectory.load(folder / "trajectory.npz"), folder / TRAJECTORY)
+        paths = build_static([req["dir"]], req["out"], formats=tuple(req["formats"]), dpi=float(req["dpi"]),
+                             subfolders=False, only=tuple(req["stems"]), trajectory=table)
+        answer = [str(p) for p in paths]
+    except BaseException:  # noqa: BLE001 - any failure: the caller draws these figures itself
+        answer = None
+    try:
+        os.write(1, (json.dumps({"id": rid, "paths": answer}) + "\n").encode())  # one write: whole
+    except BaseException:  # noqa: BLE001 - unanswered: the worker answers for this child
+        os._exit(1)
+    os._exit(0)
+
+
+def _request(folder, out_dir, stems: Sequence[str], formats: Sequence[str], dpi: float, npz: bool) -> dict:
+    """A :class:`PlotWorker` request for the figures ``stems`` of ``folder``."""
     return {"dir": str(Path(folder).resolve()), "out": str(Path(out_dir).resolve()), "formats": list(formats),
-            "dpi": dpi, "stems": list(WORKER_STEMS)}
+            "dpi": dpi, "stems": list(stems), "npz": bool(npz)}
 
 
 def lend_worker(worker: PlotWorker, folder: str | os.PathLike, out_dir: str | os.PathLike, *,
-                formats: Sequence[str] = FORMATS, dpi: float = 150) -> None:
-    """Have ``worker`` start on its share (:data:`WORKER_STEMS`) of ``folder``'s figures now, once
-    the files those read are written (``trajectory.csv``, ``summary.json``'s parameters, the pose
-    reference); the :func:`build_static` call with the same folder, ``out_dir``, ``formats`` and
-    ``dpi`` draws the others and collects them (the files are the same)."""
-    if not worker.used:
-        worker.submit(_request(folder, out_dir, formats, dpi))
+                stems: Sequence[str] = WORKER_SHARES[0], formats: Sequence[str] = FORMATS, dpi: float = 150,
+                npz: bool = False) -> None:
+    """Have ``worker`` start on the figures ``stems`` (one of :data:`WORKER_SHARES`) of ``folder``
+    now, once the files those read are written (for the first share: ``trajectory.csv``,
+    ``summary.json``'s parameters, the pose reference); the :func:`build_static` call with the same
+    folder, ``out_dir``, ``formats``, ``dpi`` and worker (and a ``trajectory`` exactly when
+    ``npz``) has it draw the other shares and collects them all (the files are the same). ``npz``:
+    the worker reads the trajectory from ``trajectory.npz``, written by the caller beside
+    ``trajectory.csv`` with the same values."""
+    request = _request(folder, out_dir, stems, formats, dpi, npz)
+    if worker.lent(request) is None:
+        worker.submit(request)
 
 
 def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
                  params: VehicleParams | None = None, formats: Sequence[str] = FORMATS,
                  dpi: float = 150, subfolders: bool = True, only: Sequence[str] | None = None,
-                 worker: PlotWorker | None = None) -> list[Path]:
+                 worker: PlotWorker | None = None, trajectory: Table | None = None) -> list[Path]:
     """Write static figures of each simulation folder to ``out_dir/<scenario>/``.
 
     With ``subfolders=False`` the files go into ``out_dir`` itself: named ``states.png`` etc. for
@@ -368,8 +499,11 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     ``linear_vs_nonlinear`` and ``gains`` when those files are present (only those named in
     ``only``, if given); each as every format in ``formats`` (default PNG and SVG; PDF too), PNG at
     ``dpi``. With a :class:`PlotWorker` (one folder, ``subfolders=False``, parameters read from
-    the folder), the worker draws :data:`WORKER_STEMS` meanwhile (from now, or since
-    :func:`lend_worker` gave it this folder); the files are the same.
+    the folder), its children draw the :data:`WORKER_SHARES` at once (each from now, or since
+    :func:`lend_worker` gave it), this process waits (and draws any figure one of them failed);
+    the files are the same. ``trajectory`` (one
+    folder): the table of its ``trajectory.csv`` in hand
+    (:func:`~tiltquad.report._load.trajectory_table`), not read again.
 
     Returns
     -------
@@ -379,51 +513,50 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     for fmt in formats:
         if fmt not in ("png", "svg", "pdf"):
             raise ValueError(f"unknown figure format {fmt!r}; expected png, svg or pdf")
+    if trajectory is not None and len(dirs) != 1:
+        raise ValueError(f"trajectory= is the table of one folder's trajectory.csv; {len(dirs)} folders given")
     out_dir = Path(out_dir)
-    lend = worker is not None and len(dirs) == 1 and not subfolders and params is None and only is None \
-        and not is_montecarlo_dir(dirs[0])
-    if lend:
-        request = _request(dirs[0], out_dir, formats, dpi)
-        lend = not worker.used or worker.request == request  # lent already by lend_worker
-        if not worker.used:  # first, so that the worker draws while this process imports matplotlib
-            worker.submit(request)
-    plt = _plt()
     jobs: list[_Job] = []
     used: set[str] = set()
-    style = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.fonttype": "none"}
-    with plt.rc_context(style):
-        for d in dirs:
-            if is_montecarlo_dir(d) or document_loader(d) is not None:
-                continue  # a Monte Carlo folder has its own plots/*.png; the others have no flight
-            run = load_run(d)
-            P = params or (params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
-                           else None) or VehicleParams.default()
-            name = slugify(run.name)
-            while name in used:
-                name += "-2"
-            used.add(name)
-            if subfolders:
-                folder, prefix = out_dir / name, ""
-            else:
-                folder, prefix = out_dir, ("" if len(dirs) == 1 else f"{name}-")
-            folder.mkdir(parents=True, exist_ok=True)
-            jobs += [_Job(plt, make, draw, folder / f"{prefix}{stem}", formats, dpi)
-                     for stem, make, draw in _figures(plt, run, P) if only is None or stem in only]
-        if not lend:
-            return _run_jobs(jobs)
-        lent = [j for j in jobs if j.base.name in WORKER_STEMS]
-        _run_jobs([j for j in jobs if j not in lent])
-        if not worker.result([p for j in lent for p in j.paths]):
-            _run_jobs(lent)
-        return [p for j in jobs for p in j.paths]
+    for d in dirs:
+        if is_montecarlo_dir(d) or document_loader(d) is not None:
+            continue  # a Monte Carlo folder has its own plots/*.png; the others have no flight
+        run = load_run(d, trajectory=trajectory)
+        P = params or (params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
+                       else None) or VehicleParams.default()
+        name = slugify(run.name)
+        while name in used:
+            name += "-2"
+        used.add(name)
+        if subfolders:
+            folder, prefix = out_dir / name, ""
+        else:
+            folder, prefix = out_dir, ("" if len(dirs) == 1 else f"{name}-")
+        folder.mkdir(parents=True, exist_ok=True)
+        jobs += [_Job(make, draw, folder / f"{prefix}{stem}", formats, dpi)
+                 for stem, make, draw in _figures(run, P) if only is None or stem in only]
+    lent: list[tuple[int, list[_Job]]] = []
+    if worker is not None and len(dirs) == 1 and not subfolders and params is None and only is None:
+        for stems in WORKER_SHARES:
+            share = [j for j in jobs if j.base.name in stems]
+            if share:
+                request = _request(dirs[0], out_dir, stems, formats, dpi, trajectory is not None)
+                rid = worker.lent(request)
+                lent.append((worker.submit(request) if rid is None else rid, share))
+    mine = [j for j in jobs if not any(j in js for _, js in lent)]
+    _run_jobs(mine)
+    for rid, share in lent:
+        if not worker.result(rid, [p for j in share for p in j.paths]):
+            _run_jobs(share)
+    return [p for j in jobs for p in j.paths]
 
 
-def _figures(plt, run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]:
-    """(file stem, make a figure, draw on it) for each figure of ``run``."""
+def _figures(run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]:
+    """(file stem, ``make(plt)`` a figure, draw on it) for each figure of ``run``."""
     title = labels.tex_text(run.name)
 
     def grid(rows, cols, size, margins):
-        return lambda: plt.subplots(rows, cols, figsize=size, sharex=True, gridspec_kw=_MARGINS[margins])[0]
+        return lambda plt: plt.subplots(rows, cols, figsize=size, sharex=True, gridspec_kw=_MARGINS[margins])[0]
 
     def states(fig):
         states_plot(run, np.reshape(fig.axes, (4, 3)))
@@ -433,7 +566,7 @@ def _figures(plt, run: Run, P: VehicleParams) -> list[tuple[str, Callable, Calla
         inputs_plot(run, np.reshape(fig.axes, (2, 4)), P)
         fig.suptitle(f"{title}: inputs, commanded (dashed) vs actual")
 
-    def path3d_figure():
+    def path3d_figure(plt):
         fig = plt.figure(figsize=(7, 6.5))
         fig.subplots_adjust(**_MARGINS["path3d"])
         fig.add_subplot(projection="3d")
@@ -458,7 +591,7 @@ def _figures(plt, run: Run, P: VehicleParams) -> list[tuple[str, Callable, Calla
         blocks = gain_blocks(inn)
         w, h = 1.0 + 0.62 * K.shape[1], 1.0 + 0.45 * K.shape[0] + 0.5 * len(blocks)
 
-        def gains_figure():
+        def gains_figure(plt):
             # margins in inches: tick labels left and below, the suptitle above
             return plt.subplots(len(blocks), 1, squeeze=False, figsize=(w, h), gridspec_kw=dict(
                 left=0.55 / w, right=1.0 - 0.1 / w, bottom=0.4 / h, top=1.0 - 0.4 / h,
