@@ -53,7 +53,8 @@ from . import _schema
 
 __all__ = ["Table", "Run", "MonteCarloRun", "load_run", "load_montecarlo", "load_folder", "is_montecarlo_dir",
            "read_csv", "split_header", "read_regular_file", "MAX_JSON_BYTES", "MAX_TABLE_BYTES", "MAX_COLUMNS",
-           "MAX_RESULT_CELLS", "DocumentRun", "has_result_file", "read_json_document", "trajectory_table"]
+           "MAX_RESULT_CELLS", "DocumentRun", "has_result_file", "read_json_document", "trajectory_table",
+           "table_digest", "table_from_npz"]
 
 TRAJECTORY = "trajectory.csv"
 SUMMARY = "summary.json"
@@ -221,6 +222,49 @@ def _table(names, units, arr: np.ndarray, path) -> Table:
     return Table(columns=MappingProxyType(cols), units=MappingProxyType(dict(zip(names, units))), path=path)
 
 
+#: The arrays of ``Trajectory.save``'s ``.npz`` whose columns, side by side, are ``trajectory.csv``'s.
+_NPZ_TABLE = ("t", "x", "u_cmd", "u", "reference")
+
+
+def table_digest(table: Table) -> str:
+    """SHA-256 (hex) of a table's names, units and values (float64 bytes, column by column)."""
+    import hashlib
+
+    h = hashlib.sha256(json.dumps([list(table.names), [table.units[n] for n in table.names]]).encode())
+    for n in table.names:
+        h.update(np.ascontiguousarray(table[n], dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def table_from_npz(path: str | Path, names, units, digest: str, csv_path: Path | None = None) -> Table:
+    """The table of ``trajectory.csv`` from the ``trajectory.npz`` written beside it
+    (``Trajectory.save``: the columns of :data:`_NPZ_TABLE` side by side), with the CSV's column
+    ``names`` and ``units`` as given; read as a regular file of at most :data:`MAX_TABLE_BYTES`
+    (no pickles), and only if its :func:`table_digest` is ``digest`` (the table the writer has in
+    hand), so that it is that table or nothing.
+
+    Raises
+    ------
+    InputError
+        The file is not such a regular file, lacks an array, or is not the table of ``digest``.
+    """
+    path = Path(path)
+    data = read_regular_file(path, MAX_TABLE_BYTES)
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            parts = [np.asarray(z[k], dtype=np.float64) for k in _NPZ_TABLE]
+        arr = np.column_stack(parts)
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"{path}: not a saved tiltquad trajectory ({type(exc).__name__})") from None
+    names, units = tuple(names), tuple(units)
+    if arr.ndim != 2 or arr.shape[1] != len(names) or len(units) != len(names):
+        raise InputError(f"{path}: {arr.shape[1] if arr.ndim == 2 else 0} columns, expected {len(names)}")
+    table = _table(names, units, arr, csv_path)
+    if table_digest(table) != digest:
+        raise InputError(f"{path}: not the trajectory in hand (its digest differs)")
+    return table
+
+
 def trajectory_table(trajectory, path: str | Path | None = None) -> Table:
     """The :class:`Table` that :func:`read_csv` reads from ``trajectory.to_csv(path)``: the same
     names, units and values (the CSV's ``%.17g`` round-trips every float), without the file.
@@ -374,8 +418,9 @@ class Run:
 def load_run(path: str | Path, *, trajectory: Table | None = None) -> Run:
     """Read a simulation folder (see the module docstring).
 
-    ``trajectory``: the table of the folder's ``trajectory.csv`` in hand (:func:`trajectory_table`:
-    the process that writes it), used instead of reading the file (which need not be written yet).
+    ``trajectory``: the table of the folder's ``trajectory.csv`` in hand (a :class:`Table`, or the
+    :class:`~tiltquad.sim.result.Trajectory` that writes it, through :func:`trajectory_table`), used
+    instead of reading the file (which need not be written yet).
 
     Raises
     ------
@@ -387,6 +432,10 @@ def load_run(path: str | Path, *, trajectory: Table | None = None) -> Run:
     if not path.is_dir():
         raise InputError(f"{path}: not a folder (expected the output folder of `tiltquad simulate`)")
     _check_entries(path)
+    if trajectory is not None and not isinstance(trajectory, Table):
+        if not (callable(getattr(trajectory, "columns", None)) and callable(getattr(trajectory, "table", None))):
+            raise InputError(f"trajectory = {shown(trajectory)}: expected a Table or a Trajectory")
+        trajectory = trajectory_table(trajectory, path / TRAJECTORY)
     if trajectory is None and not _present(path / TRAJECTORY):
         raise InputError(f"{path}: no {TRAJECTORY} (expected the output folder of `tiltquad simulate`)")
     traj = read_csv(path / TRAJECTORY) if trajectory is None else trajectory

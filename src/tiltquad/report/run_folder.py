@@ -32,7 +32,7 @@ from .._io import atomic_write_text
 from .._rundir import check_target, staged_folder
 from ..params import VehicleParams
 from ..sim.scenarios import ScenarioResult
-from ._load import POSE
+from ._load import POSE, TRAJECTORY, trajectory_table
 
 __all__ = ["write_run", "PERTURBATION", "POSE_FILE", "POSE_COLUMNS"]
 
@@ -56,7 +56,12 @@ def write_run(result: ScenarioResult, params: VehicleParams, folder: str | os.Pa
     ``simulate`` run, unless ``force``."""
     folder = check_target(folder, "simulate", force=force)
     with staged_folder(folder, "simulate") as tmp:
-        _write_files(result, params, tmp, plots=plots, faults=tuple(faults), plot_worker=plot_worker)
+        try:
+            _write_files(result, params, tmp, plots=plots, faults=tuple(faults), plot_worker=plot_worker)
+        except BaseException:
+            if plot_worker is not None:  # its children draw into tmp: end them before tmp is removed
+                plot_worker.close()
+            raise
     return folder
 
 
@@ -94,6 +99,7 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
 
     traj = result.trajectory
     traj.save(folder / "trajectory.npz")
+    table = trajectory_table(traj, folder / TRAJECTORY)  # as read_csv will read the CSV below
     # Nested measures (a failure flight's "recovery") sit beside the scalar metrics.
     metrics = {k: v for k, v in result.metrics.items() if not isinstance(v, dict)}
     nested = {k: v for k, v in result.metrics.items() if isinstance(v, dict)}
@@ -110,7 +116,7 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
         from .static import lend_worker
 
         atomic_write_text(folder / "summary.json", to_json({**summary, **fault_records}))
-        lend_worker(plot_worker, folder, folder / "plots", formats=("png",), npz=True)
+        lend_worker(plot_worker, folder, folder / "plots", formats=("png",), trajectory=table)
     traj.to_csv(folder / "trajectory.csv")  # after: the worker reads the .npz (~0.2 s sooner)
     ctrl = result.controller_object
     if isinstance(ctrl, LQRController):
@@ -130,9 +136,7 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
     summary.update(fault_records)
     atomic_write_text(folder / "summary.json", to_json(summary))
     if plots:
-        from ._load import TRAJECTORY, trajectory_table
         from .static import build_static
 
-        # the table of the trajectory.csv just written, as read_csv would read it
         build_static([folder], folder / "plots", formats=("png",), subfolders=False, worker=plot_worker,
-                     trajectory=trajectory_table(traj, folder / TRAJECTORY))
+                     trajectory=table)

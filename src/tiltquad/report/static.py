@@ -21,7 +21,9 @@ from ..params import VehicleParams
 from ..state import INPUT_NAMES
 from . import labels
 from .labels import LIMIT_SHOWN, slugify
-from ._load import TRAJECTORY, Run, Table, is_montecarlo_dir, load_run, params_from_summary, trajectory_table
+from .._io import atomic_write_bytes
+from ._load import (TRAJECTORY, Run, Table, is_montecarlo_dir, load_run, params_from_summary, table_digest,
+                    table_from_npz)
 from .documents import document_loader
 from .geometry import ROTOR_RADIUS, vehicle_pose
 
@@ -202,14 +204,19 @@ def gains_plot(K, state_names: Sequence[str], input_names: Sequence[str], ax) ->
 
 
 def _save(fig, base: Path, formats: Sequence[str], dpi: float) -> list[Path]:
+    """Write ``fig`` as ``base.<fmt>`` for each format, each through a temporary file and a rename
+    (a reader, or a figure of another process, never meets half a file)."""
+    import io
+
     out = []
     for fmt in formats:
         p = base.with_suffix("." + fmt)
         # No timestamps in the files, so they are reproducible.
         meta = {"Date": None} if fmt == "svg" else ({"Software": None} if fmt == "png" else {})
         kw = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
-        fig.savefig(p, format=fmt, dpi=dpi, metadata=meta, **kw)
-        out.append(p)
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta, **kw)
+        out.append(atomic_write_bytes(p, buf.getvalue()))
     return out
 
 
@@ -240,7 +247,7 @@ def _run_jobs(jobs: list[_Job]) -> list[Path]:
 
     (No fork here: forking inside a library call is unsafe in a process with other threads — a
     notebook, a Dask worker, the OpenMP pool of the compiled batch. A caller that owns its process,
-    the command line, may lend :class:`PlotWorker` processes instead.)
+    the command line, may lend a :class:`PlotWorker` instead.)
     """
     return [p for job in jobs for p in job()]
 
@@ -253,7 +260,7 @@ WORKER_SHARES = (("states", "inputs", "path3d"), ("linear_vs_nonlinear", "gains"
 _WORKER_TIMEOUT_S = 120.0
 _WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
                 "from tiltquad.report.static import _serve_worker; _serve_worker()")
-#: The child runs single-threaded (no BLAS or OpenMP pool), so that it may fork.
+#: The process runs single-threaded (no BLAS or OpenMP pool), so that it may fork.
 _WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 _MAX_LINE = 1 << 20
 
@@ -262,7 +269,7 @@ class PlotWorker:
     """A Python process that draws figures for :func:`build_static`, so that the caller's process
     never imports matplotlib and both cores draw at once (``tiltquad simulate``).
 
-    Started early (``PlotWorker()``: the child imports matplotlib and draws a first small figure,
+    Started early (``PlotWorker()``: the process imports matplotlib and draws a first small figure,
     which loads the fonts, while the caller still simulates). Each request (:meth:`submit`, one
     share of one folder's figures) is drawn by a child it forks for it, so two requests are drawn
     at once, each with matplotlib loaded already. Used for one folder, then closed (a context
@@ -272,9 +279,10 @@ class PlotWorker:
     (``python -I``: no ``PYTHONPATH``, no current folder, no user site on its path) with the folder
     of the very ``tiltquad`` package that is running put first, so it loads no code the caller would
     not; single-threaded (:data:`_WORKER_ENV`), so its forks are safe. It reads one JSON request a
-    line on stdin and answers each with one line on stdout; whatever goes wrong in it (it or a child
-    dies, times out, answers garbage), the caller draws those figures itself, so the files are the
-    same.
+    line on stdin and answers each with one line on stdout (the names of the files written); when
+    stdin closes with children still drawing (the caller is gone), it ends them. Whatever goes
+    wrong in it (it or a child dies, times out, answers garbage), the caller draws those figures
+    itself, so the files are the same.
     """
 
     def __init__(self) -> None:
@@ -282,10 +290,11 @@ class PlotWorker:
 
         root = str(Path(__file__).resolve().parents[2])
         self._proc = subprocess.Popen([sys.executable, "-I", "-c", _WORKER_CODE, root], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, bufsize=0,
                                       env={**os.environ, **_WORKER_ENV}, start_new_session=True)
         self.requests: dict[int, dict] = {}  # by id, as sent
         self._answers: dict[int, object] = {}
+        self._buf = b""  # answer bytes read, not yet a whole line
         self.ok: bool | None = None  # did every answer so far bring its files (None: none yet)
 
     @property
@@ -300,9 +309,8 @@ class PlotWorker:
         rid = len(self.requests)
         self.requests[rid] = request = {**request, "id": rid}
         try:
-            self._proc.stdin.write(json.dumps(request) + "\n")
-            self._proc.stdin.flush()
-        except OSError:  # the process is gone: result() says so
+            self._proc.stdin.write((json.dumps(request) + "\n").encode())
+        except (OSError, ValueError):  # the process is gone (or closed): result() says so
             pass
         return rid
 
@@ -310,32 +318,43 @@ class PlotWorker:
         """The id of the request sent that equals ``request`` (its id aside), or None."""
         return next((k for k, r in self.requests.items() if {**r, "id": None} == {**request, "id": None}), None)
 
-    def result(self, rid: int, expected: Sequence[Path]) -> bool:
-        """Wait for the answer to request ``rid`` (at most :data:`_WORKER_TIMEOUT_S`); True if it
-        wrote exactly the files ``expected``."""
+    def _read_answers(self, until: int, deadline: float) -> None:
+        """Read whole answer lines (unbuffered: ``select`` sees every byte not yet read) until the
+        answer to ``until`` is in, the process ends or ``deadline`` (``time.monotonic``) passes."""
         import json
         import selectors
         import time
 
-        deadline = time.monotonic() + _WORKER_TIMEOUT_S
-        try:
-            with selectors.DefaultSelector() as sel:
-                sel.register(self._proc.stdout, selectors.EVENT_READ)
-                while rid not in self._answers:
-                    if not sel.select(timeout=max(0.0, deadline - time.monotonic())):
-                        break
-                    line = self._proc.stdout.readline(_MAX_LINE)
-                    if not line:
-                        break
+        fd = self._proc.stdout.fileno()
+        with selectors.DefaultSelector() as sel:
+            sel.register(fd, selectors.EVENT_READ)
+            while until not in self._answers:
+                while b"\n" in self._buf:
+                    line, self._buf = self._buf.split(b"\n", 1)
                     answer = json.loads(line)
-                    self._answers[int(answer["id"])] = answer["paths"]
+                    self._answers[int(answer["id"])] = answer["names"]
+                if until in self._answers or not sel.select(timeout=max(0.0, deadline - time.monotonic())):
+                    return
+                data = os.read(fd, 65536)
+                if not data or len(self._buf) > _MAX_LINE:
+                    return
+                self._buf += data
+
+    def result(self, rid: int, expected: Sequence[Path]) -> bool:
+        """Wait for the answer to request ``rid`` (at most :data:`_WORKER_TIMEOUT_S`); True if it
+        wrote exactly the files ``expected``, which are in the request's ``out`` folder."""
+        import time
+
+        try:
+            if not self._proc.stdout.closed:
+                self._read_answers(rid, time.monotonic() + _WORKER_TIMEOUT_S)
         except Exception:  # noqa: BLE001 - any failure of the process: the caller draws instead
             pass
-        paths = self._answers.get(rid)
+        names = self._answers.get(rid)
         if rid not in self._answers:
             self.close()
-        ok = (isinstance(paths, list) and sorted(map(str, paths)) == sorted(str(p.resolve()) for p in expected)
-              and all(Path(p).is_file() for p in expected))
+        ok = (isinstance(names, list) and sorted(map(str, names)) == sorted(p.name for p in expected)
+              and all(p.is_file() for p in expected))
         self.ok = ok and self.ok is not False
         return ok
 
@@ -389,46 +408,61 @@ def _warm_up(plt) -> None:
             plt.close(fig)
 
 
+def _write_all(data: bytes) -> None:
+    """Write ``data`` to stdout whole (an answer line, ~100 bytes: below ``PIPE_BUF``, one write)."""
+    while data:
+        data = data[os.write(1, data):]
+
+
 def _serve_worker() -> None:
     """The process of :class:`PlotWorker`: import matplotlib (and :func:`_warm_up`), then, for
     each request line ``{"id", "dir", "out", "stems", "formats", "dpi", "npz"}`` on stdin, fork a
     child that draws the figures ``stems`` of the folder ``dir`` into ``out`` and answers
-    ``{"id", "paths": [...]}`` on stdout (``paths`` null where it failed; this process answers so
-    for a child that died). ``npz``: the trajectory is read from the folder's ``trajectory.npz``
-    (exact, ~100 times faster than parsing ``trajectory.csv``), which the caller has just written
-    beside the CSV with the same values. Ends when stdin closes and its children have."""
+    ``{"id", "names": [...]}`` on stdout (the file names written; ``null`` where it failed; this
+    process answers so for a child that died). ``npz``: ``null``, or ``{"names", "units",
+    "digest"}`` of the trajectory table the caller has in hand, which the child reads from the
+    folder's ``trajectory.npz`` (:func:`~tiltquad.report._load.table_from_npz`: that table or a
+    failure) instead of parsing ``trajectory.csv``. Ends when stdin closes, ending the children
+    still drawing then (the caller closes it only once every answer is in: otherwise it is gone)."""
     import json
     import selectors
-    import time
-
-    from ..sim.result import Trajectory  # before the forks, as matplotlib
+    import signal
 
     _warm_up(_plt())
     children: dict[int, object] = {}
-    buf, reading = b"", True
+    buf = b""
     with selectors.DefaultSelector() as sel:
         sel.register(0, selectors.EVENT_READ)
-        while reading or children:
-            if reading and sel.select(timeout=0.02):
+        while True:
+            if sel.select(timeout=0.02):
                 data = os.read(0, 65536)
-                reading = bool(data) and len(buf) < _MAX_LINE
+                if not data or len(buf) > _MAX_LINE:
+                    break
                 buf += data
-                while reading and b"\n" in buf:
+                while b"\n" in buf:
                     line, buf = buf.split(b"\n", 1)
                     rid = _rid(line)
                     pid = os.fork()
                     if pid == 0:
-                        _draw_request(line, rid, Trajectory)
+                        _draw_request(line, rid)
                     children[pid] = rid
-            elif not reading:
-                time.sleep(0.02)
-            for pid in list(children):
-                done, status = os.waitpid(pid, os.WNOHANG)
-                if done:
-                    rid = children.pop(pid)
-                    if status != 0:
-                        os.write(1, (json.dumps({"id": rid, "paths": None}) + "\n").encode())
+            _reap(children, os.WNOHANG)
+    for pid in children:
+        os.kill(pid, signal.SIGKILL)
+    _reap(children, 0)
     os._exit(0)  # nothing left to flush or close; the interpreter's teardown of matplotlib takes ~0.25 s
+
+
+def _reap(children: dict, flags: int) -> None:
+    """Reap the ended children (``flags`` 0: wait for all); answer ``null`` for one that did not."""
+    import json
+
+    for pid in list(children):
+        done, status = os.waitpid(pid, flags)
+        if done:
+            rid = children.pop(pid)
+            if status != 0:
+                _write_all((json.dumps({"id": rid, "names": None}) + "\n").encode())
 
 
 def _rid(line: bytes):
@@ -440,48 +474,52 @@ def _rid(line: bytes):
         return None
 
 
-def _draw_request(line: bytes, rid, Trajectory) -> None:
+def _draw_request(line: bytes, rid) -> None:
     """A forked child of :func:`_serve_worker`: draw one request, answer it, exit."""
     import json
 
     try:
         req = json.loads(line)
+        folder = Path(req["dir"])
         # The output folder's parent is the caller's (staged) run folder: if the caller has given
         # up and removed it, stop here rather than create it again.
         Path(req["out"]).mkdir(exist_ok=True)
-        table = None
-        if req["npz"]:
-            folder = Path(req["dir"])
-            table = trajectory_table(Trajectory.load(folder / "trajectory.npz"), folder / TRAJECTORY)
-        paths = build_static([req["dir"]], req["out"], formats=tuple(req["formats"]), dpi=float(req["dpi"]),
+        spec = req["npz"]
+        table = None if spec is None else table_from_npz(folder / "trajectory.npz", spec["names"], spec["units"],
+                                                         spec["digest"], folder / TRAJECTORY)
+        paths = build_static([folder], req["out"], formats=tuple(req["formats"]), dpi=float(req["dpi"]),
                              subfolders=False, only=tuple(req["stems"]), trajectory=table)
-        answer = [str(p) for p in paths]
+        answer = [p.name for p in paths]
     except BaseException:  # noqa: BLE001 - any failure: the caller draws these figures itself
         answer = None
     try:
-        os.write(1, (json.dumps({"id": rid, "paths": answer}) + "\n").encode())  # one write: whole
+        _write_all((json.dumps({"id": rid, "names": answer}) + "\n").encode())
     except BaseException:  # noqa: BLE001 - unanswered: the worker answers for this child
         os._exit(1)
     os._exit(0)
 
 
-def _request(folder, out_dir, stems: Sequence[str], formats: Sequence[str], dpi: float, npz: bool) -> dict:
-    """A :class:`PlotWorker` request for the figures ``stems`` of ``folder``."""
+def _request(folder, out_dir, stems: Sequence[str], formats: Sequence[str], dpi: float,
+             trajectory: Table | None) -> dict:
+    """A :class:`PlotWorker` request for the figures ``stems`` of ``folder`` (``trajectory``: the
+    table in hand, which the child reads from the ``.npz`` beside the CSV, or nothing)."""
+    npz = None if trajectory is None else {"names": list(trajectory.names),
+                                           "units": [trajectory.units[n] for n in trajectory.names],
+                                           "digest": table_digest(trajectory)}
     return {"dir": str(Path(folder).resolve()), "out": str(Path(out_dir).resolve()), "formats": list(formats),
-            "dpi": dpi, "stems": list(stems), "npz": bool(npz)}
+            "dpi": dpi, "stems": list(stems), "npz": npz}
 
 
 def lend_worker(worker: PlotWorker, folder: str | os.PathLike, out_dir: str | os.PathLike, *,
                 stems: Sequence[str] = WORKER_SHARES[0], formats: Sequence[str] = FORMATS, dpi: float = 150,
-                npz: bool = False) -> None:
+                trajectory: Table | None = None) -> None:
     """Have ``worker`` start on the figures ``stems`` (one of :data:`WORKER_SHARES`) of ``folder``
-    now, once the files those read are written (for the first share: ``trajectory.csv``,
-    ``summary.json``'s parameters, the pose reference); the :func:`build_static` call with the same
-    folder, ``out_dir``, ``formats``, ``dpi`` and worker (and a ``trajectory`` exactly when
-    ``npz``) has it draw the other shares and collects them all (the files are the same). ``npz``:
-    the worker reads the trajectory from ``trajectory.npz``, written by the caller beside
-    ``trajectory.csv`` with the same values."""
-    request = _request(folder, out_dir, stems, formats, dpi, npz)
+    now, once the files those read are written (for the first share: ``summary.json``'s
+    parameters, the pose reference, and ``trajectory.csv`` or, with ``trajectory`` (the table in
+    hand), ``trajectory.npz``); the :func:`build_static` call with the same folder, ``out_dir``,
+    ``formats``, ``dpi``, ``trajectory`` and worker has it draw the other shares and collects them
+    all (the files are the same; a call with other arguments ends the worker and draws all)."""
+    request = _request(folder, out_dir, stems, formats, dpi, trajectory)
     if worker.lent(request) is None:
         worker.submit(request)
 
@@ -501,9 +539,9 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     ``dpi``. With a :class:`PlotWorker` (one folder, ``subfolders=False``, parameters read from
     the folder), its children draw the :data:`WORKER_SHARES` at once (each from now, or since
     :func:`lend_worker` gave it), this process waits (and draws any figure one of them failed);
-    the files are the same. ``trajectory`` (one
-    folder): the table of its ``trajectory.csv`` in hand
-    (:func:`~tiltquad.report._load.trajectory_table`), not read again.
+    a worker lent anything else is ended first and this process draws all. The files are the
+    same. ``trajectory`` (one folder): the table of its ``trajectory.csv`` in hand
+    (:func:`~tiltquad.report._load.trajectory_table`, or the Trajectory), not read again.
 
     Returns
     -------
@@ -522,6 +560,7 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
         if is_montecarlo_dir(d) or document_loader(d) is not None:
             continue  # a Monte Carlo folder has its own plots/*.png; the others have no flight
         run = load_run(d, trajectory=trajectory)
+        trajectory = trajectory if trajectory is None else run.trajectory  # a Trajectory given: its table
         P = params or (params_from_summary(run.summary["params"]) if isinstance(run.summary.get("params"), dict)
                        else None) or VehicleParams.default()
         name = slugify(run.name)
@@ -536,13 +575,20 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
         jobs += [_Job(make, draw, folder / f"{prefix}{stem}", formats, dpi)
                  for stem, make, draw in _figures(run, P) if only is None or stem in only]
     lent: list[tuple[int, list[_Job]]] = []
-    if worker is not None and len(dirs) == 1 and not subfolders and params is None and only is None:
-        for stems in WORKER_SHARES:
-            share = [j for j in jobs if j.base.name in stems]
-            if share:
-                request = _request(dirs[0], out_dir, stems, formats, dpi, trajectory is not None)
-                rid = worker.lent(request)
-                lent.append((worker.submit(request) if rid is None else rid, share))
+    if worker is not None:
+        wanted = []
+        if len(dirs) == 1 and not subfolders and params is None and only is None:
+            for stems in WORKER_SHARES:
+                share = [j for j in jobs if j.base.name in stems]
+                if share:
+                    wanted.append((_request(dirs[0], out_dir, stems, formats, dpi, trajectory), share))
+        if any(all(worker.lent(q) != k for q, _ in wanted) for k in worker.requests):
+            worker.close()  # lent something this call does not collect: its child may write our files
+            worker.ok = False
+        else:
+            for q, share in wanted:
+                rid = worker.lent(q)
+                lent.append((worker.submit(q) if rid is None else rid, share))
     mine = [j for j in jobs if not any(j in js for _, js in lent)]
     _run_jobs(mine)
     for rid, share in lent:
