@@ -11,7 +11,7 @@ the median wall time, the CPU time (user + sys) of the command with the process 
 figures (:class:`tiltquad.report.static.PlotWorker`, whose forked children draw two shares at
 once), and that of the command's own process alone (it flies, writes the files and waits; it
 never imports matplotlib). With plots the total CPU over the two cores is the floor of the wall
-time: the figures cost matplotlib ~2.4 CPU-s. On a loaded machine the CPU times are the better
+time: the figures cost matplotlib 2.0-2.4 CPU-s. On a loaded machine the CPU times are the better
 figures (the load average is printed next to them). Prints a table and writes
 out/bench/single.json.
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import filecmp
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,55 +14,82 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from test_report import make_flight
 
 import tiltquad as tq
 from tiltquad.errors import InputError
+from tiltquad.report import static
 from tiltquad.report._load import TRAJECTORY, load_run, read_csv, trajectory_table
 from tiltquad.report.run_folder import write_run
 from tiltquad.report.static import WORKER_SHARES, PlotWorker, build_static, lend_worker
 
 P = tq.VehicleParams.default()
+ALL_STEMS = {s for share in WORKER_SHARES for s in share}
+DPI = 60  # the files are compared, not looked at: small ones are quick
 
 
 def _flight():
     """A short real flight (hover-recovery at a coarse step, ~0.5 s)."""
     return tq.sim.scenarios.run_scenario("hover-recovery", P, dt=0.002, controller_dt=0.004)
 
-ALL_STEMS = {s for share in WORKER_SHARES for s in share}
+
+@pytest.fixture(scope="module")
+def fabricated(tmp_path_factory):
+    """(a fabricated flight folder, its figures drawn by this process alone)."""
+    tmp = tmp_path_factory.mktemp("fabricated")
+    run = make_flight(tmp / "flight")
+    return run, build_static([run], tmp / "alone", formats=("png",), subfolders=False, dpi=DPI)
 
 
 def _same(a, b) -> bool:
+    """The same file names (in any order), byte for byte."""
+    a, b = sorted(a, key=lambda p: p.name), sorted(b, key=lambda p: p.name)
     return [p.name for p in a] == [p.name for p in b] and all(filecmp.cmp(x, y, shallow=False) for x, y in zip(a, b))
 
 
-def test_a_worker_writes_the_very_files_of_one_process(tmp_path):
-    run = make_flight(tmp_path / "flight")
-    alone = build_static([run], tmp_path / "alone", formats=("png",), subfolders=False)
+def _request(run, out, stems, dpi=DPI):
+    return {"dir": str(Path(run).resolve()), "out": str(Path(out).resolve()), "formats": ["png"], "dpi": dpi,
+            "stems": list(stems), "npz": None}
+
+
+def _children(pid: int) -> list[int]:
+    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+
+def _wait_for_child(w: PlotWorker) -> int:
+    deadline = time.monotonic() + 60
+    while not _children(w._proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.005)
+    (child,) = _children(w._proc.pid)
+    return child
+
+
+def test_a_worker_writes_the_very_files_of_one_process(fabricated, tmp_path):
+    run, alone = fabricated
     with PlotWorker() as w:
-        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, worker=w)
+        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, dpi=DPI, worker=w)
         assert w.used and w.ok
         assert [r["stems"] for r in w.requests.values()] == [list(s) for s in WORKER_SHARES]
     assert {p.stem for p in alone} == ALL_STEMS
     assert _same(alone, shared)
 
 
-def test_a_share_lent_early_is_drawn_once_and_collected(tmp_path):
-    run = make_flight(tmp_path / "flight")
-    alone = build_static([run], tmp_path / "alone", formats=("png",), subfolders=False)
+def test_a_share_lent_early_is_drawn_once_and_collected(fabricated, tmp_path):
+    run, alone = fabricated
     with PlotWorker() as w:
-        lend_worker(w, run, tmp_path / "shared", formats=("png",))
-        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, worker=w)
+        lend_worker(w, run, tmp_path / "shared", formats=("png",), dpi=DPI)
+        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, dpi=DPI, worker=w)
         assert w.ok and len(w.requests) == len(WORKER_SHARES)  # the first share is not sent twice
     assert _same(alone, shared)
 
 
-def test_the_caller_never_imports_matplotlib(tmp_path):
-    run = make_flight(tmp_path / "flight")
+def test_the_caller_never_imports_matplotlib(fabricated, tmp_path):
+    run, _ = fabricated
     code = ("import sys; from tiltquad.report.static import PlotWorker, build_static\n"
             "with PlotWorker() as w:\n"
             f"    files = build_static([{str(run)!r}], {str(tmp_path / 'out')!r}, formats=('png',), subfolders=False,"
-            " worker=w)\n"
+            f" dpi={DPI}, worker=w)\n"
             "    assert w.ok, 'the worker failed'\n"
             "print(len(files), 'matplotlib' in sys.modules)\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
@@ -69,90 +97,132 @@ def test_the_caller_never_imports_matplotlib(tmp_path):
     assert p.stdout.split() == [str(len(ALL_STEMS)), "False"]
 
 
-def test_a_dead_worker_costs_only_time(tmp_path):
-    run = make_flight(tmp_path / "flight")
-    alone = build_static([run], tmp_path / "alone", formats=("png",), subfolders=False)
+def test_a_dead_worker_costs_only_time(fabricated, tmp_path):
+    run, alone = fabricated
     w = PlotWorker()
     w._proc.kill()
     w._proc.wait()
     try:
-        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, worker=w)
+        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, dpi=DPI, worker=w)
     finally:
         w.close()
     assert w.ok is False
     assert _same(alone, shared)
 
 
-def _children(pid: int) -> list[int]:
-    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-
-
-def test_a_child_killed_mid_figure_is_answered_for_at_once(tmp_path):
-    """The worker reports a child that died without answering (here: SIGKILL while it draws), so
-    the caller draws that share itself at once instead of waiting for the timeout."""
-    run = make_flight(tmp_path / "flight")
-    alone = build_static([run], tmp_path / "alone", formats=("png",), subfolders=False)
+def test_a_worker_that_cannot_start_costs_only_time(fabricated, tmp_path, monkeypatch):
+    """No interpreter to start (an embedding sets ``sys.executable`` to ""): the flight and its
+    figures go on, drawn here."""
+    run, alone = fabricated
+    monkeypatch.setattr(sys, "executable", "")
     with PlotWorker() as w:
-        rid = w.submit({"dir": str(run.resolve()), "out": str((tmp_path / "out").resolve()), "formats": ["png"],
-                        "dpi": 150, "stems": list(ALL_STEMS), "npz": None})
-        deadline = time.monotonic() + 60
-        while not _children(w._proc.pid) and time.monotonic() < deadline:
-            time.sleep(0.005)
-        (child,) = _children(w._proc.pid)
-        os.kill(child, signal.SIGKILL)
-        t0 = time.monotonic()
-        assert w.result(rid, [tmp_path / "out" / f"{s}.png" for s in ALL_STEMS]) is False
-        assert time.monotonic() - t0 < 10
-        assert w._proc.poll() is None  # the worker itself goes on: a later share is still drawn
-        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, worker=w)
-        assert w.ok is False  # one answer failed
+        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, dpi=DPI, worker=w)
+        assert w.ok is False
     assert _same(alone, shared)
 
 
-def test_the_worker_loads_no_code_from_pythonpath_or_the_current_folder(tmp_path, monkeypatch):
+def test_a_child_killed_mid_figure_is_answered_for_at_once(fabricated, tmp_path):
+    """The worker reports a child that died without answering (here: SIGKILL while it draws), so
+    the caller knows at once instead of waiting for the timeout; the worker goes on."""
+    run, alone = fabricated
+    with PlotWorker() as w:
+        rid = w.submit(_request(run, tmp_path / "out", ALL_STEMS, dpi=150))
+        os.kill(_wait_for_child(w), signal.SIGKILL)
+        t0 = time.monotonic()
+        assert w.result(rid, [tmp_path / "out" / f"{s}.png" for s in ALL_STEMS]) is False
+        assert time.monotonic() - t0 < 10
+        rid = w.submit(_request(run, tmp_path / "later", ALL_STEMS))
+        assert w.result(rid, [tmp_path / "later" / f"{s}.png" for s in ALL_STEMS]) is True
+        assert w.ok is False  # one answer failed
+    assert _same(alone, (tmp_path / "later").iterdir())
+
+
+def test_a_failed_share_leaves_no_temporary_file(fabricated, tmp_path, monkeypatch):
+    """A child killed while it writes a figure leaves ``.<name>.*.tmp``: the caller removes it
+    before it draws the share itself."""
+    run, alone = fabricated
+    out = tmp_path / "shared"
+    out.mkdir()
+    real = PlotWorker.result
+
+    def result(self, rid, expected):  # as if the child died in the middle of its first file
+        (out / f".{expected[0].name}.k1ll3d.tmp").write_bytes(b"half a PNG")
+        self._answers[rid] = None
+        return real(self, rid, expected)
+
+    monkeypatch.setattr(PlotWorker, "result", result)
+    with PlotWorker() as w:
+        shared = build_static([run], out, formats=("png",), subfolders=False, dpi=DPI, worker=w)
+    assert _same(alone, shared)
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in alone)
+
+
+def test_the_worker_loads_no_code_from_pythonpath_or_the_current_folder(fabricated, tmp_path, monkeypatch):
+    run, alone = fabricated
     planted = tmp_path / "planted"
     marker = tmp_path / "planted-code-ran"
-    for mod in ("matplotlib", "numpy", "tiltquad"):
+    for mod in ("matplotlib", "numpy", "tiltquad", "selectors", "json"):
         (planted / mod).mkdir(parents=True)
         (planted / mod / "__init__.py").write_text(f"open({str(marker)!r}, 'a').write({mod!r})\nraise SystemExit(3)\n")
+    # a matplotlibrc where the command is run changes nothing either (nor runs LaTeX)
+    (planted / "matplotlibrc").write_text("figure.facecolor: red\ntext.usetex: True\n")
     monkeypatch.setenv("PYTHONPATH", str(planted))
     monkeypatch.chdir(planted)
-    run = make_flight(tmp_path / "flight")
     with PlotWorker() as w:
-        files = build_static([run], tmp_path / "out", formats=("png",), subfolders=False, worker=w)
+        files = build_static([run], tmp_path / "out", formats=("png",), subfolders=False, dpi=DPI, worker=w)
         ok = w.ok
     assert not marker.exists()
-    assert ok and {p.stem for p in files} == ALL_STEMS
+    assert ok and _same(alone, files)
 
 
-def test_a_worker_never_recreates_a_run_folder_the_caller_removed(tmp_path):
+def test_the_figures_ignore_the_users_matplotlibrc(fabricated, tmp_path, monkeypatch):
+    """In this process too: the files are matplotlib's defaults plus the module's style."""
+    run, alone = fabricated
+    import matplotlib
+
+    monkeypatch.setitem(matplotlib.rcParams, "figure.facecolor", "red")
+    monkeypatch.setitem(matplotlib.rcParams, "lines.linewidth", 7.0)
+    assert _same(alone, build_static([run], tmp_path / "out", formats=("png",), subfolders=False, dpi=DPI))
+
+
+def test_a_worker_never_recreates_a_run_folder_the_caller_removed(fabricated, tmp_path):
     """The worker draws into ``<run folder>/plots``; if the (staged) run folder is gone, it stops
     instead of creating it again, and the caller hears a failure."""
-    run = make_flight(tmp_path / "flight")
+    run, _ = fabricated
     gone = tmp_path / "staged-and-removed"
     with PlotWorker() as w:
-        rid = w.submit({"dir": str(run), "out": str(gone / "plots"), "formats": ["png"], "dpi": 60,
-                        "stems": list(WORKER_SHARES[0]), "npz": None})
+        rid = w.submit(_request(run, gone / "plots", WORKER_SHARES[0]))
         assert w.result(rid, [gone / "plots" / f"{s}.png" for s in WORKER_SHARES[0]]) is False
         assert w._proc.poll() is None  # answered (not dead, not timed out)
     assert not gone.exists()
 
 
-def test_close_ends_the_worker_and_its_children(tmp_path):
-    run = make_flight(tmp_path / "flight")
+def test_a_child_dies_with_its_worker(fabricated, tmp_path):
+    """The worker killed alone (the OOM killer): its child does not draw on into the folder the
+    caller then removes (it would create it again with the figures it writes next)."""
+    run, _ = fabricated
+    staged = tmp_path / "staged"
+    (staged / "plots").mkdir(parents=True)
+    with PlotWorker() as w:
+        w.submit(_request(run, staged / "plots", ALL_STEMS, dpi=150))  # ~2 s of drawing
+        _wait_for_child(w)
+        os.kill(w._proc.pid, signal.SIGKILL)
+        w._proc.wait()
+        time.sleep(0.2)
+        shutil.rmtree(staged)
+        time.sleep(3.0)  # a child drawing on would have written its figures by now
+    assert not staged.exists()
+
+
+def test_close_ends_the_worker_and_its_children(fabricated, tmp_path):
+    run, _ = fabricated
     w = PlotWorker()
-    w.submit({"dir": str(run.resolve()), "out": str((tmp_path / "out").resolve()), "formats": ["png"], "dpi": 150,
-              "stems": list(ALL_STEMS), "npz": None})
-    deadline = time.monotonic() + 60
-    while not _children(w._proc.pid) and time.monotonic() < deadline:
-        time.sleep(0.005)
-    kids = _children(w._proc.pid)
+    w.submit(_request(run, tmp_path / "out", ALL_STEMS, dpi=150))
+    kid = _wait_for_child(w)
     w.close()
-    assert kids and w._proc.poll() is not None
-    time.sleep(0.2)
-    for k in kids:  # gone, or a zombie of a parent that is gone (reaped by init)
-        status = Path(f"/proc/{k}/status")
-        assert not status.exists() or "State:\tZ" in status.read_text()
+    assert w._proc.poll() is not None
+    status = Path(f"/proc/{kid}/status")  # gone, or a zombie of a parent that is gone (reaped by init)
+    assert not status.exists() or "State:\tZ" in status.read_text()
 
 
 def test_the_trajectory_in_hand_is_the_table_read_from_its_csv(tmp_path):
@@ -174,43 +244,42 @@ def test_the_command_lines_path_reads_the_npz_and_draws_the_files_of_one_process
         assert w.ok is True and len(w.requests) == len(WORKER_SHARES)
         assert all(r["npz"] and len(r["npz"]["digest"]) == 64 for r in w.requests.values())
     alone = build_static([folder], tmp_path / "alone", formats=("png",), subfolders=False)
-    assert _same(sorted((folder / "plots").iterdir()), sorted(alone))
+    assert _same((folder / "plots").iterdir(), alone)
 
 
-def test_an_npz_that_is_not_the_table_in_hand_is_refused(tmp_path):
+def test_an_npz_that_is_not_the_table_in_hand_is_refused(fabricated, tmp_path):
     """The worker draws the trajectory the caller has in hand or nothing: another flight's .npz
     beside the CSV is refused (by its digest) and the caller draws that share itself."""
-    run = make_flight(tmp_path / "flight")
+    src, alone = fabricated
+    run = tmp_path / "flight"
+    shutil.copytree(src, run)
     _flight().trajectory.save(run / "trajectory.npz")  # not the flight of trajectory.csv
     table = read_csv(run / TRAJECTORY)
-    alone = build_static([run], tmp_path / "alone", formats=("png",), subfolders=False, trajectory=table)
     with PlotWorker() as w:
-        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, worker=w,
+        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, dpi=DPI, worker=w,
                               trajectory=table)
         assert w.ok is False and w._answers[0] is None  # the first share: refused
     assert _same(alone, shared)
 
 
-def test_a_worker_lent_other_arguments_is_ended_before_anything_is_drawn(tmp_path):
+def test_a_worker_lent_other_arguments_is_ended_before_anything_is_drawn(fabricated, tmp_path):
     """A share lent with other arguments (here dpi) would be drawn over this call's files: the
     worker is ended first and this process draws everything."""
-    run = make_flight(tmp_path / "flight")
-    alone = build_static([run], tmp_path / "alone", formats=("png",), subfolders=False, dpi=60)
+    run, alone = fabricated
     with PlotWorker() as w:
         lend_worker(w, run, tmp_path / "shared", formats=("png",), dpi=300)
-        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, worker=w, dpi=60)
+        shared = build_static([run], tmp_path / "shared", formats=("png",), subfolders=False, dpi=DPI, worker=w)
         assert w.ok is False and w._proc.poll() is not None
     time.sleep(0.5)  # a child that outlived the worker would still be writing
     assert _same(alone, shared)
 
 
-def test_two_answers_read_at_once_are_both_collected(tmp_path):
+def test_two_answers_read_at_once_are_both_collected(fabricated, tmp_path):
     """Both children answer before the caller reads: one read takes both lines, and the second
     answer is found in what was read (not waited for until the timeout)."""
-    run = make_flight(tmp_path / "flight")
+    run, _ = fabricated
     with PlotWorker() as w:
-        ids = [w.submit({"dir": str(run.resolve()), "out": str((tmp_path / "out").resolve()), "formats": ["png"],
-                         "dpi": 60, "stems": list(share), "npz": None}) for share in WORKER_SHARES]
+        ids = [w.submit(_request(run, tmp_path / "out", share)) for share in WORKER_SHARES]
         deadline = time.monotonic() + 60
         while (not _children(w._proc.pid)) and time.monotonic() < deadline:
             time.sleep(0.005)
@@ -223,18 +292,14 @@ def test_two_answers_read_at_once_are_both_collected(tmp_path):
         assert time.monotonic() - t0 < 5
 
 
-def test_a_worker_whose_caller_is_gone_ends_its_children(tmp_path):
+def test_a_worker_whose_caller_is_gone_ends_its_children(fabricated, tmp_path):
     """Stdin closes with a child still drawing (the caller was killed): the worker ends it and
     exits, instead of drawing on into a folder nobody collects."""
-    run = make_flight(tmp_path / "flight")
+    run, _ = fabricated
     w = PlotWorker()
     try:
-        w.submit({"dir": str(run.resolve()), "out": str((tmp_path / "out").resolve()), "formats": ["png"],
-                  "dpi": 150, "stems": list(ALL_STEMS), "npz": None})
-        deadline = time.monotonic() + 60
-        while not _children(w._proc.pid) and time.monotonic() < deadline:
-            time.sleep(0.005)
-        (child,) = _children(w._proc.pid)
+        w.submit(_request(run, tmp_path / "out", ALL_STEMS, dpi=150))
+        child = _wait_for_child(w)
         w._proc.stdin.close()
         assert w._proc.wait(timeout=5) == 0
         assert not Path(f"/proc/{child}").exists()
@@ -251,33 +316,75 @@ def test_load_run_takes_the_trajectory_or_its_table_and_refuses_anything_else(tm
     a, b = load_run(folder), load_run(folder, trajectory=res.trajectory)
     assert a.trajectory.names == b.trajectory.names
     assert all(np.array_equal(a.trajectory[n], b.trajectory[n]) for n in a.trajectory.names)
-    try:
+    with pytest.raises(InputError, match=r"^trajectory = \[1.0, 2.0\]: expected a Table or a Trajectory$"):
         load_run(folder, trajectory=[1.0, 2.0])
-    except InputError as exc:
-        assert "trajectory = [1.0, 2.0]" in str(exc) and "\n" not in str(exc)
-    else:
-        raise AssertionError("a list passed as the trajectory")
 
 
-def test_what_the_worker_does_imports_no_scipy(tmp_path):
-    """The worker's own work (matplotlib, the warm-up figure, the .npz reader, the figures of a
-    flight) needs neither SciPy nor the controllers nor the simulator: ~0.2 s of imports it skips."""
-    res = _flight()
+def test_what_the_worker_does_imports_no_scipy(fabricated, tmp_path):
+    """The worker's process (matplotlib, the module's imports) and what its children do (the .npz
+    reader, the figures of a flight, run here in one process the same way) need neither SciPy
+    nor the controllers nor the simulator: ~0.2 s of imports they skip."""
+    run, _ = fabricated
+    with PlotWorker() as w:  # the worker itself: what it has mapped once it has drawn
+        rid = w.submit(_request(run, tmp_path / "w", WORKER_SHARES[0]))
+        assert w.result(rid, [tmp_path / "w" / f"{s}.png" for s in WORKER_SHARES[0]])
+        maps = Path(f"/proc/{w._proc.pid}/maps").read_text()
+        assert "scipy/" not in maps and "matplotlib/" in maps
     folder = tmp_path / "run"
-    write_run(res, P, folder, plots=False)
+    write_run(_flight(), P, folder, plots=False)
     code = ("import sys; from pathlib import Path\n"
             "from tiltquad.report import static\n"
             "from tiltquad.report._load import TRAJECTORY, read_csv, table_digest, table_from_npz\n"
             f"folder = Path({str(folder)!r})\n"
-            "static._warm_up(static._plt())\n"
-            "import tiltquad.report._load as L\n"
+            "static._plt()\n"
             "heavy0 = [m for m in ('scipy', 'tiltquad.control', 'tiltquad.sim') if m in sys.modules]\n"
             "t = read_csv(folder / TRAJECTORY)\n"
             "t2 = table_from_npz(folder / 'trajectory.npz', t.names, [t.units[n] for n in t.names], table_digest(t))\n"
-            f"static.build_static([folder], {str(tmp_path / 'out')!r}, formats=('png',), subfolders=False, trajectory=t2)\n"
+            f"static.build_static([folder], {str(tmp_path / 'out')!r}, formats=('png',), subfolders=False, dpi={DPI},"
+            " trajectory=t2)\n"
             "heavy = [m for m in ('scipy', 'sympy', 'plotly', 'tiltquad.control', 'tiltquad.sim') if m in sys.modules]\n"
             "print(heavy0, heavy)\n")
     p = subprocess.run([sys.executable, "-I", "-c", "import sys; sys.path.insert(0, sys.argv[1]); exec(sys.argv[2])",
                         str(Path(tq.__file__).resolve().parents[1]), code], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.split() == ["[]", "[]"]
+
+
+def test_the_umask_is_read_without_being_changed():
+    """``_io.umask`` (the mode of every file written) reads it: setting it to 0 and back let a file
+    another thread created meanwhile be world-writable."""
+    from tiltquad._io import umask
+
+    calls = []
+    real = os.umask
+    old = real(0o027)
+    try:
+        os.umask = lambda m: calls.append(m) or real(m)
+        assert umask() == 0o027 and calls == []
+    finally:
+        os.umask = real
+        real(old)
+
+
+def test_the_npz_reader_bounds_what_it_reads(tmp_path):
+    """A member that claims 8e13 bytes, or a deflated one (a zip bomb): one-line refusals."""
+    import io
+    import zipfile
+
+    from tiltquad.report._load import table_from_npz
+
+    hdr = "{'descr': '<f8', 'fortran_order': False, 'shape': (10000000000000,), }"
+    hdr += " " * (118 - len(hdr)) + "\n"
+    npy = b"\x93NUMPY\x01\x00" + len(hdr).to_bytes(2, "little") + hdr.encode() + b"\0" * 64
+    for name, kind, data in (("huge", zipfile.ZIP_STORED, npy), ("deflated", zipfile.ZIP_DEFLATED, b"\0" * 1_000_000)):
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", kind) as z:
+            for k in ("t", "x", "u_cmd", "u", "reference"):
+                z.writestr(k + ".npy", data)
+        (tmp_path / f"{name}.npz").write_bytes(buf.getvalue())
+        with pytest.raises(InputError, match=r"not a saved tiltquad trajectory \((MemoryError|ValueError)\)$"):
+            table_from_npz(tmp_path / f"{name}.npz", ["t"], ["s"], "0" * 64)
+
+
+def test_the_static_module_has_no_warm_up_left():
+    assert not hasattr(static, "_warm_up")

@@ -39,7 +39,16 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 
 
 def umask() -> int:
-    """The process's current umask (read without changing it)."""
+    """The process's current umask, read without changing it (``/proc/self/status``: setting it
+    to 0 and back would let a file another thread creates meanwhile be world-writable); where
+    that file has no ``Umask:`` line (not Linux), set and restored."""
+    try:
+        with open("/proc/self/status", "rb") as fh:
+            for line in fh:
+                if line.startswith(b"Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
     mask = os.umask(0)
     os.umask(mask)
     return mask

@@ -37,6 +37,7 @@ import math
 import os
 import re
 import stat
+import zipfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
@@ -252,9 +253,12 @@ def table_from_npz(path: str | Path, names, units, digest: str, csv_path: Path |
     data = read_regular_file(path, MAX_TABLE_BYTES)
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            # members stored, not deflated (as np.savez writes them): no more bytes than the file
+            if any(i.compress_type != zipfile.ZIP_STORED for i in z.zip.infolist()):
+                raise ValueError("compressed members")
             parts = [np.asarray(z[k], dtype=np.float64) for k in _NPZ_TABLE]
         arr = np.column_stack(parts)
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, MemoryError, zipfile.BadZipFile) as exc:  # MemoryError: a header's shape
         raise InputError(f"{path}: not a saved tiltquad trajectory ({type(exc).__name__})") from None
     names, units = tuple(names), tuple(units)
     if arr.ndim != 2 or arr.shape[1] != len(names) or len(units) != len(names):

@@ -10,6 +10,7 @@ plots); the Agg backend is selected without probing for an interactive one.
 
 from __future__ import annotations
 
+import glob
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -233,7 +234,11 @@ class _Job:
 
     def __call__(self) -> list[Path]:
         plt = _plt()  # imported by the first job a process runs (~0.5 s), not before
-        with plt.rc_context(_STYLE):
+        with plt.rc_context():
+            # matplotlib's own defaults, not a matplotlibrc's (the current folder's, the user's):
+            # the same files wherever they are drawn, and no text.usetex running LaTeX
+            plt.rcdefaults()
+            plt.rcParams.update(_STYLE)
             fig = self.make(plt)
             try:
                 self.draw(fig)
@@ -258,7 +263,10 @@ def _run_jobs(jobs: list[_Job]) -> list[Path]:
 #: ``lqr.json``, ~0.3 s later in ``tiltquad simulate``) for the second. Measured to end together.
 WORKER_SHARES = (("states", "inputs", "path3d"), ("linear_vs_nonlinear", "gains"))
 _WORKER_TIMEOUT_S = 120.0
-_WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); "
+# The running package's folder goes before site-packages (so that it, not another installed copy, is
+# imported) but after the standard library (nothing there may shadow a module of it).
+_WORKER_CODE = ("import sys; sys.path.insert(next((k for k, p in enumerate(sys.path) if p.endswith("
+                "('site-packages', 'dist-packages'))), len(sys.path)), sys.argv[1]); "
                 "from tiltquad.report.static import _serve_worker; _serve_worker()")
 #: The process runs single-threaded (no BLAS or OpenMP pool), so that it may fork.
 _WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -269,29 +277,33 @@ class PlotWorker:
     """A Python process that draws figures for :func:`build_static`, so that the caller's process
     never imports matplotlib and both cores draw at once (``tiltquad simulate``).
 
-    Started early (``PlotWorker()``: the process imports matplotlib and draws a first small figure,
-    which loads the fonts, while the caller still simulates). Each request (:meth:`submit`, one
+    Started early (``PlotWorker()``: the process imports matplotlib while the caller still
+    simulates). Each request (:meth:`submit`, one
     share of one folder's figures) is drawn by a child it forks for it, so two requests are drawn
     at once, each with matplotlib loaded already. Used for one folder, then closed (a context
     manager), which ends it and its children.
 
     The process is a fresh interpreter (``subprocess``; the caller never forks), run isolated
-    (``python -I``: no ``PYTHONPATH``, no current folder, no user site on its path) with the folder
-    of the very ``tiltquad`` package that is running put first, so it loads no code the caller would
-    not; single-threaded (:data:`_WORKER_ENV`), so its forks are safe. It reads one JSON request a
-    line on stdin and answers each with one line on stdout (the names of the files written); when
-    stdin closes with children still drawing (the caller is gone), it ends them. Whatever goes
-    wrong in it (it or a child dies, times out, answers garbage), the caller draws those figures
-    itself, so the files are the same.
+    (``python -I``: no ``PYTHONPATH``, no current folder, no user site on its path; started in
+    ``/``) with the folder of the very ``tiltquad`` package that is running put before
+    site-packages, so it loads no code the caller would not; single-threaded
+    (:data:`_WORKER_ENV`), so its forks are safe. It reads one JSON request a line on stdin and
+    answers each with one line on stdout (the names of the files written); when stdin closes with
+    children still drawing (the caller is gone), it ends them, and a child dies with it. Whatever
+    goes wrong (it cannot start, it or a child dies, times out, answers garbage), the caller draws
+    those figures itself, so the files are the same.
     """
 
     def __init__(self) -> None:
         import subprocess
 
         root = str(Path(__file__).resolve().parents[2])
-        self._proc = subprocess.Popen([sys.executable, "-I", "-c", _WORKER_CODE, root], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, bufsize=0,
-                                      env={**os.environ, **_WORKER_ENV}, start_new_session=True)
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-I", "-c", _WORKER_CODE, root], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, bufsize=0, cwd="/",
+                                          env={**os.environ, **_WORKER_ENV}, start_new_session=True)
+        except (OSError, ValueError):  # no interpreter to start, no fork: every answer fails
+            self._proc = None
         self.requests: dict[int, dict] = {}  # by id, as sent
         self._answers: dict[int, object] = {}
         self._buf = b""  # answer bytes read, not yet a whole line
@@ -309,7 +321,8 @@ class PlotWorker:
         rid = len(self.requests)
         self.requests[rid] = request = {**request, "id": rid}
         try:
-            self._proc.stdin.write((json.dumps(request) + "\n").encode())
+            if self._proc is not None:
+                self._proc.stdin.write((json.dumps(request) + "\n").encode())
         except (OSError, ValueError):  # the process is gone (or closed): result() says so
             pass
         return rid
@@ -346,7 +359,7 @@ class PlotWorker:
         import time
 
         try:
-            if not self._proc.stdout.closed:
+            if self._proc is not None and not self._proc.stdout.closed:
                 self._read_answers(rid, time.monotonic() + _WORKER_TIMEOUT_S)
         except Exception:  # noqa: BLE001 - any failure of the process: the caller draws instead
             pass
@@ -359,24 +372,35 @@ class PlotWorker:
         return ok
 
     def close(self) -> None:
-        """End the process: at once (with its children) unless every request has been answered;
+        """End the process: at once, with its children, unless every request has been answered;
         then it is let end by itself (its children are gone, it reaps them: their CPU time is
-        counted), for at most 2 s."""
+        counted), for at most 2 s. Returns once no child is left (at most 5 s more)."""
         import signal
         import subprocess
+        import time
 
+        if self._proc is None:
+            return
         if self._proc.poll() is None and self.requests and set(self.requests) <= set(self._answers):
             try:
                 self._proc.stdin.close()
                 self._proc.wait(timeout=2.0)
             except (OSError, subprocess.TimeoutExpired):
                 pass
+        group = self._proc.pid  # a group id is not reused while a process of the group lives
         if self._proc.poll() is None:
             try:
-                os.killpg(self._proc.pid, signal.SIGKILL)  # the process and the children it forked
+                os.killpg(group, signal.SIGKILL)  # the process and the children it forked
             except OSError:
                 self._proc.kill()
             self._proc.wait()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:  # a child killed (or dying with the worker) may still run
+            try:
+                os.killpg(group, 0)
+            except OSError:
+                break
+            time.sleep(0.005)
         for f in (self._proc.stdin, self._proc.stdout):
             if f is not None and not f.closed:
                 try:
@@ -391,23 +415,6 @@ class PlotWorker:
         self.close()
 
 
-def _warm_up(plt) -> None:
-    """Draw one small figure with the fonts, mathtext and tick labels of the real ones, to memory:
-    the first figure a process draws loads its fonts and glyph caches (~0.2 s)."""
-    import io
-
-    with plt.rc_context(_STYLE):
-        fig, ax = plt.subplots(figsize=(2, 1.5))
-        try:
-            ax.plot([0.0, 1.0], [0.0, 1.0])
-            ax.set_xlabel("t [s]")
-            ax.set_ylabel(r"$\Omega_1$ [rad/s]")
-            fig.suptitle("warm-up: 0123456789")
-            fig.savefig(io.BytesIO(), format="png", dpi=150)
-        finally:
-            plt.close(fig)
-
-
 def _write_all(data: bytes) -> None:
     """Write ``data`` to stdout whole (an answer line, ~100 bytes: below ``PIPE_BUF``, one write)."""
     while data:
@@ -415,7 +422,7 @@ def _write_all(data: bytes) -> None:
 
 
 def _serve_worker() -> None:
-    """The process of :class:`PlotWorker`: import matplotlib (and :func:`_warm_up`), then, for
+    """The process of :class:`PlotWorker`: import matplotlib, then, for
     each request line ``{"id", "dir", "out", "stems", "formats", "dpi", "npz"}`` on stdin, fork a
     child that draws the figures ``stems`` of the folder ``dir`` into ``out`` and answers
     ``{"id", "names": [...]}`` on stdout (the file names written; ``null`` where it failed; this
@@ -424,11 +431,14 @@ def _serve_worker() -> None:
     folder's ``trajectory.npz`` (:func:`~tiltquad.report._load.table_from_npz`: that table or a
     failure) instead of parsing ``trajectory.csv``. Ends when stdin closes, ending the children
     still drawing then (the caller closes it only once every answer is in: otherwise it is gone)."""
-    import json
+    import ctypes  # noqa: F401 - for the children (_die_with)
     import selectors
     import signal
 
-    _warm_up(_plt())
+    import mpl_toolkits.mplot3d  # noqa: F401 - the 3D path's, before the forks as pyplot
+
+    _plt()
+    me = os.getpid()
     children: dict[int, object] = {}
     buf = b""
     with selectors.DefaultSelector() as sel:
@@ -444,6 +454,7 @@ def _serve_worker() -> None:
                     rid = _rid(line)
                     pid = os.fork()
                     if pid == 0:
+                        _die_with(me)
                         _draw_request(line, rid)
                     children[pid] = rid
             _reap(children, os.WNOHANG)
@@ -463,6 +474,19 @@ def _reap(children: dict, flags: int) -> None:
             rid = children.pop(pid)
             if status != 0:
                 _write_all((json.dumps({"id": rid, "names": None}) + "\n").encode())
+
+
+def _die_with(parent: int) -> None:
+    """In a forked child: be killed when ``parent`` (the worker) dies, never outlive it drawing
+    (Linux ``PR_SET_PDEATHSIG``; elsewhere the worker's ``close`` ends its process group)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # it died before that
+        os._exit(1)
 
 
 def _rid(line: bytes):
@@ -593,6 +617,9 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     _run_jobs(mine)
     for rid, share in lent:
         if not worker.result(rid, [p for j in share for p in j.paths]):
+            for p in (p for j in share for p in j.paths):  # what a child killed mid-write left
+                for tmp in p.parent.glob(f".{glob.escape(p.name)}.*.tmp"):
+                    tmp.unlink(missing_ok=True)
             _run_jobs(share)
     return [p for j in jobs for p in j.paths]
 
