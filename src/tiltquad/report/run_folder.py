@@ -99,7 +99,8 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
 
     traj = result.trajectory
     traj.save(folder / "trajectory.npz")
-    table = trajectory_table(traj, folder / TRAJECTORY)  # as read_csv will read the CSV below
+    # the figures' table, as read_csv will read the CSV written below
+    table = trajectory_table(traj, folder / TRAJECTORY) if plots else None
     # Nested measures (a failure flight's "recovery") sit beside the scalar metrics.
     metrics = {k: v for k, v in result.metrics.items() if not isinstance(v, dict)}
     nested = {k: v for k, v in result.metrics.items() if isinstance(v, dict)}
@@ -117,7 +118,7 @@ def _write_files(result: ScenarioResult, params: VehicleParams, folder: Path, *,
 
         atomic_write_text(folder / "summary.json", to_json({**summary, **fault_records}))
         lend_worker(plot_worker, folder, folder / "plots", formats=("png",), trajectory=table)
-    traj.to_csv(folder / "trajectory.csv")  # after: the worker reads the .npz (~0.2 s sooner)
+    traj.to_csv(folder / TRAJECTORY)  # after the lend: the worker reads the .npz, it need not wait for this
     ctrl = result.controller_object
     if isinstance(ctrl, LQRController):
         d = ctrl.design

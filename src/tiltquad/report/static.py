@@ -278,10 +278,9 @@ class PlotWorker:
     never imports matplotlib and both cores draw at once (``tiltquad simulate``).
 
     Started early (``PlotWorker()``: the process imports matplotlib while the caller still
-    simulates). Each request (:meth:`submit`, one
-    share of one folder's figures) is drawn by a child it forks for it, so two requests are drawn
-    at once, each with matplotlib loaded already. Used for one folder, then closed (a context
-    manager), which ends it and its children.
+    simulates). Each request (:meth:`submit`, one share of one folder's figures) is drawn by a
+    child it forks for it, so two requests are drawn at once, each with matplotlib loaded already.
+    Used for one folder, then closed (a context manager), which ends it and its children.
 
     The process is a fresh interpreter (``subprocess``; the caller never forks), run isolated
     (``python -I``: no ``PYTHONPATH``, no current folder, no user site on its path; started in
