@@ -217,9 +217,11 @@ def test_a_child_dies_with_its_worker(fabricated, tmp_path):
 def test_close_ends_the_worker_and_its_children(fabricated, tmp_path):
     run, _ = fabricated
     w = PlotWorker()
-    w.submit(_request(run, tmp_path / "out", ALL_STEMS, dpi=150))
-    kid = _wait_for_child(w)
-    w.close()
+    try:
+        w.submit(_request(run, tmp_path / "out", ALL_STEMS, dpi=150))
+        kid = _wait_for_child(w)
+    finally:
+        w.close()
     assert w._proc.poll() is not None
     status = Path(f"/proc/{kid}/status")  # gone, or a zombie of a parent that is gone (reaped by init)
     assert not status.exists() or "State:\tZ" in status.read_text()
@@ -336,7 +338,7 @@ def test_what_the_worker_does_imports_no_scipy(fabricated, tmp_path):
             "from tiltquad.report import static\n"
             "from tiltquad.report._load import TRAJECTORY, read_csv, table_digest, table_from_npz\n"
             f"folder = Path({str(folder)!r})\n"
-            "static._plt()\n"
+            "import matplotlib.backends.backend_agg, matplotlib.figure, mpl_toolkits.mplot3d\n"
             "heavy0 = [m for m in ('scipy', 'tiltquad.control', 'tiltquad.sim') if m in sys.modules]\n"
             "t = read_csv(folder / TRAJECTORY)\n"
             "t2 = table_from_npz(folder / 'trajectory.npz', t.names, [t.units[n] for n in t.names], table_digest(t))\n"
@@ -386,5 +388,66 @@ def test_the_npz_reader_bounds_what_it_reads(tmp_path):
             table_from_npz(tmp_path / f"{name}.npz", ["t"], ["s"], "0" * 64)
 
 
-def test_the_static_module_has_no_warm_up_left():
-    assert not hasattr(static, "_warm_up")
+def test_the_umask_fallback_sets_it_back(monkeypatch):
+    """Where ``/proc/self/status`` has no ``Umask:`` line (not Linux, an old kernel): set and
+    restored, the same value."""
+    import builtins
+
+    from tiltquad._io import umask
+
+    real_open = builtins.open
+    monkeypatch.setattr(builtins, "open", lambda f, *a, **k: (_ for _ in ()).throw(OSError("no /proc"))
+                        if f == "/proc/self/status" else real_open(f, *a, **k))
+    old = os.umask(0o037)
+    try:
+        assert umask() == 0o037 and umask() == 0o037
+    finally:
+        os.umask(old)
+
+
+def test_drawing_touches_no_figure_or_backend_of_the_user(fabricated, tmp_path):
+    """In a notebook (pyplot interactive, its own backend and figures): build_static redraws none
+    of the user's figures and leaves pyplot's backend and its settings as they were."""
+    code = ("import matplotlib; matplotlib.use('svg'); import matplotlib.pyplot as plt\n"
+            "from tiltquad.report.static import build_static\n"
+            "plt.ion(); plt.rcParams['lines.linewidth'] = 3.0\n"
+            "fig = plt.figure(); fig.add_subplot().plot([0, 1])\n"
+            "draws = []; fig.canvas.mpl_connect('draw_event', lambda e: draws.append(1))\n"
+            f"build_static([{str(fabricated[0])!r}], {str(tmp_path / 'out')!r}, formats=('png',), subfolders=False,"
+            f" dpi={DPI})\n"
+            "print(len(draws), matplotlib.get_backend(), plt.rcParams['lines.linewidth'], plt.get_fignums())\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.split() == ["0", "svg", "3.0", "[1]"]
+
+
+def test_a_worker_started_with_sigchld_ignored_still_answers(fabricated, tmp_path):
+    """An ignored SIGCHLD is inherited through exec: the worker sets it back, or the kernel
+    reaps its children unseen and it dies at the first ``waitpid``."""
+    run, _ = fabricated
+    old = signal.signal(signal.SIGCHLD, signal.SIG_IGN)
+    try:
+        w = PlotWorker()
+    finally:
+        signal.signal(signal.SIGCHLD, old)
+    with w:
+        ids = [w.submit(_request(run, tmp_path / "out", share)) for share in WORKER_SHARES]
+        assert all(w.result(k, [tmp_path / "out" / f"{s}.png" for s in share]) for k, share in zip(ids, WORKER_SHARES))
+
+
+def test_close_reaps_the_children_it_is_handed(fabricated, tmp_path):
+    """A caller that is a subreaper (PID 1 of a container) is handed the killed worker's children:
+    close() reaps them instead of waiting 5 s on zombies."""
+    run, _ = fabricated
+    code = ("import ctypes, time\n"
+            "ctypes.CDLL(None).prctl(36, 1)  # PR_SET_CHILD_SUBREAPER\n"
+            "from tiltquad.report.static import PlotWorker\n"
+            "w = PlotWorker()\n"
+            f"w.submit({_request(run, tmp_path / 'out', ALL_STEMS, dpi=150)!r})\n"
+            "kids = lambda: open(f'/proc/{w._proc.pid}/task/{w._proc.pid}/children').read().split()\n"
+            "t = time.monotonic()\n"
+            "while not kids() and time.monotonic() < t + 60: time.sleep(0.005)\n"
+            "t = time.monotonic(); w.close(); print(round(time.monotonic() - t, 2) < 2.0)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.split() == ["True"]

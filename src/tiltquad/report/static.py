@@ -5,11 +5,13 @@ axes) and draws; :func:`build_static` reads the folders and writes the files.
 
 The figures have fixed margins (:data:`_MARGINS`) instead of matplotlib's constrained layout, which
 lays every text out once more before drawing (a third of the time of ``tiltquad simulate``'s
-plots); the Agg backend is selected without probing for an interactive one.
+plots). They are plain ``matplotlib.figure.Figure`` objects, never pyplot's: no backend is chosen,
+so a notebook's stays, and none of the user's figures is touched.
 """
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import sys
@@ -44,18 +46,25 @@ _MARGINS = {
 }
 
 
-def _plt():
+def _figure(**kw):
+    """A new matplotlib ``Figure`` (``kw``: its size etc.), not known to pyplot: no backend is
+    chosen or switched (a notebook's stays), no figure of the user's is touched, nothing needs
+    closing; ``savefig`` renders it with Agg (PNG) or the format's own backend."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kw)
+
+
+@contextlib.contextmanager
+def _style():
+    """matplotlib's own defaults plus :data:`_STYLE`, not a matplotlibrc's (the current folder's,
+    the user's): the same files wherever they are drawn, and no ``text.usetex`` running LaTeX.
+    The user's settings are back on exit; no figure is redrawn (pyplot's ``rcdefaults`` would)."""
     import matplotlib
+    import matplotlib.style
 
-    # rcParams["backend"] reads (and get_backend() resolves, probing for GUI toolkits) the
-    # configured backend; set Agg unless pyplot is already running on it.
-    if "matplotlib.pyplot" not in sys.modules:
-        matplotlib.use("Agg", force=True)
-    elif matplotlib.get_backend().lower() != "agg":
-        matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
+    with matplotlib.style.context("default"), matplotlib.rc_context(_STYLE):
+        yield
 
 
 def states_plot(run: Run, axes) -> None:
@@ -226,25 +235,17 @@ _STYLE = {"font.size": 9, "axes.titlesize": 9, "svg.hashsalt": "tiltquad", "svg.
 
 
 class _Job:
-    """One figure: ``draw(fig)`` on a new figure made by ``make(plt)``, saved as ``base`` in ``formats``."""
+    """One figure: ``draw(fig)`` on a new figure made by ``make()``, saved as ``base`` in ``formats``."""
 
     def __init__(self, make, draw, base: Path, formats: Sequence[str], dpi: float) -> None:
         self.make, self.draw, self.base, self.formats, self.dpi = make, draw, base, formats, dpi
         self.paths = [base.with_suffix("." + fmt) for fmt in formats]
 
     def __call__(self) -> list[Path]:
-        plt = _plt()  # imported by the first job a process runs (~0.5 s), not before
-        with plt.rc_context():
-            # matplotlib's own defaults, not a matplotlibrc's (the current folder's, the user's):
-            # the same files wherever they are drawn, and no text.usetex running LaTeX
-            plt.rcdefaults()
-            plt.rcParams.update(_STYLE)
-            fig = self.make(plt)
-            try:
-                self.draw(fig)
-                return _save(fig, self.base, self.formats, self.dpi)
-            finally:
-                plt.close(fig)
+        with _style():  # matplotlib is imported by the first job a process runs (~0.5 s), not before
+            fig = self.make()
+            self.draw(fig)
+            return _save(fig, self.base, self.formats, self.dpi)
 
 
 def _run_jobs(jobs: list[_Job]) -> list[Path]:
@@ -395,6 +396,11 @@ class PlotWorker:
             self._proc.wait()
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:  # a child killed (or dying with the worker) may still run
+            try:  # reap those handed to this process (a subreaper, e.g. PID 1 of a container)
+                while os.waitpid(-group, os.WNOHANG)[0]:
+                    pass
+            except ChildProcessError:
+                pass
             try:
                 os.killpg(group, 0)
             except OSError:
@@ -434,9 +440,12 @@ def _serve_worker() -> None:
     import selectors
     import signal
 
-    import mpl_toolkits.mplot3d  # noqa: F401 - the 3D path's, before the forks as pyplot
+    import mpl_toolkits.mplot3d  # noqa: F401 - the 3D path's, before the forks as the others
 
-    _plt()
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)  # an ignored SIGCHLD (inherited) would reap them unseen
+    import matplotlib.backends.backend_agg  # noqa: F401 - what savefig renders PNG with
+    import matplotlib.figure  # noqa: F401
+
     me = os.getpid()
     children: dict[int, object] = {}
     buf = b""
@@ -468,7 +477,10 @@ def _reap(children: dict, flags: int) -> None:
     import json
 
     for pid in list(children):
-        done, status = os.waitpid(pid, flags)
+        try:
+            done, status = os.waitpid(pid, flags)
+        except ChildProcessError:  # reaped already (cannot happen with SIGCHLD at its default)
+            done, status = pid, -1
         if done:
             rid = children.pop(pid)
             if status != 0:
@@ -608,6 +620,7 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
         if any(all(worker.lent(q) != k for q, _ in wanted) for k in worker.requests):
             worker.close()  # lent something this call does not collect: its child may write our files
             worker.ok = False
+            _remove_partial([p for j in jobs for p in j.paths])
         else:
             for q, share in wanted:
                 rid = worker.lent(q)
@@ -616,19 +629,30 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     _run_jobs(mine)
     for rid, share in lent:
         if not worker.result(rid, [p for j in share for p in j.paths]):
-            for p in (p for j in share for p in j.paths):  # what a child killed mid-write left
-                for tmp in p.parent.glob(f".{glob.escape(p.name)}.*.tmp"):
-                    tmp.unlink(missing_ok=True)
+            _remove_partial([p for j in share for p in j.paths])
             _run_jobs(share)
     return [p for j in jobs for p in j.paths]
 
 
+def _remove_partial(paths: Sequence[Path]) -> None:
+    """Remove the temporary files (:func:`~tiltquad._io.atomic_write_bytes`: ``.<name>.*.tmp``)
+    a child killed while it wrote ``paths`` left."""
+    for p in paths:
+        for tmp in p.parent.glob(f".{glob.escape(p.name)}.*.tmp"):
+            tmp.unlink(missing_ok=True)
+
+
 def _figures(run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]:
-    """(file stem, ``make(plt)`` a figure, draw on it) for each figure of ``run``."""
+    """(file stem, ``make()`` a figure, draw on it) for each figure of ``run``."""
     title = labels.tex_text(run.name)
 
     def grid(rows, cols, size, margins):
-        return lambda plt: plt.subplots(rows, cols, figsize=size, sharex=True, gridspec_kw=_MARGINS[margins])[0]
+        def make():
+            fig = _figure(figsize=size)
+            fig.subplots(rows, cols, sharex=True, gridspec_kw=_MARGINS[margins])
+            return fig
+
+        return make
 
     def states(fig):
         states_plot(run, np.reshape(fig.axes, (4, 3)))
@@ -638,8 +662,8 @@ def _figures(run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]
         inputs_plot(run, np.reshape(fig.axes, (2, 4)), P)
         fig.suptitle(f"{title}: inputs, commanded (dashed) vs actual")
 
-    def path3d_figure(plt):
-        fig = plt.figure(figsize=(7, 6.5))
+    def path3d_figure():
+        fig = _figure(figsize=(7, 6.5))
         fig.subplots_adjust(**_MARGINS["path3d"])
         fig.add_subplot(projection="3d")
         return fig
@@ -663,11 +687,12 @@ def _figures(run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]
         blocks = gain_blocks(inn)
         w, h = 1.0 + 0.62 * K.shape[1], 1.0 + 0.45 * K.shape[0] + 0.5 * len(blocks)
 
-        def gains_figure(plt):
+        def gains_figure():
             # margins in inches: tick labels left and below, the suptitle above
-            return plt.subplots(len(blocks), 1, squeeze=False, figsize=(w, h), gridspec_kw=dict(
-                left=0.55 / w, right=1.0 - 0.1 / w, bottom=0.4 / h, top=1.0 - 0.4 / h,
-                hspace=0.9 / h * len(blocks)))[0]
+            fig = _figure(figsize=(w, h))
+            fig.subplots(len(blocks), 1, squeeze=False, gridspec_kw=dict(
+                left=0.55 / w, right=1.0 - 0.1 / w, bottom=0.4 / h, top=1.0 - 0.4 / h, hspace=0.9 / h * len(blocks)))
+            return fig
 
         def gains(fig):
             for ax, rows in zip(list(fig.axes), blocks):
