@@ -55,3 +55,20 @@ def test_import_is_light_and_the_plot_worker_needs_no_scipy():
             "if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stdout
+
+
+def test_no_module_switches_matplotlibs_backend():
+    """The library's figures are plain Figures (tiltquad._figures): no module calls
+    ``matplotlib.use`` (it switched a notebook's backend for good) or pyplot's ``rcdefaults``."""
+    import ast
+    from pathlib import Path
+
+    root = Path(tq.__file__).parent
+    calls = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
+                    and node.func.attr in ("use", "rcdefaults", "switch_backend") \
+                    and isinstance(node.func.value, ast.Name) and node.func.value.id in ("matplotlib", "plt", "mpl"):
+                calls.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert calls == []

@@ -81,12 +81,11 @@ def render_cases(cases: list[FailureCase], params: VehicleParams, fmt: str) -> s
 
 
 def _map_png(env: HoverEnvelope, title: str) -> bytes:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .. import _figures as F
 
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    try:
+    with F.style():
+        fig = F.figure(figsize=(5.5, 4.5))
+        ax = fig.add_subplot()
         d = np.degrees
         im = ax.pcolormesh(d(env.theta), d(env.phi), env.margin, shading="nearest", cmap="viridis")
         fig.colorbar(im, ax=ax, label="margin (scaled)")
@@ -96,8 +95,6 @@ def _map_png(env: HoverEnvelope, title: str) -> bytes:
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=110)
         return buf.getvalue()
-    finally:
-        plt.close(fig)
 
 
 ENVELOPE_FILE = "envelope.json"

@@ -3,14 +3,12 @@ position error's histogram and its scatter against the sampled inputs."""
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
-from .._io import atomic_write_bytes
 from ..state import STATE_NAMES, STATE_UNITS
 
 __all__ = ["write_plots", "plot_error_histogram", "plot_error_scatter"]
@@ -83,22 +81,26 @@ def _input_label(c: str) -> str:
 def write_plots(table, folder: str | os.PathLike, *, success_tol: float | None = None) -> dict[str, Path]:
     """PNG plots into ``folder``: the error histogram, and the error against mass (if sampled),
     wind speed (if sampled) and the input most correlated with the error."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from .. import _figures as F
 
     folder = Path(folder)
     cols = _columns(table)
     out: dict[str, Path] = {}
 
     def save(fig, name: str) -> None:
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        plt.close(fig)
-        out[f"plot_{name}"] = atomic_write_bytes(folder / f"{name}.png", buf.getvalue())
+        out[f"plot_{name}"] = F.save(fig, folder / f"{name}.png", format="png", dpi=110)
 
-    fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
+    def axes():
+        fig = F.figure(figsize=(6, 4), layout="constrained")
+        return fig, fig.add_subplot()
+
+    with F.style():
+        _write(cols, axes, save, success_tol)
+    return out
+
+
+def _write(cols, axes, save, success_tol) -> None:
+    fig, ax = axes()
     plot_error_histogram(cols, ax=ax, success_tol=success_tol)
     save(fig, "final_error_hist")
     xs = []
@@ -119,7 +121,6 @@ def write_plots(table, folder: str | os.PathLike, *, success_tol: float | None =
     if best is not None:
         xs.append(best)
     for x in xs:
-        fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
+        fig, ax = axes()
         plot_error_scatter(cols, x, ax=ax, success_tol=success_tol)
         save(fig, f"error_vs_{x.removeprefix('param_')}")
-    return out

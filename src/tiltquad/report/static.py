@@ -5,13 +5,12 @@ axes) and draws; :func:`build_static` reads the folders and writes the files.
 
 The figures have fixed margins (:data:`_MARGINS`) instead of matplotlib's constrained layout, which
 lays every text out once more before drawing (a third of the time of ``tiltquad simulate``'s
-plots). They are plain ``matplotlib.figure.Figure`` objects, never pyplot's: no backend is chosen,
-so a notebook's stays, and none of the user's figures is touched.
+plots). They are plain ``Figure`` objects drawn with matplotlib's defaults plus :data:`_STYLE`
+(:mod:`tiltquad._figures`): a notebook's backend, settings and figures are left alone.
 """
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import os
 import sys
@@ -24,7 +23,7 @@ from ..params import VehicleParams
 from ..state import INPUT_NAMES
 from . import labels
 from .labels import LIMIT_SHOWN, slugify
-from .._io import atomic_write_bytes
+from .. import _figures as _fig
 from ._load import (TRAJECTORY, Run, Table, is_montecarlo_dir, load_run, params_from_summary, table_digest,
                     table_from_npz)
 from .documents import document_loader
@@ -44,27 +43,6 @@ _MARGINS = {
     "grid24": dict(left=0.06, right=0.99, bottom=0.11, top=0.89, wspace=0.38, hspace=0.34),
     "path3d": dict(left=0.0, right=0.98, bottom=0.0, top=0.94),
 }
-
-
-def _figure(**kw):
-    """A new matplotlib ``Figure`` (``kw``: its size etc.), not known to pyplot: no backend is
-    chosen or switched (a notebook's stays), no figure of the user's is touched, nothing needs
-    closing; ``savefig`` renders it with Agg (PNG) or the format's own backend."""
-    from matplotlib.figure import Figure
-
-    return Figure(**kw)
-
-
-@contextlib.contextmanager
-def _style():
-    """matplotlib's own defaults plus :data:`_STYLE`, not a matplotlibrc's (the current folder's,
-    the user's): the same files wherever they are drawn, and no ``text.usetex`` running LaTeX.
-    The user's settings are back on exit; no figure is redrawn (pyplot's ``rcdefaults`` would)."""
-    import matplotlib
-    import matplotlib.style
-
-    with matplotlib.style.context("default"), matplotlib.rc_context(_STYLE):
-        yield
 
 
 def states_plot(run: Run, axes) -> None:
@@ -216,17 +194,12 @@ def gains_plot(K, state_names: Sequence[str], input_names: Sequence[str], ax) ->
 def _save(fig, base: Path, formats: Sequence[str], dpi: float) -> list[Path]:
     """Write ``fig`` as ``base.<fmt>`` for each format, each through a temporary file and a rename
     (a reader, or a figure of another process, never meets half a file)."""
-    import io
-
     out = []
     for fmt in formats:
-        p = base.with_suffix("." + fmt)
         # No timestamps in the files, so they are reproducible.
         meta = {"Date": None} if fmt == "svg" else ({"Software": None} if fmt == "png" else {})
         kw = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
-        buf = io.BytesIO()
-        fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta, **kw)
-        out.append(atomic_write_bytes(p, buf.getvalue()))
+        out.append(_fig.save(fig, base.with_suffix("." + fmt), format=fmt, dpi=dpi, metadata=meta, **kw))
     return out
 
 
@@ -242,7 +215,7 @@ class _Job:
         self.paths = [base.with_suffix("." + fmt) for fmt in formats]
 
     def __call__(self) -> list[Path]:
-        with _style():  # matplotlib is imported by the first job a process runs (~0.5 s), not before
+        with _fig.style(_STYLE):  # matplotlib is imported by the first job a process runs (~0.5 s), not before
             fig = self.make()
             self.draw(fig)
             return _save(fig, self.base, self.formats, self.dpi)
@@ -648,7 +621,7 @@ def _figures(run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]
 
     def grid(rows, cols, size, margins):
         def make():
-            fig = _figure(figsize=size)
+            fig = _fig.figure(figsize=size)
             fig.subplots(rows, cols, sharex=True, gridspec_kw=_MARGINS[margins])
             return fig
 
@@ -663,7 +636,7 @@ def _figures(run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]
         fig.suptitle(f"{title}: inputs, commanded (dashed) vs actual")
 
     def path3d_figure():
-        fig = _figure(figsize=(7, 6.5))
+        fig = _fig.figure(figsize=(7, 6.5))
         fig.subplots_adjust(**_MARGINS["path3d"])
         fig.add_subplot(projection="3d")
         return fig
@@ -689,7 +662,7 @@ def _figures(run: Run, P: VehicleParams) -> list[tuple[str, Callable, Callable]]
 
         def gains_figure():
             # margins in inches: tick labels left and below, the suptitle above
-            fig = _figure(figsize=(w, h))
+            fig = _fig.figure(figsize=(w, h))
             fig.subplots(len(blocks), 1, squeeze=False, gridspec_kw=dict(
                 left=0.55 / w, right=1.0 - 0.1 / w, bottom=0.4 / h, top=1.0 - 0.4 / h, hspace=0.9 / h * len(blocks)))
             return fig
