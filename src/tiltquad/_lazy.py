@@ -8,6 +8,7 @@ attribute access never depends on what happened to be imported before.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from types import ModuleType
 
 
@@ -20,3 +21,11 @@ def submodule(package: str, name: str) -> ModuleType:
             if exc.name != f"{package}.{name}":
                 raise
     raise AttributeError(f"module {package!r} has no attribute {name!r}")
+
+
+def submodules(package: str) -> Callable[[str], ModuleType]:
+    """The ``__getattr__`` of ``package`` (its ``__name__``): :func:`submodule` of that package."""
+    def __getattr__(name: str) -> ModuleType:
+        return submodule(package, name)
+
+    return __getattr__

@@ -69,7 +69,6 @@ def _run(argv: list[str] | None) -> int:
     return 0
 
 
-def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
-    from .._lazy import submodule
+from .._lazy import submodules  # noqa: E402
 
-    return submodule(__name__, name)
+__getattr__ = submodules(__name__)  # submodules on first use (tiltquad._lazy)

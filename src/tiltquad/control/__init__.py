@@ -9,7 +9,6 @@ __all__ = ["Controller", "Reference", "Setpoint", "angle_error", "constant_refer
            "LQRController", "LQRDesign", "design_default", "lqr", "yaw_direction"]
 
 
-def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
-    from .._lazy import submodule
+from .._lazy import submodules  # noqa: E402
 
-    return submodule(__name__, name)
+__getattr__ = submodules(__name__)  # submodules on first use (tiltquad._lazy)

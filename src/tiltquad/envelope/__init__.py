@@ -61,7 +61,6 @@ __all__ = ["WrenchSet", "wrench_set", "HoverEnvelope", "hover_envelope", "Relaxe
            "FailureCase", "failed_hover", "failure_table"]
 
 
-def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
-    from .._lazy import submodule
+from .._lazy import submodules  # noqa: E402
 
-    return submodule(__name__, name)
+__getattr__ = submodules(__name__)  # submodules on first use (tiltquad._lazy)

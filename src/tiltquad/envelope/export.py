@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _figures
 from .._io import atomic_write_bytes
 from .._rundir import check_target, staged_folder
 from ..errors import InputError
@@ -80,21 +81,19 @@ def render_cases(cases: list[FailureCase], params: VehicleParams, fmt: str) -> s
     return "\n".join(line.rstrip() for line in lines)
 
 
+@_figures.style()
 def _map_png(env: HoverEnvelope, title: str) -> bytes:
-    from .. import _figures as F
-
-    with F.style():
-        fig = F.figure(figsize=(5.5, 4.5))
-        ax = fig.add_subplot()
-        d = np.degrees
-        im = ax.pcolormesh(d(env.theta), d(env.phi), env.margin, shading="nearest", cmap="viridis")
-        fig.colorbar(im, ax=ax, label="margin (scaled)")
-        ax.set_xlabel("pitch θ (deg)")
-        ax.set_ylabel("roll φ (deg)")
-        ax.set_title(title, fontsize=9)
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        return buf.getvalue()
+    fig = _figures.figure(figsize=(5.5, 4.5))
+    ax = fig.add_subplot()
+    d = np.degrees
+    im = ax.pcolormesh(d(env.theta), d(env.phi), env.margin, shading="nearest", cmap="viridis")
+    fig.colorbar(im, ax=ax, label="margin (scaled)")
+    ax.set_xlabel("pitch θ (deg)")
+    ax.set_ylabel("roll φ (deg)")
+    ax.set_title(title, fontsize=9)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return buf.getvalue()
 
 
 ENVELOPE_FILE = "envelope.json"

@@ -24,7 +24,6 @@ __all__ = ["Harmonic", "PiecewisePolynomial", "circle", "lemniscate", "min_snap"
            "rotor_wrench_needed", "WrenchFeasibility", "wrench_feasibility", "JoinedReference"]
 
 
-def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
-    from .._lazy import submodule
+from .._lazy import submodules  # noqa: E402
 
-    return submodule(__name__, name)
+__getattr__ = submodules(__name__)  # submodules on first use (tiltquad._lazy)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _figures
 from ..state import STATE_NAMES, STATE_UNITS
 
 __all__ = ["write_plots", "plot_error_histogram", "plot_error_scatter"]
@@ -78,28 +79,21 @@ def _input_label(c: str) -> str:
     return f"{c} [m/s]"
 
 
+@_figures.style()
 def write_plots(table, folder: str | os.PathLike, *, success_tol: float | None = None) -> dict[str, Path]:
     """PNG plots into ``folder``: the error histogram, and the error against mass (if sampled),
-    wind speed (if sampled) and the input most correlated with the error."""
-    from .. import _figures as F
-
+    wind speed (if sampled) and the input most correlated with the error (:mod:`tiltquad._figures`)."""
     folder = Path(folder)
     cols = _columns(table)
     out: dict[str, Path] = {}
 
     def save(fig, name: str) -> None:
-        out[f"plot_{name}"] = F.save(fig, folder / f"{name}.png", format="png", dpi=110)
+        out[f"plot_{name}"] = _figures.save(fig, folder / f"{name}.png", format="png", dpi=110)
 
     def axes():
-        fig = F.figure(figsize=(6, 4), layout="constrained")
+        fig = _figures.figure(figsize=(6, 4), layout="constrained")
         return fig, fig.add_subplot()
 
-    with F.style():
-        _write(cols, axes, save, success_tol)
-    return out
-
-
-def _write(cols, axes, save, success_tol) -> None:
     fig, ax = axes()
     plot_error_histogram(cols, ax=ax, success_tol=success_tol)
     save(fig, "final_error_hist")
@@ -124,3 +118,4 @@ def _write(cols, axes, save, success_tol) -> None:
         fig, ax = axes()
         plot_error_scatter(cols, x, ax=ax, success_tol=success_tol)
         save(fig, f"error_vs_{x.removeprefix('param_')}")
+    return out

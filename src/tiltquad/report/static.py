@@ -432,11 +432,12 @@ def _serve_worker() -> None:
                 buf += data
                 while b"\n" in buf:
                     line, buf = buf.split(b"\n", 1)
-                    rid = _rid(line)
+                    req = _parse(line)
+                    rid = req.get("id") if isinstance(req, dict) else None
                     pid = os.fork()
                     if pid == 0:
                         _die_with(me)
-                        _draw_request(line, rid)
+                        _draw_request(req, rid)
                     children[pid] = rid
             _reap(children, os.WNOHANG)
     for pid in children:
@@ -473,21 +474,21 @@ def _die_with(parent: int) -> None:
         os._exit(1)
 
 
-def _rid(line: bytes):
+def _parse(line: bytes):
+    """A request line as JSON, or None (the child answers null for a request it cannot read)."""
     import json
 
     try:
-        return json.loads(line)["id"]
-    except Exception:  # noqa: BLE001 - the child answers for a request it cannot read
+        return json.loads(line)
+    except ValueError:
         return None
 
 
-def _draw_request(line: bytes, rid) -> None:
-    """A forked child of :func:`_serve_worker`: draw one request, answer it, exit."""
+def _draw_request(req, rid) -> None:
+    """A forked child of :func:`_serve_worker`: draw one request (parsed), answer it, exit."""
     import json
 
     try:
-        req = json.loads(line)
         folder = Path(req["dir"])
         # The output folder's parent is the caller's (staged) run folder: if the caller has given
         # up and removed it, stop here rather than create it again.
@@ -507,13 +508,16 @@ def _draw_request(line: bytes, rid) -> None:
     os._exit(0)
 
 
-def _request(folder, out_dir, stems: Sequence[str], formats: Sequence[str], dpi: float,
-             trajectory: Table | None) -> dict:
-    """A :class:`PlotWorker` request for the figures ``stems`` of ``folder`` (``trajectory``: the
-    table in hand, which the child reads from the ``.npz`` beside the CSV, or nothing)."""
-    npz = None if trajectory is None else {"names": list(trajectory.names),
-                                           "units": [trajectory.units[n] for n in trajectory.names],
-                                           "digest": table_digest(trajectory)}
+def _npz(trajectory: Table | None) -> dict | None:
+    """A request's ``npz``: the names, units and digest of the table in hand, or None."""
+    return None if trajectory is None else {"names": list(trajectory.names),
+                                            "units": [trajectory.units[n] for n in trajectory.names],
+                                            "digest": table_digest(trajectory)}
+
+
+def _request(folder, out_dir, stems: Sequence[str], formats: Sequence[str], dpi: float, npz: dict | None) -> dict:
+    """A :class:`PlotWorker` request for the figures ``stems`` of ``folder`` (``npz``: :func:`_npz`
+    of the table in hand, which the child reads from the ``.npz`` beside the CSV, or None)."""
     return {"dir": str(Path(folder).resolve()), "out": str(Path(out_dir).resolve()), "formats": list(formats),
             "dpi": dpi, "stems": list(stems), "npz": npz}
 
@@ -527,7 +531,7 @@ def lend_worker(worker: PlotWorker, folder: str | os.PathLike, out_dir: str | os
     hand), ``trajectory.npz``); the :func:`build_static` call with the same folder, ``out_dir``,
     ``formats``, ``dpi``, ``trajectory`` and worker has it draw the other shares and collects them
     all (the files are the same; a call with other arguments ends the worker and draws all)."""
-    request = _request(folder, out_dir, stems, formats, dpi, trajectory)
+    request = _request(folder, out_dir, stems, formats, dpi, _npz(trajectory))
     if worker.lent(request) is None:
         worker.submit(request)
 
@@ -586,10 +590,11 @@ def build_static(dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     if worker is not None:
         wanted = []
         if len(dirs) == 1 and not subfolders and params is None and only is None:
+            npz = _npz(trajectory)  # once: the digest reads every value
             for stems in WORKER_SHARES:
                 share = [j for j in jobs if j.base.name in stems]
                 if share:
-                    wanted.append((_request(dirs[0], out_dir, stems, formats, dpi, trajectory), share))
+                    wanted.append((_request(dirs[0], out_dir, stems, formats, dpi, npz), share))
         if any(all(worker.lent(q) != k for q, _ in wanted) for k in worker.requests):
             worker.close()  # lent something this call does not collect: its child may write our files
             worker.ok = False

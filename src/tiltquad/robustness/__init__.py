@@ -20,7 +20,6 @@ __all__ = ["LoopAt", "LoopModel", "Margins", "Region", "loop_model", "loop_margi
            "SampledRegion", "sampled_region", "GainFlights", "gain_flights", "linear_gain_interval"]
 
 
-def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
-    from .._lazy import submodule
+from .._lazy import submodules  # noqa: E402
 
-    return submodule(__name__, name)
+__getattr__ = submodules(__name__)  # submodules on first use (tiltquad._lazy)

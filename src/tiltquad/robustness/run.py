@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _figures
 from .._io import atomic_write_text
 from .._rundir import check_target, staged_folder
 from ..params import VehicleParams
@@ -32,18 +33,11 @@ from .worst_case import worst_case
 __all__ = ["robustness_run", "plot_disk_margin", "plot_region_maps"]
 
 
+@_figures.style()
 def plot_disk_margin(m: Margins, path: Path) -> None:
     """Disk margin vs frequency (simultaneous, each channel loop-at-a-time) as a PNG."""
-    from .. import _figures as F
-
-    with F.style():
-        fig = F.figure(figsize=(7, 4))
-        _disk_margin_axes(m, fig.add_subplot())
-        fig.tight_layout()
-        F.save(fig, path, dpi=110)
-
-
-def _disk_margin_axes(m: Margins, ax) -> None:
+    fig = _figures.figure(figsize=(7, 4))
+    ax = fig.add_subplot()
     for j, name in enumerate(m.channel_names):
         ax.semilogx(m.frequencies, m.loop_alpha_curve[:, j], lw=0.8, alpha=0.6, label=f"{name} alone")
     ax.semilogx(m.frequencies, m.alpha_curve, "k", lw=2, label="all channels")
@@ -53,21 +47,16 @@ def _disk_margin_axes(m: Margins, ax) -> None:
     ax.set_ylabel("disk margin alpha")
     ax.set_title(f"{m.at.value} disk margin: alpha = {m.alpha:.3f} at {m.omega:.3g} rad/s")
     ax.legend(fontsize=6, ncol=3)
+    fig.tight_layout()
+    _figures.save(fig, path, dpi=110)
 
 
+@_figures.style()
 def plot_region_maps(S: SampledRegion, path: Path) -> None:
     """The recovered pair maps (white: recovered) as a PNG, SI units with angles in degrees."""
-    from .. import _figures as F
-
-    with F.style():
-        fig = F.figure(figsize=(4 * len(S.maps), 3.6))
-        _region_axes(S, fig.subplots(1, len(S.maps)))
-        fig.tight_layout()
-        F.save(fig, path, dpi=110)
-
-
-def _region_axes(S: SampledRegion, axes) -> None:
     angles = {"phi", "theta", "psi"}
+    fig = _figures.figure(figsize=(4 * len(S.maps), 3.6))
+    axes = fig.subplots(1, len(S.maps))
     for ax, (key, mp) in zip(np.atleast_1d(axes), S.maps.items()):
         a, b = key.split("-")
         va = np.degrees(mp[a]) if a in angles else mp[a]
@@ -76,6 +65,8 @@ def _region_axes(S: SampledRegion, axes) -> None:
         ax.set_xlabel(b + (" deg" if b in angles else ""))
         ax.set_ylabel(a + (" deg" if a in angles else ""))
         ax.set_title(f"{key}: recovered {mp['recovered'].mean():.0%}")
+    fig.tight_layout()
+    _figures.save(fig, path, dpi=110)
 
 
 def robustness_run(controller, params: VehicleParams, out_dir, *, uncertainty=None, flights: int = 65_536,

@@ -18,7 +18,6 @@ __all__ = ["simulate_batch", "BatchResult", "BatchStatus", "full_gain_matrix", "
            "BatchKernel", "BATCH_BLOCK", "DEFAULT_MAX_MEMORY", "pose_batch", "PoseBatch", "Recovery", "vehicle_faults"]
 
 
-def __getattr__(name: str):  # submodules on first use (tiltquad._lazy)
-    from ..._lazy import submodule
+from ..._lazy import submodules  # noqa: E402
 
-    return submodule(__name__, name)
+__getattr__ = submodules(__name__)  # submodules on first use (tiltquad._lazy)
