@@ -193,8 +193,10 @@ def test_batch_allocation_controller_with_faults_flies_as_simulate(batch_kernel)
 def test_batch_allocation_controller_full_fidelity_flies_as_simulate(batch_kernel):
     """Fidelity "full" (second-order servos; the controller plans with them, so it commands the
     allocated rotor speeds without the motor-lag inversion): pitch-step, 3 perturbed vehicles,
-    each as tq.simulate to 1e-9 on the final state (4e-10 measured) and 1e-8 relative on the
-    metrics (control effort 1.2e-9 measured)."""
+    each as tq.simulate to 1e-9 on the final state (5.9e-10 measured) and 3e-8 relative on the
+    metrics (the hold attitude error, a small number, 1.3e-8 measured). Both fly the same C
+    allocator (bitwise); the differences are the last bits of the Python and C laws, amplified
+    through the 45° step: they moved from 4e-9 to 1.3e-8 when the allocator's QR changed rounding."""
     import tiltquad as tq
     from tiltquad.actuators import ServoModel
     from tiltquad.sim.scenarios import allocation_scenario, metrics
@@ -210,7 +212,7 @@ def test_batch_allocation_controller_full_fidelity_flies_as_simulate(batch_kerne
         tr = tq.simulate(p, ctrl, integrator="rk4", actuators=Actuators.realistic(p, servo=ServoModel.SECOND_ORDER), **kw)
         assert res.status[i] == tr.status.value == "completed"
         np.testing.assert_allclose(res.final_state[i], tr.x[-1], rtol=0, atol=1e-9)
-        assert_lane_metrics(got, i, metrics(tr, spec, p), rel=1e-8, abs=1e-9)
+        assert_lane_metrics(got, i, metrics(tr, spec, p), rel=3e-8, abs=1e-9)
 
 
 def test_batch_allocation_controller_refusals(batch_kernel):

@@ -110,43 +110,59 @@ static void tqa_cost(const double *y, const double *w, const double *wd, const d
     J[0] = a; J[1] = b;
 }
 
-/* min |M p - r| for M (14 x nf, column-major, lda 14, overwritten) by Householder QR; sol (nf) */
+/* min |M p - r| by Householder QR, for M (6 + nf) x nf (column-major, lda 14, overwritten) whose
+   rows 6.. are diagonal (column q's at row 6 + q): the rows of A (tqa_bvls) of the free variables.
+   The reflector of column j is non-zero on rows j..j + 6 only (those of the wrench, the diagonals
+   of columns 0..j and their fill-in), so every loop runs over those 7 rows: the other rows hold
+   exact zeros, and skipping them gives the same arithmetic as the full QR (that of LAPACK dgels
+   in the Python twin, to rounding); sol (nf) */
 static void tqa_qr_ls(double *M, int nf, double *r, double *sol) {
-    const int m = 14;
     for (int j = 0; j < nf; j++) {
         double *c = M + 14 * j, nrm = 0.0;
-        for (int i = j; i < m; i++) nrm += c[i] * c[i];
+        for (int i = j; i < j + 7; i++) nrm = fma(c[i], c[i], nrm);
+        /* the products of the column with the later ones (and r) meanwhile: v = c - alpha e_j */
+        double dots[9];
+        for (int q = j + 1; q < nf; q++) {
+            const double *d = M + 14 * q;
+            double s = 0.0;
+            for (int i = j; i < j + 7; i++) s = fma(c[i], d[i], s);
+            dots[q - j] = s;
+        }
+        double sr = 0.0;
+        for (int i = j; i < j + 7; i++) sr = fma(c[i], r[i], sr);
         nrm = sqrt(nrm);
-        double alpha = c[j] > 0.0 ? -nrm : nrm;
-        double v0 = c[j] - alpha;
-        double vnorm2 = v0 * v0;
-        for (int i = j + 1; i < m; i++) vnorm2 += c[i] * c[i];
-        c[j] = v0;            /* v stored in c[j..m-1] */
+        const double cj = c[j], alpha = cj > 0.0 ? -nrm : nrm;
+        /* |v|^2 = (|c_j| + nrm)^2 + nrm^2 - c_j^2 = 2 nrm (nrm + |c_j|): no cancellation */
+        const double vnorm2 = 2.0 * nrm * (nrm + fabs(cj));
+        c[j] = cj - alpha;    /* v stored in c[j..j+6] */
         if (vnorm2 > 0.0) {
             const double beta = 2.0 / vnorm2;
             for (int q = j + 1; q < nf; q++) {
-                double *d = M + 14 * q, s = 0.0;
-                for (int i = j; i < m; i++) s += c[i] * d[i];
-                s *= beta;
-                for (int i = j; i < m; i++) d[i] -= s * c[i];
+                double *d = M + 14 * q;
+                const double s = fma(-alpha, d[j], dots[q - j]) * beta;
+                for (int i = j; i < j + 7; i++) d[i] = fma(-s, c[i], d[i]);
             }
-            double s = 0.0;
-            for (int i = j; i < m; i++) s += c[i] * r[i];
-            s *= beta;
-            for (int i = j; i < m; i++) r[i] -= s * c[i];
+            const double s = fma(-alpha, r[j], sr) * beta;
+            for (int i = j; i < j + 7; i++) r[i] = fma(-s, c[i], r[i]);
         }
         c[j] = alpha;         /* R's diagonal; below it the reflector, no longer needed */
     }
     for (int j = nf - 1; j >= 0; j--) {
         double s = r[j];
-        for (int q = j + 1; q < nf; q++) s -= M[14 * q + j] * sol[q];
+        for (int q = j + 1; q < nf; q++) s = fma(-M[14 * q + j], sol[q], s);
         sol[j] = s / M[14 * j + j];
     }
 }
 
-/* twin of allocators._bvls: A (14 x 8, column-major), x (8) feasible in, solution out */
+/* a * b as the one non-zero term of a sum (0.0 + a * b: the product rounded on its own even where
+   the compiler contracts to fused multiply-adds, as in the row sums it stands for) */
+static inline double tqa_dot1(double a, double b) { double s = 0.0; s += a * b; return s; }
+
+/* twin of allocators._bvls: A (14 x 8, column-major; rows 6..13 diagonal, A[14 i + 6 + i], as
+   tqa_sqp builds it: the products with those rows are the diagonal's), x (8) feasible in,
+   solution out */
 static int tqa_bvls(const double *A, const double *b, const double *lo, const double *hi, double *x, int max_iter) {
-    const int n = 8, m = 14;
+    const int n = 8;
     int state[8];
     for (int i = 0; i < n; i++) state[i] = x[i] <= lo[i] ? -1 : (x[i] >= hi[i] ? 1 : 0);
     for (int it = 1; it <= max_iter; it++) {
@@ -154,13 +170,20 @@ static int tqa_bvls(const double *A, const double *b, const double *lo, const do
         for (int i = 0; i < n; i++) if (state[i] == 0) free_[nf++] = i;
         double p[8] = {0, 0, 0, 0, 0, 0, 0, 0};
         if (nf) {
+            /* the free columns, their diagonal rows moved up to rows 6..5 + nf (tqa_qr_ls) */
             double M[14 * 8], r[14], sol[8];
-            for (int row = 0; row < m; row++) {
+            for (int row = 0; row < 6; row++) {
                 double s = 0.0;
                 for (int j = 0; j < n; j++) s += A[14 * j + row] * x[j];
                 r[row] = b[row] - s;
             }
-            for (int q = 0; q < nf; q++) memcpy(M + 14 * q, A + 14 * free_[q], 14 * sizeof(double));
+            memset(M, 0, sizeof M);
+            for (int q = 0; q < nf; q++) {
+                const int i = free_[q];
+                memcpy(M + 14 * q, A + 14 * i, 6 * sizeof(double));
+                M[14 * q + 6 + q] = A[14 * i + 6 + i];
+                r[6 + q] = b[6 + i] - tqa_dot1(A[14 * i + 6 + i], x[i]);
+            }
             tqa_qr_ls(M, nf, r, sol);
             for (int q = 0; q < nf; q++) p[free_[q]] = sol[q];
         }
@@ -189,15 +212,16 @@ static int tqa_bvls(const double *A, const double *b, const double *lo, const do
         }
         for (int i = 0; i < n; i++) x[i] = tqa_fmin(tqa_fmax(x[i] + p[i], lo[i]), hi[i]);
         if (nf == n) return it;
-        double res[14], g[8], gmax = 0.0;
-        for (int row = 0; row < m; row++) {
+        double res[6], g[8], gmax = 0.0;
+        for (int row = 0; row < 6; row++) {
             double s = 0.0;
             for (int j = 0; j < n; j++) s += A[14 * j + row] * x[j];
             res[row] = s - b[row];
         }
         for (int j = 0; j < n; j++) {
             double s = 0.0;
-            for (int row = 0; row < m; row++) s += A[14 * j + row] * res[row];
+            for (int row = 0; row < 6; row++) s += A[14 * j + row] * res[row];
+            s += A[14 * j + 6 + j] * (tqa_dot1(A[14 * j + 6 + j], x[j]) - b[6 + j]);
             g[j] = s; if (fabs(s) > gmax) gmax = fabs(s);
         }
         double lam_min = 0.0; k = -1;
