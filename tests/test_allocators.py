@@ -163,6 +163,54 @@ def test_saturation_is_reported_with_the_unallocated_wrench():
     assert a.iterations >= 1
 
 
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_an_incremental_allocation_is_what_the_validating_constructor_makes(backend):
+    """allocate builds its incremental results without __post_init__'s checks (Allocation._computed):
+    every field equals the validating constructor's on the same values, the arrays are float64
+    copies of their sizes and read-only (a saturated and an exact demand)."""
+    import dataclasses
+
+    u = np.array(hover(P).u)
+    for force in ([5.0, 0.0, P.m * P.g], [0.01, 0.0, P.m * P.g]):
+        a = allocate(force, [0.0, 0.0, 0.0], P, u_now=u, dt=0.002, backend=backend)
+        fields = {f.name: getattr(a, f.name) for f in dataclasses.fields(Allocation)}
+        b = Allocation(**fields)
+        for name, v in fields.items():
+            w = getattr(b, name)
+            if isinstance(v, np.ndarray):
+                assert v.dtype == np.float64 and v.shape == w.shape and not v.flags.writeable
+                assert np.array_equal(v, w), name
+            else:
+                assert v == w, name
+        assert a.saturated == (force[0] == 5.0) and a.status is b.status
+    with pytest.raises(ValueError):
+        a.u[0] = 0.0
+
+
+def test_the_spin_sign_check_of_one_vehicle_is_the_array_check():
+    """_check.spin_signs on 4 floats (allocate's u_now, without numpy) refuses and words exactly as
+    on an array: each rotor of the wrong sign in turn, with and without slack."""
+    from tiltquad._check import spin_signs
+
+    w = [400.0 * s for s in SPIN_SIGNS]
+    for tol in (0.0, 1e-6):
+        spin_signs(w, "u_now", tol=tol, what="x")
+        spin_signs(np.array(w), "u_now", tol=tol, what="x")
+        for r in range(4):
+            bad = list(w)
+            bad[r] = -bad[r]
+            msgs = []
+            for speeds in (bad, np.array(bad)):
+                with pytest.raises(InputError) as e:
+                    spin_signs(speeds, "u_now", tol=tol, what="x")
+                msgs.append(str(e.value))
+            assert msgs[0] == msgs[1] == (f"u_now[{r}] = {bad[r]!r} rad/s: rotor {r + 1} spins "
+                                          f"{'+-'[SPIN_SIGNS[r] < 0]} (SPIN_SIGNS); x")
+    spin_signs([-1e-7 * s for s in SPIN_SIGNS], "u_now", tol=1e-6)  # within the slack
+    spin_signs([math.nan] * 4, "u_now")  # NaN has no sign, as on an array
+    spin_signs(np.full(4, math.nan), "u_now")
+
+
 def test_bad_arguments_raise_one_line_errors():
     u = np.array(hover(P).u)
     for kwargs, text in (({"method": "wls"}, "needs u_now"), ({"u_now": u, "method": "magic"}, "allocation method"),

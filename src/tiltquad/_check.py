@@ -214,6 +214,10 @@ def spin_signs(speeds, name: str, *, tol=0.0, what: str = "") -> None:
     """One-line InputError for the first rotor speed of the other spin sign than its rotor's
     (``state.SPIN_SIGNS``; 0 passes): ``speeds`` (..., 4) rad/s, ``tol`` (broadcast, rad/s) the
     slack, ``what`` appended to the message."""
+    if type(speeds) is list and len(speeds) == 4 and type(tol) is float:  # one vehicle's floats: no numpy
+        w0, w1, w2, w3 = speeds
+        if w0 >= -tol and w1 <= tol and w2 >= -tol and w3 <= tol:  # SPIN_SIGNS = (+, -, +, -)
+            return
     from .state import SPIN_SIGNS
 
     w = np.asarray(speeds, dtype=np.float64)

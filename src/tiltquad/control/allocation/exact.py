@@ -82,7 +82,7 @@ Degenerate cases
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields as dataclass_fields
 from functools import cached_property
 
 import numpy as np
@@ -198,6 +198,20 @@ class Allocation:
             a.setflags(write=False)
             object.__setattr__(self, name, a)
 
+    @classmethod
+    def _computed(cls, **fields) -> "Allocation":
+        """An Allocation of values :func:`allocate` computed itself (every field given; the arrays
+        float64 of their sizes, made for this result and shared with no caller): the arrays frozen
+        in place, ``__post_init__``'s checks and copies skipped (they cost ~15 µs of a ~100 µs
+        call inside a control loop)."""
+        a = object.__new__(cls)
+        for name in _FIELDS:
+            v = fields[name]
+            if name in _ARRAYS:
+                v.setflags(write=False)
+            object.__setattr__(a, name, v)
+        return a
+
     def _summary(self) -> list[tuple[str, str]]:
         from ..._display import num
 
@@ -252,6 +266,10 @@ class Allocation:
     def alpha(self) -> np.ndarray:
         """Tilts, rad (4,)."""
         return self.u[ALPHA]
+
+
+_FIELDS = tuple(f.name for f in dataclass_fields(Allocation))
+_ARRAYS = frozenset(("u", "X", "Z", "force_requested", "moment_requested", "tilt_reaction"))
 
 
 # ---------------------------------------------------------------------------------- allocate
@@ -422,9 +440,7 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend
     u, its, converged, names, w_got, X, Z, m_re = _inc.allocate_incremental(
         method, w_des, u_now, plan, dt, priority, act, max_iterations, "c" if in_c else "python", bool(tilt_reaction))
     active = tuple(tuple(_LIMIT_NAMES[n] for n in r) for r in names)
-    a = Allocation(u=u, X=X, Z=Z, force_requested=w_des[:3], moment_requested=w_des[3:], saturated=False,
-                   active_limits=active, message="", params=P, method=method, iterations=its, tilt_reaction=m_re)
-    # the model's value to rounding; ``a.unallocated`` evaluates the model
+    # the model's value to rounding; ``Allocation.unallocated`` evaluates the model
     got = w_got.tolist()
     if tilt_reaction:
         got[3:] = [g + r for g, r in zip(got[3:], m_re.tolist())]
@@ -439,10 +455,9 @@ def _incremental(method, w, P, u_now, dt, priority, act, max_iterations, backend
     if any(active):
         message += "; active limits: " + ", ".join(
             f"rotor {k + 1} {lim_.value}" for k, r in enumerate(active) for lim_ in r)
-    object.__setattr__(a, "saturated", saturated)
-    object.__setattr__(a, "status", status)
-    object.__setattr__(a, "message", message)
-    return a
+    return Allocation._computed(u=u, X=X, Z=Z, force_requested=w_des[:3], moment_requested=w_des[3:],
+                                saturated=saturated, active_limits=active, message=message, params=P, method=method,
+                                iterations=its, status=status, tilt_reaction=m_re)
 
 
 def check_weights(weights) -> tuple[float, ...]:
