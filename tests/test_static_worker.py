@@ -451,3 +451,15 @@ def test_close_reaps_the_children_it_is_handed(fabricated, tmp_path):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.split() == ["True"]
+
+
+def test_every_format_is_reproducible(fabricated, tmp_path):
+    """The same figures drawn twice are the same bytes as PNG, SVG and PDF (no timestamp: the
+    PDF's CreationDate was one)."""
+    run, _ = fabricated
+    a, b = (build_static([run], tmp_path / k, formats=("png", "svg", "pdf"), subfolders=False, dpi=DPI,
+                         only=("gains",)) for k in "ab")
+    assert sorted(p.suffix for p in a) == [".pdf", ".png", ".svg"]
+    for p, q in zip(a, b):
+        assert p.read_bytes() == q.read_bytes(), p.name
+    assert b"CreationDate" not in next(p for p in a if p.suffix == ".pdf").read_bytes()

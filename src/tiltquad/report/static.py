@@ -197,7 +197,7 @@ def _save(fig, base: Path, formats: Sequence[str], dpi: float) -> list[Path]:
     out = []
     for fmt in formats:
         # No timestamps in the files, so they are reproducible.
-        meta = {"Date": None} if fmt == "svg" else ({"Software": None} if fmt == "png" else {})
+        meta = {"svg": {"Date": None}, "png": {"Software": None}, "pdf": {"CreationDate": None}}.get(fmt, {})
         kw = {"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}
         out.append(_fig.save(fig, base.with_suffix("." + fmt), format=fmt, dpi=dpi, metadata=meta, **kw))
     return out
