@@ -8,8 +8,9 @@ least-norm reference, the primal active-set solver ``_bvls`` with a Householder 
 LAPACK ``dgels``, the damping and stopping rules, the iteration bound): the same iterates up to
 rounding, which a flat or degenerate problem can amplify (a stopped rotor, a long ``dt``: an optimum
 along a flat face, or a stopping test decided the other way, iteration limit against saturated).
-Measured by ``bench/bench_allocation.py`` on random demands: 99.5 % within 1e-12 in ``y``, the
-weighted wrench error always within 6e-14. The strict priorities and the baselines stay Python-only.
+Measured by ``bench/bench_allocation.py --part c`` on 2,000 random demands: 99.6 % within 1e-12
+in ``y``; the weighted wrench error within 4e-12 where the demand is met (both under the 1e-11
+floor) and 4e-15 relative where it is not. The strict priorities and the baselines stay Python-only.
 
 Exported C::
 
