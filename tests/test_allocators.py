@@ -163,52 +163,82 @@ def test_saturation_is_reported_with_the_unallocated_wrench():
     assert a.iterations >= 1
 
 
-@pytest.mark.parametrize("backend", ["python", "c"])
-def test_an_incremental_allocation_is_what_the_validating_constructor_makes(backend):
+@pytest.mark.parametrize("kw", [dict(), dict(backend="c"), dict(method="pinv-clip"),
+                                dict(method="sequential-desaturation"), dict(priority="strict"),
+                                dict(tilt_reaction=True), dict(dt=None)])
+def test_an_incremental_allocation_is_a_valid_frozen_allocation(kw):
     """allocate builds its incremental results without __post_init__'s checks (Allocation._computed):
-    every field equals the validating constructor's on the same values, the arrays are float64
-    copies of their sizes and read-only (a saturated and an exact demand)."""
+    every field is what the validating constructor makes of it, the arrays float64 of their sizes,
+    read-only and owning their data (no writeable base behind a view); saturated and status agree
+    with the wrench the model gives (a.unallocated), for a demand met, one out of reach and one
+    cut short by the iteration bound."""
     import dataclasses
 
+    kw = {"dt": 0.002, **kw}
     u = np.array(hover(P).u)
-    for force in ([5.0, 0.0, P.m * P.g], [0.01, 0.0, P.m * P.g]):
-        a = allocate(force, [0.0, 0.0, 0.0], P, u_now=u, dt=0.002, backend=backend)
+    for force, its in (([0.0, 0.0, 1.0001 * P.m * P.g], None), ([50.0, 0.0, P.m * P.g], None),
+                       ([0.3, 0.2, 1.3 * P.m * P.g], 1)):
+        a = allocate(force, [0.0, 0.0, 0.0], P, u_now=u, max_iterations=its, **kw)
         fields = {f.name: getattr(a, f.name) for f in dataclasses.fields(Allocation)}
         b = Allocation(**fields)
         for name, v in fields.items():
             w = getattr(b, name)
             if isinstance(v, np.ndarray):
-                assert v.dtype == np.float64 and v.shape == w.shape and not v.flags.writeable
+                assert v.dtype == np.float64 and v.shape == w.shape and not v.flags.writeable, name
+                assert v.base is None or not v.base.flags.writeable, name
                 assert np.array_equal(v, w), name
             else:
                 assert v == w, name
-        assert a.saturated == (force[0] == 5.0) and a.status is b.status
-    with pytest.raises(ValueError):
-        a.u[0] = 0.0
+        miss = np.abs(a.unallocated)
+        scale = 1e-9 * max(P.m * P.g, *map(abs, force))
+        assert a.saturated == bool(miss[:3].max() > scale or miss[3:].max() > scale * P.l), (kw, force)
+        if force[0] == 0.0:  # met
+            assert a.status is AllocationStatus.EXACT and not a.saturated, (kw, a.status)
+        elif force[0] == 50.0:  # out of reach
+            assert a.saturated and a.status in (AllocationStatus.SATURATED, AllocationStatus.ITERATION_LIMIT)
+        else:  # one linearisation allowed (per stage of the strict priorities)
+            assert a.iterations <= 4
+            if not kw.get("tilt_reaction"):  # (that one ends out of reach at once)
+                assert a.status is AllocationStatus.ITERATION_LIMIT, (kw, a.status)
+        assert (a.status is AllocationStatus.EXACT) == (not a.saturated and a.status is not AllocationStatus.ITERATION_LIMIT)
+        assert a.message.startswith(f"{a.method.value}: {a.status.value}, {a.iterations} linearisations")
+        with pytest.raises(ValueError):
+            a.u[0] = 0.0
+        with pytest.raises(ValueError):
+            a.force_requested[0] = 0.0
 
 
 def test_the_spin_sign_check_of_one_vehicle_is_the_array_check():
-    """_check.spin_signs on 4 floats (allocate's u_now, without numpy) refuses and words exactly as
-    on an array: each rotor of the wrong sign in turn, with and without slack."""
+    """_check.spin_signs passes one vehicle's 4 floats without numpy (allocate's u_now) and takes
+    the array path for anything else: a list of floats is refused exactly when its array is, in
+    the same words (each rotor of the wrong sign in turn, with and without slack), and lists of
+    ints, nested lists and NaN behave as their arrays."""
     from tiltquad._check import spin_signs
 
+    def outcome(speeds, **kw):
+        try:
+            spin_signs(speeds, "u_now", **kw)
+        except InputError as e:
+            return str(e)
+        return None
+
     w = [400.0 * s for s in SPIN_SIGNS]
-    for tol in (0.0, 1e-6):
-        spin_signs(w, "u_now", tol=tol, what="x")
-        spin_signs(np.array(w), "u_now", tol=tol, what="x")
-        for r in range(4):
-            bad = list(w)
-            bad[r] = -bad[r]
-            msgs = []
-            for speeds in (bad, np.array(bad)):
-                with pytest.raises(InputError) as e:
-                    spin_signs(speeds, "u_now", tol=tol, what="x")
-                msgs.append(str(e.value))
-            assert msgs[0] == msgs[1] == (f"u_now[{r}] = {bad[r]!r} rad/s: rotor {r + 1} spins "
+    cases = [w, [int(v) for v in w], [-1e-7 * s for s in SPIN_SIGNS], [math.nan] * 4, [w] * 4]
+    for r in range(4):
+        bad = list(w)
+        bad[r] = -bad[r]
+        cases += [bad, [int(v) for v in bad], [w] * 3 + [bad]]
+    for speeds in cases:
+        for tol in (0.0, 1e-6):
+            got, want = outcome(speeds, tol=tol, what="x"), outcome(np.array(speeds), tol=tol, what="x")
+            assert got == want, (speeds, tol)
+    assert outcome(w) is None and outcome([-1e-7 * s for s in SPIN_SIGNS], tol=1e-6) is None
+    for r in range(4):
+        bad = list(w)
+        bad[r] = -bad[r]
+        assert outcome(bad, what="x") == (f"u_now[{r}] = {bad[r]!r} rad/s: rotor {r + 1} spins "
                                           f"{'+-'[SPIN_SIGNS[r] < 0]} (SPIN_SIGNS); x")
-    spin_signs([-1e-7 * s for s in SPIN_SIGNS], "u_now", tol=1e-6)  # within the slack
-    spin_signs([math.nan] * 4, "u_now")  # NaN has no sign, as on an array
-    spin_signs(np.full(4, math.nan), "u_now")
+    assert outcome([w] * 3 + [[-v for v in w]]).startswith("u_now[3, 0] = ")
 
 
 def test_bad_arguments_raise_one_line_errors():

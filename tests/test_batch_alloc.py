@@ -194,7 +194,7 @@ def test_batch_allocation_controller_full_fidelity_flies_as_simulate(batch_kerne
     """Fidelity "full" (second-order servos; the controller plans with them, so it commands the
     allocated rotor speeds without the motor-lag inversion): pitch-step, 3 perturbed vehicles,
     each as tq.simulate to 1e-9 on the final state (5.9e-10 measured) and 3e-8 relative on the
-    metrics (the hold attitude error, a small number, 1.3e-8 measured). Both fly the same C
+    metrics (the hold attitude error, 3.4°, 1.3e-8 relative measured). Both fly the same C
     allocator (bitwise); the differences are the last bits of the Python and C laws, amplified
     through the 45° step: they moved from 4e-9 to 1.3e-8 when the allocator's QR changed rounding."""
     import tiltquad as tq

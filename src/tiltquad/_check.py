@@ -216,8 +216,9 @@ def spin_signs(speeds, name: str, *, tol=0.0, what: str = "") -> None:
     slack, ``what`` appended to the message."""
     if type(speeds) is list and len(speeds) == 4 and type(tol) is float:  # one vehicle's floats: no numpy
         w0, w1, w2, w3 = speeds
-        if w0 >= -tol and w1 <= tol and w2 >= -tol and w3 <= tol:  # SPIN_SIGNS = (+, -, +, -)
-            return
+        if (type(w0) is float and type(w1) is float and type(w2) is float and type(w3) is float
+                and w0 >= -tol and w1 <= tol and w2 >= -tol and w3 <= tol):  # SPIN_SIGNS = (+, -, +, -)
+            return  # (anything else, a refusal included, takes the array path below)
     from .state import SPIN_SIGNS
 
     w = np.asarray(speeds, dtype=np.float64)

@@ -111,6 +111,14 @@ static void tqa_cost(const double *y, const double *w, const double *wd, const d
     J[0] = a; J[1] = b;
 }
 
+/* a * b + c rounded once where the CPU fuses it (the same arithmetic whichever kernel inlines the
+   QR), else as written: libm's fma without the instruction is a software emulation, 60x slower */
+#ifdef __FMA__
+#define TQA_FMA(a, b, c) fma(a, b, c)
+#else
+#define TQA_FMA(a, b, c) ((a) * (b) + (c))
+#endif
+
 /* min |M p - r| by Householder QR, for M (6 + nf) x nf (column-major, lda 14, overwritten) whose
    rows 6.. are diagonal (column q's at row 6 + q): the rows of A (tqa_bvls) of the free variables.
    The reflector of column j is non-zero on rows j..j + 6 only (those of the wrench, the diagonals
@@ -120,17 +128,17 @@ static void tqa_cost(const double *y, const double *w, const double *wd, const d
 static void tqa_qr_ls(double *M, int nf, double *r, double *sol) {
     for (int j = 0; j < nf; j++) {
         double *c = M + 14 * j, nrm = 0.0;
-        for (int i = j; i < j + 7; i++) nrm = fma(c[i], c[i], nrm);
+        for (int i = j; i < j + 7; i++) nrm = TQA_FMA(c[i], c[i], nrm);
         /* the products of the column with the later ones (and r) meanwhile: v = c - alpha e_j */
         double dots[9];
         for (int q = j + 1; q < nf; q++) {
             const double *d = M + 14 * q;
             double s = 0.0;
-            for (int i = j; i < j + 7; i++) s = fma(c[i], d[i], s);
+            for (int i = j; i < j + 7; i++) s = TQA_FMA(c[i], d[i], s);
             dots[q - j] = s;
         }
         double sr = 0.0;
-        for (int i = j; i < j + 7; i++) sr = fma(c[i], r[i], sr);
+        for (int i = j; i < j + 7; i++) sr = TQA_FMA(c[i], r[i], sr);
         nrm = sqrt(nrm);
         const double cj = c[j], alpha = cj > 0.0 ? -nrm : nrm;
         /* |v|^2 = (|c_j| + nrm)^2 + nrm^2 - c_j^2 = 2 nrm (nrm + |c_j|): no cancellation */
@@ -140,17 +148,17 @@ static void tqa_qr_ls(double *M, int nf, double *r, double *sol) {
             const double beta = 2.0 / vnorm2;
             for (int q = j + 1; q < nf; q++) {
                 double *d = M + 14 * q;
-                const double s = fma(-alpha, d[j], dots[q - j]) * beta;
-                for (int i = j; i < j + 7; i++) d[i] = fma(-s, c[i], d[i]);
+                const double s = TQA_FMA(-alpha, d[j], dots[q - j]) * beta;
+                for (int i = j; i < j + 7; i++) d[i] = TQA_FMA(-s, c[i], d[i]);
             }
-            const double s = fma(-alpha, r[j], sr) * beta;
-            for (int i = j; i < j + 7; i++) r[i] = fma(-s, c[i], r[i]);
+            const double s = TQA_FMA(-alpha, r[j], sr) * beta;
+            for (int i = j; i < j + 7; i++) r[i] = TQA_FMA(-s, c[i], r[i]);
         }
         c[j] = alpha;         /* R's diagonal; below it the reflector, no longer needed */
     }
     for (int j = nf - 1; j >= 0; j--) {
         double s = r[j];
-        for (int q = j + 1; q < nf; q++) s = fma(-M[14 * q + j], sol[q], s);
+        for (int q = j + 1; q < nf; q++) s = TQA_FMA(-M[14 * q + j], sol[q], s);
         sol[j] = s / M[14 * j + j];
     }
 }

@@ -202,12 +202,15 @@ class Allocation:
     def _computed(cls, **fields) -> "Allocation":
         """An Allocation of values :func:`allocate` computed itself (every field given; the arrays
         float64 of their sizes, made for this result and shared with no caller): the arrays frozen
-        in place, ``__post_init__``'s checks and copies skipped (they cost ~15 µs of a ~100 µs
-        call inside a control loop)."""
+        in place (a view copied first, so that no writeable base lies behind it), the checks of
+        ``__post_init__`` skipped (with its copies they cost ~15 µs of a ~100 µs call inside a
+        control loop)."""
         a = object.__new__(cls)
         for name in _FIELDS:
             v = fields[name]
             if name in _ARRAYS:
+                if v.base is not None:
+                    v = v.copy()
                 v.setflags(write=False)
             object.__setattr__(a, name, v)
         return a
