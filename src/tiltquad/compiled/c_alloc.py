@@ -122,9 +122,9 @@ static void tqa_cost(const double *y, const double *w, const double *wd, const d
 /* min |M p - r| by Householder QR, for M (6 + nf) x nf (column-major, lda 14, overwritten) whose
    rows 6.. are diagonal (column q's at row 6 + q): the rows of A (tqa_bvls) of the free variables.
    The reflector of column j is non-zero on rows j..j + 6 only (those of the wrench, the diagonals
-   of columns 0..j and their fill-in), so every loop runs over those 7 rows: the other rows hold
-   exact zeros, and skipping them gives the same arithmetic as the full QR (that of LAPACK dgels
-   in the Python twin, to rounding); sol (nf) */
+   of columns 0..j and their fill-in), so every loop runs over those 7 rows (the others hold exact
+   zeros: skipping them changes no result); the Python twin's LAPACK dgels agrees to rounding;
+   sol (nf) */
 static void tqa_qr_ls(double *M, int nf, double *r, double *sol) {
     for (int j = 0; j < nf; j++) {
         double *c = M + 14 * j, nrm = 0.0;
