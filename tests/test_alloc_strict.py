@@ -133,7 +133,9 @@ def test_a_lateral_demand_never_stops_the_moments_short_at_a_stationary_point():
     alone = allocate([0.0, 0.0, fz], M, P, u_now=u_now, priority="strict")
     both = allocate([-10.889467019662064, -16.775562822978316, fz], M, P, u_now=u_now, priority="strict")
     assert np.max(np.abs(alone.unallocated[3:])) < 1e-12
-    assert np.max(np.abs(both.unallocated[3:])) < 1e-12, both.message
+    # met as allocate reports it (1e-9 of m g l; 6.4e-10 N m measured: the end that is 1.3 N
+    # closer on the lateral force, the moments tied at that precision, strict._MET)
+    assert np.max(np.abs(both.unallocated[3:])) < 1e-9 * MGL, both.message
     assert np.linalg.norm(both.unallocated[:2]) > 1.0  # the lateral force is what gives way
     rng = np.random.default_rng(3)
     for k in range(24):
@@ -158,3 +160,20 @@ def test_strict_priority_is_refused_where_it_would_be_ignored():
         assert "\n" not in str(e.value)
         with pytest.raises(InputError, match="only allocator 'wls' solves the levels in order"):
             AllocationController(P, allocator=method, priority="strict")
+
+
+def test_a_demand_met_exactly_is_not_left_to_the_moments_only_stage():
+    """Ends that meet a level to allocate's precision tie on it (strict._MET): the moments-only
+    stage, 2e-33 against the full solve's 9e-20 on the moments, had been kept with 17 N of the
+    21 N vertical force unallocated (status "saturated") for a demand exact and weighted wls meet
+    (found by a hostile review); the moments and the vertical force are now met, and with room
+    to converge the whole demand."""
+    F = [-0.5065168133019846, -1.2797642775457179, 20.930842718974155]
+    M = [0.28963353505853484, -0.15100488467789586, -0.014223154458983749]
+    u_now = [454.02910515956194, -657.7988895998204, 226.82983731664606, -11.945271417302164,
+             0.8540545117917309, -0.3193160714767147, 1.3976703900087646, -1.5257354070050337]
+    assert allocate(F, M, P).status.value == "exact"
+    s = allocate(F, M, P, u_now=u_now, priority="strict")
+    assert np.max(np.abs(s.unallocated[2:])) < 1e-8 * MGL, s.message  # moments and vertical force met
+    assert s.status.value in ("exact", "iteration limit")
+    assert allocate(F, M, P, u_now=u_now, priority="strict", max_iterations=1000).status.value == "exact"

@@ -265,6 +265,15 @@ def test_report_from_runs_shows_their_vehicle_and_keeps_foreign_files(capsys, tm
     assert code == 0, err
     page = (tmp_path / "rep" / "report.html").read_text()
     assert f"vehicle from {run_dir / 'summary.json'}" in page
+    # a recorded vehicle that is not valid: the default preset, and the page says why (the key)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    summary["params"]["kdx"] = -0.25
+    (run_dir / "summary.json").write_text(json.dumps(summary))
+    assert run(capsys, "report", "--from", str(run_dir), "-o", str(tmp_path / "rep2"))[0] == 0
+    page = (tmp_path / "rep2" / "report.html").read_text()
+    assert "default preset hummingbird-tilt (not the flight&#39;s: " in page
+    assert "key &#39;kdx&#39; = -0.25: must be &gt;= 0" in page
+    assert "this flight&#39;s recorded vehicle is not valid" in page
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "report.html").write_text("my notes")
@@ -323,3 +332,29 @@ def test_lqr_takes_the_max_deviation_its_error_advises(capsys, tmp_path):
 def test_deprecated_states_name_warns_in_the_documented_format(capsys):
     code, _, err = run(capsys, "analyze", "--states", "seed")
     assert code == 0 and err.startswith("tiltquad: warning: --states seed is deprecated")
+
+
+def test_every_option_of_every_command_has_a_help_text():
+    """Issue 11: every option says what it does in --help (montecarlo --engine and --actuators and
+    montecarlo-special --seed said only their defaults)."""
+    import click
+
+    from tiltquad.cli import cli
+
+    missing = []
+    for name, cmd in cli.commands.items():
+        for p in cmd.params:
+            if isinstance(p, click.Option) and not p.hidden and not (p.help or "").strip():
+                missing.append(f"{name} {p.opts[0]}")
+    assert missing == []
+
+
+@pytest.mark.parametrize("args", [["simulate", "hover-recovery"], ["montecarlo", "gust", "--n", "2"], ["demo"],
+                                  ["report"], ["robustness"]])
+def test_an_empty_output_folder_is_refused(capsys, tmp_path, monkeypatch, args):
+    """``-o ''`` read as the default folder (simulate, montecarlo) or as the current one (report,
+    demo); it is refused in one line, nothing written."""
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(capsys, *args, "-o", "")
+    assert code == 2 and "-o '': an empty path; give a folder" in err and err.count("\n") == 1, err
+    assert list(tmp_path.iterdir()) == []

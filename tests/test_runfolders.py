@@ -49,6 +49,32 @@ def test_rerun_with_another_controller_leaves_no_stale_files(capsys, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
+def test_a_rerun_never_deletes_what_its_run_did_not_write(capsys, tmp_path):
+    """Re-running into a run folder replaces it whole: a Monte Carlo run or a report the user put
+    inside it would be deleted without a word. The marker lists what the run wrote; anything else
+    there is refused in one line naming it (and kept), unless --force."""
+    folder = tmp_path / "run"
+    assert run(capsys, "simulate", "hover-recovery", "-o", str(folder), "--no-plots")[0] == 0
+    marker = json.loads((folder / _rundir.MARKER).read_text())
+    assert marker["kind"] == "simulate" and sorted(marker["entries"]) == sorted(
+        p.name for p in folder.iterdir() if p.name != _rundir.MARKER)
+    (folder / "mc").mkdir()
+    (folder / "mc" / "results.csv").write_text("mine")
+    (folder / "report.html").write_text("<p>mine</p>")
+    code, _, err = run(capsys, "simulate", "hover-recovery", "-o", str(folder), "--no-plots")
+    assert code == 2 and "'mc' and 1 more, which it did not write" in err and len(err.strip().splitlines()) == 1
+    assert (folder / "mc" / "results.csv").read_text() == "mine" and (folder / "report.html").is_file()
+    (folder / "report.html").unlink()
+    code, _, err = run(capsys, "simulate", "hover-recovery", "-o", str(folder), "--no-plots")
+    assert code == 2 and "holds 'mc', which it did not write" in err
+    assert run(capsys, "simulate", "hover-recovery", "-o", str(folder), "--no-plots", "--force")[0] == 0
+    assert not (folder / "mc").exists()
+    # an older marker without the list: replaced as before
+    _rundir.write_marker(folder, "simulate")
+    (folder / "extra.txt").write_text("x")
+    assert _rundir.check_target(folder, "simulate") == folder
+
+
 def test_a_write_killed_midway_leaves_the_old_run(tmp_path):
     folder = tmp_path / "run"
     with _rundir.staged_folder(folder, "simulate") as tmp:
@@ -167,3 +193,49 @@ def test_a_huge_value_is_not_echoed_whole(capsys, tmp_path):
     path.write_text(f'm = "{"x" * 200_000}"\n')
     code, _, err = run(capsys, "params", str(path))
     assert code == 2 and err.count("\n") == 1 and len(err) <= 420
+
+
+def test_sigterm_mid_write_leaves_no_staged_folder(tmp_path):
+    """``kill`` (SIGTERM) while the run folder is being written: exit 143, the old run intact and
+    no hidden ``.run.*.tmp`` sibling left (it was left, 3 MB each, and never cleaned)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    folder = tmp_path / "run"
+    args = [sys.executable, "-m", "tiltquad", "simulate", "hover-recovery", "-o", str(folder), "--no-plots"]
+    assert subprocess.run(args, capture_output=True).returncode == 0
+    before = (folder / "summary.json").read_bytes()
+    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob(".run.*.tmp")) and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    staged = bool(list(tmp_path.glob(".run.*.tmp")))
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert staged, "the run ended before its folder was staged"
+    assert p.returncode == 143 and b"Traceback" not in err, err
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["run"]
+    assert (folder / "summary.json").read_bytes() == before
+
+
+def test_a_replacement_that_cannot_move_the_old_run_leaves_no_trash(tmp_path, monkeypatch):
+    """The old run cannot be moved aside (a read-only parent, say): the error, the old run as it
+    was, and no empty ``.run.*.old`` folder beside it."""
+    folder = tmp_path / "run"
+    with _rundir.staged_folder(folder, "simulate") as tmp:
+        (tmp / "summary.json").write_text('{"run": 1}')
+    real = _rundir.os.rename
+
+    def refuse(src, dst):
+        if Path(src) == folder.absolute():
+            raise PermissionError(13, "Permission denied", str(src))
+        return real(src, dst)
+
+    monkeypatch.setattr(_rundir.os, "rename", refuse)
+    with pytest.raises(PermissionError):
+        with _rundir.staged_folder(folder, "simulate") as tmp:
+            (tmp / "summary.json").write_text('{"run": 2}')
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["run"]
+    assert (folder / "summary.json").read_text() == '{"run": 1}'

@@ -4,8 +4,9 @@ Every run folder carries a marker file ``tiltquad-run.json`` (``{"kind": "simula
 "montecarlo" | "robustness" | "envelope", "tiltquad": VERSION}``). A writer calls :func:`check_target` before it computes
 anything: a folder that exists, is not empty and is not a run of the same kind is refused with one
 line unless ``force`` is given, so a user's own files (or another kind of run) are never
-overwritten. :func:`staged_folder` writes a whole run into a temporary sibling and swaps it into
-place at the end, so a reader sees either the old run or the new one, never a mixture, and no stale
+overwritten; nor is a run whose folder has gained entries its run did not write (a staged run's
+marker lists them: another run or a report put inside it). :func:`staged_folder` writes a whole run
+into a temporary sibling and swaps it into place at the end, so a reader sees either the old run or the new one, never a mixture, and no stale
 file of an earlier run survives; a run killed mid-write leaves the old folder untouched.
 """
 
@@ -30,11 +31,8 @@ KINDS = ("simulate", "montecarlo", "robustness", "envelope")
 _MARKER_MAX_BYTES = 4096
 
 
-def run_kind(folder: str | os.PathLike) -> str | None:
-    """The kind of tiltquad run in ``folder`` (``"simulate"`` or ``"montecarlo"``), or ``None``.
-
-    Only the marker counts; a marker that is not a regular file, is too large or does not hold a
-    known kind means "not a tiltquad run"."""
+def _marker(folder: str | os.PathLike) -> dict | None:
+    """The marker's content, or None (not a regular file, too large, not a JSON object of a known kind)."""
     path = Path(folder) / MARKER
     try:
         if path.is_symlink() or not path.is_file() or path.stat().st_size > _MARKER_MAX_BYTES:
@@ -42,8 +40,27 @@ def run_kind(folder: str | os.PathLike) -> str | None:
         data = json.loads(path.read_text("utf-8"))
     except (OSError, ValueError):
         return None
-    kind = data.get("kind") if isinstance(data, dict) else None
-    return kind if kind in KINDS else None
+    return data if isinstance(data, dict) and data.get("kind") in KINDS else None
+
+
+def run_kind(folder: str | os.PathLike) -> str | None:
+    """The kind of tiltquad run in ``folder`` (one of :data:`KINDS`), or ``None``.
+
+    Only the marker counts; a marker that is not a regular file, is too large or does not hold a
+    known kind means "not a tiltquad run"."""
+    data = _marker(folder)
+    return None if data is None else data["kind"]
+
+
+def _foreign(folder: Path) -> list[str]:
+    """Entries of a run folder its run did not write: the names beside the ones its marker lists
+    (a staged run lists what it wrote; a marker without the list, e.g. a Monte Carlo run's, which
+    grows in place, lists nothing and nothing counts as foreign)."""
+    data = _marker(folder)
+    entries = data.get("entries") if data is not None else None
+    if not isinstance(entries, list):
+        return []
+    return sorted(set(os.listdir(folder)) - set(map(str, entries)) - {MARKER})
 
 
 def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, option: str = "-o",
@@ -58,6 +75,8 @@ def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, o
     Raises :class:`~tiltquad.errors.InputError` naming the folder and what is in it."""
     if kind not in KINDS:
         raise InputError(f"run kind {kind!r}: expected one of {', '.join(KINDS)}")
+    if not str(folder).strip():
+        raise InputError(f"{option} {str(folder)!r}: an empty path; give a folder")
     folder = Path(folder)
     if folder.is_symlink():
         raise InputError(f"{option} {str(folder)!r}: is a symbolic link; give the real folder")
@@ -74,6 +93,11 @@ def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, o
         return folder
     found = run_kind(folder)
     if found == kind:
+        foreign = _foreign(folder)
+        if foreign:  # replacing the run would delete them
+            more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+            raise InputError(f"{option} {str(folder)!r}: the {kind} run there also holds {foreign[0]!r}{more}, "
+                             "which it did not write; move it out, choose another folder or pass --force")
         return folder
     if found is None and legacy is not None and legacy(folder):
         return folder
@@ -86,9 +110,13 @@ def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, o
     return folder
 
 
-def write_marker(folder: str | os.PathLike, kind: str) -> Path:
-    """Write the marker of a ``kind`` run into ``folder`` (atomically)."""
-    return atomic_write_text(Path(folder) / MARKER, json.dumps({"kind": kind, "tiltquad": __version__}) + "\n")
+def write_marker(folder: str | os.PathLike, kind: str, entries: list[str] | None = None) -> Path:
+    """Write the marker of a ``kind`` run into ``folder`` (atomically); ``entries``: the names the
+    run wrote there (what :func:`check_target` may replace), left out when they would not fit."""
+    data = {"kind": kind, "tiltquad": __version__}
+    if entries is not None and len(json.dumps(sorted(entries))) < _MARKER_MAX_BYTES // 2:
+        data["entries"] = sorted(entries)
+    return atomic_write_text(Path(folder) / MARKER, json.dumps(data) + "\n")
 
 
 @contextlib.contextmanager
@@ -104,12 +132,21 @@ def staged_folder(folder: str | os.PathLike, kind: str) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=parent))
     try:
         yield tmp
-        write_marker(tmp, kind)
+        write_marker(tmp, kind, os.listdir(tmp))
         os.chmod(tmp, 0o777 & ~umask())  # mkdtemp makes 0700; give the folder the usual mode
         if folder.exists():
             trash = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".old", dir=parent))
-            os.rename(folder, trash / "old")
-            os.rename(tmp, folder)
+            try:
+                os.rename(folder, trash / "old")
+            except BaseException:
+                os.rmdir(trash)  # nothing went into it (a read-only folder, say)
+                raise
+            try:
+                os.rename(tmp, folder)
+            except BaseException:
+                os.rename(trash / "old", folder)  # the old run back in its place
+                os.rmdir(trash)
+                raise
             shutil.rmtree(trash, ignore_errors=True)
         else:
             os.rename(tmp, folder)

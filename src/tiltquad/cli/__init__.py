@@ -9,6 +9,7 @@ traceback); 130 interrupted. Warnings print as one line ``tiltquad: warning: ...
 from __future__ import annotations
 
 import gc
+import signal
 import warnings
 
 import click
@@ -36,9 +37,18 @@ def console_main() -> int:
     that the interpreter's exit does not walk every object of matplotlib, scipy and the results
     once more in its final collections (~0.2 s of every command). Only for a process that ends
     right after; :func:`main` leaves the collector alone (tests and notebooks call it in-process)."""
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminated)
     code = main()
     gc.freeze()
     return code
+
+
+def _terminated(signum, frame) -> None:
+    """SIGTERM ends the command as an exception, so that what it was writing is removed as on
+    Ctrl-C (a staged run folder, the plot worker) and the process exits 143 without a traceback
+    (SIGKILL cannot be caught: its staged ``.NAME.*.tmp`` folder stays)."""
+    raise SystemExit(128 + signum)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:

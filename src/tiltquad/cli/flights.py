@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 from pathlib import Path
 
 import click
@@ -21,7 +22,7 @@ from ..montecarlo import (
 )
 from ..montecarlo.store import read_manifest
 from ..actuators import ActuatorModel
-from ..sim.scenarios import ControllerKind, Scenario
+from ..sim.scenarios import ControllerKind, Scenario, make_controller
 from .common import (
     SCENARIO_LIST,
     Fail,
@@ -54,7 +55,7 @@ def demo_cmd(params_file: str | None, out_dir: str, force: bool) -> None:
     from ..trim import hover
 
     P = load_vehicle(params_file)
-    out = Path(out_dir)
+    out = Path(_given_folder(out_dir))
     flights = ("translate-level", "hover-recovery")
     targets = [check_target(out / name, "simulate", force=force) for name in flights]
     from ..report.html import check_report_target
@@ -136,6 +137,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     from .special_flights import SPECIAL_SCENARIOS, check_special_options, fly_special
 
     _check_tilt_deg(scenario)
+    _check_controller_dt(controller_dt, controller)
     actuator = check_special_options(scenario, rotor=rotor, servo=servo, detection_delay=detection_delay,
                                      hover_kind=hover_kind, locked_tilts=locked_tilts)
     if scenario in SPECIAL_SCENARIOS:
@@ -144,7 +146,7 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
             raise Fail(f"{scenario}: flies its own controller design (no --max-deviation, --design"
                        f"{', --controller' if scenario.startswith('pose') else ''})")
         P = load_vehicle(params_file)
-        target = check_target(out_dir or f"out/{scenario}", "simulate", force=force)
+        target = check_target(f"out/{scenario}" if out_dir is None else out_dir, "simulate", force=force)
         with contextlib.nullcontext() if no_plots else PlotWorker() as worker:
             result, faults = fly_special(scenario, P, actuator=actuator, controller=controller if given else "lqi",
                                          actuators=actuators, dt=dt, controller_dt=controller_dt,
@@ -162,6 +164,8 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     name = Scenario(scenario)
     P = load_vehicle(params_file)
     weights = parse_max_deviation(max_deviation)
+    if weights is not None and controller == "allocation":
+        raise Fail("--max-deviation: the weights of the LQR family; the allocation controller has none")
     saved = None
     if design_file is not None:
         if max_deviation is not None:
@@ -170,7 +174,11 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
         if given:
             raise Fail(f"--design carries its own controller and period; give either --design or {' and '.join(given)}")
         saved, controller, controller_dt, weights = _saved_design(design_file, controller_dt)
-    target = check_target(out_dir or f"out/{name.value}", "simulate", force=force)
+        try:  # the file's period and weights, checked (and named as its) before the flight
+            make_controller(controller, P, dt=controller_dt, max_deviation=weights)
+        except InputError as exc:
+            raise Fail(f"--design {design_file}: {exc}") from None
+    target = check_target(f"out/{name.value}" if out_dir is None else out_dir, "simulate", force=force)
     # Another process imports matplotlib while this one flies, then draws the plots (two at once).
     with contextlib.nullcontext() if no_plots else PlotWorker() as worker:
         result = run_scenario(name, P, controller=controller, actuators=actuators, dt=dt, controller_dt=controller_dt,
@@ -182,6 +190,33 @@ def simulate_cmd(scenario, controller, params_file, actuators, tilt_deg, dt, con
     click.echo(render_metrics(result, fmt))
     click.echo(f"wrote {folder}", err=True)
     exit_on_early_end(result)
+
+
+def _relative(path, folder) -> str:
+    """``path`` below ``folder`` as a relative path (``plots/x.png``), else as it is."""
+    try:
+        return Path(path).relative_to(folder).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def _given_folder(out_dir: str) -> str:
+    """``-o`` as given; an empty one is refused (it read as the default folder)."""
+    if not out_dir.strip():
+        raise Fail(f"-o {out_dir!r}: an empty path; give a folder")
+    return out_dir
+
+
+def _check_controller_dt(controller_dt: float, controller: str) -> None:
+    """``--controller-dt`` checked as itself (the LQR design's error named its ``dt``, which reads
+    as ``--dt``)."""
+    from ..control.lqr import DT_RANGE
+
+    if not (math.isfinite(controller_dt) and controller_dt > 0.0):
+        raise Fail(f"--controller-dt {controller_dt!r}: must be a finite number of seconds > 0")
+    if controller in ("lqr", "lqi") and not DT_RANGE[0] <= controller_dt <= DT_RANGE[1]:
+        raise Fail(f"--controller-dt {controller_dt!r}: the LQR's period must be from {DT_RANGE[0]:g} to "
+                   f"{DT_RANGE[1]:g} s")
 
 
 def _check_tilt_deg(scenario: str) -> None:
@@ -261,7 +296,7 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
     from ..report import build_report, build_static, is_montecarlo_dir
     from ..report.html import check_report_target
 
-    out = Path(out_dir)
+    out = Path(_given_folder(out_dir))
     P = load_vehicle(params_file)
     check_report_target(out, force=force)  # before anything flies
     if from_dirs:
@@ -323,13 +358,15 @@ def report_cmd(from_dirs, scenarios, controller, params_file, out_dir, static, f
 @click.option("--csv", "csv_", is_flag=True, help="Also write results.csv.")
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Output folder (default out/montecarlo-SCENARIO).")
-@click.option("--engine", type=click.Choice([e.value for e in Engine]), default="auto", show_default=True)
+@click.option("--engine", type=click.Choice([e.value for e in Engine]), default="auto", show_default=True,
+              help="batch: the compiled batch simulator over each chunk; loop: one tq.simulate per flight (the "
+                   "reference); auto: batch where it flies the controller, else loop.")
 @click.option("--t-final", type=click.FloatRange(0.0, min_open=True), default=None,
               help="Override the scenario's duration, s (a multiple of --dt).")
 @click.option("--dt", type=float, default=1e-3, show_default=True, help="RK4 step, s.")
 @click.option("--controller-dt", type=float, default=2e-3, show_default=True, help="Controller period, s.")
 @click.option("--actuators", type=click.Choice([a.value for a in ActuatorModel]), default="realistic",
-              show_default=True)
+              show_default=True, help="realistic: rotor lag, tilt-rate limit and saturation; ideal: inputs as commanded.")
 @click.option("--tilt-deg", type=float, default=10.0, show_default=True, help="Attitude of tilted-hover, deg.")
 @click.option("--success-tol", type=click.FloatRange(0.0, min_open=True), default=None,
               help="Success: final position error below this, m.")
@@ -363,7 +400,7 @@ def montecarlo_command(scenario, n, uncertainty_file, seed, controller, params_f
     if require is not None and not 0.0 <= require <= 1.0:  # also refuses NaN
         raise InputError(f"--require {shown(require)}: must be a success rate in [0, 1]")
     P = load_vehicle(params_file)
-    out = Path(out_dir or f"out/montecarlo-{name}")
+    out = Path(f"out/montecarlo-{name}" if out_dir is None else _given_folder(out_dir))
     if resume and not out.exists():
         click.echo(f"note: --resume: nothing to resume in {str(out)!r}; starting a new campaign there", err=True)
     try:
@@ -380,7 +417,7 @@ def montecarlo_command(scenario, n, uncertainty_file, seed, controller, params_f
         click.echo(_format.to_json({"summary": res.summary, "files": {k: str(v) for k, v in res.files.items()}}))
     else:
         click.echo(render_summary(res.summary))
-    click.echo(f"wrote {out}/ ({', '.join(sorted(p.name for p in res.files.values()))})", err=True)
+    click.echo(f"wrote {out}/ ({', '.join(sorted(_relative(p, out) for p in res.files.values()))})", err=True)
     if require is not None and res.success_rate < require:
         click.echo(f"tiltquad: success rate {res.success_rate:.4f} is below the required {require:g}", err=True)
         raise click.exceptions.Exit(1)

@@ -133,7 +133,8 @@ def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg, force) -> N
 @cli.command("montecarlo-special", short_help="Monte Carlo of a rotor failure or a pose flight (recovery/success rate).")
 @click.argument("flight", type=click.Choice(["rotor-failure", "pose-circle", "pose-inspect"]))
 @click.option("--n", "n", type=click.IntRange(1, 10**7), required=True, help="Number of flights.")
-@click.option("--seed", type=click.IntRange(0), default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(0), default=0, show_default=True,
+              help="Random seed of the sampled vehicles, winds and initial offsets (same seed, same campaign).")
 @params_option
 @click.option("--engine", type=click.Choice(["batch", "loop"]), default=None,
               help="rotor-failure: compiled batch (strict hover only) or one tq.simulate per flight "

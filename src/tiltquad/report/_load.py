@@ -637,10 +637,13 @@ def load_folder(path: str | Path) -> Run | MonteCarloRun:
     return load_montecarlo(path) if kind == "montecarlo" else load_run(path)
 
 
-def params_from_summary(d: Mapping) -> VehicleParams | None:
-    """The vehicle recorded in a ``summary.json`` ``params`` object, or None if it is not a valid one."""
+def params_from_summary(d: Mapping, problems: list[str] | None = None) -> VehicleParams | None:
+    """The vehicle recorded in a ``summary.json`` ``params`` object, or None if it is not a valid
+    one; then the reason (one line, naming the key) is appended to ``problems`` if given."""
     names = [f.name for f in fields(VehicleParams)]
     try:
         return VehicleParams.from_dict({k: d[k] for k in names if k in d}, source="summary.json params")
-    except (TiltquadError, TypeError, ValueError, OverflowError):
+    except (TiltquadError, TypeError, ValueError, OverflowError) as exc:
+        if problems is not None:
+            problems.append(" ".join(str(exc).split()))
         return None

@@ -240,13 +240,17 @@ def _resolve_params(params, runs: Sequence[Run]) -> tuple[VehicleParams, str | N
 
         P, text = read_params_file(params)
         return P, text, f"file {params}"
+    problems: list[str] = []
     for r in runs:
         d = r.summary.get("params")
         if isinstance(d, Mapping):
-            P = params_from_summary(d)
+            n = len(problems)
+            P = params_from_summary(d, problems)
             if P is not None:
                 return P, None, f"{r.path / 'summary.json'}"
-    return VehicleParams.default(), None, "default preset hummingbird-tilt"
+            problems[n:] = [f"{r.path / 'summary.json'}: {problems[n]}"]
+    why = f" (not the flight's: {problems[0]})" if problems else ""
+    return VehicleParams.default(), None, "default preset hummingbird-tilt" + why
 
 
 # ------------------------------------------------------------------------------ sections

@@ -256,7 +256,10 @@ def flight_section(k: int, run: Run, P: VehicleParams, design_lin, design_lqr, c
     runP = P
     note = None
     if isinstance(s.get("params"), Mapping):
-        rp = params_from_summary(s["params"])
+        problems: list[str] = []
+        rp = params_from_summary(s["params"], problems)
+        if problems:
+            note = f"this flight's recorded vehicle is not valid ({problems[0]}); shown with the vehicle above"
         if rp is not None and rp != P:
             runP = rp
             diff = [f"{n} = {num(v)} {PARAM_UNITS[n]}" for n, v in rp.to_dict().items() if v != P.to_dict()[n]]

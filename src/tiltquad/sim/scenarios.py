@@ -213,6 +213,9 @@ def make_controller(kind: ControllerKind | str, params: VehicleParams, *, dt: fl
 
     kind = ControllerKind(kind)
     if kind is ControllerKind.ALLOCATION:
+        if max_deviation is not None:  # (it was silently ignored)
+            raise InputError("max_deviation: the LQR family's weights; the allocation controller has none "
+                             "(its gains: AllocationGains)")
         full = Fidelity(fidelity) is Fidelity.FULL
         if reaction_compensation is not None and not isinstance(reaction_compensation, bool):
             raise InputError(f"reaction_compensation = {shown(reaction_compensation)}: must be True, False or None")

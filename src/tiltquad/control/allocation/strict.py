@@ -50,6 +50,10 @@ LEVELS = ((3, 4, 5), (2,), (0, 1))
 _RANK_TOL = 1e-10
 # Squared scaled error under which a level counts as met (rounding floor).
 _FLOOR = 1e-22
+# Squared scaled error under which two ends tie on a level: each component within 1e-9 of its
+# scale, what allocate reports as met (an end at 9e-20 lost to one at 2e-33 on the moments, and the
+# moments-only stage, 17 N short of the vertical force, was returned for a demand exact meets).
+_MET = 1e-18
 
 
 def _nullspace(E: np.ndarray) -> np.ndarray:
@@ -125,8 +129,11 @@ def _level_costs(y, w_des, wrench, S0) -> tuple[float, ...]:
 
 
 def _lexically_better(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
-    """Level costs ``a`` better than ``b``: the first level that differs beyond rounding decides."""
+    """Level costs ``a`` better than ``b``: the first level that differs beyond rounding decides
+    (two costs both within :data:`_MET`, met as allocate reports it, do not differ)."""
     for ca, cb in zip(a, b):
+        if ca <= _MET and cb <= _MET:
+            continue
         if abs(ca - cb) > 1e-9 * max(ca, cb) + _FLOOR:
             return ca < cb
     return False
@@ -151,7 +158,7 @@ def solve_strict(w_des, y, lo, hi, params, S_merit, wrench, wrench_jac, ref, max
     y1, its, conv = _sequential_qp(w_des, y, S_merit, LEVELS, *args)
     S0 = _scales(params)
     best = (_level_costs(y1, w_des, wrench, S0), y1, conv)
-    if best[0][0] <= _FLOOR and best[0][1] <= _FLOOR:
+    if best[0][0] <= _MET and best[0][1] <= _MET:
         return y1, its, conv
     ys = y
     for n in (1, 2, 3):
