@@ -84,6 +84,22 @@ def test_c_allocator_per_vehicle_parameters_and_checks(kernel):
             c_alloc.wls_batch(*bad, kernel=kernel)
     with pytest.raises(InputError, match=r"u_now\[0, 0\] = .* rotor 1 spins \+"):  # as allocate() refuses it
         c_alloc.step_batch(W, -U, prm[0], 0.002, kernel=kernel)
+    # both wrappers check what the C reads (a hostile review: ctypes wrapped 2**31 iterations to a
+    # negative count, and step_batch took dt = 0 or -1, NaN demands and max_iterations = 0)
+    neg, lag = prm[0].copy(), prm[0].copy()
+    neg[c_alloc.PRM.index("omega_max")] = -1.0
+    lag[c_alloc.PRM.index("tau_up")] = 0.0
+    for f in (c_alloc.wls_batch, c_alloc.step_batch):
+        for args, kw, text in (((W, U, prm[0], 0.002), {"max_iterations": 2 ** 31}, "max_iterations = 2147483648"),
+                               ((W, U, prm[0], 0.002), {"max_iterations": 0}, "max_iterations = 0"),
+                               ((W, U, prm[0], 0.0), {}, "dt = 0.0"), ((W, U, prm[0], -1.0), {}, "dt = -1.0"),
+                               ((W, U, prm[0], True), {}, "dt = True"), ((W * np.nan, U, prm[0], 0.002), {}, "finite"),
+                               ((W, U, neg, 0.002), {}, r"prm\[0\] omega_max = -1.0: must be > 0"),
+                               ((W, U, lag, 0.002), {}, r"prm\[0\] tau_up = 0.0: must be > 0")):
+            with pytest.raises(InputError, match=text) as e:
+                f(*args, kernel=kernel, **kw)
+            assert "\n" not in str(e.value)
+        f(W, U, prm[0], 0.002, max_iterations=np.int64(8), kernel=kernel)  # as allocate takes it
 
 
 def test_c_allocator_cache_entry_is_verified(kernel):

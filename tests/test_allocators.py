@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from tiltquad.control import allocators as A
-from tiltquad.control.allocation import Allocation, AllocationController, AllocationStatus, allocate
+from tiltquad.control.allocation import Allocation, AllocationController, AllocationGains, AllocationStatus, allocate
+from tiltquad.control.base import Setpoint
 from tiltquad.errors import InputError
 from tiltquad.params import VehicleParams
 from tiltquad.actuators import Actuators
@@ -198,7 +199,8 @@ def test_an_incremental_allocation_is_a_valid_frozen_allocation(kw):
             assert a.saturated and a.status in (AllocationStatus.SATURATED, AllocationStatus.ITERATION_LIMIT)
         else:  # one linearisation allowed (per stage of the strict priorities)
             assert a.iterations <= 4
-            if not kw.get("tilt_reaction"):  # (that one ends out of reach at once)
+            if not kw.get("tilt_reaction") and kw["dt"] is not None:  # (that one ends out of reach at once;
+                # without dt the second solve, from the exact allocation, meets it)
                 assert a.status is AllocationStatus.ITERATION_LIMIT, (kw, a.status)
         assert (a.status is AllocationStatus.EXACT) == (not a.saturated and a.status is not AllocationStatus.ITERATION_LIMIT)
         assert a.message.startswith(f"{a.method.value}: {a.status.value}, {a.iterations} linearisations")
@@ -399,3 +401,62 @@ def test_the_planned_tilt_reaction_stays_within_the_servo_rate():
         assert abs(a.alpha[0]) <= P.alpha_max
         lo, hi = A.reach_box(u_now, P, dt, ACT)
         assert np.all(lo <= hi) and hi[4] == P.alpha_max
+
+
+def test_the_whole_range_also_starts_from_the_exact_allocation():
+    """dt=None: the problem over the whole range is not convex (a tilt past 90° reverses a rotor's
+    force); from hover the sequential QP reported reachable demands "saturated" (a downward force
+    with alpha_max = pi: 5 N unallocated; 3 of 746 random demands on the default vehicle, up to
+    7 N). An end short of the demand is set beside the one from the exact allocation: what exact
+    meets, wls meets."""
+    flip = P.replace(alpha_max=math.pi)
+    for F, M in (([3.0, 0.0, 0.0], [0.0, 0.0, 0.0]), ([0.0, 0.0, 0.0], [0.3, 0.0, 0.0]), ([0.0, 0.0, -5.0], [0.0] * 3)):
+        assert allocate(F, M, flip).status is AllocationStatus.EXACT
+        a = allocate(F, M, flip, u_now=hover(flip).u)
+        assert a.status is AllocationStatus.EXACT and np.max(np.abs(a.unallocated)) < 1e-9, (F, M, a.message)
+    rng = np.random.default_rng(1)
+    W = P.m * P.g
+    met = 0
+    for _ in range(120):
+        s = rng.choice([0.3, 1.0, 2.0])
+        F = rng.normal(size=3) * W * s * np.array([0.5, 0.5, 1.0]) + [0.0, 0.0, W]
+        M = rng.normal(size=3) * W * P.l * s * np.array([0.3, 0.3, 0.05])
+        if allocate(F, M, P).saturated:
+            continue
+        met += 1
+        u_now = np.r_[rng.uniform(0, P.omega_max, 4) * np.asarray(SPIN_SIGNS), rng.uniform(-P.alpha_max, P.alpha_max, 4)]
+        a = allocate(F, M, P, u_now=u_now)
+        assert a.status is not AllocationStatus.SATURATED, (F.tolist(), M.tolist(), u_now.tolist(), a.message)
+    assert met > 40
+
+
+def test_the_controller_refuses_what_it_would_ignore_or_divide_by():
+    """A hostile review: weights with an incremental allocator were ignored (allocate refuses
+    them); a controller period of NaN, 0, -0.01 or 1e300 went into the integrators, 1e-300 raised
+    ZeroDivisionError in the actuator-command inversion. All one-line InputErrors now."""
+    with pytest.raises(InputError, match="weights: an option of allocator 'exact' only"):
+        AllocationController(P, allocator="wls", weights=[1.0] * 8)
+    for allocator in ("exact", "wls"):
+        ctrl = AllocationController(P, allocator=allocator, gains=AllocationGains(integral_pole=1.0))
+        op = hover(P)
+        ref = Setpoint(x=op.x, u=op.u)
+        z = ctrl.initial_state()
+        for dt in (math.nan, 0.0, -0.01, 1e300, math.inf, 1e-300, True):
+            with pytest.raises(InputError, match="the controller period must be from") as e:
+                ctrl(0.0, op.x, z, ref, dt)
+            assert "\n" not in str(e.value)
+        ctrl(0.0, op.x, z, ref, 0.002)
+
+
+def test_the_planned_tilt_reaction_reads_speeds_past_omega_max_as_omega_max():
+    """allocate reads an actual speed above omega_max as omega_max; the tilt reaction map used it
+    as given (at 1e300 rad/s a 1e-300 rad tilt step was credited with 0.02 N m)."""
+    u = np.array(hover(P).u)
+    u_max = u.copy()
+    u_max[:4] = P.omega_max * np.asarray(SPIN_SIGNS)
+    u_over = u.copy()
+    u_over[:4] = 1e300 * np.asarray(SPIN_SIGNS)
+    a, b = (allocate([1.0, 0.0, P.m * P.g], [0.0, 0.0, 0.0], P, u_now=un, dt=0.002, tilt_reaction=True)
+            for un in (u_max, u_over))
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.tilt_reaction, b.tilt_reaction)

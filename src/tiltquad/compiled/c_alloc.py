@@ -37,6 +37,7 @@ allocation's ``u`` in ``dt`` and the actual inputs they give (the controller's n
 from __future__ import annotations
 
 import ctypes
+import math
 import dataclasses
 import threading
 
@@ -509,24 +510,8 @@ def wls_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, timed: b
     -------
     u (N, 8), wrench (N, 6), iterations (N,) int32, converged (N,) bool[, ns (N,)]
     """
-    k = kernel if kernel is not None else load_alloc_kernel()
-    if k.backend is not Backend.C:
-        raise RuntimeError(f"the C allocator is not available ({k.reason})")
-    w_des = np.ascontiguousarray(w_des, dtype=np.float64)
-    u_now = np.ascontiguousarray(u_now, dtype=np.float64)
-    prm = np.ascontiguousarray(prm, dtype=np.float64)
-    if w_des.ndim != 2 or w_des.shape[1] != 6 or u_now.shape != (w_des.shape[0], 8):
-        raise InputError(f"w_des must be (N, 6) and u_now (N, 8), got {w_des.shape} and {u_now.shape}")
+    k, w_des, u_now, prm, dt, max_iterations = _checked(w_des, u_now, prm, dt, max_iterations, kernel)
     n = w_des.shape[0]
-    if prm.shape not in ((len(PRM),), (n, len(PRM))):
-        raise InputError(f"prm must be ({len(PRM)},) or ({n}, {len(PRM)}), got {prm.shape}")
-    if not (np.isfinite(w_des).all() and np.isfinite(u_now).all() and np.isfinite(prm).all()):
-        raise InputError("w_des, u_now and prm must be finite")
-    _check_spins(u_now, prm)
-    if not (isinstance(dt, (int, float)) and dt > 0.0 and np.isfinite(dt)):
-        raise InputError(f"dt = {dt!r}: must be a finite number > 0")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
-        raise InputError(f"max_iterations = {max_iterations!r}: must be an int >= 1")
     u = np.empty((n, 8))
     w = np.empty((n, 6))
     its = np.empty(n, dtype=np.int32)
@@ -537,6 +522,40 @@ def wls_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, timed: b
                         max_iterations, ptr(u), ptr(w), ptr(its), ptr(conv), ptr(ns), None)
     out = (u, w, its, conv.astype(bool))
     return out + (ns,) if timed else out
+
+
+#: PRM entries that must be > 0 (``b`` may be 0: no rotor drag, no yaw authority).
+_POSITIVE = ("kp", "l", "m", "g", "omega_max", "alpha_max", "tau_up", "tau_down", "tau_servo", "tilt_rate_max")
+
+
+def _checked(w_des, u_now, prm, dt, max_iterations, kernel):
+    """The arguments of :func:`wls_batch` and :func:`step_batch` as the C reads them, or a one-line
+    InputError (ctypes would wrap an int past 2**31 and take any number for ``dt``)."""
+    from .._check import integer
+
+    k = kernel if kernel is not None else load_alloc_kernel()
+    if k.backend is not Backend.C:
+        raise RuntimeError(f"the C allocator is not available ({k.reason})")
+    w_des, u_now, prm = (np.ascontiguousarray(a, dtype=np.float64) for a in (w_des, u_now, prm))
+    if w_des.ndim != 2 or w_des.shape[1] != 6 or u_now.shape != (w_des.shape[0], 8):
+        raise InputError(f"w_des must be (N, 6) and u_now (N, 8), got {w_des.shape} and {u_now.shape}")
+    n = w_des.shape[0]
+    if prm.shape not in ((len(PRM),), (n, len(PRM))):
+        raise InputError(f"prm must be ({len(PRM)},) or ({n}, {len(PRM)}), got {prm.shape}")
+    if not (np.isfinite(w_des).all() and np.isfinite(u_now).all() and np.isfinite(prm).all()):
+        raise InputError("w_des, u_now and prm must be finite")
+    rows = prm.reshape(-1, len(PRM))
+    for j, name in enumerate(PRM):
+        bad = rows[:, j] <= 0.0 if name in _POSITIVE else rows[:, j] < 0.0
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InputError(f"prm[{i}] {name} = {float(rows[i, j])!r}: must be {'> 0' if name in _POSITIVE else '>= 0'}")
+    _check_spins(u_now, prm)
+    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(dt) and dt > 0.0):
+        raise InputError(f"dt = {dt!r}: must be a finite number > 0")
+    max_iterations = integer(max_iterations, "max_iterations", minimum=1, maximum=10_000)
+    return k, w_des, u_now, prm, float(dt), max_iterations
 
 
 def _check_spins(u_now: np.ndarray, prm: np.ndarray) -> None:
@@ -571,15 +590,8 @@ def step_batch(w_des, u_now, prm, dt: float, *, max_iterations: int = 8, kernel:
     """One allocator step of the allocation controller for N vehicles in C: ``(cmd (N, 8), est
     (N, 8), wrench (N, 6), iterations (N,), converged (N,))`` (``tqa_step_batch``; arguments as
     :func:`wls_batch`)."""
-    k = kernel if kernel is not None else load_alloc_kernel()
-    if k.backend is not Backend.C:
-        raise RuntimeError(f"the C allocator is not available ({k.reason})")
-    w_des, u_now, prm = (np.ascontiguousarray(a, dtype=np.float64) for a in (w_des, u_now, prm))
+    k, w_des, u_now, prm, dt, max_iterations = _checked(w_des, u_now, prm, dt, max_iterations, kernel)
     n = w_des.shape[0]
-    if w_des.shape != (n, 6) or u_now.shape != (n, 8) or prm.shape not in ((len(PRM),), (n, len(PRM))):
-        raise InputError(f"w_des (N, 6), u_now (N, 8), prm ({len(PRM)},) or (N, {len(PRM)}); got "
-                         f"{w_des.shape}, {u_now.shape}, {prm.shape}")
-    _check_spins(u_now, prm)
     cmd, est, w = np.empty((n, 8)), np.empty((n, 8)), np.empty((n, 6))
     its, conv = np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int32)
     k.lib.tqa_step_batch(n, prm.ctypes.data, 0 if prm.ndim == 1 else len(PRM), u_now.ctypes.data, w_des.ctypes.data,

@@ -590,9 +590,16 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
             # within dt (the box then is the limit itself): the planned rate stays within tilt_rate_max
             reach = (act if act is not None else default_actuators(params)).tilt_rate_max * dt
             a_now = np.clip(np.asarray(u_now, float)[4:], lo[4:] - reach, hi[4:] + reach)
-            reaction = (tilt_reaction_map(u_now, params, dt), a_now)
+            # speeds above omega_max read as omega_max, as everywhere u_now is read (a 1e300 rad/s
+            # speed credited a 1e-300 rad tilt step with 0.02 N m)
+            un = np.asarray(u_now, float).copy()
+            un[:4] = np.clip(un[:4], -params.omega_max, params.omega_max)
+            reaction = (tilt_reaction_map(un, params, dt), a_now)
         y, iterations, converged = solve(method, w_des, y_of(u_now, params), lo, hi, params, priority,
                                          max_iterations, reaction)
+        if dt is None and method is Method.WLS:
+            y, iterations, converged = _also_from_exact(w_des, y, iterations, converged, lo, hi, params, priority,
+                                                        max_iterations)
         u, w = inputs_of(y, params), None
     tol = 1e-9
     active = []
@@ -620,6 +627,28 @@ def allocate_incremental(method: Method, w_des: np.ndarray, u_now, params: Vehic
         w = VX @ (tau * sa) + VZ @ (tau * ca)
     m_reaction = np.zeros(3) if not tilt_reaction else reaction[0] @ (y[4:] - reaction[1])
     return u, iterations, converged, tuple(active), w, X, Z, m_reaction
+
+
+def _also_from_exact(w_des, y, iterations, converged, lo, hi, params, priority, max_iterations):
+    """``dt=None``: the whole range, where the problem is not convex (a tilt past 90° reverses a
+    rotor's force: from hover the sequential QP never finds the flipped rotors of a downward force
+    when ``alpha_max`` allows them). An end that leaves the demand unmet is set beside the one
+    from the exact allocation's inputs (which meet every demand that allocation can), and the
+    one with the smaller priority-weighted error is kept; ``iterations`` counts both."""
+    _, _, S, VX, VZ = _constants(params, priority)
+
+    def error(yy):
+        r = S * (_wrench(yy, VX, VZ) - w_des)
+        return float(r @ r)
+
+    e = error(y)
+    if e <= _FLOOR:
+        return y, iterations, converged
+    from .allocation.exact import allocate as exact  # (that module imports this one)
+
+    start = np.minimum(np.maximum(y_of(exact(w_des[:3], w_des[3:], params).u, params), lo), hi)
+    y2, k2, c2 = solve(Method.WLS, w_des, start, lo, hi, params, priority, max_iterations)
+    return (y2, iterations + k2, c2) if error(y2) < e else (y, iterations + k2, converged)
 
 
 _C_KERNEL: list = []

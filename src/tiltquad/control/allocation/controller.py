@@ -100,7 +100,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..._check import instance, nonnegative, positive, real_array, real_number
+from ..._check import MIN_DT, instance, nonnegative, positive, real_array, real_number
 from ...errors import InputError, shown
 from ...model import drag_force, gyroscopic_moment, rotation_rows
 from ...params import VehicleParams
@@ -110,6 +110,9 @@ from .. import allocators as _inc
 from ..allocators import Method, Priority
 from ..base import Setpoint
 from .exact import Allocation, check_weights, allocate
+
+#: Longest controller period, s (the LQR design's bound too: beyond it the laws are meaningless).
+_MAX_PERIOD = 100.0
 
 __all__ = ["AllocationGains", "AllocationController"]
 
@@ -212,6 +215,8 @@ class AllocationController:
         self.weights = None if weights is None else check_weights(weights)
         self.integral = gains.integral_pole > 0.0
         self.allocator = Method(allocator)
+        if self.weights is not None and self.allocator is not Method.EXACT:  # (they were ignored)
+            raise InputError(f"weights: an option of allocator 'exact' only (allocator {self.allocator.value!r})")
         self.priority = Priority(priority)
         if self.priority is not Priority.WEIGHTED and self.allocator is not Method.WLS:
             raise InputError(f"priority = {self.priority.value!r}: only allocator 'wls' solves the levels in order "
@@ -280,6 +285,9 @@ class AllocationController:
             raise InputError(f"x must have shape (12,), got {x.shape}")
         if z.shape != (len(self.state_names),):
             raise InputError(f"z must have shape ({len(self.state_names)},), got {z.shape}")
+        if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, (int, float, np.integer, np.floating)) \
+                or not (MIN_DT <= dt <= _MAX_PERIOD):  # (NaN integrators; 1e-300 divided by zero)
+            raise InputError(f"dt = {shown(dt)}: the controller period must be from {MIN_DT:g} to {_MAX_PERIOD:g} s")
         xs, rs = x.tolist(), ref.x.tolist()
         omega, vb = xs[RATES], xs[VELOCITY]
         R = rotation_rows(*xs[EULER])

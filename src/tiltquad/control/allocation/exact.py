@@ -319,7 +319,9 @@ def allocate(force, moment, params: VehicleParams, *, weights=None, idle_alpha=N
         from hover, 5 % of reachable demands need more than 8). ``priority="strict"``: the bound of
         each of its solves; where the moments or the vertical force stay unmet it solves three
         more stages (:func:`~tiltquad.control.allocation.strict.solve_strict`), so ``iterations``
-        can reach ``4 max_iterations``.
+        can reach ``4 max_iterations``. ``wls`` without ``dt``: where the end leaves the demand
+        unmet, a second solve starts from the exact allocation's inputs (the whole range is not
+        convex), and ``iterations`` counts both.
     backend : {"python", "c"}
         ``"c"``: the weighted ``wls`` with a ``dt`` runs in C (:mod:`tiltquad.compiled.c_alloc`,
         the twin of the Python solver: same iterates up to rounding, see there; built on first use, ~8 s;
