@@ -243,7 +243,11 @@ class AllocationController:
     def __repr__(self) -> str:
         comp = {"": "", "rate": ", reaction_compensation=True", "planned": ", reaction_compensation='planned'"}[
             self.reaction_mode]
-        return f"AllocationController(gains={self.gains!r}, allocator={self.allocator.value!r}{comp})"
+        extra = "".join(f", {k}={v!r}" for k, v, default in (
+            ("priority", self.priority.value, "weighted"), ("backend", self.backend, "python"),
+            ("actuators", self.actuators.servo.value + " servos", ServoModel.FIRST_ORDER.value + " servos"))
+            if v != default)
+        return f"AllocationController(gains={self.gains!r}, allocator={self.allocator.value!r}{extra}{comp})"
 
     def initial_state(self) -> np.ndarray:
         """``u_prev`` = the level-hover command (speed capped at omega_max), integrators 0."""
