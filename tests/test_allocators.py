@@ -460,3 +460,16 @@ def test_the_planned_tilt_reaction_reads_speeds_past_omega_max_as_omega_max():
             for un in (u_max, u_over))
     np.testing.assert_array_equal(a.u, b.u)
     np.testing.assert_array_equal(a.tilt_reaction, b.tilt_reaction)
+
+
+def test_unbounded_actuators_are_refused_as_the_actuators():
+    """Actuators may have no speed or tilt limit (inf); an allocation cannot plan within that, and
+    the refusal named the vehicle's parameter ("key 'omega_max' = inf") instead of the actuators'."""
+    import dataclasses
+
+    for name in ("omega_max", "alpha_max"):
+        act = dataclasses.replace(Actuators.realistic(P), **{name: math.inf})
+        for f in (lambda: allocate([0.0, 0.0, 6.0], [0.0] * 3, P, u_now=hover(P).u, dt=0.002, actuators=act),
+                  lambda: AllocationController(P, allocator="wls", actuators=act)):
+            with pytest.raises(InputError, match=f"actuators.{name} = inf: an allocation plans within finite limits"):
+                f()

@@ -263,6 +263,11 @@ def planning_params(params: VehicleParams, act) -> VehicleParams:
     vehicle's own). ``act`` None: ``params``."""
     if act is None or (act.omega_max == params.omega_max and act.alpha_max == params.alpha_max):
         return params
+    for name in ("omega_max", "alpha_max"):  # (the vehicle's check had named them as its own)
+        if not math.isfinite(getattr(act, name)):
+            from ..errors import InputError
+
+            raise InputError(f"actuators.{name} = {getattr(act, name)!r}: an allocation plans within finite limits")
     return params.replace(omega_max=act.omega_max, alpha_max=act.alpha_max)
 
 
