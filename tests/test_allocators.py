@@ -473,3 +473,17 @@ def test_unbounded_actuators_are_refused_as_the_actuators():
                   lambda: AllocationController(P, allocator="wls", actuators=act)):
             with pytest.raises(InputError, match=f"actuators.{name} = inf: an allocation plans within finite limits"):
                 f()
+
+
+def test_a_bool_among_numbers_is_refused_like_a_bool_array():
+    """numpy reads [True, 0, 6.0] as [1.0, 0.0, 6.0]; a bool array was refused and such a list
+    taken as a force (a hostile review)."""
+    from tiltquad._check import real_array
+
+    for value in ([True, 0.0, 6.0], (0.0, np.bool_(False), 6.0), np.array([True, False, True])):
+        with pytest.raises(InputError, match="must be real numbers") as e:
+            real_array(value, "force")
+        assert "\n" not in str(e.value)
+        with pytest.raises(InputError, match=r"force = .*: must be 3 real numbers"):
+            allocate(value, [0.0] * 3, P)
+    np.testing.assert_array_equal(real_array([1, 0.0, 6], "force"), [1.0, 0.0, 6.0])

@@ -48,6 +48,9 @@ def real_array(value: Any, name: str, size: int | None = None, *, finite: bool =
     if type(value) is np.ndarray and value.dtype is _F64:
         a = value
     else:
+        if isinstance(value, (list, tuple)) and any(isinstance(v, (bool, np.bool_)) for v in value):
+            # (numpy reads [True, 0, 6.0] as numbers; a bool array is refused below)
+            raise error(f"{name} = {shown(value)}: must be real numbers, not bool")
         try:
             a = np.asarray(value)
         except (TypeError, ValueError, OverflowError):  # ragged lists and the like
