@@ -537,3 +537,87 @@ def test_exit_codes_are_documented():
     assert "Exit status: 0 the campaign finished (and met --require); 1 it finished, but its success rate is " \
            "below --require" in text
     assert "2 bad input" in text and "--require RATE" in text
+
+
+def _lying_parquet(path, groups=3, rows=1000, stated=10):
+    """A parquet file whose footer states ``stated`` rows while its ``groups`` row groups hold
+    ``rows`` each (the thrift field num_rows of FileMetaData patched: a hostile review's bomb)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    schema = pa.schema([("final_position_error_m", pa.float64())])
+    with pq.ParquetWriter(path, schema) as w:
+        for _ in range(groups):
+            w.write_table(pa.table({"final_position_error_m": np.zeros(rows)}), row_group_size=rows)
+    b = path.read_bytes()
+    flen = int.from_bytes(b[-8:-4], "little")
+    footer = b[-8 - flen:-8]
+
+    def varint(n):
+        n = (n << 1) ^ (n >> 63)
+        out = bytearray()
+        while True:
+            x, n = n & 0x7F, n >> 7
+            out.append(x | 0x80 if n else x)
+            if not n:
+                return bytes(out)
+
+    old = b"\x16" + varint(groups * rows)
+    assert footer.count(old) == 1
+    new = footer.replace(old, b"\x16" + varint(stated))
+    path.write_bytes(b[:-8 - flen] + new + len(new).to_bytes(4, "little") + b"PAR1")
+    assert pq.ParquetFile(path).metadata.num_rows == stated
+
+
+def test_a_parquet_footer_that_understates_its_rows_is_refused_before_decoding(tmp_path):
+    """The report and a resumed campaign decoded what the row groups hold whatever the footer
+    said: a 1.2 MB results.parquet stating 1,000 rows of 300 million took 7.7 GB past the 50M
+    cell bound. The footer must agree with its row groups (tiltquad._io.parquet_problem)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from tiltquad._io import parquet_problem
+    from tiltquad.montecarlo.store import _read_checked
+    from tiltquad.report._load import _read_results
+
+    p = tmp_path / "results.parquet"
+    _lying_parquet(p)
+    assert parquet_problem(pq.ParquetFile(p).metadata, 10**6) == "its row groups hold 3000 rows, its footer says 10"
+    with pytest.raises(tq.InputError, match="its row groups hold 3000 rows, its footer says 10"):
+        _read_results(p, pa, pq)
+    ok = tmp_path / "ok.parquet"
+    pq.write_table(pa.table({"final_position_error_m": np.zeros(3000)}), ok)
+    assert parquet_problem(pq.ParquetFile(ok).metadata, 10**6) == ""
+    assert parquet_problem(pq.ParquetFile(ok).metadata, 2999) == "3000 rows x 1 columns, more than 2999 cells"
+    assert _read_checked(p, 10**6, ("final_position_error_m",))[2] == "no tiltquad metadata"  # the footer alone says whose it is
+
+
+def test_links_inside_a_campaign_folder_are_never_followed(tmp_path):
+    """A .lock or chunks/ that is a symbolic link made a resumed campaign create a file, or write
+    its chunks, outside its folder; a chunk that is a link was read as the chunk. Now refused in
+    one line (.lock, chunks/) or recomputed in place of the link (a chunk)."""
+    import os
+
+    out = tmp_path / "mc"
+    tq.montecarlo("hover-recovery", n=6, chunk_size=3, seed=1, out_dir=out, t_final=0.2, plots=False)
+    outside = tmp_path / "outside"
+    (out / ".lock").unlink()
+    os.symlink(outside, out / ".lock")
+    with pytest.raises(MonteCarloError, match=r"\.lock: cannot be opened as the folder's own lock file"):
+        tq.montecarlo("hover-recovery", n=6, chunk_size=3, seed=1, out_dir=out, t_final=0.2, plots=False, resume=True)
+    assert not outside.exists()
+    (out / ".lock").unlink()
+    elsewhere = tmp_path / "elsewhere"
+    os.rename(out / "chunks", elsewhere)
+    os.symlink(elsewhere, out / "chunks")
+    with pytest.raises(MonteCarloError, match="chunks: is a symbolic link"):
+        tq.montecarlo("hover-recovery", n=6, chunk_size=3, seed=1, out_dir=out, t_final=0.2, plots=False, resume=True)
+    (out / "chunks").unlink()
+    os.rename(elsewhere, out / "chunks")
+    chunk = sorted((out / "chunks").glob("chunk-*.parquet"))[0]
+    kept = tmp_path / "kept.parquet"
+    os.rename(chunk, kept)
+    os.symlink(kept, chunk)
+    with pytest.warns(store.MonteCarloWarning, match="not a regular file"):
+        tq.montecarlo("hover-recovery", n=6, chunk_size=3, seed=1, out_dir=out, t_final=0.2, plots=False, resume=True)
+    assert not chunk.is_symlink() and chunk.is_file()

@@ -170,3 +170,32 @@ def loads_json(text: str | bytes):
     """``json.loads`` for untrusted text: an integer beyond the float range (10**400) is a
     ``ValueError`` here, as a malformed number is, instead of an OverflowError wherever it is used."""
     return json.loads(text, parse_int=_json_int)
+
+
+def parquet_problem(meta, max_cells: int, text_bytes_per_row: int = 64, read=None) -> str:
+    """``""`` if a parquet file's metadata (``pyarrow.parquet.FileMetaData``) is consistent and
+    within bounds, else the problem in a few words: its row groups must add up to the rows its
+    footer states, no column chunk may state more values than its group's rows, the cells
+    (rows x columns, as the groups hold them) at most ``max_cells``, and the columns to be decoded
+    (``read``: their names; None: all) at most 8 bytes a cell plus ``text_bytes_per_row`` a row
+    once decompressed. A reader decodes what the row groups hold, whatever the footer says: a
+    1.2 MB file whose footer stated 1,000 rows of 300 million took 7.7 GB."""
+    groups = [meta.row_group(i) for i in range(meta.num_row_groups)]
+    rows = sum(g.num_rows for g in groups)
+    if rows != meta.num_rows:
+        return f"its row groups hold {rows} rows, its footer says {meta.num_rows}"
+    cells = rows * meta.num_columns
+    if cells > max_cells:
+        return f"{rows} rows x {meta.num_columns} columns, more than {max_cells} cells"
+    size, decoded = 0, 0
+    for i, g in enumerate(groups):
+        for j in range(g.num_columns):
+            col = g.column(j)
+            if col.num_values > g.num_rows:
+                return f"row group {i} column {j} states {col.num_values} values in {g.num_rows} rows"
+            if read is None or col.path_in_schema in read:
+                size += col.total_uncompressed_size
+                decoded += g.num_rows
+    if size > (8 + text_bytes_per_row) * decoded + (1 << 20):
+        return f"{size} bytes once decompressed, more than its {decoded} cells to read hold"
+    return ""

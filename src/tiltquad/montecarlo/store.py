@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import _rundir
-from .._io import atomic_write_bytes, atomic_write_text
+from .._io import atomic_write_bytes, atomic_write_text, parquet_problem
 from ..errors import MonteCarloError, shown
 from .stats import success_mask
 
@@ -113,7 +113,11 @@ class Folder:
         folder at the same time gets a clear error instead of racing (the lock dies with its
         process, so a killed run leaves nothing to clean up)."""
         self.out.mkdir(parents=True, exist_ok=True)
-        self._lock_fd = os.open(self.out / ".lock", os.O_RDWR | os.O_CREAT, 0o666)
+        try:  # never through a link: it would create or lock a file outside the folder
+            self._lock_fd = os.open(self.out / ".lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
+        except OSError as exc:
+            raise MonteCarloError(f"{self.out / '.lock'}: cannot be opened as the folder's own lock file "
+                                  f"({exc.strerror or type(exc).__name__}; a symbolic link?); choose another folder") from None
         try:
             import fcntl
         except ImportError:  # pragma: no cover - not POSIX: no lock
@@ -158,6 +162,8 @@ class Folder:
         if force:
             _clear(self.out, keep=".lock")
         chunk_dir = self.out / "chunks"
+        if chunk_dir.is_symlink():  # the chunks would be read from, and written to, another folder
+            raise MonteCarloError(f"{chunk_dir}: is a symbolic link; a Monte Carlo folder's chunks must be its own")
         on_disk = sorted(chunk_dir.glob("chunk-*.parquet")) if chunk_dir.is_dir() else []
         if os.path.lexists(self.path) and not resume:
             raise MonteCarloError(f"{self.out}: already holds a Monte Carlo run (manifest.json); "
@@ -221,16 +227,23 @@ class Folder:
         if start is None or entry.get("file") != _chunk_name(c) or (entry.get("start"), entry.get("stop")) != (start, stop):
             return f"foreign: manifest entry {c} does not match this run's chunking"
         path = self.out / entry["file"]
-        if not path.is_file():
-            return "missing"
-        meta, table, why = _read_checked(path)
+        if path.is_symlink() or not path.is_file():
+            return "missing (or not a regular file)"
+        # the footer first (whose run), then the checksum, and only then the data is decoded
+        meta = _read_meta(path)
         if meta is not None and meta.get("run_key") != self.key:
             return "foreign: written by another run (run key differs)"
         if _sha256_file(path) != entry.get("sha256"):
             return "checksum mismatch (corrupt)"
+        meta, table, why = _read_checked(path, self._max_cells(), self.run.columns())
         if why:
             return why
         return self._check_table(c, meta, table)
+
+    def _max_cells(self) -> int:
+        """The most cells a chunk of this run holds (its first chunk is the largest)."""
+        start, stop = self.run.chunk_range(0)
+        return (stop - start) * len(self.run.columns())
 
     def _check_table(self, c: int, meta: Mapping[str, Any], table) -> str:
         start, stop = self.run.chunk_range(c)
@@ -245,7 +258,10 @@ class Folder:
     def _adopt(self, path: Path) -> None:
         """A chunk on disk that the manifest does not list: ours (killed before the manifest
         update) or foreign."""
-        meta, table, why = _read_checked(path)
+        if path.is_symlink() or not path.is_file():
+            raise MonteCarloError(f"{path}: not a regular file in the output folder; not merged (remove it or choose "
+                                  "another folder)")
+        meta, table, why = _read_checked(path, self._max_cells(), self.run.columns())
         if meta is None or why:
             raise MonteCarloError(f"{path}: unlisted and unreadable chunk in the output folder ({why or 'no tiltquad metadata'}); "
                                   "not merged (remove it or choose another folder)")
@@ -317,21 +333,45 @@ def check_out(out: Path, force: bool) -> None:
     _rundir.check_target(out, "montecarlo", force=force)
 
 
-def _read_checked(path: Path):
-    """(metadata dict or None, table or None, problem '' if readable)."""
-    import pyarrow.parquet as pq
-
-    try:
-        table = pq.read_table(path)
-    except Exception as exc:  # pyarrow raises several types for damaged files
-        return None, None, f"unreadable ({type(exc).__name__})"
-    raw = (table.schema.metadata or {}).get(_META_KEY)
+def _meta_of(schema) -> dict | None:
+    raw = (schema.metadata or {}).get(_META_KEY)
     try:
         meta = json.loads(raw) if raw is not None else None
     except ValueError:
-        meta = None
-    if not isinstance(meta, dict):
-        return None, table, "no tiltquad metadata"
+        return None
+    return meta if isinstance(meta, dict) else None
+
+
+def _read_meta(path: Path) -> dict | None:
+    """The tiltquad metadata of a chunk file from its footer alone (no data decoded), or None."""
+    import pyarrow.parquet as pq
+
+    try:
+        return _meta_of(pq.ParquetFile(path).schema_arrow)
+    except Exception:  # noqa: BLE001 - pyarrow raises several types for damaged files
+        return None
+
+
+def _read_checked(path: Path, max_cells: int, columns: tuple[str, ...]):
+    """(metadata dict or None, table or None, problem '' if readable); the data is decoded only
+    once the footer is consistent, holds at most ``max_cells`` cells and has this run's
+    ``columns`` (:func:`tiltquad._io.parquet_problem`: a 1.2 MB file had taken 2.7 GB before it
+    was found foreign)."""
+    import pyarrow.parquet as pq
+
+    try:
+        pf = pq.ParquetFile(path)
+        meta = _meta_of(pf.schema_arrow)
+        if meta is None:
+            return None, None, "no tiltquad metadata"
+        if tuple(pf.schema_arrow.names) != tuple(columns):
+            return meta, None, "foreign: its columns differ from this run's"
+        problem = parquet_problem(pf.metadata, max_cells)
+        if problem:
+            return meta, None, f"unreadable ({problem})"
+        table = pf.read()
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for damaged files
+        return None, None, f"unreadable ({type(exc).__name__})"
     return meta, table, ""
 
 

@@ -46,7 +46,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .._rundir import MARKER, run_kind
-from .._io import loads_json, read_bytes, read_text
+from .._io import loads_json, parquet_problem, read_bytes, read_text
 from ..errors import InputError, TiltquadError, shown
 from ..params import VehicleParams
 from ..state import INPUT_NAMES, STATE_NAMES
@@ -593,10 +593,9 @@ def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
     data = read_regular_file(rp, MAX_TABLE_BYTES)
     try:
         meta = pq.ParquetFile(pa.BufferReader(data)).metadata
-        cells = meta.num_rows * meta.num_columns
-        if cells > MAX_RESULT_CELLS:
-            raise InputError(f"{rp}: {meta.num_rows} rows x {meta.num_columns} columns, more than "
-                             f"{MAX_RESULT_CELLS} cells")
+        problem = parquet_problem(meta, MAX_RESULT_CELLS, read=())  # rows and cells (the columns read: below)
+        if problem:
+            raise InputError(f"{rp}: {problem}")
         # numbers, and the short text of _RESULT_TEXT: other text is never read, its cells decompress
         # to any size (a 21 kB file of repeated text took 1.5 GB); fixed-width cells are bounded by
         # the count, the text columns by their size as the file's metadata states it
@@ -610,6 +609,9 @@ def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
             if size > _TEXT_BYTES_PER_ROW * meta.num_rows + (1 << 16):
                 raise InputError(f"{rp}: column {name!r} holds {size} bytes of text, more than "
                                  f"{_TEXT_BYTES_PER_ROW} per row")
+        problem = parquet_problem(meta, MAX_RESULT_CELLS, _TEXT_BYTES_PER_ROW, read=set(numeric + text))
+        if problem:
+            raise InputError(f"{rp}: {problem}")
         table = pq.read_table(pa.BufferReader(data), columns=numeric + text)
         results = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
     except InputError:
