@@ -407,3 +407,20 @@ def test_relaxed_point_bad_spin_sign_one_line():
     for bad in (0.5, True, "+"):
         with pytest.raises(InputError, match="spin_sign"):
             relaxed_point(wrench_set(P, failed_rotors=(1,)), spin_sign=bad)
+
+
+def test_the_grid_stays_within_90_degrees_and_its_size_is_bounded():
+    """A hostile review: a 60° step gave rows at ±120° (round(90/60) = 2; (-120°, -120°) marked
+    feasible, an aliased attitude), 0.7° ended at ±90.3°, and step_deg = 1e-3 asked numpy for
+    241 GiB (a raw MemoryError)."""
+    import math
+
+    from tiltquad.envelope.hover import MIN_STEP_DEG
+
+    for step in (60.0, 0.7 * 50, 90.0, 45.0):
+        g = np.degrees(hover_envelope(P, step_deg=step).phi)
+        assert g.max() <= 90.0 + 1e-9 and g.min() >= -90.0 - 1e-9 and np.any(np.isclose(g, 0.0)), (step, g)
+    assert np.isclose(np.degrees(hover_envelope(P, step_deg=45.0).theta).max(), 90.0)
+    for bad in (1e-3, MIN_STEP_DEG / 2, 0.0, 91.0, math.nan):
+        with pytest.raises(InputError, match=r"step_deg = .*: must be in \[0.25, 90\]"):
+            hover_envelope(P, step_deg=bad)

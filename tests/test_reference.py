@@ -307,3 +307,18 @@ def test_fly_trajectory_flies_the_full_fidelity_model():
     assert qs.metrics["rms_position_error_m"] < 0.001 and qs.metrics["rms_attitude_error_deg"] < 0.05
     assert full.metrics["rms_position_error_m"] < 0.025 and full.metrics["rms_attitude_error_deg"] < 6.0
     assert full.metrics["rms_position_error_m"] != qs.metrics["rms_position_error_m"]
+
+
+def test_an_integer_past_the_float_range_in_a_trajectory_file_is_one_line():
+    """A 300-digit integer as a position or the duration raised OverflowError (a traceback) from
+    the finiteness check; the params and uncertainty files already said "must be a finite number"."""
+    from tiltquad.reference.trajectory_file import parse_trajectory
+
+    big = 10 ** 400
+    for data, where in (({"waypoint": [{"t": 0.0, "position": [0, 0, big]}, {"t": 1.0, "position": [0, 0, 1]}]},
+                         r"waypoint\[0\]\.position\[2\]"),
+                        ({"duration": big, "waypoint": [{"t": 0.0, "position": [0, 0, 1]}, {"t": 1.0, "position": [0, 0, 1]}]},
+                         "duration")):
+        with pytest.raises(InputError, match=where + " = 1000.*: must be a finite number") as e:
+            parse_trajectory(data)
+        assert "\n" not in str(e.value)

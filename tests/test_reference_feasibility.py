@@ -24,7 +24,8 @@ def test_feasible_trajectory_and_its_hover_start():
     tr, _ = pose_inspect()
     r = wrench_feasibility(P, tr, step=0.25)
     assert r.feasible and r.outside == () and r.least_margin > 0.02
-    assert len(r.times) == 41 and r.times[-1] == 10.0
+    # every 0.25 s, and 8 times inside each segment of its splines (reference.feasibility)
+    assert np.all(np.isin(np.arange(41) * 0.25, r.times)) and r.times[-1] == 10.0 and np.all(np.diff(r.times) > 0)
     # At rest level at t = 0: the rotors carry the weight, nothing else; its margin is the set's own.
     assert np.allclose(r.wrench[0], [0, 0, MG, 0, 0, 0], atol=1e-12)
     assert r.margin[0] == pytest.approx(float(tq.wrench_set(P).margin(np.array([0, 0, MG, 0, 0, 0]))), abs=1e-12)
@@ -87,3 +88,15 @@ def test_fly_prints_where_the_trajectory_leaves_the_set_before_flying(tmp_path, 
     first = out.splitlines()[0]
     assert first.startswith("feasibility (wrench set") and "leaves the attainable set during" in first
     assert "along Fz" in first and "warning: the trajectory needs more than the actuators give" in err
+
+
+def test_a_segment_shorter_than_the_step_is_sampled_inside():
+    """1 m in 10 ms (75,000 m/s² at its middle) was sampled every 10 ms, at its two ends, at rest:
+    "stays inside the attainable set" (a hostile review). Each spline segment is now sampled
+    inside too."""
+    from tiltquad.reference.trajectory_file import parse_trajectory
+
+    tr = parse_trajectory({"waypoint": [{"t": 0.0, "position": [0, 0, 1]}, {"t": 0.01, "position": [1.0, 0, 1]}]})
+    r = wrench_feasibility(P, tr)
+    assert not r.feasible and r.least_margin < -100.0 and 0.0 < r.outside[0][0] < r.outside[0][1] < 0.01
+    assert "leaves the attainable set" in r.summary()

@@ -105,7 +105,7 @@ def fly_cmd(trajectory_file, params_file, actuators, locked_tilts, out_dir, no_p
 @format_option
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Write the (phi, theta) margin maps here (.npz, .csv, .png).")
-@click.option("--step-deg", type=click.FloatRange(0.1, 90.0), default=1.0, show_default=True,
+@click.option("--step-deg", type=click.FloatRange(0.25, 90.0), default=1.0, show_default=True,
               help="Grid step of the margin maps (with -o), degrees.")
 @force_option
 def envelope_cmd(params_file, failed, stuck, fmt, out_dir, step_deg, force) -> None:

@@ -23,7 +23,7 @@ class HoverEnvelope:
     Attributes
     ----------
     phi, theta : ndarray (n,), (m,)
-        Grid of roll and pitch, rad, each from -90° to 90° in ``step_deg``.
+        Grid of roll and pitch, rad: the multiples of ``step_deg`` within -90° to 90°.
     feasible : ndarray (n, m) of bool
         A strict hover exists at ``(phi[i], theta[j])`` within the limits (exact test).
     margin : ndarray (n, m)
@@ -91,6 +91,10 @@ def _line_range(ws: WrenchSet, ok_line, grid: np.ndarray, feas_line: np.ndarray)
     return (float(lo), float(hi))
 
 
+#: Finest grid step of :func:`hover_envelope`, degrees (721 x 721 attitudes).
+MIN_STEP_DEG = 0.25
+
+
 def hover_envelope(params: VehicleParams, *, failed_rotors: Iterable[int] = (), stuck_tilts=None,
                    step_deg: float = 1.0) -> HoverEnvelope:
     """Where a strict hover exists over roll and pitch in [-90°, 90°], and with which margin.
@@ -101,7 +105,7 @@ def hover_envelope(params: VehicleParams, *, failed_rotors: Iterable[int] = (), 
     failed_rotors, stuck_tilts
         As :func:`wrench_set`.
     step_deg : float
-        Grid step, degrees, in (0, 90].
+        Grid step, degrees, in [:data:`MIN_STEP_DEG`, 90]; the grid is ``k step_deg`` within ±90°.
 
     Returns
     -------
@@ -113,11 +117,11 @@ def hover_envelope(params: VehicleParams, *, failed_rotors: Iterable[int] = (), 
         step = float(step_deg)
     except (TypeError, ValueError):
         raise InputError(f"step_deg = {shown(step_deg)}: must be a real number") from None
-    if not (math.isfinite(step) and 0.0 < step <= 90.0):
-        raise InputError(f"step_deg = {step!r}: must be in (0, 90]")
+    if not (math.isfinite(step) and MIN_STEP_DEG <= step <= 90.0):  # (1e-3 asked numpy for 241 GiB)
+        raise InputError(f"step_deg = {step!r}: must be in [{MIN_STEP_DEG:g}, 90] (a map of 0.25° takes minutes)")
     ws = wrench_set(params, failed_rotors=failed_rotors, stuck_tilts=stuck_tilts)
     require_weight(params)
-    n = int(round(90.0 / step))
+    n = int(math.floor(90.0 / step * (1.0 + 1e-12)))  # within ±90° (round() gave ±120° for a 60° step)
     grid = np.radians(np.linspace(-n * step, n * step, 2 * n + 1))
     PH, TH = np.meshgrid(grid, grid, indexing="ij")
     W = ws.hover_wrench(PH, TH).reshape(-1, 6)

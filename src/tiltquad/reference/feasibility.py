@@ -100,6 +100,24 @@ def _runs(times: np.ndarray, inside: np.ndarray, margin: np.ndarray) -> tuple:
     return tuple(out)
 
 
+#: Samples inside each segment of a piecewise curve (its knots), besides the fixed step.
+SEGMENT_SAMPLES = 8
+
+
+def _segment_samples(trajectory: PoseTrajectory, k: int) -> np.ndarray:
+    """``k`` evenly spaced interior times of each segment of the trajectory's piecewise curves
+    (their ``knots``) that lies within ``[0, duration]``."""
+    out = []
+    for c in (trajectory.position, trajectory.attitude):
+        kn = np.asarray(getattr(c, "knots", ()), dtype=np.float64)
+        if kn.size < 2:
+            continue
+        frac = np.arange(1, k + 1) / (k + 1)
+        t = (kn[:-1, None] + (kn[1:] - kn[:-1])[:, None] * frac).ravel()
+        out.append(t[(t > 0.0) & (t < trajectory.duration)])
+    return np.concatenate(out) if out else np.empty(0)
+
+
 def wrench_feasibility(params: VehicleParams, trajectory: PoseTrajectory, *, step: float = 0.01, wind=None,
                        failed_rotors=(), stuck_tilts=None, locked_tilts: bool = False) -> WrenchFeasibility:
     """Check ``trajectory`` against the attainable wrench set (module docstring).
@@ -130,10 +148,18 @@ def wrench_feasibility(params: VehicleParams, trajectory: PoseTrajectory, *, ste
     n = int(math.ceil(trajectory.duration / step - 1e-9))
     if n + 1 > MAX_SAMPLES:
         raise InputError(f"step = {step!r} s: {n + 1} samples over {trajectory.duration:g} s, more than {MAX_SAMPLES}")
+    times = np.minimum(np.arange(n + 1) * step, trajectory.duration)
+    # and inside every segment of a piecewise curve, however short: a 10 ms hop between waypoints
+    # 10 ms apart was sampled at its two ends only, at rest, and passed at 75,000 m/s² (a review)
+    inner = _segment_samples(trajectory, SEGMENT_SAMPLES)
+    if inner.size:
+        times = np.unique(np.concatenate([times, inner]))
+    if times.size > MAX_SAMPLES:
+        raise InputError(f"{times.size} samples (every {step!r} s and {SEGMENT_SAMPLES} inside each of the "
+                         f"trajectory's segments), more than {MAX_SAMPLES}")
     if locked_tilts:
         stuck_tilts = {k: 0.0 for k in range(1, 5)}
     ws = wrench_set(params, failed_rotors=failed_rotors, stuck_tilts=stuck_tilts)
-    times = np.minimum(np.arange(n + 1) * step, trajectory.duration)
     W = np.empty((len(times), 6))
     guess = None
     for k, t in enumerate(times):

@@ -62,7 +62,11 @@ class PoseScenario(Choice):
 
 
 def _number(v, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    try:  # (an integer past the float range raised OverflowError: a traceback)
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    except OverflowError:
+        ok = False
+    if not ok:
         raise InputError(f"{where} = {shown(v)}: must be a finite number")
     return float(v)
 
