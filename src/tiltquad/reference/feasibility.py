@@ -1,6 +1,7 @@
 """Feasibility of a pose trajectory against the attainable wrench set (issue 15, item 1).
 
-Along the trajectory, every ``step`` s, the *rotor* wrench the trajectory needs (the part of the
+Along the trajectory, every ``step`` s and :data:`SEGMENT_SAMPLES` times inside each segment of its
+piecewise curves (a segment shorter than ``step`` is not skipped), the *rotor* wrench the trajectory needs (the part of the
 body wrench the rotors must supply: ``m (v̇_B + ω × v_B)`` and ``J ω̇ + ω × J ω`` minus drag,
 gravity and the gyroscopic moment, :func:`~tiltquad.reference.feedforward.rotor_wrench_needed`,
 with the gyroscopic moment at the feedforward's own inputs, its fixed point to 1e-10) is checked against
