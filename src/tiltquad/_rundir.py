@@ -52,12 +52,11 @@ def run_kind(folder: str | os.PathLike) -> str | None:
     return None if data is None else data["kind"]
 
 
-def _foreign(folder: Path) -> list[str]:
-    """Entries of a run folder its run did not write: the names beside the ones its marker lists
-    (a staged run lists what it wrote; a marker without the list, e.g. a Monte Carlo run's, which
-    grows in place, lists nothing and nothing counts as foreign)."""
-    data = _marker(folder)
-    entries = data.get("entries") if data is not None else None
+def _foreign(folder: Path, marker: dict) -> list[str]:
+    """Entries of a run folder its run did not write: the names beside the ones its ``marker``
+    lists (a staged run lists what it wrote; a marker without the list, e.g. a Monte Carlo run's,
+    which grows in place, lists nothing and nothing counts as foreign)."""
+    entries = marker.get("entries")
     if not isinstance(entries, list):
         return []
     return sorted(set(os.listdir(folder)) - set(map(str, entries)) - {MARKER})
@@ -91,9 +90,10 @@ def check_target(folder: str | os.PathLike, kind: str, *, force: bool = False, o
         raise InputError(f"{option} {str(folder)!r}: exists and is not a folder")
     if force:
         return folder
-    found = run_kind(folder)
+    marker = _marker(folder)
+    found = None if marker is None else marker["kind"]
     if found == kind:
-        foreign = _foreign(folder)
+        foreign = _foreign(folder, marker)
         if foreign:  # replacing the run would delete them
             more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
             raise InputError(f"{option} {str(folder)!r}: the {kind} run there also holds {foreign[0]!r}{more}, "

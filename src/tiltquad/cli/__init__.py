@@ -3,7 +3,7 @@
 Exit codes: 0 the command completed (a flight reached its final time); 1 a flight ended early
 (diverged, singular attitude, ground contact, solver failure) or a Monte Carlo campaign's success
 rate is below its ``--require``; 2 bad input (one line on stderr naming the bad value, no
-traceback); 130 interrupted. Warnings print as one line ``tiltquad: warning: ...`` on stderr.
+traceback); 130 interrupted; 143 terminated (SIGTERM, the staged output removed). Warnings print as one line ``tiltquad: warning: ...`` on stderr.
 """
 
 from __future__ import annotations

@@ -37,7 +37,6 @@ allocation's ``u`` in ``dt`` and the actual inputs they give (the controller's n
 from __future__ import annotations
 
 import ctypes
-import math
 import dataclasses
 import threading
 
@@ -531,7 +530,7 @@ _POSITIVE = ("kp", "l", "m", "g", "omega_max", "alpha_max", "tau_up", "tau_down"
 def _checked(w_des, u_now, prm, dt, max_iterations, kernel):
     """The arguments of :func:`wls_batch` and :func:`step_batch` as the C reads them, or a one-line
     InputError (ctypes would wrap an int past 2**31 and take any number for ``dt``)."""
-    from .._check import integer
+    from .._check import integer, positive
 
     k = kernel if kernel is not None else load_alloc_kernel()
     if k.backend is not Backend.C:
@@ -551,11 +550,9 @@ def _checked(w_des, u_now, prm, dt, max_iterations, kernel):
             i = int(np.argmax(bad))
             raise InputError(f"prm[{i}] {name} = {float(rows[i, j])!r}: must be {'> 0' if name in _POSITIVE else '>= 0'}")
     _check_spins(u_now, prm)
-    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(dt) and dt > 0.0):
-        raise InputError(f"dt = {dt!r}: must be a finite number > 0")
+    dt = positive(dt, "dt")
     max_iterations = integer(max_iterations, "max_iterations", minimum=1, maximum=10_000)
-    return k, w_des, u_now, prm, float(dt), max_iterations
+    return k, w_des, u_now, prm, dt, max_iterations
 
 
 def _check_spins(u_now: np.ndarray, prm: np.ndarray) -> None:

@@ -35,6 +35,7 @@ import os
 import numpy as np
 
 from .._choice import Choice
+from .._check import real_number
 from .._io import read_toml
 from ..errors import InputError, shown
 from .curves import MAX_WAYPOINTS, min_snap
@@ -62,13 +63,10 @@ class PoseScenario(Choice):
 
 
 def _number(v, where: str) -> float:
-    try:  # (an integer past the float range raised OverflowError: a traceback)
-        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-    except OverflowError:
-        ok = False
-    if not ok:
-        raise InputError(f"{where} = {shown(v)}: must be a finite number")
-    return float(v)
+    try:  # (it raised OverflowError, a traceback, for an integer past the float range)
+        return real_number(v, where)
+    except InputError:
+        raise InputError(f"{where} = {shown(v)}: must be a finite number") from None
 
 
 def _triple(v, where: str) -> list[float]:

@@ -593,9 +593,6 @@ def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
     data = read_regular_file(rp, MAX_TABLE_BYTES)
     try:
         meta = pq.ParquetFile(pa.BufferReader(data)).metadata
-        problem = parquet_problem(meta, MAX_RESULT_CELLS, read=())  # rows and cells (the columns read: below)
-        if problem:
-            raise InputError(f"{rp}: {problem}")
         # numbers, and the short text of _RESULT_TEXT: other text is never read, its cells decompress
         # to any size (a 21 kB file of repeated text took 1.5 GB); fixed-width cells are bounded by
         # the count, the text columns by their size as the file's metadata states it
@@ -609,6 +606,8 @@ def _read_results(rp: Path, pa, pq) -> dict[str, np.ndarray]:
             if size > _TEXT_BYTES_PER_ROW * meta.num_rows + (1 << 16):
                 raise InputError(f"{rp}: column {name!r} holds {size} bytes of text, more than "
                                  f"{_TEXT_BYTES_PER_ROW} per row")
+        # the footer against its row groups, the cells, the bytes of the columns read (nothing is
+        # decoded before: the metadata only)
         problem = parquet_problem(meta, MAX_RESULT_CELLS, _TEXT_BYTES_PER_ROW, read=set(numeric + text))
         if problem:
             raise InputError(f"{rp}: {problem}")

@@ -240,16 +240,15 @@ def _resolve_params(params, runs: Sequence[Run]) -> tuple[VehicleParams, str | N
 
         P, text = read_params_file(params)
         return P, text, f"file {params}"
-    problems: list[str] = []
+    why = ""
     for r in runs:
         d = r.summary.get("params")
         if isinstance(d, Mapping):
-            n = len(problems)
+            problems: list[str] = []
             P = params_from_summary(d, problems)
             if P is not None:
                 return P, None, f"{r.path / 'summary.json'}"
-            problems[n:] = [f"{r.path / 'summary.json'}: {problems[n]}"]
-    why = f" (not the flight's: {problems[0]})" if problems else ""
+            why = why or f" (not the flight's: {r.path / 'summary.json'}: {problems[0]})"
     return VehicleParams.default(), None, "default preset hummingbird-tilt" + why
 
 
